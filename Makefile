@@ -1,0 +1,51 @@
+# ins_gnss_fusion: the two commands a user needs are `make demo` and `make test`.
+# Both create $(VENV) when it is missing and install the package into it (editable, with the
+# ros-jazzy-* wheels from PyPI as the `ros` extra), then run.
+
+VENV ?= .venv
+PYTHON ?= python3
+
+# Every command that starts DDS stays on this machine and on its own domain unless the
+# caller chose one (`ROS_DOMAIN_ID=7 make test`).
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+ROS_DOMAIN_ID ?= 42
+export ROS_DOMAIN_ID
+
+INSTALLED := $(VENV)/.installed
+
+.PHONY: all setup test demo bench clean distclean
+
+all: test
+
+setup: $(INSTALLED)
+
+$(INSTALLED): setup.py setup.cfg package.xml
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --upgrade pip
+	$(VENV)/bin/python -m pip install -e '.[ros,test]'
+	touch $@
+
+test: $(INSTALLED)
+	$(VENV)/bin/python -m pytest -q
+
+# The main job: convert the Turin dataset to a bag, replay it through the live ROS 2 graph
+# with the paper's seven GNSS outages and write results/turin/.
+demo: $(INSTALLED)
+	$(VENV)/bin/python -m ins_gnss_fusion.cli demo --out results/turin --force
+
+# Benchmarks print figures; they are not part of the pass/fail suite.
+bench: $(INSTALLED)
+	@set -e; found=0; \
+	for f in bench/*.py; do \
+	  [ -e "$$f" ] || continue; \
+	  case "$$(basename "$$f")" in __init__.py|_*) continue;; esac; \
+	  found=1; echo "== $$f"; $(VENV)/bin/python "$$f"; \
+	done; \
+	[ "$$found" = 1 ] || echo "no benchmarks in bench/"
+
+clean:
+	rm -rf build dist results .pytest_cache *.egg-info
+	find . -path ./$(VENV) -prune -o -type d -name __pycache__ -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf $(VENV)
