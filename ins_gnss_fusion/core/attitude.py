@@ -1,0 +1,177 @@
+"""Quaternions, direction cosine matrices and ZYX Euler angles.
+
+Quaternion convention (the paper's, after Crassidis and Junkins, stated in the package
+docstring): ``q = [q1, q2, q3, q4]`` with the scalar last, representing C_n^b, and
+``A(quat_mult(p, q)) = A(p) A(q)``. A rotation by angle ``a`` about unit axis ``u`` of the
+*frame* is ``[u sin(a/2), cos(a/2)]`` and has ``A = I cos a - sin a [u x] + (1 - cos a) u u^T``.
+
+All functions take one ``(4,)``/``(3,)``/``(3, 3)`` value or stacks ``(n, 4)``/``(n, 3)``/
+``(n, 3, 3)`` alike.
+"""
+import numpy as np
+
+
+def skew(v):
+    """Cross-product matrix ``[v x]`` with ``skew(a) @ b == cross(a, b)``."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def quat_mult(p, q):
+    """Quaternion product ``p (x) q`` such that ``A(p (x) q) = A(p) A(q)``."""
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    pv, p4 = p[..., :3], p[..., 3:4]
+    qv, q4 = q[..., :3], q[..., 3:4]
+    vec = p4 * qv + q4 * pv - np.cross(pv, qv)
+    sca = p4 * q4 - np.sum(pv * qv, axis=-1, keepdims=True)
+    return np.concatenate([vec, sca], axis=-1)
+
+
+def quat_conj(q):
+    """Conjugate (the inverse of a unit quaternion)."""
+    q = np.array(q, dtype=float)
+    q[..., :3] *= -1.0
+    return q
+
+
+def quat_normalize(q):
+    """Unit quaternion with a non-negative scalar part (the sign is the double-cover choice)."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def dcm_from_quat(q):
+    """Attitude matrix ``A(q)`` (C_n^b for the navigation attitude)."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = w * w + x * x - y * y - z * z
+    out[..., 0, 1] = 2.0 * (x * y + w * z)
+    out[..., 0, 2] = 2.0 * (x * z - w * y)
+    out[..., 1, 0] = 2.0 * (x * y - w * z)
+    out[..., 1, 1] = w * w - x * x + y * y - z * z
+    out[..., 1, 2] = 2.0 * (y * z + w * x)
+    out[..., 2, 0] = 2.0 * (x * z + w * y)
+    out[..., 2, 1] = 2.0 * (y * z - w * x)
+    out[..., 2, 2] = w * w - x * x - y * y + z * z
+    return out
+
+
+def quat_from_dcm(mat):
+    """Unit quaternion (scalar part >= 0) whose attitude matrix is ``mat`` (Shepperd's method)."""
+    mat = np.asarray(mat, dtype=float)
+    tr = np.trace(mat, axis1=-2, axis2=-1)
+    d = np.stack([mat[..., 0, 0], mat[..., 1, 1], mat[..., 2, 2], tr], axis=-1)
+    k = np.argmax(d, axis=-1)
+    q = np.empty(mat.shape[:-2] + (4,))
+    m = mat
+    # candidate quaternions (unnormalized) for each choice of the largest component
+    c0 = np.stack([1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0],
+                   m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] - m[..., 2, 1]], axis=-1)
+    c1 = np.stack([m[..., 1, 0] + m[..., 0, 1], 1 + 2 * m[..., 1, 1] - tr,
+                   m[..., 1, 2] + m[..., 2, 1], m[..., 2, 0] - m[..., 0, 2]], axis=-1)
+    c2 = np.stack([m[..., 2, 0] + m[..., 0, 2], m[..., 2, 1] + m[..., 1, 2],
+                   1 + 2 * m[..., 2, 2] - tr, m[..., 0, 1] - m[..., 1, 0]], axis=-1)
+    c3 = np.stack([m[..., 1, 2] - m[..., 2, 1], m[..., 2, 0] - m[..., 0, 2],
+                   m[..., 0, 1] - m[..., 1, 0], 1 + tr], axis=-1)
+    cands = np.stack([c0, c1, c2, c3], axis=-2)
+    q = np.take_along_axis(cands, k[..., None, None], axis=-2)[..., 0, :]
+    return quat_normalize(q)
+
+
+def dcm_from_euler(euler):
+    """C_n^b from ``[roll, pitch, yaw]`` (rad, ZYX order)."""
+    euler = np.asarray(euler, dtype=float)
+    r, p, y = euler[..., 0], euler[..., 1], euler[..., 2]
+    cr, sr = np.cos(r), np.sin(r)
+    cp, sp = np.cos(p), np.sin(p)
+    cy, sy = np.cos(y), np.sin(y)
+    out = np.empty(euler.shape[:-1] + (3, 3))
+    out[..., 0, 0] = cp * cy
+    out[..., 0, 1] = cp * sy
+    out[..., 0, 2] = -sp
+    out[..., 1, 0] = sr * sp * cy - cr * sy
+    out[..., 1, 1] = sr * sp * sy + cr * cy
+    out[..., 1, 2] = sr * cp
+    out[..., 2, 0] = cr * sp * cy + sr * sy
+    out[..., 2, 1] = cr * sp * sy - sr * cy
+    out[..., 2, 2] = cr * cp
+    return out
+
+
+def euler_from_dcm(mat):
+    """``[roll, pitch, yaw]`` (rad, ZYX) of C_n^b; yaw in (-pi, pi]."""
+    mat = np.asarray(mat, dtype=float)
+    roll = np.arctan2(mat[..., 1, 2], mat[..., 2, 2])
+    pitch = -np.arcsin(np.clip(mat[..., 0, 2], -1.0, 1.0))
+    yaw = np.arctan2(mat[..., 0, 1], mat[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def quat_from_euler(euler):
+    """Quaternion (C_n^b) from ``[roll, pitch, yaw]`` (rad, ZYX)."""
+    euler = np.asarray(euler, dtype=float)
+    hr, hp, hy = euler[..., 0] / 2, euler[..., 1] / 2, euler[..., 2] / 2
+    cr, sr = np.cos(hr), np.sin(hr)
+    cp, sp = np.cos(hp), np.sin(hp)
+    cy, sy = np.cos(hy), np.sin(hy)
+    q = np.stack([sr * cp * cy - cr * sp * sy,
+                  cr * sp * cy + sr * cp * sy,
+                  cr * cp * sy - sr * sp * cy,
+                  cr * cp * cy + sr * sp * sy], axis=-1)
+    return quat_normalize(q)
+
+
+def euler_from_quat(q):
+    """``[roll, pitch, yaw]`` (rad, ZYX) of the quaternion ``q`` (C_n^b)."""
+    return euler_from_dcm(dcm_from_quat(q))
+
+
+def quat_from_rotvec(rv):
+    """Quaternion ``[u sin(a/2), cos(a/2)]`` of the rotation vector ``rv = a u`` (rad)."""
+    rv = np.asarray(rv, dtype=float)
+    a = np.linalg.norm(rv, axis=-1, keepdims=True)
+    half = 0.5 * a
+    # sin(a/2)/a, with its series near zero
+    k = np.where(a > 1e-8, np.sin(half) / np.where(a > 1e-8, a, 1.0), 0.5 - a * a / 48.0)
+    return np.concatenate([rv * k, np.cos(half)], axis=-1)
+
+
+def rotvec_from_quat(q):
+    """Rotation vector of the unit quaternion ``q`` (the inverse of :func:`quat_from_rotvec`)."""
+    q = quat_normalize(q)
+    s = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
+    a = 2.0 * np.arctan2(s, q[..., 3:4])
+    k = np.where(s > 1e-12, a / np.where(s > 1e-12, s, 1.0), 2.0)
+    return q[..., :3] * k
+
+
+def omega_matrix(w):
+    """The paper's ``Omega(w) = [[-[w x], w], [-w^T, 0]]`` (4x4)."""
+    w = np.asarray(w, dtype=float)
+    out = np.zeros(w.shape[:-1] + (4, 4))
+    out[..., :3, :3] = -skew(w)
+    out[..., :3, 3] = w
+    out[..., 3, :3] = -w
+    return out
+
+
+def gamma_matrix(w):
+    """The paper's ``Gamma(w) = [[[w x], w], [-w^T, 0]]`` (4x4)."""
+    w = np.asarray(w, dtype=float)
+    out = np.zeros(w.shape[:-1] + (4, 4))
+    out[..., :3, :3] = skew(w)
+    out[..., :3, 3] = w
+    out[..., 3, :3] = -w
+    return out
+
+
+def wrap_angle(a):
+    """Wrap angles to (-pi, pi]."""
+    return np.pi - (np.pi - np.asarray(a, dtype=float)) % (2.0 * np.pi)

@@ -1,0 +1,194 @@
+"""Strapdown mechanization in NED: the paper's equations (1)-(3).
+
+One IMU sample ``k`` holds the mean angular rate ``omega_ib_b`` and mean specific force
+``f_b`` over the interval ``(t_{k-1}, t_k]`` that ends at its time stamp. One step of
+:func:`step` carries the state from ``t_{k-1}`` to ``t_k``:
+
+1. ``omega_in_n = omega_ie_n + omega_en_n`` at the state at ``t_{k-1}``;
+2. attitude, eq. (3): ``dq/dt = 1/2 [Omega(omega_ib_b) - Gamma(omega_in_n)] q``. ``Omega`` is
+   left multiplication by ``[omega_ib_b, 0]`` and ``Gamma`` right multiplication by
+   ``[omega_in_n, 0]``; the two commute, so for rates held constant over the step the
+   solution is exactly ``q_k = r (x) q_{k-1} (x) s`` with ``r = quat(omega_ib_b dt)`` and
+   ``s = quat(-omega_in_n dt)`` (closed form, no first-order truncation);
+3. velocity, eq. (1): ``v_k = v_{k-1} + dt (C_b^n f_b + gbar^n - (2 omega_ie_n + omega_en_n) x v)``,
+   with ``C_b^n`` the mean of its values at both ends of the step (second order in the
+   rotation over the step) and gravity and Coriolis at ``t_{k-1}``;
+4. position, eq. (2): trapezoidal in the velocity, radii at the mean height and latitude.
+
+The state is ten Python floats ``(q1, q2, q3, q4, lat, lon, h, vn, ve, vd)``: the step runs
+on scalars with the ``math`` module because at 200 Hz the cost of one step is Python
+overhead, not arithmetic. :func:`inverse_steps` inverts steps 2 and 3 for whole arrays
+(used to synthesize an IMU from a known trajectory).
+"""
+import math
+
+import numpy as np
+
+from . import earth
+from .attitude import dcm_from_quat, quat_conj, quat_mult, rotvec_from_quat, quat_from_rotvec
+
+_A = earth.A
+_E2 = earth.E2
+_W = earth.OMEGA_IE
+
+
+def _gravity(s2, h):
+    return (earth.G0 * (1.0 + earth.G_A1 * s2 + earth.G_A2 * s2 * s2)
+            + h * (earth.G_A3 + earth.G_A4 * s2) + earth.G_A5 * h * h)
+
+
+def _rot_quat(x, y, z, dt):
+    """Scalar ``quat_from_rotvec([x, y, z] * dt)``."""
+    ax, ay, az = x * dt, y * dt, z * dt
+    a2 = ax * ax + ay * ay + az * az
+    if a2 > 1e-16:
+        a = math.sqrt(a2)
+        k = math.sin(0.5 * a) / a
+        c = math.cos(0.5 * a)
+    else:
+        k = 0.5 - a2 / 48.0
+        c = 1.0 - a2 / 8.0
+    return ax * k, ay * k, az * k, c
+
+
+def step(state, gyro, accel, dt):
+    """Advance the navigation state over one IMU interval (see the module docstring).
+
+    Parameters
+    ----------
+    state : sequence of 10 floats
+        ``(q1, q2, q3, q4, lat, lon, h, vn, ve, vd)``: quaternion of C_n^b, rad, rad, m, m/s.
+    gyro, accel : sequence of 3 floats
+        Compensated ``omega_ib_b`` (rad/s) and ``f_b`` (m/s^2) of the interval.
+    dt : float
+        Interval length (s), positive.
+
+    Returns
+    -------
+    tuple of 10 floats, and the mean specific force in NED ``(fn, fe, fd)`` of the step.
+    """
+    q1, q2, q3, q4, lat, lon, h, vn, ve, vd = state
+    sl = math.sin(lat)
+    cl = math.cos(lat)
+    s2 = sl * sl
+    w = 1.0 - _E2 * s2
+    sw = math.sqrt(w)
+    rn = _A / sw
+    rm = _A * (1.0 - _E2) / (w * sw)
+    # omega_ie^n, omega_en^n
+    wie_n, wie_d = _W * cl, -_W * sl
+    inv_nh = 1.0 / (rn + h)
+    wen_n = ve * inv_nh
+    wen_e = -vn / (rm + h)
+    wen_d = -ve * sl / cl * inv_nh
+    # attitude: q_k = r (x) q (x) s
+    r1, r2, r3, r4 = _rot_quat(gyro[0], gyro[1], gyro[2], dt)
+    s1, s2_, s3, s4 = _rot_quat(-(wie_n + wen_n), -wen_e, -(wie_d + wen_d), dt)
+    # p = q (x) s
+    p1 = q4 * s1 + s4 * q1 - (q2 * s3 - q3 * s2_)
+    p2 = q4 * s2_ + s4 * q2 - (q3 * s1 - q1 * s3)
+    p3 = q4 * s3 + s4 * q3 - (q1 * s2_ - q2 * s1)
+    p4 = q4 * s4 - (q1 * s1 + q2 * s2_ + q3 * s3)
+    # n = r (x) p
+    n1 = r4 * p1 + p4 * r1 - (r2 * p3 - r3 * p2)
+    n2 = r4 * p2 + p4 * r2 - (r3 * p1 - r1 * p3)
+    n3 = r4 * p3 + p4 * r3 - (r1 * p2 - r2 * p1)
+    n4 = r4 * p4 - (r1 * p1 + r2 * p2 + r3 * p3)
+    inv = 1.0 / math.sqrt(n1 * n1 + n2 * n2 + n3 * n3 + n4 * n4)
+    n1, n2, n3, n4 = n1 * inv, n2 * inv, n3 * inv, n4 * inv
+    # mean C_b^n over the step applied to f_b: 0.5 (A(q)^T + A(n)^T) f
+    fx, fy, fz = accel
+    fn = 0.5 * (_cbn_row0(q1, q2, q3, q4, fx, fy, fz) + _cbn_row0(n1, n2, n3, n4, fx, fy, fz))
+    fe = 0.5 * (_cbn_row1(q1, q2, q3, q4, fx, fy, fz) + _cbn_row1(n1, n2, n3, n4, fx, fy, fz))
+    fd = 0.5 * (_cbn_row2(q1, q2, q3, q4, fx, fy, fz) + _cbn_row2(n1, n2, n3, n4, fx, fy, fz))
+    # velocity
+    g = _gravity(s2, h)
+    cx, cy, cz = 2.0 * wie_n + wen_n, wen_e, 2.0 * wie_d + wen_d
+    an = fn - (cy * vd - cz * ve)
+    ae = fe - (cz * vn - cx * vd)
+    ad = fd + g - (cx * ve - cy * vn)
+    vn1 = vn + an * dt
+    ve1 = ve + ae * dt
+    vd1 = vd + ad * dt
+    # position
+    h1 = h - 0.5 * dt * (vd + vd1)
+    hm = 0.5 * (h + h1)
+    lat1 = lat + 0.5 * dt * (vn + vn1) / (rm + hm)
+    latm = 0.5 * (lat + lat1)
+    slm = math.sin(latm)
+    rnm = _A / math.sqrt(1.0 - _E2 * slm * slm)
+    lon1 = lon + 0.5 * dt * (ve + ve1) / ((rnm + hm) * math.cos(latm))
+    if lon1 > math.pi:
+        lon1 -= 2.0 * math.pi
+    elif lon1 <= -math.pi:
+        lon1 += 2.0 * math.pi
+    return (n1, n2, n3, n4, lat1, lon1, h1, vn1, ve1, vd1), (fn, fe, fd)
+
+
+# rows of C_b^n = A(q)^T applied to f (A from attitude.dcm_from_quat, transposed)
+def _cbn_row0(x, y, z, w, fx, fy, fz):
+    return ((w * w + x * x - y * y - z * z) * fx + 2.0 * (x * y - w * z) * fy
+            + 2.0 * (x * z + w * y) * fz)
+
+
+def _cbn_row1(x, y, z, w, fx, fy, fz):
+    return (2.0 * (x * y + w * z) * fx + (w * w - x * x + y * y - z * z) * fy
+            + 2.0 * (y * z - w * x) * fz)
+
+
+def _cbn_row2(x, y, z, w, fx, fy, fz):
+    return (2.0 * (x * z - w * y) * fx + 2.0 * (y * z + w * x) * fy
+            + (w * w - x * x - y * y + z * z) * fz)
+
+
+def integrate(state0, t, gyro, accel):
+    """Run :func:`step` over a whole record; returns the states ``(n, 10)`` at every ``t``.
+
+    ``gyro[k]``, ``accel[k]`` cover ``(t[k-1], t[k]]``; the first sample only fixes the time.
+    """
+    t = np.asarray(t, dtype=float)
+    out = np.empty((t.size, 10))
+    state = tuple(float(v) for v in state0)
+    out[0] = state
+    g = np.asarray(gyro, dtype=float).tolist()
+    a = np.asarray(accel, dtype=float).tolist()
+    tl = t.tolist()
+    for k in range(1, t.size):
+        state, _ = step(state, g[k], a[k], tl[k] - tl[k - 1])
+        out[k] = state
+    return out
+
+
+def inverse_steps(t, quat, llh, vel_n):
+    """Mean rates and specific forces that make :func:`step` follow a given trajectory.
+
+    Parameters
+    ----------
+    t : (n,) s;  quat : (n, 4) C_n^b;  llh : (n, 3);  vel_n : (n, 3) NED m/s.
+
+    Returns
+    -------
+    gyro, accel : (n, 3) ``omega_ib_b`` and ``f_b`` per interval; row 0 repeats row 1.
+
+    The attitude step is inverted exactly: ``r = q_k (x) s^-1 (x) q_{k-1}^-1``. The
+    velocity step is solved for ``f_b`` with the same mean ``C_b^n``, gravity and Coriolis
+    terms as the forward step, so integrating the result reproduces ``quat`` and ``vel_n``
+    to rounding; position follows from the trapezoidal rule in the velocity.
+    """
+    t = np.asarray(t, dtype=float)
+    dt = np.diff(t)[:, None]
+    lat, h = llh[:-1, 0], llh[:-1, 2]
+    v0 = vel_n[:-1]
+    wie = earth.rate_ie_n(lat)
+    wen = earth.rate_en_n(lat, h, v0)
+    s = quat_from_rotvec(-(wie + wen) * dt)
+    r = quat_mult(quat_mult(quat[1:], quat_conj(s)), quat_conj(quat[:-1]))
+    gyro = rotvec_from_quat(r) / dt
+    cor = np.cross(2.0 * wie + wen, v0)
+    acc_n = (vel_n[1:] - v0) / dt - earth.gravity_n(lat, h) + cor
+    cbn_mean = 0.5 * (np.swapaxes(dcm_from_quat(quat[:-1]), -1, -2)
+                      + np.swapaxes(dcm_from_quat(quat[1:]), -1, -2))
+    accel = np.linalg.solve(cbn_mean, acc_n[..., None])[..., 0]
+    gyro = np.vstack([gyro[:1], gyro])
+    accel = np.vstack([accel[:1], accel])
+    return gyro, accel
