@@ -1,0 +1,171 @@
+"""The paper's error-state EKF: linearized error dynamics and the Kalman steps.
+
+Error dynamics (continuous time, ``ddx/dt = F dx + G w``), derived from eqs. (1)-(3) and the
+bias models (8)-(13) with the error definitions of :mod:`ins_gnss_fusion.core.state`
+(true minus estimated; ``C = Chat_b^n``, ``omega = omegahat_ib^b``, ``f = fhat^b``,
+``S^-1 = (I + S)^-1`` the calibrated scale-factor compensation):
+
+``ddq/dt = -[omega x] dq - 1/2 S_g^-1 (b_rrw + b_gd) - 1/2 C^T domega_in^n - 1/2 S_g^-1 W_arw``
+``ddr/dt = F_rr dr + dv``
+``ddv/dt = -2 C [f x] dq + F_vr dr + F_vv dv - C S_a^-1 (b_accrw + b_ad) - C S_a^-1 W_vrw``
+``db_rrw/dt = W_rrw``, ``db_gd/dt = -b_gd / tau_g + W_gd`` and the same for the accelerometers.
+
+``domega_in^n = D_r dr + D_v dv`` comes from the dependence of the Earth and transport rates
+on latitude, height and velocity; ``F_vr`` holds the gravity gradient (the vertical-channel
+instability) and the Coriolis/transport terms. All partial derivatives are exact, including
+those of the radii of curvature; ``test/test_ekf.py`` checks F against finite differences of
+the nonlinear model.
+
+Discretization over a covariance step of length ``T`` (several 200 Hz IMU steps, see
+:class:`ins_gnss_fusion.core.filter.InsGnssFilter`): ``Phi = I + F T + (F T)^2 / 2`` and
+``Qd = (Phi G Qc G^T Phi^T + G Qc G^T) T / 2`` (trapezoidal), both second order in ``T``.
+"""
+import math
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from . import earth
+from .attitude import skew
+from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_ACCRW, N_AD, N_ARW, N_GD, N_NOISE, \
+    N_RRW, N_STATES, N_VRW, POS, VEL
+
+_I3 = np.eye(3)
+
+
+def rate_jacobians(lat, h, vel_n):
+    """Partial derivatives of omega_ie^n, omega_en^n and gravity w.r.t. lat, h and velocity.
+
+    Returns ``(d_wie_dlat, d_wen_dlat, d_wen_dh, d_wen_dv, dg_dlat, dg_dh)``: three (3,)
+    vectors, a (3, 3) matrix and two floats.
+    """
+    sl, cl = math.sin(lat), math.cos(lat)
+    s2 = sl * sl
+    w = 1.0 - earth.E2 * s2
+    rn = earth.A / math.sqrt(w)
+    rm = earth.A * (1.0 - earth.E2) / (w * math.sqrt(w))
+    dn = rn * earth.E2 * sl * cl / w          # dN/dlat
+    dm = 3.0 * rm * earth.E2 * sl * cl / w    # dM/dlat
+    vn, ve, _ = vel_n
+    nh, mh = rn + h, rm + h
+    tl = sl / cl
+    d_wie_dlat = np.array([-earth.OMEGA_IE * sl, 0.0, -earth.OMEGA_IE * cl])
+    d_wen_dlat = np.array([-ve * dn / nh ** 2, vn * dm / mh ** 2,
+                           -ve * (1.0 / (cl * cl) / nh - tl * dn / nh ** 2)])
+    d_wen_dh = np.array([-ve / nh ** 2, vn / mh ** 2, ve * tl / nh ** 2])
+    d_wen_dv = np.array([[0.0, 1.0 / nh, 0.0], [-1.0 / mh, 0.0, 0.0], [0.0, -tl / nh, 0.0]])
+    dg_dlat = (earth.G0 * (earth.G_A1 + 2.0 * earth.G_A2 * s2) + h * earth.G_A4) * 2.0 * sl * cl
+    dg_dh = earth.G_A3 + earth.G_A4 * s2 + 2.0 * earth.G_A5 * h
+    return d_wie_dlat, d_wen_dlat, d_wen_dh, d_wen_dv, dg_dlat, dg_dh
+
+
+def error_dynamics(mat_nb, llh, vel_n, omega_ib_b, f_b, gyro_tau, accel_tau,
+                   gyro_scale_inv=_I3, accel_scale_inv=_I3):
+    """Continuous-time ``F`` (21 x 21) and ``G`` (21 x 18) at one navigation state.
+
+    Parameters
+    ----------
+    mat_nb : (3, 3) C_b^n of the estimate.
+    llh : (3,) lat, lon (rad), h (m).  vel_n : (3,) NED m/s.
+    omega_ib_b, f_b : (3,) compensated rate (rad/s) and specific force (m/s^2).
+    gyro_tau, accel_tau : (3,) Gauss-Markov correlation times (s).
+    gyro_scale_inv, accel_scale_inv : (3, 3) ``(I + S)^-1`` of the calibrated scale factors.
+    """
+    lat, _, h = llh
+    m, n = earth.radii(lat)
+    mh, nh = m + h, n + h
+    sl, cl = math.sin(lat), math.cos(lat)
+    tl = sl / cl
+    dn = n * earth.E2 * sl * cl / (1.0 - earth.E2 * sl * sl)
+    vn, ve, vd = vel_n
+    wie = earth.OMEGA_IE * np.array([cl, 0.0, -sl])
+    wen = np.array([ve / nh, -vn / mh, -ve * tl / nh])
+    d_wie_dlat, d_wen_dlat, d_wen_dh, d_wen_dv, dg_dlat, dg_dh = rate_jacobians(lat, h, vel_n)
+
+    # d(lat)/d(dr) and d(h)/d(dr): lat error = dr_N / (M + h), h error = -dr_D
+    dlat_dr = np.array([1.0 / mh, 0.0, 0.0])
+    dh_dr = np.array([0.0, 0.0, -1.0])
+    d_win_dr = np.outer(d_wie_dlat + d_wen_dlat, dlat_dr) + np.outer(d_wen_dh, dh_dr)
+    d_win_dv = d_wen_dv
+
+    F = np.zeros((N_STATES, N_STATES))
+    mat_bn = mat_nb.T
+    # attitude
+    F[ATT, ATT] = -skew(omega_ib_b)
+    F[ATT, POS] = -0.5 * mat_bn @ d_win_dr
+    F[ATT, VEL] = -0.5 * mat_bn @ d_win_dv
+    F[ATT, BG_RW] = -0.5 * gyro_scale_inv
+    F[ATT, BG_GM] = -0.5 * gyro_scale_inv
+    # position (NED metres)
+    F[POS, VEL] = _I3
+    F[3, 3] = -vd / mh
+    F[3, 5] = vn / mh
+    F[4, 3] = (ve * tl - ve * dn / nh) / mh
+    F[4, 4] = dn * vn / (mh * nh) - vd / nh - vn * tl / mh
+    F[4, 5] = ve / nh
+    # velocity
+    F[VEL, ATT] = -2.0 * mat_nb @ skew(f_b)
+    cor = 2.0 * wie + wen
+    d_cor_dr = np.outer(2.0 * d_wie_dlat + d_wen_dlat, dlat_dr) + np.outer(d_wen_dh, dh_dr)
+    sv = skew(vel_n)
+    F[VEL, POS] = sv @ d_cor_dr
+    F[8, 3] += dg_dlat / mh
+    F[8, 5] += -dg_dh
+    F[VEL, VEL] = -skew(cor) + sv @ d_wen_dv
+    mat_a = mat_nb @ accel_scale_inv
+    F[VEL, BA_RW] = -mat_a
+    F[VEL, BA_GM] = -mat_a
+    # bias models
+    F[BG_GM, BG_GM] = -np.diag(1.0 / np.asarray(gyro_tau, dtype=float))
+    F[BA_GM, BA_GM] = -np.diag(1.0 / np.asarray(accel_tau, dtype=float))
+
+    G = np.zeros((N_STATES, N_NOISE))
+    G[ATT, N_ARW] = -0.5 * gyro_scale_inv
+    G[BG_RW, N_RRW] = _I3
+    G[BG_GM, N_GD] = _I3
+    G[VEL, N_VRW] = -mat_a
+    G[BA_RW, N_ACCRW] = _I3
+    G[BA_GM, N_AD] = _I3
+    return F, G
+
+
+def discretize(F, G, q_psd, dt):
+    """Transition matrix and process noise covariance over ``dt`` (second order in ``dt``).
+
+    ``q_psd`` is the (18,) diagonal of the continuous noise PSD (see ``ImuErrorModel.noise_psd``).
+    """
+    fdt = F * dt
+    phi = np.eye(F.shape[0]) + fdt + 0.5 * (fdt @ fdt)
+    gq = G * q_psd
+    q1 = gq @ G.T
+    qd = 0.5 * dt * (phi @ q1 @ phi.T + q1)
+    return phi, 0.5 * (qd + qd.T)
+
+
+def predict(P, phi, qd):
+    """Covariance prediction ``Phi P Phi^T + Qd`` (returns a new symmetric array)."""
+    p = phi @ P @ phi.T + qd
+    return 0.5 * (p + p.T)
+
+
+def correct(P, z, H, R):
+    """Kalman correction of a zero-mean error state (closed loop).
+
+    Cholesky solve of the innovation covariance, Joseph-form covariance update.
+
+    Returns
+    -------
+    dx : (21,) estimated error; P : new covariance; nis : ``z^T S^-1 z``;
+    nu : (m,) normalized innovation ``L^-1 z`` with ``S = L L^T``.
+    """
+    PHt = P @ H.T
+    S = H @ PHt + R
+    L = np.linalg.cholesky(0.5 * (S + S.T))
+    # K = P H^T S^-1 via two triangular solves
+    y = solve_triangular(L, PHt.T, lower=True)
+    K = solve_triangular(L.T, y, lower=False).T
+    nu = solve_triangular(L, z, lower=True)
+    dx = K @ z
+    IKH = np.eye(P.shape[0]) - K @ H
+    P = IKH @ P @ IKH.T + K @ R @ K.T
+    return dx, 0.5 * (P + P.T), float(nu @ nu), nu
