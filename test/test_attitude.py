@@ -56,7 +56,7 @@ def assert_same_rotation(q, p, atol=1e-14):
     q = np.atleast_2d(q)
     p = np.atleast_2d(p)
     sign = np.where(np.sum(q * p, axis=-1, keepdims=True) < 0.0, -1.0, 1.0)
-    np.testing.assert_allclose(q, sign * p, atol=atol)
+    np.testing.assert_allclose(q, sign * p, atol=atol, rtol=0)
 
 
 # --- skew and quaternion algebra ----------------------------------------------------------
@@ -66,7 +66,7 @@ def test_skew():
     a, b = rng.normal(size=(2, N, 3))
     s = att.skew(a)
     assert s.shape == (N, 3, 3)
-    np.testing.assert_allclose(np.einsum("nij,nj->ni", s, b), np.cross(a, b), atol=1e-14)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", s, b), np.cross(a, b), atol=1e-14, rtol=0)
     np.testing.assert_array_equal(s, -np.swapaxes(s, 1, 2))
     np.testing.assert_array_equal(att.skew([1.0, 2.0, 3.0]), cross_matrix([1.0, 2.0, 3.0]))
 
@@ -77,8 +77,10 @@ def test_quat_mult_identity_and_inverse():
     one = np.array([0.0, 0.0, 0.0, 1.0])
     np.testing.assert_array_equal(att.quat_mult(one, q), q)
     np.testing.assert_array_equal(att.quat_mult(q, one), q)
-    np.testing.assert_allclose(att.quat_mult(q, att.quat_conj(q)), np.tile(one, (N, 1)), atol=1e-15)
-    np.testing.assert_allclose(att.quat_mult(att.quat_conj(q), q), np.tile(one, (N, 1)), atol=1e-15)
+    np.testing.assert_allclose(att.quat_mult(q, att.quat_conj(q)), np.tile(one, (N, 1)),
+                               atol=1e-15, rtol=0)
+    np.testing.assert_allclose(att.quat_mult(att.quat_conj(q), q), np.tile(one, (N, 1)),
+                               atol=1e-15, rtol=0)
 
 
 def test_quat_conj_does_not_modify_input():
@@ -92,7 +94,7 @@ def test_quat_mult_associative_and_norm_preserving():
     rng = np.random.default_rng(RNG_SEED)
     p, q, r = random_quats(rng, N), random_quats(rng, N), random_quats(rng, N)
     np.testing.assert_allclose(att.quat_mult(att.quat_mult(p, q), r),
-                               att.quat_mult(p, att.quat_mult(q, r)), atol=1e-15)
+                               att.quat_mult(p, att.quat_mult(q, r)), atol=1e-15, rtol=0)
     # not commutative in general (else the order test below would be empty)
     assert np.abs(att.quat_mult(p, q) - att.quat_mult(q, p)).max() > 0.1
     s = rng.normal(size=(N, 4)) * 3.0
@@ -106,7 +108,7 @@ def test_quat_mult_composes_attitude_matrices():
     p, q = random_quats(rng, N), random_quats(rng, N)
     lhs = att.dcm_from_quat(att.quat_mult(p, q))
     rhs = att.dcm_from_quat(p) @ att.dcm_from_quat(q)
-    np.testing.assert_allclose(lhs, rhs, atol=1e-14)
+    np.testing.assert_allclose(lhs, rhs, atol=1e-14, rtol=0)
 
 
 def test_quat_mult_broadcasts_one_against_many():
@@ -115,7 +117,7 @@ def test_quat_mult_broadcasts_one_against_many():
     q = random_quats(rng, 10)
     many = att.quat_mult(p, q)
     for k in range(10):
-        np.testing.assert_allclose(many[k], att.quat_mult(p, q[k]), atol=1e-16)
+        np.testing.assert_allclose(many[k], att.quat_mult(p, q[k]), atol=1e-16, rtol=0)
 
 
 # --- DCM <-> quaternion ---------------------------------------------------------------
@@ -125,16 +127,17 @@ def test_dcm_from_quat_formula_and_scipy():
     q = random_quats(rng, N)
     a = att.dcm_from_quat(q)
     for k in range(0, N, 25):
-        np.testing.assert_allclose(a[k], attitude_matrix(q[k]), atol=1e-15)
-    np.testing.assert_allclose(a, np.swapaxes(Rotation.from_quat(q).as_matrix(), 1, 2), atol=1e-14)
+        np.testing.assert_allclose(a[k], attitude_matrix(q[k]), atol=1e-15, rtol=0)
+    np.testing.assert_allclose(a, np.swapaxes(Rotation.from_quat(q).as_matrix(), 1, 2),
+                               atol=1e-14, rtol=0)
 
 
 def test_dcm_from_quat_orthonormal():
     rng = np.random.default_rng(RNG_SEED)
     a = att.dcm_from_quat(random_quats(rng, N))
     np.testing.assert_allclose(a @ np.swapaxes(a, 1, 2), np.broadcast_to(np.eye(3), a.shape),
-                               atol=1e-14)
-    np.testing.assert_allclose(np.linalg.det(a), 1.0, atol=1e-14)
+                               atol=1e-14, rtol=0)
+    np.testing.assert_allclose(np.linalg.det(a), 1.0, atol=1e-14, rtol=0)
 
 
 def test_quat_from_dcm_round_trip_all_branches():
@@ -150,13 +153,13 @@ def test_quat_from_dcm_round_trip_all_branches():
     q = np.vstack([q, special])
     back = att.quat_from_dcm(att.dcm_from_quat(q))
     assert np.all(back[:, 3] >= 0.0)
-    np.testing.assert_allclose(np.linalg.norm(back, axis=1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(back, axis=1), 1.0, atol=1e-15, rtol=0)
     assert_same_rotation(back, q, atol=1e-14)
 
 
 def test_quat_normalize():
     q = att.quat_normalize([0.0, 0.0, 0.6, -0.8] * np.array(5.0))
-    np.testing.assert_allclose(q, [0.0, 0.0, -0.6, 0.8], atol=1e-16)
+    np.testing.assert_allclose(q, [0.0, 0.0, -0.6, 0.8], atol=1e-16, rtol=0)
 
 
 # --- Euler angles -------------------------------------------------------------------
@@ -167,36 +170,36 @@ def test_dcm_from_euler_is_r1_r2_r3():
     a = att.dcm_from_euler(e)
     for k in range(e.shape[0]):
         roll, pitch, yaw = e[k]
-        np.testing.assert_allclose(a[k], r1(roll) @ r2(pitch) @ r3(yaw), atol=1e-15)
+        np.testing.assert_allclose(a[k], r1(roll) @ r2(pitch) @ r3(yaw), atol=1e-15, rtol=0)
     # scipy: body-from-NED is the transpose of the intrinsic ZYX rotation by yaw, pitch, roll
     ref = Rotation.from_euler("ZYX", e[:, ::-1]).as_matrix()
-    np.testing.assert_allclose(a, np.swapaxes(ref, 1, 2), atol=1e-14)
+    np.testing.assert_allclose(a, np.swapaxes(ref, 1, 2), atol=1e-14, rtol=0)
 
 
 def test_euler_dcm_quat_round_trips():
     rng = np.random.default_rng(RNG_SEED)
     e = random_euler(rng, N)
-    np.testing.assert_allclose(att.euler_from_dcm(att.dcm_from_euler(e)), e, atol=1e-12)
+    np.testing.assert_allclose(att.euler_from_dcm(att.dcm_from_euler(e)), e, atol=1e-12, rtol=0)
     q = att.quat_from_euler(e)
     assert np.all(q[:, 3] >= 0.0)
-    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15, rtol=0)
     assert_same_rotation(q, att.quat_from_dcm(att.dcm_from_euler(e)), atol=1e-14)
-    np.testing.assert_allclose(att.dcm_from_quat(q), att.dcm_from_euler(e), atol=1e-14)
-    np.testing.assert_allclose(att.euler_from_quat(q), e, atol=1e-12)
+    np.testing.assert_allclose(att.dcm_from_quat(q), att.dcm_from_euler(e), atol=1e-14, rtol=0)
+    np.testing.assert_allclose(att.euler_from_quat(q), e, atol=1e-12, rtol=0)
 
 
 def test_euler_named_angles():
     """Each angle alone is the elementary frame rotation about its axis."""
     a = 0.3
-    np.testing.assert_allclose(att.dcm_from_euler([a, 0, 0]), r1(a), atol=1e-16)
-    np.testing.assert_allclose(att.dcm_from_euler([0, a, 0]), r2(a), atol=1e-16)
-    np.testing.assert_allclose(att.dcm_from_euler([0, 0, a]), r3(a), atol=1e-16)
+    np.testing.assert_allclose(att.dcm_from_euler([a, 0, 0]), r1(a), atol=1e-16, rtol=0)
+    np.testing.assert_allclose(att.dcm_from_euler([0, a, 0]), r2(a), atol=1e-16, rtol=0)
+    np.testing.assert_allclose(att.dcm_from_euler([0, 0, a]), r3(a), atol=1e-16, rtol=0)
     # nose up: the body x axis (forward) points up, i.e. has a negative NED down component
     c_bn = att.dcm_from_euler([0.0, 0.2, 0.0]).T
     assert c_bn[2, 0] == pytest.approx(-np.sin(0.2))
     # heading east: body x axis along NED east
     c_bn = att.dcm_from_euler([0.0, 0.0, np.pi / 2]).T
-    np.testing.assert_allclose(c_bn[:, 0], [0.0, 1.0, 0.0], atol=1e-16)
+    np.testing.assert_allclose(c_bn[:, 0], [0.0, 1.0, 0.0], atol=1e-16, rtol=0)
     # right wing down: body y axis has a positive down component
     c_bn = att.dcm_from_euler([0.25, 0.0, 0.0]).T
     assert c_bn[2, 1] == pytest.approx(np.sin(0.25))
@@ -217,9 +220,10 @@ def test_frame_rotation_about_z():
         c, s = np.cos(a), np.sin(a)
         expected = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         q = att.quat_from_rotvec([0.0, 0.0, a])
-        np.testing.assert_allclose(q, [0.0, 0.0, np.sin(a / 2), np.cos(a / 2)], atol=1e-16)
-        np.testing.assert_allclose(att.dcm_from_quat(q), expected, atol=1e-15)
-        np.testing.assert_allclose(att.dcm_from_euler([0.0, 0.0, a]), expected, atol=1e-15)
+        np.testing.assert_allclose(q, [0.0, 0.0, np.sin(a / 2), np.cos(a / 2)], atol=1e-15,
+                                   rtol=0)
+        np.testing.assert_allclose(att.dcm_from_quat(q), expected, atol=1e-15, rtol=0)
+        np.testing.assert_allclose(att.dcm_from_euler([0.0, 0.0, a]), expected, atol=1e-15, rtol=0)
         assert_same_rotation(att.quat_from_euler([0.0, 0.0, a]), q, atol=1e-15)
 
 
@@ -234,9 +238,9 @@ def test_rotvec_round_trip_incl_tiny_and_near_pi():
                               np.pi - 1e-4, np.pi - 1e-7, np.pi - 1e-9, np.pi - 1e-12]])
     rv = axes * angles[:, None]
     q = att.quat_from_rotvec(rv)
-    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15)
-    np.testing.assert_allclose(q[:, 3], np.cos(angles / 2), atol=1e-15)
-    np.testing.assert_allclose(q[:, :3], axes * np.sin(angles / 2)[:, None], atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15, rtol=0)
+    np.testing.assert_allclose(q[:, 3], np.cos(angles / 2), atol=1e-15, rtol=0)
+    np.testing.assert_allclose(q[:, :3], axes * np.sin(angles / 2)[:, None], atol=1e-15, rtol=0)
     back = att.rotvec_from_quat(q)
     np.testing.assert_allclose(back, rv, rtol=1e-12, atol=1e-15)
     # relative accuracy on the tiny ones too
@@ -253,11 +257,11 @@ def test_rotvec_attitude_matrix_and_beyond_pi():
         expected = (np.eye(3) * np.cos(a) - np.sin(a) * cross_matrix(u)
                     + (1.0 - np.cos(a)) * np.outer(u, u))
         np.testing.assert_allclose(att.dcm_from_quat(att.quat_from_rotvec(a * u)), expected,
-                                   atol=1e-15)
+                                   atol=1e-15, rtol=0)
         # an angle beyond pi comes back as the equivalent one below pi
         b = 2.0 * np.pi - a
         back = att.rotvec_from_quat(att.quat_from_rotvec(b * u))
-        np.testing.assert_allclose(back, -a * u, atol=1e-12)
+        np.testing.assert_allclose(back, -a * u, atol=1e-12, rtol=0)
 
 
 def test_left_multiplication_is_body_rate():
@@ -268,7 +272,7 @@ def test_left_multiplication_is_body_rate():
     dt = 1e-6
     a0 = att.dcm_from_quat(q)
     a1 = att.dcm_from_quat(att.quat_mult(att.quat_from_rotvec(w * dt), q))
-    np.testing.assert_allclose((a1 - a0) / dt, -cross_matrix(w) @ a0, atol=1e-5)
+    np.testing.assert_allclose((a1 - a0) / dt, -cross_matrix(w) @ a0, atol=1e-5, rtol=0)
 
 
 # --- Omega and Gamma ----------------------------------------------------------------
@@ -282,23 +286,25 @@ def test_omega_gamma_are_left_and_right_products():
     om = att.omega_matrix(w)
     ga = att.gamma_matrix(w)
     assert om.shape == ga.shape == (N, 4, 4)
-    np.testing.assert_allclose(np.einsum("nij,nj->ni", om, q), att.quat_mult(w0, q), atol=1e-14)
-    np.testing.assert_allclose(np.einsum("nij,nj->ni", ga, q), att.quat_mult(q, w0), atol=1e-14)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", om, q), att.quat_mult(w0, q),
+                               atol=1e-14, rtol=0)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", ga, q), att.quat_mult(q, w0),
+                               atol=1e-14, rtol=0)
     # the two commute, for the same and for different vectors
-    np.testing.assert_allclose(om @ ga, ga @ om, atol=1e-14)
+    np.testing.assert_allclose(om @ ga, ga @ om, atol=1e-14, rtol=0)
     gv = att.gamma_matrix(v)
-    np.testing.assert_allclose(om @ gv, gv @ om, atol=1e-14)
+    np.testing.assert_allclose(om @ gv, gv @ om, atol=1e-14, rtol=0)
     # the paper's block forms
     k = 3
-    np.testing.assert_allclose(om[k, :3, :3], -cross_matrix(w[k]), atol=0)
-    np.testing.assert_allclose(ga[k, :3, :3], cross_matrix(w[k]), atol=0)
+    np.testing.assert_allclose(om[k, :3, :3], -cross_matrix(w[k]), atol=0, rtol=0)
+    np.testing.assert_allclose(ga[k, :3, :3], cross_matrix(w[k]), atol=0, rtol=0)
     for m in (om[k], ga[k]):
         np.testing.assert_array_equal(m[:3, 3], w[k])
         np.testing.assert_array_equal(m[3, :3], -w[k])
         assert m[3, 3] == 0.0
     # skew-symmetric: they preserve the quaternion norm under d q / dt = 1/2 M q
-    np.testing.assert_allclose(om, -np.swapaxes(om, 1, 2), atol=0)
-    np.testing.assert_allclose(ga, -np.swapaxes(ga, 1, 2), atol=0)
+    np.testing.assert_allclose(om, -np.swapaxes(om, 1, 2), atol=0, rtol=0)
+    np.testing.assert_allclose(ga, -np.swapaxes(ga, 1, 2), atol=0, rtol=0)
 
 
 # --- angle wrapping -----------------------------------------------------------------
@@ -309,9 +315,9 @@ def test_wrap_angle():
     w = att.wrap_angle(a)
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
     k = (a - w) / (2.0 * np.pi)
-    np.testing.assert_allclose(k, np.round(k), atol=1e-12)
+    np.testing.assert_allclose(k, np.round(k), atol=1e-12, rtol=0)
     np.testing.assert_allclose(att.wrap_angle([np.pi, -np.pi, 0.0, 3 * np.pi, 0.5, -0.5]),
-                               [np.pi, np.pi, 0.0, np.pi, 0.5, -0.5], atol=1e-15)
+                               [np.pi, np.pi, 0.0, np.pi, 0.5, -0.5], atol=1e-15, rtol=0)
     assert float(att.wrap_angle(2 * np.pi + 0.1)) == pytest.approx(0.1, abs=1e-15)
 
 
@@ -343,4 +349,4 @@ def test_one_and_many_agree():
         for k in range(8):
             one = f(x[k])
             assert one.shape == many.shape[1:], name
-            np.testing.assert_allclose(one, many[k], atol=1e-15, err_msg=name)
+            np.testing.assert_allclose(one, many[k], atol=1e-15, err_msg=name, rtol=0)

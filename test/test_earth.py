@@ -155,7 +155,8 @@ def test_rate_ie_n_closed_form():
     np.testing.assert_allclose(w[:, 2], -WGS84_OMEGA * np.sin(lat), rtol=0, atol=1e-20)
     # the Earth's axis [0, 0, omega] in ECEF, projected onto NED
     lon = np.array([0.1, -2.0, 3.0, 1.0])
-    np.testing.assert_allclose(w, earth.mat_ne(lat, lon) @ [0.0, 0.0, WGS84_OMEGA], atol=1e-20)
+    np.testing.assert_allclose(w, earth.mat_ne(lat, lon) @ [0.0, 0.0, WGS84_OMEGA],
+                               atol=1e-20, rtol=0)
 
 
 def _position_rate_fd(llh0, vel_n, dt=1e-3):
@@ -198,21 +199,23 @@ def test_rate_en_n_is_rotation_rate_of_ned_frame():
     c_en_dot = (earth.mat_ne(lp[0], lp[1]).T - earth.mat_ne(lm[0], lm[1]).T) / (2 * dt)
     w_skew = earth.mat_ne(llh0[0], llh0[1]) @ c_en_dot
     w = np.array([w_skew[2, 1], w_skew[0, 2], w_skew[1, 0]])
-    np.testing.assert_allclose(w_skew, -w_skew.T, atol=1e-12)
+    np.testing.assert_allclose(w_skew, -w_skew.T, atol=1e-12, rtol=0)
     np.testing.assert_allclose(earth.rate_en_n(llh0[0], llh0[2], vel_n), w, rtol=1e-6)
 
 
 # --- ECEF <-> LLH ----------------------------------------------------------------------
 
 def test_ecef_known_points():
-    np.testing.assert_allclose(earth.llh_to_ecef([0.0, 0.0, 0.0]), [WGS84_A, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(earth.llh_to_ecef([0.0, 0.0, 0.0]), [WGS84_A, 0.0, 0.0],
+                               atol=1e-9, rtol=0)
     np.testing.assert_allclose(earth.llh_to_ecef([0.0, np.pi / 2, 100.0]),
-                               [0.0, WGS84_A + 100.0, 0.0], atol=1e-8)
+                               [0.0, WGS84_A + 100.0, 0.0], atol=1e-8, rtol=0)
     np.testing.assert_allclose(earth.llh_to_ecef([np.pi / 2, 0.7, 0.0]), [0.0, 0.0, WGS84_B],
-                               atol=1e-3)
+                               atol=1e-3, rtol=0)
     np.testing.assert_allclose(earth.llh_to_ecef([-np.pi / 2, 0.0, 50.0]),
-                               [0.0, 0.0, -WGS84_B - 50.0], atol=1e-3)
-    np.testing.assert_allclose(earth.ecef_to_llh([WGS84_A, 0.0, 0.0]), [0.0, 0.0, 0.0], atol=1e-9)
+                               [0.0, 0.0, -WGS84_B - 50.0], atol=1e-3, rtol=0)
+    np.testing.assert_allclose(earth.ecef_to_llh([WGS84_A, 0.0, 0.0]), [0.0, 0.0, 0.0],
+                               atol=1e-9, rtol=0)
     pole = earth.ecef_to_llh([0.0, 0.0, earth.B + 10.0])
     assert pole[0] == pytest.approx(np.pi / 2, abs=1e-15)
     assert pole[2] == pytest.approx(10.0, abs=1e-8)
@@ -228,7 +231,7 @@ def test_llh_ecef_round_trip():
     back = earth.ecef_to_llh(r)
     assert np.all(np.abs(back[:, 1]) <= np.pi)
     np.testing.assert_allclose(back[:, 0], llh[:, 0], rtol=0, atol=1e-13)
-    np.testing.assert_allclose(wrap(back[:, 1] - llh[:, 1]), 0.0, atol=1e-13)
+    np.testing.assert_allclose(wrap(back[:, 1] - llh[:, 1]), 0.0, atol=1e-13, rtol=0)
     np.testing.assert_allclose(back[:, 2], llh[:, 2], rtol=0, atol=1e-6)
     r2 = earth.llh_to_ecef(back)
     err = np.linalg.norm(r2 - r, axis=1) / np.linalg.norm(r, axis=1)
@@ -255,19 +258,21 @@ def test_mat_ne_orthonormal_and_axes():
     c = earth.mat_ne(lat, lon)
     assert c.shape == (lat.size, 3, 3)
     np.testing.assert_allclose(c @ np.swapaxes(c, 1, 2), np.broadcast_to(np.eye(3), c.shape),
-                               atol=1e-15)
-    np.testing.assert_allclose(np.linalg.det(c), 1.0, atol=1e-14)
+                               atol=1e-15, rtol=0)
+    np.testing.assert_allclose(np.linalg.det(c), 1.0, atol=1e-14, rtol=0)
     up_e = np.c_[np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)]
     np.testing.assert_allclose(np.einsum("nij,nj->ni", c, up_e),
-                               np.broadcast_to([0.0, 0.0, -1.0], up_e.shape), atol=1e-15)
+                               np.broadcast_to([0.0, 0.0, -1.0], up_e.shape), atol=1e-15, rtol=0)
     # north is the direction of increasing latitude, east that of increasing longitude
     d = 1e-7
     dn = earth.llh_to_ecef(llh + [d, 0, 0]) - earth.llh_to_ecef(llh - [d, 0, 0])
     de = earth.llh_to_ecef(llh + [0, d, 0]) - earth.llh_to_ecef(llh - [0, d, 0])
     dn_n = np.einsum("nij,nj->ni", c, dn / np.linalg.norm(dn, axis=1, keepdims=True))
     de_n = np.einsum("nij,nj->ni", c, de / np.linalg.norm(de, axis=1, keepdims=True))
-    np.testing.assert_allclose(dn_n, np.broadcast_to([1.0, 0.0, 0.0], dn_n.shape), atol=1e-6)
-    np.testing.assert_allclose(de_n, np.broadcast_to([0.0, 1.0, 0.0], de_n.shape), atol=1e-6)
+    np.testing.assert_allclose(dn_n, np.broadcast_to([1.0, 0.0, 0.0], dn_n.shape),
+                               atol=1e-6, rtol=0)
+    np.testing.assert_allclose(de_n, np.broadcast_to([0.0, 1.0, 0.0], de_n.shape),
+                               atol=1e-6, rtol=0)
 
 
 def _nearby(rng, llh0, n, spread_m=5000.0):
@@ -302,9 +307,9 @@ def test_ned_and_enu_round_trips(llh0):
 
 def test_llh_to_ned_known_offsets():
     llh0 = np.array([0.8, 0.2, 100.0])
-    np.testing.assert_allclose(earth.llh_to_ned(llh0, llh0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(earth.llh_to_ned(llh0, llh0), 0.0, atol=1e-12, rtol=0)
     np.testing.assert_allclose(earth.llh_to_ned(llh0 + [0, 0, 50.0], llh0), [0, 0, -50.0],
-                               atol=1e-9)
+                               atol=1e-9, rtol=0)
     m, n = earth.radii(llh0[0])
     north = earth.llh_to_ned(llh0 + [10.0 / (m + 100.0), 0, 0], llh0)
     assert north[0] == pytest.approx(10.0, abs=1e-5)
@@ -331,7 +336,8 @@ def test_llh_delta_to_ned_first_order():
                     llh_ref[1] + off[:, 1] / ((n + llh_ref[2]) * np.cos(llh_ref[0])),
                     llh_ref[2] - off[:, 2]]
         delta = earth.llh_delta_to_ned(llh, llh_ref)
-        np.testing.assert_allclose(delta, off, atol=1e-9)
+        # rounding floor: one ulp of a longitude near pi (4.4e-16 rad) is 3e-9 m
+        np.testing.assert_allclose(delta, off, atol=TOL_M, rtol=0)
         exact = earth.llh_to_ned(llh, llh_ref)
         assert np.abs(delta - exact).max() < 1e-3
     # the longitude difference is wrapped across the antimeridian

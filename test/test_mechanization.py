@@ -53,8 +53,9 @@ ATTITUDE_CASES = [
     # (euler0, llh0, vel_n, gyro): 1 rad/s class body rates, dt = 0.1 s
     ([0.1, -0.3, 2.0], [LAT0, LON0, H0], [15.0, -20.0, 0.5], [1.0, -0.7, 0.9]),
     ([-1.0, 0.6, -2.5], [-0.4, -2.9, 1000.0], [0.0, 0.0, 0.0], [-0.3, 1.2, -1.0]),
-    # near the pole, fast: omega_en of the order of 1 rad/s, so Gamma is exercised too
-    ([0.3, 0.2, 0.1], [np.radians(89.99), 0.5, 100.0], [400.0, 2000.0, 0.0], [0.8, 0.9, -1.1]),
+    # near the pole at aircraft speed: |omega_in dt| ~ 3e-3 rad, so that a first-order
+    # s = quat(-omega_in dt) (error ~ |omega_in dt|^2 / 8 ~ 1e-6) would fail too
+    ([0.3, 0.2, 0.1], [np.radians(89.9), 0.5, 100.0], [40.0, 300.0, 0.0], [0.8, 0.9, -1.1]),
 ]
 
 
@@ -67,11 +68,11 @@ def test_attitude_step_is_exact_for_constant_rates(case):
     w_in = rate_in_n(llh0[0], llh0[2], vel_n)
     q_ref, mat = _eq3_reference(q0, gyro, w_in, dt)
     # the reference itself: two independent solutions agree
-    np.testing.assert_allclose(q_ref, expm(mat * dt) @ q0, atol=1e-13)
+    np.testing.assert_allclose(q_ref, expm(mat * dt) @ q0, atol=1e-13, rtol=0)
     new, _ = mech.step(state, gyro, [0.0, 0.0, -9.8], dt)
     q1 = np.array(new[:4])
     assert np.linalg.norm(q1) == pytest.approx(1.0, abs=1e-15)
-    np.testing.assert_allclose(q1, q_ref, atol=1e-10)
+    np.testing.assert_allclose(q1, q_ref, atol=1e-10, rtol=0)
     # a first-order update would not meet this tolerance: the test discriminates
     q_euler = q0 + dt * (mat @ q0)
     q_euler /= np.linalg.norm(q_euler)
@@ -85,7 +86,7 @@ def test_attitude_step_stays_put_when_body_follows_ned():
     vel = np.array([10.0, 25.0, -1.0])
     gyro = att.dcm_from_quat(q0) @ rate_in_n(llh0[0], llh0[2], vel)
     new, _ = mech.step(make_state(q0, llh0, vel), gyro, [0.0, 0.0, -9.8], 0.005)
-    np.testing.assert_allclose(new[:4], q0, atol=1e-15)
+    np.testing.assert_allclose(new[:4], q0, atol=1e-15, rtol=0)
 
 
 # --- stationary on the rotating Earth ---------------------------------------------------
@@ -114,7 +115,7 @@ def test_step_returns_mean_specific_force_in_ned():
     q0 = att.quat_from_euler([0.3, 0.2, -1.0])
     gyro, accel = stationary_imu(q0, LAT0, H0)
     _, f_n = mech.step(make_state(q0, [LAT0, LON0, H0], np.zeros(3)), gyro, accel, 0.005)
-    np.testing.assert_allclose(f_n, -earth.gravity_n(LAT0, H0), atol=1e-12)
+    np.testing.assert_allclose(f_n, -earth.gravity_n(LAT0, H0), atol=1e-12, rtol=0)
 
 
 def test_inverse_steps_stationary_is_analytic():
@@ -155,7 +156,7 @@ def _check_eastward(t, out, state0, lon_rate, lon0):
     assert ecef_distance(out[:, 4:7], truth).max() < 1e-3
     assert np.all(np.abs(out[:, 5]) <= np.pi)
     np.testing.assert_allclose(out[:, 7:10], np.broadcast_to(state0[7:10], (t.size, 3)),
-                               atol=1e-6)
+                               atol=1e-6, rtol=0)
     assert rotation_angle(out[:, :4], np.array(state0[:4])).max() < 1e-9
 
 
