@@ -37,20 +37,6 @@ def _gravity(s2, h):
             + h * (earth.G_A3 + earth.G_A4 * s2) + earth.G_A5 * h * h)
 
 
-def _rot_quat(x, y, z, dt):
-    """Scalar ``quat_from_rotvec([x, y, z] * dt)``."""
-    ax, ay, az = x * dt, y * dt, z * dt
-    a2 = ax * ax + ay * ay + az * az
-    if a2 > 1e-16:
-        a = math.sqrt(a2)
-        k = math.sin(0.5 * a) / a
-        c = math.cos(0.5 * a)
-    else:
-        k = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0
-    return ax * k, ay * k, az * k, c
-
-
 def step(state, gyro, accel, dt):
     """Advance the navigation state over one IMU interval (see the module docstring).
 
@@ -81,9 +67,28 @@ def step(state, gyro, accel, dt):
     wen_n = ve * inv_nh
     wen_e = -vn / (rm + h)
     wen_d = -ve * sl / cl * inv_nh
-    # attitude: q_k = r (x) q (x) s
-    r1, r2, r3, r4 = _rot_quat(gyro[0], gyro[1], gyro[2], dt)
-    s1, s2_, s3, s4 = _rot_quat(-(wie_n + wen_n), -wen_e, -(wie_d + wen_d), dt)
+    # attitude: q_k = r (x) q (x) s, r = quat(omega_ib_b dt), s = quat(-omega_in_n dt)
+    ax, ay, az = gyro[0] * dt, gyro[1] * dt, gyro[2] * dt
+    a2 = ax * ax + ay * ay + az * az
+    if a2 > 1e-16:
+        a = math.sqrt(a2)
+        k = math.sin(0.5 * a) / a
+        r4 = math.cos(0.5 * a)
+    else:
+        k = 0.5 - a2 / 48.0
+        r4 = 1.0 - a2 / 8.0
+    r1, r2, r3 = ax * k, ay * k, az * k
+    bx, by, bz = -(wie_n + wen_n) * dt, -wen_e * dt, -(wie_d + wen_d) * dt
+    b2 = bx * bx + by * by + bz * bz
+    if b2 > 1e-12:
+        b = math.sqrt(b2)
+        k = math.sin(0.5 * b) / b
+        s4 = math.cos(0.5 * b)
+    else:
+        # |omega_in dt| < 1e-6 rad (any car at 200 Hz): the series is exact to rounding
+        k = 0.5 - b2 / 48.0
+        s4 = 1.0 - b2 / 8.0
+    s1, s2_, s3 = bx * k, by * k, bz * k
     # p = q (x) s
     p1 = q4 * s1 + s4 * q1 - (q2 * s3 - q3 * s2_)
     p2 = q4 * s2_ + s4 * q2 - (q3 * s1 - q1 * s3)
@@ -96,11 +101,14 @@ def step(state, gyro, accel, dt):
     n4 = r4 * p4 - (r1 * p1 + r2 * p2 + r3 * p3)
     inv = 1.0 / math.sqrt(n1 * n1 + n2 * n2 + n3 * n3 + n4 * n4)
     n1, n2, n3, n4 = n1 * inv, n2 * inv, n3 * inv, n4 * inv
-    # mean C_b^n over the step applied to f_b: 0.5 (A(q)^T + A(n)^T) f
+    # mean C_b^n over the step applied to f_b: 0.5 (A(q)^T + A(n)^T) f, A as in attitude.py
     fx, fy, fz = accel
-    fn = 0.5 * (_cbn_row0(q1, q2, q3, q4, fx, fy, fz) + _cbn_row0(n1, n2, n3, n4, fx, fy, fz))
-    fe = 0.5 * (_cbn_row1(q1, q2, q3, q4, fx, fy, fz) + _cbn_row1(n1, n2, n3, n4, fx, fy, fz))
-    fd = 0.5 * (_cbn_row2(q1, q2, q3, q4, fx, fy, fz) + _cbn_row2(n1, n2, n3, n4, fx, fy, fz))
+    xx, yy, zz, ww = q1 * q1 + n1 * n1, q2 * q2 + n2 * n2, q3 * q3 + n3 * n3, q4 * q4 + n4 * n4
+    xy, xz, yz = q1 * q2 + n1 * n2, q1 * q3 + n1 * n3, q2 * q3 + n2 * n3
+    wx, wy, wz = q4 * q1 + n4 * n1, q4 * q2 + n4 * n2, q4 * q3 + n4 * n3
+    fn = 0.5 * (ww + xx - yy - zz) * fx + (xy - wz) * fy + (xz + wy) * fz
+    fe = (xy + wz) * fx + 0.5 * (ww - xx + yy - zz) * fy + (yz - wx) * fz
+    fd = (xz - wy) * fx + (yz + wx) * fy + 0.5 * (ww - xx - yy + zz) * fz
     # velocity
     g = _gravity(s2, h)
     cx, cy, cz = 2.0 * wie_n + wen_n, wen_e, 2.0 * wie_d + wen_d
@@ -123,22 +131,6 @@ def step(state, gyro, accel, dt):
     elif lon1 <= -math.pi:
         lon1 += 2.0 * math.pi
     return (n1, n2, n3, n4, lat1, lon1, h1, vn1, ve1, vd1), (fn, fe, fd)
-
-
-# rows of C_b^n = A(q)^T applied to f (A from attitude.dcm_from_quat, transposed)
-def _cbn_row0(x, y, z, w, fx, fy, fz):
-    return ((w * w + x * x - y * y - z * z) * fx + 2.0 * (x * y - w * z) * fy
-            + 2.0 * (x * z + w * y) * fz)
-
-
-def _cbn_row1(x, y, z, w, fx, fy, fz):
-    return (2.0 * (x * y + w * z) * fx + (w * w - x * x + y * y - z * z) * fy
-            + 2.0 * (y * z - w * x) * fz)
-
-
-def _cbn_row2(x, y, z, w, fx, fy, fz):
-    return (2.0 * (x * z - w * y) * fx + 2.0 * (y * z + w * x) * fy
-            + (w * w - x * x - y * y + z * z) * fz)
 
 
 def integrate(state0, t, gyro, accel):
