@@ -23,10 +23,8 @@ Discretization over a covariance step of length ``T`` (several 200 Hz IMU steps,
 import math
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from . import earth
-from .attitude import skew
 from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_ACCRW, N_AD, N_ARW, N_GD, N_NOISE, \
     N_RRW, N_STATES, N_VRW, POS, VEL
 
@@ -72,52 +70,59 @@ def error_dynamics(mat_nb, llh, vel_n, omega_ib_b, f_b, gyro_tau, accel_tau,
     gyro_scale_inv, accel_scale_inv : (3, 3) ``(I + S)^-1`` of the calibrated scale factors.
     """
     lat, _, h = llh
-    m, n = earth.radii(lat)
-    mh, nh = m + h, n + h
     sl, cl = math.sin(lat), math.cos(lat)
+    w = 1.0 - earth.E2 * sl * sl
+    n = earth.A / math.sqrt(w)
+    m = earth.A * (1.0 - earth.E2) / (w * math.sqrt(w))
+    mh, nh = m + h, n + h
     tl = sl / cl
-    dn = n * earth.E2 * sl * cl / (1.0 - earth.E2 * sl * sl)
+    dn = n * earth.E2 * sl * cl / w
     vn, ve, vd = vel_n
-    wie = earth.OMEGA_IE * np.array([cl, 0.0, -sl])
-    wen = np.array([ve / nh, -vn / mh, -ve * tl / nh])
+    wie = (earth.OMEGA_IE * cl, 0.0, -earth.OMEGA_IE * sl)
+    wen = (ve / nh, -vn / mh, -ve * tl / nh)
     d_wie_dlat, d_wen_dlat, d_wen_dh, d_wen_dv, dg_dlat, dg_dh = rate_jacobians(lat, h, vel_n)
 
-    # d(lat)/d(dr) and d(h)/d(dr): lat error = dr_N / (M + h), h error = -dr_D
-    dlat_dr = np.array([1.0 / mh, 0.0, 0.0])
-    dh_dr = np.array([0.0, 0.0, -1.0])
-    d_win_dr = np.outer(d_wie_dlat + d_wen_dlat, dlat_dr) + np.outer(d_wen_dh, dh_dr)
-    d_win_dv = d_wen_dv
+    # the error in latitude is dr_N / (M + h), the error in height -dr_D: only columns
+    # N and D of the position block are non-zero in the rate and gravity partials
+    d_win_dr = np.zeros((3, 3))
+    d_win_dr[:, 0] = (d_wie_dlat + d_wen_dlat) / mh
+    d_win_dr[:, 2] = -d_wen_dh
+    d_cor_dr = np.zeros((3, 3))
+    d_cor_dr[:, 0] = (2.0 * d_wie_dlat + d_wen_dlat) / mh
+    d_cor_dr[:, 2] = -d_wen_dh
 
     F = np.zeros((N_STATES, N_STATES))
     mat_bn = mat_nb.T
+    wx, wy, wz = omega_ib_b
     # attitude
-    F[ATT, ATT] = -skew(omega_ib_b)
+    F[0:3, 0:3] = ((0.0, wz, -wy), (-wz, 0.0, wx), (wy, -wx, 0.0))   # -[omega x]
     F[ATT, POS] = -0.5 * mat_bn @ d_win_dr
-    F[ATT, VEL] = -0.5 * mat_bn @ d_win_dv
+    F[ATT, VEL] = -0.5 * mat_bn @ d_wen_dv
     F[ATT, BG_RW] = -0.5 * gyro_scale_inv
     F[ATT, BG_GM] = -0.5 * gyro_scale_inv
     # position (NED metres)
-    F[POS, VEL] = _I3
+    F[3, 6] = F[4, 7] = F[5, 8] = 1.0
     F[3, 3] = -vd / mh
     F[3, 5] = vn / mh
     F[4, 3] = (ve * tl - ve * dn / nh) / mh
     F[4, 4] = dn * vn / (mh * nh) - vd / nh - vn * tl / mh
     F[4, 5] = ve / nh
     # velocity
-    F[VEL, ATT] = -2.0 * mat_nb @ skew(f_b)
-    cor = 2.0 * wie + wen
-    d_cor_dr = np.outer(2.0 * d_wie_dlat + d_wen_dlat, dlat_dr) + np.outer(d_wen_dh, dh_dr)
-    sv = skew(vel_n)
+    fx, fy, fz = f_b
+    F[VEL, ATT] = -2.0 * mat_nb @ np.array(((0.0, -fz, fy), (fz, 0.0, -fx), (-fy, fx, 0.0)))
+    cx, cy, cz = 2.0 * wie[0] + wen[0], 2.0 * wie[1] + wen[1], 2.0 * wie[2] + wen[2]
+    sv = np.array(((0.0, -vd, ve), (vd, 0.0, -vn), (-ve, vn, 0.0)))
     F[VEL, POS] = sv @ d_cor_dr
     F[8, 3] += dg_dlat / mh
     F[8, 5] += -dg_dh
-    F[VEL, VEL] = -skew(cor) + sv @ d_wen_dv
+    F[VEL, VEL] = np.array(((0.0, cz, -cy), (-cz, 0.0, cx), (cy, -cx, 0.0))) + sv @ d_wen_dv
     mat_a = mat_nb @ accel_scale_inv
     F[VEL, BA_RW] = -mat_a
     F[VEL, BA_GM] = -mat_a
     # bias models
-    F[BG_GM, BG_GM] = -np.diag(1.0 / np.asarray(gyro_tau, dtype=float))
-    F[BA_GM, BA_GM] = -np.diag(1.0 / np.asarray(accel_tau, dtype=float))
+    F[12, 12], F[13, 13], F[14, 14] = -1.0 / gyro_tau[0], -1.0 / gyro_tau[1], -1.0 / gyro_tau[2]
+    F[18, 18], F[19, 19], F[20, 20] = (-1.0 / accel_tau[0], -1.0 / accel_tau[1],
+                                       -1.0 / accel_tau[2])
 
     G = np.zeros((N_STATES, N_NOISE))
     G[ATT, N_ARW] = -0.5 * gyro_scale_inv
@@ -161,10 +166,10 @@ def correct(P, z, H, R):
     PHt = P @ H.T
     S = H @ PHt + R
     L = np.linalg.cholesky(0.5 * (S + S.T))
-    # K = P H^T S^-1 via two triangular solves
-    y = solve_triangular(L, PHt.T, lower=True)
-    K = solve_triangular(L.T, y, lower=False).T
-    nu = solve_triangular(L, z, lower=True)
+    # S^-1 = L^-T L^-1 from the inverse of the (small) triangular factor
+    Linv = np.linalg.inv(L)
+    K = PHt @ (Linv.T @ Linv)
+    nu = Linv @ z
     dx = K @ z
     IKH = np.eye(P.shape[0]) - K @ H
     P = IKH @ P @ IKH.T + K @ R @ K.T
