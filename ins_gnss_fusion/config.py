@@ -1,0 +1,258 @@
+"""The fusion parameters: one table, used by the offline ``run`` and by the ROS node alike.
+
+Every parameter has a name (dotted, as in ``config/fusion.yaml``), a default, a unit and a
+meaning; :func:`validate` turns a mapping of values into a checked :class:`FusionParams`,
+refusing bad values with a message that names the parameter. ``ins_gnss_fusion.ros.params``
+declares exactly these parameters on the node; ``load_params_file`` reads the same YAML
+file (the ROS ``ins_gnss_fusion: ros__parameters:`` layout, or a flat mapping) offline.
+
+Noise defaults are the Ekinox figures of the Turin dataset (``bags/turin/NOTICE.md``), with
+the Gauss-Markov driving noise derived from the bias instability and correlation time and
+the two choices the dataset does not fix (rate random walk, turn-on bias variation)
+explained in :mod:`ins_gnss_fusion.core.imu_model`.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import yaml
+
+from .core.filter import FilterConfig
+from .core.imu_model import ImuErrorModel
+from .data.turin import EKINOX
+
+_EK = ImuErrorModel.ekinox(EKINOX)
+
+
+def _v(a):
+    return [float(x) for x in np.asarray(a, dtype=float).ravel()]
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: object
+    unit: str
+    doc: str
+    kind: str            # 'float', 'int', 'bool', 'str', 'vec3', 'vec9', 'floats'
+    check: str = ""      # 'pos', 'nonneg', 'prob0', choices 'a|b'
+
+
+PARAMETERS = (
+    # --- conventions and topics
+    Param("imu_convention", "flu", "-", "body axes of imu/data: 'flu' (REP-145) or 'frd'",
+          "str", "flu|frd"),
+    Param("gnss_vel_type", "twist_with_covariance", "-",
+          "message type of gnss/vel: 'twist_with_covariance' or 'twist' (TwistStamped)",
+          "str", "twist_with_covariance|twist"),
+    Param("queue_size", 200, "messages", "depth of the sensor-data QoS of the inputs", "int", "pos"),
+    Param("map_frame", "map", "-", "frame of the local ENU plane (REP-105 map)", "str"),
+    Param("base_frame", "base_link", "-", "body frame published (child of map)", "str"),
+    Param("publish_tf", True, "-", "broadcast map->base_link when tf2_ros is available", "bool"),
+    Param("output_rate", 50.0, "Hz", "rate of odometry/filtered, fix/filtered and bias topics",
+          "float", "pos"),
+    Param("diagnostics_rate", 1.0, "Hz", "rate of the diagnostics message", "float", "pos"),
+    Param("sort_window", 0.0, "s",
+          "hold inputs this long and process them in stamp order (0: process on arrival; late "
+          "fixes are still applied exactly by rewinding)", "float", "nonneg"),
+    Param("datum", [], "deg, deg, m",
+          "origin of the map frame [lat, lon, h]; empty: the first valid fix", "floats"),
+    # --- initialization
+    Param("initial_state.mode", "auto", "-",
+          "'auto' (position from the first fix, level from the accelerometers at rest, heading "
+          "from the GNSS course when moving) or 'parameters' (the values below)",
+          "str", "auto|parameters"),
+    Param("initial_state.t", 0.0, "s", "stamp of the initial state (mode parameters; 0: the "
+          "first IMU sample)", "float"),
+    Param("initial_state.lat", 0.0, "deg", "latitude (mode parameters)", "float"),
+    Param("initial_state.lon", 0.0, "deg", "longitude (mode parameters)", "float"),
+    Param("initial_state.h", 0.0, "m", "ellipsoidal height (mode parameters)", "float"),
+    Param("initial_state.vel_ned", [0.0, 0.0, 0.0], "m/s", "NED velocity (mode parameters)",
+          "vec3"),
+    Param("initial_state.rpy", [0.0, 0.0, 0.0], "rad",
+          "roll, pitch, yaw of the FRD body w.r.t. NED, ZYX (mode parameters)", "vec3"),
+    Param("initial_state.att_std", _v(EKINOX.ini_align_err), "rad",
+          "one-sigma of the initial roll, pitch, yaw", "vec3", "pos"),
+    Param("initial_state.pos_std", [1.0, 1.0, 3.0], "m", "one-sigma of the initial N, E, D "
+          "position", "vec3", "pos"),
+    Param("initial_state.vel_std", [0.05, 0.05, 0.05], "m/s", "one-sigma of the initial NED "
+          "velocity", "vec3", "pos"),
+    Param("init.still_time", 1.0, "s", "auto mode: accelerometer averaging time at rest",
+          "float", "pos"),
+    Param("init.still_gyro_max", 0.05, "rad/s", "auto mode: largest rate counted as still",
+          "float", "pos"),
+    Param("init.heading_speed", 3.0, "m/s", "auto mode: GNSS speed above which the course "
+          "gives the heading", "float", "pos"),
+    Param("init.heading_std", 0.1, "rad", "auto mode: one-sigma given to the course heading",
+          "float", "pos"),
+    # --- sensor error model (FRD body, per axis x, y, z)
+    Param("imu.gyro_arw", _v(_EK.arw), "rad/s/sqrt(Hz)", "gyro angle random walk (W_arw)",
+          "vec3", "nonneg"),
+    Param("imu.accel_vrw", _v(_EK.vrw), "m/s^2/sqrt(Hz)", "accelerometer velocity random "
+          "walk (W_vrw)", "vec3", "nonneg"),
+    Param("imu.gyro_rrw", _v(_EK.gyro_rrw), "rad/s/sqrt(s)", "gyro bias random walk (W_rrw)",
+          "vec3", "nonneg"),
+    Param("imu.accel_rrw", _v(_EK.accel_rrw), "m/s^2/sqrt(s)", "accelerometer bias random "
+          "walk (W_accrw)", "vec3", "nonneg"),
+    Param("imu.gyro_gm_std", _v(_EK.gyro_gm_std), "rad/s", "gyro Gauss-Markov bias "
+          "stationary sigma (bias instability)", "vec3", "nonneg"),
+    Param("imu.gyro_gm_tau", _v(_EK.gyro_gm_tau), "s", "gyro Gauss-Markov correlation time",
+          "vec3", "pos"),
+    Param("imu.accel_gm_std", _v(_EK.accel_gm_std), "m/s^2", "accelerometer Gauss-Markov bias "
+          "stationary sigma", "vec3", "nonneg"),
+    Param("imu.accel_gm_tau", _v(_EK.accel_gm_tau), "s", "accelerometer Gauss-Markov "
+          "correlation time", "vec3", "pos"),
+    Param("imu.gyro_bias", _v(_EK.gyro_bias), "rad/s", "calibrated static gyro bias: prior "
+          "mean of the estimate (FRD)", "vec3"),
+    Param("imu.accel_bias", _v(_EK.accel_bias), "m/s^2", "calibrated static accelerometer "
+          "bias: prior mean of the estimate (FRD)", "vec3"),
+    Param("imu.gyro_turn_on_std", _v(_EK.gyro_turn_on_std), "rad/s", "one-sigma of the "
+          "constant gyro bias about its calibration", "vec3", "nonneg"),
+    Param("imu.accel_turn_on_std", _v(_EK.accel_turn_on_std), "m/s^2", "one-sigma of the "
+          "constant accelerometer bias about its calibration", "vec3", "nonneg"),
+    Param("imu.gyro_scale", [0.0] * 9, "-", "calibrated S_g = K_g + G_g, row-major 3x3",
+          "vec9"),
+    Param("imu.accel_scale", [0.0] * 9, "-", "calibrated S_a = K_a + G_a, row-major 3x3",
+          "vec9"),
+    # --- GNSS
+    Param("gnss.lever_arm", [0.0, 0.0, -0.219], "m", "antenna position in the FRD body frame",
+          "vec3"),
+    Param("gnss.pos_std", [1.0, 1.0, 3.0], "m", "N, E, D one-sigma used when a fix has no "
+          "covariance (COVARIANCE_TYPE_UNKNOWN)", "vec3", "pos"),
+    Param("gnss.vel_std", [0.05, 0.05, 0.05], "m/s", "velocity one-sigma used when the twist "
+          "has no covariance", "vec3", "pos"),
+    Param("gnss.use_velocity", True, "-", "apply the GNSS velocity with the position", "bool"),
+    # --- filter
+    Param("filter.cov_steps", 10, "IMU steps", "covariance propagation interval", "int", "pos"),
+    Param("filter.history", 2.0, "s", "IMU history kept to apply late fixes", "float", "pos"),
+    Param("filter.max_imu_gap", 0.1, "s", "IMU interval counted as a gap", "float", "pos"),
+    Param("filter.gate_probability", 0.9999, "-", "chi-square gate of each 3-dof innovation; "
+          "0 disables the gate", "float", "prob0"),
+    Param("filter.gate_reset_time", 5.0, "s", "apply the fix anyway after this long of "
+          "consecutive gate rejections", "float", "nonneg"),
+)
+
+BY_NAME = {p.name: p for p in PARAMETERS}
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """Validated parameter values, by name (``params['imu.gyro_arw']``)."""
+
+    values: dict
+
+    def __getitem__(self, name):
+        return self.values[name]
+
+    def imu_model(self) -> ImuErrorModel:
+        v = self.values
+        return ImuErrorModel(
+            gyro_bias=np.array(v["imu.gyro_bias"]), accel_bias=np.array(v["imu.accel_bias"]),
+            gyro_scale=np.array(v["imu.gyro_scale"]).reshape(3, 3),
+            accel_scale=np.array(v["imu.accel_scale"]).reshape(3, 3),
+            arw=np.array(v["imu.gyro_arw"]), vrw=np.array(v["imu.accel_vrw"]),
+            gyro_rrw=np.array(v["imu.gyro_rrw"]), accel_rrw=np.array(v["imu.accel_rrw"]),
+            gyro_gm_std=np.array(v["imu.gyro_gm_std"]), gyro_gm_tau=np.array(v["imu.gyro_gm_tau"]),
+            accel_gm_std=np.array(v["imu.accel_gm_std"]),
+            accel_gm_tau=np.array(v["imu.accel_gm_tau"]),
+            gyro_turn_on_std=np.array(v["imu.gyro_turn_on_std"]),
+            accel_turn_on_std=np.array(v["imu.accel_turn_on_std"]))
+
+    def filter_config(self) -> FilterConfig:
+        v = self.values
+        gate = v["filter.gate_probability"]
+        return FilterConfig(imu=self.imu_model(), lever_arm_b=np.array(v["gnss.lever_arm"]),
+                            cov_steps=v["filter.cov_steps"], history=v["filter.history"],
+                            max_imu_gap=v["filter.max_imu_gap"],
+                            gate_probability=None if gate == 0.0 else gate,
+                            gate_reset_time=v["filter.gate_reset_time"])
+
+
+def _coerce(p: Param, value):
+    name = p.name
+    try:
+        if p.kind == "float":
+            out = float(value)
+            if not math.isfinite(out):
+                raise ValueError
+        elif p.kind == "int":
+            if isinstance(value, bool) or float(value) != int(value):
+                raise ValueError
+            out = int(value)
+        elif p.kind == "bool":
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError
+            out = bool(value)
+        elif p.kind == "str":
+            if not isinstance(value, str):
+                raise ValueError
+            out = value
+        else:
+            out = [float(x) for x in value]
+            n = {"vec3": 3, "vec9": 9}.get(p.kind)
+            if n is not None and len(out) != n:
+                raise ValueError(f"{name}: expected {n} numbers, got {len(out)}")
+            if not all(math.isfinite(x) for x in out):
+                raise ValueError
+    except ValueError as exc:
+        msg = str(exc) or f"{name}: invalid value {value!r} (expected {p.kind}, unit {p.unit})"
+        raise ValueError(msg) from None
+    except TypeError:
+        raise ValueError(f"{name}: invalid value {value!r} (expected {p.kind})") from None
+    nums = out if isinstance(out, list) else [out] if p.kind in ("float", "int") else []
+    if p.check == "pos" and any(x <= 0 for x in nums):
+        raise ValueError(f"{name}: must be positive, got {value!r} ({p.unit})")
+    if p.check == "nonneg" and any(x < 0 for x in nums):
+        raise ValueError(f"{name}: must not be negative, got {value!r} ({p.unit})")
+    if p.check == "prob0" and not (out == 0.0 or 0.0 < out < 1.0):
+        raise ValueError(f"{name}: must be 0 (off) or a probability in (0, 1), got {value!r}")
+    if "|" in p.check and out not in p.check.split("|"):
+        raise ValueError(f"{name}: unknown value {value!r}; expected one of "
+                         f"{', '.join(p.check.split('|'))}")
+    return out
+
+
+def validate(values: dict | None = None) -> FusionParams:
+    """Defaults overridden by ``values``; unknown names and bad values raise ValueError."""
+    values = dict(values or {})
+    unknown = sorted(set(values) - set(BY_NAME))
+    if unknown:
+        raise ValueError(f"unknown parameter(s): {', '.join(unknown)}")
+    out = {}
+    for p in PARAMETERS:
+        out[p.name] = _coerce(p, values.get(p.name, p.default))
+    datum = out["datum"]
+    if datum and len(datum) != 3:
+        raise ValueError("datum: expected [] or [lat_deg, lon_deg, h_m]")
+    return FusionParams(out)
+
+
+def _flatten(d, prefix=""):
+    flat = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            flat.update(_flatten(v, key + "."))
+        else:
+            flat[key] = v
+    return flat
+
+
+def load_params_file(path) -> dict:
+    """Parameter values from a YAML file (ROS params-file layout or flat), not yet validated."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            doc = yaml.safe_load(fh)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read parameters file ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: expected a mapping of parameters")
+    for node_key in ("ins_gnss_fusion", "/ins_gnss_fusion", "/**"):
+        if node_key in doc and isinstance(doc[node_key], dict):
+            doc = doc[node_key].get("ros__parameters", doc[node_key])
+            break
+    return _flatten(doc)

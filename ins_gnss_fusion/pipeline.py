@@ -1,0 +1,179 @@
+"""The offline run: the same filter as the node, driven from arrays in time order.
+
+:func:`run_filter` feeds an IMU record and GNSS fixes (outages removed) to
+:class:`~ins_gnss_fusion.core.filter.InsGnssFilter` and samples the solution at the output
+rate; :func:`initial_state` builds the paper's initialization from the reference. The ROS
+node uses the same pieces (``FusionParams``, ``InsGnssFilter``, ``OutputClock``,
+``solution_row``), so a lossless replay through the graph gives the same numbers.
+"""
+import gc
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .core import earth
+from .core.attitude import euler_from_quat, quat_from_euler, wrap_angle
+from .core.filter import GnssFix, InsGnssFilter, NavState, initial_covariance
+from .core.state import ATT, POS, VEL
+
+SOLUTION_COLUMNS = ("t", "lat", "lon", "h", "vn", "ve", "vd", "roll", "pitch", "yaw",
+                    "bgx", "bgy", "bgz", "bax", "bay", "baz", "lat_std", "lon_std", "h_std",
+                    "vn_std", "ve_std", "vd_std", "roll_std", "pitch_std", "yaw_std", "gnss_on")
+
+
+class OutputClock:
+    """Decides at which IMU stamps a solution is emitted: the first stamp at or after each
+    multiple of ``1 / rate`` (so any two runs over the same stamps emit the same rows)."""
+
+    def __init__(self, rate):
+        self.period = 1.0 / float(rate)
+        self._next = None
+
+    def due(self, t):
+        if self._next is None:
+            self._next = math.floor(t / self.period) * self.period
+        if t + 1e-9 >= self._next:
+            self._next = (math.floor((t + 1e-9) / self.period) + 1) * self.period
+            return True
+        return False
+
+
+def solution_row(filt: InsGnssFilter, gnss_on):
+    """One solution.csv row (tuple in SOLUTION_COLUMNS order) of the filter's current state."""
+    x = filt.state_tuple()
+    bg, ba = filt.bias_tuples()
+    euler = euler_from_quat(np.array(x[0:4]))
+    d = np.diag(filt.P)
+    eul_std = np.sqrt(np.diag(filt.euler_covariance()))
+    return ((filt.t,) + tuple(x[4:10]) + tuple(euler.tolist()) + tuple(bg) + tuple(ba)
+            + tuple(np.sqrt(d[POS]).tolist()) + tuple(np.sqrt(d[VEL]).tolist())
+            + tuple(eul_std.tolist()) + (1.0 if gnss_on else 0.0,))
+
+
+def reference_state(ref, t):
+    """Position, velocity (from the position spline, see NOTICE.md) and attitude at ``t``."""
+    from scipy.interpolate import CubicSpline
+    i = int(np.clip(np.searchsorted(ref.t, t), 0, len(ref.t) - 1))
+    lo, hi = max(0, i - 4), min(len(ref.t), i + 5)
+    tt = ref.t[lo:hi]
+    lat_s = CubicSpline(tt, ref.lat[lo:hi])
+    lon_s = CubicSpline(tt, ref.lon[lo:hi])
+    h_s = CubicSpline(tt, ref.h[lo:hi])
+    lat, lon, h = float(lat_s(t)), float(lon_s(t)), float(h_s(t))
+    m, n = earth.radii(lat)
+    vel = np.array([(m + h) * lat_s(t, 1), (n + h) * math.cos(lat) * lon_s(t, 1), -h_s(t, 1)])
+    yaw = np.unwrap(ref.yaw[lo:hi])
+    euler = np.array([np.interp(t, tt, ref.roll[lo:hi]), np.interp(t, tt, ref.pitch[lo:hi]),
+                      float(wrap_angle(np.interp(t, tt, yaw)))])
+    return np.array([lat, lon, h]), vel, euler
+
+
+def initial_state(ref, t0, params):
+    """The paper's initialization: state from the reference at ``t0``; covariance from
+    ``ini_align_err``, the GNSS accuracy and the bias statistics; biases from calibration."""
+    llh, vel, euler = reference_state(ref, t0)
+    imu = params.imu_model()
+    nav = NavState(quat_from_euler(euler), llh, vel, np.array(params["imu.gyro_bias"]),
+                   np.array(params["imu.accel_bias"]))
+    P0 = initial_covariance(euler, np.array(params["initial_state.att_std"]),
+                            np.array(params["initial_state.pos_std"]),
+                            np.array(params["initial_state.vel_std"]), imu)
+    return nav, P0
+
+
+def gnss_fixes(gnss, params, keep=None):
+    """GnssFix objects of the dataset's fixes (``keep``: boolean mask, e.g. outside outages)."""
+    cov_p = np.diag(np.square(gnss.std_pos_ned))
+    cov_v = np.diag(np.square(gnss.std_vel_ned))
+    use_vel = params["gnss.use_velocity"]
+    idx = np.arange(len(gnss.t)) if keep is None else np.flatnonzero(keep)
+    llh = np.column_stack([gnss.lat, gnss.lon, gnss.h])
+    return [GnssFix(float(gnss.t[i]), llh[i], cov_p, gnss.vel_n[i] if use_vel else None,
+                    cov_v if use_vel else None) for i in idx]
+
+
+@dataclass
+class RunResult:
+    solution: dict
+    cov_blocks: np.ndarray          # (n, 9, 9) covariance of [dq, dr, dv] at the output rows
+    stats: dict
+    wall_time: float
+    imu_steps: int
+    extras: dict = field(default_factory=dict)
+
+
+def run_filter(filt: InsGnssFilter, imu_t, imu_gyro, imu_accel, fixes, outage_mask_fn,
+               output_rate=10.0, progress=None):
+    """Drive ``filt`` through the IMU record and the fixes in time order.
+
+    ``outage_mask_fn(t) -> bool`` says whether GNSS is off at ``t`` (for the gnss_on column).
+    ``progress(fraction)`` is called about every 5 % of the record.
+    """
+    start = time.perf_counter()
+    # the loop makes millions of short-lived tuples and no reference cycles: the cyclic
+    # garbage collector would only rescan the kept history over and over
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, outage_mask_fn, output_rate,
+                         progress, start)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+
+
+def _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, outage_mask_fn, output_rate, progress,
+              start):
+    tl = np.asarray(imu_t, dtype=float).tolist()
+    gl = np.asarray(imu_gyro, dtype=float).tolist()
+    al = np.asarray(imu_accel, dtype=float).tolist()
+    clock = OutputClock(output_rate)
+    rows, blocks = [], []
+    fi, nf = 0, len(fixes)
+    n = len(tl)
+    every = max(1, n // 20)
+    push_imu, push_gnss = filt.push_imu, filt.push_gnss
+    for k in range(n):
+        t = tl[k]
+        while fi < nf and fixes[fi].t <= t:
+            push_gnss(fixes[fi])
+            fi += 1
+        push_imu(t, gl[k], al[k])
+        if clock.due(t) and filt.t == t:
+            rows.append(solution_row(filt, not outage_mask_fn(t)))
+            blocks.append(filt.P[0:9, 0:9].copy())
+        if progress is not None and k % every == 0:
+            progress(k / n)
+    if progress is not None:
+        progress(1.0)
+    wall = time.perf_counter() - start
+    arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
+    sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
+    return RunResult(sol, np.array(blocks), filt.stats, wall, n)
+
+
+def state_errors(sol, cov_blocks, truth_t, truth_llh, truth_vel, truth_quat):
+    """Errors (true minus estimated) in the filter's own error coordinates at the output
+    rows, for NEES: attitude ``dq`` (half-angle, body), position (m NED), velocity."""
+    from .core.attitude import quat_conj, quat_mult, quat_normalize
+    t = sol["t"]
+    idx = np.clip(np.searchsorted(truth_t, t), 0, len(truth_t) - 1)
+    ok = np.abs(truth_t[idx] - t) < 1e-6
+    idx = idx[ok]
+    q_est = quat_from_euler(np.column_stack([sol["roll"], sol["pitch"], sol["yaw"]])[ok])
+    dq = quat_normalize(quat_mult(truth_quat[idx], quat_conj(q_est)))[:, :3]
+    llh_est = np.column_stack([sol["lat"], sol["lon"], sol["h"]])[ok]
+    dr = earth.llh_delta_to_ned(truth_llh[idx], llh_est)
+    dv = truth_vel[idx] - np.column_stack([sol["vn"], sol["ve"], sol["vd"]])[ok]
+    return ok, dq, dr, dv, cov_blocks[ok]
+
+
+def nees_series(dq, dr, dv, blocks):
+    """Per-row NEES of attitude, position and velocity (3 dof each)."""
+    out = {}
+    for name, err, sl in (("attitude", dq, ATT), ("position", dr, POS), ("velocity", dv, VEL)):
+        c = blocks[:, sl, sl]
+        out[name] = np.einsum("ni,ni->n", err, np.linalg.solve(c, err[..., None])[..., 0])
+    return out
