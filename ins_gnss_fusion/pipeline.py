@@ -52,6 +52,12 @@ def solution_row(filt: InsGnssFilter, gnss_on):
             + tuple(eul_std.tolist()) + (1.0 if gnss_on else 0.0,))
 
 
+#: a solution row is GNSS-aided (``gnss_on = 1``) when a fix stamped within this many
+#: seconds before it was delivered to the filter; the replay derives the same flag from the
+#: recorded ``gnss/fix`` stamps
+GNSS_ON_WINDOW = 1.0
+
+
 def reference_state(ref, t):
     """Position, velocity (from the position spline, see NOTICE.md) and attitude at ``t``."""
     from scipy.interpolate import CubicSpline
@@ -104,11 +110,11 @@ class RunResult:
     extras: dict = field(default_factory=dict)
 
 
-def run_filter(filt: InsGnssFilter, imu_t, imu_gyro, imu_accel, fixes, outage_mask_fn,
-               output_rate=10.0, progress=None):
-    """Drive ``filt`` through the IMU record and the fixes in time order.
+def run_filter(filt: InsGnssFilter, imu_t, imu_gyro, imu_accel, fixes, output_rate=10.0,
+               progress=None):
+    """Drive ``filt`` through the IMU record and the fixes (outages already removed) in
+    time order; returns a :class:`RunResult` with the solution at ``output_rate``.
 
-    ``outage_mask_fn(t) -> bool`` says whether GNSS is off at ``t`` (for the gnss_on column).
     ``progress(fraction)`` is called about every 5 % of the record.
     """
     start = time.perf_counter()
@@ -117,15 +123,13 @@ def run_filter(filt: InsGnssFilter, imu_t, imu_gyro, imu_accel, fixes, outage_ma
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        return _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, outage_mask_fn, output_rate,
-                         progress, start)
+        return _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, output_rate, progress, start)
     finally:
         if gc_was_enabled:
             gc.enable()
 
 
-def _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, outage_mask_fn, output_rate, progress,
-              start):
+def _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, output_rate, progress, start):
     tl = np.asarray(imu_t, dtype=float).tolist()
     gl = np.asarray(imu_gyro, dtype=float).tolist()
     al = np.asarray(imu_accel, dtype=float).tolist()
@@ -135,14 +139,16 @@ def _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, outage_mask_fn, output_ra
     n = len(tl)
     every = max(1, n // 20)
     push_imu, push_gnss = filt.push_imu, filt.push_gnss
+    last_fix = -math.inf
     for k in range(n):
         t = tl[k]
         while fi < nf and fixes[fi].t <= t:
             push_gnss(fixes[fi])
+            last_fix = fixes[fi].t
             fi += 1
         push_imu(t, gl[k], al[k])
         if clock.due(t) and filt.t == t:
-            rows.append(solution_row(filt, not outage_mask_fn(t)))
+            rows.append(solution_row(filt, t - last_fix <= GNSS_ON_WINDOW))
             blocks.append(filt.P[0:9, 0:9].copy())
         if progress is not None and k % every == 0:
             progress(k / n)

@@ -1,0 +1,365 @@
+"""The ``ins-gnss-fusion`` command: convert, run, replay, evaluate, demo.
+
+Bad arguments or unreadable inputs print one line on stderr and exit with status 2 before
+anything is written; an existing output is never overwritten without ``--force``.
+"""
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A problem with the user's arguments or input files (exit status 2)."""
+
+
+# ----------------------------------------------------------------------------- helpers
+class Progress:
+    """A one-line progress bar on stderr (a periodic log line when stderr is not a tty)."""
+
+    def __init__(self, label, stream=sys.stderr):
+        self.label = label
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last = -1
+        self._t0 = time.perf_counter()
+
+    def __call__(self, fraction):
+        pct = int(100 * min(max(fraction, 0.0), 1.0))
+        step = 1 if self.tty else 10
+        if pct // step == self._last // step and pct != 100:
+            return
+        if pct == self._last:
+            return
+        self._last = pct
+        el = time.perf_counter() - self._t0
+        if self.tty:
+            bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
+            end = "\n" if pct == 100 else ""
+            self.stream.write(f"\r{self.label} [{bar}] {pct:3d}% {el:6.1f} s{end}")
+        else:
+            self.stream.write(f"{self.label}: {pct:3d}% ({el:.1f} s)\n")
+        self.stream.flush()
+
+
+def _prepare_out_dir(path, force):
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise UsageError(f"--out {out}: exists and is not empty (use --force to overwrite)")
+    return out
+
+
+def _load_dataset(args):
+    from .data.turin import DatasetError, load_dataset
+    try:
+        return load_dataset(args.dataset, getattr(args, "imu", None))
+    except DatasetError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"{args.dataset}: {exc.strerror or exc}") from None
+
+
+def _load_schedule(value):
+    from .data.outages import OutageSchedule, load_outages
+    if value is None or value == "none":
+        return OutageSchedule.none()
+    try:
+        return load_outages(value)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _load_params(path, dataset=None):
+    from . import config
+    values = {}
+    if dataset is not None and dataset.imu is not None:
+        # a real IMU file brings its own sensor figures: they become the defaults
+        values.update(_imu_param_defaults(dataset.params))
+    if path:
+        try:
+            values.update(config.load_params_file(path))
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    try:
+        return config.validate(values)
+    except ValueError as exc:
+        raise UsageError(f"{path or 'parameters'}: {exc}") from None
+
+
+def _imu_param_defaults(params):
+    from .core.imu_model import ImuErrorModel
+    m = ImuErrorModel.ekinox(params)
+    return {"imu.gyro_arw": list(m.arw), "imu.accel_vrw": list(m.vrw),
+            "imu.gyro_rrw": list(m.gyro_rrw), "imu.accel_rrw": list(m.accel_rrw),
+            "imu.gyro_gm_std": list(m.gyro_gm_std), "imu.gyro_gm_tau": list(m.gyro_gm_tau),
+            "imu.accel_gm_std": list(m.accel_gm_std), "imu.accel_gm_tau": list(m.accel_gm_tau),
+            "imu.gyro_bias": list(m.gyro_bias), "imu.accel_bias": list(m.accel_bias),
+            "initial_state.att_std": list(params.ini_align_err)}
+
+
+def _imu_source(dataset, imu_errors, seed):
+    """The IMU record: the given file, or synthesized from ref.mat (returns imu, synth)."""
+    if dataset.imu is not None:
+        return dataset.imu, None
+    from .core.imu_model import ImuErrorModel
+    from .data.synth import synthesize_imu
+    model = ImuErrorModel.ekinox(dataset.params) if imu_errors == "ekinox" else None
+    synth = synthesize_imu(dataset.ref, model, seed=seed)
+    return synth.imu, synth
+
+
+def _imu_meta(imu, synth, seed, imu_errors):
+    if synth is not None:
+        return {"synthesized": True, "seed": seed, "errors": imu_errors, "freq": imu.freq,
+                "source": imu.source}
+    return {"synthesized": False, "path": str(imu.source), "sha256": imu.sha256,
+            "original": imu.original, "freq": imu.freq, "source": imu.source}
+
+
+# ----------------------------------------------------------------------------- run
+def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_only=False,
+                progress=None):
+    """The offline run on a dataset; returns the pipeline's RunResult."""
+    from . import pipeline
+    from .core.filter import InsGnssFilter
+    t0 = float(imu.t[0])
+    if ins_only:
+        fixes = []
+    else:
+        keep = ~schedule.in_outage(dataset.gnss.t, t0)
+        fixes = pipeline.gnss_fixes(dataset.gnss, params, keep)
+    nav, P0 = pipeline.initial_state(dataset.ref, t0, params)
+    filt = InsGnssFilter(params.filter_config(), t0, nav, P0)
+    result = pipeline.run_filter(filt, imu.t[1:], imu.gyro[1:], imu.accel[1:], fixes,
+                                 output_rate, progress)
+    return result
+
+
+def _extras(result, imu, synth, dataset):
+    from . import pipeline
+    extras = {"imu_t": imu.t, "imu_accel": imu.accel}
+    if synth is not None:
+        truth = synth.truth
+        if synth.errors is not None:
+            extras["true_bias"] = {"t": synth.errors.t, "gyro": synth.errors.total_gyro_bias(),
+                                   "accel": synth.errors.total_accel_bias(),
+                                   "label": "simulated truth (constant + RW + GM)"}
+        else:
+            extras["true_bias"] = {"gyro": np.zeros(3), "accel": np.zeros(3),
+                                   "label": "error-free IMU (zero)"}
+        if len(result.solution["t"]):
+            ok, dq, dr, dv, blocks = pipeline.state_errors(result.solution, result.cov_blocks,
+                                                           truth.t, truth.llh, truth.vel_n,
+                                                           truth.quat)
+            series = pipeline.nees_series(dq, dr, dv, blocks)
+            tt = result.solution["t"][ok]
+            extras["nees"] = {name: {"t": tt, "values": v, "dof": 3,
+                                     "label": f"{name} NEES vs the synthesized truth"}
+                              for name, v in series.items()}
+    else:
+        extras["true_bias"] = {"gyro": np.asarray(dataset.params.gb_sta),
+                               "accel": np.asarray(dataset.params.ab_sta),
+                               "label": "reference constant drifts (gb_sta, ab_sta)"}
+    return extras
+
+
+def _write_outputs(out, sol, dataset, schedule, t_first_imu, extras, meta, quiet=False):
+    from .analysis.report import evaluate_solution, make_figures, write_report
+    from .analysis.solution_io import write_meta, write_solution
+    out.mkdir(parents=True, exist_ok=True)
+    write_solution(out / "solution.csv", sol)
+    write_meta(out, meta)
+    metrics = evaluate_solution(sol, dataset.ref, dataset.gnss, schedule, t_first_imu, extras)
+    figures = make_figures(out, sol, dataset.ref, metrics, extras)
+    write_report(out, metrics, figures, meta)
+    if not quiet:
+        _print_summary(metrics, out)
+    return metrics
+
+
+def _print_summary(metrics, out):
+    acc = (metrics.get("accuracy") or {}).get("gnss_on") or {}
+    print(f"wrote {out}/solution.csv, report.md, metrics.json and "
+          f"{len(list(Path(out).glob('*.png')))} figures")
+    if acc.get("n_samples"):
+        print(f"GNSS-on position error vs ref: horizontal RMS {acc['horizontal_rms_m']:.2f} m, "
+              f"vertical RMS {acc['vertical_rms_m']:.2f} m")
+    o = metrics.get("outages")
+    if o:
+        print("outage table a(x) (ours / paper):")
+        t_offs = o["t_offs"]
+        print("  parameter      " + "".join(f"{int(t):>16d} s" for t in t_offs))
+        for p in o["params"]:
+            ours = o["a"][p]
+            paper = o["paper"].get(p) if o.get("paper") else None
+            cells = []
+            for i in range(len(t_offs)):
+                a = ours[i]
+                b = paper[i] if paper else None
+                cells.append(f"{_g(a):>8}/{_g(b):<8}")
+            print(f"  {p:<14} " + " ".join(cells))
+    run = metrics.get("run") or {}
+    if run.get("run_time_s"):
+        print(f"run time {run['run_time_s']:.2f} s, real-time factor "
+              f"{run.get('real_time_factor') or float('nan'):.0f}x")
+
+
+def _g(x):
+    if x is None:
+        return "-"
+    x = float(x)
+    if not np.isfinite(x):
+        return "nan"
+    return f"{x:.3g}"
+
+
+def cmd_run(args):
+    if args.filter != "ekf":
+        raise UsageError(f"--filter {args.filter}: not available in this version (ekf only)")
+    if args.output_rate <= 0:
+        raise UsageError("--output-rate must be positive (Hz)")
+    out = _prepare_out_dir(args.out, args.force)
+    t_start = time.perf_counter()
+    dataset = _load_dataset(args)
+    schedule = _load_schedule(args.outages)
+    params = _load_params(args.params, dataset)
+    imu, synth = _imu_source(dataset, args.imu_errors, args.seed)
+    print(f"IMU: {imu.source}", file=sys.stderr)
+    result = run_offline(dataset, imu, synth, schedule, params, args.output_rate,
+                         args.ins_only, Progress("filter"))
+    run_time = time.perf_counter() - t_start
+    duration = float(imu.t[-1] - imu.t[0])
+    meta = {"mode": "offline run", "filter": args.filter, "ins_only": bool(args.ins_only),
+            "imu": _imu_meta(imu, synth, args.seed, args.imu_errors),
+            "outages": schedule.to_dict(), "t_first_imu": float(imu.t[0]),
+            "run_time_s": run_time, "filter_time_s": result.wall_time,
+            "data_duration_s": duration, "dataset": str(args.dataset),
+            "command": " ".join(sys.argv), "stats": _stats_json(result.stats),
+            "params_file": args.params}
+    extras = _extras(result, imu, synth, dataset)
+    extras["run_time_s"] = run_time
+    extras["data_duration_s"] = duration
+    if args.force and out.is_dir():
+        _clear_outputs(out)
+    _write_outputs(out, result.solution, dataset, schedule, float(imu.t[0]), extras, meta)
+    return 0
+
+
+def _clear_outputs(out):
+    for p in out.iterdir():
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
+def _stats_json(stats):
+    return json.loads(json.dumps(stats, default=float))
+
+
+def cmd_evaluate(args):
+    from .analysis.solution_io import SolutionError, read_meta, read_solution
+    sol_path = Path(args.solution)
+    try:
+        sol = read_solution(sol_path)
+    except (SolutionError, OSError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    out = _prepare_out_dir(args.out, args.force)
+    meta = read_meta(sol_path.parent, missing_ok=True) or {}
+    dataset = _load_dataset(args)
+    if args.outages is not None:
+        schedule = _load_schedule(args.outages)
+    elif meta.get("outages"):
+        from .data.outages import OutageSchedule
+        o = meta["outages"]
+        schedule = OutageSchedule.from_params(o.get("starts", []), o.get("durations", []),
+                                              o.get("time_reference", "first_imu"))
+    else:
+        schedule = _load_schedule(None)
+    imu_meta = meta.get("imu") or {}
+    synth = None
+    if dataset.imu is not None:
+        imu = dataset.imu
+    else:
+        seed = int(imu_meta.get("seed", 0) or 0)
+        errors = imu_meta.get("errors", "ekinox") or "ekinox"
+        imu, synth = _imu_source(dataset, errors, seed)
+    t_first = float(meta.get("t_first_imu", imu.t[0]))
+    extras = _extras_without_cov(imu, synth, dataset)
+    meta = dict(meta)
+    meta.setdefault("imu", _imu_meta(imu, synth, imu_meta.get("seed", 0), "ekinox"))
+    meta["evaluated"] = str(sol_path)
+    from .analysis.report import evaluate_solution, make_figures, write_report
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = evaluate_solution(sol, dataset.ref, dataset.gnss, schedule, t_first, extras)
+    figures = make_figures(out, sol, dataset.ref, metrics, extras)
+    write_report(out, metrics, figures, meta)
+    _print_summary(metrics, out)
+    return 0
+
+
+def _extras_without_cov(imu, synth, dataset):
+    class _NoCov:
+        solution = {"t": np.zeros(0)}
+    return _extras(_NoCov(), imu, synth, dataset)
+
+
+# ----------------------------------------------------------------------------- parser
+def build_parser():
+    p = argparse.ArgumentParser(prog="ins-gnss-fusion",
+                                description="Loosely coupled SINS/GNSS EKF (Al Bitar & "
+                                            "Gavrilov 2019) on the Turin dataset and ROS 2.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp, imu=True):
+        sp.add_argument("--dataset", default="bags/turin", help="dataset directory")
+        if imu:
+            sp.add_argument("--imu", default=None,
+                            help="NaveGo-format ekinox_imu.mat to use instead of synthesizing")
+        sp.add_argument("--force", action="store_true", help="overwrite existing outputs")
+
+    r = sub.add_parser("run", help="the filter offline (no ROS): solution.csv + report.md")
+    common(r)
+    r.add_argument("--imu-errors", choices=("ekinox", "none"), default="ekinox")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--outages", default="none", help="outage schedule YAML, or none")
+    r.add_argument("--params", default=None, help="parameters YAML (config/fusion.yaml)")
+    r.add_argument("--filter", choices=("ekf", "ukf"), default="ekf")
+    r.add_argument("--ins-only", action="store_true", help="mechanization only, no GNSS")
+    r.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
+    r.add_argument("--out", required=True)
+    r.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("evaluate", help="report.md + metrics.json + figures of a solution")
+    e.add_argument("--solution", required=True)
+    common(e)
+    e.add_argument("--outages", default=None, help="outage schedule YAML (default: as run)")
+    e.add_argument("--out", required=True)
+    e.set_defaults(func=cmd_evaluate)
+    return p
+
+
+def main(argv=None):
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0) if exc.code in (0, None) else EXIT_USAGE
+    try:
+        return args.func(args) or 0
+    except UsageError as exc:
+        print(f"ins-gnss-fusion {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
