@@ -18,7 +18,8 @@ the nonlinear model.
 
 Discretization over a covariance step of length ``T`` (several 200 Hz IMU steps, see
 :class:`ins_gnss_fusion.core.filter.InsGnssFilter`): ``Phi = I + F T + (F T)^2 / 2`` and
-``Qd = (Phi G Qc G^T Phi^T + G Qc G^T) T / 2`` (trapezoidal), both second order in ``T``.
+``Qd = Q T + (F Q + Q F^T) T^2 / 2 + F Q F^T T^3 / 3`` with ``Q = G Qc G^T`` (the
+series of the exact integral, exact for the position-velocity double integrator).
 """
 import math
 
@@ -135,15 +136,15 @@ def error_dynamics(mat_nb, llh, vel_n, omega_ib_b, f_b, gyro_tau, accel_tau,
 
 
 def discretize(F, G, q_psd, dt):
-    """Transition matrix and process noise covariance over ``dt`` (second order in ``dt``).
+    """Transition matrix and process noise covariance over ``dt`` (see the module docstring).
 
     ``q_psd`` is the (18,) diagonal of the continuous noise PSD (see ``ImuErrorModel.noise_psd``).
     """
     fdt = F * dt
     phi = np.eye(F.shape[0]) + fdt + 0.5 * (fdt @ fdt)
-    gq = G * q_psd
-    q1 = gq @ G.T
-    qd = 0.5 * dt * (phi @ q1 @ phi.T + q1)
+    q1 = (G * q_psd) @ G.T
+    fq = F @ q1
+    qd = dt * q1 + (0.5 * dt * dt) * (fq + fq.T) + (dt ** 3 / 3.0) * (fq @ F.T)
     return phi, 0.5 * (qd + qd.T)
 
 

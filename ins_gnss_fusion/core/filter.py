@@ -398,9 +398,10 @@ class InsGnssFilter:
         parts = [("pos", z, H, R)]
         if fix.vel_n is not None:
             w_in = earth.rate_ie_n(llh[0]) + earth.rate_en_n(llh[0], llh[2], vel)
-            omega_nb = np.array(self._last_w) - mat_nb.T @ w_in
+            w_in_b = mat_nb.T @ w_in
+            omega_nb = np.array(self._last_w) - w_in_b
             z, H, R = measurements.gnss_velocity(fix.vel_n, vel, mat_nb, omega_nb, la,
-                                                 fix.cov_vel_ned, self._sg_inv)
+                                                 fix.cov_vel_ned, self._sg_inv, w_in_b)
             parts.append(("vel", z, H, R))
         nis = {}
         P = self._P

@@ -41,14 +41,19 @@ def gnss_position(llh_meas, llh, mat_nb, lever_arm_b, cov_ned):
 
 
 def gnss_velocity(vel_meas, vel_n, mat_nb, omega_nb_b, lever_arm_b, cov_ned,
-                  gyro_scale_inv=np.eye(3)):
-    """Velocity innovation (m/s, NED), H (3 x 21), R (3 x 3) for one fix."""
+                  gyro_scale_inv=np.eye(3), omega_in_b=np.zeros(3)):
+    """Velocity innovation (m/s, NED), H (3 x 21), R (3 x 3) for one fix.
+
+    ``omega_in_b`` is C_n^b omega_in^n: an attitude error also rotates it, which changes
+    ``omega_nb^b`` by ``-2 [omega_in_b x] dq``.
+    """
     lever_rate = np.cross(omega_nb_b, lever_arm_b)
     z = np.asarray(vel_meas, dtype=float) - (vel_n + mat_nb @ lever_rate)
     H = np.zeros((3, N_STATES))
-    H[:, ATT] = -2.0 * mat_nb @ skew(lever_rate)
+    sl = skew(lever_arm_b)
+    H[:, ATT] = -2.0 * mat_nb @ (skew(lever_rate) - sl @ skew(omega_in_b))
     H[:, VEL] = np.eye(3)
-    hb = mat_nb @ skew(lever_arm_b) @ gyro_scale_inv
+    hb = mat_nb @ sl @ gyro_scale_inv
     H[:, BG_RW] = hb
     H[:, BG_GM] = hb
     return z, H, np.asarray(cov_ned, dtype=float)
