@@ -286,6 +286,9 @@ class InsGnssFilter:
             return UpdateResult("pending")
         if any(f.t == fix.t for f in self._applied):
             return self._reject_gnss("duplicate stamp")
+        if fix.t == self._t:
+            # at the current state's own stamp: what the in-order path would do next
+            return self._apply(fix)
         # late: rewind to the interval (t_prev, t_k] that contains the fix
         hist = self._hist
         j = None
@@ -416,6 +419,14 @@ class InsGnssFilter:
                 if self._rejecting_since is None:
                     self._rejecting_since = fix.t
                 if fix.t - self._rejecting_since >= self.config.gate_reset_time:
+                    # the receiver has disagreed for too long: trust it again. The gated
+                    # blocks of P are inflated by the innovation so that this fix can
+                    # actually move the state instead of being gated again.
+                    P = P.copy()
+                    for name, z, _, _ in parts:
+                        if nis[name] > self._gate:
+                            blk = POS if name == "pos" else VEL
+                            P[blk, blk] += np.diag(z * z)
                     kept, forced = parts, True
                     self.stats["gnss_forced"] += 1
             if len(kept) == len(parts):

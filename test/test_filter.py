@@ -1,0 +1,247 @@
+"""The closed-loop filter on seeded simulations: consistency, bias convergence, time
+handling, covariance rate, bad input."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from ins_gnss_fusion import config, pipeline
+from ins_gnss_fusion.core import earth
+from ins_gnss_fusion.core.attitude import quat_mult
+from ins_gnss_fusion.core.filter import GnssFix, InsGnssFilter, NavState, initial_covariance
+from ins_gnss_fusion.core.state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, POS, VEL
+from ins_gnss_fusion.data.gnss_sim import simulate_gnss
+from ins_gnss_fusion.data.synth import synthesize_imu
+from ins_gnss_fusion.data.turin import load_reference
+
+REF = "bags/turin/ref.mat"
+LEVER = np.array([0.0, 0.0, -0.219])
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return load_reference(REF)
+
+
+def _start(params, truth, seed):
+    """Initial state drawn from the initial covariance around the truth (so that the
+    initial error really has the covariance the filter is told)."""
+    imu = params.imu_model()
+    P0 = initial_covariance(truth.euler[0], np.array(params["initial_state.att_std"]),
+                            np.array(params["initial_state.pos_std"]),
+                            np.array(params["initial_state.vel_std"]), imu)
+    d = np.linalg.cholesky(P0) @ np.random.default_rng(seed).normal(size=21)
+    dq = d[ATT]
+    q = quat_mult(np.array([*-dq, math.sqrt(1 - dq @ dq)]), truth.quat[0])
+    llh = earth.ned_to_llh(-d[POS], truth.llh[0])
+    nav = NavState(q, llh, truth.vel_n[0] - d[VEL], np.array(params["imu.gyro_bias"]),
+                   np.array(params["imu.accel_bias"]))
+    return nav, P0
+
+
+def _simulate(ref, seed, duration, params):
+    sr = synthesize_imu(ref, seed=seed)
+    gnss = simulate_gnss(sr.truth, sr.gyro_true, [1.0, 1.0, 3.0], [0.05] * 3, LEVER,
+                         seed=seed, duration=duration)
+    nav, P0 = _start(params, sr.truth, seed + 1000)
+    return sr, gnss, nav, P0
+
+
+@pytest.fixture(scope="module")
+def sim600(ref):
+    params = config.validate({"filter.gate_probability": 0.0})
+    sr, gnss, nav, P0 = _simulate(ref, 1, 600.0, params)
+    n200, n = int(200 * 200) + 1, int(600 * 200) + 1
+    fixes = pipeline.gnss_fixes(gnss, params)
+    filt = InsGnssFilter(params.filter_config(), sr.imu.t[0], nav, P0)
+    first = pipeline.run_filter(filt, sr.imu.t[1:n200], sr.imu.gyro[1:n200],
+                                sr.imu.accel[1:n200], [f for f in fixes if f.t <= filt.t + 200],
+                                10.0)
+    at200 = (filt.t, filt.bias_tuples(), filt.P)
+    rest = pipeline.run_filter(filt, sr.imu.t[n200:n], sr.imu.gyro[n200:n],
+                               sr.imu.accel[n200:n], [f for f in fixes if f.t > at200[0]], 10.0)
+    sol = {c: np.concatenate([first.solution[c], rest.solution[c]]) for c in first.solution}
+    res = dataclasses.replace(rest, solution=sol,
+                              cov_blocks=np.concatenate([first.cov_blocks, rest.cov_blocks]))
+    return sr, res, filt, P0, at200
+
+
+def test_nees_of_position_velocity_attitude_lies_in_the_chi_square_band(sim600):
+    sr, res, _, _, _ = sim600
+    tr = sr.truth
+    ok, dq, dr, dv, blocks = pipeline.state_errors(res.solution, res.cov_blocks, tr.t, tr.llh,
+                                                   tr.vel_n, tr.quat)
+    assert ok.all()
+    series = pipeline.nees_series(dq, dr, dv, blocks)
+    # one sample every 5 s: the errors decorrelate over seconds, so these are close to
+    # independent and the 95 % band of their mean is chi2(3N)/N
+    for name, values in series.items():
+        x = values[::50]
+        lo, hi = chi2.ppf([0.025, 0.975], 3 * len(x)) / len(x)
+        assert lo <= x.mean() <= hi, (name, x.mean(), lo, hi)
+    # and a filter told the wrong GNSS accuracy would fail it: scale the covariance by 4
+    x = series["position"][::50] / 4.0
+    assert not chi2.ppf(0.025, 3 * len(x)) / len(x) <= x.mean()
+
+
+def _bias_sigma(P, rw, gm):
+    return np.sqrt(np.diag(P[rw, rw]) + np.diag(P[gm, gm]) + 2 * np.diag(P[rw, gm]))
+
+
+def test_biases_end_within_three_sigma_and_converge_within_200_s(sim600):
+    sr, res, filt, P0, at200 = sim600
+    tg = sr.errors.total_gyro_bias()
+    ta = sr.errors.total_accel_bias()
+    for t, (bg, ba), P in ((filt.t, filt.bias_tuples(), filt.P), at200):
+        k = np.searchsorted(sr.truth.t, t)
+        sg = _bias_sigma(P, BG_RW, BG_GM)
+        sa = _bias_sigma(P, BA_RW, BA_GM)
+        assert np.all(np.abs(tg[k] - bg) < 3 * sg), (t, tg[k] - bg, sg)
+        assert np.all(np.abs(ta[k] - ba) < 3 * sa), (t, ta[k] - ba, sa)
+    # convergence: by 200 s the horizontal gyro biases and all accelerometer biases are
+    # known to better than half their prior sigma; the vertical gyro (heading) much less so
+    P200 = at200[2]
+    shrink_g = _bias_sigma(P200, BG_RW, BG_GM) / _bias_sigma(P0, BG_RW, BG_GM)
+    shrink_a = _bias_sigma(P200, BA_RW, BA_GM) / _bias_sigma(P0, BA_RW, BA_GM)
+    assert np.all(shrink_g[:2] < 0.5), shrink_g
+    assert np.all(shrink_a < 0.5), shrink_a
+    assert shrink_g[2] > shrink_g[:2].max()
+
+
+def _short(ref, seconds=30.0, seed=5):
+    params = config.validate({"filter.gate_probability": 0.0})
+    sr, gnss, nav, P0 = _simulate(ref, seed, seconds, params)
+    n = int(seconds * 200) + 1
+    return params, sr, pipeline.gnss_fixes(gnss, params), nav, P0, n
+
+
+def _feed(params, sr, fixes, nav, P0, n, lag=0, cov_steps=None):
+    cfg = params.filter_config()
+    if cov_steps is not None:
+        cfg = dataclasses.replace(cfg, cov_steps=cov_steps)
+    filt = InsGnssFilter(cfg, sr.imu.t[0], nav, P0)
+    t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    fi, results = 0, []
+    for k in range(1, n):
+        filt.push_imu(t[k], g[k], a[k])
+        # deliver each fix `lag` IMU samples after its stamp (0: before the IMU reaches it)
+        while fi < len(fixes) and fixes[fi].t <= t[max(k - lag, 0)] + (0.005 if lag == 0 else 0):
+            results.append(filt.push_gnss(fixes[fi]))
+            fi += 1
+    for fix in fixes[fi:]:      # the last ones, late
+        results.append(filt.push_gnss(fix))
+    return filt, results
+
+
+def test_a_late_fix_gives_the_same_state_as_one_in_time(ref):
+    params, sr, fixes, nav, P0, n = _short(ref)
+    a, ra = _feed(params, sr, fixes, nav, P0, n, lag=0)
+    b, rb = _feed(params, sr, fixes, nav, P0, n, lag=40)   # 0.2 s late
+    assert b.stats["gnss_late"] > 100 and a.stats["gnss_late"] == 0, (a.stats, b.stats)
+    assert a.stats["gnss_applied"] == b.stats["gnss_applied"] == len(fixes)
+    np.testing.assert_allclose(b.state_tuple(), a.state_tuple(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.P, a.P, rtol=1e-10, atol=1e-18)
+
+
+def test_a_fix_between_samples_is_applied_at_its_own_stamp(ref):
+    # splitting the IMU interval at the fix equals an IMU record that has a sample there
+    params, sr, fixes, nav, P0, n = _short(ref, seconds=2.0)
+    # the Turin fixes fall on IMU stamps; a real receiver's do not
+    fix = dataclasses.replace(fixes[2], t=fixes[2].t + 0.0023)
+    assert not np.any(np.isclose(sr.imu.t, fix.t, atol=1e-6, rtol=0))
+    k = int(np.searchsorted(sr.imu.t, fix.t))
+    cfg = dataclasses.replace(params.filter_config(), cov_steps=1)
+    split = InsGnssFilter(cfg, sr.imu.t[0], nav, P0)
+    extra = InsGnssFilter(cfg, sr.imu.t[0], nav, P0)
+    for j in range(1, k + 3):
+        sample = (sr.imu.gyro[j].tolist(), sr.imu.accel[j].tolist())
+        if j == k:
+            split.push_gnss(fix)
+            split.push_imu(sr.imu.t[j], *sample)
+            extra.push_imu(fix.t, *sample)
+            extra.push_gnss(fix)
+            extra.push_imu(sr.imu.t[j], *sample)
+        else:
+            split.push_imu(sr.imu.t[j], *sample)
+            extra.push_imu(sr.imu.t[j], *sample)
+    np.testing.assert_allclose(split.state_tuple(), extra.state_tuple(), rtol=0, atol=1e-13)
+    # and applying it at the nearest sample instead would differ measurably
+    near = InsGnssFilter(cfg, sr.imu.t[0], nav, P0)
+    for j in range(1, k + 3):
+        sample = (sr.imu.gyro[j].tolist(), sr.imu.accel[j].tolist())
+        near.push_imu(sr.imu.t[j], *sample)
+        if j == k:
+            near.push_gnss(dataclasses.replace(fix, t=float(sr.imu.t[j])))
+    diff = np.abs(np.array(near.state_tuple()) - np.array(split.state_tuple()))
+    assert diff[7:10].max() > 1e-7
+
+
+def test_covariance_every_10_steps_gives_the_same_solution_as_every_step(ref):
+    params, sr, fixes, nav, P0, n = _short(ref, seconds=120.0, seed=7)
+    a, _ = _feed(params, sr, fixes, nav, P0, n, cov_steps=1)
+    b, _ = _feed(params, sr, fixes, nav, P0, n, cov_steps=10)
+    xa, xb = np.array(a.state_tuple()), np.array(b.state_tuple())
+    dr = earth.llh_delta_to_ned(xb[4:7], xa[4:7])
+    assert np.linalg.norm(dr) < 5e-3          # m, against a 1 m GNSS noise
+    assert np.abs(xa[7:10] - xb[7:10]).max() < 1e-3
+    sa, sb = np.sqrt(np.diag(a.P)), np.sqrt(np.diag(b.P))
+    np.testing.assert_allclose(sb, sa, rtol=0.02)
+
+
+def test_bad_input_is_refused_counted_and_loses_nothing(ref):
+    params, sr, fixes, nav, P0, n = _short(ref, seconds=3.0)
+    filt = InsGnssFilter(params.filter_config(), sr.imu.t[0], nav, P0)
+    t, g, a = sr.imu.t, sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    for k in range(1, 100):
+        filt.push_imu(t[k], g[k], a[k])
+    before = filt.state_tuple()
+    assert filt.push_imu(t[100], [math.nan, 0, 0], a[100]) == "non-finite value"
+    assert filt.push_imu(t[100], g[100], [0, math.inf, 0]) == "non-finite value"
+    assert filt.push_imu(t[99], g[99], a[99]) == "duplicate stamp"
+    assert filt.push_imu(t[50], g[50], a[50]) == "stamp went backwards"
+    assert filt.state_tuple() == before
+    good = fixes[3]
+    bad = [dataclasses.replace(good, llh=np.array([math.nan, 0.1, 0.0])),
+           dataclasses.replace(good, cov_pos_ned=np.zeros((3, 3))),
+           dataclasses.replace(good, cov_pos_ned=-np.eye(3)),
+           dataclasses.replace(good, vel_n=np.array([0.0, math.inf, 0.0])),
+           dataclasses.replace(good, llh=np.array([2.0, 0.1, 0.0]))]
+    for fix in bad:
+        assert filt.push_gnss(fix).status == "rejected"
+    assert sum(filt.stats["gnss_rejected"].values()) == len(bad)
+    old = dataclasses.replace(fixes[0], t=float(t[0]) - 10.0)
+    r = filt.push_gnss(old)
+    assert r.status == "rejected" and "history" in r.reason
+    assert filt.state_tuple() == before
+    # the good samples still go through afterwards
+    assert filt.push_imu(t[100], g[100], a[100]) is True
+    assert filt.stats["imu_rejected"] == {"non-finite value": 2, "duplicate stamp": 1,
+                                          "stamp went backwards": 1}
+
+
+def test_a_gnss_jump_is_gated_then_accepted_when_it_persists(ref):
+    params = config.validate({"filter.gate_reset_time": 2.0})
+    sr, gnss, nav, P0 = _simulate(ref, 9, 40.0, params)
+    fixes = pipeline.gnss_fixes(gnss, params)
+    filt = InsGnssFilter(params.filter_config(), sr.imu.t[0], nav, P0)
+    jump_t = sr.imu.t[0] + 20.0
+    t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    fi, out = 0, []
+    for k in range(1, 40 * 200):
+        filt.push_imu(t[k], g[k], a[k])
+        # fixes delivered once the IMU has reached them, so each result is final
+        while fi < len(fixes) and fixes[fi].t <= t[k]:
+            fix = fixes[fi]
+            if fix.t > jump_t:   # the receiver's position jumps 30 m north and stays there
+                fix = dataclasses.replace(fix, llh=earth.ned_to_llh([30.0, 0, 0], fix.llh))
+            out.append((fix.t, filt.push_gnss(fix)))
+            fi += 1
+    bad = [(tt - jump_t, r) for tt, r in out if tt < jump_t and r.status != "applied"]
+    assert not bad, bad
+    after = [r for tt, r in out if jump_t < tt < jump_t + 1.9]
+    assert after and all("pos" in r.reason or r.status == "rejected" for r in after), after
+    assert filt.stats["gnss_forced"] >= 1
+    late = [r for tt, r in out if tt > jump_t + 10.0]
+    assert late and all(r.status == "applied" and not r.reason for r in late[-10:])
