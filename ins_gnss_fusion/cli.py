@@ -78,12 +78,15 @@ def _load_schedule(value):
         raise UsageError(str(exc)) from None
 
 
-def _load_params(path, dataset=None):
+def _load_params(path, dataset=None, error_free=False):
     from . import config
     values = {}
     if dataset is not None and dataset.imu is not None:
         # a real IMU file brings its own sensor figures: they become the defaults
         values.update(_imu_param_defaults(dataset.params))
+    elif error_free:
+        # an error-free synthesized IMU has no static bias to remove
+        values.update({"imu.gyro_bias": [0.0] * 3, "imu.accel_bias": [0.0] * 3})
     if path:
         try:
             values.update(config.load_params_file(path))
@@ -137,10 +140,15 @@ def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_onl
     else:
         keep = ~schedule.in_outage(dataset.gnss.t, t0)
         fixes = pipeline.gnss_fixes(dataset.gnss, params, keep)
-    nav, P0 = pipeline.initial_state(dataset.ref, t0, params)
+    nav, P0 = pipeline.initial_state(dataset.ref, t0, params,
+                                     synth.truth if synth is not None else None)
     filt = InsGnssFilter(params.filter_config(), t0, nav, P0)
     result = pipeline.run_filter(filt, imu.t[1:], imu.gyro[1:], imu.accel[1:], fixes,
                                  output_rate, progress)
+    if not ins_only and len(schedule):
+        # inside an outage GNSS is off even in the second after its last fix
+        sol = result.solution
+        sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t0), 0.0, sol["gnss_on"])
     return result
 
 
@@ -231,7 +239,7 @@ def cmd_run(args):
     t_start = time.perf_counter()
     dataset = _load_dataset(args)
     schedule = _load_schedule(args.outages)
-    params = _load_params(args.params, dataset)
+    params = _load_params(args.params, dataset, error_free=args.imu_errors == "none")
     imu, synth = _imu_source(dataset, args.imu_errors, args.seed)
     print(f"IMU: {imu.source}", file=sys.stderr)
     result = run_offline(dataset, imu, synth, schedule, params, args.output_rate,

@@ -76,10 +76,16 @@ def reference_state(ref, t):
     return np.array([lat, lon, h]), vel, euler
 
 
-def initial_state(ref, t0, params):
+def initial_state(ref, t0, params, truth=None):
     """The paper's initialization: state from the reference at ``t0``; covariance from
-    ``ini_align_err``, the GNSS accuracy and the bias statistics; biases from calibration."""
-    llh, vel, euler = reference_state(ref, t0)
+    ``ini_align_err``, the GNSS accuracy and the bias statistics; biases from calibration.
+
+    With a synthesized IMU, ``truth`` (its 200 Hz trajectory, which starts at ``t0``) gives
+    the state instead, so that the mechanization starts exactly where the IMU was made."""
+    if truth is not None and abs(truth.t[0] - t0) < 1e-9:
+        llh, vel, euler = truth.llh[0], truth.vel_n[0], truth.euler[0]
+    else:
+        llh, vel, euler = reference_state(ref, t0)
     imu = params.imu_model()
     nav = NavState(quat_from_euler(euler), llh, vel, np.array(params["imu.gyro_bias"]),
                    np.array(params["imu.accel_bias"]))

@@ -1,0 +1,79 @@
+"""Benchmark of the offline run on the whole Turin drive with the paper's seven outages.
+
+Prints the wall time of ``ins-gnss-fusion run`` (loading, IMU synthesis, filter, writing the
+solution, metrics and figures), its real-time factor, and the cost of one IMU step in the
+filter (microseconds), split into mechanization only, filter without GNSS, and the full
+loop. Target: the whole 1260 s drive in under 12.6 s (100x real time).
+
+    .venv/bin/python bench/core.py [--repeat N]
+"""
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    os.chdir(ROOT)
+    from ins_gnss_fusion import config, pipeline
+    from ins_gnss_fusion.cli import _imu_source, run_offline
+    from ins_gnss_fusion.core import mechanization
+    from ins_gnss_fusion.core.filter import InsGnssFilter
+    from ins_gnss_fusion.data.outages import load_outages
+    from ins_gnss_fusion.data.turin import load_dataset
+
+    exe = os.path.join(os.path.dirname(sys.executable), "ins-gnss-fusion")
+    walls = []
+    for _ in range(args.repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            subprocess.run([exe, "run", "--outages", "config/outages_paper.yaml", "--out",
+                            os.path.join(tmp, "out")], check=True, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+            walls.append(time.perf_counter() - t0)
+    ds = load_dataset("bags/turin")
+    duration = float(ds.ref.t[-1] - ds.ref.t[0])
+    best = min(walls)
+    print(f"ins-gnss-fusion run, whole Turin drive ({duration:.0f} s) with 7 outages:")
+    print(f"  wall time  best {best:.2f} s, median {np.median(walls):.2f} s over {len(walls)} runs"
+          f" (process start, loading, synthesis, filter, CSV, report, 7 figures)")
+    print(f"  real-time factor {duration / best:.0f}x (target >= 100x, i.e. < {duration / 100:.1f} s)")
+
+    imu, synth = _imu_source(ds, "ekinox", 0)
+    params = config.validate({})
+    sched = load_outages("config/outages_paper.yaml")
+    n = len(imu.t) - 1
+    t = time.perf_counter()
+    res = run_offline(ds, imu, synth, sched, params, 10.0)
+    full = time.perf_counter() - t
+    state = tuple(synth.truth.state(0))
+    g, a, tl = imu.gyro.tolist(), imu.accel.tolist(), imu.t.tolist()
+    t = time.perf_counter()
+    for k in range(1, len(tl)):
+        state, _ = mechanization.step(state, g[k], a[k], tl[k] - tl[k - 1])
+    mech = time.perf_counter() - t
+    nav, P0 = pipeline.initial_state(ds.ref, imu.t[0], params)
+    filt = InsGnssFilter(params.filter_config(), imu.t[0], nav, P0)
+    t = time.perf_counter()
+    pipeline.run_filter(filt, imu.t[1:], imu.gyro[1:], imu.accel[1:], [], 10.0)
+    ins = time.perf_counter() - t
+    print(f"per IMU step ({n} steps):")
+    print(f"  mechanization alone          {mech / n * 1e6:6.1f} us")
+    print(f"  filter, no GNSS (cov 20 Hz)  {ins / n * 1e6:6.1f} us")
+    print(f"  filter with GNSS and outages {res.wall_time / n * 1e6:6.1f} us "
+          f"({res.stats['gnss_applied']} updates; loop {res.wall_time:.2f} s, "
+          f"run_offline {full:.2f} s)")
+
+
+if __name__ == "__main__":
+    main()
