@@ -1,0 +1,392 @@
+"""The ROS edge conversions (``ins_gnss_fusion.ros.conversions``): every round trip, the
+orientation against scipy, the output covariances against finite differences of the exact
+maps, the input validation, and the parameters file (``config/fusion.yaml``) against its
+generator. No DDS: messages are built and read in memory."""
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from ins_gnss_fusion import config
+from ins_gnss_fusion.core import earth
+from ins_gnss_fusion.core.attitude import dcm_from_quat, quat_from_euler, quat_mult
+from ins_gnss_fusion.core.state import ATT, BG_GM, BG_RW, POS, VEL
+from ins_gnss_fusion.ros import conversions as cv
+from ins_gnss_fusion.ros import params as rosparams
+
+T = earth.NED_ENU
+D = np.diag([1.0, -1.0, -1.0])
+LLH = np.array([math.radians(45.06), math.radians(7.66), 250.0])
+DATUM = np.array([math.radians(45.02), math.radians(7.60), 240.0])
+
+
+def _random_spd(rng, n, scale=1.0):
+    a = rng.standard_normal((n, n)) * scale
+    return a @ a.T + n * scale * scale * np.eye(n) * 0.1
+
+
+# ---------------------------------------------------------------------------------- stamps
+def test_stamp_round_trip_exact_for_week_seconds():
+    from builtin_interfaces.msg import Time
+    rng = np.random.default_rng(1)
+    for sec, ns in zip(rng.integers(0, 604800, 500), rng.integers(0, 10 ** 9, 500)):
+        st = Time(sec=int(sec), nanosec=int(ns))
+        t = cv.stamp_to_sec(st)
+        assert t == sec + ns * 1e-9
+        back = cv.sec_to_stamp(t)
+        assert (back.sec, back.nanosec) == (sec, ns)
+
+
+def test_stamp_carry_and_negative_and_epoch():
+    st = cv.sec_to_stamp(41.9999999998)      # rounds up to the next second
+    assert (st.sec, st.nanosec) == (42, 0)
+    st = cv.sec_to_stamp(-1.25)
+    assert (st.sec, st.nanosec) == (-2, 750_000_000)
+    assert cv.stamp_to_sec(st) == -1.25
+    st = cv.sec_to_stamp(10.0)
+    assert (st.sec, st.nanosec) == (10, 0)
+    # Unix epoch: a float resolves 0.24 us there; the round trip is within that
+    from builtin_interfaces.msg import Time
+    st = Time(sec=1_700_000_000, nanosec=123_456_789)
+    back = cv.sec_to_stamp(cv.stamp_to_sec(st))
+    assert back.sec == st.sec and abs(back.nanosec - st.nanosec) <= 240
+    with pytest.raises(ValueError):
+        cv.sec_to_stamp(float("nan"))
+
+
+# ---------------------------------------------------------------------------------- vectors
+def test_flu_frd_and_enu_ned_vectors_round_trip():
+    v = (1.5, -2.25, 3.125)
+    assert cv.flu_frd(v) == (1.5, 2.25, -3.125)
+    assert cv.flu_frd(cv.flu_frd(v)) == v
+    assert cv.enu_ned(v) == (-2.25, 1.5, -3.125)
+    assert cv.enu_ned(cv.enu_ned(v)) == v
+    # the same as the matrices
+    assert np.array_equal(np.array(cv.enu_ned(v)), T @ np.array(v))
+    assert np.array_equal(np.array(cv.flu_frd(v)), D @ np.array(v))
+
+
+def test_covariance_enu_ned_round_trip():
+    rng = np.random.default_rng(2)
+    c = _random_spd(rng, 3)
+    c_ned = cv.cov_enu_ned(c)
+    assert np.array_equal(c_ned, T @ c @ T.T)
+    # variances swap E<->N and keep U=D; the EU and NU covariances change sign
+    assert c_ned[0, 0] == c[1, 1] and c_ned[1, 1] == c[0, 0] and c_ned[2, 2] == c[2, 2]
+    assert c_ned[0, 2] == -c[1, 2] and c_ned[0, 1] == c[0, 1]
+    assert np.array_equal(cv.cov_enu_ned(c_ned), c)
+    assert np.array_equal(cv.cov_flu_frd(cv.cov_flu_frd(c)), c)
+
+
+def test_degrees_round_trip():
+    rng = np.random.default_rng(3)
+    for lat, lon, h in zip(rng.uniform(-90, 90, 200), rng.uniform(-180, 180, 200),
+                           rng.uniform(-100, 5000, 200)):
+        llh = cv.llh_from_degrees(lat, lon, h)
+        assert abs(llh[0] - lat * math.pi / 180) <= 4.5e-16     # 2 ulp of pi/2
+        back = cv.degrees_from_llh(llh)
+        assert back[0] == pytest.approx(lat, abs=1e-13) and back[1] == pytest.approx(lon, abs=1e-13)
+        assert back[2] == h
+
+
+# ---------------------------------------------------------------------------------- orientation
+def _random_euler(rng):
+    return np.array([rng.uniform(-math.pi, math.pi), rng.uniform(-1.4, 1.4),
+                     rng.uniform(-math.pi, math.pi)])
+
+
+def test_shuster_quaternion_is_the_hamilton_quaternion_of_the_transpose():
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        q = quat_from_euler(_random_euler(rng))
+        # scipy: Hamilton, scalar last; as_matrix() is the rotation v' = R v
+        assert np.allclose(Rotation.from_quat(q).as_matrix(), dcm_from_quat(q).T,
+                           rtol=0, atol=1e-14)
+
+
+def test_ned_to_ecef_quaternion_matches_mat_ne():
+    rng = np.random.default_rng(5)
+    for lat, lon in zip(rng.uniform(-1.5, 1.5, 20), rng.uniform(-3.1, 3.1, 20)):
+        h = cv._h_ned_to_ecef(lat, lon)
+        assert np.allclose(cv.hamilton_matrix(h), earth.mat_ne(lat, lon).T, rtol=0, atol=1e-15)
+
+
+def test_map_orientation_against_scipy():
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        q = quat_from_euler(_random_euler(rng))
+        r_expected = T @ dcm_from_quat(q).T @ D       # R_enu_flu = T C_b^n D
+        ros = np.array(cv.map_orientation(q))
+        ref = Rotation.from_matrix(r_expected).as_quat()
+        assert ros[3] >= 0.0
+        assert np.allclose(ros, ref if ref[3] >= 0 else -ref, rtol=0, atol=1e-12)
+        assert np.allclose(Rotation.from_quat(ros).as_matrix(), r_expected, rtol=0, atol=1e-12)
+
+
+def test_map_orientation_on_the_datum_axes_against_scipy():
+    rng = np.random.default_rng(7)
+    n = earth.mat_ne(DATUM[0], DATUM[1]) @ earth.mat_ne(LLH[0], LLH[1]).T   # C_n^n0
+    h_map, a = cv.map_rotation(LLH, DATUM)
+    assert np.allclose(a, T @ n, rtol=0, atol=1e-15)
+    # a few km from the datum: about 1e-3 rad between the local and the datum axes
+    assert 5e-4 < np.arccos((np.trace(n) - 1) / 2) < 2e-3
+    for _ in range(20):
+        q = quat_from_euler(_random_euler(rng))
+        r_expected = T @ n @ dcm_from_quat(q).T @ D
+        ros = np.array(cv.map_orientation(q, h_map))
+        assert np.allclose(Rotation.from_quat(ros).as_matrix(), r_expected, rtol=0, atol=1e-12)
+        back = cv.quat_from_map_orientation(ros, h_map)
+        qn = q if q[3] >= 0 else -q
+        assert np.allclose(back, qn, rtol=0, atol=1e-13)
+
+
+def test_orientation_examples():
+    # level, heading north (yaw 0): base_link x (forward) points north = map +y
+    ros = cv.map_orientation(quat_from_euler([0.0, 0.0, 0.0]))
+    r = Rotation.from_quat(ros).as_matrix()
+    assert np.allclose(r @ [1, 0, 0], [0, 1, 0], atol=1e-15)
+    assert np.allclose(r @ [0, 1, 0], [-1, 0, 0], atol=1e-15)   # left = west
+    assert np.allclose(r @ [0, 0, 1], [0, 0, 1], atol=1e-15)    # up = up
+    # heading east (yaw 90 deg NED) is the REP-103 yaw 0
+    ros = cv.map_orientation(quat_from_euler([0.0, 0.0, math.pi / 2]))
+    assert np.allclose(ros, [0, 0, 0, 1], atol=1e-15)
+
+
+# ---------------------------------------------------------------------------------- covariances
+def _inject(quat, llh, vel, dx):
+    """The filter's closed-loop correction (filter._inject) for an error-state vector."""
+    dq = dx[ATT]
+    q = quat_mult(np.array([dq[0], dq[1], dq[2], math.sqrt(1 - dq @ dq)]), quat)
+    q = q / np.linalg.norm(q)
+    m, n = earth.radii(llh[0])
+    dr = dx[POS]
+    llh1 = np.array([llh[0] + dr[0] / (m + llh[2]), llh[1] + dr[1] / ((n + llh[2]) * math.cos(llh[0])),
+                     llh[2] - dr[2]])
+    return q, llh1, vel + dx[VEL]
+
+
+def _pose(quat, llh):
+    h_map, _ = cv.map_rotation(llh, DATUM)
+    pos = earth.llh_to_enu(llh, DATUM)
+    rot = Rotation.from_quat(cv.map_orientation(quat, h_map))
+    return pos, rot
+
+
+def test_pose_covariance_matches_finite_differences_of_the_exact_map():
+    rng = np.random.default_rng(8)
+    quat = quat_from_euler([0.05, -0.03, 1.1])
+    vel = np.array([8.0, -3.0, 0.2])
+    P = _random_spd(rng, 21, 1e-2)
+    jfd = np.zeros((6, 6))
+    for i in range(6):
+        # rad/2 and m; ECEF coordinates round at 1e-9 m, hence the metre step
+        eps = 1e-5 if i < 3 else 1.0
+        dx = np.zeros(21)
+        dx[i] = eps
+        pos1, rot1 = _pose(*_inject(quat, LLH, vel, dx)[0:2])
+        pos2, rot2 = _pose(*_inject(quat, LLH, vel, -dx)[0:2])
+        jfd[0:3, i] = (pos1 - pos2) / (2 * eps)
+        jfd[3:6, i] = (rot1 * rot2.inv()).as_rotvec() / (2 * eps)   # small rotation, map axes
+    _, a = cv.map_rotation(LLH, DATUM)
+    J = np.zeros((6, 6))
+    J[0:3, 3:6] = a
+    J[3:6, 0:3] = 2.0 * a @ dcm_from_quat(quat).T
+    assert np.allclose(jfd[0:3], J[0:3], rtol=0, atol=1e-9)
+    assert np.allclose(jfd[3:6, 0:3], J[3:6, 0:3], rtol=0, atol=1e-9)
+    # the local level frame turns by 1/R per metre of position error: 1.6e-7 rad/m, left out
+    assert np.allclose(jfd[3:6, 3:6], 0.0, rtol=0, atol=2e-7)
+    got = cv.pose_covariance(P, quat, a)
+    assert np.allclose(got, J @ P[0:6, 0:6] @ J.T, rtol=1e-12, atol=1e-18)
+    assert np.array_equal(got, got.T)
+    assert np.all(np.linalg.eigvalsh(got) > 0)
+
+
+def test_twist_covariance_matches_finite_differences():
+    rng = np.random.default_rng(9)
+    quat = quat_from_euler([0.05, -0.03, 1.1])
+    vel = np.array([8.0, -3.0, 0.2])
+    P = _random_spd(rng, 21, 1e-2)
+    jfd = np.zeros((6, 21))
+    eps = 1e-6
+    for i in list(range(0, 3)) + list(range(6, 9)) + list(range(9, 15)):
+        dx = np.zeros(21)
+        dx[i] = eps
+        q1, _, v1 = _inject(quat, LLH, vel, dx)
+        q2, _, v2 = _inject(quat, LLH, vel, -dx)
+        jfd[0:3, i] = (D @ dcm_from_quat(q1) @ v1 - D @ dcm_from_quat(q2) @ v2) / (2 * eps)
+        # rate error: true minus estimate = -(total gyro bias error), FLU
+        db = dx[BG_RW] + dx[BG_GM]
+        jfd[3:6, i] = D @ (-db) / eps
+    arw = np.array([1.5e-4, 1.6e-4, 1.8e-4])
+    period = 0.02
+    expected = jfd @ P @ jfd.T
+    expected[3:6, 3:6] += np.diag(arw ** 2 / period)
+    v_b_frd = dcm_from_quat(quat) @ vel
+    got = cv.twist_covariance(P, quat, v_b_frd, arw, period)
+    assert np.allclose(got, expected, rtol=1e-7, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(got) > 0)
+
+
+def test_navsat_covariance_is_enu_of_the_position_block():
+    rng = np.random.default_rng(10)
+    P = _random_spd(rng, 21)
+    assert np.allclose(cv.navsat_covariance(P), T @ P[POS, POS] @ T.T, rtol=0, atol=1e-15)
+
+
+def test_is_covariance():
+    assert cv.is_covariance(np.eye(3))
+    assert not cv.is_covariance(np.zeros((3, 3)))
+    assert not cv.is_covariance(-np.eye(3))
+    assert not cv.is_covariance(np.diag([1.0, 1.0, -1e-3]))
+    assert not cv.is_covariance(np.array([[1.0, 2.0, 0], [2.0, 1.0, 0], [0, 0, 1]]))  # indefinite
+    assert not cv.is_covariance(np.array([[1.0, 0.5, 0], [0.0, 1.0, 0], [0, 0, 1]]))  # asymmetric
+    assert not cv.is_covariance(np.diag([1.0, np.nan, 1.0]))
+
+
+# ---------------------------------------------------------------------------------- inputs
+def _imu(gyro=(0.1, 0.2, 0.3), accel=(0.5, -0.4, 9.8)):
+    from sensor_msgs.msg import Imu
+    m = Imu()
+    m.header.stamp.sec, m.header.stamp.nanosec = 100, 5_000_000
+    m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = gyro
+    m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = accel
+    return m
+
+
+def test_imu_sample_flu_and_frd():
+    t, g, a, reason = cv.imu_sample(_imu(), flu=True)
+    assert t == 100.005 and reason == ""
+    assert g == (0.1, -0.2, -0.3) and a == (0.5, 0.4, -9.8)
+    _, g, a, _ = cv.imu_sample(_imu(), flu=False)
+    assert g == (0.1, 0.2, 0.3) and a == (0.5, -0.4, 9.8)
+
+
+def test_imu_sample_refusals():
+    assert cv.imu_sample(_imu(gyro=(0.1, math.nan, 0.0)))[3] == "non-finite value"
+    assert cv.imu_sample(_imu(accel=(0.0, 0.0, math.inf)))[3] == "non-finite value"
+    m = _imu()
+    m.angular_velocity_covariance[0] = -1.0
+    assert cv.imu_sample(m)[3] == "angular velocity not provided"
+    m = _imu()
+    m.linear_acceleration_covariance[0] = -1.0
+    assert cv.imu_sample(m)[3] == "linear acceleration not provided"
+    m = _imu()
+    m.orientation_covariance[0] = -1.0        # no orientation: normal for a raw IMU
+    assert cv.imu_sample(m)[3] == ""
+
+
+def _fix(cov=None, kind=None, status=0, lat=45.0, lon=7.5, alt=250.0):
+    from sensor_msgs.msg import NavSatFix
+    m = NavSatFix()
+    m.header.stamp.sec, m.header.stamp.nanosec = 100, 200_000_000
+    m.status.status = status
+    m.latitude, m.longitude, m.altitude = lat, lon, alt
+    if cov is not None:
+        m.position_covariance = np.asarray(cov, dtype=float).ravel()
+    m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_UNKNOWN if kind is None else kind
+    return m
+
+
+DEFAULT_POS = np.diag([1.0, 1.0, 9.0])
+
+
+def test_navsatfix_to_fix_known_covariance_to_ned():
+    from sensor_msgs.msg import NavSatFix
+    c_enu = np.array([[4.0, 0.5, 0.1], [0.5, 1.0, 0.2], [0.1, 0.2, 9.0]])
+    fx, reason = cv.navsatfix_to_fix(_fix(c_enu, NavSatFix.COVARIANCE_TYPE_KNOWN), DEFAULT_POS)
+    assert reason == "" and not fx.cov_replaced
+    assert fx.t == 100.2
+    assert np.array_equal(fx.llh, [math.radians(45.0), math.radians(7.5), 250.0])
+    assert np.array_equal(fx.cov_ned, T @ c_enu @ T.T)
+    # diagonal known: the off-diagonal entries are ignored
+    fx, _ = cv.navsatfix_to_fix(_fix(c_enu, NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN),
+                                DEFAULT_POS)
+    assert np.array_equal(fx.cov_ned, np.diag([1.0, 4.0, 9.0]))
+
+
+def test_navsatfix_to_fix_unknown_and_bad_covariances():
+    from sensor_msgs.msg import NavSatFix
+    fx, _ = cv.navsatfix_to_fix(_fix(), DEFAULT_POS)
+    assert np.array_equal(fx.cov_ned, DEFAULT_POS) and not fx.cov_replaced
+    for bad in (np.zeros((3, 3)), -np.eye(3), np.diag([1.0, -1.0, 1.0]), np.diag([1, np.nan, 1])):
+        for kind in (NavSatFix.COVARIANCE_TYPE_KNOWN, NavSatFix.COVARIANCE_TYPE_APPROXIMATED):
+            fx, reason = cv.navsatfix_to_fix(_fix(bad, kind), DEFAULT_POS)
+            assert reason == "" and fx.cov_replaced
+            assert np.array_equal(fx.cov_ned, DEFAULT_POS)
+
+
+def test_navsatfix_to_fix_refusals():
+    assert cv.navsatfix_to_fix(_fix(status=-1), DEFAULT_POS) == (None, "no fix (status < 0)")
+    assert cv.navsatfix_to_fix(_fix(lat=math.nan), DEFAULT_POS)[1] == "non-finite position"
+    assert cv.navsatfix_to_fix(_fix(alt=math.inf), DEFAULT_POS)[1] == "non-finite position"
+    assert cv.navsatfix_to_fix(_fix(lat=91.0), DEFAULT_POS)[1] == \
+        "latitude or longitude out of range"
+    fx, reason = cv.navsatfix_to_fix(_fix(status=2), DEFAULT_POS)    # GBAS fix is a fix
+    assert reason == "" and fx is not None
+
+
+def test_twist_to_velocity():
+    from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
+    default = np.diag([0.01, 0.01, 0.04])
+    m = TwistWithCovarianceStamped()
+    m.header.stamp.sec = 7
+    m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z = 1.0, 2.0, 0.5
+    v, reason = cv.twist_to_velocity(m, True, default)
+    assert reason == "" and np.array_equal(v.vel_ned, [2.0, 1.0, -0.5]) and v.t == 7.0
+    assert np.array_equal(v.cov_ned, default) and not v.cov_replaced   # all-zero: unknown
+    c6 = np.zeros((6, 6))
+    c6[0:3, 0:3] = np.diag([0.04, 0.01, 0.09])
+    m.twist.covariance = c6.ravel()
+    v, _ = cv.twist_to_velocity(m, True, default)
+    assert np.array_equal(v.cov_ned, np.diag([0.01, 0.04, 0.09])) and not v.cov_replaced
+    c6[0, 0] = -0.04
+    m.twist.covariance = c6.ravel()
+    v, _ = cv.twist_to_velocity(m, True, default)
+    assert v.cov_replaced and np.array_equal(v.cov_ned, default)
+    m.twist.twist.linear.y = math.nan
+    assert cv.twist_to_velocity(m, True, default) == (None, "non-finite velocity")
+    s = TwistStamped()
+    s.twist.linear.x = 3.0
+    v, _ = cv.twist_to_velocity(s, False, default)
+    assert np.array_equal(v.vel_ned, [0.0, 3.0, -0.0]) and np.array_equal(v.cov_ned, default)
+
+
+# ---------------------------------------------------------------------------------- params file
+def test_fusion_yaml_is_the_generated_one():
+    committed = (rosparams.CONFIG_DIR / "fusion.yaml").read_text(encoding="utf-8")
+    assert committed == rosparams.fusion_yaml(), (
+        "config/fusion.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml fusion "
+        "> config/fusion.yaml")
+
+
+def test_fusion_yaml_has_every_key_and_reads_back_as_the_defaults():
+    path = rosparams.CONFIG_DIR / "fusion.yaml"
+    values = config.load_params_file(path)
+    assert set(values) == {p.name for p in config.PARAMETERS}
+    assert config.validate(values).values == config.validate().values
+    # every key has its comment just above: meaning, unit, default
+    lines = path.read_text(encoding="utf-8").splitlines()
+    where, group = {}, None
+    for k, line in enumerate(lines):
+        if line.startswith("#") or not line.strip() or line.strip().startswith("#"):
+            continue
+        indent = len(line) - len(line.lstrip())
+        name = line.strip().split(":")[0]
+        if indent == 4:
+            group = name if line.rstrip().endswith(":") else None
+            if group is None:
+                where[name] = k
+        elif indent == 6:
+            where[f"{group}.{name}"] = k
+    assert set(where) == {p.name for p in config.PARAMETERS}
+    for p in config.PARAMETERS:
+        i = where[p.name]
+        comment = []
+        while lines[i - 1].strip().startswith("#"):
+            i -= 1
+            comment.insert(0, lines[i].strip().lstrip("#").strip())
+        text = " ".join(comment)
+        assert text.startswith(p.doc.split()[0]), p.name
+        assert f"default {rosparams._yaml_value(p.default)}" in text, p.name
+        assert p.unit == "-" or f"[{p.unit}]" in text, p.name
