@@ -1,0 +1,355 @@
+"""Initial state of the filter: live auto-initialization, or from stated values.
+
+:class:`AutoInitializer` is a small state machine fed with the same samples as the filter
+(raw IMU in FRD, :class:`~ins_gnss_fusion.core.filter.GnssFix` with the antenna position and
+velocity). It is ready once it has
+
+1. **level** -- roll and pitch from the mean specific force over a still period of at least
+   ``init.still_time``. A sample is still when the rate norm is below
+   ``init.still_gyro_max`` *and* its specific force is within :data:`STILL_ACCEL_DEV` of the
+   run's mean (a car that drives off straight does not turn: its acceleration shows it)
+   *and* the latest GNSS speed is below :data:`STILL_SPEED_MAX`; a fix that shows that speed
+   during a still run keeps only the part of the run older than :data:`MOTION_MARGIN`
+   before it. At rest ``f_b = -C_n^b g^n``, so with ``f = mean(accel) - b_a`` (prior bias
+   removed) ``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, hypot(f_y, f_z))``. The body
+   rotation after the still period is integrated from the gyros (prior bias removed; the
+   Earth rate, 7e-5 rad/s, is neglected), so roll and pitch are carried to the moment of
+   the fix that gives the heading. A newer still period replaces an older one.
+2. **a fix** -- the latest valid fix gives the position of the IMU (the antenna position
+   minus the lever arm ``C_b^n l_b``), the GNSS velocity the velocity (minus the lever-arm
+   rate ``C_b^n (omega x l_b)``). A fix without velocity is paired with the previous one
+   at least 1 s older: their difference gives the velocity.
+3. **heading** -- the GNSS course ``atan2(v_e, v_n)`` once the horizontal speed exceeds
+   ``init.heading_speed`` (a car moves along its x axis; side slip is neglected).
+
+If the vehicle never stood still before it reached the heading speed, roll and pitch are
+those of a level start carried by the gyros, with the large one-sigma
+:data:`LEVEL_ASSUMED_STD` (0.1 rad: a 10 % slope).
+
+The state is taken at the stamp of the heading fix, ``t0 = fix.t``; IMU samples newer than
+``t0`` that were already pushed are kept (:meth:`AutoInitializer.samples_after`) so the
+caller can replay them into the filter, which loses nothing when the fix arrives after the
+IMU. The initial covariance comes from the same sources:
+
+* roll, pitch: the scatter of the mean specific force (``var(f) / n``, which holds the
+  accelerometer white noise and any vibration), the accelerometer bias uncertainty
+  (turn-on and Gauss-Markov sigma) over ``g``, and the gyro bias uncertainty times the time
+  the gyros carried the level;
+* yaw: ``init.heading_std``;
+* position and velocity: the fix's own NED covariances (full matrices);
+* biases: as :func:`~ins_gnss_fusion.core.filter.initial_covariance` (turn-on variation for
+  the random-walk states, stationary sigma for the Gauss-Markov ones); prior means are the
+  calibrated ``imu.gyro_bias`` and ``imu.accel_bias``.
+
+:func:`from_parameters` builds the state of ``initial_state.mode: parameters`` instead.
+
+numpy only, no ROS.
+"""
+import math
+from collections import deque
+
+import numpy as np
+
+from . import earth
+from .attitude import dcm_from_quat, euler_from_dcm, quat_from_euler
+from .filter import NavState, initial_covariance
+from .imu_model import ImuErrorModel
+from .measurements import antenna_llh
+from .state import POS, VEL
+
+#: One-sigma of roll and pitch when the vehicle was never still before moving (rad).
+LEVEL_ASSUMED_STD = 0.1
+#: Shortest baseline (s) of two fixes whose difference gives the velocity of a fix without one.
+POSITION_DIFFERENCE_BASELINE = 1.0
+#: A sample is not still when its specific force is this far from the still run's mean
+#: (m/s^2): a car that starts moving without turning is caught by its acceleration.
+STILL_ACCEL_DEV = 0.5
+#: No sample is still while the latest GNSS speed is at least this (m/s) ...
+STILL_SPEED_MAX = 0.5
+#: ... and a still run that such a fix ends keeps only its part older than this before the
+#: fix (s): the vehicle started to move some time before the GNSS saw the speed.
+MOTION_MARGIN = 2.0
+
+
+class AutoInitializer:
+    """Auto-initialization from the IMU at rest and the GNSS course (module docstring).
+
+    Parameters
+    ----------
+    still_time, still_gyro_max, heading_speed, heading_std : the ``init.*`` parameters
+        (s, rad/s, m/s, rad).
+    imu : ImuErrorModel, for the bias statistics of the covariance.
+    gyro_bias, accel_bias : (3,) prior bias means (FRD).
+    lever_arm_b : (3,) antenna position in the body frame (m, FRD).
+    keep : seconds of IMU samples kept for :meth:`samples_after`.
+    """
+
+    def __init__(self, still_time, still_gyro_max, heading_speed, heading_std,
+                 imu: ImuErrorModel, gyro_bias, accel_bias, lever_arm_b, keep=2.0):
+        self.still_time = float(still_time)
+        self.still_gyro_max = float(still_gyro_max)
+        self.heading_speed = float(heading_speed)
+        self.heading_std = float(heading_std)
+        self.imu = imu
+        self._bg = tuple(float(v) for v in gyro_bias)
+        self._ba = tuple(float(v) for v in accel_bias)
+        self.lever_arm_b = np.asarray(lever_arm_b, dtype=float)
+        self._keep = max(float(keep), MOTION_MARGIN + 1.0)
+        self._t = None                 # stamp of the last IMU sample
+        self._t_first = None           # stamp of the first IMU sample
+        self._win = None               # open still run: [t_start, n, s0, s1, s2, q0, q1, q2]
+        self._win_hist = deque()       # (t, window sums after t, rel) of the open run
+        self._level = None             # committed: (roll, pitch, var_rp, t_end, rel_end)
+        self._rel = (0.0, 0.0, 0.0, 1.0)   # C_{b(first sample)}^{b(now)}, Shuster quaternion
+        self._omega = (0.0, 0.0, 0.0)  # last compensated rate (FRD)
+        self._samples = deque()        # (t, gyro, accel, rel after t, omega)
+        self._fixes = deque()          # valid fixes of the last few seconds
+        self._speed = None             # horizontal GNSS speed of the latest fix (m/s)
+        self._candidate = None         # (fix, vel_n, cov_vel) ready for heading
+        self._result = None
+        self.level_assumed = False
+        self._accel_bias_var = float(np.max(np.square(imu.accel_turn_on_std)
+                                            + np.square(imu.accel_gm_std)))
+        self._gyro_bias_var = float(np.max(np.square(imu.gyro_turn_on_std)
+                                           + np.square(imu.gyro_gm_std)))
+
+    # ------------------------------------------------------------------ inputs
+    def push_imu(self, t, gyro, accel):
+        """One raw IMU sample (rad/s, m/s^2, FRD) covering ``(t_prev, t]``.
+
+        Returns '' when used, else the reason ('non-finite value', 'stamp went backwards',
+        'duplicate stamp').
+        """
+        t = float(t)
+        g0, g1, g2 = gyro[0] - self._bg[0], gyro[1] - self._bg[1], gyro[2] - self._bg[2]
+        a0, a1, a2 = accel[0] - self._ba[0], accel[1] - self._ba[1], accel[2] - self._ba[2]
+        if not math.isfinite(t + g0 + g1 + g2 + a0 + a1 + a2):
+            return "non-finite value"
+        if self._t is not None and t <= self._t:
+            return "duplicate stamp" if t == self._t else "stamp went backwards"
+        if self._t is None:
+            self._t_first = t
+        else:
+            dt = t - self._t
+            self._rel = _rotate(self._rel, g0 * dt, g1 * dt, g2 * dt)
+        self._t = t
+        self._omega = (g0, g1, g2)
+        w = self._win
+        still = (math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) < self.still_gyro_max
+                 and (self._speed is None or self._speed < STILL_SPEED_MAX))
+        if still and w is not None and w[1] >= 20:
+            n = w[1]
+            d0, d1, d2 = a0 - w[2] / n, a1 - w[3] / n, a2 - w[4] / n
+            still = d0 * d0 + d1 * d1 + d2 * d2 < STILL_ACCEL_DEV * STILL_ACCEL_DEV
+        if still:
+            if w is None:
+                w = self._win = [t, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            w[1] += 1
+            w[2] += a0
+            w[3] += a1
+            w[4] += a2
+            w[5] += a0 * a0
+            w[6] += a1 * a1
+            w[7] += a2 * a2
+            hist = self._win_hist
+            hist.append((t, tuple(w), self._rel))
+            while t - hist[0][0] > MOTION_MARGIN + 1.0:
+                hist.popleft()
+        elif w is not None:
+            self._close_window(None)
+        self._samples.append((t, tuple(gyro), tuple(accel), self._rel, self._omega))
+        horizon = t - self._keep
+        while self._samples[0][0] < horizon:
+            self._samples.popleft()
+        if self._candidate is not None and self._result is None and t >= self._candidate[0].t:
+            self._finish(*self._candidate)
+        return ""
+
+    def push_gnss(self, fix):
+        """One :class:`~ins_gnss_fusion.core.filter.GnssFix` (antenna; velocity optional)."""
+        if self._result is not None:
+            return
+        llh = np.asarray(fix.llh, dtype=float)
+        if llh.shape != (3,) or not np.all(np.isfinite(llh)):
+            return
+        if self._fixes and fix.t <= self._fixes[-1].t:
+            return
+        vel, cov_v = fix.vel_n, fix.cov_vel_ned
+        if vel is None:
+            base = None
+            for old in reversed(self._fixes):
+                if fix.t - old.t >= POSITION_DIFFERENCE_BASELINE:
+                    base = old
+                    break
+            if base is not None:
+                dt = fix.t - base.t
+                vel = earth.llh_delta_to_ned(llh, np.asarray(base.llh, dtype=float)) / dt
+                cov_v = (np.asarray(fix.cov_pos_ned) + np.asarray(base.cov_pos_ned)) / dt ** 2
+        self._fixes.append(fix)
+        while fix.t - self._fixes[0].t > 3.0 * POSITION_DIFFERENCE_BASELINE:
+            self._fixes.popleft()
+        self._speed = None if vel is None else math.hypot(vel[0], vel[1])
+        if self._speed is not None and self._speed >= STILL_SPEED_MAX and self._win is not None:
+            # moving: the open still run ends some time before this fix; keep what is
+            # older than MOTION_MARGIN before it
+            self._close_window(fix.t - MOTION_MARGIN)
+        if vel is not None and self._speed > self.heading_speed:
+            self._candidate = (fix, np.asarray(vel, dtype=float), np.asarray(cov_v, dtype=float))
+            if self._t is not None and self._t >= fix.t:
+                self._finish(*self._candidate)
+
+    # ------------------------------------------------------------------ results
+    def result(self):
+        """``(t0, NavState, P0)`` when ready, else None (see :attr:`status`)."""
+        return self._result
+
+    def samples_after(self, t0):
+        """The pushed IMU samples newer than ``t0``: a list of ``(t, gyro, accel)``."""
+        return [(s[0], s[1], s[2]) for s in self._samples if s[0] > t0]
+
+    @property
+    def levelled(self):
+        """True once a still period has given roll and pitch."""
+        return self._level is not None
+
+    # ------------------------------------------------------------------ internals
+    def _close_window(self, t_cut):
+        """End the open still run (at its last sample, or its last sample <= ``t_cut``) and
+        commit it as the level if it lasted ``still_time``."""
+        hist = self._win_hist
+        snap = None
+        for item in reversed(hist):
+            if t_cut is None or item[0] <= t_cut:
+                snap = item
+                break
+        if snap is not None:
+            t_end, sums, rel_end = snap
+            if t_end - sums[0] >= self.still_time and sums[1] >= 2:
+                self._set_level(sums, t_end, rel_end)
+        self._win = None
+        hist.clear()
+
+    def _set_level(self, w, t_end, rel_end):
+        n = w[1]
+        f = [w[2] / n, w[3] / n, w[4] / n]
+        var = [max(w[5 + i] / n - f[i] * f[i], 0.0) / n for i in range(3)]
+        roll = math.atan2(-f[1], -f[2])
+        pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
+        g = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        var_rp = (max(var) + self._accel_bias_var) / (g * g)
+        self._level = (roll, pitch, var_rp, t_end, rel_end)
+
+    def _attitude_at(self, t):
+        """(rel quaternion, omega) of the last kept sample at or before ``t``."""
+        for s in reversed(self._samples):
+            if s[0] <= t:
+                return s[3], s[4]
+        return self._rel, self._omega
+
+    def _finish(self, fix, vel_ant, cov_v):
+        if self._win is not None:
+            self._close_window(fix.t - MOTION_MARGIN)
+        rel, omega = self._attitude_at(fix.t)
+        if self._level is not None:
+            roll0, pitch0, var_rp, t_level, rel_end = self._level
+        else:
+            roll0, pitch0, var_rp = 0.0, 0.0, LEVEL_ASSUMED_STD ** 2
+            t_level, rel_end = self._t_first, (0.0, 0.0, 0.0, 1.0)
+        # C_n^b(t0) = C_{b_level}^{b(t0)} C(roll0, pitch0, yaw_level); the unknown yaw of the
+        # level period only adds to the yaw (right-multiplied rotation about down), so the
+        # roll and pitch of that product with yaw_level = 0 are those at t0, whatever it was
+        carry = dcm_from_quat(np.array(rel)) @ dcm_from_quat(np.array(rel_end)).T
+        m = carry @ dcm_from_quat(quat_from_euler(np.array([roll0, pitch0, 0.0])))
+        e = euler_from_dcm(m)
+        yaw = math.atan2(vel_ant[1], vel_ant[0])
+        euler = np.array([e[0], e[1], yaw])
+        quat = quat_from_euler(euler)
+        mat_nb = dcm_from_quat(quat).T
+        la = self.lever_arm_b
+        llh = antenna_llh(np.asarray(fix.llh, dtype=float), mat_nb, -la)
+        vel = vel_ant - mat_nb @ np.cross(np.asarray(omega), la)
+        carried = 0.0 if t_level is None else max(fix.t - t_level, 0.0)
+        rp_std = math.sqrt(var_rp + self._gyro_bias_var * carried * carried)
+        att_std = np.array([rp_std, rp_std, self.heading_std])
+        P0 = initial_covariance(euler, att_std, np.ones(3), np.ones(3), self.imu)
+        P0[POS, POS] = _sym(fix.cov_pos_ned)
+        P0[VEL, VEL] = _sym(cov_v)
+        nav = NavState(quat, llh, vel, np.array(self._bg), np.array(self._ba))
+        self.level_assumed = self._level is None
+        self._result = (float(fix.t), nav, P0)
+
+    @property
+    def status(self):
+        """What the initializer waits for, e.g. 'levelling: 0.4/1.0 s still' (human-readable)."""
+        if self._result is not None:
+            extra = " (level assumed: never still before moving)" if self.level_assumed else ""
+            return "ready" + extra
+        parts = []
+        if not self._fixes:
+            parts.append("waiting for a fix")
+        if self._t is None:
+            parts.append("waiting for IMU")
+        else:
+            held = 0.0 if self._win is None else self._t - self._win[0]
+            if self._level is None and held < self.still_time:
+                parts.append(f"levelling: {held:.1f}/{self.still_time:.1f} s still")
+        speed = self._speed
+        now = "" if speed is None else f" (now {speed:.1f} m/s)"
+        parts.append(f"waiting for speed > {self.heading_speed:g} m/s for heading{now}")
+        return "; ".join(parts)
+
+
+def _rotate(q, ax, ay, az):
+    """``quat(a) (x) q`` for the rotation vector ``a`` of the body (Shuster product)."""
+    a2 = ax * ax + ay * ay + az * az
+    if a2 > 1e-16:
+        a = math.sqrt(a2)
+        k = math.sin(0.5 * a) / a
+        r4 = math.cos(0.5 * a)
+    else:
+        k = 0.5 - a2 / 48.0
+        r4 = 1.0 - a2 / 8.0
+    r1, r2, r3 = ax * k, ay * k, az * k
+    q1, q2, q3, q4 = q
+    n1 = r4 * q1 + q4 * r1 - (r2 * q3 - r3 * q2)
+    n2 = r4 * q2 + q4 * r2 - (r3 * q1 - r1 * q3)
+    n3 = r4 * q3 + q4 * r3 - (r1 * q2 - r2 * q1)
+    n4 = r4 * q4 - (r1 * q1 + r2 * q2 + r3 * q3)
+    inv = 1.0 / math.sqrt(n1 * n1 + n2 * n2 + n3 * n3 + n4 * n4)
+    return (n1 * inv, n2 * inv, n3 * inv, n4 * inv)
+
+
+def _sym(c):
+    c = np.asarray(c, dtype=float)
+    return 0.5 * (c + c.T)
+
+
+def auto_initializer(params, keep=None):
+    """An :class:`AutoInitializer` from :class:`~ins_gnss_fusion.config.FusionParams`."""
+    return AutoInitializer(params["init.still_time"], params["init.still_gyro_max"],
+                           params["init.heading_speed"], params["init.heading_std"],
+                           params.imu_model(), params["imu.gyro_bias"], params["imu.accel_bias"],
+                           params["gnss.lever_arm"],
+                           keep=params["filter.history"] if keep is None else keep)
+
+
+def from_parameters(params):
+    """Initial state of ``initial_state.mode: parameters``: ``(t0 or None, NavState, P0)``.
+
+    ``initial_state.lat``/``lon`` are degrees (as in the parameter table), ``h`` m,
+    ``rpy`` rad (FRD w.r.t. NED, ZYX), ``vel_ned`` m/s; the covariance is
+    :func:`~ins_gnss_fusion.core.filter.initial_covariance` of ``att_std``, ``pos_std``,
+    ``vel_std`` and the bias statistics; the prior bias means are ``imu.gyro_bias`` and
+    ``imu.accel_bias``. ``t0`` is ``initial_state.t``, or None when it is 0 (the caller then
+    takes the first IMU stamp).
+    """
+    euler = np.array(params["initial_state.rpy"], dtype=float)
+    llh = np.array([math.radians(params["initial_state.lat"]),
+                    math.radians(params["initial_state.lon"]), params["initial_state.h"]])
+    nav = NavState(quat_from_euler(euler), llh, np.array(params["initial_state.vel_ned"]),
+                   np.array(params["imu.gyro_bias"]), np.array(params["imu.accel_bias"]))
+    P0 = initial_covariance(euler, np.array(params["initial_state.att_std"]),
+                            np.array(params["initial_state.pos_std"]),
+                            np.array(params["initial_state.vel_std"]), params.imu_model())
+    t0 = params["initial_state.t"]
+    return (None if t0 == 0.0 else float(t0)), nav, P0
