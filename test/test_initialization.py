@@ -9,7 +9,7 @@ import pytest
 
 from ins_gnss_fusion import config
 from ins_gnss_fusion.core import earth
-from ins_gnss_fusion.core.attitude import quat_from_euler, wrap_angle
+from ins_gnss_fusion.core.attitude import dcm_from_euler, wrap_angle
 from ins_gnss_fusion.core.filter import (GnssFix, InsGnssFilter, euler_rate_matrix,
                                          initial_covariance)
 from ins_gnss_fusion.core.initialization import (LEVEL_ASSUMED_STD, auto_initializer,
@@ -28,8 +28,6 @@ def _still_imu(roll, pitch, n=400, t0=100.0, rate=200.0, noise=0.0, seed=0):
     """Raw samples of a body at rest with the given roll and pitch (yaw 0), prior biases in."""
     rng = np.random.default_rng(seed)
     g = earth.gravity(LLH[0], LLH[2])
-    c = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
-    from ins_gnss_fusion.core.attitude import dcm_from_euler
     c = dcm_from_euler([roll, pitch, 0.0])            # C_n^b
     f = -c @ np.array([0.0, 0.0, g]) + np.array(PARAMS["imu.accel_bias"])
     w = np.array(PARAMS["imu.gyro_bias"])
@@ -58,7 +56,8 @@ def test_from_parameters_degrees_and_covariance():
     assert np.array_equal(nav.vel_n, [1.0, 2.0, 0.1])
     assert np.array_equal(nav.gyro_bias, p["imu.gyro_bias"])
     assert np.array_equal(nav.accel_bias, p["imu.accel_bias"])
-    expected = initial_covariance(np.array([0.01, -0.02, 2.0]), np.array(p["initial_state.att_std"]),
+    expected = initial_covariance(np.array([0.01, -0.02, 2.0]),
+                                  np.array(p["initial_state.att_std"]),
                                   np.array(p["initial_state.pos_std"]),
                                   np.array(p["initial_state.vel_std"]), p.imu_model())
     assert np.array_equal(P0, expected)

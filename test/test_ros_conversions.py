@@ -161,8 +161,8 @@ def _inject(quat, llh, vel, dx):
     q = q / np.linalg.norm(q)
     m, n = earth.radii(llh[0])
     dr = dx[POS]
-    llh1 = np.array([llh[0] + dr[0] / (m + llh[2]), llh[1] + dr[1] / ((n + llh[2]) * math.cos(llh[0])),
-                     llh[2] - dr[2]])
+    llh1 = np.array([llh[0] + dr[0] / (m + llh[2]),
+                     llh[1] + dr[1] / ((n + llh[2]) * math.cos(llh[0])), llh[2] - dr[2]])
     return q, llh1, vel + dx[VEL]
 
 

@@ -1,0 +1,625 @@
+"""The fusion node over a real rclpy graph (Fast DDS, one process, SingleThreadedExecutor).
+
+* The node is the core: a seeded synthetic drive published message by message (mode
+  parameters, sort_window > 0, every batch consumed before the next) gives the offline
+  ``pipeline.run_filter`` solution on the same stamps: position to 1e-6 m, attitude to 1e-9
+  rad; frames, stamps, covariances (against the offline P) and the bias topics.
+* Auto-initialization through the node on the rest-then-drive run: nothing published
+  before, WARN diagnostics with the initializer's status, heading within 1 deg 30 s after
+  the vehicle starts to move.
+* Bad input on every topic, one case each: refused or handled, counted in the diagnostics,
+  no crash, no NaN in any output.
+* Parameter validation at start-up (a subprocess exits with status 1 and one clear line)
+  and at run time (the set_parameters service refuses).
+
+No sleeps as synchronisation: the executor spins until a condition holds, with a deadline.
+"""
+import itertools
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from ins_gnss_fusion import config
+from ins_gnss_fusion.core import earth
+from ins_gnss_fusion.core.attitude import euler_from_quat, wrap_angle
+from ins_gnss_fusion.core.filter import InsGnssFilter
+from ins_gnss_fusion.core.initialization import from_parameters
+from ins_gnss_fusion.pipeline import run_filter
+from synthetic_drive import LEVER_ARM, make_drive, messages, offline_inputs
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_ns = itertools.count()
+
+
+# ---------------------------------------------------------------------------------- harness
+class Harness:
+    """A FusionNode and a tester node (publishers of the inputs, recorders of the outputs)
+    in one executor, under a namespace of their own."""
+
+    def __init__(self, overrides, vel_type=None):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
+        from nav_msgs.msg import Odometry
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Imu, NavSatFix
+
+        from ins_gnss_fusion.ros.fusion_node import FusionNode
+
+        self.ns = f"/fn{os.getpid()}_{next(_ns)}"
+        self.node = FusionNode(namespace=self.ns, parameter_overrides=[
+            Parameter(k, value=v) for k, v in overrides.items()])
+        self.tester = rclpy.create_node("tester", namespace=self.ns)
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.ex.add_node(self.tester)
+        q_in = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                          reliability=ReliabilityPolicy.RELIABLE)
+        q_out = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100000,
+                           reliability=ReliabilityPolicy.RELIABLE)
+        tn = self.tester
+        self.pub_imu = tn.create_publisher(Imu, "imu/data", q_in)
+        self.pub_fix = tn.create_publisher(NavSatFix, "gnss/fix", q_in)
+        self.pub_vel = tn.create_publisher(vel_type or TwistWithCovarianceStamped, "gnss/vel",
+                                           q_in)
+        self.out = {"odom": [], "fix": [], "bg": [], "ba": [], "diag": []}
+        subs = [(Odometry, "odometry/filtered", "odom"), (NavSatFix, "fix/filtered", "fix"),
+                (Vector3Stamped, "imu/bias/gyro", "bg"), (Vector3Stamped, "imu/bias/accel", "ba"),
+                (DiagnosticArray, "diagnostics", "diag")]
+        self.subs = [tn.create_subscription(cls, topic, self.out[key].append, q_out)
+                     for cls, topic, key in subs]
+        self.sent = {"imu": 0, "fix": 0, "vel": 0}
+        assert self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in
+                                           (self.pub_imu, self.pub_fix, self.pub_vel))
+                               and all(s.get_publisher_count() >= 1 for s in self.subs), 10.0), \
+            "the tester and the node did not discover each other"
+
+    def spin_until(self, cond, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > deadline:
+                return False
+            self.ex.spin_once(timeout_sec=0.01)
+        return True
+
+    def consumed(self):
+        r = self.node.received
+        return r["imu"] == self.sent["imu"] and r["fix"] == self.sent["fix"] \
+            and r["vel"] == self.sent["vel"]
+
+    def publish(self, kind, msg):
+        {"imu": self.pub_imu, "fix": self.pub_fix, "vel": self.pub_vel}[kind].publish(msg)
+        self.sent[kind] += 1
+
+    def feed(self, imu_msgs, gnss, batch=100):
+        """Publish the IMU messages and, before the IMU message of their index, the GNSS
+        (index, fix, vel) triples; wait until the node took each batch."""
+        by_k = {}
+        for k, f, v in gnss:
+            by_k.setdefault(k, []).append((f, v))
+        for k, m in enumerate(imu_msgs):
+            for f, v in by_k.get(k, ()):
+                if f is not None:
+                    self.publish("fix", f)
+                if v is not None:
+                    self.publish("vel", v)
+            self.publish("imu", m)
+            if (k + 1) % batch == 0:
+                assert self.spin_until(self.consumed, 10.0), (self.node.received, self.sent)
+        assert self.spin_until(self.consumed, 10.0), (self.node.received, self.sent)
+
+    def settle(self):
+        """Spin until every output published so far has reached the tester."""
+        n = self.node.counts.get("outputs published", 0)
+        assert self.spin_until(lambda: len(self.out["odom"]) == n and len(self.out["fix"]) == n
+                               and len(self.out["bg"]) == n and len(self.out["ba"]) == n, 10.0), \
+            (n, {k: len(v) for k, v in self.out.items()})
+
+    def diagnostics(self):
+        """Publish a diagnostics report now and return it as (status, {key: value})."""
+        n = len(self.out["diag"])
+        self.node.publish_diagnostics()
+        assert self.spin_until(lambda: len(self.out["diag"]) > n, 10.0)
+        st = self.out["diag"][-1].status[0]
+        return st, {kv.key: kv.value for kv in st.values}
+
+    def close(self):
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.tester.destroy_node()
+
+
+def _finite_outputs(h):
+    for m in h.out["odom"]:
+        p, o = m.pose.pose.position, m.pose.pose.orientation
+        t = m.twist.twist
+        vals = [p.x, p.y, p.z, o.x, o.y, o.z, o.w, t.linear.x, t.linear.y, t.linear.z,
+                t.angular.x, t.angular.y, t.angular.z]
+        if not (all(math.isfinite(v) for v in vals) and np.all(np.isfinite(m.pose.covariance))
+                and np.all(np.isfinite(m.twist.covariance))):
+            return False
+    for m in h.out["fix"]:
+        if not (math.isfinite(m.latitude + m.longitude + m.altitude)
+                and np.all(np.isfinite(m.position_covariance))):
+            return False
+    for m in h.out["bg"] + h.out["ba"]:
+        if not math.isfinite(m.vector.x + m.vector.y + m.vector.z):
+            return False
+    return True
+
+
+def _stamp(m):
+    return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+
+
+def _param_init(drive, k=0):
+    tr = drive.truth
+    return {"initial_state.mode": "parameters",
+            "initial_state.lat": math.degrees(tr.llh[k, 0]),
+            "initial_state.lon": math.degrees(tr.llh[k, 1]),
+            "initial_state.h": float(tr.llh[k, 2]),
+            "initial_state.rpy": [float(v) for v in tr.euler[k]],
+            "initial_state.vel_ned": [float(v) for v in tr.vel_n[k]],
+            "gnss.lever_arm": LEVER_ARM.tolist()}
+
+
+# ---------------------------------------------------------------------------------- node = core
+@pytest.fixture(scope="module")
+def drive():
+    return make_drive(duration=40.0, rest=8.0, seed=11)
+
+
+@pytest.fixture(scope="module")
+def same_input(ros, drive):
+    """The drive through the node and through the offline run (same params and state)."""
+    imu, gnss = messages(drive)
+    overrides = dict(_param_init(drive), sort_window=0.1, output_rate=50.0)
+    params = config.validate(overrides)
+    h = Harness(overrides)
+    try:
+        start = time.perf_counter()
+        h.feed(imu, gnss)
+        h.node.flush()
+        h.settle()
+        st, kv = h.diagnostics()
+        wall = time.perf_counter() - start
+        node_counts = dict(h.node.counts)
+        received = dict(h.node.received)
+        out = {k: list(v) for k, v in h.out.items()}
+    finally:
+        h.close()
+    t, gyro, accel, fixes = offline_inputs(imu, gnss, params)
+    _, nav0, P0 = from_parameters(params)
+    filt = InsGnssFilter(params.filter_config(), t[0], nav0, P0)
+    res = run_filter(filt, t, gyro, accel, fixes, output_rate=50.0)
+    print(f"\nnode: {len(imu)} IMU + {len(gnss)} GNSS epochs in {wall:.2f} s wall; "
+          f"{len(out['odom'])} outputs")
+    return dict(out=out, res=res, diag=(st, kv), counts=node_counts, received=received,
+                imu=imu, gnss=gnss, fixes=fixes, params=params)
+
+
+def test_nothing_lost_and_the_same_stamps(same_input):
+    s = same_input
+    assert s["received"] == {"imu": len(s["imu"]), "fix": len(s["gnss"]),
+                             "vel": len(s["gnss"])}
+    t_off = s["res"].solution["t"]
+    for key in ("odom", "fix", "bg", "ba"):
+        t_node = np.array([_stamp(m) for m in s["out"][key]])
+        assert np.array_equal(t_node, t_off), key
+    assert len(t_off) == 40 * 50 + 1
+    # stamped with the IMU message's own stamp
+    imu_stamps = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in s["imu"]}
+    assert all((m.header.stamp.sec, m.header.stamp.nanosec) in imu_stamps
+               for m in s["out"]["odom"])
+
+
+def test_node_solution_equals_the_offline_run(same_input):
+    from ins_gnss_fusion.ros import conversions as cv
+    s = same_input
+    sol = s["res"].solution
+    llh_off = np.column_stack([sol["lat"], sol["lon"], sol["h"]])
+    fixes = s["out"]["fix"]
+    llh_node = np.column_stack([np.radians([m.latitude for m in fixes]),
+                                np.radians([m.longitude for m in fixes]),
+                                [m.altitude for m in fixes]])
+    d_fix = np.abs(earth.llh_delta_to_ned(llh_node, llh_off)).max()
+    # mode parameters with an output due at t0, before any fix: the datum is the initial
+    # position (with a fix first, or in mode auto, it is the first valid fix)
+    datum = llh_off[0]
+    enu_off = earth.llh_to_enu(llh_off, datum)
+    odom = s["out"]["odom"]
+    enu_node = np.array([[m.pose.pose.position.x, m.pose.pose.position.y,
+                          m.pose.pose.position.z] for m in odom])
+    d_pose = np.abs(enu_node - enu_off).max()
+    att = []
+    for m, llh in zip(odom, llh_off):
+        o = m.pose.pose.orientation
+        h_map, _ = cv.map_rotation(llh, datum)
+        att.append(euler_from_quat(cv.quat_from_map_orientation((o.x, o.y, o.z, o.w), h_map)))
+    eul_off = np.column_stack([sol["roll"], sol["pitch"], sol["yaw"]])
+    d_att = np.abs(wrap_angle(np.array(att) - eul_off)).max()
+    print(f"\nnode vs offline over {len(odom)} rows: position {max(d_fix, d_pose):.2e} m "
+          f"(fix {d_fix:.2e}, pose {d_pose:.2e}), attitude {d_att:.2e} rad")
+    assert d_fix < 1e-6 and d_pose < 1e-6
+    assert d_att < 1e-9
+    # the run was not trivial: GNSS applied, vehicle moved ~300 m, heading changed
+    assert s["res"].stats["gnss_applied"] == len(s["gnss"])
+    assert np.ptp(enu_off[:, 0]) > 100 and np.ptp(eul_off[:, 2]) > 1.0
+
+
+def test_bias_topics_in_the_imu_frame_and_convention(same_input):
+    s = same_input
+    sol = s["res"].solution
+    bg = np.array([[m.vector.x, -m.vector.y, -m.vector.z] for m in s["out"]["bg"]])  # FLU->FRD
+    ba = np.array([[m.vector.x, -m.vector.y, -m.vector.z] for m in s["out"]["ba"]])
+    assert np.allclose(bg, np.column_stack([sol["bgx"], sol["bgy"], sol["bgz"]]), rtol=0,
+                       atol=1e-15)
+    assert np.allclose(ba, np.column_stack([sol["bax"], sol["bay"], sol["baz"]]), rtol=0,
+                       atol=1e-15)
+    assert all(m.header.frame_id == "imu_link" for m in s["out"]["bg"] + s["out"]["ba"])
+
+
+def test_frames_and_covariances_consistent_with_the_filter(same_input):
+    from sensor_msgs.msg import NavSatFix, NavSatStatus
+
+    from ins_gnss_fusion.ros import conversions as cv
+    s = same_input
+    sol = s["res"].solution
+    blocks = s["res"].cov_blocks               # offline P[0:9, 0:9] at each row
+    datum = np.array([sol["lat"][0], sol["lon"][0], sol["h"][0]])
+    T = earth.NED_ENU
+    for i in range(0, len(blocks), 97):
+        m, f = s["out"]["odom"][i], s["out"]["fix"][i]
+        assert m.header.frame_id == "map" and m.child_frame_id == "base_link"
+        assert f.header.frame_id == "base_link"
+        assert f.position_covariance_type == NavSatFix.COVARIANCE_TYPE_KNOWN
+        assert f.status.status == NavSatStatus.STATUS_FIX
+        llh = (sol["lat"][i], sol["lon"][i], sol["h"][i])
+        o = m.pose.pose.orientation
+        quat = cv.quat_from_map_orientation((o.x, o.y, o.z, o.w), cv.map_rotation(llh, datum)[0])
+        pose_cov = np.array(m.pose.covariance).reshape(6, 6)
+        expected = cv.pose_covariance(blocks[i], quat, cv.map_rotation(llh, datum)[1])
+        assert np.allclose(pose_cov, expected, rtol=1e-9, atol=1e-18)
+        assert np.array_equal(pose_cov, pose_cov.T)
+        assert np.all(np.linalg.eigvalsh(pose_cov) > 0)
+        # the position variances are the filter's, rotated to ENU (datum axes: ~1e-4 rad off)
+        assert np.allclose(np.diag(pose_cov)[0:3], np.diag(T @ blocks[i][3:6, 3:6] @ T.T),
+                           rtol=1e-3)
+        fix_cov = np.array(f.position_covariance).reshape(3, 3)
+        assert np.allclose(fix_cov, T @ blocks[i][3:6, 3:6] @ T.T, rtol=1e-12, atol=1e-20)
+        twist_cov = np.array(m.twist.covariance).reshape(6, 6)
+        assert np.array_equal(twist_cov, twist_cov.T)
+        assert np.all(np.linalg.eigvalsh(twist_cov) > 0)
+        p21 = np.zeros((21, 21))
+        p21[0:9, 0:9] = blocks[i]
+        vel_n = np.array([sol["vn"][i], sol["ve"][i], sol["vd"][i]])
+        from ins_gnss_fusion.core.attitude import dcm_from_quat
+        lin = cv.twist_covariance(p21, quat, dcm_from_quat(quat) @ vel_n, [0.0] * 3, 0.0)
+        assert np.allclose(twist_cov[0:3, 0:3], lin[0:3, 0:3], rtol=1e-9, atol=1e-18)
+        # the angular block: bias variance + arw^2 * output_rate (50 Hz)
+        arw = np.array(s["params"]["imu.gyro_arw"])
+        assert np.all(np.diag(twist_cov)[3:6] > arw ** 2 * 50.0)
+
+
+def test_twist_is_the_body_velocity_and_rate(same_input, drive):
+    s = same_input
+    k_of = {round(t, 6): k for k, t in enumerate(drive.t)}
+    for m in s["out"]["odom"][::50]:
+        k = k_of[round(_stamp(m), 6)]
+        from ins_gnss_fusion.core.attitude import dcm_from_quat
+        v_b = dcm_from_quat(drive.truth.quat[k]) @ drive.truth.vel_n[k]
+        lin = m.twist.twist.linear
+        assert np.allclose([lin.x, -lin.y, -lin.z], v_b, atol=0.15)
+        ang = m.twist.twist.angular
+        assert abs(-ang.z - drive.gyro[k][2]) < 0.02       # yaw rate, FLU z = -FRD z
+
+
+def test_diagnostics_content_when_running(same_input):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    st, kv = same_input["diag"]
+    n_imu, n_gnss = len(same_input["imu"]), len(same_input["gnss"])
+    assert st.name == "ins_gnss_fusion: filter"
+    assert st.level == DiagnosticStatus.OK and st.message == "running"
+    assert kv["state"] == "running"
+    assert float(kv["imu rate [Hz]"]) == pytest.approx(200.0, rel=1e-6)
+    assert float(kv["gnss rate [Hz]"]) == pytest.approx(5.0, rel=1e-6)
+    assert int(kv["imu received"]) == n_imu
+    assert int(kv["imu accepted"]) == n_imu - 1        # the first only fixes t0
+    assert int(kv["imu rejected"]) == 0 and int(kv["gnss rejected"]) == 0
+    assert int(kv["gnss applied"]) == n_gnss
+    assert int(kv["late fixes"]) == 0 and int(kv["gated"]) == 0
+    assert int(kv["outputs published"]) == 40 * 50 + 1
+    assert 0.0 <= float(kv["time since last gnss update [s]"]) <= 0.2
+    assert 0.0 < float(kv["position sigma horizontal [m]"]) < 1.0
+    assert 0.0 < float(kv["position sigma vertical [m]"]) < 1.0
+    assert math.isfinite(float(kv["last nis pos"])) and math.isfinite(float(kv["last nis vel"]))
+
+
+# ---------------------------------------------------------------------------------- auto-init
+def test_auto_initialization_through_the_node(ros):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from ins_gnss_fusion.ros import conversions as cv
+    d = make_drive(duration=45.0, rest=10.0, seed=12)
+    imu, gnss = messages(d)
+    h = Harness({"gnss.lever_arm": LEVER_ARM.tolist(), "output_rate": 10.0})
+    try:
+        k_still = 400                                   # 2 s: at rest, levelled
+        h.feed(imu[:k_still], [g for g in gnss if g[0] < k_still])
+        st, kv = h.diagnostics()
+        assert st.level == DiagnosticStatus.WARN
+        assert kv["state"].startswith("initializing: ")
+        assert "waiting for speed > 3 m/s for heading" in kv["state"]
+        assert h.node.counts.get("outputs published", 0) == 0
+        h.feed(imu[k_still:], [(k - k_still, f, v) for k, f, v in gnss if k >= k_still])
+        h.settle()
+        st, kv = h.diagnostics()
+        assert kv["state"] == "running" and st.level == DiagnosticStatus.OK
+        odom = h.out["odom"]
+        t_first = _stamp(odom[0])
+        assert d.move_t < t_first < d.move_t + 5.0      # nothing before the initialization
+        # heading from the odometry orientation (the map axes are the local ENU to 1e-4 rad)
+        late = []
+        for m in odom:
+            t = _stamp(m)
+            k = int(round((t - d.t[0]) * 200))
+            o = m.pose.pose.orientation
+            q = cv.quat_from_map_orientation((o.x, o.y, o.z, o.w))
+            e = math.degrees(float(wrap_angle(euler_from_quat(q)[2] - d.truth.euler[k, 2])))
+            if t - d.move_t >= 30.0:
+                late.append(e)
+        print(f"\nauto-init through the node: first output {t_first - d.move_t:.2f} s after "
+              f"moving; heading error 30 s after moving {late[0]:.3f} deg, max after "
+              f"{max(abs(e) for e in late):.3f} deg")
+        assert all(abs(e) < 1.0 for e in late)
+        assert _finite_outputs(h)
+    finally:
+        h.close()
+
+
+# ---------------------------------------------------------------------------------- bad input
+@pytest.fixture(scope="module")
+def short_drive():
+    d = make_drive(duration=6.0, rest=10.0, seed=13)     # at rest all along
+    imu, gnss = messages(d)
+    return d, imu, gnss
+
+
+def _copy(msg):
+    from rclpy.serialization import deserialize_message, serialize_message
+    return deserialize_message(serialize_message(msg), type(msg))
+
+
+def _bad_cases():
+    """name -> (mutate(imu, gnss) -> (imu, gnss), {diagnostics key: expected value}, extra)."""
+    from sensor_msgs.msg import NavSatFix
+
+    def imu_field(name, value):
+        def f(imu, gnss):
+            m = _copy(imu[500])                       # stamped 1 ms after imu[499]
+            from ins_gnss_fusion.ros import conversions as cv
+            cv.sec_to_stamp(_stamp(imu[499]) + 0.001, m.header.stamp)
+            setattr(m.angular_velocity if name == "gyro" else m.linear_acceleration, "y", value)
+            return (list(imu[:500]) + [m] + list(imu[500:]),
+                    [(k + (k >= 500), f_, v) for k, f_, v in gnss])
+        return f
+
+    def imu_stamp(delta):
+        def f(imu, gnss):
+            m = _copy(imu[500])                       # after imu[500], stamped delta from it
+            from ins_gnss_fusion.ros import conversions as cv
+            cv.sec_to_stamp(_stamp(m) + delta, m.header.stamp)
+            return (list(imu[:501]) + [m] + list(imu[501:]),
+                    [(k + (k > 500), f_, v) for k, f_, v in gnss])
+        return f
+
+    def gap(imu, gnss):
+        # 1.2 s without IMU (GNSS goes on)
+        drop = set(range(500, 740))
+        keep = [k for k in range(len(imu)) if k not in drop]
+        new = {k: i for i, k in enumerate(keep)}
+        out = []
+        for k, f_, v in gnss:
+            out.append((new.get(k, new[740]), f_, v))
+        return [imu[k] for k in keep], out
+
+    def restart(imu, gnss):
+        # the source restarts from its beginning (a bag loop) after 4 s
+        n = 800
+        return (list(imu[:n]) + list(imu),
+                [g for g in gnss if g[0] < n] + [(k + n, f_, v) for k, f_, v in gnss])
+
+    def fix_mut(mutate, index=10):
+        def f(imu, gnss):
+            gnss = list(gnss)
+            k, f_, v = gnss[index]
+            f_ = _copy(f_)
+            mutate(f_)
+            gnss[index] = (k, f_, v)
+            return imu, gnss
+        return f
+
+    def vel_mut(mutate, index=10):
+        def f(imu, gnss):
+            gnss = list(gnss)
+            k, f_, v = gnss[index]
+            v = _copy(v)
+            mutate(v)
+            gnss[index] = (k, f_, v)
+            return imu, gnss
+        return f
+
+    def dup_fix(imu, gnss):
+        gnss = list(gnss)
+        k, f_, v = gnss[10]
+        gnss.insert(11, (k + 5, _copy(f_), None))
+        return imu, gnss
+
+    def old_fix(imu, gnss):
+        gnss = list(gnss)
+        k, f_, v = gnss[5]
+        gnss.append((gnss[-1][0], _copy(f_), None))   # 4 s late: older than the history
+        return imu, gnss
+
+    def gnss_gap(imu, gnss):
+        # GNSS stops after 2.8 s (the run lasts 6 s)
+        return imu, [g for g in gnss if g[0] < 600]
+
+    def dup_vel(imu, gnss):
+        gnss = list(gnss)
+        k, f_, v = gnss[10]
+        gnss.insert(11, (k + 5, None, _copy(v)))
+        return imu, gnss
+
+    def nan_burst(imu, gnss):
+        imu = list(imu)
+        bad = []
+        for i in range(20):
+            m = _copy(imu[500])
+            m.angular_velocity.x = math.nan
+            bad.append(m)
+        return imu[:500] + bad + imu[500:], [(k + 20 * (k >= 500), f_, v) for k, f_, v in gnss]
+
+    def set_lat_nan(m):
+        m.latitude = math.nan
+
+    def set_alt_inf(m):
+        m.altitude = math.inf
+
+    def set_no_fix(m):
+        m.status.status = -1
+
+    def set_zero_cov(m):
+        m.position_covariance = np.zeros(9)
+        m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_KNOWN
+
+    def set_neg_cov(m):
+        m.position_covariance = np.diag([0.25, -0.25, 1.0]).ravel()
+        m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+
+    def set_vel_nan(m):
+        m.twist.twist.linear.x = math.nan
+
+    def set_vel_neg(m):
+        c = np.zeros((6, 6))
+        c[0:3, 0:3] = np.diag([-0.01, 0.0025, 0.0025])
+        m.twist.covariance = c.ravel()
+
+    return {
+        "imu_nan": (imu_field("gyro", math.nan), {"imu rejected: non-finite value": 1}),
+        "imu_inf": (imu_field("accel", math.inf), {"imu rejected: non-finite value": 1}),
+        "imu_backwards": (imu_stamp(-0.5), {"imu rejected: stamp went backwards": 1,
+                                            "source restarts": 0}),
+        "imu_duplicate": (imu_stamp(0.0), {"imu rejected: duplicate stamp": 1}),
+        "imu_gap": (gap, {"imu gaps": 1, "imu rejected": 0}),
+        "imu_restart": (restart, {"source restarts": 1}),
+        "imu_nan_burst": (nan_burst, {"imu rejected: non-finite value": 20}),
+        "fix_nan": (fix_mut(set_lat_nan), {"gnss rejected: non-finite position": 1,
+                                           "velocities without fix": 1}),
+        "fix_inf": (fix_mut(set_alt_inf), {"gnss rejected: non-finite position": 1}),
+        "fix_no_fix": (fix_mut(set_no_fix), {"gnss rejected: no fix (status < 0)": 1}),
+        "fix_zero_cov": (fix_mut(set_zero_cov), {"bad covariance replaced": 1,
+                                                 "gnss rejected": 0}),
+        "fix_negative_cov": (fix_mut(set_neg_cov), {"bad covariance replaced": 1,
+                                                    "gnss rejected": 0}),
+        "fix_duplicate": (dup_fix, {"gnss rejected: duplicate stamp": 1}),
+        "fix_too_old": (old_fix, {"gnss rejected: older than the kept IMU history": 1}),
+        "gnss_gap": (gnss_gap, {"gnss rejected": 0}),
+        "vel_duplicate": (dup_vel, {"velocities without fix": 1, "gnss rejected": 0}),
+        "vel_nan": (vel_mut(set_vel_nan), {"gnss velocity rejected: non-finite velocity": 1,
+                                           "fixes without velocity": 1, "gnss rejected": 0}),
+        "vel_negative_cov": (vel_mut(set_vel_neg), {"bad velocity covariance replaced": 1,
+                                                    "gnss rejected": 0}),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_bad_cases()))
+def test_bad_input_is_refused_or_handled_and_counted(ros, short_drive, case):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    d, imu, gnss = short_drive
+    mutate, expected = _bad_cases()[case]
+    imu2, gnss2 = mutate(imu, gnss)
+    h = Harness(dict(_param_init(d), output_rate=20.0))
+    try:
+        h.feed(imu2, gnss2)
+        h.settle()
+        st, kv = h.diagnostics()
+        for key, val in expected.items():
+            assert int(kv.get(key, 0)) == val, (key, kv)
+        assert _finite_outputs(h)
+        # the node went on: outputs up to the last IMU stamp
+        assert abs(_stamp(h.out["odom"][-1]) - _stamp(imu2[-1])) < 0.06
+        assert h.node.counts.get("non-finite outputs suppressed", 0) == 0
+        if case == "imu_nan_burst":
+            assert st.level == DiagnosticStatus.ERROR
+        elif case == "gnss_gap":
+            # the last fix is at 2.8 s, the last IMU sample at 6.0 s
+            assert st.level == DiagnosticStatus.WARN and "no GNSS update for 3.2 s" in st.message
+            assert float(kv["time since last gnss update [s]"]) == pytest.approx(3.2, abs=1e-6)
+        elif case != "imu_gap":
+            assert st.level == DiagnosticStatus.OK, (st.message, kv)
+        if case == "imu_restart":
+            # re-initialized at the first stamp of the new loop, outputs start again there
+            t = [_stamp(m) for m in h.out["odom"]]
+            back = [i for i in range(1, len(t)) if t[i] < t[i - 1]]
+            assert len(back) == 1 and t[back[0]] == _stamp(imu[0])
+    finally:
+        h.close()
+
+
+# ---------------------------------------------------------------------------------- parameters
+def _run_node(*ros_args):
+    env = dict(os.environ)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"]
+    return subprocess.run([sys.executable, "-m", "ins_gnss_fusion.ros.fusion_node",
+                           "--ros-args", *ros_args], cwd=REPO, env=env, capture_output=True,
+                          text=True, timeout=60)
+
+
+@pytest.mark.parametrize("arg, words", [
+    ("output_rate:=-5.0", ["output_rate", "must be positive"]),
+    ("imu_convention:=nwu", ["imu_convention", "flu, frd"]),
+])
+def test_invalid_parameter_at_start_up_exits_with_one_clear_line(arg, words):
+    r = _run_node("-p", arg)
+    assert r.returncode == 1, (r.returncode, r.stderr)
+    err = [line for line in (r.stderr + r.stdout).splitlines() if line.strip()]
+    assert len(err) == 1, err
+    assert "Traceback" not in r.stderr and "[ERROR]" in err[0]
+    assert all(w in err[0] for w in words), err[0]
+
+
+def test_invalid_parameter_at_run_time_is_refused(ros, drive):
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    h = Harness(dict(_param_init(drive), output_rate=20.0))
+    try:
+        cli = h.tester.create_client(SetParameters, f"{h.ns}/ins_gnss_fusion/set_parameters")
+        assert h.spin_until(cli.service_is_ready, 10.0)
+
+        def set_(name, value):
+            req = SetParameters.Request()
+            req.parameters = [Parameter(name, value=value).to_parameter_msg()]
+            fut = cli.call_async(req)
+            assert h.spin_until(fut.done, 10.0)
+            return fut.result().results[0]
+
+        r = set_("output_rate", -1.0)
+        assert not r.successful and "output_rate" in r.reason and "positive" in r.reason
+        r = set_("filter.gate_probability", 1.5)
+        assert not r.successful and "gate_probability" in r.reason
+        r = set_("initial_state.rpy", [0.0, 0.0])
+        assert not r.successful and "expected 3 numbers" in r.reason
+        assert h.node.get_parameter("output_rate").value == 20.0
+        r = set_("output_rate", 10)                  # an integer is a valid rate
+        assert r.successful
+        assert h.node.params["output_rate"] == 10.0 and h.node._output_rate == 10.0
+    finally:
+        h.close()
