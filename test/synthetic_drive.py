@@ -161,6 +161,7 @@ def offline_inputs(imu_msgs, gnss_msgs, params):
     from ins_gnss_fusion.ros import conversions as cv
 
     flu = params["imu_convention"] == "flu"
+    with_cov = params["gnss_vel_type"] == "twist_with_covariance"
     rows = [cv.imu_sample(m, flu) for m in imu_msgs]
     t = np.array([r[0] for r in rows])
     gyro = np.array([r[1] for r in rows])
@@ -170,6 +171,6 @@ def offline_inputs(imu_msgs, gnss_msgs, params):
     fixes = []
     for _, fm, vm in gnss_msgs:
         fx, _ = cv.navsatfix_to_fix(fm, pos_cov)
-        v, _ = cv.twist_to_velocity(vm, True, vel_cov)
+        v, _ = cv.twist_to_velocity(vm, with_cov, vel_cov)
         fixes.append(GnssFix(fx.t, fx.llh, fx.cov_ned, v.vel_ned, v.cov_ned))
     return t, gyro, accel, fixes

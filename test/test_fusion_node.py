@@ -342,6 +342,60 @@ def test_diagnostics_content_when_running(same_input):
     assert math.isfinite(float(kv["last nis pos"])) and math.isfinite(float(kv["last nis vel"]))
 
 
+def test_frd_imu_twist_stamped_and_datum_parameter(ros, short_drive):
+    """imu_convention frd, gnss_vel_type twist and a datum parameter: the offline numbers
+    again (through the same conversions), biases published in FRD, pose from that datum."""
+    from geometry_msgs.msg import TwistStamped
+    from sensor_msgs.msg import Imu
+
+    from ins_gnss_fusion.ros import conversions as cv
+    d, imu_flu, gnss = short_drive
+    imu = []
+    for m in imu_flu:                              # the same samples, FRD axes
+        f = Imu()
+        f.header = m.header
+        w, a = m.angular_velocity, m.linear_acceleration
+        f.angular_velocity.x, f.angular_velocity.y, f.angular_velocity.z = w.x, -w.y, -w.z
+        f.linear_acceleration.x, f.linear_acceleration.y, f.linear_acceleration.z = (
+            a.x, -a.y, -a.z)
+        imu.append(f)
+    twist = []
+    for k, fm, vm in gnss:
+        ts = TwistStamped()
+        ts.header = vm.header
+        ts.twist = vm.twist.twist
+        twist.append((k, fm, ts))
+    datum_deg = [45.06, 7.66, 200.0]
+    overrides = dict(_param_init(d), imu_convention="frd", gnss_vel_type="twist",
+                     datum=datum_deg, sort_window=0.05, output_rate=10.0)
+    params = config.validate(overrides)
+    h = Harness(overrides, vel_type=TwistStamped)
+    try:
+        h.feed(imu, twist)
+        h.node.flush()
+        h.settle()
+        out = {k: list(v) for k, v in h.out.items()}
+    finally:
+        h.close()
+    t, gyro, accel, fixes = offline_inputs(imu, twist, params)
+    assert np.array_equal(gyro, offline_inputs(imu_flu, gnss, config.validate())[1])
+    _, nav0, P0 = from_parameters(params)
+    res = run_filter(InsGnssFilter(params.filter_config(), t[0], nav0, P0), t, gyro, accel,
+                     fixes, output_rate=10.0)
+    sol = res.solution
+    assert res.stats["gnss_applied"] == len(gnss)
+    llh_off = np.column_stack([sol["lat"], sol["lon"], sol["h"]])
+    datum = cv.llh_from_degrees(*datum_deg)
+    enu = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
+                    for m in out["odom"]])
+    assert enu.shape == (len(sol["t"]), 3)
+    assert np.abs(enu - earth.llh_to_enu(llh_off, datum)).max() < 1e-6
+    assert np.linalg.norm(enu[0]) > 300.0           # the datum is not the start
+    bg = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in out["bg"]])
+    assert np.allclose(bg, np.column_stack([sol["bgx"], sol["bgy"], sol["bgz"]]), rtol=0,
+                       atol=1e-15)                   # FRD as the IMU, no axis flip
+
+
 # ---------------------------------------------------------------------------------- auto-init
 def test_auto_initialization_through_the_node(ros):
     from diagnostic_msgs.msg import DiagnosticStatus

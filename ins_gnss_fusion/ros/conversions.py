@@ -228,12 +228,15 @@ def quat_from_map_orientation(q_ros, h_map=H_NED_ENU):
 
 
 # ---------------------------------------------------------------------------------- covariances
-def pose_covariance(P, quat_nb, mat_map):
+def pose_covariance(P, quat_nb, mat_map, mat_nb=None):
     """6 x 6 pose covariance ``[x y z rotX rotY rotZ]`` on the map axes (see module docstring).
 
-    ``mat_map`` is ``A`` from :func:`map_rotation`.
+    ``mat_map`` is ``A`` from :func:`map_rotation`; ``mat_nb`` (C_n^b of ``quat_nb``) may be
+    passed when already at hand.
     """
-    mat_bn = dcm_from_quat(np.asarray(quat_nb, dtype=float)).T
+    if mat_nb is None:
+        mat_nb = dcm_from_quat(np.asarray(quat_nb, dtype=float))
+    mat_bn = mat_nb.T
     J = np.zeros((6, 6))
     J[0:3, 3:6] = mat_map
     J[3:6, 0:3] = 2.0 * (mat_map @ mat_bn)
@@ -245,15 +248,18 @@ def pose_covariance(P, quat_nb, mat_map):
 #: indices of [dq, dv, b_rrw, b_gd] in the 21-state error vector
 _TWIST_IDX = np.r_[np.arange(21)[ATT], np.arange(21)[VEL], np.arange(21)[BG_RW],
                    np.arange(21)[BG_GM]]
+_TWIST_IX = np.ix_(_TWIST_IDX, _TWIST_IDX)
 
 
-def twist_covariance(P, quat_nb, vel_b_frd, arw, period):
+def twist_covariance(P, quat_nb, vel_b_frd, arw, period, mat_nb=None):
     """6 x 6 twist covariance in base_link (FLU): ``[vx vy vz wx wy wz]``.
 
     ``vel_b_frd``: the body velocity ``C_n^b v_n`` (FRD); ``arw``: (3,) gyro white noise
-    density (rad/s/sqrt(Hz)); ``period``: the time the published rate is averaged over (s).
+    density (rad/s/sqrt(Hz)); ``period``: the time the published rate is averaged over (s);
+    ``mat_nb``: C_n^b of ``quat_nb``, when already at hand.
     """
-    mat_nb = dcm_from_quat(np.asarray(quat_nb, dtype=float))
+    if mat_nb is None:
+        mat_nb = dcm_from_quat(np.asarray(quat_nb, dtype=float))
     vx, vy, vz = vel_b_frd
     J = np.zeros((6, 12))
     J[0:3, 0:3] = 2.0 * np.array([[0.0, -vz, vy], [vz, 0.0, -vx], [-vy, vx, 0.0]])
@@ -262,7 +268,7 @@ def twist_covariance(P, quat_nb, vel_b_frd, arw, period):
     J[3:6, 9:12] = -np.eye(3)
     J[0:3] = FLU_FRD @ J[0:3]
     J[3:6] = FLU_FRD @ J[3:6]
-    sub = P[np.ix_(_TWIST_IDX, _TWIST_IDX)]
+    sub = P[_TWIST_IX]
     cov = J @ sub @ J.T
     if period > 0.0:
         noise = np.square(np.asarray(arw, dtype=float)) / period

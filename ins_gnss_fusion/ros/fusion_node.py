@@ -474,8 +474,8 @@ class FusionNode(Node):
         llh = (lat, lon, h)
         h_map, mat_map = cv.map_rotation(llh, self._datum)
         ori = cv.map_orientation(quat, h_map)
-        pose_cov = cv.pose_covariance(P, quat, mat_map)
         mat_nb = dcm_from_quat(np.array(quat))
+        pose_cov = cv.pose_covariance(P, quat, mat_map, mat_nb)
         vel_b = mat_nb @ np.array(x[7:10])
         acc = self._w_acc
         if acc[3] > 0.0:
@@ -486,7 +486,7 @@ class FusionNode(Node):
             period = 1.0 / self._output_rate
         w_eb = w_ib - mat_nb @ np.array([earth.OMEGA_IE * math.cos(lat), 0.0,
                                          -earth.OMEGA_IE * math.sin(lat)])
-        twist_cov = cv.twist_covariance(P, quat, vel_b, self._arw, period)
+        twist_cov = cv.twist_covariance(P, quat, vel_b, self._arw, period, mat_nb)
         self._w_acc = [0.0, 0.0, 0.0, 0.0]
         east, north, up = self._enu(lat, lon, h)
         if not (math.isfinite(east + north + up + sum(ori)) and np.isfinite(pose_cov).all()
