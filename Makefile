@@ -5,11 +5,10 @@
 VENV ?= .venv
 PYTHON ?= python3
 
-# Every command that starts DDS stays on this machine and on its own domain unless the
-# caller chose one (`ROS_DOMAIN_ID=7 make test`).
+# Every command that starts DDS stays on this machine. Unless the caller chose a domain
+# (`ROS_DOMAIN_ID=7 make test`), the tests and `ins-gnss-fusion replay` each pick their own
+# from their process id, so parallel runs do not see each other.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-ROS_DOMAIN_ID ?= 42
-export ROS_DOMAIN_ID
 
 INSTALLED := $(VENV)/.installed
 
