@@ -644,8 +644,9 @@ def _run_node(*ros_args):
 def test_invalid_parameter_at_start_up_exits_with_one_clear_line(arg, words):
     r = _run_node("-p", arg)
     assert r.returncode == 1, (r.returncode, r.stderr)
-    err = [line for line in (r.stderr + r.stdout).splitlines() if line.strip()]
-    assert len(err) == 1, err
+    # the node's own lines (Fast DDS may add a shared-memory port notice of its own)
+    err = [line for line in (r.stderr + r.stdout).splitlines() if "[ins_gnss_fusion]" in line]
+    assert len(err) == 1, r.stderr
     assert "Traceback" not in r.stderr and "[ERROR]" in err[0]
     assert all(w in err[0] for w in words), err[0]
 

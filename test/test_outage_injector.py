@@ -298,8 +298,9 @@ def test_invalid_schedule_at_start_up_exits_with_one_clear_line(args, words):
                         "--ros-args", *args], cwd=REPO, env=env, capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 1, r.stderr
-    lines = [line for line in (r.stderr + r.stdout).splitlines() if line.strip()]
-    assert len(lines) == 1 and "Traceback" not in r.stderr, lines
+    # the node's own lines (Fast DDS may add a shared-memory port notice of its own)
+    lines = [line for line in (r.stderr + r.stdout).splitlines() if "[outage_injector]" in line]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert all(w in lines[0] for w in words), lines[0]
 
 

@@ -38,7 +38,9 @@ Message handling, all by header stamps (never the wall clock):
 
 The datum of ``map`` is the ``datum`` parameter (deg, deg, m), else the first valid fix
 (or, in mode parameters with outputs due before any fix, the initial position); it is kept
-across re-initializations. Parameter changes at run time: see ``config/fusion.yaml``.
+across re-initializations (a ``datum`` set at run time takes effect at the next one).
+Parameter changes at run time: see ``config/fusion.yaml``. The sort buffer is flushed on
+shutdown while the ROS context is still up (Ctrl-C shuts the context down first).
 """
 import heapq
 import math
@@ -48,7 +50,8 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped, Vector3Stamped
+from geometry_msgs.msg import (TransformStamped, TwistStamped, TwistWithCovarianceStamped,
+                               Vector3Stamped)
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -93,14 +96,10 @@ class FusionNode(Node):
             raise
         p = self.params
         self._apply_live(p)
-        self._auto = p["initial_state.mode"] == "auto"
         self._use_vel = p["gnss.use_velocity"]
-        d = p["datum"]
-        self._datum = cv.llh_from_degrees(*d) if d else None
+        self._datum = None             # set by _reset_filter (parameter) or the first fix
         self._datum_ecef = None
         self._datum_ne = None
-        if self._datum is not None:
-            self._set_datum(self._datum)
         # processing state
         self._heap = []
         self._seq = 0
@@ -183,6 +182,8 @@ class FusionNode(Node):
             self._out_clock = OutputClock(p["output_rate"])
         if p["diagnostics_rate"] != old["diagnostics_rate"]:
             self._make_diag_timer()
+        if p["sort_window"] < old["sort_window"]:
+            self._drain()
 
     def _make_diag_timer(self):
         if self._diag_timer is not None:
@@ -253,6 +254,10 @@ class FusionNode(Node):
         heapq.heappush(self._heap, (t, prio, self._seq, item))
         if t > self._newest:
             self._newest = t
+        self._drain()
+
+    def _drain(self):
+        """Process the buffered messages older than the newest stamp minus the window."""
         limit = self._newest - self._window
         heap = self._heap
         while heap and heap[0][0] < limit:
@@ -374,8 +379,12 @@ class FusionNode(Node):
 
     # ------------------------------------------------------------------ filter life cycle
     def _reset_filter(self):
-        """Forget the filter; the next samples re-initialize it (as at start-up)."""
+        """Forget the filter; the next samples re-initialize it (as at start-up), with the
+        parameters as they are now (a ``datum`` parameter replaces the current datum)."""
         self._fold_filter_stats()
+        self._auto = self.params["initial_state.mode"] == "auto"
+        if self.params["datum"]:
+            self._set_datum(cv.llh_from_degrees(*self.params["datum"]))
         self._filt = None
         self._out_clock = None
         self._init = auto_initializer(self.params) if self._auto else None
@@ -533,7 +542,6 @@ class FusionNode(Node):
             m.vector.x, m.vector.y, m.vector.z = b
             pub.publish(m)
         if self._tf is not None and self._publish_tf:
-            from geometry_msgs.msg import TransformStamped
             tfm = TransformStamped()
             tfm.header = od.header
             tfm.child_frame_id = self._base_frame
