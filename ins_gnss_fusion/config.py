@@ -168,7 +168,8 @@ class FusionParams:
                             gate_reset_time=v["filter.gate_reset_time"])
 
 
-def _coerce(p: Param, value):
+def coerce(p: Param, value):
+    """One parameter value checked and converted to its kind; ValueError names the problem."""
     name = p.name
     try:
         if p.kind == "float":
@@ -220,7 +221,7 @@ def validate(values: dict | None = None) -> FusionParams:
         raise ValueError(f"unknown parameter(s): {', '.join(unknown)}")
     out = {}
     for p in PARAMETERS:
-        out[p.name] = _coerce(p, values.get(p.name, p.default))
+        out[p.name] = coerce(p, values.get(p.name, p.default))
     datum = out["datum"]
     if datum and len(datum) != 3:
         raise ValueError("datum: expected [] or [lat_deg, lon_deg, h_m]")

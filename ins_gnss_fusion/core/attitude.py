@@ -21,6 +21,13 @@ def skew(v):
     return out
 
 
+def cross3(a, b):
+    """Cross product of two 3-vectors (the cheap form for single vectors)."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def quat_mult(p, q):
     """Quaternion product ``p (x) q`` such that ``A(p (x) q) = A(p) A(q)``."""
     p = np.asarray(p, dtype=float)

@@ -154,18 +154,20 @@ def predict(P, phi, qd):
     return 0.5 * (p + p.T)
 
 
-def correct(P, z, H, R):
+def correct(P, z, H, R, PHt=None, S=None):
     """Kalman correction of a zero-mean error state (closed loop).
 
-    Cholesky solve of the innovation covariance, Joseph-form covariance update.
+    Cholesky solve of the innovation covariance, Joseph-form covariance update. ``PHt``
+    (``P H^T``) and ``S`` (``H P H^T + R``) may be passed when the caller has them.
 
     Returns
     -------
     dx : (21,) estimated error; P : new covariance; nis : ``z^T S^-1 z``;
     nu : (m,) normalized innovation ``L^-1 z`` with ``S = L L^T``.
     """
-    PHt = P @ H.T
-    S = H @ PHt + R
+    if PHt is None or S is None:
+        PHt = P @ H.T
+        S = H @ PHt + R
     L = np.linalg.cholesky(0.5 * (S + S.T))
     # S^-1 = L^-T L^-1 from the inverse of the (small) triangular factor
     Linv = np.linalg.inv(L)

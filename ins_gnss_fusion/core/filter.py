@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import earth, ekf, measurements
-from .attitude import dcm_from_quat, euler_from_quat, quat_from_euler, quat_mult
+from .attitude import dcm_from_quat, euler_from_quat, quat_from_euler
 from .imu_model import ImuErrorModel
 from .mechanization import step as mech_step
 from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
@@ -396,7 +396,6 @@ class InsGnssFilter:
         quat = np.array(x[0:4])
         mat_nb = dcm_from_quat(quat).T
         la = self.config.lever_arm_b
-        zs, hs, rs = [], [], []
         z, H, R = measurements.gnss_position(fix.llh, llh, mat_nb, la, fix.cov_pos_ned)
         parts = [("pos", z, H, R)]
         if fix.vel_n is not None:
@@ -406,11 +405,16 @@ class InsGnssFilter:
             z, H, R = measurements.gnss_velocity(fix.vel_n, vel, mat_nb, omega_nb, la,
                                                  fix.cov_vel_ned, self._sg_inv, w_in_b)
             parts.append(("vel", z, H, R))
-        nis = {}
+        # one innovation covariance for all rows; each part's NIS from its diagonal block
         P = self._P
-        for name, z, H, R in parts:
-            S = H @ P @ H.T + R
-            nis[name] = float(z @ np.linalg.solve(S, z))
+        H_all = np.vstack([p[2] for p in parts])
+        R_all = _block_diag([p[3] for p in parts])
+        PHt = P @ H_all.T
+        S_all = H_all @ PHt + R_all
+        nis = {}
+        for i, (name, z, _, _) in enumerate(parts):
+            blk = slice(3 * i, 3 * i + 3)
+            nis[name] = float(z @ np.linalg.solve(S_all[blk, blk], z))
         kept = parts
         forced = False
         if self._gate is not None:
@@ -429,6 +433,7 @@ class InsGnssFilter:
                             P[blk, blk] += np.diag(z * z)
                     kept, forced = parts, True
                     self.stats["gnss_forced"] += 1
+                    PHt = S_all = None
             if len(kept) == len(parts):
                 self._rejecting_since = None
         result = UpdateResult("applied", nis_pos=nis.get("pos", float("nan")),
@@ -441,16 +446,14 @@ class InsGnssFilter:
             dropped = [p[0] for p in parts if p not in kept]
             result.reason = "gated: " + ",".join(dropped)
             self._reject_gnss("innovation gate (" + ",".join(dropped) + ")")
+            PHt = S_all = None
         elif forced:
             result.reason = "forced after gate rejections"
-        for _, z, H, R in kept:
-            zs.append(z)
-            hs.append(H)
-            rs.append(R)
-        z = np.concatenate(zs)
-        H = np.vstack(hs)
-        R = _block_diag(rs)
-        dx, self._P, _, _ = ekf.correct(P, z, H, R)
+        z = np.concatenate([p[1] for p in kept])
+        if PHt is None:
+            H_all = np.vstack([p[2] for p in kept])
+            R_all = _block_diag([p[3] for p in kept])
+        dx, self._P, _, _ = ekf.correct(P, z, H_all, R_all, PHt, S_all)
         self._inject(dx)
         self._applied.append(fix)
         st = self.stats
@@ -463,11 +466,14 @@ class InsGnssFilter:
     def _inject(self, dx):
         """Closed loop: correct the nominal state with the estimated errors (error resets)."""
         x = self._x
-        dq = dx[ATT]
-        s = float(dq @ dq)
-        dqbar = np.array([dq[0], dq[1], dq[2], math.sqrt(max(1.0 - s, 0.0))])
-        q = quat_mult(dqbar, np.array(x[0:4]))
-        q = q / np.linalg.norm(q)
+        p1, p2, p3 = (float(v) for v in dx[ATT])
+        p4 = math.sqrt(max(1.0 - (p1 * p1 + p2 * p2 + p3 * p3), 0.0))
+        q1, q2, q3, q4 = x[0:4]
+        # q = dqbar (x) q, the product of attitude.quat_mult written out for one pair
+        q = (p4 * q1 + q4 * p1 - (p2 * q3 - p3 * q2), p4 * q2 + q4 * p2 - (p3 * q1 - p1 * q3),
+             p4 * q3 + q4 * p3 - (p1 * q2 - p2 * q1), p4 * q4 - (p1 * q1 + p2 * q2 + p3 * q3))
+        nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        q = [v / nq for v in q]
         lat, lon, h = x[4:7]
         m, n = earth.radii(lat)
         dr = dx[POS]

@@ -12,7 +12,7 @@ C_n^b omega_in^n``; a gyro bias error ``db`` changes the compensated rate by ``-
 import numpy as np
 
 from . import earth
-from .attitude import skew
+from .attitude import cross3, skew
 from .state import ATT, BG_GM, BG_RW, N_STATES, POS, VEL
 
 
@@ -27,7 +27,7 @@ def antenna_llh(llh, mat_nb, lever_arm_b):
 
 def antenna_velocity(vel_n, mat_nb, omega_nb_b, lever_arm_b):
     """NED velocity of the antenna (m/s)."""
-    return vel_n + mat_nb @ np.cross(omega_nb_b, lever_arm_b)
+    return vel_n + mat_nb @ cross3(omega_nb_b, lever_arm_b)
 
 
 def gnss_position(llh_meas, llh, mat_nb, lever_arm_b, cov_ned):
@@ -47,7 +47,7 @@ def gnss_velocity(vel_meas, vel_n, mat_nb, omega_nb_b, lever_arm_b, cov_ned,
     ``omega_in_b`` is C_n^b omega_in^n: an attitude error also rotates it, which changes
     ``omega_nb^b`` by ``-2 [omega_in_b x] dq``.
     """
-    lever_rate = np.cross(omega_nb_b, lever_arm_b)
+    lever_rate = cross3(omega_nb_b, lever_arm_b)
     z = np.asarray(vel_meas, dtype=float) - (vel_n + mat_nb @ lever_rate)
     H = np.zeros((3, N_STATES))
     sl = skew(lever_arm_b)

@@ -81,7 +81,7 @@ def validate(values):
     if unknown:
         raise ValueError(f"unknown parameter(s): {', '.join(unknown)}")
     for p in PARAMETERS:
-        out[p.name] = config._coerce(p, values.get(p.name, p.default))
+        out[p.name] = config.coerce(p, values.get(p.name, p.default))
     if out["outage_file"]:
         if out["outage_starts"] or out["outage_durations"]:
             raise ValueError("outage_file: set either outage_file or outage_starts and "
