@@ -233,7 +233,7 @@ def _g(x):
 def cmd_run(args):
     if args.filter != "ekf":
         raise UsageError(f"--filter {args.filter}: not available in this version (ekf only)")
-    if args.output_rate <= 0:
+    if not args.output_rate > 0:
         raise UsageError("--output-rate must be positive (Hz)")
     out = _prepare_out_dir(args.out, args.force)
     t_start = time.perf_counter()
@@ -262,12 +262,19 @@ def cmd_run(args):
     return 0
 
 
+#: what run, evaluate and replay write into --out; --force replaces these and nothing else
+OUTPUT_FILES = ("solution.csv", "solution.meta.json", "report.md", "metrics.json", "*.png",
+                "fusion_node.params.yaml")
+OUTPUT_DIRS = ("output_bag", "logs")
+
+
 def _clear_outputs(out):
-    for p in out.iterdir():
-        if p.is_dir():
-            shutil.rmtree(p)
-        else:
+    for pattern in OUTPUT_FILES:
+        for p in out.glob(pattern):
             p.unlink()
+    for name in OUTPUT_DIRS:
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
 
 
 def _stats_json(stats):

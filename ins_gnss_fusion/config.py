@@ -129,7 +129,7 @@ PARAMETERS = (
     Param("filter.gate_probability", 0.9999, "-", "chi-square gate of each 3-dof innovation; "
           "0 disables the gate", "float", "prob0"),
     Param("filter.gate_reset_time", 5.0, "s", "apply the fix anyway after this long of "
-          "consecutive gate rejections", "float", "nonneg"),
+          "consecutive gate rejections", "float", "pos"),
 )
 
 BY_NAME = {p.name: p for p in PARAMETERS}
@@ -225,6 +225,12 @@ def validate(values: dict | None = None) -> FusionParams:
     datum = out["datum"]
     if datum and len(datum) != 3:
         raise ValueError("datum: expected [] or [lat_deg, lon_deg, h_m]")
+    for name, lat, lon in (("datum", *(datum[:2] if datum else (0.0, 0.0))),
+                           ("initial_state", out["initial_state.lat"],
+                            out["initial_state.lon"])):
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ValueError(f"{name}: latitude must lie in [-90, 90] and longitude in "
+                             f"[-180, 180] degrees, got {lat}, {lon}")
     return FusionParams(out)
 
 

@@ -107,3 +107,16 @@ def test_an_existing_output_is_not_overwritten_without_force(tmp_path, capsys):
     assert cli.main(["run", "--ins-only", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
     assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_force_replaces_our_outputs_and_nothing_else(tmp_path):
+    out = tmp_path / "out"
+    (out / "sub").mkdir(parents=True)
+    (out / "notes.txt").write_text("mine")
+    (out / "sub" / "data.bin").write_bytes(b"\0\1")
+    (out / "solution.csv").write_text("stale")
+    assert cli.main(["run", "--ins-only", "--imu-errors", "none", "--force",
+                     "--out", str(out)]) == 0
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "sub" / "data.bin").read_bytes() == b"\0\1"
+    assert read_solution(out / "solution.csv")["t"].size > 1000

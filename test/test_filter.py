@@ -245,3 +245,77 @@ def test_a_gnss_jump_is_gated_then_accepted_when_it_persists(ref):
     assert filt.stats["gnss_forced"] >= 1
     late = [r for tt, r in out if tt > jump_t + 10.0]
     assert late and all(r.status == "applied" and not r.reason for r in late[-10:])
+
+
+def _still_filter(history=2.0):
+    params = config.validate({})
+    cfg = dataclasses.replace(params.filter_config(), history=history,
+                              lever_arm_b=np.zeros(3))
+    llh = np.array([0.7877, 0.1334, 250.0])
+    euler = np.array([0.0, 0.0, 0.3])
+    from ins_gnss_fusion.core.attitude import quat_from_euler
+    nav = NavState(quat_from_euler(euler), llh, np.zeros(3), np.zeros(3), np.zeros(3))
+    P0 = initial_covariance(euler, [0.01, 0.01, 0.05], [10, 10, 10], [0.1] * 3,
+                            params.imu_model())
+    still = ((0.0, 0.0, 0.0), (0.0, 0.0, -float(earth.gravity(llh[0], llh[2]))))
+    return InsGnssFilter(cfg, 0.0, nav, P0), llh, still
+
+
+def _north(llh, metres):
+    return earth.ned_to_llh([metres, 0.0, 0.0], llh)
+
+
+def test_a_late_fix_retries_the_fixes_the_gate_refused_before_it():
+    # B (loose, at 0.9 s) makes A (tight, at 1.0 s) acceptable; in stamp order both apply.
+    # If A arrives first it is gated; when B comes late, A must be tried again.
+    results = {}
+    for order in ("stamp", "A first"):
+        filt, llh, still = _still_filter()
+        a = GnssFix(1.0, _north(llh, 50.0), np.eye(3) * 0.25)
+        b = GnssFix(0.9, _north(llh, 50.0), np.eye(3) * 100.0)
+        for k in range(1, 301):
+            t = k * 0.005
+            if order == "stamp" and abs(t - 0.9) < 1e-9:
+                filt.push_gnss(b)
+            if order == "stamp" and abs(t - 1.0) < 1e-9:
+                filt.push_gnss(a)
+            filt.push_imu(t, *still)
+            if order == "A first" and abs(t - 1.05) < 1e-9:
+                assert filt.push_gnss(a).status == "rejected"
+                filt.push_gnss(b)
+        results[order] = (np.array(filt.state_tuple()), dict(filt.stats["gnss_rejected"]),
+                          filt.stats["gnss_applied"])
+    (xs, rs, ns), (xa, ra, na) = results["stamp"], results["A first"]
+    assert ns == na == 2 and rs == ra == {}
+    np.testing.assert_allclose(xa, xs, rtol=0, atol=1e-12)
+    assert earth.llh_delta_to_ned(xs[4:7], llh)[0] > 45.0
+
+
+def test_trimming_the_history_keeps_every_fix_a_rewind_can_undo():
+    states = []
+    for late in (False, True):
+        filt, llh, still = _still_filter(history=2.0)
+        a = GnssFix(1.0025, _north(llh, 3.0), np.eye(3) * 0.25)
+        b = GnssFix(1.003, llh.copy(), np.eye(3) * 100.0)
+        for k in range(1, 1000):
+            if k == 200:
+                filt.push_gnss(a)
+                if not late:
+                    filt.push_gnss(b)
+            filt.push_imu(k * 0.005, *still)
+            if late and k == 601:        # 2 s later: B is at the edge of the history
+                assert filt.push_gnss(b).status == "applied"
+        assert filt.stats["gnss_applied"] == 2
+        states.append(np.array(filt.state_tuple()))
+    np.testing.assert_allclose(states[1], states[0], rtol=0, atol=1e-12)
+
+
+def test_gauss_markov_bias_estimates_decay_with_their_correlation_time():
+    filt, llh, still = _still_filter()
+    dx = np.zeros(21)
+    dx[BA_GM] = [1e-3, 0.0, 0.0]            # tau_x = 0.5 s for the Ekinox accelerometer
+    filt._inject(dx)
+    b0 = filt.bias_tuples()[1][0]
+    for k in range(1, 201):                   # 1 s
+        filt.push_imu(k * 0.005, *still)
+    assert filt.bias_tuples()[1][0] == pytest.approx(b0 * math.exp(-1.0 / 0.5), rel=1e-9)

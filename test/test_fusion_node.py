@@ -678,3 +678,23 @@ def test_invalid_parameter_at_run_time_is_refused(ros, drive):
         assert h.node.params["output_rate"] == 10.0 and h.node._output_rate == 10.0
     finally:
         h.close()
+
+
+def test_fixes_arriving_100_ms_late_still_pair_with_their_velocity(ros, short_drive):
+    """A receiver's latency: each GNSS epoch is published 20 IMU samples (100 ms) after
+    its stamp, the velocity before or after its fix. The pairs must hold (by GNSS stamps,
+    not by IMU time) and the late epochs are applied by the filter's rewind."""
+    d, imu, gnss = short_drive
+    h = Harness(dict(_param_init(d), sort_window=0.0))
+    try:
+        late = [(k + 20, f, v) if i % 2 else (k + 20, None, v) for i, (k, f, v) in enumerate(gnss)]
+        late += [(k + 20, f, None) for i, (k, f, v) in enumerate(gnss) if not i % 2]
+        late = [x for x in late if x[0] < len(imu)]
+        h.feed(imu, late)
+        h.node.flush()
+        _, kv = h.diagnostics()
+    finally:
+        h.close()
+    assert int(kv.get("fixes without velocity", "0")) == 0, kv
+    assert int(kv.get("velocities without fix", "0")) == 0, kv
+    assert int(kv["gnss applied"]) >= len(late) // 2 - 2, kv

@@ -71,8 +71,8 @@ class FilterConfig:
             raise ValueError("max_imu_gap must be positive (s)")
         if self.gate_probability is not None and not 0.0 < self.gate_probability < 1.0:
             raise ValueError("gate_probability must lie in (0, 1) or be None")
-        if not self.gate_reset_time >= 0.0:
-            raise ValueError("gate_reset_time must be non-negative (s)")
+        if not self.gate_reset_time > 0.0:
+            raise ValueError("gate_reset_time must be positive (s)")
         la = np.asarray(self.lever_arm_b, dtype=float)
         if la.shape != (3,) or not np.all(np.isfinite(la)):
             raise ValueError("lever_arm_b must be 3 finite numbers (m)")
@@ -150,6 +150,14 @@ def euler_rate_matrix(euler):
     return np.array([[1.0, sr * tp, cr * tp], [0.0, cr, -sr], [0.0, sr / cp, cr / cp]])
 
 
+#: inputs beyond these are refused as implausible (rad/s, m/s^2, m)
+MAX_RATE = 50.0
+MAX_SPECIFIC_FORCE = 500.0
+MAX_HEIGHT = 1e5
+#: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
+MAX_COV_STEP = 0.1
+
+
 def _chi2_3(prob):
     from scipy.stats import chi2
     return float(chi2.ppf(prob, 3))
@@ -188,13 +196,20 @@ class InsGnssFilter:
         self._x = tuple(float(v) for v in np.concatenate([nav0.quat, nav0.llh, nav0.vel_n]))
         self._bg = tuple(float(v) for v in nav0.gyro_bias)
         self._ba = tuple(float(v) for v in nav0.accel_bias)
+        # the Gauss-Markov parts of the bias estimates (included in _bg, _ba): they decay
+        # with their correlation times between corrections, as the model says
+        self._bg_gm = (0.0, 0.0, 0.0)
+        self._ba_gm = (0.0, 0.0, 0.0)
+        self._decay_dt = None
+        self._decay = None
         self._P = 0.5 * (P0 + P0.T)
         # accumulators since the last covariance propagation: T, sum w dt, sum f dt, steps
         self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
         self._last_w = (0.0, 0.0, 0.0)
         self._hist = deque()       # (snapshot, sample) in time order
         self._pending = []         # fixes ahead of the IMU, sorted by time
-        self._applied = deque()    # fixes applied within the history window
+        self._seen = deque()       # (fix, stats effects) of fixes applied or gated, in order
+        self._effects = None
         self._rejecting_since = None
         self.stats = {
             "imu_accepted": 0, "imu_rejected": {}, "imu_gaps": 0,
@@ -254,21 +269,27 @@ class InsGnssFilter:
         t = float(t)
         if not math.isfinite(t + gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2]):
             return self._reject_imu("non-finite value")
+        m, a = MAX_RATE, MAX_SPECIFIC_FORCE
+        if not (-m < gyro[0] < m and -m < gyro[1] < m and -m < gyro[2] < m
+                and -a < accel[0] < a and -a < accel[1] < a and -a < accel[2] < a):
+            return self._reject_imu("implausible value")
         if t <= self._t:
             return self._reject_imu("duplicate stamp" if t == self._t else "stamp went backwards")
         if t - self._t > self.config.max_imu_gap:
             self.stats["imu_gaps"] += 1
         sample = (t, gyro, accel)
         hist = self._hist
-        hist.append(((self._t, self._x, self._bg, self._ba, self._P, self._acc, self._last_w,
-                      self._rejecting_since), sample))
+        hist.append((self._snapshot(), sample))
         horizon = t - self._history
         if hist[0][1][0] < horizon:
             while hist and hist[0][1][0] < horizon:
                 hist.popleft()
-            applied = self._applied
-            while applied and applied[0].t < horizon:
-                applied.popleft()
+            # a rewind restores at the earliest the first kept snapshot: fixes at or before
+            # it can no longer be re-applied
+            oldest = hist[0][0][0] if hist else t
+            seen = self._seen
+            while seen and seen[0][0].t <= oldest:
+                seen.popleft()
         self._process(sample)
         self.stats["imu_accepted"] += 1
         return True
@@ -279,16 +300,18 @@ class InsGnssFilter:
         if reason:
             return self._reject_gnss(reason)
         if fix.t > self._t:
+            if fix.t > self._t + self._history:
+                return self._reject_gnss("ahead of the IMU by more than the history")
             times = [f.t for f in self._pending]
             if fix.t in times:
                 return self._reject_gnss("duplicate stamp")
             self._pending.insert(bisect.bisect(times, fix.t), fix)
             return UpdateResult("pending")
-        if any(f.t == fix.t for f in self._applied):
+        if any(f.t == fix.t for f, _ in self._seen):
             return self._reject_gnss("duplicate stamp")
         if fix.t == self._t:
             # at the current state's own stamp: what the in-order path would do next
-            return self._apply(fix)
+            return self._apply_recorded(fix)
         # late: rewind to the interval (t_prev, t_k] that contains the fix
         hist = self._hist
         j = None
@@ -304,11 +327,13 @@ class InsGnssFilter:
             hist.pop()
         self._restore(replay[0][0])
         t_from = self._t
-        redo = [f for f in self._applied if f.t > t_from]
-        self._applied = deque(f for f in self._applied if f.t <= t_from)
-        self.stats["gnss_applied"] -= len(redo)
-        merged = sorted(redo + [fix] + self._pending, key=lambda f: f.t)
-        self._pending = merged
+        # every fix after the restored state is applied again (and those gated before are
+        # tried again): undo what they did to the counts first
+        redo = [(f, eff) for f, eff in self._seen if f.t > t_from]
+        self._seen = deque((f, eff) for f, eff in self._seen if f.t <= t_from)
+        for _, eff in reversed(redo):
+            self._undo(eff)
+        self._pending = sorted([f for f, _ in redo] + [fix] + self._pending, key=lambda f: f.t)
         result = None
         for _, sample in replay:
             hist.append((self._snapshot(), sample))
@@ -318,12 +343,42 @@ class InsGnssFilter:
 
     # ------------------------------------------------------------------ internals
     def _snapshot(self):
-        return (self._t, self._x, self._bg, self._ba, self._P, self._acc, self._last_w,
-                self._rejecting_since)
+        return (self._t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P,
+                self._acc, self._last_w, self._rejecting_since)
 
     def _restore(self, snap):
-        (self._t, self._x, self._bg, self._ba, self._P, self._acc, self._last_w,
-         self._rejecting_since) = snap
+        (self._t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P, self._acc,
+         self._last_w, self._rejecting_since) = snap
+
+    def _apply_recorded(self, fix):
+        """Apply a fix and remember it, with what it did to the counts, for rewinds."""
+        self._effects = []
+        try:
+            out = self._apply(fix)
+        finally:
+            effects, self._effects = self._effects, None
+        if effects:
+            self._seen.append((fix, effects))
+        return out
+
+    def _effect(self, key, reason=None):
+        st = self.stats
+        if reason is None:
+            st[key] += 1
+        else:
+            st[key][reason] = st[key].get(reason, 0) + 1
+        if self._effects is not None:
+            self._effects.append((key, reason))
+
+    def _undo(self, effects):
+        st = self.stats
+        for key, reason in effects:
+            if reason is None:
+                st[key] -= 1
+            else:
+                st[key][reason] -= 1
+                if not st[key][reason]:
+                    del st[key][reason]
 
     def _reject_imu(self, reason):
         rej = self.stats["imu_rejected"]
@@ -331,8 +386,7 @@ class InsGnssFilter:
         return reason
 
     def _reject_gnss(self, reason):
-        rej = self.stats["gnss_rejected"]
-        rej[reason] = rej.get(reason, 0) + 1
+        self._effect("gnss_rejected", reason)
         return UpdateResult("rejected", reason)
 
     def _process(self, sample, watch=None):
@@ -343,7 +397,7 @@ class InsGnssFilter:
             fix = pending.pop(0)
             if fix.t > self._t:
                 self._advance(fix.t, gyro, accel)
-            out = self._apply(fix)
+            out = self._apply_recorded(fix)
             if fix is watch:
                 result = out
         if t > self._t:
@@ -352,6 +406,8 @@ class InsGnssFilter:
 
     def _advance(self, t_to, gyro, accel):
         dt = t_to - self._t
+        if self._bg_gm != (0.0, 0.0, 0.0) or self._ba_gm != (0.0, 0.0, 0.0):
+            self._decay_gm(dt)
         bg, ba = self._bg, self._ba
         w0, w1, w2 = gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2]
         f0, f1, f2 = accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2]
@@ -375,6 +431,21 @@ class InsGnssFilter:
         if n >= self._cov_steps:
             self._propagate_cov()
 
+    def _decay_gm(self, dt):
+        """Gauss-Markov parts of the bias estimates: b <- b exp(-dt / tau)."""
+        if dt != self._decay_dt:
+            self._decay_dt = dt
+            self._decay = tuple(math.exp(-dt / tau) for tau in
+                                (*self._gyro_tau.tolist(), *self._accel_tau.tolist()))
+        e = self._decay
+        g, a = self._bg_gm, self._ba_gm
+        ng = (g[0] * e[0], g[1] * e[1], g[2] * e[2])
+        na = (a[0] * e[3], a[1] * e[4], a[2] * e[5])
+        bg, ba = self._bg, self._ba
+        self._bg = (bg[0] + ng[0] - g[0], bg[1] + ng[1] - g[1], bg[2] + ng[2] - g[2])
+        self._ba = (ba[0] + na[0] - a[0], ba[1] + na[1] - a[1], ba[2] + na[2] - a[2])
+        self._bg_gm, self._ba_gm = ng, na
+
     def _propagate_cov(self):
         T, sw0, sw1, sw2, sf0, sf1, sf2, _ = self._acc
         if T <= 0.0:
@@ -384,8 +455,12 @@ class InsGnssFilter:
         F, G = ekf.error_dynamics(mat_nb, x[4:7], x[7:10],
                                   np.array([sw0, sw1, sw2]) / T, np.array([sf0, sf1, sf2]) / T,
                                   self._gyro_tau, self._accel_tau, self._sg_inv, self._sa_inv)
-        phi, qd = ekf.discretize(F, G, self._q_psd, T)
-        self._P = ekf.predict(self._P, phi, qd)
+        n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
+        phi, qd = ekf.discretize(F, G, self._q_psd, T / n)
+        P = self._P
+        for _ in range(n):
+            P = ekf.predict(P, phi, qd)
+        self._P = P
         self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
 
     def _apply(self, fix: GnssFix) -> UpdateResult:
@@ -432,7 +507,7 @@ class InsGnssFilter:
                             blk = POS if name == "pos" else VEL
                             P[blk, blk] += np.diag(z * z)
                     kept, forced = parts, True
-                    self.stats["gnss_forced"] += 1
+                    self._effect("gnss_forced")
                     PHt = S_all = None
             if len(kept) == len(parts):
                 self._rejecting_since = None
@@ -453,11 +528,15 @@ class InsGnssFilter:
         if PHt is None:
             H_all = np.vstack([p[2] for p in kept])
             R_all = _block_diag([p[3] for p in kept])
-        dx, self._P, _, _ = ekf.correct(P, z, H_all, R_all, PHt, S_all)
+        dx, P_new, _, _ = ekf.correct(P, z, H_all, R_all, PHt, S_all)
+        if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(P_new))):
+            result.status, result.reason = "rejected", "non-finite correction"
+            self._reject_gnss("non-finite correction")
+            return result
+        self._P = P_new
         self._inject(dx)
-        self._applied.append(fix)
+        self._effect("gnss_applied")
         st = self.stats
-        st["gnss_applied"] += 1
         st["last_update_t"] = fix.t
         st["last_nis_pos"] = result.nis_pos
         st["last_nis_vel"] = result.nis_vel
@@ -487,6 +566,8 @@ class InsGnssFilter:
         dba = dx[BA_RW] + dx[BA_GM]
         self._bg = tuple(float(self._bg[i] + dbg[i]) for i in range(3))
         self._ba = tuple(float(self._ba[i] + dba[i]) for i in range(3))
+        self._bg_gm = tuple(float(self._bg_gm[i] + dx[BG_GM][i]) for i in range(3))
+        self._ba_gm = tuple(float(self._ba_gm[i] + dx[BA_GM][i]) for i in range(3))
 
 
 def _block_diag(mats):
@@ -508,6 +589,8 @@ def _validate_fix(fix: GnssFix):
         return "non-finite position"
     if abs(llh[0]) > math.pi / 2 or abs(llh[1]) > math.pi:
         return "latitude or longitude out of range"
+    if abs(llh[2]) > MAX_HEIGHT:
+        return "height out of range"
     if not _is_pd(fix.cov_pos_ned):
         return "position covariance not positive definite"
     if fix.vel_n is not None:

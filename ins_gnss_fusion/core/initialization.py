@@ -57,6 +57,8 @@ from .imu_model import ImuErrorModel
 from .measurements import antenna_llh
 from .state import POS, VEL
 
+#: gravity at mid latitudes (m/s^2), only to tell a working accelerometer from a broken one
+NOMINAL_G = 9.81
 #: One-sigma of roll and pitch when the vehicle was never still before moving (rad).
 LEVEL_ASSUMED_STD = 0.1
 #: Shortest baseline (s) of two fixes whose difference gives the velocity of a fix without one.
@@ -236,6 +238,9 @@ class AutoInitializer:
         roll = math.atan2(-f[1], -f[2])
         pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
         g = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        if not 0.5 * NOMINAL_G < g < 1.5 * NOMINAL_G:
+            # a "still" accelerometer that does not feel gravity is broken: no level from it
+            return
         var_rp = (max(var) + self._accel_bias_var) / (g * g)
         self._level = (roll, pitch, var_rp, t_end, rel_end)
 

@@ -70,8 +70,12 @@ from . import params as rosparams
 NODE_NAME = "ins_gnss_fusion"
 #: A fix and a velocity whose stamps differ by at most this are one epoch (s).
 PAIR_TOLERANCE = 1e-3
-#: How long (s of stamps) a fix waits for its velocity before it is applied alone.
+#: How long a fix waits for its velocity before it is applied alone: until a GNSS message
+#: stamped this much later arrives (s) ...
 PAIR_HOLD = 0.05
+#: ... or the IMU is this far past it (a receiver that sends no velocity at all). Both are
+#: measured in stamps, so receiver latency does not split the pairs.
+PAIR_HOLD_IMU = 1.0
 #: An IMU stamp this much older than the newest means the source restarted (s).
 RESTART_BACKWARDS = 1.0
 #: Diagnostics WARN when no GNSS update was applied for this long (s of stamps).
@@ -106,6 +110,7 @@ class FusionNode(Node):
         self._newest = -math.inf       # newest stamp seen (arrival), for the sort window
         self._imu_newest = None        # newest IMU stamp seen (arrival), for restarts
         self._last_t = -math.inf       # newest stamp processed
+        self._gnss_last = -math.inf    # newest GNSS stamp processed (fix or velocity)
         self._held_fixes = []
         self._held_vels = []
         self._filt = None
@@ -193,6 +198,12 @@ class FusionNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def _on_imu(self, msg):
+        try:
+            self._on_imu_unguarded(msg)
+        except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
+            self._internal_error(exc)
+
+    def _on_imu_unguarded(self, msg):
         if self.latency_log is not None:
             start = time.perf_counter()
         self.received["imu"] += 1
@@ -219,6 +230,12 @@ class FusionNode(Node):
             self.latency_log.append(time.perf_counter() - start)
 
     def _on_fix(self, msg):
+        try:
+            self._on_fix_unguarded(msg)
+        except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
+            self._internal_error(exc)
+
+    def _on_fix_unguarded(self, msg):
         self.received["fix"] += 1
         fx, reason = cv.navsatfix_to_fix(msg, self._pos_cov)
         ts = cv.stamp_to_sec(msg.header.stamp)
@@ -236,6 +253,12 @@ class FusionNode(Node):
             self._process_fix(fx)
 
     def _on_vel(self, msg):
+        try:
+            self._on_vel_unguarded(msg)
+        except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
+            self._internal_error(exc)
+
+    def _on_vel_unguarded(self, msg):
         self.received["vel"] += 1
         v, reason = cv.twist_to_velocity(msg, self._vel_cov, self._vel_cov_default)
         if v is None:
@@ -248,11 +271,22 @@ class FusionNode(Node):
         else:
             self._process_vel(v)
 
+    def _internal_error(self, exc):
+        """An unexpected exception while handling input: count it, log it once per kind,
+        and start the filter afresh rather than let the node die or publish garbage."""
+        key = f"internal errors: {type(exc).__name__}"
+        if not self.counts.get(key):
+            self.get_logger().error(f"{type(exc).__name__}: {exc}; re-initializing the filter")
+        self._count(key)
+        self._reset_filter()
+
     # ------------------------------------------------------------------ ordering
     def _enqueue(self, t, prio, item):
         self._seq += 1
         heapq.heappush(self._heap, (t, prio, self._seq, item))
-        if t > self._newest:
+        # the window follows the IMU clock: one GNSS message with a wild stamp cannot
+        # push it ahead for good
+        if prio == _IMU and t > self._newest:
             self._newest = t
         self._drain()
 
@@ -288,8 +322,8 @@ class FusionNode(Node):
         t = item[0]
         if t > self._last_t:
             self._last_t = t
-            if self._held_fixes and t - self._held_fixes[0].t > PAIR_HOLD:
-                self._expire_held(t)
+            if self._held_fixes and t - self._held_fixes[0].t > PAIR_HOLD_IMU:
+                self._expire_held(t, PAIR_HOLD_IMU)
         filt = self._filt
         if filt is None:
             if self._auto:
@@ -321,6 +355,8 @@ class FusionNode(Node):
     def _process_fix(self, fx):
         if self._last_t < fx.t:
             self._last_t = fx.t
+        if self._gnss_last < fx.t:
+            self._gnss_last = fx.t
         if self._held_vels:
             self._prune_vels(fx.t)
         for i, v in enumerate(self._held_vels):
@@ -332,9 +368,12 @@ class FusionNode(Node):
             self._deliver(fx, None)
             return
         self._held_fixes.append(fx)
-        self._expire_held(self._last_t)
+        self._expire_held(self._gnss_last)
 
     def _process_vel(self, v):
+        if self._gnss_last < v.t:
+            self._gnss_last = v.t
+            self._expire_held(v.t)
         if self._held_vels:
             self._prune_vels(v.t)
         for i, fx in enumerate(self._held_fixes):
@@ -346,7 +385,7 @@ class FusionNode(Node):
 
     def _prune_vels(self, now):
         """Drop held velocities whose fix did not come within PAIR_HOLD of stamps."""
-        now = max(now, self._last_t)
+        now = max(now, self._gnss_last)
         keep = []
         for old in self._held_vels:
             if now - old.t > PAIR_HOLD:
@@ -355,8 +394,8 @@ class FusionNode(Node):
                 keep.append(old)
         self._held_vels = keep
 
-    def _expire_held(self, now):
-        while self._held_fixes and now - self._held_fixes[0].t > PAIR_HOLD:
+    def _expire_held(self, now, hold=PAIR_HOLD):
+        while self._held_fixes and now - self._held_fixes[0].t > hold:
             self._deliver(self._held_fixes.pop(0), None)
 
     def _deliver(self, fx, v):
@@ -442,6 +481,7 @@ class FusionNode(Node):
         self._held_vels = []
         self._newest = -math.inf
         self._last_t = -math.inf
+        self._gnss_last = -math.inf
         self._imu_newest = None
         self._rate_marks = {"imu": None, "gnss": None}
 
