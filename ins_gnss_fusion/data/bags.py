@@ -52,9 +52,9 @@ the carry. Every message's log time (the bag's timestamp) is its header stamp in
 nanoseconds, so the bag's order is the stamp order (at equal stamps: velocity, fix, IMU,
 truth). Each message is rosbags' CDR padded with zeros to a multiple of 4 bytes, the form
 the rmw delivers (a raw subscription hands back the payload padded so): a bag played and
-recorded again is then byte-identical. The bag's ``metadata.yaml`` ``custom_data`` (rosbag2 >= version 6; rosbags'
-``Writer.set_custom_data``) says how the bag was made: keys ``ins_gnss_fusion.*``, see
-:data:`CUSTOM_KEYS`; structured values are JSON.
+recorded again is then byte-identical. The bag's ``metadata.yaml`` ``custom_data``
+(rosbag2 >= version 6; rosbags' ``Writer.set_custom_data``) says how the bag was made: keys
+``ins_gnss_fusion.*``, see :data:`CUSTOM_KEYS`; structured values are JSON.
 
 Storage: MCAP with zstd-compressed chunks (rosbags ``CompressionMode.STORAGE``, chunks of
 about 1 MiB; ``metadata.yaml`` then reads ``compression_mode: ''`` as ``ros2 bag`` writes it

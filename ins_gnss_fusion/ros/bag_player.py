@@ -32,7 +32,7 @@ Parameters (``--ros-args -p name:=value``)
     it (measured: with no settle time, a recorder subscribing at the same moment missed
     the first 75 of 100 fixes). On localhost both ends match within milliseconds.
 ``pace_topic`` (string, default off), ``pace_type`` (string, default: from the graph),
-``pace_max_lead`` (s, 1.0), ``pace_timeout`` (s, 5.0)
+``pace_max_lead`` (s, 0.5), ``pace_timeout`` (s, 5.0)
     Progress pacing: a stamped topic the consumer publishes as it goes (the fusion node's
     ``/odometry/filtered``); the player never gets more than ``pace_max_lead`` of bag time
     ahead of the newest stamp seen there. If nothing new arrives for ``pace_timeout`` s of
@@ -62,9 +62,12 @@ flow control, with two layers:
 2. A consumer with a finite queue (KEEP_LAST depth d, best effort or reliable: the reader
    acknowledges and then overwrites what its callback has not taken) cannot be protected
    by DDS. For it, ``pace_topic`` bounds what is in flight to ``pace_max_lead`` of bag time
-   ahead of the consumer's last output (at 200 Hz IMU, 1 s = 200 messages: choose d above
-   that plus the consumer's own reordering window). At start the player warns about every
-   subscriber of a played topic that is not KEEP_ALL reliable when no ``pace_topic`` is set.
+   ahead of the consumer's last output (at 200 Hz IMU, 0.5 s = 100 messages: d must exceed
+   that, less the consumer's own reordering window and output period). At start the player
+   warns about every best-effort subscriber of a played topic when no ``pace_topic`` is set.
+   Measured with the fusion node (best effort, depth 200, sort_window 0.2 s, 10 Hz output)
+   on the 90 s sample: paced on ``/odometry/filtered`` it received all 18000 IMU messages
+   (19x real time, the node's speed); unpaced it received 646.
 
 The publishing loop never sleeps on the wall clock in this mode (unless ``max_rate_hz``).
 """
@@ -191,8 +194,8 @@ class BagPlayer(Node):
             "bag": "", "topics": None, "rate": 1.0, "start_offset": 0.0, "duration": 0.0,
             "loop": False, "publish_clock": True, "clock_period": 0.01, "wait_topics": None,
             "wait_count": 1, "wait_timeout": 30.0, "wait_settle": 0.5, "pace_topic": "",
-            "pace_type": "", "pace_max_lead": 1.0, "pace_timeout": 5.0, "max_rate_hz": 0.0, "burst": 200,
-            "exit_when_done": True, "ack_timeout": 30.0,
+            "pace_type": "", "pace_max_lead": 0.5, "pace_timeout": 5.0, "max_rate_hz": 0.0,
+            "burst": 200, "exit_when_done": True, "ack_timeout": 30.0,
         }
         raw = {k: self.declare_parameter(k, v, _DYN).value for k, v in defaults.items()}
         self.cfg = self._validate(raw)
