@@ -632,3 +632,28 @@ def test_player_refuses_a_missing_bag_and_unknown_topics(small_bag, ros, tmp_pat
         _player(ros, small_bag[0], topics=["/nope"])
     with pytest.raises(PlayerError, match="rate"):
         _player(ros, small_bag[0], rate="fast")
+
+
+def test_a_real_imu_file_is_named_with_its_checksum(turin, tmp_path):
+    from ins_gnss_fusion.data.turin import ImuData
+    ds, synth = turin
+    n = 400
+    imu = ImuData(t=synth.imu.t[:n], gyro=synth.imu.gyro[:n], accel=synth.imu.accel[:n],
+                  freq=200.0, synthesized=False, source="/data/ekinox_imu.mat",
+                  sha256="ab" * 32, original=False)
+    bags.convert_dataset(ds, imu, None, tmp_path / "real", duration=2.0)
+    custom = bags.read_custom_data(tmp_path / "real")
+    assert custom["ins_gnss_fusion.imu_synthesized"] == "false"
+    assert custom["ins_gnss_fusion.imu_source"] == f"file /data/ekinox_imu.mat (sha256 {'ab' * 32})"
+    assert custom["ins_gnss_fusion.imu_sha256"] == "ab" * 32
+    assert custom["ins_gnss_fusion.seed"] == ""
+    assert "ref.mat" in custom["ins_gnss_fusion.truth"]
+
+
+def test_conversion_is_deterministic(turin, tmp_path):
+    ds, synth = turin
+    for name in ("a", "b"):      # same bag name (the MCAP embeds its metadata.yaml)
+        bags.convert_dataset(ds, synth.imu, synth.truth, tmp_path / name / "bag", seed=0,
+                             duration=3.0)
+    assert ((tmp_path / "a" / "bag" / "bag.mcap").read_bytes()
+            == (tmp_path / "b" / "bag" / "bag.mcap").read_bytes())
