@@ -30,7 +30,7 @@ test: $(INSTALLED)
 # The main job: convert the Turin dataset to a bag, replay it through the live ROS 2 graph
 # with the paper's seven GNSS outages and write results/turin/.
 demo: $(INSTALLED)
-	$(VENV)/bin/python -m ins_gnss_fusion.cli demo --out results/turin --force
+	$(VENV)/bin/ins-gnss-fusion demo --out results/turin --force
 
 # Benchmarks print figures; they are not part of the pass/fail suite.
 bench: $(INSTALLED)

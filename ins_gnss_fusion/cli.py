@@ -328,6 +328,165 @@ def _extras_without_cov(imu, synth, dataset):
     return _extras(_NoCov(), imu, synth, dataset)
 
 
+# ----------------------------------------------------------------------------- convert
+def cmd_convert(args):
+    from .data.bags import BagError, convert_dataset
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError("--duration must be positive (s)")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not args.force:
+        raise UsageError(f"--out {out}: exists and is not empty (use --force to overwrite)")
+    dataset = _load_dataset(args)
+    imu, synth = _imu_source(dataset, "ekinox", args.seed)
+    print(f"IMU: {imu.source}", file=sys.stderr)
+    try:
+        res = convert_dataset(dataset, imu, synth.truth if synth is not None else None, out,
+                              storage=args.storage, seed=args.seed if synth else None,
+                              duration=args.duration, progress=Progress("convert"),
+                              force=args.force)
+    except BagError as exc:
+        raise UsageError(str(exc)) from None
+    counts = ", ".join(f"{k} {v}" for k, v in res.counts.items())
+    print(f"wrote {res.path} ({res.storage}, {res.size_bytes / 1e6:.1f} MB, "
+          f"{res.t_end - res.t_start:.0f} s of data) in {res.wall_time:.1f} s: {counts}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- replay
+def cmd_replay(args):
+    from .analysis.solution_io import write_meta, write_solution
+    from .data.bags import BagError, odometry_bag_to_solution, read_bag_arrays
+    from .replay import ReplayError, run_replay
+    bag = Path(args.bag)
+    if not bag.exists():
+        raise UsageError(f"{bag}: no such bag")
+    rate = args.rate
+    if rate != "max":
+        try:
+            rate = float(rate)
+        except ValueError:
+            raise UsageError(f"--rate {args.rate}: expected a positive number or max") from None
+        if not rate > 0:
+            raise UsageError("--rate must be positive, or max")
+    out = _prepare_out_dir(args.out, args.force)
+    schedule = _load_schedule(args.outages)
+    if args.params:
+        _load_params(args.params)
+    try:
+        arrays = read_bag_arrays(bag)
+    except (BagError, OSError, ValueError) as exc:
+        raise UsageError(f"{bag}: {exc}") from None
+    if args.force and out.is_dir():
+        _clear_outputs(out)
+    t_start = time.perf_counter()
+    try:
+        rep = run_replay(bag, out, args.outages if len(schedule) else None, rate, args.params,
+                         output_rate=args.output_rate, arrays=arrays,
+                         log=lambda m: print(m, file=sys.stderr))
+    except ReplayError as exc:
+        print(f"ins-gnss-fusion replay: error: {exc}", file=sys.stderr)
+        return 1
+    sol = odometry_bag_to_solution(rep["output_bag"])
+    t_first = rep["t_first_imu"]
+    if len(schedule) and len(sol["t"]):
+        sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t_first), 0.0, sol["gnss_on"])
+    wall = time.perf_counter() - t_start
+    duration = float(arrays["imu"]["t"][-1] - arrays["imu"]["t"][0])
+    dataset = _load_dataset(args)
+    custom = arrays.get("custom") or {}
+    meta = {"mode": "replay through the ROS 2 graph", "filter": "ekf", "bag": str(bag),
+            "imu": _bag_imu_meta(custom), "outages": schedule.to_dict(),
+            "t_first_imu": t_first, "run_time_s": wall, "graph_time_s": rep["wall_time_s"],
+            "data_duration_s": duration, "dataset": str(args.dataset),
+            "command": " ".join(sys.argv), "rate": str(args.rate),
+            "counts": rep["counts"], "params_file": args.params}
+    extras = {"imu_t": arrays["imu"]["t"], "imu_accel": arrays["imu"]["accel"],
+              "run_time_s": wall, "data_duration_s": duration}
+    truth = arrays.get("truth")
+    synthesized = bool(meta["imu"].get("synthesized"))
+    if synthesized:
+        from .core.imu_model import ImuErrorModel
+        from .data.synth import synthesize_imu
+        seed = int(meta["imu"].get("seed") or 0)
+        synth = synthesize_imu(dataset.ref, ImuErrorModel.ekinox(dataset.params), seed=seed)
+        if synth.errors is not None:
+            extras["true_bias"] = {"t": synth.errors.t, "gyro": synth.errors.total_gyro_bias(),
+                                   "accel": synth.errors.total_accel_bias(),
+                                   "label": "simulated truth (constant + RW + GM)"}
+    else:
+        extras["true_bias"] = {"gyro": np.asarray(dataset.params.gb_sta),
+                               "accel": np.asarray(dataset.params.ab_sta),
+                               "label": "reference constant drifts (gb_sta, ab_sta)"}
+    del truth
+    from .replay import compare_solutions, offline_solution
+    offline = offline_solution(arrays, rep["node_params"], schedule, t_first, args.output_rate)
+    meta["replay_vs_offline"] = compare_solutions(sol, offline)
+    metrics = _write_outputs(out, sol, dataset, schedule, t_first, extras, meta)
+    c = rep["counts"]
+    print(f"graph: {c['imu_in']} IMU and {c['fix_in']} fixes in the bag; the node took "
+          f"{c['imu_node']} IMU messages; {c['odometry_out']} odometry messages recorded; "
+          f"{rep['wall_time_s']:.1f} s in the graph ({duration / rep['wall_time_s']:.1f}x "
+          f"real time)")
+    cmp_ = meta["replay_vs_offline"]
+    if cmp_.get("rows_compared"):
+        print(f"replay vs offline run on the same data: {cmp_['rows_compared']} rows, "
+              f"max position difference {cmp_['max_position_diff_m']:.2e} m, attitude "
+              f"{cmp_['max_attitude_diff_rad']:.2e} rad")
+    del metrics
+    return 0
+
+
+def _bag_imu_meta(custom):
+    """The IMU description of a bag written by ``convert`` (its custom data)."""
+    k = "ins_gnss_fusion."
+    src = str(custom.get(k + "imu_source", ""))
+    imu = {"source": src,
+           "synthesized": str(custom.get(k + "imu_synthesized", "")).lower() == "true"}
+    try:
+        imu["seed"] = int(custom.get(k + "seed"))
+    except (TypeError, ValueError):
+        pass
+    if custom.get(k + "imu_sha256"):
+        imu["sha256"] = custom[k + "imu_sha256"]
+        imu["original"] = str(custom.get(k + "imu_original", "")).lower() == "true"
+    return imu
+
+
+# ----------------------------------------------------------------------------- demo
+def cmd_demo(args):
+    """convert (unless the bag is there and was made from the same data), then replay."""
+    from .data.bags import read_custom_data
+    bag = Path(args.bag)
+    t0 = time.perf_counter()
+    fresh = True
+    if bag.is_dir() and any(bag.iterdir()) and not args.reconvert:
+        try:
+            custom = read_custom_data(bag)
+            fresh = str(custom.get("ins_gnss_fusion.seed", "")) != str(args.seed)
+        except Exception:   # noqa: BLE001 - an unreadable bag is simply made again
+            fresh = True
+    if fresh:
+        print(f"== convert {args.dataset} -> {bag}", file=sys.stderr)
+        code = cmd_convert(argparse.Namespace(dataset=args.dataset, imu=None, force=True,
+                                              out=str(bag), storage="mcap", seed=args.seed,
+                                              duration=None))
+        if code:
+            return code
+    else:
+        print(f"== reusing {bag} (seed {args.seed}; --reconvert to make it again)",
+              file=sys.stderr)
+    print(f"== replay {bag} with {args.outages} -> {args.out}", file=sys.stderr)
+    code = cmd_replay(argparse.Namespace(bag=str(bag), outages=args.outages, rate=args.rate,
+                                         params=args.params, output_rate=10.0,
+                                         dataset=args.dataset, out=args.out,
+                                         force=args.force))
+    print(f"demo finished in {time.perf_counter() - t0:.0f} s: {args.out}/report.md",
+          file=sys.stderr)
+    return code
+
+
 # ----------------------------------------------------------------------------- parser
 def build_parser():
     p = argparse.ArgumentParser(prog="ins-gnss-fusion",
@@ -353,6 +512,39 @@ def build_parser():
     r.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
     r.add_argument("--out", required=True)
     r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("convert", help="the dataset to a rosbag2 (MCAP by default)")
+    common(c)
+    c.add_argument("--out", default="bags/turin_bag", help="bag directory to write")
+    c.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    c.add_argument("--seed", type=int, default=0, help="seed of the synthesized IMU")
+    c.add_argument("--duration", type=float, default=None,
+                   help="only the first S seconds of the drive")
+    c.set_defaults(func=cmd_convert)
+
+    p_ = sub.add_parser("replay", help="a bag through the live ROS 2 graph, then evaluate")
+    p_.add_argument("bag")
+    p_.add_argument("--outages", default="none", help="outage schedule YAML, or none")
+    p_.add_argument("--rate", default="max", help="playback rate factor, or max (lossless)")
+    p_.add_argument("--params", default=None, help="fusion node parameters YAML")
+    p_.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
+    p_.add_argument("--dataset", default="bags/turin", help="dataset with the reference")
+    p_.add_argument("--out", required=True)
+    p_.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p_.set_defaults(func=cmd_replay)
+
+    d = sub.add_parser("demo", help="convert Turin, replay it through the graph with the "
+                                    "paper's outages, evaluate (make demo)")
+    d.add_argument("--dataset", default="bags/turin")
+    d.add_argument("--bag", default="bags/turin_bag", help="where the converted bag goes")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--outages", default="config/outages_paper.yaml")
+    d.add_argument("--rate", default="max")
+    d.add_argument("--params", default=None)
+    d.add_argument("--out", default="results/turin")
+    d.add_argument("--force", action="store_true", help="overwrite existing results")
+    d.add_argument("--reconvert", action="store_true", help="convert even if the bag exists")
+    d.set_defaults(func=cmd_demo)
 
     e = sub.add_parser("evaluate", help="report.md + metrics.json + figures of a solution")
     e.add_argument("--solution", required=True)

@@ -51,6 +51,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .bag_player import as_float, as_str_list, header_stamp_ns, message_class
+from .runner import make_executor
 
 _BAG_SUFFIXES = (".mcap", ".db3", ".db3-wal", ".db3-shm", ".db3-journal", ".zstd")
 _DYN = ParameterDescriptor(dynamic_typing=True)
@@ -291,17 +292,6 @@ class BagRecorder(Node):
                 before, quiet_since = now_count, time.monotonic()
             elif time.monotonic() - quiet_since > 0.1:
                 break
-
-
-def make_executor(context=None):
-    """The rclpy EventsExecutor when available (about 10x the throughput of the
-    SingleThreadedExecutor for small callbacks), else a SingleThreadedExecutor."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    except ImportError:            # pragma: no cover
-        from rclpy.executors import SingleThreadedExecutor
-        return SingleThreadedExecutor(context=context)
 
 
 def main(args=None):

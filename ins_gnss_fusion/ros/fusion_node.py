@@ -54,7 +54,6 @@ from geometry_msgs.msg import (TransformStamped, TwistStamped, TwistWithCovarian
                                Vector3Stamped)
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, NavSatFix, NavSatStatus
@@ -66,6 +65,7 @@ from ..core.initialization import auto_initializer, from_parameters
 from ..pipeline import OutputClock
 from . import conversions as cv
 from . import params as rosparams
+from .runner import run_node
 
 NODE_NAME = "ins_gnss_fusion"
 #: A fix and a velocity whose stamps differ by at most this are one epoch (s).
@@ -76,6 +76,9 @@ PAIR_HOLD = 0.05
 #: ... or the IMU is this far past it (a receiver that sends no velocity at all). Both are
 #: measured in stamps, so receiver latency does not split the pairs.
 PAIR_HOLD_IMU = 1.0
+#: Wall-clock seconds without any input after which the sort window is flushed (the only
+#: use of the wall clock besides the diagnostics timer: it decides when, never what).
+IDLE_FLUSH = 0.5
 #: An IMU stamp this much older than the newest means the source restarted (s).
 RESTART_BACKWARDS = 1.0
 #: Diagnostics WARN when no GNSS update was applied for this long (s of stamps).
@@ -162,6 +165,12 @@ class FusionNode(Node):
                 TwistWithCovarianceStamped if self._vel_cov else TwistStamped, "gnss/vel",
                 self._on_vel, in_qos)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # when the input stops (end of a bag, a dead driver) the sort window must not hold
+        # the last messages for ever: after IDLE_FLUSH s without input, process them all
+        self._last_arrival = time.monotonic()
+        self._idle_reported = True
+        self._idle_timer = self.create_timer(IDLE_FLUSH / 2, self._flush_if_idle,
+                                             clock=self._steady)
         self._diag_timer = None
         self._make_diag_timer()
         rosparams.install_validation(self, on_change=self._on_params)
@@ -196,8 +205,19 @@ class FusionNode(Node):
         self._diag_timer = self.create_timer(1.0 / self.params["diagnostics_rate"],
                                              self.publish_diagnostics, clock=self._steady)
 
+    def _flush_if_idle(self):
+        """Once the input has gone quiet: process what is held and report (once)."""
+        if self._idle_reported or \
+                time.monotonic() - self._last_arrival <= max(IDLE_FLUSH, 2 * self._window):
+            return
+        self.flush()
+        self.publish_diagnostics()
+        self._idle_reported = True
+
     # ------------------------------------------------------------------ callbacks
     def _on_imu(self, msg):
+        self._last_arrival = time.monotonic()
+        self._idle_reported = False
         try:
             self._on_imu_unguarded(msg)
         except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
@@ -230,6 +250,8 @@ class FusionNode(Node):
             self.latency_log.append(time.perf_counter() - start)
 
     def _on_fix(self, msg):
+        self._last_arrival = time.monotonic()
+        self._idle_reported = False
         try:
             self._on_fix_unguarded(msg)
         except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
@@ -253,6 +275,8 @@ class FusionNode(Node):
             self._process_fix(fx)
 
     def _on_vel(self, msg):
+        self._last_arrival = time.monotonic()
+        self._idle_reported = False
         try:
             self._on_vel_unguarded(msg)
         except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
@@ -340,6 +364,11 @@ class FusionNode(Node):
                 self._publish(item[1], item[2])
             return
         t_prev = filt.t
+        if t == t_prev and filt.stats["imu_accepted"] == 0:
+            # the sample at the initial state's own stamp only fixes the time
+            if self._out_clock.due(t):
+                self._publish(item[1], item[2])
+            return
         r = filt.push_imu(t, item[3], item[4])
         if r is True:
             w = filt.last_rate()
@@ -722,22 +751,7 @@ def _fmt(v):
 
 def main(args=None):
     """Entry point of ``fusion_node``; returns the exit status (1 on invalid parameters)."""
-    rclpy.init(args=args)
-    node = None
-    status = 0
-    try:
-        node = FusionNode()
-        rclpy.spin(node)
-    except rosparams.ParameterError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f"invalid parameter: {exc}")
-        status = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return run_node(FusionNode, NODE_NAME, args)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,6 @@ import sys
 
 import rclpy
 from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -42,6 +41,7 @@ from std_msgs.msg import Bool
 from .. import config
 from ..data.outages import OutageSchedule, load_outages
 from . import params as rosparams
+from .runner import run_node
 
 NODE_NAME = "outage_injector"
 #: An IMU stamp this much older than the newest means the source restarted (s).
@@ -147,7 +147,12 @@ class OutageInjector(Node):
         self._pub_state = self.create_publisher(Bool, "gnss/outage", state_qos)
         self.create_subscription(NavSatFix, "gnss/fix_raw", self._on_fix, in_qos, raw=True)
         self.create_subscription(vel_type, "gnss/vel_raw", self._on_vel, in_qos, raw=True)
-        self.create_subscription(Imu, "imu/data", self._on_imu, in_qos, raw=True)
+        # only the first_imu reference needs the IMU stamps: an absolute schedule leaves the
+        # 200 Hz stream alone (in a replay that is CPU the graph needs elsewhere)
+        self._imu_sub = None
+        if cfg["schedule"].time_reference == "first_imu":
+            self._imu_sub = self.create_subscription(Imu, "imu/data", self._on_imu, in_qos,
+                                                     raw=True)
         self.create_subscription(Bool, "gnss/outage_cmd", self._on_cmd, QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self._update_state()           # the initial state (False unless the schedule says)
@@ -249,22 +254,7 @@ class OutageInjector(Node):
 
 def main(args=None):
     """Entry point of ``outage_injector``; returns the exit status (1 on invalid parameters)."""
-    rclpy.init(args=args)
-    node = None
-    status = 0
-    try:
-        node = OutageInjector()
-        rclpy.spin(node)
-    except rosparams.ParameterError as exc:
-        rclpy.logging.get_logger(NODE_NAME).error(f"invalid parameter: {exc}")
-        status = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return run_node(OutageInjector, NODE_NAME, args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,337 @@
+"""``ins-gnss-fusion replay``: a bag through the live ROS 2 graph, then the evaluation.
+
+The graph is four processes, each started with its own parameters and the same
+``ROS_DOMAIN_ID`` (the caller's, or one derived from this process id) with discovery kept
+on this machine::
+
+    bag_player --/imu/data-----------------------------------> fusion_node --> bag_recorder
+               --/gnss/fix_raw, /gnss/vel_raw--> outage_injector --/gnss/fix, /gnss/vel-->
+
+The fusion node starts from the bag's first ground-truth state (as the paper does: initial
+alignment is not treated), with ``sort_window`` so that it processes the messages in stamp
+order, and the solution rate of the offline run; so a lossless replay gives the offline
+numbers. The recorder writes ``DIR/output_bag`` (MCAP); the solution rebuilt from it is
+``DIR/solution.csv``, evaluated like ``run``'s.
+"""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+#: topics the player sends (the ground truth stays in the bag: the evaluation reads it)
+PLAYED = ("/imu/data", "/gnss/fix_raw", "/gnss/vel_raw")
+#: topics the recorder keeps: the node's outputs and what the injector let through
+RECORDED = ("/odometry/filtered", "/fix/filtered", "/imu/bias/gyro", "/imu/bias/accel",
+            "/diagnostics", "/gnss/outage", "/gnss/fix")
+
+
+#: the fusion node's sort window in a replay (s) and its input queue depth (messages)
+SORT_WINDOW = 1.0
+QUEUE_SIZE = 4000
+
+
+class ReplayError(RuntimeError):
+    """A process of the graph failed or the replay did not complete."""
+
+
+def ros_env(base=None):
+    """Environment for every DDS process: localhost discovery, one domain for the graph."""
+    env = dict(os.environ if base is None else base)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def _exe(name):
+    """The console script beside this interpreter (the venv's), else on PATH."""
+    cand = Path(sys.executable).with_name(name)
+    return str(cand) if cand.exists() else name
+
+
+def node_parameters(truth0, t_first_imu, user_values, output_rate):
+    """The fusion node's parameters for a replay: the user's, plus the initial state."""
+    from .core.attitude import euler_from_quat
+    values = dict(user_values)
+    llh, vel, quat = truth0
+    euler = euler_from_quat(np.asarray(quat, dtype=float))
+    values.update({
+        "initial_state.mode": "parameters",
+        "initial_state.t": float(t_first_imu),
+        "initial_state.lat": float(np.degrees(llh[0])),
+        "initial_state.lon": float(np.degrees(llh[1])),
+        "initial_state.h": float(llh[2]),
+        "initial_state.vel_ned": [float(v) for v in vel],
+        "initial_state.rpy": [float(v) for v in euler],
+        "output_rate": float(output_rate),
+        # long enough that a fix relayed by the injector reaches the node before the IMU
+        # has passed it, even while the graph is still connecting
+        "sort_window": max(float(values.get("sort_window", 0.0)), SORT_WINDOW),
+        # the player may lead by sort_window + 0.5 s: the input queues must hold that much
+        # (at 200 Hz) so that nothing is dropped by the best-effort inputs
+        "queue_size": max(int(values.get("queue_size", 0)), QUEUE_SIZE),
+        "datum": [float(np.degrees(llh[0])), float(np.degrees(llh[1])), float(llh[2])],
+    })
+    return values
+
+
+def _params_file(path, node, values):
+    nested = {}
+    for key, val in values.items():
+        d = nested
+        parts = key.split(".")
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = val
+    with open(path, "w", encoding="utf-8") as fh:
+        yaml.safe_dump({node: {"ros__parameters": nested}}, fh, sort_keys=False)
+    return path
+
+
+class Graph:
+    """The four processes; logs go to ``out/logs``; always torn down on exit."""
+
+    def __init__(self, out, env):
+        self.out = Path(out)
+        self.env = env
+        self.logs = self.out / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.procs = {}
+
+    def start(self, name, argv):
+        log = open(self.logs / f"{name}.log", "wb")
+        self.procs[name] = (subprocess.Popen(argv, env=self.env, stdout=log,
+                                             stderr=subprocess.STDOUT,
+                                             start_new_session=True), log)
+
+    def check_alive(self):
+        for name, (p, _) in self.procs.items():
+            if p.poll() is not None and name != "player":
+                raise ReplayError(f"{name} exited early with status {p.returncode}; "
+                                  f"see {self.logs / (name + '.log')}")
+
+    def stop(self, name, timeout=20.0):
+        p, log = self.procs[name]
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        log.close()
+        return p.returncode
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        for name in list(self.procs):
+            self.stop(name, timeout=5.0)
+
+
+#: subscriptions that must exist before the bag starts: (topic, how many)
+READY = (("/imu/data", 1),            # fusion node
+         ("/gnss/fix_raw", 1), ("/gnss/vel_raw", 1),      # injector
+         ("/gnss/fix", 2), ("/gnss/vel", 1),              # fusion node (+ recorder)
+         ("/odometry/filtered", 1), ("/fix/filtered", 1), ("/gnss/outage", 1))   # recorder
+
+
+def _float_list(values):
+    return "[" + ",".join(repr(float(v)) for v in values) + "]"
+
+
+def _wait_for_graph(graph, env, timeout=60.0):
+    """Block until the node, the injector and the recorder have all subscribed (seen from
+    the ROS graph), so that the first messages of the bag are not lost to discovery."""
+    import rclpy
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+    os.environ.update({k: env[k] for k in saved})
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("replay_monitor", context=ctx)
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = [t for t, n in READY if node.count_subscribers(t) < n]
+            if not missing:
+                return
+            graph.check_alive()
+            if time.monotonic() > deadline:
+                raise ReplayError("the graph did not come up within "
+                                  f"{timeout:.0f} s (no subscriber on {', '.join(missing)})")
+            time.sleep(0.1)
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _forward_progress(path, seen, log):
+    """Show the player's progress lines (it logs every 10 %) as they come."""
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return seen
+    for line in lines[seen:]:
+        if "%" in line and "messages" in line:
+            log("replay: " + line.split("]: ", 1)[-1].strip() + " of the bag played")
+    return len(lines)
+
+
+def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, output_rate=10.0,
+               timeout=3600.0, log=print, arrays=None):
+    """Replay ``bag`` through the graph into ``out``; returns a dict with the run's figures.
+
+    ``schedule_file``: outage YAML or None for no outage; ``rate``: 'max' (lossless, as fast
+    as the graph keeps up) or a factor of real time.
+    """
+    from . import config
+    from .data.bags import read_bag_arrays
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if arrays is None:
+        arrays = read_bag_arrays(bag)
+    truth = arrays["truth"]
+    t_first = float(arrays["imu"]["t"][0])
+    k = int(np.argmin(np.abs(truth["t"] - t_first)))
+    truth0 = (truth["llh"][k], truth["vel_n"][k], truth["quat"][k])
+    user = config.load_params_file(params_file) if params_file else {}
+    values = node_parameters(truth0, t_first, user, output_rate)
+    config.validate(values)     # refuse bad parameters before starting anything
+    env = ros_env()
+    node_yaml = _params_file(out / "fusion_node.params.yaml", "ins_gnss_fusion", values)
+    out_bag = out / "output_bag"
+    player_rate = 0.0 if rate == "max" else float(rate)
+    with Graph(out, env) as g:
+        g.start("recorder", [_exe("bag_recorder"), "--ros-args",
+                             "-p", f"output:={out_bag}",
+                             "-p", f"topics:=[{','.join(RECORDED)}]",
+                             "-p", "stop_after_idle:=0.0"])
+        g.start("fusion_node", [_exe("fusion_node"), "--ros-args",
+                                "--params-file", str(node_yaml)])
+        # the schedule in the bag's own time base: the injector then needs no IMU stream
+        inj = [_exe("outage_injector"), "--ros-args", "-p", "time_reference:=absolute"]
+        if schedule_file:
+            from .data.outages import load_outages
+            starts, ends = load_outages(schedule_file).absolute(t_first)
+            inj += ["-p", f"outage_starts:={_float_list(starts)}",
+                    "-p", f"outage_durations:={_float_list(ends - starts)}"]
+        g.start("injector", inj)
+        _wait_for_graph(g, env)
+        t0 = time.monotonic()
+        # the node's inputs are best effort with a finite queue: in the lossless mode the
+        # player is paced by the node's own output stamps (at most 0.5 s of bag time ahead)
+        player = [_exe("bag_player"), "--ros-args",
+                  "-p", f"bag:={Path(bag).resolve()}",
+                  "-p", f"rate:={player_rate}",
+                  "-p", f"topics:=[{','.join(PLAYED)}]",
+                  "-p", f"wait_topics:=[{','.join(PLAYED)}]",
+                  "-p", "exit_when_done:=true"]
+        if rate == "max":
+            # the node's outputs trail its input by the sort window: the lead allows for it
+            lead = float(values["sort_window"]) + 0.5
+            player += ["-p", "pace_topic:=/odometry/filtered", "-p", f"pace_max_lead:={lead}"]
+        g.start("player", player)
+        player = g.procs["player"][0]
+        seen = 0
+        while player.poll() is None:
+            g.check_alive()
+            if time.monotonic() - t0 > timeout:
+                raise ReplayError(f"replay did not finish within {timeout:.0f} s")
+            seen = _forward_progress(g.logs / "player.log", seen, log)
+            time.sleep(0.2)
+        _forward_progress(g.logs / "player.log", seen, log)
+        wall = time.monotonic() - t0
+        if player.returncode != 0:
+            raise ReplayError(f"bag_player failed with status {player.returncode}; see "
+                              f"{g.logs / 'player.log'}")
+        # the node flushes its sort window once its input has been idle for IDLE_FLUSH s
+        # and then publishes its diagnostics: give it that long, then stop the graph
+        from .ros.fusion_node import IDLE_FLUSH
+        time.sleep(max(IDLE_FLUSH, 2 * float(values["sort_window"])) + 1.5)
+        codes = {name: g.stop(name) for name in ("fusion_node", "injector")}
+        time.sleep(0.5)
+        codes["recorder"] = g.stop("recorder")
+    bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
+    if bad:
+        raise ReplayError(f"graph processes ended with errors: {bad}; logs in {out / 'logs'}")
+    return {"output_bag": out_bag, "wall_time_s": wall, "node_params": values,
+            "arrays": arrays, "t_first_imu": t_first, "counts": _counts(out_bag, arrays)}
+
+
+def _counts(out_bag, arrays):
+    """Messages in (the bag) and out (the recorded graph), and what the node says it took
+    (its last diagnostics)."""
+    from .data.bags import _typestore, iter_bag
+    n_odom = 0
+    last_diag = None
+    for topic, msgtype, _, data in iter_bag(out_bag, topics=["/odometry/filtered",
+                                                               "/diagnostics"]):
+        if topic == "/odometry/filtered":
+            n_odom += 1
+        else:
+            last_diag = (msgtype, data)
+    if last_diag is not None:
+        last_diag = _typestore().deserialize_cdr(last_diag[1], last_diag[0])
+    kv = {}
+    if last_diag is not None and last_diag.status:
+        kv = {v.key: v.value for v in last_diag.status[0].values}
+    return {"imu_in": int(len(arrays["imu"]["t"])), "fix_in": int(len(arrays["gnss"]["t"])),
+            "imu_node": int(kv.get("imu received", -1)),
+            "fix_node": int(kv.get("gnss fixes received", -1)),
+            "odometry_out": n_odom, "node_diagnostics": kv}
+
+
+def offline_solution(arrays, values, schedule, t_first, output_rate):
+    """The offline run on the bag's own arrays with the node's parameters and initial state:
+    what the replay must reproduce."""
+    from . import config, pipeline
+    from .core.filter import GnssFix, InsGnssFilter
+    from .core.initialization import from_parameters
+    params = config.validate(values)
+    imu, gnss = arrays["imu"], arrays["gnss"]
+    keep = ~schedule.in_outage(gnss["t"], t_first) if len(schedule) else \
+        np.ones(len(gnss["t"]), dtype=bool)
+    vel_at = {round(float(t), 6): i for i, t in enumerate(gnss["vel_t"])}
+    fixes = []
+    for i in np.flatnonzero(keep):
+        j = vel_at.get(round(float(gnss["t"][i]), 6))
+        use_vel = j is not None and params["gnss.use_velocity"]
+        fixes.append(GnssFix(float(gnss["t"][i]), gnss["llh"][i], gnss["pos_cov_ned"][i],
+                             gnss["vel_n"][j] if use_vel else None,
+                             gnss["vel_cov_ned"][j] if use_vel else None))
+    _, nav, P0 = from_parameters(params)
+    filt = InsGnssFilter(params.filter_config(), t_first, nav, P0)
+    return pipeline.run_filter(filt, imu["t"][1:], imu["gyro"][1:], imu["accel"][1:], fixes,
+                               output_rate).solution
+
+
+def compare_solutions(replayed, offline):
+    """Largest differences on the common stamps: position (m), attitude (rad)."""
+    from .core import earth
+    from .core.attitude import quat_conj, quat_from_euler, quat_mult, rotvec_from_quat
+    ta, tb = np.round(replayed["t"], 6), np.round(offline["t"], 6)
+    common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
+    if not len(common):
+        return {"rows_compared": 0, "rows_replay": int(len(ta)), "rows_offline": int(len(tb))}
+
+    def llh(s, i):
+        return np.column_stack([s["lat"][i], s["lon"][i], s["h"][i]])
+
+    def quat(s, i):
+        return quat_from_euler(np.column_stack([s["roll"][i], s["pitch"][i], s["yaw"][i]]))
+    dpos = np.linalg.norm(earth.llh_delta_to_ned(llh(replayed, ia), llh(offline, ib)), axis=1)
+    datt = np.linalg.norm(rotvec_from_quat(quat_mult(quat(replayed, ia),
+                                                     quat_conj(quat(offline, ib)))), axis=1)
+    return {"rows_compared": int(len(common)), "rows_replay": int(len(ta)),
+            "rows_offline": int(len(tb)), "max_position_diff_m": float(dpos.max()),
+            "max_attitude_diff_rad": float(datt.max())}

@@ -1,0 +1,50 @@
+"""How the nodes of this package run: one executor, the Jazzy shutdown form, exit codes."""
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+from . import params as rosparams
+
+
+def make_executor(context=None, events=True):
+    """The rclpy EventsExecutor when available and asked for (about ten times the message
+    throughput of the SingleThreadedExecutor for small callbacks), else a
+    SingleThreadedExecutor. The EventsExecutor is experimental in Jazzy: it serves the
+    recorder (subscriptions only); the nodes with timers and services use the other."""
+    if not events:
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:            # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+
+
+def run_node(factory, name, args=None):
+    """Create the node with ``factory()``, spin it until shutdown, clean up.
+
+    Returns the exit status: 0, or 1 when the node refused its parameters (one error line,
+    no traceback).
+    """
+    rclpy.init(args=args)
+    node = None
+    executor = None
+    status = 0
+    try:
+        node = factory()
+        executor = make_executor(node.context, events=False)
+        executor.add_node(node)
+        executor.spin()
+    except rosparams.ParameterError as exc:
+        rclpy.logging.get_logger(name).error(f"invalid parameter: {exc}")
+        status = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
