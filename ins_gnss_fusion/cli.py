@@ -390,8 +390,19 @@ def cmd_replay(args):
         return 1
     sol = odometry_bag_to_solution(rep["output_bag"])
     t_first = rep["t_first_imu"]
-    if len(schedule) and len(sol["t"]):
-        sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t_first), 0.0, sol["gnss_on"])
+    if len(sol["t"]):
+        # as in run: GNSS-aided when a fix (as the injector let it through) is stamped
+        # within GNSS_ON_WINDOW before the row, and never inside a scheduled outage
+        from .pipeline import GNSS_ON_WINDOW
+        from .replay import recorded_stamps
+        fix_t = recorded_stamps(rep["output_bag"], "/gnss/fix")
+        i = np.searchsorted(fix_t, sol["t"], side="right") - 1
+        last = np.where(i >= 0, fix_t[np.clip(i, 0, None)], -np.inf) if len(fix_t) else \
+            np.full(len(sol["t"]), -np.inf)
+        on = (sol["t"] - last <= GNSS_ON_WINDOW)
+        if len(schedule):
+            on &= ~schedule.in_outage(sol["t"], t_first)
+        sol["gnss_on"] = on.astype(float)
     wall = time.perf_counter() - t_start
     duration = float(arrays["imu"]["t"][-1] - arrays["imu"]["t"][0])
     dataset = _load_dataset(args)

@@ -30,9 +30,11 @@ RECORDED = ("/odometry/filtered", "/fix/filtered", "/imu/bias/gyro", "/imu/bias/
             "/diagnostics", "/gnss/outage", "/gnss/fix")
 
 
-#: the fusion node's sort window in a replay (s) and its input queue depth (messages)
-SORT_WINDOW = 1.0
+#: the fusion node's sort window in a replay (s), its input queue depth (messages) and
+#: the IMU history it keeps for fixes that still come late (s)
+SORT_WINDOW = 2.0
 QUEUE_SIZE = 4000
+HISTORY = 5.0
 
 
 class ReplayError(RuntimeError):
@@ -75,6 +77,7 @@ def node_parameters(truth0, t_first_imu, user_values, output_rate):
         # the player may lead by sort_window + 0.5 s: the input queues must hold that much
         # (at 200 Hz) so that nothing is dropped by the best-effort inputs
         "queue_size": max(int(values.get("queue_size", 0)), QUEUE_SIZE),
+        "filter.history": max(float(values.get("filter.history", 0.0)), HISTORY),
         "datum": [float(np.degrees(llh[0])), float(np.degrees(llh[1])), float(llh[2])],
     })
     return values
@@ -335,3 +338,16 @@ def compare_solutions(replayed, offline):
     return {"rows_compared": int(len(common)), "rows_replay": int(len(ta)),
             "rows_offline": int(len(tb)), "max_position_diff_m": float(dpos.max()),
             "max_attitude_diff_rad": float(datt.max())}
+
+
+def recorded_stamps(bag, topic):
+    """Header stamps (s, sorted) of the messages of ``topic`` in a bag, read straight from
+    the CDR bytes (the header is the first field: int32 sec, uint32 nanosec after the
+    4-byte encapsulation)."""
+    import struct
+    from .data.bags import iter_bag
+    out = []
+    for _, _, _, data in iter_bag(bag, topics=[topic]):
+        sec, nsec = struct.unpack_from("<iI", data, 4)
+        out.append(sec + nsec * 1e-9)
+    return np.sort(np.array(out, dtype=float))
