@@ -18,6 +18,9 @@ ins_gnss_fusion:
     gnss_vel_type: twist_with_covariance
     # depth of the sensor-data QoS of the inputs [messages]; default 200
     queue_size: 200
+    # subscribe the inputs RELIABLE instead of best effort (sensor-data QoS): for lossless replays,
+    #   where the publisher may wait; default false
+    reliable_inputs: false
     # frame of the local ENU plane (REP-105 map); default map
     map_frame: map
     # body frame published (child of map); default base_link

@@ -21,3 +21,5 @@ outage_injector:
     gnss_vel_type: twist_with_covariance
     # depth of the input and output queues [messages]; default 200
     queue_size: 200
+    # subscribe the inputs RELIABLE instead of best effort (for lossless replays); default false
+    reliable_inputs: false

@@ -46,6 +46,8 @@ PARAMETERS = (
           "message type of gnss/vel: 'twist_with_covariance' or 'twist' (TwistStamped)",
           "str", "twist_with_covariance|twist"),
     Param("queue_size", 200, "messages", "depth of the sensor-data QoS of the inputs", "int", "pos"),
+    Param("reliable_inputs", False, "-", "subscribe the inputs RELIABLE instead of best effort "
+          "(sensor-data QoS): for lossless replays, where the publisher may wait", "bool"),
     Param("map_frame", "map", "-", "frame of the local ENU plane (REP-105 map)", "str"),
     Param("base_frame", "base_link", "-", "body frame published (child of map)", "str"),
     Param("publish_tf", True, "-", "broadcast map->base_link when tf2_ros is available", "bool"),

@@ -78,6 +78,7 @@ def node_parameters(truth0, t_first_imu, user_values, output_rate):
         # (at 200 Hz) so that nothing is dropped by the best-effort inputs
         "queue_size": max(int(values.get("queue_size", 0)), QUEUE_SIZE),
         "filter.history": max(float(values.get("filter.history", 0.0)), HISTORY),
+        "reliable_inputs": True,
         "datum": [float(np.degrees(llh[0])), float(np.degrees(llh[1])), float(llh[2])],
     })
     return values
@@ -222,7 +223,8 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         g.start("fusion_node", [_exe("fusion_node"), "--ros-args",
                                 "--params-file", str(node_yaml)])
         # the schedule in the bag's own time base: the injector then needs no IMU stream
-        inj = [_exe("outage_injector"), "--ros-args", "-p", "time_reference:=absolute"]
+        inj = [_exe("outage_injector"), "--ros-args", "-p", "time_reference:=absolute",
+               "-p", "reliable_inputs:=true", "-p", f"queue_size:={QUEUE_SIZE}"]
         if schedule_file:
             from .data.outages import load_outages
             starts, ends = load_outages(schedule_file).absolute(t_first)

@@ -155,7 +155,8 @@ class FusionNode(Node):
         self._va = Vector3Stamped()
         # inputs
         in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p["queue_size"],
-                            reliability=ReliabilityPolicy.BEST_EFFORT,
+                            reliability=(ReliabilityPolicy.RELIABLE if p["reliable_inputs"]
+                                         else ReliabilityPolicy.BEST_EFFORT),
                             durability=DurabilityPolicy.VOLATILE)
         self.create_subscription(Imu, "imu/data", self._on_imu, in_qos)
         self.create_subscription(NavSatFix, "gnss/fix", self._on_fix, in_qos)

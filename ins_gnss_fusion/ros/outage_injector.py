@@ -62,6 +62,8 @@ PARAMETERS = (
                  "'twist' (TwistStamped)", "str", "twist_with_covariance|twist"),
     config.Param("queue_size", 200, "messages", "depth of the input and output queues", "int",
                  "pos"),
+    config.Param("reliable_inputs", False, "-", "subscribe the inputs RELIABLE instead of best "
+                 "effort (for lossless replays)", "bool"),
 )
 
 INJECTOR_HEADER = """\
@@ -131,7 +133,8 @@ class OutageInjector(Node):
         self._absolute()
         q = cfg["queue_size"]
         in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=q,
-                            reliability=ReliabilityPolicy.BEST_EFFORT,
+                            reliability=(ReliabilityPolicy.RELIABLE if cfg["reliable_inputs"]
+                                         else ReliabilityPolicy.BEST_EFFORT),
                             durability=DurabilityPolicy.VOLATILE)
         out_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=q,
                              reliability=ReliabilityPolicy.RELIABLE,
