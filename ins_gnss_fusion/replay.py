@@ -30,11 +30,12 @@ RECORDED = ("/odometry/filtered", "/fix/filtered", "/imu/bias/gyro", "/imu/bias/
             "/diagnostics", "/gnss/outage", "/gnss/fix")
 
 
-#: the fusion node's sort window in a replay (s), its input queue depth (messages) and
+#: the fusion node's sort window in a replay (s: the injector may fall seconds behind when
+#: the two cores are busy), its input queue depth (messages) and
 #: the IMU history it keeps for fixes that still come late (s)
-SORT_WINDOW = 2.0
+SORT_WINDOW = 5.0
 QUEUE_SIZE = 4000
-HISTORY = 5.0
+HISTORY = 10.0
 
 
 class ReplayError(RuntimeError):
