@@ -60,8 +60,10 @@ class Harness:
                                    raw=True),
             tn.create_subscription(Bool, "gnss/outage", lambda m: self.got["state"].append(m.data),
                                    self.state_qos)]
-        assert self.spin_until(lambda: all(p.get_subscription_count() >= 1
-                                           for p in self.pub.values())
+        # the injector reads imu/data only for a first_imu schedule
+        needed = [p for k, p in self.pub.items()
+                  if k != "imu" or self.node.schedule.time_reference == "first_imu"]
+        assert self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in needed)
                                and all(s.get_publisher_count() >= 1 for s in self.subs))
         assert self.spin_until(lambda: self.got["state"] == [False])   # once at start
 

@@ -45,9 +45,10 @@ def test_the_replay_gives_the_offline_numbers(replayed):
 
 def test_the_replay_is_evaluated_like_a_run(replayed):
     sol = read_solution(replayed / "solution.csv")
-    off = sol["gnss_on"] == 0
     t = sol["t"] - sol["t"][0]
+    off = (sol["gnss_on"] == 0) & (t > 0.5)    # the first row comes before the first fix
     assert np.all((t[off] >= 29.9) & (t[off] < 50.1))
+    assert np.count_nonzero(off) >= 199
     metrics = json.loads((replayed / "metrics.json").read_text())
     assert metrics["accuracy"]["gnss_on"]["horizontal_rms_m"] < 2.0
     assert (replayed / "fig8_exyz_outages.png").stat().st_size > 10_000

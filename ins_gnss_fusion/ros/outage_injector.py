@@ -153,6 +153,7 @@ class OutageInjector(Node):
         # only the first_imu reference needs the IMU stamps: an absolute schedule leaves the
         # 200 Hz stream alone (in a replay that is CPU the graph needs elsewhere)
         self._imu_sub = None
+        self._in_qos = in_qos
         if cfg["schedule"].time_reference == "first_imu":
             self._imu_sub = self.create_subscription(Imu, "imu/data", self._on_imu, in_qos,
                                                      raw=True)
@@ -164,6 +165,9 @@ class OutageInjector(Node):
     # ------------------------------------------------------------------ schedule
     def _apply(self, cfg):
         self.schedule = cfg["schedule"]
+        if self.schedule.time_reference == "first_imu" and self._imu_sub is None:
+            self._imu_sub = self.create_subscription(Imu, "imu/data", self._on_imu,
+                                                     self._in_qos, raw=True)
         self._absolute()
         self._update_state()
 
