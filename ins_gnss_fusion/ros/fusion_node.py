@@ -158,13 +158,13 @@ class FusionNode(Node):
                             reliability=(ReliabilityPolicy.RELIABLE if p["reliable_inputs"]
                                          else ReliabilityPolicy.BEST_EFFORT),
                             durability=DurabilityPolicy.VOLATILE)
-        self.create_subscription(Imu, "imu/data", self._on_imu, in_qos)
-        self.create_subscription(NavSatFix, "gnss/fix", self._on_fix, in_qos)
+        self.create_subscription(Imu, "imu/data", self._guarded(self._on_imu), in_qos)
+        self.create_subscription(NavSatFix, "gnss/fix", self._guarded(self._on_fix), in_qos)
         self._vel_cov = p["gnss_vel_type"] == "twist_with_covariance"
         if self._use_vel:
             self.create_subscription(
                 TwistWithCovarianceStamped if self._vel_cov else TwistStamped, "gnss/vel",
-                self._on_vel, in_qos)
+                self._guarded(self._on_vel), in_qos)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # when the input stops (end of a bag, a dead driver) the sort window must not hold
         # the last messages for ever: after IDLE_FLUSH s without input, process them all
@@ -211,20 +211,14 @@ class FusionNode(Node):
         if self._idle_reported or \
                 time.monotonic() - self._last_arrival <= max(IDLE_FLUSH, 2 * self._window):
             return
-        self.flush()
-        self.publish_diagnostics()
         self._idle_reported = True
+        if self._heap or self._held_fixes:
+            # the held input changes the state: process it and report the final counts
+            self.flush()
+            self.publish_diagnostics()
 
     # ------------------------------------------------------------------ callbacks
     def _on_imu(self, msg):
-        self._last_arrival = time.monotonic()
-        self._idle_reported = False
-        try:
-            self._on_imu_unguarded(msg)
-        except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
-            self._internal_error(exc)
-
-    def _on_imu_unguarded(self, msg):
         if self.latency_log is not None:
             start = time.perf_counter()
         self.received["imu"] += 1
@@ -251,14 +245,6 @@ class FusionNode(Node):
             self.latency_log.append(time.perf_counter() - start)
 
     def _on_fix(self, msg):
-        self._last_arrival = time.monotonic()
-        self._idle_reported = False
-        try:
-            self._on_fix_unguarded(msg)
-        except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
-            self._internal_error(exc)
-
-    def _on_fix_unguarded(self, msg):
         self.received["fix"] += 1
         fx, reason = cv.navsatfix_to_fix(msg, self._pos_cov)
         ts = cv.stamp_to_sec(msg.header.stamp)
@@ -276,14 +262,6 @@ class FusionNode(Node):
             self._process_fix(fx)
 
     def _on_vel(self, msg):
-        self._last_arrival = time.monotonic()
-        self._idle_reported = False
-        try:
-            self._on_vel_unguarded(msg)
-        except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
-            self._internal_error(exc)
-
-    def _on_vel_unguarded(self, msg):
         self.received["vel"] += 1
         v, reason = cv.twist_to_velocity(msg, self._vel_cov, self._vel_cov_default)
         if v is None:
@@ -295,6 +273,18 @@ class FusionNode(Node):
             self._enqueue(v.t, _VEL, v)
         else:
             self._process_vel(v)
+
+    def _guarded(self, handler):
+        """The subscription callback around ``handler``: notes the arrival (for the idle
+        flush) and turns an unexpected exception into a counted re-initialization."""
+        def callback(msg):
+            self._last_arrival = time.monotonic()
+            self._idle_reported = False
+            try:
+                handler(msg)
+            except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
+                self._internal_error(exc)
+        return callback
 
     def _internal_error(self, exc):
         """An unexpected exception while handling input: count it, log it once per kind,
