@@ -51,7 +51,8 @@ from collections import deque
 import numpy as np
 
 from . import earth
-from .attitude import dcm_from_quat, euler_from_dcm, quat_from_euler
+from .attitude import (dcm_from_quat, euler_from_dcm, quat_from_euler, quat_from_rotvec,
+                       quat_mult)
 from .filter import NavState, initial_covariance
 from .imu_model import ImuErrorModel
 from .measurements import antenna_llh
@@ -133,7 +134,10 @@ class AutoInitializer:
             self._t_first = t
         else:
             dt = t - self._t
-            self._rel = _rotate(self._rel, g0 * dt, g1 * dt, g2 * dt)
+            # the body's rotation since the first sample, from the gyro
+            rel = quat_mult(quat_from_rotvec(np.array([g0 * dt, g1 * dt, g2 * dt])),
+                            np.array(self._rel))
+            self._rel = tuple((rel / np.linalg.norm(rel)).tolist())
         self._t = t
         self._omega = (g0, g1, g2)
         w = self._win
@@ -302,26 +306,6 @@ class AutoInitializer:
         now = "" if speed is None else f" (now {speed:.1f} m/s)"
         parts.append(f"waiting for speed > {self.heading_speed:g} m/s for heading{now}")
         return "; ".join(parts)
-
-
-def _rotate(q, ax, ay, az):
-    """``quat(a) (x) q`` for the rotation vector ``a`` of the body (Shuster product)."""
-    a2 = ax * ax + ay * ay + az * az
-    if a2 > 1e-16:
-        a = math.sqrt(a2)
-        k = math.sin(0.5 * a) / a
-        r4 = math.cos(0.5 * a)
-    else:
-        k = 0.5 - a2 / 48.0
-        r4 = 1.0 - a2 / 8.0
-    r1, r2, r3 = ax * k, ay * k, az * k
-    q1, q2, q3, q4 = q
-    n1 = r4 * q1 + q4 * r1 - (r2 * q3 - r3 * q2)
-    n2 = r4 * q2 + q4 * r2 - (r3 * q1 - r1 * q3)
-    n3 = r4 * q3 + q4 * r3 - (r1 * q2 - r2 * q1)
-    n4 = r4 * q4 - (r1 * q1 + r2 * q2 + r3 * q3)
-    inv = 1.0 / math.sqrt(n1 * n1 + n2 * n2 + n3 * n3 + n4 * n4)
-    return (n1 * inv, n2 * inv, n3 * inv, n4 * inv)
 
 
 def _sym(c):

@@ -154,6 +154,8 @@ class FusionNode(Node):
         self._vg = Vector3Stamped()
         self._va = Vector3Stamped()
         # inputs
+        self._processors = {_IMU: self._process_imu, _FIX: self._process_fix,
+                            _VEL: self._process_vel}
         in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p["queue_size"],
                             reliability=(ReliabilityPolicy.RELIABLE if p["reliable_inputs"]
                                          else ReliabilityPolicy.BEST_EFFORT),
@@ -237,10 +239,7 @@ class FusionNode(Node):
                 self._imu_newest = t
             st = msg.header.stamp
             item = (t, st.sec, st.nanosec, gyro, accel)
-            if self._window > 0.0:
-                self._enqueue(t, _IMU, item)
-            else:
-                self._process_imu(item)
+            self._dispatch(t, _IMU, item)
         if self.latency_log is not None:
             self.latency_log.append(time.perf_counter() - start)
 
@@ -256,10 +255,7 @@ class FusionNode(Node):
             return
         if fx.cov_replaced:
             self._count("bad covariance replaced")
-        if self._window > 0.0:
-            self._enqueue(fx.t, _FIX, fx)
-        else:
-            self._process_fix(fx)
+        self._dispatch(fx.t, _FIX, fx)
 
     def _on_vel(self, msg):
         self.received["vel"] += 1
@@ -269,10 +265,7 @@ class FusionNode(Node):
             return
         if v.cov_replaced:
             self._count("bad velocity covariance replaced")
-        if self._window > 0.0:
-            self._enqueue(v.t, _VEL, v)
-        else:
-            self._process_vel(v)
+        self._dispatch(v.t, _VEL, v)
 
     def _guarded(self, handler):
         """The subscription callback around ``handler``: notes the arrival (for the idle
@@ -296,6 +289,13 @@ class FusionNode(Node):
         self._reset_filter()
 
     # ------------------------------------------------------------------ ordering
+    def _dispatch(self, t, kind, item):
+        """Process an input now, or hold it in the sort window."""
+        if self._window > 0.0:
+            self._enqueue(t, kind, item)
+        else:
+            self._processors[kind](item)
+
     def _enqueue(self, t, prio, item):
         self._seq += 1
         heapq.heappush(self._heap, (t, prio, self._seq, item))
@@ -311,24 +311,14 @@ class FusionNode(Node):
         heap = self._heap
         while heap and heap[0][0] < limit:
             _, kind, _, it = heapq.heappop(heap)
-            if kind == _IMU:
-                self._process_imu(it)
-            elif kind == _FIX:
-                self._process_fix(it)
-            else:
-                self._process_vel(it)
+            self._processors[kind](it)
 
     def flush(self):
         """Process everything held in the sort buffer, then the fixes waiting for a velocity."""
         heap = self._heap
         while heap:
             _, kind, _, it = heapq.heappop(heap)
-            if kind == _IMU:
-                self._process_imu(it)
-            elif kind == _FIX:
-                self._process_fix(it)
-            else:
-                self._process_vel(it)
+            self._processors[kind](it)
         while self._held_fixes:
             self._deliver(self._held_fixes.pop(0), None)
 
