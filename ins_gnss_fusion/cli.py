@@ -412,7 +412,8 @@ def cmd_replay(args):
             "t_first_imu": t_first, "run_time_s": wall, "graph_time_s": rep["wall_time_s"],
             "data_duration_s": duration, "dataset": str(args.dataset),
             "command": " ".join(sys.argv), "rate": str(args.rate),
-            "counts": rep["counts"], "params_file": args.params}
+            "counts": rep["counts"], "params_file": args.params,
+            "graph_cpu_s": rep["cpu_s"]}
     extras = {"imu_t": arrays["imu"]["t"], "imu_accel": arrays["imu"]["accel"],
               "run_time_s": wall, "data_duration_s": duration}
     truth = arrays.get("truth")
@@ -440,6 +441,9 @@ def cmd_replay(args):
           f"{c['imu_node']} IMU messages; {c['odometry_out']} odometry messages recorded; "
           f"{rep['wall_time_s']:.1f} s in the graph ({duration / rep['wall_time_s']:.1f}x "
           f"real time)")
+    if rep["cpu_s"]:
+        print("CPU while playing (share of one core): " + ", ".join(
+            f"{n} {100 * c / rep['wall_time_s']:.0f} %" for n, c in sorted(rep["cpu_s"].items())))
     cmp_ = meta["replay_vs_offline"]
     if cmp_.get("rows_compared"):
         print(f"replay vs offline run on the same data: {cmp_['rows_compared']} rows, "

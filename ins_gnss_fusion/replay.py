@@ -107,6 +107,18 @@ class Graph:
         self.logs = self.out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         self.procs = {}
+        self.cpu = {}          # name -> CPU seconds (user + system), last sampled
+
+    def sample_cpu(self):
+        """Note each live process's CPU time so far (from /proc; nothing elsewhere)."""
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        for name, (p, _) in self.procs.items():
+            try:
+                with open(f"/proc/{p.pid}/stat", "rb") as fh:
+                    fields = fh.read().rsplit(b")", 1)[1].split()
+            except OSError:
+                continue
+            self.cpu[name] = (int(fields[11]) + int(fields[12])) / tick
 
     def start(self, name, argv):
         log = open(self.logs / f"{name}.log", "wb")
@@ -122,6 +134,7 @@ class Graph:
 
     def stop(self, name, timeout=20.0):
         p, log = self.procs[name]
+        self.sample_cpu()
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
             try:
@@ -234,6 +247,8 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         g.start("injector", inj)
         _wait_for_graph(g, env)
         t0 = time.monotonic()
+        g.sample_cpu()
+        cpu_at_start = dict(g.cpu)
         # the node's inputs are best effort with a finite queue: in the lossless mode the
         # player is paced by the node's own output stamps (at most 0.5 s of bag time ahead)
         player = [_exe("bag_player"), "--ros-args",
@@ -254,9 +269,12 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
             if time.monotonic() - t0 > timeout:
                 raise ReplayError(f"replay did not finish within {timeout:.0f} s")
             seen = _forward_progress(g.logs / "player.log", seen, log)
+            g.sample_cpu()
             time.sleep(0.2)
         _forward_progress(g.logs / "player.log", seen, log)
         wall = time.monotonic() - t0
+        # CPU seconds each process spent while the bag played (start-up excluded)
+        cpu = {n: c - cpu_at_start.get(n, 0.0) for n, c in g.cpu.items()}
         if player.returncode != 0:
             raise ReplayError(f"bag_player failed with status {player.returncode}; see "
                               f"{g.logs / 'player.log'}")
@@ -271,6 +289,7 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
     if bad:
         raise ReplayError(f"graph processes ended with errors: {bad}; logs in {out / 'logs'}")
     return {"output_bag": out_bag, "wall_time_s": wall, "node_params": values,
+            "cpu_s": cpu,
             "arrays": arrays, "t_first_imu": t_first, "counts": _counts(out_bag, arrays)}
 
 

@@ -180,7 +180,9 @@ def drive():
 def same_input(ros, drive):
     """The drive through the node and through the offline run (same params and state)."""
     imu, gnss = messages(drive)
-    overrides = dict(_param_init(drive), sort_window=0.1, output_rate=50.0)
+    # one diagnostics report, the one asked for at the end: its rates cover the whole drive
+    overrides = dict(_param_init(drive), sort_window=0.1, output_rate=50.0,
+                     diagnostics_rate=0.01)
     params = config.validate(overrides)
     h = Harness(overrides)
     try:
@@ -190,6 +192,7 @@ def same_input(ros, drive):
         h.settle()
         st, kv = h.diagnostics()
         wall = time.perf_counter() - start
+        _, kv_again = h.diagnostics()       # nothing arrived since the previous report
         node_counts = dict(h.node.counts)
         received = dict(h.node.received)
         out = {k: list(v) for k, v in h.out.items()}
@@ -201,7 +204,8 @@ def same_input(ros, drive):
     res = run_filter(filt, t, gyro, accel, fixes, output_rate=50.0)
     print(f"\nnode: {len(imu)} IMU + {len(gnss)} GNSS epochs in {wall:.2f} s wall; "
           f"{len(out['odom'])} outputs")
-    return dict(out=out, res=res, diag=(st, kv), counts=node_counts, received=received,
+    return dict(out=out, res=res, diag=(st, kv), diag_again=kv_again, counts=node_counts,
+                received=received,
                 imu=imu, gnss=gnss, fixes=fixes, params=params)
 
 
@@ -330,6 +334,8 @@ def test_diagnostics_content_when_running(same_input):
     assert kv["state"] == "running"
     assert float(kv["imu rate [Hz]"]) == pytest.approx(200.0, rel=1e-6)
     assert float(kv["gnss rate [Hz]"]) == pytest.approx(5.0, rel=1e-6)
+    again = same_input["diag_again"]        # a dead input reads 0 Hz, not the old rate
+    assert float(again["imu rate [Hz]"]) == 0.0 and float(again["gnss rate [Hz]"]) == 0.0
     assert int(kv["imu received"]) == n_imu
     assert int(kv["imu accepted"]) == n_imu - 1        # the first only fixes t0
     assert int(kv["imu rejected"]) == 0 and int(kv["gnss rejected"]) == 0
@@ -698,3 +704,31 @@ def test_fixes_arriving_100_ms_late_still_pair_with_their_velocity(ros, short_dr
     assert int(kv.get("fixes without velocity", "0")) == 0, kv
     assert int(kv.get("velocities without fix", "0")) == 0, kv
     assert int(kv["gnss applied"]) >= len(late) // 2 - 2, kv
+
+
+def test_one_executor_wake_takes_a_batch_of_waiting_messages(ros, short_drive):
+    """The node's callbacks take the messages waiting in their queue (up to DRAIN_BATCH
+    after the one handed over): a backlog of N messages costs about N / (DRAIN_BATCH + 1)
+    executor wakes instead of N, and every message is processed once, in order."""
+    from ins_gnss_fusion.ros.fusion_node import DRAIN_BATCH
+    drive, imu, _ = short_drive
+    n = 150          # within the default queue_size (200)
+    h = Harness(dict(_param_init(drive), output_rate=50.0))
+    try:
+        for m in imu[:n]:
+            h.publish("imu", m)
+        batches = []            # IMU messages taken per executor wake that took any
+        deadline = time.monotonic() + 10.0
+        while not h.consumed() and time.monotonic() < deadline:
+            before = h.node.received["imu"]
+            h.ex.spin_once(timeout_sec=0.01)
+            if h.node.received["imu"] > before:
+                batches.append(h.node.received["imu"] - before)
+        assert h.consumed(), (h.node.received, h.sent)
+        st = h.node._filt.stats
+        assert st["imu_accepted"] == n - 1 and not st["imu_rejected"]
+        assert h.node._filt.t == pytest.approx(_stamp(imu[n - 1]), abs=1e-9)
+    finally:
+        h.close()
+    assert max(batches) == DRAIN_BATCH + 1, batches
+    assert len(batches) <= -(-n // (DRAIN_BATCH + 1)) + 2, batches

@@ -79,6 +79,8 @@ PAIR_HOLD_IMU = 1.0
 #: Wall-clock seconds without any input after which the sort window is flushed (the only
 #: use of the wall clock besides the diagnostics timer: it decides when, never what).
 IDLE_FLUSH = 0.5
+#: Messages a subscription callback takes from its own queue after the one it was given.
+DRAIN_BATCH = 10
 #: An IMU stamp this much older than the newest means the source restarted (s).
 RESTART_BACKWARDS = 1.0
 #: Diagnostics WARN when no GNSS update was applied for this long (s of stamps).
@@ -160,13 +162,16 @@ class FusionNode(Node):
                             reliability=(ReliabilityPolicy.RELIABLE if p["reliable_inputs"]
                                          else ReliabilityPolicy.BEST_EFFORT),
                             durability=DurabilityPolicy.VOLATILE)
-        self.create_subscription(Imu, "imu/data", self._guarded(self._on_imu), in_qos)
-        self.create_subscription(NavSatFix, "gnss/fix", self._guarded(self._on_fix), in_qos)
         self._vel_cov = p["gnss_vel_type"] == "twist_with_covariance"
+        inputs = [(Imu, "imu/data", self._on_imu), (NavSatFix, "gnss/fix", self._on_fix)]
         if self._use_vel:
-            self.create_subscription(
-                TwistWithCovarianceStamped if self._vel_cov else TwistStamped, "gnss/vel",
-                self._guarded(self._on_vel), in_qos)
+            inputs.append((TwistWithCovarianceStamped if self._vel_cov else TwistStamped,
+                           "gnss/vel", self._on_vel))
+        for msg_type, topic, handler in inputs:
+            callback = self._guarded(handler)
+            sub = self.create_subscription(msg_type, topic, callback, in_qos)
+            if handler == self._on_imu:       # the 200 Hz input: see _guarded
+                callback.subscription = sub
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # when the input stops (end of a bag, a dead driver) the sort window must not hold
         # the last messages for ever: after IDLE_FLUSH s without input, process them all
@@ -269,7 +274,18 @@ class FusionNode(Node):
 
     def _guarded(self, handler):
         """The subscription callback around ``handler``: notes the arrival (for the idle
-        flush) and turns an unexpected exception into a counted re-initialization."""
+        flush), turns an unexpected exception into a counted re-initialization and, once
+        ``callback.subscription`` is set (the IMU's), takes up to DRAIN_BATCH more messages
+        waiting in that subscription's queue.
+
+        The executor builds and waits on its whole wait set (inputs, the QoS events of
+        every publisher and subscription, timers, parameter services) for each message it
+        hands out: about 0.2 ms here, against 20 us of filter work per IMU sample. Taking
+        the waiting IMU samples in one go spends that once per batch; the queue keeps its
+        order. The GNSS inputs (10 messages/s) are served one message per wake, so that
+        fixes and velocities still arrive interleaved for their pairing, and a batch puts
+        the IMU at most DRAIN_BATCH samples (50 ms at 200 Hz) ahead of them: the sort
+        window, or without one the filter's exact late-fix replay, absorbs that."""
         def callback(msg):
             self._last_arrival = time.monotonic()
             self._idle_reported = False
@@ -277,6 +293,22 @@ class FusionNode(Node):
                 handler(msg)
             except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
                 self._internal_error(exc)
+            sub = callback.subscription
+            if sub is None:
+                return
+            for _ in range(DRAIN_BATCH):
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, False)
+                except Exception:   # noqa: BLE001 - destroyed while shutting down
+                    return
+                if taken is None:
+                    return
+                try:
+                    handler(taken[0])
+                except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
+                    self._internal_error(exc)
+        callback.subscription = None
         return callback
 
     def _internal_error(self, exc):
@@ -694,12 +726,15 @@ class FusionNode(Node):
         return kv, level, message
 
     def _rate(self, which, count):
-        """Message rate from the stamps since the previous report (Hz; nan if unknown)."""
+        """Message rate from the stamps since the previous report (Hz): 0 when nothing came
+        since then, nan when it cannot be told (no messages yet, stamps not advancing)."""
         mark = self._rate_marks[which]
         t1 = self._last_stamp[which]
         if mark is None or t1 is None:
             return math.nan
         n0, t0 = mark
+        if count == n0:
+            return 0.0
         if t1 <= t0:
             return math.nan
         self._rate_marks[which] = (count, t1)
