@@ -27,6 +27,7 @@ setup(
     name=PACKAGE_NAME,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    package_data={PACKAGE_NAME + '.ros': ['*.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
         ('share/' + PACKAGE_NAME, ['package.xml']),
@@ -45,7 +46,7 @@ setup(
         'ros': ROS_WHEELS,
         'test': ['pytest'],
     },
-    zip_safe=True,
+    zip_safe=False,            # the replay reads its Fast DDS profile from the package
     maintainer='ins_gnss_fusion maintainers',
     maintainer_email='maintainers@users.noreply.insgnssfusion.example',
     description='Loosely coupled SINS/GNSS EKF (Al Bitar & Gavrilov 2019) with ROS 2 Jazzy nodes',

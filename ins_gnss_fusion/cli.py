@@ -444,6 +444,13 @@ def cmd_replay(args):
     if rep["cpu_s"]:
         print("CPU while playing (share of one core): " + ", ".join(
             f"{n} {100 * c / rep['wall_time_s']:.0f} %" for n, c in sorted(rep["cpu_s"].items())))
+    kv = c.get("node_diagnostics") or {}
+    late = int(kv.get("late fixes", 0)) + int(kv.get(
+        "gnss rejected: older than the kept IMU history", 0))
+    if late:
+        print(f"warning: {late} fixes reached the fusion node after the IMU had passed them "
+              f"(delivered late by the transport, beyond the sort window): this replay "
+              f"differs from the offline run", file=sys.stderr)
     cmp_ = meta["replay_vs_offline"]
     if cmp_.get("rows_compared"):
         print(f"replay vs offline run on the same data: {cmp_['rows_compared']} rows, "

@@ -12,6 +12,14 @@ alignment is not treated), with ``sort_window`` so that it processes the message
 order, and the solution rate of the offline run; so a lossless replay gives the offline
 numbers. The recorder writes ``DIR/output_bag`` (MCAP); the solution rebuilt from it is
 ``DIR/solution.csv``, evaluated like ``run``'s.
+
+The player starts once every subscription is seen in the graph; when it has published the
+bag and every reader has acknowledged it, the replay sets the node's ``sort_window`` to 0
+(it processes what it holds at once) and stops the graph 2 s later. The processes run with
+a Fast DDS profile of 20 ms heartbeats (``ros/fastdds_replay.xml``): a sample lost on the
+way is repaired within milliseconds instead of the default 3 s, which at the replay's speed
+would be minutes of bag time. A fix that still reaches the node after the IMU has passed
+it is counted in its diagnostics ('late fixes'), and ``replay`` warns about it.
 """
 import os
 import signal
@@ -38,16 +46,23 @@ QUEUE_SIZE = 4000
 HISTORY = 10.0
 
 
+#: the Fast DDS profile of the graph's processes (20 ms heartbeats: see the file)
+FASTDDS_PROFILE = Path(__file__).resolve().parent / "ros" / "fastdds_replay.xml"
+
+
 class ReplayError(RuntimeError):
     """A process of the graph failed or the replay did not complete."""
 
 
 def ros_env(base=None):
-    """Environment for every DDS process: localhost discovery, one domain for the graph."""
+    """Environment for every DDS process: localhost discovery, one domain for the graph,
+    the replay's Fast DDS profile."""
     env = dict(os.environ if base is None else base)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     env.setdefault("PYTHONUNBUFFERED", "1")
+    # fast repair of a lost sample (see the profile); a profile of the caller's own wins
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     return env
 
 
@@ -164,19 +179,43 @@ def _float_list(values):
     return "[" + ",".join(repr(float(v)) for v in values) + "]"
 
 
-def _wait_for_graph(graph, env, timeout=60.0):
-    """Block until the node, the injector and the recorder have all subscribed (seen from
-    the ROS graph), so that the first messages of the bag are not lost to discovery."""
-    import rclpy
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ.update({k: env[k] for k in saved})
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        node = rclpy.create_node("replay_monitor", context=ctx)
+class Monitor:
+    """A node of the replay's own in the graph's domain: it sees the graph (who subscribed)
+    and asks the fusion node to finish when the bag is done. Its DDS participant lives from
+    ``__enter__`` to ``__exit__``; the caller's environment is left as it was."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def __enter__(self):
+        import rclpy
+        saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID",
+                                                "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+        os.environ.update({k: self.env[k] for k in saved})
+        try:
+            self.ctx = rclpy.Context()
+            rclpy.init(context=self.ctx)
+            self.node = rclpy.create_node("replay_monitor", context=self.ctx)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        return self
+
+    def __exit__(self, *exc):
+        import rclpy
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+    def wait_for_graph(self, graph, timeout=60.0):
+        """Block until the node, the injector and the recorder have all subscribed (seen
+        from the ROS graph), so that the first messages of the bag are not lost to
+        discovery."""
         deadline = time.monotonic() + timeout
         while True:
-            missing = [t for t, n in READY if node.count_subscribers(t) < n]
+            missing = [t for t, n in READY if self.node.count_subscribers(t) < n]
             if not missing:
                 return
             graph.check_alive()
@@ -184,13 +223,28 @@ def _wait_for_graph(graph, env, timeout=60.0):
                 raise ReplayError("the graph did not come up within "
                                   f"{timeout:.0f} s (no subscriber on {', '.join(missing)})")
             time.sleep(0.1)
-    finally:
-        rclpy.try_shutdown(context=ctx)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+
+    def finish_node(self, timeout=10.0):
+        """Set the fusion node's ``sort_window`` to 0: it processes what it holds at once
+        (and what pairs at its next idle flush, IDLE_FLUSH s later) instead of waiting for
+        its input to be idle for twice the window. Returns whether the node accepted."""
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+        # (its service clients belong to the monitor's node and go with it)
+        client = AsyncParameterClient(self.node, "ins_gnss_fusion")
+        if not client.wait_for_services(timeout_sec=timeout):
+            return False
+        future = client.set_parameters([Parameter("sort_window", value=0.0)])
+        executor = SingleThreadedExecutor(context=self.ctx)
+        try:
+            rclpy.spin_until_future_complete(self.node, future, executor=executor,
+                                             timeout_sec=timeout)
+        finally:
+            executor.shutdown()
+        res = future.result() if future.done() else None
+        return bool(res is not None and all(r.successful for r in res.results))
 
 
 def _forward_progress(path, seen, log):
@@ -229,7 +283,7 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
     node_yaml = _params_file(out / "fusion_node.params.yaml", "ins_gnss_fusion", values)
     out_bag = out / "output_bag"
     player_rate = 0.0 if rate == "max" else float(rate)
-    with Graph(out, env) as g:
+    with Graph(out, env) as g, Monitor(env) as monitor:
         g.start("recorder", [_exe("bag_recorder"), "--ros-args",
                              "-p", f"output:={out_bag}",
                              "-p", f"topics:=[{','.join(RECORDED)}]",
@@ -245,7 +299,7 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
             inj += ["-p", f"outage_starts:={_float_list(starts)}",
                     "-p", f"outage_durations:={_float_list(ends - starts)}"]
         g.start("injector", inj)
-        _wait_for_graph(g, env)
+        monitor.wait_for_graph(g)
         t0 = time.monotonic()
         g.sample_cpu()
         cpu_at_start = dict(g.cpu)
@@ -278,10 +332,18 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         if player.returncode != 0:
             raise ReplayError(f"bag_player failed with status {player.returncode}; see "
                               f"{g.logs / 'player.log'}")
-        # the node flushes its sort window once its input has been idle for IDLE_FLUSH s
-        # and then publishes its diagnostics: give it that long, then stop the graph
+        # every message is acknowledged by its readers; what the injector still relays
+        # takes milliseconds. Then the node processes its sort window at once, flushes
+        # the held fixes once idle for IDLE_FLUSH s and publishes its diagnostics (also
+        # at 1 Hz): give it that long, then stop the graph
         from .ros.fusion_node import IDLE_FLUSH
-        time.sleep(max(IDLE_FLUSH, 2 * float(values["sort_window"])) + 1.5)
+        time.sleep(0.5)
+        if monitor.finish_node():
+            time.sleep(IDLE_FLUSH + 1.5)
+        else:                       # it flushes by itself once idle for twice its window
+            log("replay: the fusion node did not take sort_window:=0; waiting for its "
+                "idle flush")
+            time.sleep(max(IDLE_FLUSH, 2 * float(values["sort_window"])) + 1.5)
         codes = {name: g.stop(name) for name in ("fusion_node", "injector")}
         time.sleep(0.5)
         codes["recorder"] = g.stop("recorder")
