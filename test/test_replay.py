@@ -34,6 +34,11 @@ def test_lossless_counts_in_equal_counts_out(replayed):
     # one output every 0.1 s of the 90 s
     assert c["odometry_out"] == 900
     assert (replayed / "output_bag" / "metadata.yaml").is_file()
+    # the CPU each process spent while the bag played, and the graph's share in the report
+    cpu = meta["graph_cpu_s"]
+    assert set(cpu) == {"player", "injector", "fusion_node", "recorder"}
+    assert 0.0 < cpu["fusion_node"] <= 1.05 * meta["graph_time_s"]
+    assert "in the ROS 2 graph" in (replayed / "report.md").read_text()
 
 
 def test_the_replay_gives_the_offline_numbers(replayed):

@@ -537,6 +537,14 @@ def write_report(out_dir: str | os.PathLike, metrics: Mapping[str, Any],
     lines.append(f"- processing time: {'n/a' if rt is None else f'{rt:.1f} s'}")
     lines.append(f"- data processed: {'n/a' if dd is None else f'{dd:.1f} s'}")
     lines.append(f"- real-time factor: {'n/a' if rtf is None else f'{rtf:.1f}x real time'}")
+    graph_s = meta.get("graph_time_s")
+    if graph_s and dd:
+        lines.append(f"- of it in the ROS 2 graph (from starting the player to its exit): "
+                     f"{graph_s:.1f} s, {dd / graph_s:.1f}x real time")
+        cpu = meta.get("graph_cpu_s") or {}
+        if cpu:
+            lines.append("- CPU while playing, share of one core: " + ", ".join(
+                f"{n} {100 * c / graph_s:.0f} %" for n, c in sorted(cpu.items())))
     lines.append("")
 
     if figures:

@@ -18,6 +18,8 @@ the IMU stamp of the state; nothing before the filter is initialized:
 
 Message handling, all by header stamps (never the wall clock):
 
+* the IMU callback also takes up to DRAIN_BATCH samples already waiting in its queue (one
+  executor wake per batch: see ``_guarded``); the GNSS inputs are taken one per wake;
 * every message is converted at the edge; refused input is counted by reason (diagnostics
   ``imu rejected: <reason>``, ``gnss rejected: <reason>``) and never reaches the filter;
 * a fix is paired with the velocity of the same stamp (within 1 ms); it is held for up to
