@@ -437,8 +437,9 @@ def cmd_replay(args):
     meta["replay_vs_offline"] = compare_solutions(sol, offline)
     metrics = _write_outputs(out, sol, dataset, schedule, t_first, extras, meta)
     c = rep["counts"]
-    print(f"graph: {c['imu_in']} IMU and {c['fix_in']} fixes in the bag; the node took "
-          f"{c['imu_node']} IMU messages; {c['odometry_out']} odometry messages recorded; "
+    print(f"graph: {c['imu_in']} IMU and {c['fix_in']} fixes in the bag; the injector let "
+          f"{c['fix_relayed']} fixes through; the node took {c['imu_node']} IMU messages and "
+          f"{c['fix_node']} fixes; {c['odometry_out']} odometry messages recorded; "
           f"{rep['wall_time_s']:.1f} s in the graph ({duration / rep['wall_time_s']:.1f}x "
           f"real time)")
     if rep["cpu_s"]:

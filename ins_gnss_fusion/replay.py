@@ -359,12 +359,14 @@ def _counts(out_bag, arrays):
     """Messages in (the bag) and out (the recorded graph), and what the node says it took
     (its last diagnostics)."""
     from .data.bags import _typestore, iter_bag
-    n_odom = 0
+    n_odom = n_relayed = 0
     last_diag = None
     for topic, msgtype, _, data in iter_bag(out_bag, topics=["/odometry/filtered",
-                                                               "/diagnostics"]):
+                                                               "/diagnostics", "/gnss/fix"]):
         if topic == "/odometry/filtered":
             n_odom += 1
+        elif topic == "/gnss/fix":
+            n_relayed += 1
         else:
             last_diag = (msgtype, data)
     if last_diag is not None:
@@ -374,7 +376,7 @@ def _counts(out_bag, arrays):
         kv = {v.key: v.value for v in last_diag.status[0].values}
     return {"imu_in": int(len(arrays["imu"]["t"])), "fix_in": int(len(arrays["gnss"]["t"])),
             "imu_node": int(kv.get("imu received", -1)),
-            "fix_node": int(kv.get("gnss fixes received", -1)),
+            "fix_relayed": n_relayed, "fix_node": int(kv.get("gnss fixes received", -1)),
             "odometry_out": n_odom, "node_diagnostics": kv}
 
 

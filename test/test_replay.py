@@ -30,7 +30,7 @@ def test_lossless_counts_in_equal_counts_out(replayed):
     c = meta["counts"]
     assert c["imu_in"] == 18000 and c["imu_node"] == c["imu_in"]
     # the injector withheld 20 s of 5 Hz fixes, the node got all the others
-    assert c["fix_node"] == c["fix_in"] - 100
+    assert c["fix_node"] == c["fix_in"] - 100 == c["fix_relayed"]
     # one output every 0.1 s of the 90 s
     assert c["odometry_out"] == 900
     assert (replayed / "output_bag" / "metadata.yaml").is_file()
