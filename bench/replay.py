@@ -22,7 +22,6 @@ more; ``--compare`` also runs the offline filter on the same data and prints the
 difference (the replay must equal it to 1e-6 m).
 """
 import argparse
-import os
 import re
 import subprocess
 import sys
@@ -33,10 +32,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+# (run_replay gives the graph's processes ros_env(): localhost discovery, one domain)
 
-PLAYER_DONE = re.compile(r"done: (\d+) messages in ([\d.]+) s .* after ([\d.]+) s")
+PLAYER_DONE = re.compile(r"done: (\d+) messages in ([\d.]+) s .* all acknowledged (NOT )?"
+                         r"after ([\d.]+) s")
 
 
 def _bag(args):
@@ -55,12 +54,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--bag")
     ap.add_argument("--sample", action="store_true")
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=1, choices=range(1, 101), metavar="N")
     ap.add_argument("--compare", action="store_true")
     args = ap.parse_args()
     from ins_gnss_fusion.data.bags import odometry_bag_to_solution, read_bag_arrays
     from ins_gnss_fusion.data.outages import load_outages
-    from ins_gnss_fusion.replay import compare_solutions, offline_solution, run_replay
+    from ins_gnss_fusion.replay import (compare_solutions, cpu_shares, offline_solution,
+                                        run_replay)
 
     bag = _bag(args)
     schedule_file = ROOT / "config" / "outages_paper.yaml"
@@ -73,7 +73,9 @@ def main():
     for run in range(args.repeat):
         with tempfile.TemporaryDirectory() as tmp:
             rep = run_replay(bag, Path(tmp) / "out", str(schedule_file), "max", None,
-                             arrays=arrays, log=lambda m: None)
+                             arrays=arrays,
+                             log=lambda m: None if m.startswith("replay: ") and "%" in m
+                             else print("  " + m))
             log = (Path(tmp) / "out" / "logs" / "player.log").read_text(errors="replace")
             m = PLAYER_DONE.search(log)
             c = rep["counts"]
@@ -84,23 +86,27 @@ def main():
                   f"rows recorded")
             print(f"  graph wall time {wall:.1f} s: {duration / wall:.1f}x real time")
             if m:
-                played, play_s, ack_s = int(m.group(1)), float(m.group(2)), float(m.group(3))
+                played, play_s, ack_s = int(m.group(1)), float(m.group(2)), float(m.group(4))
                 print(f"  player: {played} messages in {play_s:.1f} s "
                       f"({played / play_s:.0f} msg/s, {duration / play_s:.1f}x real time while "
-                      f"publishing), final acknowledgement {ack_s:.1f} s")
+                      f"publishing), final acknowledgement {'NOT complete ' if m.group(3) else ''}"
+                      f"after {ack_s:.1f} s")
             cpu = rep["cpu_s"]
-            print("  CPU while playing (share of one core): " + ", ".join(
-                f"{name} {100 * s / wall:.0f} %" for name, s in sorted(cpu.items())))
-            n_in = c["imu_node"] + c["fix_node"] + int(
-                c["node_diagnostics"].get("gnss velocities received", 0))
-            if "fusion_node" in cpu and n_in > 0:
+            print("  CPU while playing (share of one core): " + cpu_shares(cpu, wall))
+            kv = c["node_diagnostics"]
+            late = int(kv.get("late fixes", 0))
+            if late:
+                print(f"  warning: {late} fixes reached the node late: not the offline run")
+            counted = (c["imu_node"], c["fix_node"], int(kv.get("gnss velocities received", -1)))
+            n_in = sum(counted)
+            if "fusion_node" in cpu and min(counted) >= 0:
                 print(f"  fusion node: {1e6 * cpu['fusion_node'] / n_in:.0f} us of CPU per "
                       f"input message ({n_in} messages)")
             if args.compare:
                 sol = odometry_bag_to_solution(rep["output_bag"])
                 t_first = rep["t_first_imu"]
                 off = offline_solution(arrays, rep["node_params"], load_outages(schedule_file),
-                                       t_first, 10.0)
+                                       t_first, rep["node_params"]["output_rate"])
                 d = compare_solutions(sol, off)
                 print(f"  replay vs offline: {d['rows_compared']} rows, position "
                       f"{d['max_position_diff_m']:.2e} m, attitude "

@@ -358,7 +358,7 @@ def cmd_convert(args):
 def cmd_replay(args):
     from .analysis.solution_io import write_meta, write_solution
     from .data.bags import BagError, odometry_bag_to_solution, read_bag_arrays
-    from .replay import ReplayError, run_replay
+    from .replay import ReplayError, cpu_shares, run_replay
     bag = Path(args.bag)
     if not bag.exists():
         raise UsageError(f"{bag}: no such bag")
@@ -413,7 +413,8 @@ def cmd_replay(args):
             "data_duration_s": duration, "dataset": str(args.dataset),
             "command": " ".join(sys.argv), "rate": str(args.rate),
             "counts": rep["counts"], "params_file": args.params,
-            "graph_cpu_s": rep["cpu_s"]}
+            "graph_cpu_s": rep["cpu_s"],
+            "graph_finished_by_parameter": rep["finished_by_parameter"]}
     extras = {"imu_t": arrays["imu"]["t"], "imu_accel": arrays["imu"]["accel"],
               "run_time_s": wall, "data_duration_s": duration}
     truth = arrays.get("truth")
@@ -443,8 +444,8 @@ def cmd_replay(args):
           f"{rep['wall_time_s']:.1f} s in the graph ({duration / rep['wall_time_s']:.1f}x "
           f"real time)")
     if rep["cpu_s"]:
-        print("CPU while playing (share of one core): " + ", ".join(
-            f"{n} {100 * c / rep['wall_time_s']:.0f} %" for n, c in sorted(rep["cpu_s"].items())))
+        print("CPU while playing (share of one core): "
+              + cpu_shares(rep["cpu_s"], rep["wall_time_s"]))
     kv = c.get("node_diagnostics") or {}
     late = int(kv.get("late fixes", 0)) + int(kv.get(
         "gnss rejected: older than the kept IMU history", 0))

@@ -48,6 +48,7 @@ HISTORY = 10.0
 
 #: the Fast DDS profile of the graph's processes (20 ms heartbeats: see the file)
 FASTDDS_PROFILE = Path(__file__).resolve().parent / "ros" / "fastdds_replay.xml"
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
 class ReplayError(RuntimeError):
@@ -61,8 +62,14 @@ def ros_env(base=None):
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
     env.setdefault("PYTHONUNBUFFERED", "1")
-    # fast repair of a lost sample (see the profile); a profile of the caller's own wins
-    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+    # fast repair of a lost sample (see the profile) unless the caller chose a profile of
+    # their own: Fast DDS 2 (Jazzy) reads the first variable, Fast DDS 3 the second
+    if not any(env.get(k) for k in PROFILE_VARIABLES):
+        if not FASTDDS_PROFILE.is_file():
+            raise ReplayError(f"{FASTDDS_PROFILE}: the replay's Fast DDS profile is missing "
+                              f"(reinstall the package)")
+        for k in PROFILE_VARIABLES:
+            env[k] = str(FASTDDS_PROFILE)
     return env
 
 
@@ -128,6 +135,8 @@ class Graph:
         """Note each live process's CPU time so far (from /proc; nothing elsewhere)."""
         tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
         for name, (p, _) in self.procs.items():
+            if p.poll() is not None:       # reaped: its pid may belong to another now
+                continue
             try:
                 with open(f"/proc/{p.pid}/stat", "rb") as fh:
                     fields = fh.read().rsplit(b")", 1)[1].split()
@@ -149,7 +158,6 @@ class Graph:
 
     def stop(self, name, timeout=20.0):
         p, log = self.procs[name]
-        self.sample_cpu()
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
             try:
@@ -195,7 +203,11 @@ class Monitor:
         try:
             self.ctx = rclpy.Context()
             rclpy.init(context=self.ctx)
-            self.node = rclpy.create_node("replay_monitor", context=self.ctx)
+            try:
+                self._start_node()
+            except BaseException:
+                rclpy.try_shutdown(context=self.ctx)
+                raise
         finally:
             for k, v in saved.items():
                 if v is None:
@@ -204,10 +216,42 @@ class Monitor:
                     os.environ[k] = v
         return self
 
+    def _start_node(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        self.node = rclpy.create_node("replay_monitor", context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.node_diagnostics = {}
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics,
+                                      QoSProfile(depth=10,
+                                                 reliability=ReliabilityPolicy.RELIABLE))
+
+    def _on_diagnostics(self, msg):
+        for st in msg.status:
+            if st.name.startswith("ins_gnss_fusion"):
+                self.node_diagnostics = {v.key: v.value for v in st.values}
+
     def __exit__(self, *exc):
         import rclpy
+        self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
+
+    def wait_for_fixes(self, graph, expected, timeout=10.0):
+        """Block until the fusion node reports (in its 1 Hz diagnostics) that it received
+        ``expected`` fixes: the player's readers have acknowledged everything, but the
+        injector's relay to the node is one more hop. Returns whether it did."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            graph.check_alive()
+            got = self.node_diagnostics.get("gnss fixes received")
+            if got is not None and int(got) >= expected:
+                return True
+            self.executor.spin_once(timeout_sec=0.1)
+        return False
 
     def wait_for_graph(self, graph, timeout=60.0):
         """Block until the node, the injector and the recorder have all subscribed (seen
@@ -225,11 +269,11 @@ class Monitor:
             time.sleep(0.1)
 
     def finish_node(self, timeout=10.0):
-        """Set the fusion node's ``sort_window`` to 0: it processes what it holds at once
-        (and what pairs at its next idle flush, IDLE_FLUSH s later) instead of waiting for
-        its input to be idle for twice the window. Returns whether the node accepted."""
+        """Set the fusion node's ``sort_window`` to 0: it processes all it holds at once
+        (and the fixes still waiting for a velocity at its idle flush, IDLE_FLUSH s later)
+        instead of waiting for its input to be idle for twice the window. Returns whether
+        the node accepted."""
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
         from rclpy.parameter_client import AsyncParameterClient
         # (its service clients belong to the monitor's node and go with it)
@@ -237,12 +281,8 @@ class Monitor:
         if not client.wait_for_services(timeout_sec=timeout):
             return False
         future = client.set_parameters([Parameter("sort_window", value=0.0)])
-        executor = SingleThreadedExecutor(context=self.ctx)
-        try:
-            rclpy.spin_until_future_complete(self.node, future, executor=executor,
-                                             timeout_sec=timeout)
-        finally:
-            executor.shutdown()
+        rclpy.spin_until_future_complete(self.node, future, executor=self.executor,
+                                         timeout_sec=timeout)
         res = future.result() if future.done() else None
         return bool(res is not None and all(r.successful for r in res.results))
 
@@ -332,13 +372,17 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         if player.returncode != 0:
             raise ReplayError(f"bag_player failed with status {player.returncode}; see "
                               f"{g.logs / 'player.log'}")
-        # every message is acknowledged by its readers; what the injector still relays
-        # takes milliseconds. Then the node processes its sort window at once, flushes
-        # the held fixes once idle for IDLE_FLUSH s and publishes its diagnostics (also
-        # at 1 Hz): give it that long, then stop the graph
+        # the player's readers have acknowledged every message; the fixes the injector
+        # relays must reach the node too. Then the node processes its sort window at once,
+        # flushes the held fixes once idle for IDLE_FLUSH s and publishes its diagnostics
+        # (also at 1 Hz): give it that long, then stop the graph
         from .ros.fusion_node import IDLE_FLUSH
-        time.sleep(0.5)
-        if monitor.finish_node():
+        relayed = _fixes_let_through(arrays, schedule_file, t_first)
+        if not monitor.wait_for_fixes(g, relayed):
+            log(f"replay: the fusion node did not report the {relayed} fixes the injector "
+                f"lets through within 10 s")
+        finished = monitor.finish_node()
+        if finished:
             time.sleep(IDLE_FLUSH + 1.5)
         else:                       # it flushes by itself once idle for twice its window
             log("replay: the fusion node did not take sort_window:=0; waiting for its "
@@ -351,8 +395,22 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
     if bad:
         raise ReplayError(f"graph processes ended with errors: {bad}; logs in {out / 'logs'}")
     return {"output_bag": out_bag, "wall_time_s": wall, "node_params": values,
-            "cpu_s": cpu,
+            "cpu_s": cpu, "finished_by_parameter": finished,
             "arrays": arrays, "t_first_imu": t_first, "counts": _counts(out_bag, arrays)}
+
+
+def cpu_shares(cpu, wall):
+    """'name 87 %, ...': each process's CPU seconds as a share of one core over ``wall``."""
+    return ", ".join(f"{n} {100 * c / wall:.0f} %" for n, c in sorted(cpu.items()))
+
+
+def _fixes_let_through(arrays, schedule_file, t_first):
+    """How many of the bag's fixes the injector passes on (outside the outages)."""
+    t = np.asarray(arrays["gnss"]["t"], dtype=float)
+    if not schedule_file:
+        return int(len(t))
+    from .data.outages import load_outages
+    return int(np.count_nonzero(~load_outages(schedule_file).in_outage(t, t_first)))
 
 
 def _counts(out_bag, arrays):

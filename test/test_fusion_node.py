@@ -630,6 +630,8 @@ def test_bad_input_is_refused_or_handled_and_counted(ros, short_drive, case):
             t = [_stamp(m) for m in h.out["odom"]]
             back = [i for i in range(1, len(t)) if t[i] < t[i - 1]]
             assert len(back) == 1 and t[back[0]] == _stamp(imu[0])
+            # the rate counts from the restart, not from the first message of the run
+            assert float(kv["imu rate [Hz]"]) == pytest.approx(200.0, rel=0.01)
     finally:
         h.close()
 
@@ -732,3 +734,29 @@ def test_one_executor_wake_takes_a_batch_of_waiting_messages(ros, short_drive):
         h.close()
     assert max(batches) == DRAIN_BATCH + 1, batches
     assert len(batches) <= -(-n // (DRAIN_BATCH + 1)) + 2, batches
+
+
+def test_shrinking_the_sort_window_to_zero_processes_all_it_holds(ros, short_drive):
+    """Setting ``sort_window`` to 0 at run time (as ``replay`` does at the end of the bag)
+    processes everything held, the newest stamp included, so that the input that follows
+    goes to the filter after it: no sample refused as going backwards, no fix lost."""
+    from rclpy.parameter import Parameter
+    d, imu, gnss = short_drive
+    half = len(imu) // 2
+    h = Harness(dict(_param_init(d), sort_window=5.0, output_rate=20.0))
+    try:
+        h.feed(imu[:half], [g for g in gnss if g[0] < half])
+        assert len(h.node._heap) > 100            # 5 s of the 3 s fed: all of it held
+        res = h.node.set_parameters([Parameter("sort_window", value=0.0)])
+        assert res[0].successful
+        assert not h.node._heap
+        h.feed(imu[half:], [(k - half, f, v) for k, f, v in gnss if k >= half])
+        h.node.flush()
+        h.settle()
+        _, kv = h.diagnostics()
+    finally:
+        h.close()
+    assert int(kv["imu rejected"]) == 0, kv
+    assert int(kv["imu accepted"]) == len(imu) - 1
+    assert int(kv["gnss applied"]) == sum(1 for _, f, _ in gnss if f is not None)
+    assert int(kv["sort buffer"]) == 0

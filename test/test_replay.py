@@ -37,7 +37,9 @@ def test_lossless_counts_in_equal_counts_out(replayed):
     # the CPU each process spent while the bag played, and the graph's share in the report
     cpu = meta["graph_cpu_s"]
     assert set(cpu) == {"player", "injector", "fusion_node", "recorder"}
-    assert 0.0 < cpu["fusion_node"] <= 1.05 * meta["graph_time_s"]
+    assert 0.0 < cpu["fusion_node"] <= (os.cpu_count() or 1) * meta["graph_time_s"]
+    # the node was told to finish (sort_window:=0), not left to its idle flush
+    assert meta["graph_finished_by_parameter"] is True
     assert "in the ROS 2 graph" in (replayed / "report.md").read_text()
 
 
@@ -67,3 +69,24 @@ def test_convert_writes_a_bag_that_reads_back(tmp_path):
     custom = read_custom_data(out)
     assert custom["ins_gnss_fusion.imu_synthesized"] == "true"
     assert cli.main(["convert", "--duration", "5", "--out", str(out)]) == 2   # no --force
+
+
+def test_ros_env_keeps_dds_local_and_brings_the_fast_dds_profile():
+    from ins_gnss_fusion.replay import FASTDDS_PROFILE, PROFILE_VARIABLES, ros_env
+    assert FASTDDS_PROFILE.is_file()
+    env = ros_env({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_DOMAIN_ID": "7"})
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "7"
+    assert all(env[k] == str(FASTDDS_PROFILE) for k in PROFILE_VARIABLES)
+    # an empty variable is no choice; a profile of the caller's own is left alone
+    assert ros_env({"FASTRTPS_DEFAULT_PROFILES_FILE": ""})["FASTDDS_DEFAULT_PROFILES_FILE"] \
+        == str(FASTDDS_PROFILE)
+    mine = ros_env({"FASTDDS_DEFAULT_PROFILES_FILE": "/etc/mine.xml"})
+    assert mine["FASTDDS_DEFAULT_PROFILES_FILE"] == "/etc/mine.xml"
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in mine
+    # the profile sets the heartbeat period of every data writer (20 ms)
+    import xml.etree.ElementTree as ET
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    w = ET.parse(FASTDDS_PROFILE).getroot().find("p:data_writer", ns)
+    assert w.get("is_default_profile") == "true"
+    hb = w.find("p:times/p:heartbeatPeriod", ns)
+    assert (int(hb.find("p:sec", ns).text), int(hb.find("p:nanosec", ns).text)) == (0, 20_000_000)

@@ -543,8 +543,8 @@ def write_report(out_dir: str | os.PathLike, metrics: Mapping[str, Any],
                      f"{graph_s:.1f} s, {dd / graph_s:.1f}x real time")
         cpu = meta.get("graph_cpu_s") or {}
         if cpu:
-            lines.append("- CPU while playing, share of one core: " + ", ".join(
-                f"{n} {100 * c / graph_s:.0f} %" for n, c in sorted(cpu.items())))
+            from ..replay import cpu_shares
+            lines.append("- CPU while playing, share of one core: " + cpu_shares(cpu, graph_s))
     lines.append("")
 
     if figures:

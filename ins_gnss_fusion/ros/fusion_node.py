@@ -56,6 +56,7 @@ from geometry_msgs.msg import (TransformStamped, TwistStamped, TwistWithCovarian
                                Vector3Stamped)
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, NavSatFix, NavSatStatus
@@ -128,7 +129,8 @@ class FusionNode(Node):
         self.counts = {}
         self._filter_totals = {}
         self.received = {"imu": 0, "fix": 0, "vel": 0}
-        self._rate_marks = {"imu": None, "gnss": None}   # (count, stamp) at the last report
+        # (count, stamp, first) at the last report, or at the first message (first = True)
+        self._rate_marks = {"imu": None, "gnss": None}
         self._last_stamp = {"imu": None, "gnss": None}
         self._bad_at_report = 0
         self._last_result = None
@@ -207,7 +209,9 @@ class FusionNode(Node):
         if p["diagnostics_rate"] != old["diagnostics_rate"]:
             self._make_diag_timer()
         if p["sort_window"] < old["sort_window"]:
-            self._drain()
+            # what the smaller window no longer holds; with no window at all, everything
+            # held (new input then goes straight to the filter, after it, in order)
+            self._guarded_call(self._drain_all if p["sort_window"] <= 0.0 else self._drain)
 
     def _make_diag_timer(self):
         if self._diag_timer is not None:
@@ -223,7 +227,7 @@ class FusionNode(Node):
         self._idle_reported = True
         if self._heap or self._held_fixes:
             # the held input changes the state: process it and report the final counts
-            self.flush()
+            self._guarded_call(self.flush)
             self.publish_diagnostics()
 
     # ------------------------------------------------------------------ callbacks
@@ -235,7 +239,7 @@ class FusionNode(Node):
         if not self._imu_frame:
             self._imu_frame = msg.header.frame_id or self._base_frame
         if self._rate_marks["imu"] is None:
-            self._rate_marks["imu"] = (1, t)
+            self._rate_marks["imu"] = (self.received["imu"], t, True)
         self._last_stamp["imu"] = t
         if reason:
             self._count("imu rejected: " + reason)
@@ -255,7 +259,7 @@ class FusionNode(Node):
         fx, reason = cv.navsatfix_to_fix(msg, self._pos_cov)
         ts = cv.stamp_to_sec(msg.header.stamp)
         if self._rate_marks["gnss"] is None:
-            self._rate_marks["gnss"] = (1, ts)
+            self._rate_marks["gnss"] = (self.received["fix"], ts, True)
         self._last_stamp["gnss"] = ts
         if fx is None:
             self._count("gnss rejected: " + reason)
@@ -286,8 +290,12 @@ class FusionNode(Node):
         the waiting IMU samples in one go spends that once per batch; the queue keeps its
         order. The GNSS inputs (10 messages/s) are served one message per wake, so that
         fixes and velocities still arrive interleaved for their pairing, and a batch puts
-        the IMU at most DRAIN_BATCH samples (50 ms at 200 Hz) ahead of them: the sort
-        window, or without one the filter's exact late-fix replay, absorbs that."""
+        the IMU at most DRAIN_BATCH samples (50 ms at 200 Hz) ahead of them. A sort window
+        longer than that absorbs it; without one, a fix the batch has passed is applied by
+        the filter's exact late-fix replay (counted as a late fix; the outputs already
+        published in between are not published again). A queue holds more than one message
+        only when the node has fallen behind its input. Written for the
+        SingleThreadedExecutor that ``runner.run_node`` uses (one callback at a time)."""
         def callback(msg):
             self._last_arrival = time.monotonic()
             self._idle_reported = False
@@ -301,8 +309,8 @@ class FusionNode(Node):
             for _ in range(DRAIN_BATCH):
                 try:
                     with sub.handle:
-                        taken = sub.handle.take_message(sub.msg_type, False)
-                except Exception:   # noqa: BLE001 - destroyed while shutting down
+                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                except InvalidHandle:     # destroyed while shutting down
                     return
                 if taken is None:
                     return
@@ -312,6 +320,13 @@ class FusionNode(Node):
                     self._internal_error(exc)
         callback.subscription = None
         return callback
+
+    def _guarded_call(self, fn):
+        """``fn()`` from a timer or parameter callback, with the subscriptions' guard."""
+        try:
+            fn()
+        except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
+            self._internal_error(exc)
 
     def _internal_error(self, exc):
         """An unexpected exception while handling input: count it, log it once per kind,
@@ -347,12 +362,16 @@ class FusionNode(Node):
             _, kind, _, it = heapq.heappop(heap)
             self._processors[kind](it)
 
-    def flush(self):
-        """Process everything held in the sort buffer, then the fixes waiting for a velocity."""
+    def _drain_all(self):
+        """Process everything held in the sort buffer, in stamp order."""
         heap = self._heap
         while heap:
             _, kind, _, it = heapq.heappop(heap)
             self._processors[kind](it)
+
+    def flush(self):
+        """Process everything held in the sort buffer, then the fixes waiting for a velocity."""
+        self._drain_all()
         while self._held_fixes:
             self._deliver(self._held_fixes.pop(0), None)
 
@@ -734,12 +753,12 @@ class FusionNode(Node):
         t1 = self._last_stamp[which]
         if mark is None or t1 is None:
             return math.nan
-        n0, t0 = mark
+        n0, t0, first = mark
         if count == n0:
-            return 0.0
+            return math.nan if first else 0.0
         if t1 <= t0:
             return math.nan
-        self._rate_marks[which] = (count, t1)
+        self._rate_marks[which] = (count, t1, False)
         return (count - n0) / (t1 - t0)
 
     def publish_diagnostics(self):
