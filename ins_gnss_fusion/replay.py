@@ -372,6 +372,9 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         if player.returncode != 0:
             raise ReplayError(f"bag_player failed with status {player.returncode}; see "
                               f"{g.logs / 'player.log'}")
+        if "all acknowledged NOT" in (g.logs / "player.log").read_text(errors="replace"):
+            log("replay: warning: not every reader acknowledged every message the player "
+                "sent (see logs/player.log); the counts below tell what arrived")
         # the player's readers have acknowledged every message; the fixes the injector
         # relays must reach the node too. Then the node processes its sort window at once,
         # flushes the held fixes once idle for IDLE_FLUSH s and publishes its diagnostics
