@@ -167,14 +167,16 @@ class FusionNode(Node):
                                          else ReliabilityPolicy.BEST_EFFORT),
                             durability=DurabilityPolicy.VOLATILE)
         self._vel_cov = p["gnss_vel_type"] == "twist_with_covariance"
-        inputs = [(Imu, "imu/data", self._on_imu), (NavSatFix, "gnss/fix", self._on_fix)]
+        # (type, topic, handler, whether a wake takes the waiting batch: see _guarded)
+        inputs = [(Imu, "imu/data", self._on_imu, True),
+                  (NavSatFix, "gnss/fix", self._on_fix, False)]
         if self._use_vel:
             inputs.append((TwistWithCovarianceStamped if self._vel_cov else TwistStamped,
-                           "gnss/vel", self._on_vel))
-        for msg_type, topic, handler in inputs:
+                           "gnss/vel", self._on_vel, False))
+        for msg_type, topic, handler, batched in inputs:
             callback = self._guarded(handler)
             sub = self.create_subscription(msg_type, topic, callback, in_qos)
-            if handler == self._on_imu:       # the 200 Hz input: see _guarded
+            if batched:
                 callback.subscription = sub
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # when the input stops (end of a bag, a dead driver) the sort window must not hold
@@ -211,7 +213,8 @@ class FusionNode(Node):
         if p["sort_window"] < old["sort_window"]:
             # what the smaller window no longer holds; with no window at all, everything
             # held (new input then goes straight to the filter, after it, in order)
-            self._guarded_call(self._drain_all if p["sort_window"] <= 0.0 else self._drain)
+            self._guarded_call(lambda: self._drain(
+                math.inf if p["sort_window"] <= 0.0 else None))
 
     def _make_diag_timer(self):
         if self._diag_timer is not None:
@@ -299,14 +302,16 @@ class FusionNode(Node):
         def callback(msg):
             self._last_arrival = time.monotonic()
             self._idle_reported = False
-            try:
-                handler(msg)
-            except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
-                self._internal_error(exc)
             sub = callback.subscription
-            if sub is None:
-                return
-            for _ in range(DRAIN_BATCH):
+            more = DRAIN_BATCH if sub is not None else 0
+            while True:
+                try:
+                    handler(msg)
+                except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
+                    self._internal_error(exc)
+                if not more:
+                    return
+                more -= 1
                 try:
                     with sub.handle:
                         taken = sub.handle.take_message(sub.msg_type, sub.raw)
@@ -314,10 +319,7 @@ class FusionNode(Node):
                     return
                 if taken is None:
                     return
-                try:
-                    handler(taken[0])
-                except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
-                    self._internal_error(exc)
+                msg = taken[0]
         callback.subscription = None
         return callback
 
@@ -354,24 +356,19 @@ class FusionNode(Node):
             self._newest = t
         self._drain()
 
-    def _drain(self):
-        """Process the buffered messages older than the newest stamp minus the window."""
-        limit = self._newest - self._window
+    def _drain(self, limit=None):
+        """Process the buffered messages stamped before ``limit``, by default the newest
+        stamp minus the window (``math.inf``: all of them), in stamp order."""
+        if limit is None:
+            limit = self._newest - self._window
         heap = self._heap
         while heap and heap[0][0] < limit:
             _, kind, _, it = heapq.heappop(heap)
             self._processors[kind](it)
 
-    def _drain_all(self):
-        """Process everything held in the sort buffer, in stamp order."""
-        heap = self._heap
-        while heap:
-            _, kind, _, it = heapq.heappop(heap)
-            self._processors[kind](it)
-
     def flush(self):
         """Process everything held in the sort buffer, then the fixes waiting for a velocity."""
-        self._drain_all()
+        self._drain(math.inf)
         while self._held_fixes:
             self._deliver(self._held_fixes.pop(0), None)
 
