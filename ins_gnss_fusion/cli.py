@@ -393,7 +393,7 @@ def cmd_replay(args):
     if len(sol["t"]):
         # as in run: GNSS-aided when a fix (as the injector let it through) is stamped
         # within GNSS_ON_WINDOW before the row, and never inside a scheduled outage
-        from .pipeline import GNSS_ON_WINDOW
+        from .solution import GNSS_ON_WINDOW
         from .replay import recorded_stamps
         fix_t = recorded_stamps(rep["output_bag"], "/gnss/fix")
         i = np.searchsorted(fix_t, sol["t"], side="right") - 1

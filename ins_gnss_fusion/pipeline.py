@@ -17,28 +17,7 @@ from .core import earth
 from .core.attitude import euler_from_quat, quat_from_euler, wrap_angle
 from .core.filter import GnssFix, InsGnssFilter, NavState, initial_covariance
 from .core.state import ATT, POS, VEL
-
-SOLUTION_COLUMNS = ("t", "lat", "lon", "h", "vn", "ve", "vd", "roll", "pitch", "yaw",
-                    "bgx", "bgy", "bgz", "bax", "bay", "baz", "lat_std", "lon_std", "h_std",
-                    "vn_std", "ve_std", "vd_std", "roll_std", "pitch_std", "yaw_std", "gnss_on")
-
-
-class OutputClock:
-    """Decides at which IMU stamps a solution is emitted: the first stamp at or after each
-    multiple of ``1 / rate`` (so any two runs over the same stamps emit the same rows)."""
-
-    def __init__(self, rate):
-        self.period = 1.0 / float(rate)
-        self._next = None
-
-    def due(self, t):
-        if self._next is None:
-            self._next = math.floor(t / self.period) * self.period
-        if t + 1e-9 >= self._next:
-            self._next = (math.floor((t + 1e-9) / self.period) + 1) * self.period
-            return True
-        return False
-
+from .solution import GNSS_ON_WINDOW, SOLUTION_COLUMNS, OutputClock
 
 def solution_row(filt: InsGnssFilter, gnss_on):
     """One solution.csv row (tuple in SOLUTION_COLUMNS order) of the filter's current state."""
@@ -50,12 +29,6 @@ def solution_row(filt: InsGnssFilter, gnss_on):
     return ((filt.t,) + tuple(x[4:10]) + tuple(euler.tolist()) + tuple(bg) + tuple(ba)
             + tuple(np.sqrt(d[POS]).tolist()) + tuple(np.sqrt(d[VEL]).tolist())
             + tuple(eul_std.tolist()) + (1.0 if gnss_on else 0.0,))
-
-
-#: a solution row is GNSS-aided (``gnss_on = 1``) when a fix stamped within this many
-#: seconds before it was delivered to the filter; the replay derives the same flag from the
-#: recorded ``gnss/fix`` stamps
-GNSS_ON_WINDOW = 1.0
 
 
 def reference_state(ref, t):

@@ -361,9 +361,9 @@ def _write_output_bag(path, rows, datum, outage_log):
 
 
 def test_odometry_bag_to_solution_round_trip(tmp_path):
-    from ins_gnss_fusion.core.filter import euler_rate_matrix
+    from ins_gnss_fusion.core.attitude import euler_rate_matrix
     from ins_gnss_fusion.core.state import ATT, POS, VEL
-    from ins_gnss_fusion.pipeline import SOLUTION_COLUMNS
+    from ins_gnss_fusion.solution import SOLUTION_COLUMNS
 
     rng = np.random.default_rng(11)
     datum = np.array([0.7865, 0.1336, 290.0])

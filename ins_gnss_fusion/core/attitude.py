@@ -182,3 +182,19 @@ def gamma_matrix(w):
 def wrap_angle(a):
     """Wrap angles to (-pi, pi]."""
     return np.pi - (np.pi - np.asarray(a, dtype=float)) % (2.0 * np.pi)
+
+
+def euler_rate_matrix(euler):
+    """``E`` with ``d[roll, pitch, yaw] = E dphi`` for a small body-frame rotation ``dphi``.
+
+    One ``(3,)`` Euler triple gives ``(3, 3)``; ``(n, 3)`` gives ``(n, 3, 3)``.
+    """
+    euler = np.asarray(euler, dtype=float)
+    r, p = euler[..., 0], euler[..., 1]
+    sr, cr, tp, cp = np.sin(r), np.cos(r), np.tan(p), np.cos(p)
+    out = np.zeros(euler.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 0, 1], out[..., 0, 2] = sr * tp, cr * tp
+    out[..., 1, 1], out[..., 1, 2] = cr, -sr
+    out[..., 2, 1], out[..., 2, 2] = sr / cp, cr / cp
+    return out

@@ -1085,7 +1085,7 @@ def odometry_bag_to_solution(path, *, odometry_topic="/odometry/filtered",
       or before the row's message was received (bag log times: both are recorded by the
       same recorder, std_msgs/Bool has no stamp) says outage, else 1 (1 when none).
     """
-    from ins_gnss_fusion.pipeline import SOLUTION_COLUMNS
+    from ..solution import SOLUTION_COLUMNS
 
     if imu_convention not in ("flu", "frd"):
         raise BagError(f"imu_convention must be 'flu' or 'frd', got {imu_convention!r}")

@@ -6,7 +6,7 @@ Inputs (``qos_profile_sensor_data`` with depth ``queue_size``)
     TwistStamped with ``gnss_vel_type: twist``; ENU; not subscribed when
     ``gnss.use_velocity`` is false).
 Outputs (reliable, depth 10), at ``output_rate`` on the IMU stamps chosen by
-:class:`ins_gnss_fusion.pipeline.OutputClock` (the rows of the offline run), stamped with
+:class:`ins_gnss_fusion.solution.OutputClock` (the rows of the offline run), stamped with
 the IMU stamp of the state; nothing before the filter is initialized:
     ``odometry/filtered`` (nav_msgs/Odometry: ``map_frame`` -> ``base_frame``, pose in the
     ENU tangent plane at the datum, twist in base_link), ``fix/filtered`` (NavSatFix of
@@ -65,7 +65,7 @@ from ..core import earth
 from ..core.attitude import dcm_from_quat
 from ..core.filter import GnssFix, InsGnssFilter
 from ..core.initialization import auto_initializer, from_parameters
-from ..pipeline import OutputClock
+from ..solution import OutputClock
 from . import conversions as cv
 from . import params as rosparams
 from .runner import run_node
