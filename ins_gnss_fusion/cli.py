@@ -79,14 +79,17 @@ def _load_schedule(value):
 
 
 def _load_params(path, dataset=None, error_free=False):
+    """The parameters of a run: the Turin profile when the run is on the Turin dataset (the
+    Ekinox figures of its IMU file when one is given), then the user's file over them."""
     from . import config
     values = {}
-    if dataset is not None and dataset.imu is not None:
-        # a real IMU file brings its own sensor figures: they become the defaults
-        values.update(_imu_param_defaults(dataset.params))
-    elif error_free:
-        # an error-free synthesized IMU has no static bias to remove
-        values.update({"imu.gyro_bias": [0.0] * 3, "imu.accel_bias": [0.0] * 3})
+    if dataset is not None:
+        from .data.turin import turin_parameters
+        values.update(turin_parameters(dataset.params) if dataset.imu is not None
+                      else turin_parameters())
+        if error_free and dataset.imu is None:
+            # an error-free synthesized IMU has no static bias to remove
+            values.update({"imu.gyro_bias": [0.0] * 3, "imu.accel_bias": [0.0] * 3})
     if path:
         try:
             values.update(config.load_params_file(path))
@@ -98,24 +101,13 @@ def _load_params(path, dataset=None, error_free=False):
         raise UsageError(f"{path or 'parameters'}: {exc}") from None
 
 
-def _imu_param_defaults(params):
-    from .core.imu_model import ImuErrorModel
-    m = ImuErrorModel.ekinox(params)
-    return {"imu.gyro_arw": list(m.arw), "imu.accel_vrw": list(m.vrw),
-            "imu.gyro_rrw": list(m.gyro_rrw), "imu.accel_rrw": list(m.accel_rrw),
-            "imu.gyro_gm_std": list(m.gyro_gm_std), "imu.gyro_gm_tau": list(m.gyro_gm_tau),
-            "imu.accel_gm_std": list(m.accel_gm_std), "imu.accel_gm_tau": list(m.accel_gm_tau),
-            "imu.gyro_bias": list(m.gyro_bias), "imu.accel_bias": list(m.accel_bias),
-            "initial_state.att_std": list(params.ini_align_err)}
-
-
 def _imu_source(dataset, imu_errors, seed):
     """The IMU record: the given file, or synthesized from ref.mat (returns imu, synth)."""
     if dataset.imu is not None:
         return dataset.imu, None
     from .core.imu_model import ImuErrorModel
     from .data.synth import synthesize_imu
-    model = ImuErrorModel.ekinox(dataset.params) if imu_errors == "ekinox" else None
+    model = ImuErrorModel.from_navego(dataset.params) if imu_errors == "ekinox" else None
     synth = synthesize_imu(dataset.ref, model, seed=seed)
     return synth.imu, synth
 
@@ -133,18 +125,16 @@ def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_onl
                 progress=None):
     """The offline run on a dataset; returns the pipeline's RunResult."""
     from . import pipeline
-    from .core.filter import InsGnssFilter
     t0 = float(imu.t[0])
     if ins_only:
-        fixes = []
+        measurements = []
     else:
         keep = ~schedule.in_outage(dataset.gnss.t, t0)
-        fixes = pipeline.gnss_fixes(dataset.gnss, params, keep)
+        measurements = pipeline.gnss_measurements(dataset.gnss, params, keep)
     nav, P0 = pipeline.initial_state(dataset.ref, t0, params,
                                      synth.truth if synth is not None else None)
-    filt = InsGnssFilter(params.filter_config(), t0, nav, P0)
-    result = pipeline.run_filter(filt, imu.t[1:], imu.gyro[1:], imu.accel[1:], fixes,
-                                 output_rate, progress)
+    result = pipeline.run_filter(params, t0, nav, P0, imu.t[1:], imu.gyro[1:], imu.accel[1:],
+                                 measurements, output_rate, progress)
     if not ins_only and len(schedule):
         # inside an outage GNSS is off even in the second after its last fix
         sol = result.solution
@@ -231,8 +221,6 @@ def _g(x):
 
 
 def cmd_run(args):
-    if args.filter != "ekf":
-        raise UsageError(f"--filter {args.filter}: not available in this version (ekf only)")
     if not args.output_rate > 0:
         raise UsageError("--output-rate must be positive (Hz)")
     out = _prepare_out_dir(args.out, args.force)
@@ -246,7 +234,7 @@ def cmd_run(args):
                          args.ins_only, Progress("filter"))
     run_time = time.perf_counter() - t_start
     duration = float(imu.t[-1] - imu.t[0])
-    meta = {"mode": "offline run", "filter": args.filter, "ins_only": bool(args.ins_only),
+    meta = {"mode": "offline run", "filter": "ekf", "ins_only": bool(args.ins_only),
             "imu": _imu_meta(imu, synth, args.seed, args.imu_errors),
             "outages": schedule.to_dict(), "t_first_imu": float(imu.t[0]),
             "run_time_s": run_time, "filter_time_s": result.wall_time,
@@ -278,7 +266,8 @@ def _clear_outputs(out):
 
 
 def _stats_json(stats):
-    return json.loads(json.dumps(stats, default=float))
+    import dataclasses
+    return json.loads(json.dumps(dataclasses.asdict(stats), default=float))
 
 
 def cmd_evaluate(args):
@@ -423,7 +412,7 @@ def cmd_replay(args):
         from .core.imu_model import ImuErrorModel
         from .data.synth import synthesize_imu
         seed = int(meta["imu"].get("seed") or 0)
-        synth = synthesize_imu(dataset.ref, ImuErrorModel.ekinox(dataset.params), seed=seed)
+        synth = synthesize_imu(dataset.ref, ImuErrorModel.from_navego(dataset.params), seed=seed)
         if synth.errors is not None:
             extras["true_bias"] = {"t": synth.errors.t, "gyro": synth.errors.total_gyro_bias(),
                                    "accel": synth.errors.total_accel_bias(),
@@ -531,7 +520,6 @@ def build_parser():
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--outages", default="none", help="outage schedule YAML, or none")
     r.add_argument("--params", default=None, help="parameters YAML (config/fusion.yaml)")
-    r.add_argument("--filter", choices=("ekf", "ukf"), default="ekf")
     r.add_argument("--ins-only", action="store_true", help="mechanization only, no GNSS")
     r.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
     r.add_argument("--out", required=True)

@@ -2,14 +2,18 @@
 
 Every parameter has a name (dotted, as in ``config/fusion.yaml``), a default, a unit and a
 meaning; :func:`validate` turns a mapping of values into a checked :class:`FusionParams`,
-refusing bad values with a message that names the parameter. ``ins_gnss_fusion.ros.params``
-declares exactly these parameters on the node; ``load_params_file`` reads the same YAML
-file (the ROS ``ins_gnss_fusion: ros__parameters:`` layout, or a flat mapping) offline.
+refusing bad values with a message that names the parameter, and :class:`FusionParams`
+hands them out as typed sections (``imu``, ``gnss``, ``filter``, ``init``, ``node``).
+``ins_gnss_fusion.ros.params`` declares exactly these parameters on the node;
+``load_params_file`` reads the same YAML file (the ROS ``ins_gnss_fusion: ros__parameters:``
+layout, or a flat mapping) offline.
 
-Noise defaults are the Ekinox figures of the Turin dataset (``bags/turin/NOTICE.md``), with
-the Gauss-Markov driving noise derived from the bias instability and correlation time and
-the two choices the dataset does not fix (rate random walk, turn-on bias variation)
-explained in :mod:`ins_gnss_fusion.core.imu_model`.
+The sensor defaults are a generic consumer-grade MEMS IMU (:data:`GENERIC_MEMS`), chosen
+to be on the pessimistic side for that class so that an unconfigured filter is not
+over-confident; no calibration (zero biases, zero lever arm) is assumed. Give your IMU's own
+figures (``ins-gnss-fusion calibrate`` or its datasheet). The paper's experiment names its
+profile explicitly: :func:`ins_gnss_fusion.data.turin.turin_parameters` (the Ekinox figures
+and the Turin lever arm), which the Turin commands apply.
 """
 import math
 from dataclasses import dataclass
@@ -17,15 +21,28 @@ from dataclasses import dataclass
 import numpy as np
 import yaml
 
-from .core.filter import FilterConfig
+from .core.error_state_ekf import EkfConfig
 from .core.imu_model import ImuErrorModel
-from .data.turin import EKINOX
+from .core.initialization import InitConfig
+from .core.sequencer import OrderingConfig
 
-_EK = ImuErrorModel.ekinox(EKINOX)
+#: the default sensor figures (FRD, per axis): a consumer MEMS IMU, pessimistic for its class
+GENERIC_MEMS = {
+    "gyro_arw": 3e-4,        # rad/s/sqrt(Hz), 0.017 deg/s/sqrt(Hz)
+    "accel_vrw": 2e-3,       # m/s^2/sqrt(Hz), 200 ug/sqrt(Hz)
+    "gyro_rrw": 1e-5,        # rad/s/sqrt(s)
+    "accel_rrw": 1e-4,       # m/s^2/sqrt(s)
+    "gyro_gm_std": 1e-4,     # rad/s, about 20 deg/h bias instability
+    "gyro_gm_tau": 100.0,    # s
+    "accel_gm_std": 1e-3,    # m/s^2, 100 ug
+    "accel_gm_tau": 100.0,   # s
+    "gyro_turn_on_std": 5e-3,   # rad/s, 0.3 deg/s of uncalibrated turn-on bias
+    "accel_turn_on_std": 0.1,   # m/s^2, 10 mg
+}
 
 
-def _v(a):
-    return [float(x) for x in np.asarray(a, dtype=float).ravel()]
+def _g(name):
+    return [GENERIC_MEMS[name]] * 3
 
 
 @dataclass(frozen=True)
@@ -73,7 +90,7 @@ PARAMETERS = (
           "vec3"),
     Param("initial_state.rpy", [0.0, 0.0, 0.0], "rad",
           "roll, pitch, yaw of the FRD body w.r.t. NED, ZYX (mode parameters)", "vec3"),
-    Param("initial_state.att_std", _v(EKINOX.ini_align_err), "rad",
+    Param("initial_state.att_std", [0.05, 0.05, 0.2], "rad",
           "one-sigma of the initial roll, pitch, yaw", "vec3", "pos"),
     Param("initial_state.pos_std", [1.0, 1.0, 3.0], "m", "one-sigma of the initial N, E, D "
           "position", "vec3", "pos"),
@@ -88,36 +105,36 @@ PARAMETERS = (
     Param("init.heading_std", 0.1, "rad", "auto mode: one-sigma given to the course heading",
           "float", "pos"),
     # --- sensor error model (FRD body, per axis x, y, z)
-    Param("imu.gyro_arw", _v(_EK.arw), "rad/s/sqrt(Hz)", "gyro angle random walk (W_arw)",
+    Param("imu.gyro_arw", _g("gyro_arw"), "rad/s/sqrt(Hz)", "gyro angle random walk (W_arw)",
           "vec3", "nonneg"),
-    Param("imu.accel_vrw", _v(_EK.vrw), "m/s^2/sqrt(Hz)", "accelerometer velocity random "
+    Param("imu.accel_vrw", _g("accel_vrw"), "m/s^2/sqrt(Hz)", "accelerometer velocity random "
           "walk (W_vrw)", "vec3", "nonneg"),
-    Param("imu.gyro_rrw", _v(_EK.gyro_rrw), "rad/s/sqrt(s)", "gyro bias random walk (W_rrw)",
+    Param("imu.gyro_rrw", _g("gyro_rrw"), "rad/s/sqrt(s)", "gyro bias random walk (W_rrw)",
           "vec3", "nonneg"),
-    Param("imu.accel_rrw", _v(_EK.accel_rrw), "m/s^2/sqrt(s)", "accelerometer bias random "
+    Param("imu.accel_rrw", _g("accel_rrw"), "m/s^2/sqrt(s)", "accelerometer bias random "
           "walk (W_accrw)", "vec3", "nonneg"),
-    Param("imu.gyro_gm_std", _v(_EK.gyro_gm_std), "rad/s", "gyro Gauss-Markov bias "
+    Param("imu.gyro_gm_std", _g("gyro_gm_std"), "rad/s", "gyro Gauss-Markov bias "
           "stationary sigma (bias instability)", "vec3", "nonneg"),
-    Param("imu.gyro_gm_tau", _v(_EK.gyro_gm_tau), "s", "gyro Gauss-Markov correlation time",
+    Param("imu.gyro_gm_tau", _g("gyro_gm_tau"), "s", "gyro Gauss-Markov correlation time",
           "vec3", "pos"),
-    Param("imu.accel_gm_std", _v(_EK.accel_gm_std), "m/s^2", "accelerometer Gauss-Markov bias "
+    Param("imu.accel_gm_std", _g("accel_gm_std"), "m/s^2", "accelerometer Gauss-Markov bias "
           "stationary sigma", "vec3", "nonneg"),
-    Param("imu.accel_gm_tau", _v(_EK.accel_gm_tau), "s", "accelerometer Gauss-Markov "
+    Param("imu.accel_gm_tau", _g("accel_gm_tau"), "s", "accelerometer Gauss-Markov "
           "correlation time", "vec3", "pos"),
-    Param("imu.gyro_bias", _v(_EK.gyro_bias), "rad/s", "calibrated static gyro bias: prior "
+    Param("imu.gyro_bias", [0.0] * 3, "rad/s", "calibrated static gyro bias: prior "
           "mean of the estimate (FRD)", "vec3"),
-    Param("imu.accel_bias", _v(_EK.accel_bias), "m/s^2", "calibrated static accelerometer "
+    Param("imu.accel_bias", [0.0] * 3, "m/s^2", "calibrated static accelerometer "
           "bias: prior mean of the estimate (FRD)", "vec3"),
-    Param("imu.gyro_turn_on_std", _v(_EK.gyro_turn_on_std), "rad/s", "one-sigma of the "
+    Param("imu.gyro_turn_on_std", _g("gyro_turn_on_std"), "rad/s", "one-sigma of the "
           "constant gyro bias about its calibration", "vec3", "nonneg"),
-    Param("imu.accel_turn_on_std", _v(_EK.accel_turn_on_std), "m/s^2", "one-sigma of the "
+    Param("imu.accel_turn_on_std", _g("accel_turn_on_std"), "m/s^2", "one-sigma of the "
           "constant accelerometer bias about its calibration", "vec3", "nonneg"),
     Param("imu.gyro_scale", [0.0] * 9, "-", "calibrated S_g = K_g + G_g, row-major 3x3",
           "vec9"),
     Param("imu.accel_scale", [0.0] * 9, "-", "calibrated S_a = K_a + G_a, row-major 3x3",
           "vec9"),
     # --- GNSS
-    Param("gnss.lever_arm", [0.0, 0.0, -0.219], "m", "antenna position in the FRD body frame",
+    Param("gnss.lever_arm", [0.0, 0.0, 0.0], "m", "antenna position in the FRD body frame",
           "vec3"),
     Param("gnss.pos_std", [1.0, 1.0, 3.0], "m", "N, E, D one-sigma used when a fix has no "
           "covariance (COVARIANCE_TYPE_UNKNOWN)", "vec3", "pos"),
@@ -138,15 +155,54 @@ BY_NAME = {p.name: p for p in PARAMETERS}
 
 
 @dataclass(frozen=True)
+class GnssConfig:
+    """The ``gnss.*`` section: antenna lever arm (m, FRD), the one-sigmas used when a message
+    has no covariance (m, m/s, NED), and whether velocities are used."""
+
+    lever_arm_b: np.ndarray
+    pos_std: np.ndarray
+    vel_std: np.ndarray
+    use_velocity: bool
+
+
+@dataclass(frozen=True)
+class FilterSection:
+    """The ``filter.*`` section: the estimator's settings and the time ordering's."""
+
+    ekf: EkfConfig
+    ordering: OrderingConfig
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """The parameters of the ROS edge (topics, frames, rates, QoS) and the sort window."""
+
+    imu_convention: str
+    gnss_vel_type: str
+    queue_size: int
+    reliable_inputs: bool
+    map_frame: str
+    base_frame: str
+    publish_tf: bool
+    output_rate: float
+    diagnostics_rate: float
+    sort_window: float
+    datum: tuple
+
+
+@dataclass(frozen=True)
 class FusionParams:
-    """Validated parameter values, by name (``params['imu.gyro_arw']``)."""
+    """Validated parameter values, by name (``params['imu.gyro_arw']``) and as typed
+    sections (``params.imu``, ``params.gnss``, ``params.filter``, ``params.init``,
+    ``params.node``)."""
 
     values: dict
 
     def __getitem__(self, name):
         return self.values[name]
 
-    def imu_model(self) -> ImuErrorModel:
+    @property
+    def imu(self) -> ImuErrorModel:
         v = self.values
         return ImuErrorModel(
             gyro_bias=np.array(v["imu.gyro_bias"]), accel_bias=np.array(v["imu.accel_bias"]),
@@ -160,14 +216,41 @@ class FusionParams:
             gyro_turn_on_std=np.array(v["imu.gyro_turn_on_std"]),
             accel_turn_on_std=np.array(v["imu.accel_turn_on_std"]))
 
-    def filter_config(self) -> FilterConfig:
+    @property
+    def gnss(self) -> GnssConfig:
+        v = self.values
+        return GnssConfig(np.array(v["gnss.lever_arm"]), np.array(v["gnss.pos_std"]),
+                          np.array(v["gnss.vel_std"]), v["gnss.use_velocity"])
+
+    @property
+    def filter(self) -> FilterSection:
         v = self.values
         gate = v["filter.gate_probability"]
-        return FilterConfig(imu=self.imu_model(), lever_arm_b=np.array(v["gnss.lever_arm"]),
-                            cov_steps=v["filter.cov_steps"], history=v["filter.history"],
-                            max_imu_gap=v["filter.max_imu_gap"],
-                            gate_probability=None if gate == 0.0 else gate,
-                            gate_reset_time=v["filter.gate_reset_time"])
+        ekf = EkfConfig(imu=self.imu, cov_steps=v["filter.cov_steps"],
+                        gate_probability=None if gate == 0.0 else gate,
+                        gate_reset_time=v["filter.gate_reset_time"])
+        return FilterSection(ekf, OrderingConfig(v["filter.history"], v["filter.max_imu_gap"]))
+
+    @property
+    def init(self) -> InitConfig:
+        v = self.values
+        t0 = v["initial_state.t"]
+        return InitConfig(
+            mode=v["initial_state.mode"], still_time=v["init.still_time"],
+            still_gyro_max=v["init.still_gyro_max"], heading_speed=v["init.heading_speed"],
+            heading_std=v["init.heading_std"], t0=None if t0 == 0.0 else float(t0),
+            llh=np.array([math.radians(v["initial_state.lat"]),
+                          math.radians(v["initial_state.lon"]), v["initial_state.h"]]),
+            vel_ned=np.array(v["initial_state.vel_ned"]), rpy=np.array(v["initial_state.rpy"]),
+            att_std=np.array(v["initial_state.att_std"]),
+            pos_std=np.array(v["initial_state.pos_std"]),
+            vel_std=np.array(v["initial_state.vel_std"]))
+
+    @property
+    def node(self) -> NodeConfig:
+        v = self.values
+        names = NodeConfig.__dataclass_fields__
+        return NodeConfig(**{k: (tuple(v[k]) if k == "datum" else v[k]) for k in names})
 
 
 def coerce(p: Param, value):

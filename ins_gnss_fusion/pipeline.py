@@ -1,10 +1,9 @@
-"""The offline run: the same filter as the node, driven from arrays in time order.
+"""The offline run: the same engine as the node, driven from arrays in time order.
 
-:func:`run_filter` feeds an IMU record and GNSS fixes (outages removed) to
-:class:`~ins_gnss_fusion.core.filter.InsGnssFilter` and samples the solution at the output
-rate; :func:`initial_state` builds the paper's initialization from the reference. The ROS
-node uses the same pieces (``FusionParams``, ``InsGnssFilter``, ``OutputClock``,
-``solution_row``), so a lossless replay through the graph gives the same numbers.
+:func:`run_engine` feeds an IMU record and measurements (outages removed) to a
+:class:`~ins_gnss_fusion.fusion.FusionEngine` and collects the solution at its output rate;
+:func:`initial_state` builds the paper's initialization from the reference. The ROS node
+drives the same engine, so a lossless replay through the graph gives the same numbers.
 """
 import gc
 import math
@@ -15,21 +14,10 @@ import numpy as np
 
 from .core import earth
 from .core.attitude import euler_from_quat, quat_from_euler, wrap_angle
-from .core.filter import GnssFix, InsGnssFilter, NavState, initial_covariance
+from .core.estimator import NavState, initial_covariance
 from .core.state import ATT, POS, VEL
-from .solution import GNSS_ON_WINDOW, SOLUTION_COLUMNS, OutputClock
-
-def solution_row(filt: InsGnssFilter, gnss_on):
-    """One solution.csv row (tuple in SOLUTION_COLUMNS order) of the filter's current state."""
-    x = filt.state_tuple()
-    bg, ba = filt.bias_tuples()
-    euler = euler_from_quat(np.array(x[0:4]))
-    d = np.diag(filt.P)
-    eul_std = np.sqrt(np.diag(filt.euler_covariance()))
-    return ((filt.t,) + tuple(x[4:10]) + tuple(euler.tolist()) + tuple(bg) + tuple(ba)
-            + tuple(np.sqrt(d[POS]).tolist()) + tuple(np.sqrt(d[VEL]).tolist())
-            + tuple(eul_std.tolist()) + (1.0 if gnss_on else 0.0,))
-
+from .fusion import FusionEngine, solution_row
+from .solution import SOLUTION_COLUMNS
 
 def reference_state(ref, t):
     """Position, velocity (from the position spline, see NOTICE.md) and attitude at ``t``."""
@@ -59,24 +47,33 @@ def initial_state(ref, t0, params, truth=None):
         llh, vel, euler = truth.llh[0], truth.vel_n[0], truth.euler[0]
     else:
         llh, vel, euler = reference_state(ref, t0)
-    imu = params.imu_model()
-    nav = NavState(quat_from_euler(euler), llh, vel, np.array(params["imu.gyro_bias"]),
-                   np.array(params["imu.accel_bias"]))
+    imu = params.imu
+    nav = NavState(quat_from_euler(euler), llh, vel, np.asarray(imu.gyro_bias, dtype=float),
+                   np.asarray(imu.accel_bias, dtype=float))
     P0 = initial_covariance(euler, np.array(params["initial_state.att_std"]),
                             np.array(params["initial_state.pos_std"]),
                             np.array(params["initial_state.vel_std"]), imu)
     return nav, P0
 
 
-def gnss_fixes(gnss, params, keep=None):
-    """GnssFix objects of the dataset's fixes (``keep``: boolean mask, e.g. outside outages)."""
+def gnss_measurements(gnss, params, keep=None):
+    """The dataset's fixes as GNSS position and (when ``gnss.use_velocity``) velocity
+    measurements of the antenna, in stamp order (``keep``: boolean mask, e.g. outside
+    outages)."""
+    from .core.measurements import GnssPosition, GnssVelocity
     cov_p = np.diag(np.square(gnss.std_pos_ned))
     cov_v = np.diag(np.square(gnss.std_vel_ned))
-    use_vel = params["gnss.use_velocity"]
+    lever = params.gnss.lever_arm_b
+    use_vel = params.gnss.use_velocity
     idx = np.arange(len(gnss.t)) if keep is None else np.flatnonzero(keep)
     llh = np.column_stack([gnss.lat, gnss.lon, gnss.h])
-    return [GnssFix(float(gnss.t[i]), llh[i], cov_p, gnss.vel_n[i] if use_vel else None,
-                    cov_v if use_vel else None) for i in idx]
+    out = []
+    for i in idx:
+        t = float(gnss.t[i])
+        out.append(GnssPosition(t, llh[i], cov_p, lever))
+        if use_vel:
+            out.append(GnssVelocity(t, gnss.vel_n[i], cov_v, lever))
+    return out
 
 
 @dataclass
@@ -89,54 +86,65 @@ class RunResult:
     extras: dict = field(default_factory=dict)
 
 
-def run_filter(filt: InsGnssFilter, imu_t, imu_gyro, imu_accel, fixes, output_rate=10.0,
-               progress=None):
-    """Drive ``filt`` through the IMU record and the fixes (outages already removed) in
-    time order; returns a :class:`RunResult` with the solution at ``output_rate``.
+def run_filter(params, t0, nav, P0, imu_t, imu_gyro, imu_accel, measurements,
+               output_rate=10.0, progress=None, record=False):
+    """The filter started at ``t0`` from ``nav``, ``P0``, driven through the IMU record and
+    the measurements (outages removed): a :class:`RunResult` at ``output_rate``."""
+    engine = FusionEngine(params, output_rate=output_rate, record=record)
+    engine.start(t0, nav, P0)
+    return run_engine(engine, imu_t, imu_gyro, imu_accel, measurements, progress)
+
+
+def run_engine(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progress=None):
+    """Drive ``engine`` through the IMU record and the measurements in time order
+    (a measurement before the IMU sample of its stamp, as the node's sort window releases
+    them); returns a :class:`RunResult` of the rows emitted meanwhile.
 
     ``progress(fraction)`` is called about every 5 % of the record.
     """
     start = time.perf_counter()
+    rows, blocks = [], []
+
+    def on_output(t):
+        rows.append(solution_row(engine.filter, engine.gnss_on(t)))
+        blocks.append(engine.filter.P[0:9, 0:9].copy())
+
+    engine.on_output = on_output
     # the loop makes millions of short-lived tuples and no reference cycles: the cyclic
     # garbage collector would only rescan the kept history over and over
     gc_was_enabled = gc.isenabled()
     gc.disable()
     try:
-        return _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, output_rate, progress, start)
+        _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress)
     finally:
+        engine.on_output = None
         if gc_was_enabled:
             gc.enable()
+    engine.flush()
+    wall = time.perf_counter() - start
+    arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
+    sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
+    return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t))
 
 
-def _run_loop(filt, imu_t, imu_gyro, imu_accel, fixes, output_rate, progress, start):
+def _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress):
     tl = np.asarray(imu_t, dtype=float).tolist()
     gl = np.asarray(imu_gyro, dtype=float).tolist()
     al = np.asarray(imu_accel, dtype=float).tolist()
-    clock = OutputClock(output_rate)
-    rows, blocks = [], []
-    fi, nf = 0, len(fixes)
+    mi, nm = 0, len(measurements)
     n = len(tl)
     every = max(1, n // 20)
-    push_imu, push_gnss = filt.push_imu, filt.push_gnss
-    last_fix = -math.inf
+    push_imu, push = engine.push_imu, engine.push
     for k in range(n):
         t = tl[k]
-        while fi < nf and fixes[fi].t <= t:
-            push_gnss(fixes[fi])
-            last_fix = fixes[fi].t
-            fi += 1
+        while mi < nm and measurements[mi].t <= t:
+            push(measurements[mi])
+            mi += 1
         push_imu(t, gl[k], al[k])
-        if clock.due(t) and filt.t == t:
-            rows.append(solution_row(filt, t - last_fix <= GNSS_ON_WINDOW))
-            blocks.append(filt.P[0:9, 0:9].copy())
         if progress is not None and k % every == 0:
             progress(k / n)
     if progress is not None:
         progress(1.0)
-    wall = time.perf_counter() - start
-    arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
-    sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
-    return RunResult(sol, np.array(blocks), filt.stats, wall, n)
 
 
 def state_errors(sol, cov_blocks, truth_t, truth_llh, truth_vel, truth_quat):

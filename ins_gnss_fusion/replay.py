@@ -316,7 +316,10 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
     t_first = float(arrays["imu"]["t"][0])
     k = int(np.argmin(np.abs(truth["t"] - t_first)))
     truth0 = (truth["llh"][k], truth["vel_n"][k], truth["quat"][k])
-    user = config.load_params_file(params_file) if params_file else {}
+    from .data.turin import turin_parameters
+    # the replay is the paper's experiment: its IMU profile, then the user's values
+    user = dict(turin_parameters())
+    user.update(config.load_params_file(params_file) if params_file else {})
     values = node_parameters(truth0, t_first, user, output_rate)
     config.validate(values)     # refuse bad parameters before starting anything
     env = ros_env()
@@ -445,24 +448,24 @@ def offline_solution(arrays, values, schedule, t_first, output_rate):
     """The offline run on the bag's own arrays with the node's parameters and initial state:
     what the replay must reproduce."""
     from . import config, pipeline
-    from .core.filter import GnssFix, InsGnssFilter
     from .core.initialization import from_parameters
+    from .core.measurements import GnssPosition, GnssVelocity
     params = config.validate(values)
     imu, gnss = arrays["imu"], arrays["gnss"]
     keep = ~schedule.in_outage(gnss["t"], t_first) if len(schedule) else \
         np.ones(len(gnss["t"]), dtype=bool)
-    vel_at = {round(float(t), 6): i for i, t in enumerate(gnss["vel_t"])}
-    fixes = []
-    for i in np.flatnonzero(keep):
-        j = vel_at.get(round(float(gnss["t"][i]), 6))
-        use_vel = j is not None and params["gnss.use_velocity"]
-        fixes.append(GnssFix(float(gnss["t"][i]), gnss["llh"][i], gnss["pos_cov_ned"][i],
-                             gnss["vel_n"][j] if use_vel else None,
-                             gnss["vel_cov_ned"][j] if use_vel else None))
-    _, nav, P0 = from_parameters(params)
-    filt = InsGnssFilter(params.filter_config(), t_first, nav, P0)
-    return pipeline.run_filter(filt, imu["t"][1:], imu["gyro"][1:], imu["accel"][1:], fixes,
-                               output_rate).solution
+    vel_keep = ~schedule.in_outage(gnss["vel_t"], t_first) if len(schedule) else \
+        np.ones(len(gnss["vel_t"]), dtype=bool)
+    lever = params.gnss.lever_arm_b
+    ms = [GnssPosition(float(gnss["t"][i]), gnss["llh"][i], gnss["pos_cov_ned"][i], lever)
+          for i in np.flatnonzero(keep)]
+    if params.gnss.use_velocity:
+        ms += [GnssVelocity(float(gnss["vel_t"][j]), gnss["vel_n"][j], gnss["vel_cov_ned"][j],
+                            lever) for j in np.flatnonzero(vel_keep)]
+    ms.sort(key=lambda m: (m.t, m.order))
+    _, nav, P0 = from_parameters(params.init, params.imu)
+    return pipeline.run_filter(params, t_first, nav, P0, imu["t"][1:], imu["gyro"][1:],
+                               imu["accel"][1:], ms, output_rate).solution
 
 
 def compare_solutions(replayed, offline):

@@ -5,7 +5,7 @@ The vehicle stands still for ``rest`` seconds (slightly tilted), accelerates smo
 heading, position integrated on a 1 kHz grid in the tangent plane at the start), turned into
 the 200 Hz truth and the error-free IMU by :func:`ins_gnss_fusion.data.synth.synthesize_imu`
 (splines + :func:`ins_gnss_fusion.core.mechanization.inverse_steps`), and corrupted with the
-Ekinox error model (``ImuErrorModel.ekinox().simulate`` inside ``synthesize_imu``). GNSS at
+Ekinox error model (``ekinox_model().simulate`` inside ``synthesize_imu``). GNSS at
 5 Hz: the antenna (lever arm) position and velocity from the truth plus white noise of the
 stated sigmas, on the IMU stamps.
 
@@ -19,6 +19,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from ins_gnss_fusion.data.turin import ekinox_model
 
 from ins_gnss_fusion.core import earth, measurements
 from ins_gnss_fusion.core.attitude import dcm_from_quat
@@ -73,7 +75,7 @@ def make_drive(duration=60.0, rest=10.0, speed=12.0, heading0=math.radians(40.0)
     pitch = 0.03 + 0.008 * np.sin(2.0 * np.pi * tr / 23.0) * moving[sel]
     ref = Reference(t=T_BASE + tr, lat=llh[:, 0], lon=llh[:, 1], h=llh[:, 2],
                     vel_n=np.zeros((tr.size, 3)), roll=roll, pitch=pitch, yaw=psi[sel])
-    model = ImuErrorModel.ekinox() if errors == "ekinox" else None
+    model = ekinox_model() if errors == "ekinox" else None
     res = synthesize_imu(ref, model, seed=seed)
     truth = res.truth
     # whole-nanosecond stamps, as a message carries them

@@ -113,7 +113,7 @@ def test_convert_then_read_back_equals_the_source(turin, small_bag):
     np.testing.assert_array_equal(a["imu"]["gyro"], imu.gyro[ki])
     np.testing.assert_array_equal(a["imu"]["accel"], imu.accel[ki])
     np.testing.assert_allclose(a["imu"]["t"], imu.t[ki], rtol=0, atol=1e-9)
-    model = ImuErrorModel.ekinox(ds.params)
+    model = ImuErrorModel.from_navego(ds.params)
     np.testing.assert_allclose(a["imu"]["gyro_cov"][0], np.diag(model.arw ** 2 * 200.0),
                                rtol=1e-15, atol=0)
     np.testing.assert_allclose(a["imu"]["accel_cov"][-1], np.diag(model.vrw ** 2 * 200.0),

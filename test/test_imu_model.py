@@ -8,6 +8,8 @@ sqrt(2), sqrt(dt), a missing square root) fails.
 import dataclasses
 
 import numpy as np
+
+from ins_gnss_fusion.data.turin import ekinox_model
 import pytest
 
 from ins_gnss_fusion.analysis.allan import adev_relative_sigma, allan_deviation
@@ -107,7 +109,7 @@ def test_random_walk_adev_slope_and_level(static_t):
 # ------------------------------------------------------------------------------------------
 
 def test_gauss_markov_std_autocorrelation_and_psd(static_t):
-    model = ImuErrorModel.ekinox().with_(
+    model = ekinox_model().with_(
         gyro_bias=0.0, accel_bias=0.0, arw=0.0, vrw=0.0, gyro_rrw=0.0, accel_rrw=0.0,
         gyro_turn_on_std=0.0, accel_turn_on_std=0.0)
     gyro, accel, errors = _simulate_static(model, static_t)
@@ -173,7 +175,7 @@ def test_gauss_markov_nonuniform_time_matches_the_filter_path():
 # ------------------------------------------------------------------------------------------
 
 def test_constant_bias_with_turn_on_over_seeds():
-    model = ImuErrorModel.ekinox().with_(arw=0.0, vrw=0.0, gyro_rrw=0.0, accel_rrw=0.0,
+    model = ekinox_model().with_(arw=0.0, vrw=0.0, gyro_rrw=0.0, accel_rrw=0.0,
                                          gyro_gm_std=0.0, accel_gm_std=0.0)
     t = np.arange(5) / 200.0
     n_seeds = 500
@@ -199,7 +201,7 @@ def test_constant_bias_with_turn_on_over_seeds():
 
 
 def test_seeds_reproducible_and_components_independent():
-    model = ImuErrorModel.ekinox()
+    model = ekinox_model()
     t = np.arange(2000) / 200.0
     rng = np.random.default_rng(5)
     w = rng.normal(0.0, 0.3, (t.size, 3))
@@ -296,7 +298,7 @@ def test_compensate_inverts_the_deterministic_part():
 # ------------------------------------------------------------------------------------------
 
 def test_noise_psd_order_and_values():
-    model = ImuErrorModel.ekinox()
+    model = ekinox_model()
     psd = model.noise_psd()
     assert psd.shape == (18,)
     hour = 3600.0
@@ -327,7 +329,7 @@ def test_noise_psd_order_and_values():
 
 
 def test_ekinox_mapping_and_choices():
-    model = ImuErrorModel.ekinox()
+    model = ekinox_model()
     np.testing.assert_array_equal(model.gyro_bias, EKINOX.gb_sta)
     np.testing.assert_array_equal(model.accel_bias, EKINOX.ab_sta)
     np.testing.assert_array_equal(model.gyro_gm_std, EKINOX.gb_dyn)
@@ -337,7 +339,7 @@ def test_ekinox_mapping_and_choices():
     np.testing.assert_array_equal(model.gyro_turn_on_std, 5e-5)
     np.testing.assert_array_equal(model.accel_turn_on_std, 5e-3)
     np.testing.assert_array_equal(model.gyro_scale, np.zeros((3, 3)))
-    assert model == ImuErrorModel.ekinox(EKINOX)
+    assert model == ImuErrorModel.from_navego(EKINOX)
     assert model != ImuErrorModel.error_free()
     assert model.with_(arw=0.0) != model
     with pytest.raises(ValueError):  # read-only arrays
@@ -354,7 +356,7 @@ def test_invalid_parameters_are_rejected(bad):
 
 
 def test_simulate_rejects_bad_input():
-    model = ImuErrorModel.ekinox()
+    model = ekinox_model()
     with pytest.raises(ValueError):
         model.simulate(np.array([0.0, 0.0, 0.1]), np.zeros((3, 3)), np.zeros((3, 3)))
     with pytest.raises(ValueError):

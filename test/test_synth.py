@@ -7,6 +7,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from ins_gnss_fusion.data.turin import ekinox_model
 import pytest
 
 from ins_gnss_fusion.core import attitude, earth, mechanization
@@ -112,7 +114,7 @@ def test_synthesized_imu_describes_itself(ref, clean, ekinox):
     assert "synthesized from ref.mat at 200 Hz" in imu.source
     assert "Ekinox" in imu.source and "seed 0" in imu.source
     assert "error-free" in clean.imu.source and clean.errors is None and clean.model is None
-    assert ekinox.model == ImuErrorModel.ekinox()
+    assert ekinox.model == ekinox_model()
     np.testing.assert_array_equal(imu.t, clean.truth.t)
     assert imu.gyro.shape == imu.accel.shape == (imu.t.size, 3)
     assert not imu.gyro.flags.writeable
@@ -129,7 +131,7 @@ def test_synthesized_imu_describes_itself(ref, clean, ekinox):
     other = synthesize_imu(ref, seed=1)
     assert not np.allclose(other.imu.gyro, imu.gyro)
     assert "seed 1" in other.imu.source
-    custom = synthesize_imu(ref, ImuErrorModel.ekinox().with_(arw=0.0), seed=2)
+    custom = synthesize_imu(ref, ekinox_model().with_(arw=0.0), seed=2)
     assert "custom" in custom.imu.source
 
 

@@ -17,7 +17,7 @@ those of the radii of curvature; ``test/test_ekf.py`` checks F against finite di
 the nonlinear model.
 
 Discretization over a covariance step of length ``T`` (several 200 Hz IMU steps, see
-:class:`ins_gnss_fusion.core.filter.InsGnssFilter`): ``Phi = I + F T + (F T)^2 / 2`` and
+:class:`ins_gnss_fusion.core.error_state_ekf.ErrorStateEkf`): ``Phi = I + F T + (F T)^2 / 2`` and
 ``Qd = Q T + (F Q + Q F^T) T^2 / 2 + F Q F^T T^3 / 3`` with ``Q = G Qc G^T`` (the
 series of the exact integral, exact for the position-velocity double integrator).
 """

@@ -243,19 +243,15 @@ class ImuErrorModel:
     # ----------------------------------------------------------------------------------
 
     @classmethod
-    def ekinox(cls, params=None) -> ImuErrorModel:
-        """The Ekinox model from NaveGo's sensor parameters (mapping in the module docstring).
+    def from_navego(cls, params) -> ImuErrorModel:
+        """The model of NaveGo's sensor parameters (mapping in the module docstring).
 
         Parameters
         ----------
-        params : EkinoxParams, optional
-            Any object with the fields ``gb_sta, ab_sta, arw, vrw, gb_dyn, ab_dyn, gb_corr,
-            ab_corr`` (each (3,)); default :data:`ins_gnss_fusion.data.turin.EKINOX`
-            (imported here, lazily, so that :mod:`ins_gnss_fusion.core` does not import the
-            data package at load time).
+        params : any object with the fields ``gb_sta, ab_sta, arw, vrw, gb_dyn, ab_dyn,
+            gb_corr, ab_corr`` (each (3,)), e.g. :data:`ins_gnss_fusion.data.turin.EKINOX`
+            (:func:`ins_gnss_fusion.data.turin.ekinox_model` gives that model).
         """
-        if params is None:
-            from ins_gnss_fusion.data.turin import EKINOX as params
         gb_dyn = np.asarray(params.gb_dyn, dtype=float)
         ab_dyn = np.asarray(params.ab_dyn, dtype=float)
         horizon = np.sqrt(RRW_HORIZON_S)

@@ -1,8 +1,8 @@
 """Initial state of the filter: live auto-initialization, or from stated values.
 
 :class:`AutoInitializer` is a small state machine fed with the same samples as the filter
-(raw IMU in FRD, :class:`~ins_gnss_fusion.core.filter.GnssFix` with the antenna position and
-velocity). It is ready once it has
+(raw IMU in FRD, the GNSS position and velocity measurements of
+:mod:`ins_gnss_fusion.core.measurements`, or :class:`GnssEpoch` with both). It is ready once it has
 
 1. **level** -- roll and pitch from the mean specific force over a still period of at least
    ``init.still_time``. A sample is still when the rate norm is below
@@ -17,8 +17,9 @@ velocity). It is ready once it has
    the fix that gives the heading. A newer still period replaces an older one.
 2. **a fix** -- the latest valid fix gives the position of the IMU (the antenna position
    minus the lever arm ``C_b^n l_b``), the GNSS velocity the velocity (minus the lever-arm
-   rate ``C_b^n (omega x l_b)``). A fix without velocity is paired with the previous one
-   at least 1 s older: their difference gives the velocity.
+   rate ``C_b^n (omega x l_b)``). A velocity stamped within :data:`VELOCITY_MATCH` of a
+   fix is that fix's velocity, whichever arrives first. A fix without velocity is paired
+   with the previous one at least 1 s older: their difference gives the velocity.
 3. **heading** -- the GNSS course ``atan2(v_e, v_n)`` once the horizontal speed exceeds
    ``init.heading_speed`` (a car moves along its x axis; side slip is neglected).
 
@@ -37,7 +38,7 @@ IMU. The initial covariance comes from the same sources:
   the gyros carried the level;
 * yaw: ``init.heading_std``;
 * position and velocity: the fix's own NED covariances (full matrices);
-* biases: as :func:`~ins_gnss_fusion.core.filter.initial_covariance` (turn-on variation for
+* biases: as :func:`~ins_gnss_fusion.core.estimator.initial_covariance` (turn-on variation for
   the random-walk states, stationary sigma for the Gauss-Markov ones); prior means are the
   calibrated ``imu.gyro_bias`` and ``imu.accel_bias``.
 
@@ -47,21 +48,24 @@ numpy only, no ROS.
 """
 import math
 from collections import deque
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import earth
 from .attitude import (dcm_from_quat, euler_from_dcm, quat_from_euler, quat_from_rotvec,
                        quat_mult)
-from .filter import NavState, initial_covariance
+from .estimator import NavState, initial_covariance
 from .imu_model import ImuErrorModel
-from .measurements import antenna_llh
+from .measurements import GnssPosition, GnssVelocity, antenna_llh
 from .state import POS, VEL
 
 #: gravity at mid latitudes (m/s^2), only to tell a working accelerometer from a broken one
 NOMINAL_G = 9.81
 #: One-sigma of roll and pitch when the vehicle was never still before moving (rad).
 LEVEL_ASSUMED_STD = 0.1
+#: A GNSS velocity stamped at most this far from a fix is that fix's velocity (s).
+VELOCITY_MATCH = 0.25
 #: Shortest baseline (s) of two fixes whose difference gives the velocity of a fix without one.
 POSITION_DIFFERENCE_BASELINE = 1.0
 #: A sample is not still when its specific force is this far from the still run's mean
@@ -72,6 +76,35 @@ STILL_SPEED_MAX = 0.5
 #: ... and a still run that such a fix ends keeps only its part older than this before the
 #: fix (s): the vehicle started to move some time before the GNSS saw the speed.
 MOTION_MARGIN = 2.0
+
+
+@dataclass(frozen=True)
+class GnssEpoch:
+    """One GNSS epoch as the initializer uses it: antenna position (and velocity, optional)."""
+
+    t: float
+    llh: np.ndarray
+    cov_pos_ned: np.ndarray
+    vel_n: np.ndarray | None = None
+    cov_vel_ned: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """The ``init.*`` and ``initial_state.*`` parameters (SI: rad, m, s)."""
+
+    mode: str = "auto"
+    still_time: float = 1.0
+    still_gyro_max: float = 0.05
+    heading_speed: float = 3.0
+    heading_std: float = 0.1
+    t0: float | None = None
+    llh: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    vel_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rpy: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    att_std: np.ndarray = field(default_factory=lambda: np.full(3, 0.1))
+    pos_std: np.ndarray = field(default_factory=lambda: np.array([1.0, 1.0, 3.0]))
+    vel_std: np.ndarray = field(default_factory=lambda: np.full(3, 0.05))
 
 
 class AutoInitializer:
@@ -109,6 +142,7 @@ class AutoInitializer:
         self._fixes = deque()          # valid fixes of the last few seconds
         self._speed = None             # horizontal GNSS speed of the latest fix (m/s)
         self._candidate = None         # (fix, vel_n, cov_vel) ready for heading
+        self._velocity = None          # the latest GNSS velocity measurement
         self._result = None
         self.level_assumed = False
         self._accel_bias_var = float(np.max(np.square(imu.accel_turn_on_std)
@@ -171,8 +205,22 @@ class AutoInitializer:
             self._finish(*self._candidate)
         return ""
 
+    def push(self, m):
+        """One GNSS position or velocity measurement (other kinds are ignored)."""
+        if isinstance(m, GnssPosition):
+            v = self._velocity
+            paired = v is not None and abs(v.t - m.t) <= VELOCITY_MATCH
+            self.push_gnss(GnssEpoch(m.t, m.llh, m.cov_ned, v.vel_n if paired else None,
+                                     v.cov_ned if paired else None))
+        elif isinstance(m, GnssVelocity):
+            self._velocity = m
+            last = self._fixes[-1] if self._fixes else None
+            if last is not None and last.vel_n is None and abs(m.t - last.t) <= VELOCITY_MATCH:
+                self._fixes.pop()
+                self.push_gnss(GnssEpoch(last.t, last.llh, last.cov_pos_ned, m.vel_n, m.cov_ned))
+
     def push_gnss(self, fix):
-        """One :class:`~ins_gnss_fusion.core.filter.GnssFix` (antenna; velocity optional)."""
+        """One :class:`GnssEpoch` (antenna position; velocity optional)."""
         if self._result is not None:
             return
         llh = np.asarray(fix.llh, dtype=float)
@@ -313,32 +361,26 @@ def _sym(c):
     return 0.5 * (c + c.T)
 
 
-def auto_initializer(params, keep=None):
-    """An :class:`AutoInitializer` from :class:`~ins_gnss_fusion.config.FusionParams`."""
-    return AutoInitializer(params["init.still_time"], params["init.still_gyro_max"],
-                           params["init.heading_speed"], params["init.heading_std"],
-                           params.imu_model(), params["imu.gyro_bias"], params["imu.accel_bias"],
-                           params["gnss.lever_arm"],
-                           keep=params["filter.history"] if keep is None else keep)
+def auto_initializer(init: InitConfig, imu: ImuErrorModel, lever_arm_b, keep=2.0):
+    """An :class:`AutoInitializer` from the typed ``init`` section, the IMU model (its biases
+    are the prior means) and the antenna lever arm."""
+    return AutoInitializer(init.still_time, init.still_gyro_max, init.heading_speed,
+                           init.heading_std, imu, imu.gyro_bias, imu.accel_bias, lever_arm_b,
+                           keep=keep)
 
 
-def from_parameters(params):
+def from_parameters(init: InitConfig, imu: ImuErrorModel):
     """Initial state of ``initial_state.mode: parameters``: ``(t0 or None, NavState, P0)``.
 
-    ``initial_state.lat``/``lon`` are degrees (as in the parameter table), ``h`` m,
-    ``rpy`` rad (FRD w.r.t. NED, ZYX), ``vel_ned`` m/s; the covariance is
-    :func:`~ins_gnss_fusion.core.filter.initial_covariance` of ``att_std``, ``pos_std``,
-    ``vel_std`` and the bias statistics; the prior bias means are ``imu.gyro_bias`` and
-    ``imu.accel_bias``. ``t0`` is ``initial_state.t``, or None when it is 0 (the caller then
-    takes the first IMU stamp).
+    The state is ``init.llh`` (rad, m), ``init.vel_ned`` (m/s), ``init.rpy`` (rad, FRD w.r.t.
+    NED, ZYX); the covariance is :func:`~ins_gnss_fusion.core.estimator.initial_covariance`
+    of ``att_std``, ``pos_std``, ``vel_std`` and the bias statistics; the prior bias means
+    are the IMU model's calibrated biases. ``t0`` is ``init.t0`` (None: the caller takes the
+    first IMU stamp).
     """
-    euler = np.array(params["initial_state.rpy"], dtype=float)
-    llh = np.array([math.radians(params["initial_state.lat"]),
-                    math.radians(params["initial_state.lon"]), params["initial_state.h"]])
-    nav = NavState(quat_from_euler(euler), llh, np.array(params["initial_state.vel_ned"]),
-                   np.array(params["imu.gyro_bias"]), np.array(params["imu.accel_bias"]))
-    P0 = initial_covariance(euler, np.array(params["initial_state.att_std"]),
-                            np.array(params["initial_state.pos_std"]),
-                            np.array(params["initial_state.vel_std"]), params.imu_model())
-    t0 = params["initial_state.t"]
-    return (None if t0 == 0.0 else float(t0)), nav, P0
+    euler = np.asarray(init.rpy, dtype=float)
+    nav = NavState(quat_from_euler(euler), np.asarray(init.llh, dtype=float),
+                   np.asarray(init.vel_ned, dtype=float), np.asarray(imu.gyro_bias, dtype=float),
+                   np.asarray(imu.accel_bias, dtype=float))
+    P0 = initial_covariance(euler, init.att_std, init.pos_std, init.vel_std, imu)
+    return init.t0, nav, P0

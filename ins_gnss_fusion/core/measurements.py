@@ -1,19 +1,30 @@
-"""GNSS measurement models of the loosely coupled scheme, eq. (15), with the lever arm.
+"""Measurements as objects: each kind knows its name, its degrees of freedom, how to
+validate itself and how to give ``(z, H, R)`` at a navigation state.
 
-Each model returns ``(z, H, R)``: the innovation ``z`` (GNSS minus INS prediction of the
-antenna's position or velocity; the paper's ``dZ``), its 21-column Jacobian ``H`` w.r.t. the
-error state and its covariance ``R``. Positions are compared in metres north, east, down.
+``z`` is the innovation (measured minus predicted; the paper's ``dZ`` of eq. (15)), ``H`` its
+21-column Jacobian w.r.t. the error state and ``R`` its covariance. An estimator stacks the
+measurements of one stamp in the order of :data:`KINDS` and gates each kind by its own
+degrees of freedom. Adding a kind is one class with ``kind``, ``dof``, ``validate`` and
+``matrices`` plus ``@register`` (``test/test_measurements.py`` adds one).
 
-Antenna position: ``r_ant = r + C_b^n l_b``; with ``C_b^n = Chat_b^n (I + 2 [dq x])``,
-``d(C_b^n l_b) = -2 Chat_b^n [l_b x] dq``.
+GNSS models, with the lever arm. Antenna position: ``r_ant = r + C_b^n l_b``; with
+``C_b^n = Chat_b^n (I + 2 [dq x])``, ``d(C_b^n l_b) = -2 Chat_b^n [l_b x] dq``.
 Antenna velocity: ``v_ant = v + C_b^n (omega_nb^b x l_b)``, ``omega_nb^b = omega_ib^b -
 C_n^b omega_in^n``; a gyro bias error ``db`` changes the compensated rate by ``-S_g^-1 db``.
+Positions are compared in metres north, east, down.
 """
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar
+
 import numpy as np
 
 from . import earth
 from .attitude import cross3, skew
 from .state import ATT, BG_GM, BG_RW, N_STATES, POS, VEL
+
+#: heights beyond this are refused as implausible (m)
+MAX_HEIGHT = 1e5
 
 
 def antenna_llh(llh, mat_nb, lever_arm_b):
@@ -57,3 +68,128 @@ def gnss_velocity(vel_meas, vel_n, mat_nb, omega_nb_b, lever_arm_b, cov_ned,
     H[:, BG_RW] = hb
     H[:, BG_GM] = hb
     return z, H, np.asarray(cov_ned, dtype=float)
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """The navigation state a measurement is linearized at.
+
+    ``mat_nb`` C_b^n, ``llh`` (rad, rad, m), ``vel_n`` NED m/s, ``omega_ib_b`` the compensated
+    rate of the last IMU interval (rad/s), ``gyro_scale_inv`` ``(I + S_g)^-1``.
+    """
+
+    mat_nb: np.ndarray
+    llh: np.ndarray
+    vel_n: np.ndarray
+    omega_ib_b: np.ndarray
+    gyro_scale_inv: np.ndarray
+
+
+#: the registered measurement kinds by name, in stacking order
+KINDS = {}
+
+
+def register(cls):
+    """Class decorator: make a measurement kind known (stacking order, diagnostics)."""
+    if cls.kind in KINDS:
+        raise ValueError(f"measurement kind {cls.kind!r} registered twice")
+    cls.order = len(KINDS)
+    KINDS[cls.kind] = cls
+    return cls
+
+
+class Measurement:
+    """Base of the measurement kinds: a stamp ``t`` (s) and the kind's own data."""
+
+    kind: ClassVar[str] = ""
+    dof: ClassVar[int] = 0
+    order: ClassVar[int] = -1
+    #: the error states the kind measures directly (same size as ``z``), or None: they are
+    #: inflated when a gate that refused the kind for too long lets it in again
+    states: ClassVar[slice | None] = None
+    t: float
+
+    def validate(self) -> str:
+        """'' when usable, else the reason it is refused."""
+        raise NotImplementedError
+
+    def matrices(self, lin: Linearization):
+        """``(z, H, R)`` at ``lin``: (dof,), (dof, 21), (dof, dof)."""
+        raise NotImplementedError
+
+
+def covariance_problem(cov, dof, what):
+    """'' when ``cov`` is a finite positive definite dof x dof matrix, else the reason."""
+    if cov is None:
+        return f"{what} covariance not positive definite"
+    c = np.asarray(cov, dtype=float)
+    if c.shape != (dof, dof) or not np.all(np.isfinite(c)):
+        return f"{what} covariance not positive definite"
+    try:
+        np.linalg.cholesky(0.5 * (c + c.T))
+    except np.linalg.LinAlgError:
+        return f"{what} covariance not positive definite"
+    return ""
+
+
+def _finite3(v):
+    v = np.asarray(v, dtype=float)
+    return v.shape == (3,) and bool(np.all(np.isfinite(v)))
+
+
+@register
+@dataclass(frozen=True)
+class GnssPosition(Measurement):
+    """Antenna position fix: ``llh`` (rad, rad, m), ``cov_ned`` 3 x 3 (m^2, NED)."""
+
+    kind: ClassVar[str] = "gnss_pos"
+    dof: ClassVar[int] = 3
+    states: ClassVar[slice] = POS
+    t: float
+    llh: np.ndarray
+    cov_ned: np.ndarray
+    lever_arm_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def validate(self):
+        if not math.isfinite(self.t):
+            return "non-finite stamp"
+        if not _finite3(self.llh):
+            return "non-finite position"
+        lat, lon, h = (float(v) for v in self.llh)
+        if abs(lat) > math.pi / 2 or abs(lon) > math.pi:
+            return "latitude or longitude out of range"
+        if abs(h) > MAX_HEIGHT:
+            return "height out of range"
+        return covariance_problem(self.cov_ned, 3, "position")
+
+    def matrices(self, lin):
+        return gnss_position(self.llh, lin.llh, lin.mat_nb, self.lever_arm_b, self.cov_ned)
+
+
+@register
+@dataclass(frozen=True)
+class GnssVelocity(Measurement):
+    """Antenna NED velocity ``vel_n`` (m/s), ``cov_ned`` 3 x 3 ((m/s)^2)."""
+
+    kind: ClassVar[str] = "gnss_vel"
+    dof: ClassVar[int] = 3
+    states: ClassVar[slice] = VEL
+    t: float
+    vel_n: np.ndarray
+    cov_ned: np.ndarray
+    lever_arm_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def validate(self):
+        if not math.isfinite(self.t):
+            return "non-finite stamp"
+        if not _finite3(self.vel_n):
+            return "non-finite velocity"
+        return covariance_problem(self.cov_ned, 3, "velocity")
+
+    def matrices(self, lin):
+        llh, vel = lin.llh, lin.vel_n
+        w_in = earth.rate_ie_n(llh[0]) + earth.rate_en_n(llh[0], llh[2], vel)
+        w_in_b = lin.mat_nb.T @ w_in
+        omega_nb = lin.omega_ib_b - w_in_b
+        return gnss_velocity(self.vel_n, vel, lin.mat_nb, omega_nb, self.lever_arm_b,
+                             self.cov_ned, lin.gyro_scale_inv, w_in_b)

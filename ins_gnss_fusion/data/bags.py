@@ -434,7 +434,7 @@ def convert_dataset(dataset, imu, truth=None, out_path="bags/turin_bag", *, stor
         MCAP with zstd chunks (default) or sqlite3.
     imu_model : ImuErrorModel, optional
         Gives ``arw`` and ``vrw`` for the IMU covariances; default
-        ``ImuErrorModel.ekinox(dataset.params)``.
+        ``ImuErrorModel.from_navego(dataset.params)``.
     seed : int, optional
         The synthesis seed, recorded in the custom data.
     duration : float, optional
@@ -467,7 +467,7 @@ def convert_dataset(dataset, imu, truth=None, out_path="bags/turin_bag", *, stor
     if truth_rate is not None and not (truth_rate > 0):
         raise BagError(f"truth_rate must be positive, got {truth_rate!r}")
     if imu_model is None:
-        imu_model = ImuErrorModel.ekinox(dataset.params)
+        imu_model = ImuErrorModel.from_navego(dataset.params)
     gnss, ref = dataset.gnss, dataset.ref
 
     # --- the time span

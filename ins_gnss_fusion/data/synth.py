@@ -31,12 +31,12 @@ from scipy.interpolate import CubicSpline
 from ins_gnss_fusion.core import earth, mechanization
 from ins_gnss_fusion.core.attitude import quat_from_euler, wrap_angle
 from ins_gnss_fusion.core.imu_model import ImuErrorModel, ImuErrors
-from ins_gnss_fusion.data.turin import ImuData, Reference
+from ins_gnss_fusion.data.turin import ImuData, Reference, ekinox_model
 
 __all__ = ["Truth", "SynthResult", "EKINOX_ERRORS", "truth_from_reference", "synthesize_imu"]
 
 #: The default error model: :meth:`ImuErrorModel.ekinox` with the dataset's parameters.
-EKINOX_ERRORS = ImuErrorModel.ekinox()
+EKINOX_ERRORS = ekinox_model()
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:

@@ -664,3 +664,29 @@ def _freq(struct: Any, where: _Where) -> float:
     if freq <= 0:
         raise where.error(f"field 'freq' must be positive, got {freq!r}")
     return freq
+
+
+def ekinox_model(params: EkinoxParams = EKINOX):
+    """The filter's error model of the Ekinox (or of another NaveGo parameter set)."""
+    from ..core.imu_model import ImuErrorModel
+    return ImuErrorModel.from_navego(params)
+
+
+#: the antenna lever arm of the Turin car in the IMU body frame (m, FRD): ``larm`` of gnss.mat
+TURIN_LEVER_ARM = (0.0, 0.0, -0.219)
+
+
+def turin_parameters(params: EkinoxParams = EKINOX) -> dict:
+    """The parameter values of the paper's experiment: the Ekinox noise figures, calibrated
+    biases and initial alignment error (of ``params``, by default the dataset's), and the
+    Turin lever arm. The commands that run the Turin drive apply these explicitly; a user's
+    own IMU starts from the package's generic defaults (``config/fusion.yaml``)."""
+    m = ekinox_model(params)
+    vals = {"imu.gyro_arw": m.arw, "imu.accel_vrw": m.vrw, "imu.gyro_rrw": m.gyro_rrw,
+            "imu.accel_rrw": m.accel_rrw, "imu.gyro_gm_std": m.gyro_gm_std,
+            "imu.gyro_gm_tau": m.gyro_gm_tau, "imu.accel_gm_std": m.accel_gm_std,
+            "imu.accel_gm_tau": m.accel_gm_tau, "imu.gyro_bias": m.gyro_bias,
+            "imu.accel_bias": m.accel_bias, "imu.gyro_turn_on_std": m.gyro_turn_on_std,
+            "imu.accel_turn_on_std": m.accel_turn_on_std,
+            "initial_state.att_std": params.ini_align_err, "gnss.lever_arm": TURIN_LEVER_ARM}
+    return {k: [float(x) for x in np.asarray(v, dtype=float).ravel()] for k, v in vals.items()}

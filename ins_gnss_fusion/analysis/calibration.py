@@ -1,0 +1,440 @@
+"""IMU calibration from a recording: standstills, biases, level, noise, timing and mounting.
+
+Everything is estimated from arrays (an IMU record in its own sensor axes, SI, and optionally
+GNSS velocities); nothing is assumed from a datasheet or a vendor's configuration.
+
+* **Standstills**: :func:`ins_gnss_fusion.core.standstill.standstill_mask` (non-causal), runs
+  of at least ``min_duration`` seconds.
+* **Gyro bias** (sensor axes): the mean rate over the standstills, less the vertical part of
+  the Earth rate when the latitude is known. The horizontal Earth rate (``OMEGA_IE cos(lat)``,
+  5.6e-5 rad/s at 40 deg) points north, unknown in the sensor frame, and stays in the figure.
+* **Gravity axis and level**: the sensor axis closest to the standstill mean specific force
+  and its sign (+1: the axis points up, it reads +g at rest); the roll and pitch of the sensor
+  axes taken as an FRD body, ``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, hypot(f_y,
+  f_z))``. At one attitude an accelerometer bias cannot be told from a tilt: only the norm
+  error ``|f| - g`` along the vertical is observable.
+* **Noise**: the overlapping Allan deviation of :mod:`ins_gnss_fusion.analysis.allan` (our own
+  code, kept: it is exact, vectorized and its edf is tested; ``allantools`` would add a
+  dependency for the same figures), pooled over the standstills after resampling each on a
+  uniform grid through the integrated angle (the recordings' stamps need not be uniform). The
+  white density (ARW, VRW) and the flicker floor (bias instability ``B``, ``ADEV = 0.664 B``)
+  come from a non-negative least-squares fit of ``AVAR = N^2 / tau + 0.441 B^2 + K^2 tau / 3``
+  for ``tau >= tau_min`` (above a logger's low-pass and vibration lines). ``B`` counts as
+  determined only when the deviation has turned (its minimum lies before the longest tau).
+* **Time offset** (:func:`estimate_time_offset`): heading increments of the gyro about the
+  vertical against the GNSS course increments while moving.
+* **Mounting** (:func:`estimate_mounting`): the level from the mean specific force while
+  moving, the yaw from the horizontal specific force against the GNSS along-track and
+  centripetal accelerations (body x forward, y right, z down: a vehicle moves along x).
+"""
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+import numpy as np
+from scipy.optimize import nnls
+
+from ins_gnss_fusion.analysis.allan import allan_deviation
+from ins_gnss_fusion.core.attitude import dcm_from_euler, euler_from_dcm, wrap_angle
+from ins_gnss_fusion.core.earth import OMEGA_IE, gravity
+from ins_gnss_fusion.core.standstill import StandstillConfig, standstill_mask
+
+__all__ = ["NoiseFit", "TimeOffset", "Mounting", "Calibration", "find_standstills",
+           "gravity_axis", "level_from_specific_force", "fit_allan", "estimate_time_offset",
+           "estimate_mounting", "calibrate", "to_parameters"]
+
+_FLICKER = 2.0 * np.log(2.0) / np.pi        # AVAR of flicker = _FLICKER * B^2 (0.441)
+
+
+@dataclass(frozen=True)
+class NoiseFit:
+    """Allan-deviation noise figures of three channels.
+
+    Attributes
+    ----------
+    white : ndarray, shape (3,)
+        White density N (rad/s/sqrt(Hz) or m/s^2/sqrt(Hz)).
+    bias_instability : ndarray, shape (3,)
+        Flicker floor B (rad/s or m/s^2); meaningful where ``bi_determined``.
+    bi_tau : ndarray, shape (3,)
+        Tau of the deviation's minimum, s.
+    bi_determined : ndarray of bool, shape (3,)
+        The deviation turned before the longest tau.
+    tau : ndarray, shape (m,)
+        Averaging times, s.
+    adev : ndarray, shape (m, 3)
+        Pooled Allan deviation.
+    """
+
+    white: np.ndarray
+    bias_instability: np.ndarray
+    bi_tau: np.ndarray
+    bi_determined: np.ndarray
+    tau: np.ndarray
+    adev: np.ndarray
+
+
+@dataclass(frozen=True)
+class TimeOffset:
+    """IMU-to-GNSS time offset.
+
+    Attributes
+    ----------
+    offset : float
+        Seconds to *add* to the IMU stamps to put them on the GNSS time (negative: the IMU
+        stamps are late, the samples were taken before their stamps).
+    correlation : float
+        Correlation coefficient of the heading and course increments at ``offset``.
+    gain : float
+        Slope of the course increments on the heading increments (about 1 for a vehicle).
+    pairs : int
+        Increment pairs used.
+    lags, curve : ndarray, shape (k,)
+        The correlation against the trial offset, s.
+    """
+
+    offset: float
+    correlation: float
+    gain: float
+    pairs: int
+    lags: np.ndarray = field(repr=False)
+    curve: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class Mounting:
+    """Orientation of the IMU's axes w.r.t. the FRD body.
+
+    Attributes
+    ----------
+    rpy : ndarray, shape (3,)
+        Roll, pitch, yaw of the IMU frame w.r.t. the body (rad, ZYX, as the body w.r.t. NED):
+        ``mat_sb = dcm_from_euler(rpy)`` projects body vectors onto the sensor axes.
+    mat_bs : ndarray, shape (3, 3)
+        Sensor to body, ``mat_sb.T``: ``vec_b = mat_bs @ vec_s``.
+    yaw_fit : float
+        Correlation of the horizontal specific force with the GNSS accelerations (0..1).
+    scale : float
+        Gain of that fit (about 1 when the lever arm and tilt changes are small).
+    samples : int
+        GNSS epochs used.
+    """
+
+    rpy: np.ndarray
+    mat_bs: np.ndarray
+    yaw_fit: float
+    scale: float
+    samples: int
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Calibration figures of one recording, sensor axes, SI (module docstring).
+
+    ``None`` marks a figure that could not be determined; ``undetermined`` says why.
+    """
+
+    standstills: np.ndarray
+    accel_mean: Optional[np.ndarray]
+    gravity_axis: Optional[int]
+    gravity_sign: Optional[int]
+    roll: Optional[float]
+    pitch: Optional[float]
+    gyro_bias: Optional[np.ndarray]
+    gyro_bias_segments: np.ndarray
+    accel_norm_error: Optional[float]
+    gyro_noise: Optional[NoiseFit]
+    accel_noise: Optional[NoiseFit]
+    time_offset: Optional[TimeOffset]
+    mounting: Optional[Mounting]
+    undetermined: List[str]
+
+
+def find_standstills(t, gyro, accel, config=StandstillConfig(), min_duration=2.0,
+                     speed_t=None, speed=None):
+    """Standstill intervals of a record.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Stamps, s.
+    gyro, accel : array_like, shape (n, 3)
+        Rate (rad/s), specific force (m/s^2).
+    config : StandstillConfig
+    min_duration : float
+        Shortest interval kept, s.
+    speed_t, speed : array_like, shape (k,), optional
+        GNSS speed witness (s, m/s).
+
+    Returns
+    -------
+    ndarray, shape (k, 2)
+        Start and end stamps of each interval, s (first and last still sample).
+    """
+    t = np.asarray(t, dtype=float)
+    mask = standstill_mask(t, gyro, accel, config, speed_t=speed_t, speed=speed, causal=False)
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    keep = t[stops] - t[starts] >= min_duration
+    return np.stack([t[starts[keep]], t[stops[keep]]], axis=-1).reshape(-1, 2)
+
+
+def gravity_axis(accel_mean):
+    """The sensor axis that carries gravity and its sign.
+
+    Parameters
+    ----------
+    accel_mean : array_like, shape (3,)
+        Mean specific force at rest, m/s^2.
+
+    Returns
+    -------
+    axis : int
+        0, 1, 2 for x, y, z.
+    sign : int
+        +1 when the axis points up (reads +g at rest), -1 when it points down (FRD z).
+    """
+    f = np.asarray(accel_mean, dtype=float)
+    axis = int(np.argmax(np.abs(f)))
+    return axis, int(np.sign(f[axis]))
+
+
+def level_from_specific_force(accel_mean):
+    """Roll and pitch (rad) of the sensor axes, taken as an FRD body, from ``f`` at rest (3,)."""
+    fx, fy, fz = np.asarray(accel_mean, dtype=float)
+    return float(np.arctan2(-fy, -fz)), float(np.arctan2(fx, np.hypot(fy, fz)))
+
+
+def _segment_masks(t, segments):
+    return [(t >= a) & (t <= b) for a, b in segments]
+
+
+def _uniform(t, y, dt):
+    """Resample rates ``y`` (n, 3) onto a uniform grid through their integral (rectangles)."""
+    angle = np.concatenate([[np.zeros(3)], np.cumsum(y[1:] * np.diff(t)[:, None], axis=0)])
+    grid = np.arange(t[0], t[-1], dt)
+    if grid.size < 3:
+        return np.empty((0, 3))
+    theta = np.stack([np.interp(grid, t, angle[:, c]) for c in range(3)], axis=-1)
+    return np.diff(theta, axis=0) / dt
+
+
+def _pooled_adev(pieces, dt, tau_max):
+    """Allan deviation pooled over uniform pieces, on log-spaced factors up to ``tau_max``."""
+    longest = max(p.shape[0] for p in pieces)
+    top = int(min(tau_max / dt, longest // 2))
+    if top < 2:
+        return None, None
+    m = np.unique(np.geomspace(1, top, 40).astype(int))
+    num, den = np.zeros((m.size, 3)), np.zeros((m.size, 1))
+    for piece in pieces:
+        ok = 2 * m <= piece.shape[0]
+        if not ok.any():
+            continue
+        _, adev = allan_deviation(piece, dt, m[ok])
+        weight = (piece.shape[0] + 1 - 2 * m[ok])[:, None]
+        num[ok] += adev ** 2 * weight
+        den[ok] += weight
+    ok = den[:, 0] > 0
+    return m[ok] * dt, np.sqrt(num[ok] / den[ok])
+
+
+def fit_allan(t, y, segments, tau_min=0.1):
+    """Noise figures of a three-channel rate record over the given still segments.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Stamps, s.
+    y : array_like, shape (n, 3)
+        Rates (rad/s or m/s^2).
+    segments : array_like, shape (k, 2)
+        Still intervals (s).
+    tau_min : float
+        Shortest averaging time in the fit, s.
+
+    Returns
+    -------
+    NoiseFit or None
+        None when no segment is longer than ``4 tau_min``.
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    masks = [mk for mk in _segment_masks(t, segments) if mk.sum() > 3]
+    if not masks:
+        return None
+    dt = float(np.median(np.concatenate([np.diff(t[mk]) for mk in masks])))
+    pieces = [_uniform(t[mk], y[mk], dt) for mk in masks]
+    pieces = [p for p in pieces if p.shape[0] >= 4]
+    longest = max((p.shape[0] for p in pieces), default=0) * dt
+    if longest < 4.0 * tau_min:
+        return None
+    tau, adev = _pooled_adev(pieces, dt, longest / 4.0)
+    if tau is None:
+        return None
+    use = tau >= tau_min
+    basis = np.stack([1.0 / tau[use], np.full(use.sum(), _FLICKER), tau[use] / 3.0], axis=-1)
+    white, bi = np.empty(3), np.empty(3)
+    for c in range(3):
+        avar = adev[use, c] ** 2
+        coef, _ = nnls(basis / avar[:, None], np.ones(use.sum()))   # relative residuals
+        white[c], bi[c] = np.sqrt(coef[0]), np.sqrt(coef[1])
+    at_min = np.argmin(adev, axis=0)
+    determined = (at_min < tau.size - 3) & (bi > 0.0)
+    return NoiseFit(white=white, bias_instability=bi, bi_tau=tau[at_min],
+                    bi_determined=determined, tau=tau, adev=adev)
+
+
+def _lowpass(t, y, width):
+    """Centred moving mean of ``y`` (n, k) over ``width`` seconds (cumulative sums)."""
+    c = np.concatenate([np.zeros((1, y.shape[1])), np.cumsum(y, axis=0)])
+    lo = np.searchsorted(t, t - width / 2.0)
+    hi = np.searchsorted(t, t + width / 2.0, side="right")
+    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+
+
+def _heading(t, gyro, accel):
+    """Integrated rate about the instantaneous down axis (from the 1 s mean ``f``), rad, (n,)."""
+    down = -_lowpass(t, accel, 1.0)
+    down /= np.linalg.norm(down, axis=-1, keepdims=True)
+    rate = np.einsum("ij,ij->i", gyro, down)
+    return np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
+
+
+def _course_pairs(gnss_t, vel_ned, span, min_speed):
+    """Index pairs ``span`` apart with both ends moving, and the course increment (rad)."""
+    speed = np.hypot(vel_ned[:, 0], vel_ned[:, 1])
+    course = np.arctan2(vel_ned[:, 1], vel_ned[:, 0])
+    dt = np.median(np.diff(gnss_t))
+    step = max(1, int(round(span / dt)))
+    i = np.arange(gnss_t.size - step)
+    j = i + step
+    ok = (speed[i] >= min_speed) & (speed[j] >= min_speed) \
+        & (np.abs(gnss_t[j] - gnss_t[i] - step * dt) < 0.5 * dt)
+    return i[ok], j[ok], wrap_angle(course[j[ok]] - course[i[ok]])
+
+
+def estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=1.0, step=0.002,
+                         span=0.5, min_speed=0.5):
+    """IMU-to-GNSS time offset from heading increments against course increments.
+
+    The gyro rate about the vertical (from the 1 s mean specific force) is integrated to a
+    heading; for GNSS epoch pairs ``span`` apart, both moving faster than ``min_speed``, the
+    course increment is compared with the heading increment over the same interval of the
+    IMU shifted by a trial offset. The offset maximizing their correlation is refined by a
+    parabola through the best three trial offsets.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        IMU stamps, s.
+    gyro, accel : array_like, shape (n, 3)
+        Rate (rad/s), specific force (m/s^2), sensor axes.
+    gnss_t : array_like, shape (k,)
+        GNSS stamps, s, same time base.
+    vel_ned : array_like, shape (k, 3)
+        GNSS velocity, NED, m/s.
+    max_offset, step, span : float
+        Trial offsets ``-max_offset .. max_offset`` every ``step``, increment span, s.
+    min_speed : float
+        Speed, m/s, above which the course is used.
+
+    Returns
+    -------
+    TimeOffset or None
+        None with fewer than 20 usable pairs.
+    """
+    t = np.asarray(t, dtype=float)
+    gnss_t = np.asarray(gnss_t, dtype=float)
+    heading = _heading(t, np.asarray(gyro, dtype=float), np.asarray(accel, dtype=float))
+    i, j, d_course = _course_pairs(gnss_t, np.asarray(vel_ned, dtype=float), span, min_speed)
+    inside = (gnss_t[i] - max_offset >= t[0]) & (gnss_t[j] + max_offset <= t[-1])
+    i, j, d_course = i[inside], j[inside], d_course[inside]
+    if i.size < 20:
+        return None
+    lags = np.arange(-max_offset, max_offset + step / 2.0, step)
+    # a sample stamped s was taken at s + offset: the IMU heading at GNSS time T is h(T - offset)
+    d_head = (np.interp(gnss_t[j][None, :] - lags[:, None], t, heading)
+              - np.interp(gnss_t[i][None, :] - lags[:, None], t, heading))
+    dc = d_course - d_course.mean()
+    dh = d_head - d_head.mean(axis=1, keepdims=True)
+    curve = (dh @ dc) / np.sqrt(np.sum(dh * dh, axis=1) * np.dot(dc, dc))
+    k = int(np.argmax(curve))
+    offset = lags[k]
+    if 0 < k < lags.size - 1:
+        a, b, c = curve[k - 1], curve[k], curve[k + 1]
+        if a - 2 * b + c < 0:
+            offset += 0.5 * step * (a - c) / (a - 2 * b + c)
+    gain = float(np.dot(dh[k], dc) / np.dot(dh[k], dh[k]))
+    return TimeOffset(offset=float(offset), correlation=float(curve[k]), gain=gain,
+                      pairs=int(i.size), lags=lags, curve=curve)
+
+
+def _gnss_accelerations(gnss_t, vel_ned, half, min_speed):
+    """Along-track and centripetal acceleration (m/s^2) at epochs moving, by centred differences
+    over ``+-half`` seconds; returns the epoch indices and the two arrays."""
+    dt = np.median(np.diff(gnss_t))
+    h = max(1, int(round(half / dt)))
+    k = np.arange(h, gnss_t.size - h)
+    speed = np.hypot(vel_ned[:, 0], vel_ned[:, 1])
+    course = np.arctan2(vel_ned[:, 1], vel_ned[:, 0])
+    span = gnss_t[k + h] - gnss_t[k - h]
+    ok = (np.abs(span - 2 * h * dt) < 0.5 * dt) & (speed[k - h] >= min_speed) \
+        & (speed[k + h] >= min_speed)
+    k, span = k[ok], span[ok]
+    along = (speed[k + h] - speed[k - h]) / span
+    lateral = speed[k] * wrap_angle(course[k + h] - course[k - h]) / span
+    return k, along, lateral
+
+
+def estimate_mounting(t, gyro, accel, gnss_t, vel_ned, moving=None, half=0.5, min_speed=0.5):
+    """Roll, pitch and yaw of the IMU w.r.t. the FRD body (a vehicle moving along body x).
+
+    Level: the roll and pitch of the mean specific force over the moving samples (velocity
+    changes average out over a drive; a mean centripetal force would tilt it). Yaw: in the
+    levelled sensor frame the horizontal specific force, averaged over ``+-half`` s about
+    each GNSS epoch, is fitted as ``e^{i yaw'} (a_along + i a_lateral) + c`` (complex plane,
+    ``c`` absorbing a constant tilt residual), with GNSS along-track and centripetal
+    accelerations over the same interval. The gyro is not used; the IMU stamps must already
+    be on the GNSS time (apply :func:`estimate_time_offset` first).
+
+    Parameters
+    ----------
+    t, gyro, accel
+        IMU record (s, rad/s, m/s^2), sensor axes, stamps on the GNSS time.
+    gnss_t, vel_ned : array_like, shapes (k,), (k, 3)
+        GNSS stamps (s) and NED velocity (m/s).
+    moving : array_like of bool, shape (n,), optional
+        Samples used for the level (default: all).
+    half, min_speed : float
+        Half averaging interval (s); speed (m/s) above which epochs are used.
+
+    Returns
+    -------
+    Mounting or None
+        None with fewer than 20 usable epochs.
+    """
+    t, accel = np.asarray(t, dtype=float), np.asarray(accel, dtype=float)
+    gnss_t, vel_ned = np.asarray(gnss_t, dtype=float), np.asarray(vel_ned, dtype=float)
+    use = np.ones(t.size, dtype=bool) if moving is None else np.asarray(moving, dtype=bool)
+    roll, pitch = level_from_specific_force(accel[use].mean(axis=0))
+    mat_ls = dcm_from_euler(np.array([roll, pitch, 0.0])).T        # sensor -> level frame
+    k, along, lateral = _gnss_accelerations(gnss_t, vel_ned, half, min_speed)
+    k_in = (gnss_t[k] - half >= t[0]) & (gnss_t[k] + half <= t[-1])
+    k, along, lateral = k[k_in], along[k_in], lateral[k_in]
+    if k.size < 20:
+        return None
+    c = np.concatenate([np.zeros((1, 3)), np.cumsum(accel, axis=0)])
+    lo = np.searchsorted(t, gnss_t[k] - half)
+    hi = np.searchsorted(t, gnss_t[k] + half)
+    f_level = ((c[hi] - c[lo]) / (hi - lo)[:, None]) @ mat_ls.T
+    h = f_level[:, 0] + 1j * f_level[:, 1]
+    a = along + 1j * lateral
+    design = np.stack([a, np.ones_like(a)], axis=-1)
+    (z, _), *_ = np.linalg.lstsq(design, h, rcond=None)
+    resid_free = h - h.mean()
+    fit = abs(np.vdot(a - a.mean(), resid_free)) / np.sqrt(
+        np.vdot(a - a.mean(), a - a.mean()).real * np.vdot(resid_free, resid_free).real)
+    yaw = float(np.angle(z))                      # body x at angle yaw in the level frame
+    mat_bs = dcm_from_euler(np.array([0.0, 0.0, yaw])) @ mat_ls
+    rpy = euler_from_dcm(mat_bs.T)
+    return Mounting(rpy=rpy, mat_bs=mat_bs, yaw_fit=float(fit), scale=float(abs(z)),
+                    samples=int(k.size))

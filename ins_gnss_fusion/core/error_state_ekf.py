@@ -1,0 +1,336 @@
+"""The paper's closed-loop 21-state error-state EKF as an :class:`~.estimator.Estimator`.
+
+It owns
+
+* the nominal navigation state, integrated by :func:`mechanization.step` at the IMU rate
+  from the raw samples compensated with the total bias estimates and the calibrated scale
+  factors;
+* the total bias estimates (the calibrated static biases as prior mean, plus the closed-loop
+  corrections; their Gauss-Markov parts decay with their correlation times);
+* the 21 x 21 error covariance, propagated every ``cov_steps`` IMU intervals with the mean
+  rate and specific force of those intervals, and always up to the exact time of an update
+  (``test/test_filter.py`` shows that propagating every step gives the same solution to well
+  below the noise); intervals longer than MAX_COV_STEP are propagated in sub-steps;
+* the innovation gate: each kind of measurement is gated by the chi-square quantile of its
+  own degrees of freedom; after ``gate_reset_time`` s of consecutive rejections the gated
+  kinds are let in again with their states' covariance inflated by the innovation.
+
+The corrections are injected into the nominal state after every update (error reset), as
+the paper's closed loop does.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import earth, ekf
+from .attitude import dcm_from_quat
+from .estimator import KindOutcome, NavState, StepRecord
+from .imu_model import ImuErrorModel
+from .measurements import Linearization
+from .mechanization import step as mech_step
+from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
+
+#: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
+MAX_COV_STEP = 0.1
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """The EKF's settings besides the data.
+
+    Attributes
+    ----------
+    imu : ImuErrorModel
+        Noise densities, Gauss-Markov correlation times and calibrated scale factors. The
+        biases of the model are *not* used: the prior bias means come with the initial state.
+    cov_steps : IMU intervals per covariance propagation.
+    gate_probability : chi-square gate probability of each kind's innovation; None: no gate.
+    gate_reset_time : after this many seconds of consecutive gate rejections the gated
+        kinds are applied anyway (re-anchoring after a long outage instead of diverging).
+    """
+
+    imu: ImuErrorModel
+    cov_steps: int = 10
+    gate_probability: float | None = 0.9999
+    gate_reset_time: float = 5.0
+
+    def __post_init__(self):
+        if int(self.cov_steps) < 1:
+            raise ValueError("cov_steps must be at least 1")
+        if self.gate_probability is not None and not 0.0 < self.gate_probability < 1.0:
+            raise ValueError("gate_probability must lie in (0, 1) or be None")
+        if not self.gate_reset_time > 0.0:
+            raise ValueError("gate_reset_time must be positive (s)")
+
+
+class _Gate:
+    """Chi-square thresholds by degrees of freedom, for one probability."""
+
+    def __init__(self, probability):
+        self.probability = probability
+        self._by_dof = {}
+
+    def threshold(self, dof):
+        if self.probability is None:
+            return math.inf
+        if dof not in self._by_dof:
+            from scipy.stats import chi2
+            self._by_dof[dof] = float(chi2.ppf(self.probability, dof))
+        return self._by_dof[dof]
+
+
+class ErrorStateEkf:
+    """Closed-loop INS/GNSS error-state EKF (module docstring).
+
+    Parameters
+    ----------
+    config : EkfConfig
+    t0 : float, time of the initial state (s).
+    nav0 : NavState, the initial navigation state and prior bias means.
+    P0 : (21, 21) initial error covariance, positive definite.
+    record : keep a :class:`~.estimator.StepRecord` of every covariance step (for a smoother).
+    """
+
+    def __init__(self, config: EkfConfig, t0, nav0: NavState, P0, record=False):
+        self.config = config
+        imu = config.imu
+        self._q_psd = np.asarray(imu.noise_psd(), dtype=float)
+        self._gyro_tau = np.asarray(imu.gyro_gm_tau, dtype=float)
+        self._accel_tau = np.asarray(imu.accel_gm_tau, dtype=float)
+        self._sg_inv = np.linalg.inv(np.eye(3) + np.asarray(imu.gyro_scale, dtype=float))
+        self._sa_inv = np.linalg.inv(np.eye(3) + np.asarray(imu.accel_scale, dtype=float))
+        self._scaled = not (np.allclose(imu.gyro_scale, 0.0) and np.allclose(imu.accel_scale, 0.0))
+        self._sg_list = self._sg_inv.tolist()
+        self._sa_list = self._sa_inv.tolist()
+        self._gate = _Gate(config.gate_probability)
+        self._cov_steps = int(config.cov_steps)
+        P0 = np.array(P0, dtype=float)
+        if P0.shape != (N_STATES, N_STATES) or not np.all(np.isfinite(P0)):
+            raise ValueError("P0 must be a finite 21 x 21 matrix")
+        try:
+            np.linalg.cholesky(0.5 * (P0 + P0.T))
+        except np.linalg.LinAlgError:
+            raise ValueError("P0 is not positive definite: every state needs a positive "
+                             "initial variance (check the *_std and imu.* figures)") from None
+        self.t = float(t0)
+        self._x = tuple(float(v) for v in np.concatenate([nav0.quat, nav0.llh, nav0.vel_n]))
+        self._bg = tuple(float(v) for v in nav0.gyro_bias)
+        self._ba = tuple(float(v) for v in nav0.accel_bias)
+        # the Gauss-Markov parts of the bias estimates (included in _bg, _ba)
+        self._bg_gm = (0.0, 0.0, 0.0)
+        self._ba_gm = (0.0, 0.0, 0.0)
+        self._decay_dt = None
+        self._decay = None
+        self._P = 0.5 * (P0 + P0.T)
+        # since the last covariance propagation: time, sum of rate * dt, of force * dt, steps
+        self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+        self._rate = (0.0, 0.0, 0.0)
+        self._rejecting_since = None
+        self.record = [] if record else None
+
+    # ------------------------------------------------------------------ state access
+    @property
+    def nav(self) -> NavState:
+        x = self._x
+        return NavState(np.array(x[0:4]), np.array(x[4:7]), np.array(x[7:10]),
+                        np.array(self._bg), np.array(self._ba))
+
+    @property
+    def covariance(self):
+        return self._P
+
+    @property
+    def rate(self):
+        return self._rate
+
+    def snapshot(self):
+        n_rec = None if self.record is None else len(self.record)
+        return (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P,
+                self._acc, self._rate, self._rejecting_since, n_rec)
+
+    def restore(self, snap):
+        (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P, self._acc,
+         self._rate, self._rejecting_since, n_rec) = snap
+        if n_rec is not None:
+            del self.record[n_rec:]
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, t_to, gyro, accel):
+        dt = t_to - self.t
+        if self._bg_gm != (0.0, 0.0, 0.0) or self._ba_gm != (0.0, 0.0, 0.0):
+            self._decay_gm(dt)
+        bg, ba = self._bg, self._ba
+        w0, w1, w2 = gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2]
+        f0, f1, f2 = accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2]
+        if self._scaled:
+            s = self._sg_list
+            w0, w1, w2 = (s[0][0] * w0 + s[0][1] * w1 + s[0][2] * w2,
+                          s[1][0] * w0 + s[1][1] * w1 + s[1][2] * w2,
+                          s[2][0] * w0 + s[2][1] * w1 + s[2][2] * w2)
+            s = self._sa_list
+            f0, f1, f2 = (s[0][0] * f0 + s[0][1] * f1 + s[0][2] * f2,
+                          s[1][0] * f0 + s[1][1] * f1 + s[1][2] * f2,
+                          s[2][0] * f0 + s[2][1] * f1 + s[2][2] * f2)
+        w = (w0, w1, w2)
+        self._x, _ = mech_step(self._x, w, (f0, f1, f2), dt)
+        self.t = t_to
+        self._rate = w
+        T, sw0, sw1, sw2, sf0, sf1, sf2, n = self._acc
+        n += 1
+        self._acc = (T + dt, sw0 + w0 * dt, sw1 + w1 * dt, sw2 + w2 * dt,
+                     sf0 + f0 * dt, sf1 + f1 * dt, sf2 + f2 * dt, n)
+        if n >= self._cov_steps:
+            self._propagate_cov()
+
+    def _decay_gm(self, dt):
+        """Gauss-Markov parts of the bias estimates: b <- b exp(-dt / tau)."""
+        if dt != self._decay_dt:
+            self._decay_dt = dt
+            self._decay = tuple(math.exp(-dt / tau) for tau in
+                                (*self._gyro_tau.tolist(), *self._accel_tau.tolist()))
+        e = self._decay
+        g, a = self._bg_gm, self._ba_gm
+        ng = (g[0] * e[0], g[1] * e[1], g[2] * e[2])
+        na = (a[0] * e[3], a[1] * e[4], a[2] * e[5])
+        bg, ba = self._bg, self._ba
+        self._bg = (bg[0] + ng[0] - g[0], bg[1] + ng[1] - g[1], bg[2] + ng[2] - g[2])
+        self._ba = (ba[0] + na[0] - a[0], ba[1] + na[1] - a[1], ba[2] + na[2] - a[2])
+        self._bg_gm, self._ba_gm = ng, na
+
+    def _propagate_cov(self):
+        T, sw0, sw1, sw2, sf0, sf1, sf2, _ = self._acc
+        if T <= 0.0:
+            return
+        x = self._x
+        mat_nb = dcm_from_quat(np.array(x[0:4])).T
+        F, G = ekf.error_dynamics(mat_nb, x[4:7], x[7:10],
+                                  np.array([sw0, sw1, sw2]) / T, np.array([sf0, sf1, sf2]) / T,
+                                  self._gyro_tau, self._accel_tau, self._sg_inv, self._sa_inv)
+        n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
+        phi, qd = ekf.discretize(F, G, self._q_psd, T / n)
+        P = self._P
+        for _ in range(n):
+            P = ekf.predict(P, phi, qd)
+        if self.record is not None:
+            self.record.append(self._step_record(phi, qd, n, P))
+        self._P = P
+        self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+
+    def _step_record(self, phi, qd, n, p_prior):
+        phi_all, qd_all = phi, qd
+        for _ in range(n - 1):
+            phi_all = phi @ phi_all
+            qd_all = phi @ qd_all @ phi.T + qd
+        return StepRecord(self.t, phi_all, qd_all, p_prior, p_prior, self.nav)
+
+    # ------------------------------------------------------------------ update
+    def linearization(self) -> Linearization:
+        x = self._x
+        return Linearization(dcm_from_quat(np.array(x[0:4])).T, np.array(x[4:7]),
+                             np.array(x[7:10]), np.array(self._rate), self._sg_inv)
+
+    def update(self, measurements):
+        """Apply measurements stamped at :attr:`t` in one stacked correction (module doc)."""
+        self._propagate_cov()
+        ms = sorted(measurements, key=lambda m: m.order)
+        lin = self.linearization()
+        parts = [(m, *m.matrices(lin)) for m in ms]
+        P = self._P
+        H_all = np.vstack([p[2] for p in parts])
+        R_all = _block_diag([p[3] for p in parts])
+        PHt = P @ H_all.T
+        S_all = H_all @ PHt + R_all
+        nis, row = [], 0
+        for m, z, _, _ in parts:
+            blk = slice(row, row + m.dof)
+            nis.append(float(z @ np.linalg.solve(S_all[blk, blk], z)))
+            row += m.dof
+        gated = [nis[i] > self._gate.threshold(m.dof) for i, m in enumerate(ms)]
+        outcomes = [KindOutcome(m.kind, "gated" if g else "applied", nis[i])
+                    for i, (m, g) in enumerate(zip(ms, gated))]
+        if any(gated):
+            P, gated = self._gate_recovery(P, parts, gated, outcomes)
+            if gated is None:        # let in: the gain is computed from the inflated P
+                PHt = S_all = None
+                gated = [False] * len(ms)
+        else:
+            self._rejecting_since = None
+        kept = [p for p, g in zip(parts, gated) if not g]
+        if not kept:
+            return outcomes
+        if len(kept) < len(parts):
+            PHt = S_all = None
+        if PHt is None:
+            H_all = np.vstack([p[2] for p in kept])
+            R_all = _block_diag([p[3] for p in kept])
+        z = np.concatenate([p[1] for p in kept])
+        dx, P_new, _, _ = ekf.correct(P, z, H_all, R_all, PHt, S_all)
+        if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(P_new))):
+            for o, g in zip(outcomes, gated):
+                if not g:
+                    o.status, o.reason = "rejected", "non-finite correction"
+            return outcomes
+        self._P = P_new
+        self._inject(dx)
+        if self.record:
+            last = self.record[-1]
+            if last.t == self.t:
+                last.p_post, last.nav, last.dx = P_new, self.nav, last.dx + dx
+        return outcomes
+
+    def _gate_recovery(self, P, parts, gated, outcomes):
+        """Gated kinds: count the streak; after ``gate_reset_time`` inflate their states by
+        the innovation and let them in (returns the covariance to use, and None for the gated
+        flags then; else the flags unchanged)."""
+        t = self.t
+        if self._rejecting_since is None:
+            self._rejecting_since = t
+        if t - self._rejecting_since < self.config.gate_reset_time:
+            return P, gated
+        self._rejecting_since = None
+        P = P.copy()
+        for (m, z, _, _), g, o in zip(parts, gated, outcomes):
+            if g:
+                if m.states is not None:
+                    P[m.states, m.states] += np.diag(z * z)
+                o.status = "forced"
+        return P, None
+
+    def _inject(self, dx):
+        """Closed loop: correct the nominal state with the estimated errors (error reset)."""
+        x = self._x
+        p1, p2, p3 = (float(v) for v in dx[ATT])
+        p4 = math.sqrt(max(1.0 - (p1 * p1 + p2 * p2 + p3 * p3), 0.0))
+        q1, q2, q3, q4 = x[0:4]
+        # q = dqbar (x) q, the product of attitude.quat_mult written out for one pair
+        q = (p4 * q1 + q4 * p1 - (p2 * q3 - p3 * q2), p4 * q2 + q4 * p2 - (p3 * q1 - p1 * q3),
+             p4 * q3 + q4 * p3 - (p1 * q2 - p2 * q1), p4 * q4 - (p1 * q1 + p2 * q2 + p3 * q3))
+        nq = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        q = [v / nq for v in q]
+        lat, lon, h = x[4:7]
+        m, n = earth.radii(lat)
+        dr = dx[POS]
+        lat1 = lat + dr[0] / (m + h)
+        lon1 = lon + dr[1] / ((n + h) * math.cos(lat))
+        h1 = h - dr[2]
+        v = np.array(x[7:10]) + dx[VEL]
+        self._x = (float(q[0]), float(q[1]), float(q[2]), float(q[3]),
+                   float(lat1), float(lon1), float(h1), float(v[0]), float(v[1]), float(v[2]))
+        dbg = dx[BG_RW] + dx[BG_GM]
+        dba = dx[BA_RW] + dx[BA_GM]
+        self._bg = tuple(float(self._bg[i] + dbg[i]) for i in range(3))
+        self._ba = tuple(float(self._ba[i] + dba[i]) for i in range(3))
+        self._bg_gm = tuple(float(self._bg_gm[i] + dx[BG_GM][i]) for i in range(3))
+        self._ba_gm = tuple(float(self._ba_gm[i] + dx[BA_GM][i]) for i in range(3))
+
+
+def _block_diag(mats):
+    n = sum(m.shape[0] for m in mats)
+    out = np.zeros((n, n))
+    i = 0
+    for m in mats:
+        k = m.shape[0]
+        out[i:i + k, i:i + k] = m
+        i += k
+    return out

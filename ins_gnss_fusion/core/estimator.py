@@ -1,0 +1,147 @@
+"""What every estimator of the package offers: the interface, the navigation state, and the
+record of each step that a smoother can run backwards over.
+
+An estimator owns the nominal navigation state, the bias estimates and the 21 x 21 error
+covariance (:mod:`ins_gnss_fusion.core.state`). It does the filter maths only:
+
+* :meth:`Estimator.predict` integrates one IMU interval ``(t, t_to]`` with the sample that
+  covers it;
+* :meth:`Estimator.update` applies the measurements of one stamp (equal to the estimator's
+  time) in one stacked correction, gating each kind by its own degrees of freedom;
+* :meth:`Estimator.snapshot` / :meth:`Estimator.restore` let the caller rewind.
+
+Time ordering (late measurements, the kept history, statistics) is not its job: see
+:class:`ins_gnss_fusion.core.sequencer.TimeOrderedFilter`, which drives any estimator that
+meets this protocol. :class:`ins_gnss_fusion.core.error_state_ekf.ErrorStateEkf` is the
+paper's EKF.
+"""
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from .attitude import dcm_from_quat, euler_from_quat, euler_rate_matrix
+from .imu_model import ImuErrorModel
+from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
+
+
+@dataclass(frozen=True)
+class NavState:
+    """Navigation solution: attitude quaternion (C_n^b), llh, NED velocity, total biases."""
+
+    quat: np.ndarray
+    llh: np.ndarray
+    vel_n: np.ndarray
+    gyro_bias: np.ndarray
+    accel_bias: np.ndarray
+
+    @property
+    def euler(self):
+        return euler_from_quat(self.quat)
+
+    @property
+    def mat_nb(self):
+        return dcm_from_quat(self.quat).T
+
+
+@dataclass(frozen=True)
+class Sigmas:
+    """One-sigma of position (m NED), velocity (m/s NED) and roll, pitch, yaw (rad)."""
+
+    pos_ned: np.ndarray
+    vel_ned: np.ndarray
+    euler: np.ndarray
+
+
+@dataclass
+class KindOutcome:
+    """What an update did with the measurements of one kind."""
+
+    kind: str
+    status: str                 # 'applied', 'gated', 'forced', 'rejected'
+    nis: float = float("nan")
+    reason: str = ""
+
+
+@dataclass
+class StepRecord:
+    """One covariance step of the forward pass, for a smoother.
+
+    ``phi`` and ``qd`` take the error covariance from the previous record's posterior to
+    ``p_prior`` at ``t``; ``p_post`` and ``dx`` are the covariance after the updates at
+    ``t`` and the correction they injected (equal to ``p_prior`` and zero without one).
+    ``nav`` is the nominal state after the correction.
+    """
+
+    t: float
+    phi: np.ndarray
+    qd: np.ndarray
+    p_prior: np.ndarray
+    p_post: np.ndarray
+    nav: NavState
+    dx: np.ndarray = field(default_factory=lambda: np.zeros(N_STATES))
+
+
+class Estimator(Protocol):
+    """The interface of an INS/GNSS estimator (module docstring)."""
+
+    #: Time of the current state (s).
+    t: float
+    #: The covariance steps since construction, or None when not recording.
+    record: list | None
+
+    @property
+    def nav(self) -> NavState:
+        """The current navigation state and total bias estimates."""
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The current 21 x 21 error covariance (do not modify)."""
+
+    @property
+    def rate(self) -> tuple:
+        """The compensated angular rate of the last IMU interval (rad/s, body)."""
+
+    def predict(self, t_to: float, gyro: Sequence[float], accel: Sequence[float]) -> None:
+        """Integrate the raw sample (rad/s, m/s^2, body FRD) from ``t`` to ``t_to``."""
+
+    def update(self, measurements: Sequence) -> list[KindOutcome]:
+        """Apply measurements stamped at ``t`` (one stacked correction); one outcome each."""
+
+    def snapshot(self) -> tuple:
+        """Everything :meth:`restore` needs to come back to this state."""
+
+    def restore(self, snap: tuple) -> None:
+        """Return to a state taken by :meth:`snapshot`."""
+
+
+def initial_covariance(euler, att_std, pos_std_ned, vel_std_ned, imu: ImuErrorModel):
+    """Initial 21 x 21 covariance from the stated one-sigma uncertainties.
+
+    ``att_std`` are roll, pitch, yaw standard deviations (rad); they are mapped to the
+    body-frame half-angle error ``dq`` through the Euler-rate matrix. The random-walk bias
+    states start with the turn-on variation of the constant bias about its calibrated
+    value, the Gauss-Markov states with their stationary variance.
+    """
+    P = np.zeros((N_STATES, N_STATES))
+    e_inv = np.linalg.inv(euler_rate_matrix(euler))
+    P[ATT, ATT] = 0.25 * e_inv @ np.diag(np.square(att_std)) @ e_inv.T
+    P[POS, POS] = np.diag(np.square(pos_std_ned))
+    P[VEL, VEL] = np.diag(np.square(vel_std_ned))
+    P[BG_RW, BG_RW] = np.diag(np.square(imu.gyro_turn_on_std))
+    P[BG_GM, BG_GM] = np.diag(np.square(imu.gyro_gm_std))
+    P[BA_RW, BA_RW] = np.diag(np.square(imu.accel_turn_on_std))
+    P[BA_GM, BA_GM] = np.diag(np.square(imu.accel_gm_std))
+    return P
+
+
+def euler_covariance(quat, P):
+    """3 x 3 covariance of roll, pitch, yaw (rad^2) from the ``dq`` block of ``P``."""
+    e = euler_rate_matrix(euler_from_quat(np.asarray(quat, dtype=float)))
+    return 4.0 * e @ P[ATT, ATT] @ e.T
+
+
+def sigmas(quat, P) -> Sigmas:
+    """The one-sigma figures of a state with attitude ``quat`` and covariance ``P``."""
+    d = np.diag(P)
+    return Sigmas(np.sqrt(d[POS]), np.sqrt(d[VEL]), np.sqrt(np.diag(euler_covariance(quat, P))))

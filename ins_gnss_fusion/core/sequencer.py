@@ -1,0 +1,349 @@
+"""Time ordering for any estimator: the kept history, late measurements, statistics, and
+the sort window.
+
+:class:`TimeOrderedFilter` drives an :class:`~.estimator.Estimator` with IMU samples and
+measurements in any arrival order and gives the result of processing them in stamp order:
+
+* a measurement is applied at its own stamp. Ahead of the IMU it waits, and the IMU interval
+  that contains its stamp is split there (predict to the stamp, update, go on with the same
+  sample). Measurements of one stamp (of different kinds) are applied together, in one
+  stacked update.
+* a late measurement rewinds the estimator to the stored state of the interval that contains
+  it, applies it and re-predicts through the kept samples, re-applying later measurements
+  (and retrying those gated before) and undoing what they did to the statistics first: the
+  result does not depend on the order in which messages arrive.
+* input that cannot be used (non-finite or implausible samples, stamps going backwards,
+  duplicates keyed by (kind, stamp), measurements older than the history or that fail their
+  own validation) is refused with a reason and counted in :class:`FilterStats`.
+
+:class:`SortWindow` holds inputs for a few seconds of stamps and releases them in stamp order
+(measurements before IMU samples at equal stamps, the order of the offline run).
+"""
+import bisect
+import heapq
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+#: inputs beyond these are refused as implausible (rad/s, m/s^2)
+MAX_RATE = 50.0
+MAX_SPECIFIC_FORCE = 500.0
+
+
+@dataclass(frozen=True)
+class OrderingConfig:
+    """``history``: seconds of IMU samples kept to apply late measurements; an IMU interval
+    longer than ``max_imu_gap`` (s) is counted as a gap."""
+
+    history: float = 2.0
+    max_imu_gap: float = 0.1
+
+    def __post_init__(self):
+        if not self.history > 0.0:
+            raise ValueError("history must be positive (s)")
+        if not self.max_imu_gap > 0.0:
+            raise ValueError("max_imu_gap must be positive (s)")
+
+
+@dataclass
+class UpdateResult:
+    """What happened to one measurement: 'applied', 'forced', 'gated', 'pending' or
+    'rejected' (with the reason), and its normalized innovation squared."""
+
+    status: str
+    reason: str = ""
+    nis: float = float("nan")
+
+
+def _bump(d, key, n=1):
+    d[key] = d.get(key, 0) + n
+    if not d[key]:
+        del d[key]
+
+
+@dataclass
+class FilterStats:
+    """Counts of a filter's input, per measurement kind where it applies."""
+
+    imu_accepted: int = 0
+    imu_gaps: int = 0
+    imu_rejected: dict = field(default_factory=dict)     # reason -> n
+    applied: dict = field(default_factory=dict)          # kind -> n
+    forced: dict = field(default_factory=dict)           # kind -> n (also in applied)
+    late: dict = field(default_factory=dict)             # kind -> n
+    rejected: dict = field(default_factory=dict)         # kind -> {reason -> n}
+    last_update_t: float = float("nan")
+    last_nis: dict = field(default_factory=dict)         # kind -> NIS of its last update
+
+    def count(self, counter, kind, reason=None, n=1):
+        """Add ``n`` to ``counter`` ('applied', 'forced', 'late' or 'rejected')."""
+        table = getattr(self, counter)
+        if reason is None:
+            _bump(table, kind, n)
+        else:
+            _bump(table.setdefault(kind, {}), reason, n)
+            if not table[kind]:
+                del table[kind]
+
+    def merged(self, other: "FilterStats") -> "FilterStats":
+        """The counts of both (the last values of ``other``, when it has any)."""
+        out = FilterStats(self.imu_accepted + other.imu_accepted,
+                          self.imu_gaps + other.imu_gaps)
+        for src in (self, other):
+            for reason, n in src.imu_rejected.items():
+                _bump(out.imu_rejected, reason, n)
+            for counter in ("applied", "forced", "late"):
+                for kind, n in getattr(src, counter).items():
+                    out.count(counter, kind, n=n)
+            for kind, reasons in src.rejected.items():
+                for reason, n in reasons.items():
+                    out.count("rejected", kind, reason, n)
+        has_other = math.isfinite(other.last_update_t)
+        out.last_update_t = other.last_update_t if has_other else self.last_update_t
+        out.last_nis = dict(self.last_nis, **other.last_nis)
+        return out
+
+    def rejected_total(self, kind=None):
+        """Measurements refused (of one kind, or of all)."""
+        kinds = [kind] if kind is not None else list(self.rejected)
+        return sum(sum(self.rejected.get(k, {}).values()) for k in kinds)
+
+
+class TimeOrderedFilter:
+    """Any estimator, in stamp order (module docstring).
+
+    Parameters
+    ----------
+    estimator : an :class:`~.estimator.Estimator` at its initial state.
+    config : OrderingConfig
+    on_step : optional ``callable(t, dt)`` called after each IMU sample covering
+        ``(t - dt, t]`` has been processed (not for samples re-processed by a rewind).
+    """
+
+    def __init__(self, estimator, config: OrderingConfig = OrderingConfig(), on_step=None):
+        self.estimator = estimator
+        self.config = config
+        self.on_step = on_step
+        self._history = float(config.history)
+        self._hist = deque()       # (snapshot, sample) in time order
+        self._pending = []         # measurements ahead of the IMU, by (t, order)
+        self._seen = deque()       # (measurements of one stamp, stats effects), in order
+        self._effects = None
+        self.stats = FilterStats()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def t(self):
+        return self.estimator.t
+
+    @property
+    def nav(self):
+        return self.estimator.nav
+
+    @property
+    def P(self):
+        return self.estimator.covariance
+
+    # ------------------------------------------------------------------ inputs
+    def push_imu(self, t, gyro, accel):
+        """One raw IMU sample (rad/s, m/s^2, body FRD) covering ``(t_prev, t]``; ``gyro`` and
+        ``accel`` are kept as given (pass tuples or lists). Returns True, or the reason."""
+        t = float(t)
+        reason = imu_sample_problem(t, gyro, accel)
+        if not reason and t <= self.estimator.t:
+            reason = "duplicate stamp" if t == self.estimator.t else "stamp went backwards"
+        if reason:
+            _bump(self.stats.imu_rejected, reason)
+            return reason
+        dt = t - self.estimator.t
+        if dt > self.config.max_imu_gap:
+            self.stats.imu_gaps += 1
+        sample = (t, gyro, accel)
+        self._hist.append((self.estimator.snapshot(), sample))
+        self._trim(t - self._history)
+        self._process(sample)
+        self.stats.imu_accepted += 1
+        if self.on_step is not None:
+            self.on_step(t, dt)
+        return True
+
+    def push(self, m) -> UpdateResult:
+        """One measurement: applied now, held until the IMU reaches it, or refused."""
+        reason = m.validate()
+        if reason:
+            return self._reject(m, reason)
+        est_t = self.estimator.t
+        if m.t > est_t:
+            if m.t > est_t + self._history:
+                return self._reject(m, "ahead of the IMU by more than the history")
+            if any(p.kind == m.kind and p.t == m.t for p in self._pending):
+                return self._reject(m, "duplicate stamp")
+            keys = [(p.t, p.order) for p in self._pending]
+            self._pending.insert(bisect.bisect(keys, (m.t, m.order)), m)
+            return UpdateResult("pending")
+        if any(p.kind == m.kind and p.t == m.t for g, _ in self._seen for p in g):
+            return self._reject(m, "duplicate stamp")
+        if m.t == est_t and not (self._seen and self._seen[-1][0][0].t == est_t):
+            return self._apply_recorded([m])[0]
+        return self._rewind(m)
+
+    # ------------------------------------------------------------------ internals
+    def _trim(self, horizon):
+        hist = self._hist
+        if hist[0][1][0] >= horizon:
+            return
+        while hist and hist[0][1][0] < horizon:
+            hist.popleft()
+        # a rewind restores at the earliest the first kept snapshot: measurements at or
+        # before it can no longer be re-applied
+        oldest = hist[0][0][0] if hist else self.estimator.t
+        seen = self._seen
+        while seen and seen[0][0][0].t <= oldest:
+            seen.popleft()
+
+    def _rewind(self, m):
+        """A late measurement: back to the interval (t_prev, t_k] that contains it."""
+        hist = self._hist
+        j = None
+        for i in range(len(hist) - 1, -1, -1):
+            if hist[i][0][0] < m.t:
+                j = i
+                break
+        if j is None:
+            return self._reject(m, "older than the kept IMU history")
+        self.stats.count("late", m.kind)
+        replay = list(hist)[j:]
+        for _ in range(len(hist) - j):
+            hist.pop()
+        self.estimator.restore(replay[0][0])
+        t_from = self.estimator.t
+        redo = [(g, eff) for g, eff in self._seen if g[0].t > t_from]
+        self._seen = deque((g, eff) for g, eff in self._seen if g[0].t <= t_from)
+        for _, eff in reversed(redo):
+            self._undo(eff)
+        again = [p for g, _ in redo for p in g] + [m] + self._pending
+        self._pending = sorted(again, key=lambda p: (p.t, p.order))
+        result = None
+        for _, sample in replay:
+            hist.append((self.estimator.snapshot(), sample))
+            result = self._process(sample, watch=m) or result
+        return result or UpdateResult("applied")
+
+    def _process(self, sample, watch=None):
+        t, gyro, accel = sample
+        result = None
+        pending = self._pending
+        est = self.estimator
+        while pending and pending[0].t <= t:
+            stamp = pending[0].t
+            group = []
+            while pending and pending[0].t == stamp:
+                group.append(pending.pop(0))
+            if stamp > est.t:
+                est.predict(stamp, gyro, accel)
+            results = self._apply_recorded(group)
+            for m, r in zip(group, results):
+                if m is watch:
+                    result = r
+        if t > est.t:
+            est.predict(t, gyro, accel)
+        return result
+
+    def _apply_recorded(self, group):
+        """Apply the measurements of one stamp; remember them, with their effect on the
+        counts, for rewinds. Returns one UpdateResult per measurement, in order."""
+        self._effects = []
+        try:
+            outcomes = {id(m): o for m, o in zip(sorted(group, key=lambda m: m.order),
+                                                 self.estimator.update(group))}
+            results = [self._tally(m, outcomes[id(m)]) for m in group]
+        finally:
+            effects, self._effects = self._effects, None
+        self._seen.append((group, effects))
+        return results
+
+    def _tally(self, m, outcome):
+        st = self.stats
+        if outcome.status in ("applied", "forced"):
+            self._effect("applied", m.kind)
+            if outcome.status == "forced":
+                self._effect("forced", m.kind)
+            st.last_update_t = m.t
+            st.last_nis[m.kind] = outcome.nis
+            return UpdateResult(outcome.status, "", outcome.nis)
+        reason = "innovation gate" if outcome.status == "gated" else outcome.reason
+        self._effect("rejected", m.kind, reason)
+        return UpdateResult(outcome.status, reason, outcome.nis)
+
+    def _effect(self, counter, kind, reason=None):
+        self.stats.count(counter, kind, reason)
+        if self._effects is not None:
+            self._effects.append((counter, kind, reason))
+
+    def _undo(self, effects):
+        for counter, kind, reason in effects:
+            self.stats.count(counter, kind, reason, -1)
+
+    def _reject(self, m, reason):
+        self._effect("rejected", m.kind, reason)
+        return UpdateResult("rejected", reason)
+
+
+def imu_sample_problem(t, gyro, accel):
+    """'' when an IMU sample is finite and plausible, else the reason."""
+    if not math.isfinite(t + gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2]):
+        return "non-finite value"
+    m, a = MAX_RATE, MAX_SPECIFIC_FORCE
+    if not (-m < gyro[0] < m and -m < gyro[1] < m and -m < gyro[2] < m
+            and -a < accel[0] < a and -a < accel[1] < a and -a < accel[2] < a):
+        return "implausible value"
+    return ""
+
+
+#: release priorities at equal stamps: measurements first, then the IMU (the offline order)
+MEASUREMENT, IMU = 0, 1
+
+
+class SortWindow:
+    """Holds inputs for ``window`` seconds of stamps and hands them to ``sink(prio, item)``
+    in stamp order. The window follows the IMU stamps (one measurement with a wild stamp
+    cannot push it ahead); ``window = 0`` passes everything through at once."""
+
+    def __init__(self, window, sink):
+        self.window = float(window)
+        self._sink = sink
+        self._heap = []
+        self._seq = 0
+        self._newest = -math.inf
+
+    def __len__(self):
+        return len(self._heap)
+
+    def push(self, t, prio, item):
+        if self.window <= 0.0 and not self._heap:
+            self._sink(prio, item)
+            return
+        self._seq += 1
+        heapq.heappush(self._heap, (t, prio, self._seq, item))
+        if prio == IMU and t > self._newest:
+            self._newest = t
+        self.drain()
+
+    def drain(self, limit=None):
+        """Release what is stamped before ``limit`` (default: the newest IMU stamp minus
+        the window; ``math.inf``: everything), in stamp order."""
+        if limit is None:
+            limit = self._newest - self.window
+        heap = self._heap
+        while heap and heap[0][0] < limit:
+            _, prio, _, item = heapq.heappop(heap)
+            self._sink(prio, item)
+
+    def resize(self, window):
+        """A new window; what a smaller one no longer holds is released (all at 0)."""
+        self.window = float(window)
+        self.drain(math.inf if self.window <= 0.0 else None)
+
+    def clear(self):
+        self._heap = []
+        self._newest = -math.inf

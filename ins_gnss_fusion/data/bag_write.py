@@ -1,0 +1,608 @@
+"""Writing rosbag2 files of the bag contract with ``rosbags``: from arrays, or the dataset.
+
+No rclpy. :func:`write_bag` writes a bag of the contract
+(:mod:`ins_gnss_fusion.data.bag_contract`: topics, frames, stamps, storage) from plain
+arrays in the core's conventions (:class:`ImuSeries`, :class:`FixSeries`, optional
+:class:`VelocitySeries` and :class:`TruthSeries`): any source of IMU samples and fixes can
+reuse it. :func:`convert_dataset` is the Turin dataset's caller: it selects the span, makes
+the covariances from the dataset's figures and writes the custom data (:data:`CUSTOM_KEYS`).
+"""
+from __future__ import annotations
+
+import heapq
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..core import earth
+from ..core.attitude import dcm_from_quat, quat_from_euler
+from ..core.imu_model import ImuErrorModel
+from ..frames import (FLU_FRD, NED_ENU, cov_enu_ned, cov_flu_frd, enu_flu_quaternion,
+                      map_rotation_matrices, rate_wrt_map)
+from ..stamps import NS_PER_S, stamps_from_seconds
+from .bag_contract import (BASE_FRAME, GNSS_FRAME, IMU_FRAME, MAP_FRAME, TOPIC_FIX, TOPIC_IMU,
+                           TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM, TOPIC_VEL, UNMEASURED_VARIANCE,
+                           BagError)
+from .cdr import padded, typestore
+
+__all__ = ["ImuSeries", "FixSeries", "VelocitySeries", "TruthSeries", "BagWriteResult",
+           "CUSTOM_KEYS", "write_bag", "convert_dataset"]
+
+#: The custom_data keys written by :func:`convert_dataset` (values are strings; JSON where
+#: marked).
+CUSTOM_KEYS = {
+    "ins_gnss_fusion.format": "bag layout version of this module ('1')",
+    "ins_gnss_fusion.created_by": "what wrote the bag",
+    "ins_gnss_fusion.dataset": "JSON: dataset directory and file checksums",
+    "ins_gnss_fusion.imu_source": "ImuData.source, and for a file its SHA-256",
+    "ins_gnss_fusion.imu_synthesized": "'true' or 'false'",
+    "ins_gnss_fusion.imu_sha256": "SHA-256 of the IMU file ('' when synthesized)",
+    "ins_gnss_fusion.imu_original": "'true' when the file is NaveGo's original ekinox_imu.mat",
+    "ins_gnss_fusion.imu_rate_hz": "nominal IMU rate, Hz",
+    "ins_gnss_fusion.imu_noise": "JSON: arw (rad/s/sqrt(Hz)), vrw (m/s^2/sqrt(Hz)) per axis",
+    "ins_gnss_fusion.seed": "seed of the IMU synthesis ('' for a real IMU or when unknown)",
+    "ins_gnss_fusion.frames": "JSON: frame and axes of each topic",
+    "ins_gnss_fusion.time_base": "time base of the stamps",
+    "ins_gnss_fusion.datum": "JSON: lat_deg, lon_deg, h_m of the map origin",
+    "ins_gnss_fusion.lever_arm": "JSON: antenna lever arm, body FRD and FLU, m",
+    "ins_gnss_fusion.gnss_std": "JSON: receiver one-sigma position (m) and velocity (m/s), NED",
+    "ins_gnss_fusion.outages": "the bag holds every fix: outages are injected at replay",
+    "ins_gnss_fusion.truth": "where /ground_truth/* come from",
+    "ins_gnss_fusion.span": "JSON: t_start, t_end (s) of the bag, duration limit",
+}
+
+_COUNT_ORDER = (TOPIC_IMU, TOPIC_FIX, TOPIC_VEL, TOPIC_TRUTH_ODOM, TOPIC_TRUTH_FIX)
+_BAG_FILE_SUFFIXES = (".mcap", ".db3", ".db3-wal", ".db3-shm", ".db3-journal", ".zstd")
+_STATUS_FIX, _SERVICE_GPS = 0, 1                 # sensor_msgs/NavSatStatus
+_COV_UNKNOWN, _COV_DIAGONAL_KNOWN, _COV_KNOWN = 0, 2, 3   # NavSatFix covariance types
+
+
+# --------------------------------------------------------------------------------------
+# The inputs: arrays in the core's conventions (NED, FRD, radians, seconds)
+# --------------------------------------------------------------------------------------
+
+@dataclass
+class ImuSeries:
+    """IMU samples for ``/imu/data``.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        Stamps, s.
+    gyro, accel : ndarray, shape (n, 3)
+        Angular rate w.r.t. inertial space (rad/s) and specific force (m/s^2), body FRD.
+    gyro_cov, accel_cov : ndarray, shape (3, 3)
+        White-noise covariance of one sample, FRD (for a noise density ``arw``:
+        ``diag(arw^2 * rate)``).
+    """
+
+    t: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    gyro_cov: np.ndarray
+    accel_cov: np.ndarray
+
+
+@dataclass
+class FixSeries:
+    """GNSS fixes for ``/gnss/fix_raw``.
+
+    Attributes
+    ----------
+    t : ndarray, shape (m,)
+        Stamps, s.
+    llh : ndarray, shape (m, 3)
+        Antenna latitude, longitude (rad), ellipsoidal height (m).
+    cov_ned : ndarray, shape (m, 3, 3) or (3, 3)
+        Position covariance, NED m^2 (one for all fixes, or one per fix).
+    status : ndarray of int, shape (m,), or None
+        ``sensor_msgs/NavSatStatus`` status (-1 no fix, 0 fix, 1 SBAS, 2 GBAS); None: 0.
+    """
+
+    t: np.ndarray
+    llh: np.ndarray
+    cov_ned: np.ndarray
+    status: np.ndarray | None = None
+
+
+@dataclass
+class VelocitySeries:
+    """GNSS velocities for ``/gnss/vel_raw``.
+
+    Attributes
+    ----------
+    t : ndarray, shape (k,)
+        Stamps, s.
+    vel_ned : ndarray, shape (k, 3)
+        Velocity w.r.t. the Earth, NED m/s.
+    cov_ned : ndarray, shape (k, 3, 3) or (3, 3)
+        Its covariance, NED (m/s)^2.
+    """
+
+    t: np.ndarray
+    vel_ned: np.ndarray
+    cov_ned: np.ndarray
+
+
+@dataclass
+class TruthSeries:
+    """The true trajectory for ``/ground_truth/odometry`` and ``/ground_truth/fix``.
+
+    Attributes
+    ----------
+    t : ndarray, shape (p,)
+        Stamps, s.
+    llh : ndarray, shape (p, 3)
+        Position of base_link, rad, rad, m.
+    vel_ned : ndarray, shape (p, 3)
+        NED velocity, m/s.
+    quat_nb : ndarray, shape (p, 4)
+        Attitude quaternion of C_n^b, scalar last.
+    """
+
+    t: np.ndarray
+    llh: np.ndarray
+    vel_ned: np.ndarray
+    quat_nb: np.ndarray
+
+
+@dataclass
+class BagWriteResult:
+    """What :func:`write_bag` (or :func:`convert_dataset`) wrote.
+
+    Attributes
+    ----------
+    path : Path
+        The bag directory.
+    storage : str
+        'mcap' or 'sqlite3'.
+    counts : dict
+        Messages per topic.
+    t_start, t_end : float
+        First and last stamp written, s.
+    wall_time : float
+        Writing (conversion) time, s.
+    size_bytes : int
+        Size of the bag's files.
+    custom_data : dict
+        The metadata written.
+    """
+
+    path: Path
+    storage: str
+    counts: dict
+    t_start: float
+    t_end: float
+    wall_time: float
+    size_bytes: int
+    custom_data: dict = field(default_factory=dict)
+
+    @property
+    def message_count(self) -> int:
+        return int(sum(self.counts.values()))
+
+
+# --------------------------------------------------------------------------------------
+# Messages
+# --------------------------------------------------------------------------------------
+
+def _no_negative_zero(values):
+    """``values + 0.0``: a -0.0 from a sign flip becomes 0.0 (the same bytes as before)."""
+    return np.asarray(values, dtype=float) + 0.0
+
+
+class _MessageBuilder:
+    """Serialized, padded messages of each topic from arrays (one generator per topic)."""
+
+    def __init__(self):
+        self.store = typestore()
+        types = self.store.types
+        self.Time = types["builtin_interfaces/msg/Time"]
+        self.Header = types["std_msgs/msg/Header"]
+        self.Vector3 = types["geometry_msgs/msg/Vector3"]
+        self.Quaternion = types["geometry_msgs/msg/Quaternion"]
+        self.Point = types["geometry_msgs/msg/Point"]
+        self.Pose = types["geometry_msgs/msg/Pose"]
+        self.PoseWC = types["geometry_msgs/msg/PoseWithCovariance"]
+        self.Twist = types["geometry_msgs/msg/Twist"]
+        self.TwistWC = types["geometry_msgs/msg/TwistWithCovariance"]
+        self.TwistWCS = types["geometry_msgs/msg/TwistWithCovarianceStamped"]
+        self.Imu = types["sensor_msgs/msg/Imu"]
+        self.NavSatFix = types["sensor_msgs/msg/NavSatFix"]
+        self.NavSatStatus = types["sensor_msgs/msg/NavSatStatus"]
+        self.Odometry = types["nav_msgs/msg/Odometry"]
+
+    def _header(self, sec, nanosec, frame):
+        return self.Header(stamp=self.Time(sec=int(sec), nanosec=int(nanosec)),
+                           frame_id=frame)
+
+    def _vector(self, xyz):
+        return self.Vector3(x=xyz[0], y=xyz[1], z=xyz[2])
+
+    def imu(self, sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov):
+        serialize = self.store.serialize_cdr
+        orientation = self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        orientation_cov = np.zeros(9)
+        orientation_cov[0] = -1.0
+        gyro, accel = gyro_flu.tolist(), accel_flu.tolist()
+        for k in range(len(sec)):
+            msg = self.Imu(header=self._header(sec[k], nanosec[k], IMU_FRAME),
+                           orientation=orientation, orientation_covariance=orientation_cov,
+                           angular_velocity=self._vector(gyro[k]),
+                           angular_velocity_covariance=gyro_cov,
+                           linear_acceleration=self._vector(accel[k]),
+                           linear_acceleration_covariance=accel_cov)
+            yield padded(serialize(msg, "sensor_msgs/msg/Imu"))
+
+    def navsatfix(self, sec, nanosec, frame, llh, cov_enu, cov_type, status):
+        serialize = self.store.serialize_cdr
+        lat, lon, h = np.degrees(llh[:, 0]).tolist(), np.degrees(llh[:, 1]).tolist(), \
+            llh[:, 2].tolist()
+        for k in range(len(sec)):
+            fix_status = self.NavSatStatus(status=int(status[k]), service=_SERVICE_GPS)
+            msg = self.NavSatFix(header=self._header(sec[k], nanosec[k], frame),
+                                 status=fix_status, latitude=lat[k], longitude=lon[k],
+                                 altitude=h[k], position_covariance=cov_enu[k],
+                                 position_covariance_type=int(cov_type[k]))
+            yield padded(serialize(msg, "sensor_msgs/msg/NavSatFix"))
+
+    def twist_enu(self, sec, nanosec, vel_enu, cov6):
+        serialize = self.store.serialize_cdr
+        zero = self.Vector3(x=0.0, y=0.0, z=0.0)
+        vel = vel_enu.tolist()
+        for k in range(len(sec)):
+            twist = self.Twist(linear=self._vector(vel[k]), angular=zero)
+            msg = self.TwistWCS(header=self._header(sec[k], nanosec[k], GNSS_FRAME),
+                                twist=self.TwistWC(twist=twist, covariance=cov6[k]))
+            yield padded(serialize(msg, "geometry_msgs/msg/TwistWithCovarianceStamped"))
+
+    def odometry(self, sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu):
+        serialize = self.store.serialize_cdr
+        zero36 = np.zeros(36)
+        pos, quat = pos_enu.tolist(), quat_ros.tolist()
+        vel, rate = vel_flu.tolist(), rate_flu.tolist()
+        for k in range(len(sec)):
+            p, q = pos[k], quat[k]
+            pose = self.Pose(position=self.Point(x=p[0], y=p[1], z=p[2]),
+                             orientation=self.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+            twist = self.Twist(linear=self._vector(vel[k]), angular=self._vector(rate[k]))
+            msg = self.Odometry(header=self._header(sec[k], nanosec[k], MAP_FRAME),
+                                child_frame_id=BASE_FRAME,
+                                pose=self.PoseWC(pose=pose, covariance=zero36),
+                                twist=self.TwistWC(twist=twist, covariance=zero36))
+            yield padded(serialize(msg, "nav_msgs/msg/Odometry"))
+
+
+# --------------------------------------------------------------------------------------
+# The generic writer
+# --------------------------------------------------------------------------------------
+
+def _per_row(cov, n):
+    """A (3, 3) or (n, 3, 3) covariance as (n, 3, 3)."""
+    return np.broadcast_to(np.asarray(cov, dtype=float), (n, 3, 3))
+
+
+def _fix_covariances(cov_ned, n):
+    """ENU covariances (n, 9) and their NavSatFix types (DIAGONAL_KNOWN when diagonal)."""
+    cov_enu = _no_negative_zero(cov_enu_ned(_per_row(cov_ned, n)))
+    off_diagonal = cov_enu * (1.0 - np.eye(3))
+    cov_type = np.where(np.any(off_diagonal != 0.0, axis=(1, 2)), _COV_KNOWN,
+                        _COV_DIAGONAL_KNOWN)
+    return cov_enu.reshape(n, 9), cov_type
+
+
+def _velocity_covariances(cov_ned, n):
+    """6 x 6 twist covariances (n, 36): ENU linear block, unmeasured angular block."""
+    cov6 = np.zeros((n, 6, 6))
+    cov6[:, 0:3, 0:3] = _no_negative_zero(cov_enu_ned(_per_row(cov_ned, n)))
+    cov6[:, 3:6, 3:6] = np.eye(3) * UNMEASURED_VARIANCE
+    return cov6.reshape(n, 36)
+
+
+def _truth_messages(build, truth, datum):
+    """The two truth streams' arguments: odometry (map at ``datum``) and the true fix."""
+    t = np.asarray(truth.t, dtype=float)
+    llh = np.asarray(truth.llh, dtype=float).reshape(-1, 3)
+    quat_nb = np.asarray(truth.quat_nb, dtype=float).reshape(-1, 4)
+    mat_nb = dcm_from_quat(quat_nb)
+    mat_map = map_rotation_matrices(llh, datum)
+    pos_enu = earth.llh_to_enu(llh, datum) if len(t) else np.zeros((0, 3))
+    quat_ros = enu_flu_quaternion(quat_nb, llh, datum)
+    vel_flu = np.einsum("nij,nj->ni", mat_nb, np.asarray(truth.vel_ned, dtype=float)) @ FLU_FRD
+    rate_flu = rate_wrt_map(t, mat_nb, mat_map) @ FLU_FRD
+    sec, nanosec = stamps_from_seconds(t)
+    n = len(t)
+    return (build.odometry(sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu),
+            build.navsatfix(sec, nanosec, BASE_FRAME, llh, np.zeros((n, 9)),
+                            np.full(n, _COV_UNKNOWN), np.full(n, _STATUS_FIX)))
+
+
+def _streams(imu, fixes, velocities, truth, datum):
+    """``{topic: (msgtype, stamps s, message generator)}`` in the order of the bag's
+    connections, which is also the order at equal stamps."""
+    build = _MessageBuilder()
+    out = {}
+    if velocities is not None:
+        n = len(velocities.t)
+        sec, nanosec = stamps_from_seconds(velocities.t)
+        out[TOPIC_VEL] = ("geometry_msgs/msg/TwistWithCovarianceStamped", sec, nanosec,
+                          build.twist_enu(sec, nanosec, np.asarray(velocities.vel_ned) @ NED_ENU,
+                                          _velocity_covariances(velocities.cov_ned, n)))
+    n = len(fixes.t)
+    sec, nanosec = stamps_from_seconds(fixes.t)
+    cov_enu, cov_type = _fix_covariances(fixes.cov_ned, n)
+    status = np.full(n, _STATUS_FIX) if fixes.status is None else np.asarray(fixes.status)
+    out[TOPIC_FIX] = ("sensor_msgs/msg/NavSatFix", sec, nanosec,
+                      build.navsatfix(sec, nanosec, GNSS_FRAME,
+                                      np.asarray(fixes.llh, dtype=float).reshape(-1, 3),
+                                      cov_enu, cov_type, status))
+    sec, nanosec = stamps_from_seconds(imu.t)
+    out[TOPIC_IMU] = ("sensor_msgs/msg/Imu", sec, nanosec,
+                      build.imu(sec, nanosec, np.asarray(imu.gyro) @ FLU_FRD,
+                                np.asarray(imu.accel) @ FLU_FRD,
+                                _no_negative_zero(cov_flu_frd(imu.gyro_cov)).ravel(),
+                                _no_negative_zero(cov_flu_frd(imu.accel_cov)).ravel()))
+    if truth is not None:
+        sec, nanosec = stamps_from_seconds(truth.t)
+        odometry, true_fix = _truth_messages(build, truth, datum)
+        out[TOPIC_TRUTH_ODOM] = ("nav_msgs/msg/Odometry", sec, nanosec, odometry)
+        out[TOPIC_TRUTH_FIX] = ("sensor_msgs/msg/NavSatFix", sec, nanosec, true_fix)
+    return out
+
+
+def _keyed(messages, sec, nanosec, priority):
+    """``(log time ns, priority, bytes)`` of each message, for the merge by time."""
+    log_ns = sec * NS_PER_S + nanosec
+    for k, data in enumerate(messages):
+        yield int(log_ns[k]), priority, data
+
+
+def _storage_plugin(storage):
+    from rosbags.rosbag2 import StoragePlugin
+    plugins = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+    if storage not in plugins:
+        raise BagError(f"storage must be 'mcap' or 'sqlite3', got {storage!r}")
+    return plugins[storage]
+
+
+def _check_output(out: Path, force: bool):
+    if out.exists() or out.is_symlink():
+        if not out.is_dir():
+            raise BagError(f"{out}: exists and is not a bag directory")
+        if not force and any(out.iterdir()):
+            raise BagError(f"{out}: a bag (or other files) already exists there; "
+                           f"refusing to overwrite without force")
+
+
+def _install(tmp_bag: Path, out: Path):
+    """Move the bag written in ``tmp_bag`` to ``out``, replacing only bag files there."""
+    if out.is_dir():
+        for p in out.iterdir():
+            if p.name == "metadata.yaml" or p.name.endswith(_BAG_FILE_SUFFIXES):
+                p.unlink()
+        for p in tmp_bag.iterdir():
+            p.replace(out / p.name)
+        tmp_bag.rmdir()
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp_bag.replace(out)
+
+
+def _write_messages(bag_dir, storage, custom_data, streams, progress):
+    """Write ``streams`` (:func:`_streams`) merged by log time into a new bag at
+    ``bag_dir``; returns the number of messages written."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Writer
+    total = sum(len(sec) for _, sec, _, _ in streams.values())
+    every = max(1, total // 20)
+    writer = Writer(bag_dir, version=9, storage_plugin=_storage_plugin(storage))
+    if storage == "mcap":
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    for key, value in custom_data.items():
+        writer.set_custom_data(key, value)
+    writer.open()
+    written = 0
+    try:
+        connections = [writer.add_connection(topic, msgtype, typestore=typestore())
+                       for topic, (msgtype, _, _, _) in streams.items()]
+        keyed = [_keyed(messages, sec, nanosec, priority) for priority, (_, sec, nanosec, messages)
+                 in enumerate(streams.values())]
+        for log_ns, priority, data in heapq.merge(*keyed, key=lambda m: (m[0], m[1])):
+            writer.write(connections[priority], log_ns, data)
+            written += 1
+            if progress is not None and written % every == 0:
+                progress(written / total)
+    except BaseException:
+        writer.abort()
+        raise
+    writer.close()
+    if progress is not None and written % every != 0:
+        progress(1.0)
+    return written
+
+
+def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
+              velocities: VelocitySeries | None = None, truth: TruthSeries | None = None, *,
+              datum=None, custom_data: dict | None = None, storage: str = "mcap",
+              progress: Callable[[float], Any] | None = None,
+              force: bool = False) -> BagWriteResult:
+    """Write a bag of the contract (:mod:`ins_gnss_fusion.data.bag_contract`) from arrays.
+
+    Parameters
+    ----------
+    out_path : path-like
+        The bag directory to create.
+    imu : ImuSeries
+        ``/imu/data``; at least one sample.
+    fixes : FixSeries
+        ``/gnss/fix_raw`` (may be empty).
+    velocities : VelocitySeries, optional
+        ``/gnss/vel_raw``; None: no such topic.
+    truth : TruthSeries, optional
+        ``/ground_truth/odometry`` and ``/ground_truth/fix``; None: no such topics.
+    datum : array_like, shape (3,), optional
+        The map origin (rad, rad, m) of the truth odometry; default the first truth point.
+    custom_data : dict of str to str, optional
+        The ``metadata.yaml`` custom data, written in this order.
+    storage : {'mcap', 'sqlite3'}
+        MCAP with zstd chunks (default) or sqlite3.
+    progress : callable, optional
+        ``progress(fraction)`` about every 5 % of the messages written (and at 1.0).
+    force : bool
+        Replace the bag files of an existing bag at ``out_path`` (other files there are
+        kept); without it an existing non-empty ``out_path`` is refused.
+
+    Returns
+    -------
+    BagWriteResult
+
+    Raises
+    ------
+    BagError
+        Output exists (without ``force``), bad storage, no IMU sample, a non-finite stamp.
+    """
+    start_wall = time.perf_counter()
+    _storage_plugin(storage)
+    out = Path(out_path)
+    _check_output(out, force)
+    if len(imu.t) == 0:
+        raise BagError("no IMU sample to write")
+    series = [s for s in (imu, fixes, velocities, truth) if s is not None]
+    all_t = np.concatenate([np.asarray(s.t, dtype=float) for s in series])
+    if not np.all(np.isfinite(all_t)):
+        raise BagError("cannot stamp a non-finite time")
+    if truth is not None and datum is None and len(truth.t):
+        datum = np.asarray(truth.llh, dtype=float)[0]
+    streams = _streams(imu, fixes, velocities, truth, datum)
+    tmp_root = out.parent / f".{out.name}.partial-{os.getpid()}"
+    if tmp_root.exists():
+        shutil.rmtree(tmp_root)
+    tmp_root.mkdir(parents=True)
+    try:
+        _write_messages(tmp_root / out.name, storage, custom_data or {}, streams, progress)
+        _install(tmp_root / out.name, out)
+    finally:
+        shutil.rmtree(tmp_root, ignore_errors=True)
+    counts = {topic: len(streams[topic][1]) for topic in _COUNT_ORDER if topic in streams}
+    size = sum(p.stat().st_size for p in out.iterdir() if p.is_file())
+    return BagWriteResult(path=out, storage=storage, counts=counts, t_start=float(all_t.min()),
+                          t_end=float(all_t.max()), wall_time=time.perf_counter() - start_wall,
+                          size_bytes=size, custom_data=dict(custom_data or {}))
+
+
+# --------------------------------------------------------------------------------------
+# The dataset
+# --------------------------------------------------------------------------------------
+
+def _span_selector(t0, duration):
+    """Indices of the stamps before ``t0 + duration`` (all of them when None)."""
+    if duration is None:
+        return lambda t: np.arange(len(t))
+    t_stop = t0 + duration
+    return lambda t: np.flatnonzero(np.asarray(t) < t_stop - 1e-9)
+
+
+def _dataset_truth(dataset, truth, in_span, truth_rate):
+    """The truth to write (synthesized, else the reference), decimated; and its text."""
+    ref = dataset.ref
+    if truth is not None:
+        t, llh = np.asarray(truth.t), np.asarray(truth.llh)
+        vel, quat = np.asarray(truth.vel_n), np.asarray(truth.quat)
+        text = (f"synthesized truth at {1.0 / np.median(np.diff(t)):.6g} Hz "
+                f"(the trajectory the IMU was synthesized from)")
+    else:
+        t, llh = np.asarray(ref.t), np.asarray(ref.llh)
+        vel, quat = np.asarray(ref.vel_n), quat_from_euler(ref.euler)
+        text = "ref.mat reference at 1 Hz (post-processed), velocity ref.vel"
+    keep = in_span(t)
+    if truth_rate is not None and len(keep) > 1:
+        step = max(1, int(round(1.0 / (truth_rate * np.median(np.diff(t))))))
+        keep = keep[::step]
+        text += f", decimated by {step}"
+    return TruthSeries(t=t[keep], llh=llh[keep], vel_ned=vel[keep], quat_nb=quat[keep]), text
+
+
+def convert_dataset(dataset, imu, truth=None, out_path="bags/turin_bag", *, storage="mcap",
+                    imu_model: ImuErrorModel | None = None, seed: int | None = None,
+                    duration: float | None = None, truth_rate: float | None = None,
+                    progress: Callable[[float], Any] | None = None,
+                    force: bool = False) -> BagWriteResult:
+    """Write the dataset to a rosbag2 with :func:`write_bag`.
+
+    Parameters
+    ----------
+    dataset : TurinDataset
+        ``gnss`` (the fixes), ``ref`` (the reference), ``directory``, ``params``.
+    imu : ImuData
+        The IMU to write (from the file, or ``synthesize_imu(...).imu``).
+    truth : Truth or None
+        The synthesized truth at the IMU rate (``synthesize_imu(...).truth``); None: the
+        ground truth comes from the 1 Hz reference ``dataset.ref``.
+    out_path : path-like
+        The bag directory to create.
+    storage : {'mcap', 'sqlite3'}
+        MCAP with zstd chunks (default) or sqlite3.
+    imu_model : ImuErrorModel, optional
+        Gives ``arw`` and ``vrw`` for the IMU covariances, ``diag(arw^2 * rate)`` and
+        ``diag(vrw^2 * rate)``; default ``ImuErrorModel.ekinox(dataset.params)``.
+    seed : int, optional
+        The synthesis seed, recorded in the custom data.
+    duration : float, optional
+        Keep only the first ``duration`` seconds (from the first IMU or GNSS stamp).
+    truth_rate : float, optional
+        Decimate the ground truth to about this rate (Hz); default: every truth sample.
+    progress : callable, optional
+        ``progress(fraction)`` about every 5 % of the messages written (and at 1.0).
+    force : bool
+        Replace the bag files of an existing bag at ``out_path``.
+
+    Returns
+    -------
+    BagWriteResult
+        ``wall_time`` covers the whole conversion.
+
+    Raises
+    ------
+    BagError
+        Output exists (without ``force``), bad storage or duration, empty selection.
+    """
+    start_wall = time.perf_counter()
+    _storage_plugin(storage)
+    _check_output(Path(out_path), force)
+    if duration is not None and not (duration > 0 and math.isfinite(duration)):
+        raise BagError(f"duration must be a positive number of seconds, got {duration!r}")
+    if truth_rate is not None and not (truth_rate > 0):
+        raise BagError(f"truth_rate must be positive, got {truth_rate!r}")
+    if imu_model is None:
+        imu_model = ImuErrorModel.ekinox(dataset.params)
+    gnss, ref = dataset.gnss, dataset.ref
+    t0 = float(min(imu.t[0], gnss.t[0]))
+    in_span = _span_selector(t0, duration)
+    k_imu, k_gnss = in_span(imu.t), in_span(gnss.t)
+    if len(k_imu) == 0:
+        raise BagError("no IMU sample in the selected span")
+    rate = float(imu.freq)
+    imu_series = ImuSeries(
+        t=np.asarray(imu.t)[k_imu], gyro=np.asarray(imu.gyro)[k_imu],
+        accel=np.asarray(imu.accel)[k_imu],
+        gyro_cov=np.diag(np.square(np.asarray(imu_model.arw, dtype=float)) * rate),
+        accel_cov=np.diag(np.square(np.asarray(imu_model.vrw, dtype=float)) * rate))
+    fix_t = np.asarray(gnss.t)[k_gnss]
+    fixes = FixSeries(t=fix_t, llh=np.column_stack([gnss.lat, gnss.lon, gnss.h])[k_gnss],
+                      cov_ned=np.diag(np.square(np.asarray(gnss.std_pos_ned, dtype=float))))
+    velocities = VelocitySeries(
+        t=fix_t, vel_ned=np.asarray(gnss.vel_n)[k_gnss],
+        cov_ned=np.diag(np.square(np.asarray(gnss.std_vel_ned, dtype=float))))
+    truth_series, truth_text = _dataset_truth(dataset, truth, in_span, truth_rate)
+    datum = np.array([ref.lat[0], ref.lon[0], ref.h[0]], dtype=float)
+    custom = _custom_data(dataset, imu, imu_model, seed, datum, truth_text, duration,
+                          [imu_series.t, fix_t, truth_series.t])
+    result = write_bag(out_path, imu_series, fixes, velocities, truth_series, datum=datum,
+                       custom_data=custom, storage=storage, progress=progress, force=force)
+    return replace(result, wall_time=time.perf_counter() - start_wall)

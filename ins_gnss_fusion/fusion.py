@@ -1,0 +1,255 @@
+"""The fusion engine: the one object the offline run and the ROS node both drive.
+
+:class:`FusionEngine` takes IMU samples and measurements (body FRD, NED, seconds, as the
+core wants them) in arrival order and does everything between them and a solution:
+
+* the sort window (:class:`~ins_gnss_fusion.core.sequencer.SortWindow`, ``sort_window`` s):
+  inputs released in stamp order, measurements before the IMU at equal stamps;
+* restarts: an IMU stamp more than RESTART_BACKWARDS s older than the newest means the
+  source restarted (a bag loop); what is held is processed, the filter is reset and
+  initializes again;
+* initialization: ``initial_state.mode: auto`` through
+  :class:`~ins_gnss_fusion.core.initialization.AutoInitializer` (the IMU samples it kept
+  after its stamp are replayed into the filter), ``parameters`` from the stated state, or
+  :meth:`FusionEngine.start` with a state the caller has (the paper's run from the truth);
+* the filter: :class:`~ins_gnss_fusion.core.sequencer.TimeOrderedFilter` around
+  :class:`~ins_gnss_fusion.core.error_state_ekf.ErrorStateEkf`;
+* outputs: ``on_output(t)`` at the IMU stamps :class:`~ins_gnss_fusion.solution.OutputClock`
+  chooses, when the filter state is at that stamp; :func:`solution_row` makes the row.
+
+Statistics survive resets (:attr:`FusionEngine.stats` folds the filters' counts;
+:attr:`FusionEngine.counts` holds the engine's own). No ROS here.
+"""
+import math
+
+import numpy as np
+
+from .config import FusionParams
+from .core.attitude import euler_from_quat
+from .core.error_state_ekf import ErrorStateEkf
+from .core.estimator import euler_covariance
+from .core.initialization import auto_initializer, from_parameters
+from .core.measurements import GnssPosition, GnssVelocity
+from .core.sequencer import IMU, MEASUREMENT, FilterStats, SortWindow, TimeOrderedFilter
+from .core.state import POS, VEL
+from .solution import GNSS_ON_WINDOW, OutputClock
+
+#: An IMU stamp this much older than the newest means the source restarted (s).
+RESTART_BACKWARDS = 1.0
+
+
+class FusionEngine:
+    """Sort window, initialization, filter and output clock (module docstring).
+
+    Parameters
+    ----------
+    params : FusionParams
+    on_output : ``callable(t)`` called for each solution epoch (read :attr:`filter`).
+    output_rate : Hz of the outputs (default: the ``output_rate`` parameter).
+    record : let the estimator keep its step record (for a smoother).
+    """
+
+    def __init__(self, params: FusionParams, on_output=None, output_rate=None, record=False):
+        self.on_output = on_output
+        self.record = record
+        self.counts = {}
+        self._folded = FilterStats()
+        self._window = SortWindow(params.node.sort_window, self._release)
+        self.configure(params, output_rate)
+        self._newest_imu = None
+        self._last_gnss_t = -math.inf
+        self.last_result = None
+        self.status_at_start = ""
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def configure(self, params: FusionParams, output_rate=None):
+        """New parameters: the window and the output rate at once, the rest at the next
+        (re-)initialization."""
+        self.params = params
+        self._gnss = params.gnss
+        self._output_rate = float(output_rate or params.node.output_rate)
+        if getattr(self, "_clock", None) is not None:
+            self._clock = OutputClock(self._output_rate)
+        if params.node.sort_window != self._window.window:
+            self._window.resize(params.node.sort_window)
+
+    def reset(self):
+        """Forget the filter; the next inputs initialize it again (as at start-up)."""
+        if getattr(self, "filter", None) is not None:
+            self._folded = self._folded.merged(self.filter.stats)
+        self.filter = None
+        self._clock = None
+        self._rate_sum = [0.0, 0.0, 0.0, 0.0]
+        init = self.params.init
+        self._auto = init.mode == "auto"
+        self.initializer = None
+        if self._auto:
+            self.initializer = auto_initializer(init, self.params.imu, self._gnss.lever_arm_b,
+                                                keep=self.params.filter.ordering.history)
+        elif init.t0 is not None:
+            _, nav, P0 = from_parameters(init, self.params.imu)
+            self.start(init.t0, nav, P0)
+
+    def start(self, t0, nav, P0):
+        """Start the filter at ``t0`` from ``nav`` (NavState) and ``P0`` (21 x 21)."""
+        f = self.params.filter
+        est = ErrorStateEkf(f.ekf, t0, nav, P0, record=self.record)
+        self.filter = TimeOrderedFilter(est, f.ordering, on_step=self._on_step)
+        self.initializer = None
+        self._clock = OutputClock(self._output_rate)
+        self._rate_sum = [0.0, 0.0, 0.0, 0.0]
+
+    # ------------------------------------------------------------------ inputs
+    def push_imu(self, t, gyro, accel):
+        """One raw sample (rad/s, m/s^2, FRD), ``gyro`` and ``accel`` as tuples or lists."""
+        newest = self._newest_imu
+        if newest is not None and t < newest - RESTART_BACKWARDS:
+            self.restart()
+            newest = None
+        if newest is None or t > newest:
+            self._newest_imu = t
+        self._window.push(t, IMU, (t, gyro, accel))
+
+    def push(self, m):
+        """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`)."""
+        self._window.push(m.t, MEASUREMENT, m)
+
+    def gnss_position(self, t, llh, cov_ned):
+        """A GNSS position measurement of this vehicle's antenna (llh rad, m; cov m^2 NED)."""
+        return GnssPosition(t, llh, cov_ned, self._gnss.lever_arm_b)
+
+    def gnss_velocity(self, t, vel_n, cov_ned):
+        """A GNSS velocity measurement of this vehicle's antenna (m/s NED; (m/s)^2)."""
+        return GnssVelocity(t, vel_n, cov_ned, self._gnss.lever_arm_b)
+
+    def flush(self):
+        """Process everything the sort window holds."""
+        self._window.drain(math.inf)
+
+    def restart(self):
+        """The source restarted: finish what is held, reset, initialize again."""
+        self.flush()
+        self._count("source restarts")
+        self._window.clear()
+        self._newest_imu = None
+        self._last_gnss_t = -math.inf
+        self.last_result = None
+        self.status_at_start = ""
+        self.reset()
+
+    @property
+    def held(self):
+        """Inputs waiting in the sort window."""
+        return len(self._window)
+
+    # ------------------------------------------------------------------ processing
+    def _release(self, prio, item):
+        if prio == IMU:
+            self._process_imu(*item)
+        else:
+            self._process_measurement(item)
+
+    def _process_imu(self, t, gyro, accel):
+        filt = self.filter
+        if filt is None:
+            if self._auto:
+                reason = self.initializer.push_imu(t, gyro, accel)
+                if reason:
+                    self._count("imu rejected: " + reason)
+                elif self.initializer.result() is not None:
+                    self._start_from_initializer()
+                return
+            # mode parameters, t0 = the first IMU stamp: this sample only fixes the time
+            _, nav, P0 = from_parameters(self.params.init, self.params.imu)
+            self.start(t, nav, P0)
+            self._output_if_due(t)
+            return
+        if t == filt.t and filt.stats.imu_accepted == 0:
+            # the sample at the initial state's own stamp only fixes the time
+            self._output_if_due(t)
+            return
+        filt.push_imu(t, gyro, accel)
+
+    def _process_measurement(self, m):
+        if isinstance(m, GnssVelocity) and not self._gnss.use_velocity:
+            self._count("velocities not used (gnss.use_velocity false)")
+            return
+        if self.filter is None:
+            if self.initializer is None:
+                self._count(f"{m.kind} rejected: before the initial state")
+                return
+            self.initializer.push(m)
+            if self.initializer.result() is not None:
+                self._start_from_initializer()
+            return
+        self.last_result = self.filter.push(m)
+        if m.t > self._last_gnss_t:
+            self._last_gnss_t = m.t
+
+    def _start_from_initializer(self):
+        init = self.initializer
+        t0, nav, P0 = init.result()
+        self.status_at_start = init.status
+        self.start(t0, nav, P0)
+        filt = self.filter
+        for t, g, a in init.samples_after(t0):
+            filt.push_imu(t, g, a)
+            if self.filter is not filt:       # reset by the output (non-finite state)
+                return
+
+    def _on_step(self, t, dt):
+        w = self.filter.estimator.rate
+        acc = self._rate_sum
+        acc[0] += w[0] * dt
+        acc[1] += w[1] * dt
+        acc[2] += w[2] * dt
+        acc[3] += dt
+        self._output_if_due(t)
+
+    def _output_if_due(self, t):
+        if self._clock.due(t) and self.filter.t == t and self.on_output is not None:
+            self.on_output(t)
+
+    # ------------------------------------------------------------------ results
+    def mean_rate(self):
+        """Mean compensated rate (rad/s, FRD) and its averaging time since the last call."""
+        acc = self._rate_sum
+        self._rate_sum = [0.0, 0.0, 0.0, 0.0]
+        if acc[3] > 0.0:
+            return np.array(acc[0:3]) / acc[3], acc[3]
+        return np.array(self.filter.estimator.rate), 0.0
+
+    def gnss_on(self, t):
+        """Whether a measurement stamped within GNSS_ON_WINDOW before ``t`` was used."""
+        return t - self._last_gnss_t <= GNSS_ON_WINDOW
+
+    @property
+    def stats(self) -> FilterStats:
+        """The filter statistics of every filter this engine has run."""
+        return self._folded if self.filter is None else self._folded.merged(self.filter.stats)
+
+    @property
+    def state(self):
+        """'running', or 'initializing: <what the initializer waits for>'."""
+        if self.filter is not None:
+            return "running"
+        if self.initializer is not None:
+            return "initializing: " + self.initializer.status
+        return "initializing: waiting for the first IMU sample"
+
+    def _count(self, key, n=1):
+        self.counts[key] = self.counts.get(key, 0) + n
+
+
+def solution_row(filt, gnss_on):
+    """One solution.csv row (tuple in SOLUTION_COLUMNS order) of ``filt``'s current state."""
+    nav = filt.nav
+    P = filt.P
+    d = np.diag(P)
+    eul_std = np.sqrt(np.diag(euler_covariance(nav.quat, P)))
+    return ((filt.t,) + tuple(nav.llh.tolist()) + tuple(nav.vel_n.tolist())
+            + tuple(euler_from_quat(nav.quat).tolist()) + tuple(nav.gyro_bias.tolist())
+            + tuple(nav.accel_bias.tolist()) + tuple(np.sqrt(d[POS]).tolist())
+            + tuple(np.sqrt(d[VEL]).tolist()) + tuple(eul_std.tolist())
+            + (1.0 if gnss_on else 0.0,))
