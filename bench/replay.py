@@ -57,10 +57,11 @@ def main():
     ap.add_argument("--repeat", type=int, default=1, choices=range(1, 101), metavar="N")
     ap.add_argument("--compare", action="store_true")
     args = ap.parse_args()
-    from ins_gnss_fusion.data.bags import odometry_bag_to_solution, read_bag_arrays
+    from ins_gnss_fusion.analysis.resources import cpu_shares
+    from ins_gnss_fusion.data.bag_read import read_bag_arrays
+    from ins_gnss_fusion.data.bag_solution import odometry_bag_to_solution
     from ins_gnss_fusion.data.outages import load_outages
-    from ins_gnss_fusion.replay import (compare_solutions, cpu_shares, offline_solution,
-                                        run_replay)
+    from ins_gnss_fusion.replay import compare_solutions, offline_solution, run_replay
 
     bag = _bag(args)
     schedule_file = ROOT / "config" / "outages_paper.yaml"

@@ -319,7 +319,8 @@ def _extras_without_cov(imu, synth, dataset):
 
 # ----------------------------------------------------------------------------- convert
 def cmd_convert(args):
-    from .data.bags import BagError, convert_dataset
+    from .data.bag_contract import BagError
+    from .data.bag_write import convert_dataset
     if args.duration is not None and not args.duration > 0:
         raise UsageError("--duration must be positive (s)")
     out = Path(args.out)
@@ -346,8 +347,11 @@ def cmd_convert(args):
 # ----------------------------------------------------------------------------- replay
 def cmd_replay(args):
     from .analysis.solution_io import write_meta, write_solution
-    from .data.bags import BagError, odometry_bag_to_solution, read_bag_arrays
-    from .replay import ReplayError, cpu_shares, run_replay
+    from .analysis.resources import cpu_shares
+    from .data.bag_contract import BagError
+    from .data.bag_read import read_bag_arrays
+    from .data.bag_solution import odometry_bag_to_solution
+    from .replay import ReplayError, run_replay
     bag = Path(args.bag)
     if not bag.exists():
         raise UsageError(f"{bag}: no such bag")
@@ -470,7 +474,7 @@ def _bag_imu_meta(custom):
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args):
     """convert (unless the bag is there and was made from the same data), then replay."""
-    from .data.bags import read_custom_data
+    from .data.bag_read import read_custom_data
     bag = Path(args.bag)
     t0 = time.perf_counter()
     fresh = True

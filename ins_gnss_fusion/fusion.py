@@ -44,13 +44,20 @@ class FusionEngine:
     Parameters
     ----------
     params : FusionParams
-    on_output : ``callable(t)`` called for each solution epoch (read :attr:`filter`).
+    on_output : ``callable(t, stamp)`` called for each solution epoch (read :attr:`filter`);
+        ``stamp`` is what was given with that IMU sample (None when nothing was).
+    on_restart : ``callable(why)`` called when the source restarted.
+    on_initialized : ``callable(t0, status)`` called when the auto-initializer is ready.
     output_rate : Hz of the outputs (default: the ``output_rate`` parameter).
     record : let the estimator keep its step record (for a smoother).
     """
 
-    def __init__(self, params: FusionParams, on_output=None, output_rate=None, record=False):
+    def __init__(self, params: FusionParams, on_output=None, output_rate=None, record=False,
+                 on_restart=None, on_initialized=None):
         self.on_output = on_output
+        self.on_restart = on_restart
+        self.on_initialized = on_initialized
+        self._stamp = None
         self.record = record
         self.counts = {}
         self._folded = FilterStats()
@@ -59,7 +66,6 @@ class FusionEngine:
         self._newest_imu = None
         self._last_gnss_t = -math.inf
         self.last_result = None
-        self.status_at_start = ""
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -93,23 +99,23 @@ class FusionEngine:
 
     def start(self, t0, nav, P0):
         """Start the filter at ``t0`` from ``nav`` (NavState) and ``P0`` (21 x 21)."""
-        f = self.params.filter
-        est = ErrorStateEkf(f.ekf, t0, nav, P0, record=self.record)
-        self.filter = TimeOrderedFilter(est, f.ordering, on_step=self._on_step)
+        self.filter = new_filter(self.params, t0, nav, P0, self.record, self._on_step)
         self.initializer = None
         self._clock = OutputClock(self._output_rate)
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
 
     # ------------------------------------------------------------------ inputs
-    def push_imu(self, t, gyro, accel):
-        """One raw sample (rad/s, m/s^2, FRD), ``gyro`` and ``accel`` as tuples or lists."""
+    def push_imu(self, t, gyro, accel, stamp=None):
+        """One raw sample (rad/s, m/s^2, FRD), ``gyro`` and ``accel`` as tuples or lists;
+        ``stamp`` (any value, e.g. the message's own (sec, nanosec)) is handed back with the
+        output at this sample."""
         newest = self._newest_imu
         if newest is not None and t < newest - RESTART_BACKWARDS:
-            self.restart()
+            self.restart(f"IMU stamp went back {newest - t:.3f} s")
             newest = None
         if newest is None or t > newest:
             self._newest_imu = t
-        self._window.push(t, IMU, (t, gyro, accel))
+        self._window.push(t, IMU, (t, gyro, accel, stamp))
 
     def push(self, m):
         """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`)."""
@@ -127,15 +133,16 @@ class FusionEngine:
         """Process everything the sort window holds."""
         self._window.drain(math.inf)
 
-    def restart(self):
+    def restart(self, why="restart"):
         """The source restarted: finish what is held, reset, initialize again."""
         self.flush()
         self._count("source restarts")
+        if self.on_restart is not None:
+            self.on_restart(why)
         self._window.clear()
         self._newest_imu = None
         self._last_gnss_t = -math.inf
         self.last_result = None
-        self.status_at_start = ""
         self.reset()
 
     @property
@@ -150,7 +157,8 @@ class FusionEngine:
         else:
             self._process_measurement(item)
 
-    def _process_imu(self, t, gyro, accel):
+    def _process_imu(self, t, gyro, accel, stamp=None):
+        self._stamp = stamp
         filt = self.filter
         if filt is None:
             if self._auto:
@@ -190,9 +198,11 @@ class FusionEngine:
     def _start_from_initializer(self):
         init = self.initializer
         t0, nav, P0 = init.result()
-        self.status_at_start = init.status
         self.start(t0, nav, P0)
+        if self.on_initialized is not None:
+            self.on_initialized(t0, init.status)
         filt = self.filter
+        self._stamp = None
         for t, g, a in init.samples_after(t0):
             filt.push_imu(t, g, a)
             if self.filter is not filt:       # reset by the output (non-finite state)
@@ -209,7 +219,7 @@ class FusionEngine:
 
     def _output_if_due(self, t):
         if self._clock.due(t) and self.filter.t == t and self.on_output is not None:
-            self.on_output(t)
+            self.on_output(t, self._stamp)
 
     # ------------------------------------------------------------------ results
     def mean_rate(self):
@@ -240,6 +250,13 @@ class FusionEngine:
 
     def _count(self, key, n=1):
         self.counts[key] = self.counts.get(key, 0) + n
+
+
+def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None):
+    """The paper's EKF at ``t0`` (NavState ``nav``, covariance ``P0``), in stamp order."""
+    f = params.filter
+    return TimeOrderedFilter(ErrorStateEkf(f.ekf, t0, nav, P0, record=record), f.ordering,
+                             on_step=on_step)
 
 
 def solution_row(filt, gnss_on):

@@ -105,7 +105,7 @@ def run_engine(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, p
     start = time.perf_counter()
     rows, blocks = [], []
 
-    def on_output(t):
+    def on_output(t, _stamp):
         rows.append(solution_row(engine.filter, engine.gnss_on(t)))
         blocks.append(engine.filter.P[0:9, 0:9].copy())
 
@@ -116,11 +116,11 @@ def run_engine(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, p
     gc.disable()
     try:
         _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress)
+        engine.flush()
     finally:
         engine.on_output = None
         if gc_was_enabled:
             gc.enable()
-    engine.flush()
     wall = time.perf_counter() - start
     arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
     sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}

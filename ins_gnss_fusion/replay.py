@@ -307,7 +307,7 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
     as the graph keeps up) or a factor of real time.
     """
     from . import config
-    from .data.bags import read_bag_arrays
+    from .data.bag_read import read_bag_arrays
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if arrays is None:
@@ -405,11 +405,6 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
             "arrays": arrays, "t_first_imu": t_first, "counts": _counts(out_bag, arrays)}
 
 
-def cpu_shares(cpu, wall):
-    """'name 87 %, ...': each process's CPU seconds as a share of one core over ``wall``."""
-    return ", ".join(f"{n} {100 * c / wall:.0f} %" for n, c in sorted(cpu.items()))
-
-
 def _fixes_let_through(arrays, schedule_file, t_first):
     """How many of the bag's fixes the injector passes on (outside the outages)."""
     t = np.asarray(arrays["gnss"]["t"], dtype=float)
@@ -422,7 +417,8 @@ def _fixes_let_through(arrays, schedule_file, t_first):
 def _counts(out_bag, arrays):
     """Messages in (the bag) and out (the recorded graph), and what the node says it took
     (its last diagnostics)."""
-    from .data.bags import _typestore, iter_bag
+    from .data.bag_read import iter_bag
+    from .data.cdr import typestore
     n_odom = n_relayed = 0
     last_diag = None
     for topic, msgtype, _, data in iter_bag(out_bag, topics=["/odometry/filtered",
@@ -434,7 +430,7 @@ def _counts(out_bag, arrays):
         else:
             last_diag = (msgtype, data)
     if last_diag is not None:
-        last_diag = _typestore().deserialize_cdr(last_diag[1], last_diag[0])
+        last_diag = typestore().deserialize_cdr(last_diag[1], last_diag[0])
     kv = {}
     if last_diag is not None and last_diag.status:
         kv = {v.key: v.value for v in last_diag.status[0].values}
@@ -492,12 +488,15 @@ def compare_solutions(replayed, offline):
 
 def recorded_stamps(bag, topic):
     """Header stamps (s, sorted) of the messages of ``topic`` in a bag, read straight from
-    the CDR bytes (the header is the first field: int32 sec, uint32 nanosec after the
-    4-byte encapsulation)."""
-    import struct
-    from .data.bags import iter_bag
+    the CDR bytes (:func:`ins_gnss_fusion.data.cdr.header_stamp`; deserialized when not
+    plain CDR)."""
+    from .data.bag_read import iter_bag
+    from .data.cdr import header_stamp, typestore
     out = []
-    for _, _, _, data in iter_bag(bag, topics=[topic]):
-        sec, nsec = struct.unpack_from("<iI", data, 4)
-        out.append(sec + nsec * 1e-9)
+    for _, msgtype, _, data in iter_bag(bag, topics=[topic]):
+        stamp = header_stamp(data)
+        if stamp is None:
+            header = typestore().deserialize_cdr(data, msgtype).header
+            stamp = (header.stamp.sec, header.stamp.nanosec)
+        out.append(stamp[0] + stamp[1] * 1e-9)
     return np.sort(np.array(out, dtype=float))

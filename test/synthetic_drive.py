@@ -12,7 +12,7 @@ stated sigmas, on the IMU stamps.
 :func:`messages` turns a drive into ROS messages (Imu in FLU, NavSatFix with a
 DIAGONAL_KNOWN ENU covariance, TwistWithCovarianceStamped in ENU), all on nanosecond
 stamps; :func:`offline_inputs` turns those same messages back into the arrays and
-:class:`~ins_gnss_fusion.core.filter.GnssFix` objects the offline run takes, through the
+:mod:`~ins_gnss_fusion.core.measurements` objects the offline run takes, through the
 node's own conversions, so the node and the offline run see identical numbers.
 """
 import math
@@ -22,6 +22,7 @@ import numpy as np
 
 from ins_gnss_fusion.data.turin import ekinox_model
 
+from ins_gnss_fusion import frames
 from ins_gnss_fusion.core import earth, measurements
 from ins_gnss_fusion.core.attitude import dcm_from_quat
 from ins_gnss_fusion.core.imu_model import ImuErrorModel
@@ -109,7 +110,7 @@ def imu_msg(t, gyro, accel, frame="imu_link"):
     m = Imu()
     cv.sec_to_stamp(t, m.header.stamp)
     m.header.frame_id = frame
-    g, a = cv.flu_frd(gyro), cv.flu_frd(accel)
+    g, a = frames.flu_frd(gyro), frames.flu_frd(accel)
     m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in g)
     m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (
         float(v) for v in a)
@@ -140,7 +141,7 @@ def vel_msg(t, vel_ned, vel_std=VEL_STD, frame="gnss"):
     m = TwistWithCovarianceStamped()
     cv.sec_to_stamp(t, m.header.stamp)
     m.header.frame_id = frame
-    e, n, u = cv.enu_ned(vel_ned)
+    e, n, u = frames.enu_ned(vel_ned)
     m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z = (
         float(e), float(n), float(u))
     cov = np.zeros((6, 6))
@@ -159,7 +160,7 @@ def messages(drive):
 
 def offline_inputs(imu_msgs, gnss_msgs, params):
     """The offline run's inputs from the very messages the node gets (same conversions)."""
-    from ins_gnss_fusion.core.filter import GnssFix
+    from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
     from ins_gnss_fusion.ros import conversions as cv
 
     flu = params["imu_convention"] == "flu"
@@ -174,5 +175,8 @@ def offline_inputs(imu_msgs, gnss_msgs, params):
     for _, fm, vm in gnss_msgs:
         fx, _ = cv.navsatfix_to_fix(fm, pos_cov)
         v, _ = cv.twist_to_velocity(vm, with_cov, vel_cov)
-        fixes.append(GnssFix(fx.t, fx.llh, fx.cov_ned, v.vel_ned, v.cov_ned))
+        lever = params.gnss.lever_arm_b
+        fixes += [GnssPosition(fx.t, fx.llh, fx.cov_ned, lever),
+                  GnssVelocity(v.t, v.vel_ned, v.cov_ned, lever)]
+    fixes.sort(key=lambda m: (m.t, m.order))
     return t, gyro, accel, fixes

@@ -260,6 +260,25 @@ def test_nees_gaussian_sample_in_band_and_inflated_error_not():
         M.nees(e, np.ones((n, 2)))
 
 
+def test_nees_is_nan_only_where_the_covariance_is_unusable():
+    rng = np.random.default_rng(7)
+    n, k = 8, 3
+    a = rng.normal(size=(n, k, k))
+    cov = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(k)
+    err = rng.normal(size=(n, k))
+    expect = np.array([e @ np.linalg.solve(c, e) for e, c in zip(err, cov)])
+    cov[1] = np.diag([1.0, 0.0, 1.0])                 # singular
+    cov[3] = np.diag([1.0, -2.0, 1.0])                # indefinite (not a covariance)
+    cov[5, 0, 0] = np.nan
+    err[6, 2] = np.inf
+    got = M.nees(err, cov)
+    bad = np.isin(np.arange(n), [1, 3, 5, 6])
+    assert np.all(np.isnan(got[bad]))
+    np.testing.assert_allclose(got[~bad], expect[~bad], rtol=1e-12)
+    assert M.nees(err[0], cov[0]) == pytest.approx(expect[0], rel=1e-12)
+    assert np.isnan(M.nees(err[1], cov[1]))
+
+
 # --------------------------------------------------------------------------------------
 # biases
 # --------------------------------------------------------------------------------------

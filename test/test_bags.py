@@ -18,18 +18,20 @@ import uuid
 import numpy as np
 import pytest
 
+from ins_gnss_fusion import frames
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import dcm_from_quat, quat_from_euler
 from ins_gnss_fusion.core.imu_model import ImuErrorModel
-from ins_gnss_fusion.data import bags
+from ins_gnss_fusion.data import bag_contract as contract
+from ins_gnss_fusion.data import bag_read, bag_solution, bag_write
 from ins_gnss_fusion.data.synth import synthesize_imu
 from ins_gnss_fusion.data.turin import load_dataset
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATASET = os.path.join(REPO, "bags", "turin")
 SLICE_S = 20.0
-ALL_TOPICS = [bags.TOPIC_IMU, bags.TOPIC_FIX, bags.TOPIC_VEL, bags.TOPIC_TRUTH_ODOM,
-              bags.TOPIC_TRUTH_FIX]
+ALL_TOPICS = [contract.TOPIC_IMU, contract.TOPIC_FIX, contract.TOPIC_VEL, contract.TOPIC_TRUTH_ODOM,
+              contract.TOPIC_TRUTH_FIX]
 
 
 # ---------------------------------------------------------------------------------- fixtures
@@ -45,7 +47,7 @@ def small_bag(turin, tmp_path_factory):
     """The first 20 s of Turin (synthesized IMU, seed 0), MCAP."""
     ds, synth = turin
     out = tmp_path_factory.mktemp("bags") / "turin20"
-    result = bags.convert_dataset(ds, synth.imu, synth.truth, out, seed=0, duration=SLICE_S)
+    result = bag_write.convert_dataset(ds, synth.imu, synth.truth, out, seed=0, duration=SLICE_S)
     return out, result
 
 
@@ -55,7 +57,7 @@ def _in_slice(t, t0):
 
 def _raw_by_topic(path):
     out = {}
-    for topic, _, stamp, data in bags.iter_bag(path):
+    for topic, _, stamp, data in bag_read.iter_bag(path):
         out.setdefault(topic, []).append((stamp, data))
     return out
 
@@ -103,12 +105,12 @@ def test_convert_then_read_back_equals_the_source(turin, small_bag):
     ki = _in_slice(imu.t, t0)
     kg = _in_slice(ds.gnss.t, t0)
     kt = _in_slice(truth.t, t0)
-    assert result.counts == {bags.TOPIC_IMU: ki.sum(), bags.TOPIC_FIX: kg.sum(),
-                             bags.TOPIC_VEL: kg.sum(), bags.TOPIC_TRUTH_ODOM: kt.sum(),
-                             bags.TOPIC_TRUTH_FIX: kt.sum()}
-    assert result.counts[bags.TOPIC_IMU] == 4000 and result.counts[bags.TOPIC_FIX] == 100
+    assert result.counts == {contract.TOPIC_IMU: ki.sum(), contract.TOPIC_FIX: kg.sum(),
+                             contract.TOPIC_VEL: kg.sum(), contract.TOPIC_TRUTH_ODOM: kt.sum(),
+                             contract.TOPIC_TRUTH_FIX: kt.sum()}
+    assert result.counts[contract.TOPIC_IMU] == 4000 and result.counts[contract.TOPIC_FIX] == 100
 
-    a = bags.read_bag_arrays(path)
+    a = bag_read.read_bag_arrays(path)
     # IMU: FRD -> FLU -> FRD is a sign flip, exact; stamps to the nanosecond
     np.testing.assert_array_equal(a["imu"]["gyro"], imu.gyro[ki])
     np.testing.assert_array_equal(a["imu"]["accel"], imu.accel[ki])
@@ -155,8 +157,8 @@ def test_convert_then_read_back_equals_the_source(turin, small_bag):
 
 def test_custom_data_says_how_the_bag_was_made(small_bag, turin):
     path, result = small_bag
-    custom = bags.read_custom_data(path)
-    assert set(custom) == set(bags.CUSTOM_KEYS)
+    custom = bag_read.read_custom_data(path)
+    assert set(custom) == set(bag_write.CUSTOM_KEYS)
     assert all(isinstance(v, str) for v in custom.values())
     assert custom["ins_gnss_fusion.imu_synthesized"] == "true"
     assert "synthesized" in custom["ins_gnss_fusion.imu_source"]
@@ -169,7 +171,7 @@ def test_custom_data_says_how_the_bag_was_made(small_bag, turin):
     lever = json.loads(custom["ins_gnss_fusion.lever_arm"])
     assert lever["body_frd_m"] == [0.0, 0.0, -0.219] and lever["body_flu_m"][2] == 0.219
     assert json.loads(custom["ins_gnss_fusion.gnss_std"])["pos_ned_m"] == [1.0, 1.0, 3.0]
-    assert "FLU" in json.loads(custom["ins_gnss_fusion.frames"])[bags.TOPIC_IMU]
+    assert "FLU" in json.loads(custom["ins_gnss_fusion.frames"])[contract.TOPIC_IMU]
     assert json.loads(custom["ins_gnss_fusion.span"])["duration_limit_s"] == SLICE_S
 
 
@@ -186,11 +188,11 @@ def test_mcap_file_opens_with_the_mcap_reader_and_rosbags(small_bag):
         assert summary.statistics.message_count == result.message_count
         topics = {ch.topic: summary.schemas[ch.schema_id].name
                   for ch in summary.channels.values()}
-        assert topics == {bags.TOPIC_IMU: "sensor_msgs/msg/Imu",
-                          bags.TOPIC_FIX: "sensor_msgs/msg/NavSatFix",
-                          bags.TOPIC_VEL: "geometry_msgs/msg/TwistWithCovarianceStamped",
-                          bags.TOPIC_TRUTH_ODOM: "nav_msgs/msg/Odometry",
-                          bags.TOPIC_TRUTH_FIX: "sensor_msgs/msg/NavSatFix"}
+        assert topics == {contract.TOPIC_IMU: "sensor_msgs/msg/Imu",
+                          contract.TOPIC_FIX: "sensor_msgs/msg/NavSatFix",
+                          contract.TOPIC_VEL: "geometry_msgs/msg/TwistWithCovarianceStamped",
+                          contract.TOPIC_TRUTH_ODOM: "nav_msgs/msg/Odometry",
+                          contract.TOPIC_TRUTH_FIX: "sensor_msgs/msg/NavSatFix"}
         assert all(ch.message_encoding == "cdr" for ch in summary.channels.values())
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
         counts = summary.statistics.channel_message_counts
@@ -199,7 +201,7 @@ def test_mcap_file_opens_with_the_mcap_reader_and_rosbags(small_bag):
         log_times, stamps = [], []
         for _, channel, message in reader.iter_messages(log_time_order=False):
             log_times.append(message.log_time)
-            if channel.topic == bags.TOPIC_IMU:
+            if channel.topic == contract.TOPIC_IMU:
                 data = message.data
                 stamps.append((message.log_time, int.from_bytes(data[4:8], "little")
                                * 10**9 + int.from_bytes(data[8:12], "little")))
@@ -213,92 +215,48 @@ def test_mcap_file_opens_with_the_mcap_reader_and_rosbags(small_bag):
 def test_sqlite3_storage_reads_back_the_same(turin, small_bag, tmp_path):
     ds, synth = turin
     out = tmp_path / "sq"
-    res = bags.convert_dataset(ds, synth.imu, synth.truth, out, storage="sqlite3", seed=0,
+    res = bag_write.convert_dataset(ds, synth.imu, synth.truth, out, storage="sqlite3", seed=0,
                                duration=5.0)
     assert list(out.glob("*.db3")) and not list(out.glob("*.mcap"))
-    a = bags.read_bag_arrays(out)
-    b = bags.read_bag_arrays(small_bag[0])
-    n = res.counts[bags.TOPIC_IMU]
+    a = bag_read.read_bag_arrays(out)
+    b = bag_read.read_bag_arrays(small_bag[0])
+    n = res.counts[contract.TOPIC_IMU]
     assert n == 1000
     np.testing.assert_array_equal(a["imu"]["gyro"], b["imu"]["gyro"][:n])
     np.testing.assert_array_equal(a["gnss"]["llh"], b["gnss"]["llh"][:25])
-    assert bags.read_custom_data(out)["ins_gnss_fusion.seed"] == "0"
+    assert bag_read.read_custom_data(out)["ins_gnss_fusion.seed"] == "0"
 
 
 def test_existing_bag_is_not_overwritten_without_force(turin, tmp_path):
     ds, synth = turin
     out = tmp_path / "b"
-    bags.convert_dataset(ds, synth.imu, synth.truth, out, duration=1.0)
+    bag_write.convert_dataset(ds, synth.imu, synth.truth, out, duration=1.0)
     (out / "README.md").write_text("kept")
     before = sorted(p.name for p in out.iterdir())
-    with pytest.raises(bags.BagError, match="refusing to overwrite"):
-        bags.convert_dataset(ds, synth.imu, synth.truth, out, duration=2.0)
+    with pytest.raises(contract.BagError, match="refusing to overwrite"):
+        bag_write.convert_dataset(ds, synth.imu, synth.truth, out, duration=2.0)
     assert sorted(p.name for p in out.iterdir()) == before
-    assert bags.read_bag_arrays(out)["imu"]["t"].size == 200
-    res = bags.convert_dataset(ds, synth.imu, synth.truth, out, duration=2.0, force=True)
-    assert res.counts[bags.TOPIC_IMU] == 400
+    assert bag_read.read_bag_arrays(out)["imu"]["t"].size == 200
+    res = bag_write.convert_dataset(ds, synth.imu, synth.truth, out, duration=2.0, force=True)
+    assert res.counts[contract.TOPIC_IMU] == 400
     assert (out / "README.md").read_text() == "kept"
-    assert bags.read_bag_arrays(out)["imu"]["t"].size == 400
+    assert bag_read.read_bag_arrays(out)["imu"]["t"].size == 400
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no leftovers
-    with pytest.raises(bags.BagError, match="storage"):
-        bags.convert_dataset(ds, synth.imu, None, tmp_path / "c", storage="rosbag")
+    with pytest.raises(contract.BagError, match="storage"):
+        bag_write.convert_dataset(ds, synth.imu, None, tmp_path / "c", storage="rosbag")
 
 
 def test_reference_truth_and_progress(turin, tmp_path):
     """Without a synthesized truth the ground truth is the 1 Hz reference."""
     ds, synth = turin
     seen = []
-    res = bags.convert_dataset(ds, synth.imu, None, tmp_path / "r", duration=10.0,
+    res = bag_write.convert_dataset(ds, synth.imu, None, tmp_path / "r", duration=10.0,
                                progress=seen.append)
-    assert res.counts[bags.TOPIC_TRUTH_ODOM] == 10
+    assert res.counts[contract.TOPIC_TRUTH_ODOM] == 10
     assert seen == sorted(seen) and seen[-1] == 1.0 and 15 <= len(seen) <= 21
-    tr = bags.read_bag_arrays(tmp_path / "r")["truth"]
+    tr = bag_read.read_bag_arrays(tmp_path / "r")["truth"]
     np.testing.assert_allclose(tr["euler"], ds.ref.euler[:10], rtol=0, atol=1e-12)
     np.testing.assert_allclose(tr["vel_n"], ds.ref.vel_n[:10], rtol=0, atol=1e-12)
-
-
-def test_stamps_carry():
-    sec, ns = bags.stamps_from_seconds(np.array([138001.005, 1.9999999999, 2.0, 0.0]))
-    assert sec.tolist() == [138001, 2, 2, 0]
-    assert ns.tolist() == [5_000_000, 0, 0, 0]
-    assert bags.seconds_from_stamps(138001, 5_000_000) == pytest.approx(138001.005, abs=1e-9)
-
-
-def test_orientation_examples_and_round_trip():
-    # level, heading north: base_link x (forward) points north = ENU +y, yaw +90 deg
-    q = bags.enu_flu_quaternion(quat_from_euler(np.array([0.0, 0.0, 0.0])))
-    np.testing.assert_allclose(q, [0, 0, math.sqrt(0.5), math.sqrt(0.5)], atol=1e-15)
-    # heading east: forward = ENU +x, identity
-    q = bags.enu_flu_quaternion(quat_from_euler(np.array([0.0, 0.0, math.pi / 2])))
-    np.testing.assert_allclose(q, [0, 0, 0, 1], atol=1e-15)
-    # positive pitch (nose up) while heading east: forward points east and up
-    q = bags.enu_flu_quaternion(quat_from_euler(np.array([0.0, 0.3, math.pi / 2])))
-    from scipy.spatial.transform import Rotation
-    fwd = Rotation.from_quat(q).apply([1.0, 0.0, 0.0])
-    assert fwd[2] == pytest.approx(math.sin(0.3)) and fwd[0] == pytest.approx(math.cos(0.3))
-    rng = np.random.default_rng(3)
-    eul = np.column_stack([rng.uniform(-1, 1, 50), rng.uniform(-1.2, 1.2, 50),
-                           rng.uniform(-3, 3, 50)])
-    quat = quat_from_euler(eul)
-    llh = np.column_stack([0.786 + rng.normal(0, 1e-3, 50), 0.1336 + rng.normal(0, 1e-3, 50),
-                           np.full(50, 300.0)])
-    datum = np.array([0.7865, 0.1336, 290.0])
-    back = bags.quat_nb_from_enu_flu(bags.enu_flu_quaternion(quat, llh, datum), llh, datum)
-    np.testing.assert_allclose(np.abs(np.sum(back * quat, axis=1)), 1.0, atol=1e-14)
-
-
-def test_truth_orientation_matches_the_fusion_node_conversion():
-    """The ground truth and the node's odometry use the same map axes (the datum's)."""
-    from ins_gnss_fusion.ros import conversions as cv
-    rng = np.random.default_rng(5)
-    datum = np.array([0.7865, 0.1336, 290.0])
-    for _ in range(20):
-        quat = quat_from_euler(rng.uniform([-0.5, -0.5, -3], [0.5, 0.5, 3]))
-        llh = datum + np.array([rng.normal(0, 3e-4), rng.normal(0, 3e-4), 5.0])
-        h_map, _ = cv.map_rotation(llh, datum)
-        expect = np.array(cv.map_orientation(quat, h_map))
-        got = bags.enu_flu_quaternion(quat, llh, datum)
-        np.testing.assert_allclose(got * np.sign(got @ expect), expect, rtol=0, atol=1e-14)
 
 
 # ---------------------------------------------------------------------------------- output bag
@@ -309,12 +267,12 @@ def _write_output_bag(path, rows, datum, outage_log):
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
+    from ins_gnss_fusion.data.cdr import typestore
     from sensor_msgs.msg import NavSatFix
     from std_msgs.msg import Bool
 
     from ins_gnss_fusion.ros import conversions as cv
-    ts = get_typestore(Stores.ROS2_JAZZY)
+    ts = typestore()
     arw = np.array([1.6e-4, 1.6e-4, 1.8e-4])
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c_odo = w.add_connection("/odometry/filtered", "nav_msgs/msg/Odometry", typestore=ts)
@@ -328,31 +286,31 @@ def _write_output_bag(path, rows, datum, outage_log):
         for k, (t, quat, llh, vel, bg, ba, P) in enumerate(rows):
             log = 1_000_000_000 * (k + 1)           # receive times, 1 s apart
             sec, nsec = cv.sec_to_sec_nsec(t)
-            h_map, mat_map = cv.map_rotation(llh, datum)
+            h_map, mat_map = frames.map_rotation(llh, datum)
             mat_nb = dcm_from_quat(quat)
             od = Odometry()
             od.header.stamp.sec, od.header.stamp.nanosec = sec, nsec
             od.header.frame_id, od.child_frame_id = "map", "base_link"
             e, n, u = earth.llh_to_enu(llh, datum)
             od.pose.pose.position.x, od.pose.pose.position.y, od.pose.pose.position.z = e, n, u
-            o = cv.map_orientation(quat, h_map)
+            o = frames.map_orientation(quat, h_map)
             od.pose.pose.orientation.x, od.pose.pose.orientation.y = o[0], o[1]
             od.pose.pose.orientation.z, od.pose.pose.orientation.w = o[2], o[3]
-            od.pose.covariance = cv.pose_covariance(P, quat, mat_map, mat_nb).ravel()
+            od.pose.covariance = frames.pose_covariance(P, quat, mat_map, mat_nb).ravel()
             vb = mat_nb @ vel
             od.twist.twist.linear.x, od.twist.twist.linear.y = vb[0], -vb[1]
             od.twist.twist.linear.z = -vb[2]
-            od.twist.covariance = cv.twist_covariance(P, quat, vb, arw, 0.1, mat_nb).ravel()
+            od.twist.covariance = frames.twist_covariance(P, quat, vb, arw, 0.1, mat_nb).ravel()
             nf = NavSatFix()
             nf.header.stamp.sec, nf.header.stamp.nanosec = sec, nsec
             nf.latitude, nf.longitude, nf.altitude = cv.degrees_from_llh(llh)
-            nf.position_covariance = cv.navsat_covariance(P).ravel()
+            nf.position_covariance = frames.navsat_covariance(P).ravel()
             nf.position_covariance_type = NavSatFix.COVARIANCE_TYPE_KNOWN
             msgs += [(c_odo, log, serialize_message(od)), (c_fix, log, serialize_message(nf))]
             for conn, b in ((c_bg, bg), (c_ba, ba)):
                 v = Vector3Stamped()
                 v.header.stamp.sec, v.header.stamp.nanosec = sec, nsec
-                v.vector.x, v.vector.y, v.vector.z = cv.flu_frd(b)
+                v.vector.x, v.vector.y, v.vector.z = frames.flu_frd(b)
                 msgs.append((conn, log, serialize_message(v)))
         for log, state in outage_log:
             msgs.append((c_out, log, serialize_message(Bool(data=state))))
@@ -388,7 +346,7 @@ def test_odometry_bag_to_solution_round_trip(tmp_path):
     path = tmp_path / "out"
     _write_output_bag(path, rows, datum, outages)
     for kw in ({}, {"datum": datum}):
-        sol = bags.odometry_bag_to_solution(path, **kw)
+        sol = bag_solution.odometry_bag_to_solution(path, **kw)
         assert tuple(sol) == SOLUTION_COLUMNS
         assert all(v.shape == (12,) for v in sol.values())
         for k, e in enumerate(expect):
@@ -449,11 +407,11 @@ def test_player_to_recorder_is_lossless_and_byte_identical(small_bag, tmp_path):
         assert len(got) == len(sent) == result.counts[topic], topic
         assert got == sent, f"{topic}: bytes or order differ"
     # same stamps as the source, read through the arrays
-    np.testing.assert_array_equal(bags.read_bag_arrays(out)["imu"]["t"],
-                                  bags.read_bag_arrays(src)["imu"]["t"])
+    np.testing.assert_array_equal(bag_read.read_bag_arrays(out)["imu"]["t"],
+                                  bag_read.read_bag_arrays(src)["imu"]["t"])
     # /clock: bag time, increasing, from the first to the last stamp
-    from rosbags.typesys import Stores, get_typestore
-    ts = get_typestore(Stores.ROS2_JAZZY)
+    from ins_gnss_fusion.data.cdr import typestore
+    ts = typestore()
     clock = [ts.deserialize_cdr(d, "rosgraph_msgs/msg/Clock").clock for _, d in b["/clock"]]
     ck = np.array([c.sec * 10**9 + c.nanosec for c in clock])
     assert len(ck) >= 100
@@ -461,7 +419,7 @@ def test_player_to_recorder_is_lossless_and_byte_identical(small_bag, tmp_path):
     assert ck[0] == min(s for msgs in a.values() for s, _ in msgs)
     assert ck[-1] == max(s for msgs in a.values() for s, _ in msgs)
     # the recorder's log times are receive times (wall clock), not the stamps
-    log_times = np.array([s for s, _ in b[bags.TOPIC_IMU]])
+    log_times = np.array([s for s, _ in b[contract.TOPIC_IMU]])
     assert log_times[0] > 1.5e18 and (log_times[-1] - log_times[0]) / 1e9 < wall
     print(f"lossless replay of {result.message_count} messages in {wall:.2f} s wall "
           f"(including process start-up)")
@@ -500,8 +458,8 @@ def test_recorder_closes_the_bag_on_sigterm(tmp_path, ros):
         log.close()
         node.destroy_node()
     got = _raw_by_topic(out)[topic]
-    from rosbags.typesys import Stores, get_typestore
-    ts = get_typestore(Stores.ROS2_JAZZY)
+    from ins_gnss_fusion.data.cdr import typestore
+    ts = typestore()
     msgs = [ts.deserialize_cdr(d, "geometry_msgs/msg/PointStamped") for _, d in got]
     assert [m.header.frame_id for m in msgs] == [f"m{k}" for k in range(20)]
     assert [m.point.x for m in msgs] == list(range(20))
@@ -634,6 +592,52 @@ def test_player_refuses_a_missing_bag_and_unknown_topics(small_bag, ros, tmp_pat
         _player(ros, small_bag[0], rate="fast")
 
 
+def test_write_bag_from_plain_arrays(tmp_path):
+    """The generic writer: per-fix covariances and status, a full IMU covariance, optional
+    topics left out; read back in the core's conventions."""
+    from ins_gnss_fusion.data.cdr import typestore
+    rng = np.random.default_rng(2)
+    n_imu, n_fix = 50, 5
+    t_imu = 1000.0 + np.arange(n_imu) * 0.01
+    imu = bag_write.ImuSeries(t=t_imu, gyro=rng.normal(size=(n_imu, 3)),
+                              accel=rng.normal(size=(n_imu, 3)),
+                              gyro_cov=np.diag([1e-6, 2e-6, 3e-6]),
+                              accel_cov=np.array([[4.0, 0.5, 0.1], [0.5, 3.0, -0.2],
+                                                  [0.1, -0.2, 2.0]]) * 1e-4)
+    a = rng.normal(size=(n_fix, 3, 3))
+    cov_ned = a @ np.swapaxes(a, 1, 2) + np.eye(3)
+    cov_ned[0] = np.diag([1.0, 2.0, 3.0])
+    fixes = bag_write.FixSeries(t=1000.0 + np.arange(n_fix) * 0.1,
+                                llh=np.array([0.786, 0.1336, 300.0]) + rng.normal(0, 1e-6,
+                                                                                 (n_fix, 3)),
+                                cov_ned=cov_ned, status=np.array([0, 1, 2, -1, 0]))
+    vel = bag_write.VelocitySeries(t=fixes.t[1:], vel_ned=rng.normal(size=(n_fix - 1, 3)),
+                                   cov_ned=np.diag([0.01, 0.02, 0.03]))
+    out = tmp_path / "plain"
+    res = bag_write.write_bag(out, imu, fixes, vel, custom_data={"who": "a test"})
+    assert res.counts == {contract.TOPIC_IMU: n_imu, contract.TOPIC_FIX: n_fix,
+                          contract.TOPIC_VEL: n_fix - 1}
+    back = bag_read.read_bag_arrays(out)
+    assert set(back["topics"]) == set(res.counts) and back["truth"] == {}
+    assert back["custom"] == {"who": "a test"}
+    np.testing.assert_array_equal(back["imu"]["gyro"], imu.gyro)
+    np.testing.assert_allclose(back["imu"]["t"], t_imu, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(back["imu"]["accel_cov"][7], imu.accel_cov)
+    np.testing.assert_array_equal(back["imu"]["gyro_cov"][0], imu.gyro_cov)
+    np.testing.assert_array_equal(back["gnss"]["status"], fixes.status)
+    np.testing.assert_array_equal(back["gnss"]["pos_cov_ned"], cov_ned)
+    np.testing.assert_allclose(back["gnss"]["llh"], fixes.llh, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(back["gnss"]["vel_n"], vel.vel_ned)
+    np.testing.assert_array_equal(back["gnss"]["vel_cov_ned"][-1], vel.cov_ned)
+    types = [typestore().deserialize_cdr(data, msgtype).position_covariance_type
+             for topic, msgtype, _, data in bag_read.iter_bag(out, [contract.TOPIC_FIX])]
+    assert types == [2, 3, 3, 3, 3]           # DIAGONAL_KNOWN, then KNOWN
+    with pytest.raises(contract.BagError, match="non-finite"):
+        bag_write.write_bag(tmp_path / "nan", imu, bag_write.FixSeries(
+            t=np.array([np.nan]), llh=fixes.llh[:1], cov_ned=np.eye(3)))
+    assert not (tmp_path / "nan").exists()
+
+
 def test_a_real_imu_file_is_named_with_its_checksum(turin, tmp_path):
     from ins_gnss_fusion.data.turin import ImuData
     ds, synth = turin
@@ -641,8 +645,8 @@ def test_a_real_imu_file_is_named_with_its_checksum(turin, tmp_path):
     imu = ImuData(t=synth.imu.t[:n], gyro=synth.imu.gyro[:n], accel=synth.imu.accel[:n],
                   freq=200.0, synthesized=False, source="/data/ekinox_imu.mat",
                   sha256="ab" * 32, original=False)
-    bags.convert_dataset(ds, imu, None, tmp_path / "real", duration=2.0)
-    custom = bags.read_custom_data(tmp_path / "real")
+    bag_write.convert_dataset(ds, imu, None, tmp_path / "real", duration=2.0)
+    custom = bag_read.read_custom_data(tmp_path / "real")
     assert custom["ins_gnss_fusion.imu_synthesized"] == "false"
     assert custom["ins_gnss_fusion.imu_source"] == f"file /data/ekinox_imu.mat (sha256 {'ab' * 32})"
     assert custom["ins_gnss_fusion.imu_sha256"] == "ab" * 32
@@ -653,7 +657,7 @@ def test_a_real_imu_file_is_named_with_its_checksum(turin, tmp_path):
 def test_conversion_is_deterministic(turin, tmp_path):
     ds, synth = turin
     for name in ("a", "b"):      # same bag name (the MCAP embeds its metadata.yaml)
-        bags.convert_dataset(ds, synth.imu, synth.truth, tmp_path / name / "bag", seed=0,
+        bag_write.convert_dataset(ds, synth.imu, synth.truth, tmp_path / name / "bag", seed=0,
                              duration=3.0)
     assert ((tmp_path / "a" / "bag" / "bag.mcap").read_bytes()
             == (tmp_path / "b" / "bag" / "bag.mcap").read_bytes())

@@ -8,9 +8,12 @@ import pytest
 from scipy.stats import chi2
 
 from ins_gnss_fusion import config, pipeline
+from ins_gnss_fusion.data.turin import turin_parameters
+from ins_gnss_fusion.fusion import FusionEngine, new_filter
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import quat_mult
-from ins_gnss_fusion.core.filter import GnssFix, InsGnssFilter, NavState, initial_covariance
+from ins_gnss_fusion.core.estimator import NavState, initial_covariance
+from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
 from ins_gnss_fusion.core.state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, POS, VEL
 from ins_gnss_fusion.data.gnss_sim import simulate_gnss
 from ins_gnss_fusion.data.synth import synthesize_imu
@@ -18,6 +21,46 @@ from ins_gnss_fusion.data.turin import load_reference
 
 REF = "bags/turin/ref.mat"
 LEVER = np.array([0.0, 0.0, -0.219])
+
+
+def _params(**values):
+    """The Turin profile (the synthesized IMU has the Ekinox errors) with some values set."""
+    return config.validate({**turin_parameters(), **values})
+
+
+def _epochs(measurements):
+    """The measurements grouped by stamp: one list per GNSS epoch."""
+    out = []
+    for m in measurements:
+        if out and out[-1][0].t == m.t:
+            out[-1].append(m)
+        else:
+            out.append([m])
+    return out
+
+
+def _push(filt, epoch):
+    """Push the measurements of one epoch; the result of its position measurement."""
+    results = [filt.push(m) for m in epoch]
+    return results[0]
+
+
+def _fix(t, llh, cov):
+    return [GnssPosition(t, np.asarray(llh, dtype=float), cov)]
+
+
+def _moved(epoch, **changes):
+    """An epoch with its position (or, for vel_n, its velocity) measurement changed."""
+    out = []
+    for m in epoch:
+        fields = {k: v for k, v in changes.items() if k in m.__dataclass_fields__}
+        out.append(dataclasses.replace(m, **fields) if fields else m)
+    return out
+
+
+def _x(filt):
+    nav = filt.nav
+    return np.concatenate([nav.quat, nav.llh, nav.vel_n])
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +71,7 @@ def ref():
 def _start(params, truth, seed):
     """Initial state drawn from the initial covariance around the truth (so that the
     initial error really has the covariance the filter is told)."""
-    imu = params.imu_model()
+    imu = params.imu
     P0 = initial_covariance(truth.euler[0], np.array(params["initial_state.att_std"]),
                             np.array(params["initial_state.pos_std"]),
                             np.array(params["initial_state.vel_std"]), imu)
@@ -51,17 +94,19 @@ def _simulate(ref, seed, duration, params):
 
 @pytest.fixture(scope="module")
 def sim600(ref):
-    params = config.validate({"filter.gate_probability": 0.0})
+    params = _params(**{"filter.gate_probability": 0.0})
     sr, gnss, nav, P0 = _simulate(ref, 1, 600.0, params)
     n200, n = int(200 * 200) + 1, int(600 * 200) + 1
-    fixes = pipeline.gnss_fixes(gnss, params)
-    filt = InsGnssFilter(params.filter_config(), sr.imu.t[0], nav, P0)
-    first = pipeline.run_filter(filt, sr.imu.t[1:n200], sr.imu.gyro[1:n200],
-                                sr.imu.accel[1:n200], [f for f in fixes if f.t <= filt.t + 200],
-                                10.0)
-    at200 = (filt.t, filt.bias_tuples(), filt.P)
-    rest = pipeline.run_filter(filt, sr.imu.t[n200:n], sr.imu.gyro[n200:n],
-                               sr.imu.accel[n200:n], [f for f in fixes if f.t > at200[0]], 10.0)
+    fixes = pipeline.gnss_measurements(gnss, params)
+    engine = FusionEngine(params, output_rate=10.0)
+    engine.start(sr.imu.t[0], nav, P0)
+    filt = engine.filter
+    first = pipeline.run_engine(engine, sr.imu.t[1:n200], sr.imu.gyro[1:n200],
+                                sr.imu.accel[1:n200], [f for f in fixes if f.t <= filt.t + 200])
+    nav200 = filt.nav
+    at200 = (filt.t, (nav200.gyro_bias, nav200.accel_bias), filt.P)
+    rest = pipeline.run_engine(engine, sr.imu.t[n200:n], sr.imu.gyro[n200:n],
+                               sr.imu.accel[n200:n], [f for f in fixes if f.t > at200[0]])
     sol = {c: np.concatenate([first.solution[c], rest.solution[c]]) for c in first.solution}
     res = dataclasses.replace(rest, solution=sol,
                               cov_blocks=np.concatenate([first.cov_blocks, rest.cov_blocks]))
@@ -94,7 +139,7 @@ def test_biases_end_within_three_sigma_and_converge_within_200_s(sim600):
     sr, res, filt, P0, at200 = sim600
     tg = sr.errors.total_gyro_bias()
     ta = sr.errors.total_accel_bias()
-    for t, (bg, ba), P in ((filt.t, filt.bias_tuples(), filt.P), at200):
+    for t, (bg, ba), P in ((filt.t, (filt.nav.gyro_bias, filt.nav.accel_bias), filt.P), at200):
         k = np.searchsorted(sr.truth.t, t)
         sg = _bias_sigma(P, BG_RW, BG_GM)
         sa = _bias_sigma(P, BA_RW, BA_GM)
@@ -111,27 +156,27 @@ def test_biases_end_within_three_sigma_and_converge_within_200_s(sim600):
 
 
 def _short(ref, seconds=30.0, seed=5):
-    params = config.validate({"filter.gate_probability": 0.0})
+    params = _params(**{"filter.gate_probability": 0.0})
     sr, gnss, nav, P0 = _simulate(ref, seed, seconds, params)
     n = int(seconds * 200) + 1
-    return params, sr, pipeline.gnss_fixes(gnss, params), nav, P0, n
+    return params, sr, _epochs(pipeline.gnss_measurements(gnss, params)), nav, P0, n
 
 
 def _feed(params, sr, fixes, nav, P0, n, lag=0, cov_steps=None):
-    cfg = params.filter_config()
     if cov_steps is not None:
-        cfg = dataclasses.replace(cfg, cov_steps=cov_steps)
-    filt = InsGnssFilter(cfg, sr.imu.t[0], nav, P0)
+        params = config.validate({**params.values, "filter.cov_steps": cov_steps})
+    filt = new_filter(params, sr.imu.t[0], nav, P0)
     t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
     fi, results = 0, []
     for k in range(1, n):
         filt.push_imu(t[k], g[k], a[k])
         # deliver each fix `lag` IMU samples after its stamp (0: before the IMU reaches it)
-        while fi < len(fixes) and fixes[fi].t <= t[max(k - lag, 0)] + (0.005 if lag == 0 else 0):
-            results.append(filt.push_gnss(fixes[fi]))
+        while fi < len(fixes) and fixes[fi][0].t <= t[max(k - lag, 0)] + (0.005 if lag == 0
+                                                                          else 0):
+            results.append(_push(filt, fixes[fi]))
             fi += 1
     for fix in fixes[fi:]:      # the last ones, late
-        results.append(filt.push_gnss(fix))
+        results.append(_push(filt, fix))
     return filt, results
 
 
@@ -139,9 +184,9 @@ def test_a_late_fix_gives_the_same_state_as_one_in_time(ref):
     params, sr, fixes, nav, P0, n = _short(ref)
     a, ra = _feed(params, sr, fixes, nav, P0, n, lag=0)
     b, rb = _feed(params, sr, fixes, nav, P0, n, lag=40)   # 0.2 s late
-    assert b.stats["gnss_late"] > 100 and a.stats["gnss_late"] == 0, (a.stats, b.stats)
-    assert a.stats["gnss_applied"] == b.stats["gnss_applied"] == len(fixes)
-    np.testing.assert_allclose(b.state_tuple(), a.state_tuple(), rtol=0, atol=1e-12)
+    assert b.stats.late["gnss_pos"] > 100 and not a.stats.late, (a.stats, b.stats)
+    assert a.stats.applied == b.stats.applied == {"gnss_pos": len(fixes), "gnss_vel": len(fixes)}
+    np.testing.assert_allclose(_x(b), _x(a), rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.P, a.P, rtol=1e-10, atol=1e-18)
 
 
@@ -149,32 +194,33 @@ def test_a_fix_between_samples_is_applied_at_its_own_stamp(ref):
     # splitting the IMU interval at the fix equals an IMU record that has a sample there
     params, sr, fixes, nav, P0, n = _short(ref, seconds=2.0)
     # the Turin fixes fall on IMU stamps; a real receiver's do not
-    fix = dataclasses.replace(fixes[2], t=fixes[2].t + 0.0023)
-    assert not np.any(np.isclose(sr.imu.t, fix.t, atol=1e-6, rtol=0))
-    k = int(np.searchsorted(sr.imu.t, fix.t))
-    cfg = dataclasses.replace(params.filter_config(), cov_steps=1)
-    split = InsGnssFilter(cfg, sr.imu.t[0], nav, P0)
-    extra = InsGnssFilter(cfg, sr.imu.t[0], nav, P0)
+    fix = _moved(fixes[2], t=fixes[2][0].t + 0.0023)
+    t_fix = fix[0].t
+    assert not np.any(np.isclose(sr.imu.t, t_fix, atol=1e-6, rtol=0))
+    k = int(np.searchsorted(sr.imu.t, t_fix))
+    params = config.validate({**params.values, "filter.cov_steps": 1})
+    split = new_filter(params, sr.imu.t[0], nav, P0)
+    extra = new_filter(params, sr.imu.t[0], nav, P0)
     for j in range(1, k + 3):
         sample = (sr.imu.gyro[j].tolist(), sr.imu.accel[j].tolist())
         if j == k:
-            split.push_gnss(fix)
+            _push(split, fix)
             split.push_imu(sr.imu.t[j], *sample)
-            extra.push_imu(fix.t, *sample)
-            extra.push_gnss(fix)
+            extra.push_imu(t_fix, *sample)
+            _push(extra, fix)
             extra.push_imu(sr.imu.t[j], *sample)
         else:
             split.push_imu(sr.imu.t[j], *sample)
             extra.push_imu(sr.imu.t[j], *sample)
-    np.testing.assert_allclose(split.state_tuple(), extra.state_tuple(), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(_x(split), _x(extra), rtol=0, atol=1e-13)
     # and applying it at the nearest sample instead would differ measurably
-    near = InsGnssFilter(cfg, sr.imu.t[0], nav, P0)
+    near = new_filter(params, sr.imu.t[0], nav, P0)
     for j in range(1, k + 3):
         sample = (sr.imu.gyro[j].tolist(), sr.imu.accel[j].tolist())
         near.push_imu(sr.imu.t[j], *sample)
         if j == k:
-            near.push_gnss(dataclasses.replace(fix, t=float(sr.imu.t[j])))
-    diff = np.abs(np.array(near.state_tuple()) - np.array(split.state_tuple()))
+            _push(near, _moved(fix, t=float(sr.imu.t[j])))
+    diff = np.abs(_x(near) - _x(split))
     assert diff[7:10].max() > 1e-7
 
 
@@ -182,7 +228,7 @@ def test_covariance_every_10_steps_gives_the_same_solution_as_every_step(ref):
     params, sr, fixes, nav, P0, n = _short(ref, seconds=120.0, seed=7)
     a, _ = _feed(params, sr, fixes, nav, P0, n, cov_steps=1)
     b, _ = _feed(params, sr, fixes, nav, P0, n, cov_steps=10)
-    xa, xb = np.array(a.state_tuple()), np.array(b.state_tuple())
+    xa, xb = _x(a), _x(b)
     dr = earth.llh_delta_to_ned(xb[4:7], xa[4:7])
     assert np.linalg.norm(dr) < 5e-3          # m, against a 1 m GNSS noise
     assert np.abs(xa[7:10] - xb[7:10]).max() < 1e-3
@@ -192,73 +238,72 @@ def test_covariance_every_10_steps_gives_the_same_solution_as_every_step(ref):
 
 def test_bad_input_is_refused_counted_and_loses_nothing(ref):
     params, sr, fixes, nav, P0, n = _short(ref, seconds=3.0)
-    filt = InsGnssFilter(params.filter_config(), sr.imu.t[0], nav, P0)
+    filt = new_filter(params, sr.imu.t[0], nav, P0)
     t, g, a = sr.imu.t, sr.imu.gyro.tolist(), sr.imu.accel.tolist()
     for k in range(1, 100):
         filt.push_imu(t[k], g[k], a[k])
-    before = filt.state_tuple()
+    before = _x(filt)
     assert filt.push_imu(t[100], [math.nan, 0, 0], a[100]) == "non-finite value"
     assert filt.push_imu(t[100], g[100], [0, math.inf, 0]) == "non-finite value"
     assert filt.push_imu(t[99], g[99], a[99]) == "duplicate stamp"
     assert filt.push_imu(t[50], g[50], a[50]) == "stamp went backwards"
-    assert filt.state_tuple() == before
-    good = fixes[3]
-    bad = [dataclasses.replace(good, llh=np.array([math.nan, 0.1, 0.0])),
-           dataclasses.replace(good, cov_pos_ned=np.zeros((3, 3))),
-           dataclasses.replace(good, cov_pos_ned=-np.eye(3)),
-           dataclasses.replace(good, vel_n=np.array([0.0, math.inf, 0.0])),
-           dataclasses.replace(good, llh=np.array([2.0, 0.1, 0.0]))]
-    for fix in bad:
-        assert filt.push_gnss(fix).status == "rejected"
-    assert sum(filt.stats["gnss_rejected"].values()) == len(bad)
-    old = dataclasses.replace(fixes[0], t=float(t[0]) - 10.0)
-    r = filt.push_gnss(old)
+    assert np.array_equal(_x(filt), before)
+    pos, vel = fixes[3]
+    bad = [dataclasses.replace(pos, llh=np.array([math.nan, 0.1, 0.0])),
+           dataclasses.replace(pos, cov_ned=np.zeros((3, 3))),
+           dataclasses.replace(pos, cov_ned=-np.eye(3)),
+           dataclasses.replace(vel, vel_n=np.array([0.0, math.inf, 0.0])),
+           dataclasses.replace(pos, llh=np.array([2.0, 0.1, 0.0]))]
+    for m in bad:
+        assert filt.push(m).status == "rejected"
+    assert filt.stats.rejected == {
+        "gnss_pos": {"non-finite position": 1, "position covariance not positive definite": 2,
+                     "latitude or longitude out of range": 1},
+        "gnss_vel": {"non-finite velocity": 1}}
+    r = filt.push(dataclasses.replace(pos, t=float(t[0]) - 10.0))
     assert r.status == "rejected" and "history" in r.reason
-    assert filt.state_tuple() == before
+    assert np.array_equal(_x(filt), before)
     # the good samples still go through afterwards
     assert filt.push_imu(t[100], g[100], a[100]) is True
-    assert filt.stats["imu_rejected"] == {"non-finite value": 2, "duplicate stamp": 1,
-                                          "stamp went backwards": 1}
+    assert filt.stats.imu_rejected == {"non-finite value": 2, "duplicate stamp": 1,
+                                       "stamp went backwards": 1}
 
 
 def test_a_gnss_jump_is_gated_then_accepted_when_it_persists(ref):
-    params = config.validate({"filter.gate_reset_time": 2.0})
+    params = _params(**{"filter.gate_reset_time": 2.0})
     sr, gnss, nav, P0 = _simulate(ref, 9, 40.0, params)
-    fixes = pipeline.gnss_fixes(gnss, params)
-    filt = InsGnssFilter(params.filter_config(), sr.imu.t[0], nav, P0)
+    fixes = _epochs(pipeline.gnss_measurements(gnss, params))
+    filt = new_filter(params, sr.imu.t[0], nav, P0)
     jump_t = sr.imu.t[0] + 20.0
     t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
     fi, out = 0, []
     for k in range(1, 40 * 200):
         filt.push_imu(t[k], g[k], a[k])
         # fixes delivered once the IMU has reached them, so each result is final
-        while fi < len(fixes) and fixes[fi].t <= t[k]:
+        while fi < len(fixes) and fixes[fi][0].t <= t[k]:
             fix = fixes[fi]
-            if fix.t > jump_t:   # the receiver's position jumps 30 m north and stays there
-                fix = dataclasses.replace(fix, llh=earth.ned_to_llh([30.0, 0, 0], fix.llh))
-            out.append((fix.t, filt.push_gnss(fix)))
+            if fix[0].t > jump_t:   # the receiver's position jumps 30 m north and stays there
+                fix = _moved(fix, llh=earth.ned_to_llh([30.0, 0, 0], fix[0].llh))
+            out.append((fix[0].t, _push(filt, fix)))
             fi += 1
     bad = [(tt - jump_t, r) for tt, r in out if tt < jump_t and r.status != "applied"]
     assert not bad, bad
     after = [r for tt, r in out if jump_t < tt < jump_t + 1.9]
-    assert after and all("pos" in r.reason or r.status == "rejected" for r in after), after
-    assert filt.stats["gnss_forced"] >= 1
+    assert after and all(r.status == "gated" for r in after), after
+    assert filt.stats.forced.get("gnss_pos", 0) >= 1
     late = [r for tt, r in out if tt > jump_t + 10.0]
-    assert late and all(r.status == "applied" and not r.reason for r in late[-10:])
+    assert late and all(r.status == "applied" for r in late[-10:])
 
 
 def _still_filter(history=2.0):
-    params = config.validate({})
-    cfg = dataclasses.replace(params.filter_config(), history=history,
-                              lever_arm_b=np.zeros(3))
+    params = _params(**{"filter.history": history, "gnss.lever_arm": [0.0, 0.0, 0.0]})
     llh = np.array([0.7877, 0.1334, 250.0])
     euler = np.array([0.0, 0.0, 0.3])
     from ins_gnss_fusion.core.attitude import quat_from_euler
     nav = NavState(quat_from_euler(euler), llh, np.zeros(3), np.zeros(3), np.zeros(3))
-    P0 = initial_covariance(euler, [0.01, 0.01, 0.05], [10, 10, 10], [0.1] * 3,
-                            params.imu_model())
+    P0 = initial_covariance(euler, [0.01, 0.01, 0.05], [10, 10, 10], [0.1] * 3, params.imu)
     still = ((0.0, 0.0, 0.0), (0.0, 0.0, -float(earth.gravity(llh[0], llh[2]))))
-    return InsGnssFilter(cfg, 0.0, nav, P0), llh, still
+    return new_filter(params, 0.0, nav, P0), llh, still
 
 
 def _north(llh, metres):
@@ -271,22 +316,21 @@ def test_a_late_fix_retries_the_fixes_the_gate_refused_before_it():
     results = {}
     for order in ("stamp", "A first"):
         filt, llh, still = _still_filter()
-        a = GnssFix(1.0, _north(llh, 50.0), np.eye(3) * 0.25)
-        b = GnssFix(0.9, _north(llh, 50.0), np.eye(3) * 100.0)
+        a = _fix(1.0, _north(llh, 50.0), np.eye(3) * 0.25)
+        b = _fix(0.9, _north(llh, 50.0), np.eye(3) * 100.0)
         for k in range(1, 301):
             t = k * 0.005
             if order == "stamp" and abs(t - 0.9) < 1e-9:
-                filt.push_gnss(b)
+                _push(filt, b)
             if order == "stamp" and abs(t - 1.0) < 1e-9:
-                filt.push_gnss(a)
+                _push(filt, a)
             filt.push_imu(t, *still)
             if order == "A first" and abs(t - 1.05) < 1e-9:
-                assert filt.push_gnss(a).status == "rejected"
-                filt.push_gnss(b)
-        results[order] = (np.array(filt.state_tuple()), dict(filt.stats["gnss_rejected"]),
-                          filt.stats["gnss_applied"])
+                assert _push(filt, a).status == "gated"
+                _push(filt, b)
+        results[order] = (_x(filt), dict(filt.stats.rejected), dict(filt.stats.applied))
     (xs, rs, ns), (xa, ra, na) = results["stamp"], results["A first"]
-    assert ns == na == 2 and rs == ra == {}
+    assert ns == na == {"gnss_pos": 2} and rs == ra == {}
     np.testing.assert_allclose(xa, xs, rtol=0, atol=1e-12)
     assert earth.llh_delta_to_ned(xs[4:7], llh)[0] > 45.0
 
@@ -295,18 +339,18 @@ def test_trimming_the_history_keeps_every_fix_a_rewind_can_undo():
     states = []
     for late in (False, True):
         filt, llh, still = _still_filter(history=2.0)
-        a = GnssFix(1.0025, _north(llh, 3.0), np.eye(3) * 0.25)
-        b = GnssFix(1.003, llh.copy(), np.eye(3) * 100.0)
+        a = _fix(1.0025, _north(llh, 3.0), np.eye(3) * 0.25)
+        b = _fix(1.003, llh.copy(), np.eye(3) * 100.0)
         for k in range(1, 1000):
             if k == 200:
-                filt.push_gnss(a)
+                _push(filt, a)
                 if not late:
-                    filt.push_gnss(b)
+                    _push(filt, b)
             filt.push_imu(k * 0.005, *still)
             if late and k == 601:        # 2 s later: B is at the edge of the history
-                assert filt.push_gnss(b).status == "applied"
-        assert filt.stats["gnss_applied"] == 2
-        states.append(np.array(filt.state_tuple()))
+                assert _push(filt, b).status == "applied"
+        assert filt.stats.applied == {"gnss_pos": 2}
+        states.append(_x(filt))
     np.testing.assert_allclose(states[1], states[0], rtol=0, atol=1e-12)
 
 
@@ -314,8 +358,8 @@ def test_gauss_markov_bias_estimates_decay_with_their_correlation_time():
     filt, llh, still = _still_filter()
     dx = np.zeros(21)
     dx[BA_GM] = [1e-3, 0.0, 0.0]            # tau_x = 0.5 s for the Ekinox accelerometer
-    filt._inject(dx)
-    b0 = filt.bias_tuples()[1][0]
+    filt.estimator._inject(dx)
+    b0 = filt.nav.accel_bias[0]
     for k in range(1, 201):                   # 1 s
         filt.push_imu(k * 0.005, *still)
-    assert filt.bias_tuples()[1][0] == pytest.approx(b0 * math.exp(-1.0 / 0.5), rel=1e-9)
+    assert filt.nav.accel_bias[0] == pytest.approx(b0 * math.exp(-1.0 / 0.5), rel=1e-9)

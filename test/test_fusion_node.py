@@ -24,11 +24,11 @@ import time
 import numpy as np
 import pytest
 
-from ins_gnss_fusion import config
+from ins_gnss_fusion import config, frames
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import euler_from_quat, wrap_angle
-from ins_gnss_fusion.core.filter import InsGnssFilter
 from ins_gnss_fusion.core.initialization import from_parameters
+from ins_gnss_fusion.data.turin import turin_parameters
 from ins_gnss_fusion.pipeline import run_filter
 from synthetic_drive import LEVER_ARM, make_drive, messages, offline_inputs
 
@@ -54,6 +54,8 @@ class Harness:
         from ins_gnss_fusion.ros.fusion_node import FusionNode
 
         self.ns = f"/fn{os.getpid()}_{next(_ns)}"
+        # the drives are synthesized with the Ekinox errors: the filter is told so
+        overrides = {**turin_parameters(), **overrides}
         self.node = FusionNode(namespace=self.ns, parameter_overrides=[
             Parameter(k, value=v) for k, v in overrides.items()])
         self.tester = rclpy.create_node("tester", namespace=self.ns)
@@ -183,7 +185,7 @@ def same_input(ros, drive):
     # one diagnostics report, the one asked for at the end: its rates cover the whole drive
     overrides = dict(_param_init(drive), sort_window=0.1, output_rate=50.0,
                      diagnostics_rate=0.01)
-    params = config.validate(overrides)
+    params = config.validate({**turin_parameters(), **overrides})
     h = Harness(overrides)
     try:
         start = time.perf_counter()
@@ -199,9 +201,8 @@ def same_input(ros, drive):
     finally:
         h.close()
     t, gyro, accel, fixes = offline_inputs(imu, gnss, params)
-    _, nav0, P0 = from_parameters(params)
-    filt = InsGnssFilter(params.filter_config(), t[0], nav0, P0)
-    res = run_filter(filt, t, gyro, accel, fixes, output_rate=50.0)
+    _, nav0, P0 = from_parameters(params.init, params.imu)
+    res = run_filter(params, t[0], nav0, P0, t, gyro, accel, fixes, output_rate=50.0)
     print(f"\nnode: {len(imu)} IMU + {len(gnss)} GNSS epochs in {wall:.2f} s wall; "
           f"{len(out['odom'])} outputs")
     return dict(out=out, res=res, diag=(st, kv), diag_again=kv_again, counts=node_counts,
@@ -245,8 +246,8 @@ def test_node_solution_equals_the_offline_run(same_input):
     att = []
     for m, llh in zip(odom, llh_off):
         o = m.pose.pose.orientation
-        h_map, _ = cv.map_rotation(llh, datum)
-        att.append(euler_from_quat(cv.quat_from_map_orientation((o.x, o.y, o.z, o.w), h_map)))
+        h_map, _ = frames.map_rotation(llh, datum)
+        att.append(euler_from_quat(frames.quat_from_map_orientation((o.x, o.y, o.z, o.w), h_map)))
     eul_off = np.column_stack([sol["roll"], sol["pitch"], sol["yaw"]])
     d_att = np.abs(wrap_angle(np.array(att) - eul_off)).max()
     print(f"\nnode vs offline over {len(odom)} rows: position {max(d_fix, d_pose):.2e} m "
@@ -254,7 +255,7 @@ def test_node_solution_equals_the_offline_run(same_input):
     assert d_fix < 1e-6 and d_pose < 1e-6
     assert d_att < 1e-9
     # the run was not trivial: GNSS applied, vehicle moved ~300 m, heading changed
-    assert s["res"].stats["gnss_applied"] == len(s["gnss"])
+    assert s["res"].stats.applied == {"gnss_pos": len(s["gnss"]), "gnss_vel": len(s["gnss"])}
     assert np.ptp(enu_off[:, 0]) > 100 and np.ptp(eul_off[:, 2]) > 1.0
 
 
@@ -287,9 +288,9 @@ def test_frames_and_covariances_consistent_with_the_filter(same_input):
         assert f.status.status == NavSatStatus.STATUS_FIX
         llh = (sol["lat"][i], sol["lon"][i], sol["h"][i])
         o = m.pose.pose.orientation
-        quat = cv.quat_from_map_orientation((o.x, o.y, o.z, o.w), cv.map_rotation(llh, datum)[0])
+        quat = frames.quat_from_map_orientation((o.x, o.y, o.z, o.w), frames.map_rotation(llh, datum)[0])
         pose_cov = np.array(m.pose.covariance).reshape(6, 6)
-        expected = cv.pose_covariance(blocks[i], quat, cv.map_rotation(llh, datum)[1])
+        expected = frames.pose_covariance(blocks[i], quat, frames.map_rotation(llh, datum)[1])
         assert np.allclose(pose_cov, expected, rtol=1e-9, atol=1e-18)
         assert np.array_equal(pose_cov, pose_cov.T)
         assert np.all(np.linalg.eigvalsh(pose_cov) > 0)
@@ -305,7 +306,7 @@ def test_frames_and_covariances_consistent_with_the_filter(same_input):
         p21[0:9, 0:9] = blocks[i]
         vel_n = np.array([sol["vn"][i], sol["ve"][i], sol["vd"][i]])
         from ins_gnss_fusion.core.attitude import dcm_from_quat
-        lin = cv.twist_covariance(p21, quat, dcm_from_quat(quat) @ vel_n, [0.0] * 3, 0.0)
+        lin = frames.twist_covariance(p21, quat, dcm_from_quat(quat) @ vel_n, [0.0] * 3, 0.0)
         assert np.allclose(twist_cov[0:3, 0:3], lin[0:3, 0:3], rtol=1e-9, atol=1e-18)
         # the angular block: bias variance + arw^2 * output_rate (50 Hz)
         arw = np.array(s["params"]["imu.gyro_arw"])
@@ -338,14 +339,16 @@ def test_diagnostics_content_when_running(same_input):
     assert float(again["imu rate [Hz]"]) == 0.0 and float(again["gnss rate [Hz]"]) == 0.0
     assert int(kv["imu received"]) == n_imu
     assert int(kv["imu accepted"]) == n_imu - 1        # the first only fixes t0
-    assert int(kv["imu rejected"]) == 0 and int(kv["gnss rejected"]) == 0
-    assert int(kv["gnss applied"]) == n_gnss
-    assert int(kv["late fixes"]) == 0 and int(kv["gated"]) == 0
+    assert int(kv["imu rejected"]) == 0 and int(kv["gnss_pos rejected"]) == 0
+    assert int(kv["gnss_vel rejected"]) == 0
+    assert int(kv["gnss_pos applied"]) == int(kv["gnss_vel applied"]) == n_gnss
+    assert int(kv["gnss_pos late"]) == 0 and int(kv["gnss_pos gated"]) == 0
     assert int(kv["outputs published"]) == 40 * 50 + 1
     assert 0.0 <= float(kv["time since last gnss update [s]"]) <= 0.2
     assert 0.0 < float(kv["position sigma horizontal [m]"]) < 1.0
     assert 0.0 < float(kv["position sigma vertical [m]"]) < 1.0
-    assert math.isfinite(float(kv["last nis pos"])) and math.isfinite(float(kv["last nis vel"]))
+    assert math.isfinite(float(kv["gnss_pos last nis"]))
+    assert math.isfinite(float(kv["gnss_vel last nis"]))
 
 
 def test_frd_imu_twist_stamped_and_datum_parameter(ros, short_drive):
@@ -374,7 +377,7 @@ def test_frd_imu_twist_stamped_and_datum_parameter(ros, short_drive):
     datum_deg = [45.06, 7.66, 200.0]
     overrides = dict(_param_init(d), imu_convention="frd", gnss_vel_type="twist",
                      datum=datum_deg, sort_window=0.05, output_rate=10.0)
-    params = config.validate(overrides)
+    params = config.validate({**turin_parameters(), **overrides})
     h = Harness(overrides, vel_type=TwistStamped)
     try:
         h.feed(imu, twist)
@@ -385,11 +388,10 @@ def test_frd_imu_twist_stamped_and_datum_parameter(ros, short_drive):
         h.close()
     t, gyro, accel, fixes = offline_inputs(imu, twist, params)
     assert np.array_equal(gyro, offline_inputs(imu_flu, gnss, config.validate())[1])
-    _, nav0, P0 = from_parameters(params)
-    res = run_filter(InsGnssFilter(params.filter_config(), t[0], nav0, P0), t, gyro, accel,
-                     fixes, output_rate=10.0)
+    _, nav0, P0 = from_parameters(params.init, params.imu)
+    res = run_filter(params, t[0], nav0, P0, t, gyro, accel, fixes, output_rate=10.0)
     sol = res.solution
-    assert res.stats["gnss_applied"] == len(gnss)
+    assert res.stats.applied["gnss_pos"] == len(gnss)
     llh_off = np.column_stack([sol["lat"], sol["lon"], sol["h"]])
     datum = cv.llh_from_degrees(*datum_deg)
     enu = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
@@ -431,7 +433,7 @@ def test_auto_initialization_through_the_node(ros):
             t = _stamp(m)
             k = int(round((t - d.t[0]) * 200))
             o = m.pose.pose.orientation
-            q = cv.quat_from_map_orientation((o.x, o.y, o.z, o.w))
+            q = frames.quat_from_map_orientation((o.x, o.y, o.z, o.w))
             e = math.degrees(float(wrap_angle(euler_from_quat(q)[2] - d.truth.euler[k, 2])))
             if t - d.move_t >= 30.0:
                 late.append(e)
@@ -581,22 +583,23 @@ def _bad_cases():
         "imu_gap": (gap, {"imu gaps": 1, "imu rejected": 0}),
         "imu_restart": (restart, {"source restarts": 1}),
         "imu_nan_burst": (nan_burst, {"imu rejected: non-finite value": 20}),
-        "fix_nan": (fix_mut(set_lat_nan), {"gnss rejected: non-finite position": 1,
-                                           "velocities without fix": 1}),
-        "fix_inf": (fix_mut(set_alt_inf), {"gnss rejected: non-finite position": 1}),
-        "fix_no_fix": (fix_mut(set_no_fix), {"gnss rejected: no fix (status < 0)": 1}),
+        "fix_nan": (fix_mut(set_lat_nan), {"gnss_pos rejected: non-finite position": 1,
+                                           "gnss_vel rejected": 0}),
+        "fix_inf": (fix_mut(set_alt_inf), {"gnss_pos rejected: non-finite position": 1}),
+        "fix_no_fix": (fix_mut(set_no_fix), {"gnss_pos rejected: no fix (status < 0)": 1}),
         "fix_zero_cov": (fix_mut(set_zero_cov), {"bad covariance replaced": 1,
-                                                 "gnss rejected": 0}),
+                                                 "gnss_pos rejected": 0}),
         "fix_negative_cov": (fix_mut(set_neg_cov), {"bad covariance replaced": 1,
-                                                    "gnss rejected": 0}),
-        "fix_duplicate": (dup_fix, {"gnss rejected: duplicate stamp": 1}),
-        "fix_too_old": (old_fix, {"gnss rejected: older than the kept IMU history": 1}),
-        "gnss_gap": (gnss_gap, {"gnss rejected": 0}),
-        "vel_duplicate": (dup_vel, {"velocities without fix": 1, "gnss rejected": 0}),
-        "vel_nan": (vel_mut(set_vel_nan), {"gnss velocity rejected: non-finite velocity": 1,
-                                           "fixes without velocity": 1, "gnss rejected": 0}),
+                                                    "gnss_pos rejected": 0}),
+        "fix_duplicate": (dup_fix, {"gnss_pos rejected: duplicate stamp": 1}),
+        "fix_too_old": (old_fix, {"gnss_pos rejected: older than the kept IMU history": 1}),
+        "gnss_gap": (gnss_gap, {"gnss_pos rejected": 0}),
+        "vel_duplicate": (dup_vel, {"gnss_vel rejected: duplicate stamp": 1,
+                                    "gnss_pos rejected": 0}),
+        "vel_nan": (vel_mut(set_vel_nan), {"gnss_vel rejected: non-finite velocity": 1,
+                                           "gnss_pos rejected": 0}),
         "vel_negative_cov": (vel_mut(set_vel_neg), {"bad velocity covariance replaced": 1,
-                                                    "gnss rejected": 0}),
+                                                    "gnss_pos rejected": 0}),
     }
 
 
@@ -683,15 +686,15 @@ def test_invalid_parameter_at_run_time_is_refused(ros, drive):
         assert h.node.get_parameter("output_rate").value == 20.0
         r = set_("output_rate", 10)                  # an integer is a valid rate
         assert r.successful
-        assert h.node.params["output_rate"] == 10.0 and h.node._output_rate == 10.0
+        assert h.node.params["output_rate"] == 10.0 and h.node.engine._output_rate == 10.0
     finally:
         h.close()
 
 
-def test_fixes_arriving_100_ms_late_still_pair_with_their_velocity(ros, short_drive):
+def test_gnss_arriving_100_ms_late_is_applied_at_its_own_stamps(ros, short_drive):
     """A receiver's latency: each GNSS epoch is published 20 IMU samples (100 ms) after
-    its stamp, the velocity before or after its fix. The pairs must hold (by GNSS stamps,
-    not by IMU time) and the late epochs are applied by the filter's rewind."""
+    its stamp, the velocity before or after its fix. Every position and every velocity is
+    applied at its own stamp by the filter's rewind (one stacked update per stamp)."""
     d, imu, gnss = short_drive
     h = Harness(dict(_param_init(d), sort_window=0.0))
     try:
@@ -703,9 +706,10 @@ def test_fixes_arriving_100_ms_late_still_pair_with_their_velocity(ros, short_dr
         _, kv = h.diagnostics()
     finally:
         h.close()
-    assert int(kv.get("fixes without velocity", "0")) == 0, kv
-    assert int(kv.get("velocities without fix", "0")) == 0, kv
-    assert int(kv["gnss applied"]) >= len(late) // 2 - 2, kv
+    n_fix = sum(1 for _, f, _ in late if f is not None)
+    n_vel = sum(1 for _, _, v in late if v is not None)
+    assert int(kv["gnss_pos applied"]) == n_fix and int(kv["gnss_vel applied"]) == n_vel, kv
+    assert int(kv["gnss_pos late"]) > 0 and int(kv["gnss_pos rejected"]) == 0, kv
 
 
 def test_one_executor_wake_takes_a_batch_of_waiting_messages(ros, short_drive):
@@ -727,9 +731,9 @@ def test_one_executor_wake_takes_a_batch_of_waiting_messages(ros, short_drive):
             if h.node.received["imu"] > before:
                 batches.append(h.node.received["imu"] - before)
         assert h.consumed(), (h.node.received, h.sent)
-        st = h.node._filt.stats
-        assert st["imu_accepted"] == n - 1 and not st["imu_rejected"]
-        assert h.node._filt.t == pytest.approx(_stamp(imu[n - 1]), abs=1e-9)
+        st = h.node.engine.filter.stats
+        assert st.imu_accepted == n - 1 and not st.imu_rejected
+        assert h.node.engine.filter.t == pytest.approx(_stamp(imu[n - 1]), abs=1e-9)
     finally:
         h.close()
     assert max(batches) == DRAIN_BATCH + 1, batches
@@ -746,10 +750,10 @@ def test_shrinking_the_sort_window_to_zero_processes_all_it_holds(ros, short_dri
     h = Harness(dict(_param_init(d), sort_window=5.0, output_rate=20.0))
     try:
         h.feed(imu[:half], [g for g in gnss if g[0] < half])
-        assert len(h.node._heap) > 100            # 5 s of the 3 s fed: all of it held
+        assert h.node.engine.held > 100            # 5 s of the 3 s fed: all of it held
         res = h.node.set_parameters([Parameter("sort_window", value=0.0)])
         assert res[0].successful
-        assert not h.node._heap
+        assert not h.node.engine.held
         h.feed(imu[half:], [(k - half, f, v) for k, f, v in gnss if k >= half])
         h.node.flush()
         h.settle()
@@ -758,5 +762,5 @@ def test_shrinking_the_sort_window_to_zero_processes_all_it_holds(ros, short_dri
         h.close()
     assert int(kv["imu rejected"]) == 0, kv
     assert int(kv["imu accepted"]) == len(imu) - 1
-    assert int(kv["gnss applied"]) == sum(1 for _, f, _ in gnss if f is not None)
+    assert int(kv["gnss_pos applied"]) == sum(1 for _, f, _ in gnss if f is not None)
     assert int(kv["sort buffer"]) == 0

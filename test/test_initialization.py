@@ -10,15 +10,23 @@ import pytest
 from ins_gnss_fusion import config
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import dcm_from_euler, wrap_angle
-from ins_gnss_fusion.core.filter import (GnssFix, InsGnssFilter, euler_rate_matrix,
-                                         initial_covariance)
-from ins_gnss_fusion.core.initialization import (LEVEL_ASSUMED_STD, auto_initializer,
+from ins_gnss_fusion.core.attitude import euler_rate_matrix
+from ins_gnss_fusion.core.estimator import initial_covariance
+from ins_gnss_fusion.core.initialization import (LEVEL_ASSUMED_STD, GnssEpoch,
                                                  from_parameters)
-from ins_gnss_fusion.core.measurements import antenna_llh
+from ins_gnss_fusion.core.initialization import auto_initializer as _auto_initializer
+from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity, antenna_llh
+from ins_gnss_fusion.data.turin import turin_parameters
+from ins_gnss_fusion.fusion import new_filter
 from ins_gnss_fusion.core.state import ATT, POS, VEL
 from synthetic_drive import LEVER_ARM, POS_STD, VEL_STD, make_drive
 
-PARAMS = config.validate({"gnss.lever_arm": LEVER_ARM.tolist()})
+PARAMS = config.validate({**turin_parameters(), "gnss.lever_arm": LEVER_ARM.tolist()})
+
+
+def auto_initializer(params):
+    return _auto_initializer(params.init, params.imu, params.gnss.lever_arm_b,
+                             keep=params.filter.ordering.history)
 COV_P = np.diag(np.square(POS_STD))
 COV_V = np.diag(np.square(VEL_STD))
 LLH = np.array([math.radians(45.0), math.radians(7.6), 250.0])
@@ -39,8 +47,8 @@ def _still_imu(roll, pitch, n=400, t0=100.0, rate=200.0, noise=0.0, seed=0):
 
 
 def _fix(t, vel_n=None, llh=LLH):
-    return GnssFix(t, llh, COV_P, None if vel_n is None else np.asarray(vel_n, dtype=float),
-                   None if vel_n is None else COV_V)
+    return GnssEpoch(t, llh, COV_P, None if vel_n is None else np.asarray(vel_n, dtype=float),
+                     None if vel_n is None else COV_V)
 
 
 def test_from_parameters_degrees_and_covariance():
@@ -48,7 +56,7 @@ def test_from_parameters_degrees_and_covariance():
                          "initial_state.lon": -7.5, "initial_state.h": 120.0,
                          "initial_state.rpy": [0.01, -0.02, 2.0],
                          "initial_state.vel_ned": [1.0, 2.0, 0.1]})
-    t0, nav, P0 = from_parameters(p)
+    t0, nav, P0 = from_parameters(p.init, p.imu)
     assert t0 is None
     assert nav.llh[0] == math.radians(45.0) and nav.llh[1] == math.radians(-7.5)
     assert nav.llh[2] == 120.0
@@ -59,9 +67,10 @@ def test_from_parameters_degrees_and_covariance():
     expected = initial_covariance(np.array([0.01, -0.02, 2.0]),
                                   np.array(p["initial_state.att_std"]),
                                   np.array(p["initial_state.pos_std"]),
-                                  np.array(p["initial_state.vel_std"]), p.imu_model())
+                                  np.array(p["initial_state.vel_std"]), p.imu)
     assert np.array_equal(P0, expected)
-    t0, _, _ = from_parameters(config.validate({"initial_state.t": 5.5}))
+    p = config.validate({"initial_state.t": 5.5})
+    t0, _, _ = from_parameters(p.init, p.imu)
     assert t0 == 5.5
 
 
@@ -175,7 +184,7 @@ def test_bad_samples_are_refused():
     assert init.push_imu(1.0, (0.0, 0.0, 0.0), (0.0, 0.0, -9.8)) == "duplicate stamp"
     assert init.push_imu(0.5, (0.0, 0.0, 0.0), (0.0, 0.0, -9.8)) == "stamp went backwards"
     assert init.push_imu(2.0, (math.nan, 0.0, 0.0), (0.0, 0.0, -9.8)) == "non-finite value"
-    init.push_gnss(GnssFix(2.0, np.array([math.nan, 0.0, 0.0]), COV_P))
+    init.push_gnss(GnssEpoch(2.0, np.array([math.nan, 0.0, 0.0]), COV_P))
     assert "waiting for a fix" in init.status
 
 
@@ -194,11 +203,10 @@ def test_rest_then_drive_heading_within_1_deg_30_s_after_moving(rest_then_drive)
         t = float(d.t[k])
         if k in gnss:
             j = gnss[k]
-            fix = GnssFix(t, d.gnss_llh[j], COV_P, d.gnss_vel[j], COV_V)
-            if filt is None:
-                init.push_gnss(fix)
-            else:
-                filt.push_gnss(fix)
+            epoch = (GnssPosition(t, d.gnss_llh[j], COV_P, LEVER_ARM),
+                     GnssVelocity(t, d.gnss_vel[j], COV_V, LEVER_ARM))
+            for m in epoch:
+                (init if filt is None else filt).push(m)
         g, a = tuple(d.gyro[k]), tuple(d.accel[k])
         if filt is None:
             init.push_imu(t, g, a)
@@ -206,7 +214,7 @@ def test_rest_then_drive_heading_within_1_deg_30_s_after_moving(rest_then_drive)
                 t0, nav, P0 = init.result()
                 k0 = k
                 init_err = wrap_angle(nav.euler - d.truth.euler[np.searchsorted(d.t, t0)])
-                filt = InsGnssFilter(PARAMS.filter_config(), t0, nav, P0)
+                filt = new_filter(PARAMS, t0, nav, P0)
                 for s in init.samples_after(t0):
                     filt.push_imu(*s)
         else:
@@ -226,4 +234,31 @@ def test_rest_then_drive_heading_within_1_deg_30_s_after_moving(rest_then_drive)
     assert t_init < 5.0                       # 3 m/s reached 3 s after the start
     assert abs(math.degrees(init_err[0])) < 0.2 and abs(math.degrees(init_err[1])) < 0.2
     assert all(abs(e) < 1.0 for e in late.values())
-    assert filt.stats["gnss_applied"] > 150
+    assert filt.stats.applied["gnss_pos"] > 150
+
+
+@pytest.mark.parametrize("order", ["velocity first", "position first", "velocity 0.125 s early"])
+def test_position_and_velocity_measurements_pair_whichever_comes_first(order):
+    # the same epoch as one GnssEpoch, or as two measurements in any order
+    results = []
+    for how in ("epoch", order):
+        init = auto_initializer(PARAMS)
+        for s in _still_imu(0.0, 0.0, n=400, t0=10.0):
+            init.push_imu(*s)
+        vel = np.array([0.0, 5.0, 0.0])
+        if how == "epoch":
+            init.push_gnss(_fix(12.0, vel))
+        else:
+            pos = GnssPosition(12.0, LLH, COV_P)
+            v = GnssVelocity(11.875 if "early" in how else 12.0, vel, COV_V)
+            for m in ((v, pos) if how != "position first" else (pos, v)):
+                init.push(m)
+        for s in _still_imu(0.0, 0.0, n=10, t0=12.0 + 1 / 200.0):
+            init.push_imu(*s)
+        t0, nav, P0 = init.result()
+        results.append((t0, nav.euler, nav.vel_n))
+    (ta, ea, va), (tb, eb, vb) = results
+    assert ta == tb == 12.0
+    assert ea[2] == pytest.approx(math.pi / 2, abs=1e-12)
+    np.testing.assert_allclose(eb, ea, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(vb, va, rtol=0, atol=1e-12)

@@ -8,7 +8,7 @@ import pytest
 
 from ins_gnss_fusion import cli
 from ins_gnss_fusion.analysis.solution_io import read_solution
-from ins_gnss_fusion.data.bags import read_bag_arrays, read_custom_data
+from ins_gnss_fusion.data.bag_read import read_bag_arrays, read_custom_data
 
 SAMPLE = "bags/turin_sample"
 

@@ -438,3 +438,163 @@ def estimate_mounting(t, gyro, accel, gnss_t, vel_ned, moving=None, half=0.5, mi
     rpy = euler_from_dcm(mat_bs.T)
     return Mounting(rpy=rpy, mat_bs=mat_bs, yaw_fit=float(fit), scale=float(abs(z)),
                     samples=int(k.size))
+
+
+def _static_figures(t, gyro, accel, segments, lat, h):
+    """Mean specific force, gyro bias (total and per segment), norm error; and notes."""
+    notes = []
+    masks = _segment_masks(t, segments)
+    still = np.any(masks, axis=0)
+    f_mean = accel[still].mean(axis=0)
+    up = f_mean / np.linalg.norm(f_mean)
+    earth = np.zeros(3)
+    if lat is None:
+        notes.append("gyro bias: latitude unknown, the vertical Earth rate (up to 7.3e-5 rad/s) "
+                     "is left in it")
+        g_local = 9.80665
+        notes.append("accelerometer norm error: latitude unknown, measured against 9.80665 m/s^2")
+    else:
+        earth = OMEGA_IE * np.sin(lat) * up
+        g_local = float(gravity(lat, 0.0 if h is None else h))
+    notes.append("gyro bias: the horizontal Earth rate (OMEGA_IE cos(lat)) stays in it; its "
+                 "direction in the sensor frame needs the heading")
+    bias = gyro[still].mean(axis=0) - earth
+    per_segment = np.stack([gyro[mk].mean(axis=0) - earth for mk in masks])
+    notes.append("accelerometer bias: at one attitude only |f| - g along the vertical is "
+                 "observable (bias and scale factor alike); the horizontal components are "
+                 "indistinguishable from the level")
+    return f_mean, bias, per_segment, float(np.linalg.norm(f_mean) - g_local), notes
+
+
+def _noise_notes(name, fit):
+    if fit is None:
+        return [f"{name} noise: no standstill long enough for an Allan deviation (>= 0.4 s)"]
+    notes = []
+    longest = fit.tau[-1]
+    for c, axis in enumerate("xyz"):
+        if not fit.bi_determined[c]:
+            notes.append(f"{name} bias instability {axis}: the Allan deviation still falls at "
+                         f"the longest tau ({longest:.1f} s); upper bound "
+                         f"{fit.adev[-1, c] / 0.664:.3g}")
+    return notes
+
+
+def calibrate(t, gyro, accel, gnss_t=None, gnss_vel_ned=None, lat=None, h=None,
+              config=None, min_duration=2.0, tau_min=0.1, max_offset=1.0):
+    """Calibration figures of a recording (module docstring).
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        IMU stamps, s.
+    gyro, accel : array_like, shape (n, 3)
+        Rate (rad/s) and specific force (m/s^2), sensor axes.
+    gnss_t, gnss_vel_ned : array_like, shapes (k,), (k, 3), optional
+        GNSS stamps (s, same base) and NED velocities (m/s): speed witness, time offset, mount.
+    lat, h : float, optional
+        Latitude (rad) and height (m): Earth rate and local gravity.
+    config : StandstillConfig, optional
+        Default: the defaults with the gravity at ``lat``, ``h``.
+    min_duration, tau_min, max_offset : float
+        Shortest standstill (s), shortest Allan tau in the fit (s), largest time offset (s).
+
+    Returns
+    -------
+    Calibration
+    """
+    t, gyro, accel = (np.asarray(a, dtype=float) for a in (t, gyro, accel))
+    if config is None:
+        g = 9.80665 if lat is None else float(gravity(lat, 0.0 if h is None else h))
+        config = StandstillConfig(gravity=g)
+    has_gnss = gnss_t is not None and gnss_vel_ned is not None
+    speed = None
+    if has_gnss:
+        gnss_t, gnss_vel_ned = np.asarray(gnss_t, dtype=float), np.asarray(gnss_vel_ned, float)
+        speed = np.hypot(gnss_vel_ned[:, 0], gnss_vel_ned[:, 1])
+    segments = find_standstills(t, gyro, accel, config, min_duration,
+                                gnss_t if has_gnss else None, speed)
+    notes = [] if has_gnss else ["time offset and mounting: no GNSS velocity given"]
+    static = dict(accel_mean=None, gravity_axis=None, gravity_sign=None, roll=None, pitch=None,
+                  gyro_bias=None, gyro_bias_segments=np.empty((0, 3)), accel_norm_error=None,
+                  gyro_noise=None, accel_noise=None)
+    if segments.shape[0] == 0:
+        notes.append(f"biases, level, gravity axis, noise: no standstill of {min_duration} s")
+    else:
+        f_mean, bias, per_segment, norm_error, more = _static_figures(
+            t, gyro, accel, segments, lat, h)
+        axis, sign = gravity_axis(f_mean)
+        roll, pitch = level_from_specific_force(f_mean)
+        gyro_noise = fit_allan(t, gyro, segments, tau_min)
+        accel_noise = fit_allan(t, accel, segments, tau_min)
+        notes += more + _noise_notes("gyro", gyro_noise) + _noise_notes("accel", accel_noise)
+        static.update(accel_mean=f_mean, gravity_axis=axis, gravity_sign=sign, roll=roll,
+                      pitch=pitch, gyro_bias=bias, gyro_bias_segments=per_segment,
+                      accel_norm_error=norm_error, gyro_noise=gyro_noise,
+                      accel_noise=accel_noise)
+    offset = mounting = None
+    if has_gnss:
+        offset, mounting, more = _timing_and_mount(t, gyro, accel, gnss_t, gnss_vel_ned,
+                                                   segments, max_offset)
+        notes += more
+    return Calibration(standstills=segments, time_offset=offset, mounting=mounting,
+                       undetermined=notes, **static)
+
+
+def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset):
+    notes = []
+    offset = estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=max_offset)
+    if offset is None:
+        notes.append("time offset: fewer than 20 moving GNSS epoch pairs")
+        return None, None, notes
+    if offset.correlation < 0.5:
+        notes.append(f"time offset: weak correlation ({offset.correlation:.2f}), not used")
+        offset = None
+    shift = 0.0 if offset is None else offset.offset
+    moving = ~np.any(_segment_masks(t, segments), axis=0) if segments.size else None
+    mounting = estimate_mounting(t + shift, gyro, accel, gnss_t, vel_ned, moving)
+    if mounting is None:
+        notes.append("mounting: fewer than 20 moving GNSS epochs")
+    elif mounting.yaw_fit < 0.5:
+        notes.append(f"mounting yaw: weak fit ({mounting.yaw_fit:.2f}), not used")
+        mounting = None
+    return offset, mounting, notes
+
+
+def to_parameters(cal, mat_bs=None):
+    """The calibration as the package's parameters (``ins_gnss_fusion.config`` names, FRD body).
+
+    Parameters
+    ----------
+    cal : Calibration
+    mat_bs : array_like, shape (3, 3), optional
+        Sensor to body rotation. Default: ``cal.mounting.mat_bs`` when determined, else the
+        identity (the sensor axes are taken as FRD).
+
+    Returns
+    -------
+    dict
+        ``imu.gyro_bias``, ``imu.accel_bias`` (the norm error along the vertical, see the module
+        docstring), ``imu.gyro_arw``, ``imu.accel_vrw``, and ``imu.gyro_gm_std`` / ``_tau``,
+        ``imu.accel_gm_std`` / ``_tau`` where the bias instability was determined; lists of
+        floats, SI. Figures that were not determined are left out (the defaults stay).
+        Per-axis noise densities are rotated as variances (exact for axis permutations).
+    """
+    if mat_bs is None:
+        mat_bs = cal.mounting.mat_bs if cal.mounting is not None else np.eye(3)
+    mat_bs = np.asarray(mat_bs, dtype=float)
+    out = {}
+    if cal.gyro_bias is not None:
+        out["imu.gyro_bias"] = (mat_bs @ cal.gyro_bias).tolist()
+        up = cal.accel_mean / np.linalg.norm(cal.accel_mean)
+        out["imu.accel_bias"] = (mat_bs @ (cal.accel_norm_error * up)).tolist()
+    for name, fit in (("gyro", cal.gyro_noise), ("accel", cal.accel_noise)):
+        if fit is None:
+            continue
+        white = np.sqrt((mat_bs ** 2) @ fit.white ** 2)
+        out["imu.gyro_arw" if name == "gyro" else "imu.accel_vrw"] = white.tolist()
+        if fit.bi_determined.all():
+            # a Gauss-Markov bias peaks at 0.62 std near tau = 1.89 T (analysis.allan)
+            out[f"imu.{name}_gm_std"] = np.sqrt((mat_bs ** 2) @ (0.664 * fit.bias_instability
+                                                                / 0.62) ** 2).tolist()
+            out[f"imu.{name}_gm_tau"] = (np.abs(mat_bs) @ (fit.bi_tau / 1.89)).tolist()
+    return out

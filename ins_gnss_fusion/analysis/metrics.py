@@ -406,44 +406,54 @@ def gnss_errors(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, Any]:
 # Consistency: normalized estimation error squared
 # --------------------------------------------------------------------------------------
 
+def _positive_definite(cov: np.ndarray) -> np.ndarray:
+    """(n,) True where the (n, k, k) matrices are symmetric positive definite (all finite)."""
+    sym = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    scale = np.max(np.abs(cov), axis=(1, 2))
+    asym = np.max(np.abs(cov - sym), axis=(1, 2))
+    smallest = np.linalg.eigvalsh(sym)[:, 0]
+    return (smallest > 0.0) & (asym <= 1e-9 * scale)
+
+
 def nees(err: Any, cov: Any) -> np.ndarray:
-    """Normalized estimation error squared ``e^T P^-1 e`` of each sample.
+    """Normalized estimation error squared ``e^T P^-1 e`` of each sample, vectorized.
 
     Parameters
     ----------
     err : array_like, shape (n, k) (or (k,))
-        Errors (estimate minus truth).
+        Errors (estimate minus truth, or the other way: the sign does not matter).
     cov : array_like, shape (n, k, k) covariances, or (n, k) one-sigma values (a diagonal
         covariance); (k, k) or (k,) for one sample.
 
     Returns
     -------
-    ndarray, shape (n,) (or a 0-d array for one sample)
-        NaN where the covariance is singular or a value is not finite.
+    ndarray, shape (n,) (or a 0-d value for one sample)
+        NaN where a value is not finite or the covariance is not symmetric positive
+        definite (a zero or negative sigma, a singular or indefinite matrix).
+
+    Raises
+    ------
+    ValueError
+        ``cov`` has neither shape.
     """
     e = np.asarray(err, dtype=float)
     c = np.asarray(cov, dtype=float)
     single = e.ndim == 1
     e2 = np.atleast_2d(e)
     if c.shape == e.shape:  # standard deviations
+        c2 = np.atleast_2d(c)
         with np.errstate(divide="ignore", invalid="ignore"):
-            z = e2 / np.atleast_2d(c)
+            z = e2 / c2
             out = np.sum(z * z, axis=1)
-        out[~np.all(np.atleast_2d(c) > 0, axis=1)] = np.nan
+        out[~np.all(c2 > 0, axis=1)] = np.nan
     elif c.shape == e.shape + (e.shape[-1],):
         c3 = c.reshape((-1,) + c.shape[-2:])
         out = np.full(e2.shape[0], np.nan)
         good = np.all(np.isfinite(c3), axis=(1, 2)) & np.all(np.isfinite(e2), axis=1)
+        good[good] = _positive_definite(c3[good])
         if np.any(good):
-            try:
-                out[good] = np.einsum("ni,ni->n", e2[good],
-                                      np.linalg.solve(c3[good], e2[good][..., None])[..., 0])
-            except np.linalg.LinAlgError:
-                for i in np.flatnonzero(good):
-                    try:
-                        out[i] = e2[i] @ np.linalg.solve(c3[i], e2[i])
-                    except np.linalg.LinAlgError:
-                        pass
+            solved = np.linalg.solve(c3[good], e2[good][..., None])[..., 0]
+            out[good] = np.einsum("ni,ni->n", e2[good], solved)
     else:
         raise ValueError(f"nees: err has shape {e.shape}; cov must have shape {e.shape} "
                          f"(std) or {e.shape + (e.shape[-1],)} (covariance), got {c.shape}")

@@ -543,7 +543,7 @@ def write_report(out_dir: str | os.PathLike, metrics: Mapping[str, Any],
                      f"{graph_s:.1f} s, {dd / graph_s:.1f}x real time")
         cpu = meta.get("graph_cpu_s") or {}
         if cpu:
-            from ..replay import cpu_shares
+            from .resources import cpu_shares
             lines.append("- CPU while playing, share of one core: " + cpu_shares(cpu, graph_s))
     lines.append("")
 

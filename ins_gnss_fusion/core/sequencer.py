@@ -211,7 +211,8 @@ class TimeOrderedFilter:
                 break
         if j is None:
             return self._reject(m, "older than the kept IMU history")
-        self.stats.count("late", m.kind)
+        if m.t < self.estimator.t:     # (at the current stamp it joins that stamp's update)
+            self.stats.count("late", m.kind)
         replay = list(hist)[j:]
         for _ in range(len(hist) - j):
             hist.pop()

@@ -4,9 +4,9 @@ Method
 ------
 Time is cut into blocks of ``block`` seconds on a grid from the first sample (block ``k``
 holds the samples with ``floor((t - t_first) / block) == k``); each block is reduced to its
-mean rate and mean specific force. A block mean is a low-pass filter: a boxcar of 0.1 s has
-its nulls at 10, 20, 30 Hz, so the 29-31 Hz line of an idling engine and most of the white
-noise leave it, and what remains is motion. A window is the last ``window / block`` blocks;
+mean rate and mean specific force. A block mean is a low-pass filter: a boxcar of 0.2 s has
+its nulls at multiples of 5 Hz and passes less than 2 % of a 29-31 Hz line (the idling engine
+of a car), and it divides white noise by ``sqrt(0.2 s * rate)``: what remains is motion. A window is the last ``window / block`` blocks;
 it is still when all of them have samples and
 
 * every block-mean rate is within ``gyro_rate_max`` (rad/s) of ``gyro_bias``;
@@ -40,6 +40,11 @@ __all__ = ["StandstillConfig", "StandstillDetector", "WindowStatistics", "window
 class StandstillConfig:
     """Thresholds in physical units (module docstring).
 
+    The defaults keep a seeded consumer-car IMU at rest still (gyro white noise 0.04
+    deg/s/sqrt(Hz), accelerometer 750 ug/sqrt(Hz), turn-on bias 0.17 deg/s, a 30 Hz line
+    of 0.7 deg/s and 0.6 m/s^2: block-mean rate at most 0.01 rad/s, deviation at most
+    0.11 m/s^2 at 50-1000 Hz), and catch a walk (0.3-1.6 m/s^2).
+
     Attributes
     ----------
     window : float
@@ -61,9 +66,9 @@ class StandstillConfig:
     """
 
     window: float = 1.0
-    block: float = 0.1
+    block: float = 0.2
     gyro_rate_max: float = 0.02
-    accel_dev_max: float = 0.15
+    accel_dev_max: float = 0.2
     accel_norm_max: Optional[float] = 0.5
     gravity: float = 9.80665
     speed_max: float = 0.2

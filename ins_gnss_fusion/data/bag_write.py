@@ -550,7 +550,7 @@ def convert_dataset(dataset, imu, truth=None, out_path="bags/turin_bag", *, stor
         MCAP with zstd chunks (default) or sqlite3.
     imu_model : ImuErrorModel, optional
         Gives ``arw`` and ``vrw`` for the IMU covariances, ``diag(arw^2 * rate)`` and
-        ``diag(vrw^2 * rate)``; default ``ImuErrorModel.ekinox(dataset.params)``.
+        ``diag(vrw^2 * rate)``; default ``ImuErrorModel.from_navego(dataset.params)``.
     seed : int, optional
         The synthesis seed, recorded in the custom data.
     duration : float, optional
@@ -580,7 +580,7 @@ def convert_dataset(dataset, imu, truth=None, out_path="bags/turin_bag", *, stor
     if truth_rate is not None and not (truth_rate > 0):
         raise BagError(f"truth_rate must be positive, got {truth_rate!r}")
     if imu_model is None:
-        imu_model = ImuErrorModel.ekinox(dataset.params)
+        imu_model = ImuErrorModel.from_navego(dataset.params)
     gnss, ref = dataset.gnss, dataset.ref
     t0 = float(min(imu.t[0], gnss.t[0]))
     in_span = _span_selector(t0, duration)
@@ -606,3 +606,80 @@ def convert_dataset(dataset, imu, truth=None, out_path="bags/turin_bag", *, stor
     result = write_bag(out_path, imu_series, fixes, velocities, truth_series, datum=datum,
                        custom_data=custom, storage=storage, progress=progress, force=force)
     return replace(result, wall_time=time.perf_counter() - start_wall)
+
+
+def _frames_text():
+    return {
+        TOPIC_IMU: "frame base_link (the IMU is the body frame); axes FLU (REP-103/145); "
+                   "angular_velocity rad/s w.r.t. inertial space, linear_acceleration = "
+                   "specific force m/s^2; covariances = white-noise variance per sample",
+        TOPIC_FIX: "frame gnss_link (antenna); lat/lon deg, altitude = ellipsoidal height m; "
+                   "position_covariance ENU m^2, DIAGONAL_KNOWN",
+        TOPIC_VEL: "frame_id gnss_link, but twist.linear is resolved on the ENU world axes "
+                   "(m/s); angular not measured (variance 1e6)",
+        TOPIC_TRUTH_ODOM: "map -> base_link; pose in the ENU tangent plane at the datum, "
+                          "orientation on the map axes; twist in base_link FLU (rate "
+                          "w.r.t. the map)",
+        TOPIC_TRUTH_FIX: "frame base_link; true position, covariance UNKNOWN",
+        "core": "inside the package: NED navigation frame, FRD body",
+    }
+
+
+def _span_text(stamps, duration):
+    """JSON of the first and last stamp of the written series and the duration limit."""
+    present = [np.asarray(t) for t in stamps if len(t)]
+    return json.dumps({"t_start": float(min(t.min() for t in present)),
+                       "t_end": float(max(t.max() for t in present)),
+                       "duration_limit_s": None if duration is None else float(duration)})
+
+
+def _custom_data(dataset, imu, imu_model, seed, datum, truth_text, duration, stamps):
+    """The custom data of :data:`CUSTOM_KEYS`, in that order; ``stamps``: the written
+    IMU, GNSS and truth stamps."""
+    try:
+        from ins_gnss_fusion import __version__ as version
+    except ImportError:          # pragma: no cover
+        version = "unknown"
+    try:
+        sums = dataset.checksums()
+    except Exception:            # informational only
+        sums = {}
+    lever = np.asarray(dataset.gnss.lever_arm_b, dtype=float)
+    if imu.synthesized:
+        source = f"synthesized: {imu.source}"
+    else:
+        source = f"file {imu.source} (sha256 {imu.sha256})"
+    return {
+        "ins_gnss_fusion.format": "1",
+        # the name the format has carried since version 1 (bags stay byte-identical)
+        "ins_gnss_fusion.created_by": f"ins_gnss_fusion {version} data.bags.convert_dataset",
+        "ins_gnss_fusion.dataset": json.dumps({"directory": os.fspath(dataset.directory),
+                                               "checksums_ok": {k: bool(v)
+                                                                for k, v in sums.items()}}),
+        "ins_gnss_fusion.imu_source": source,
+        "ins_gnss_fusion.imu_synthesized": "true" if imu.synthesized else "false",
+        "ins_gnss_fusion.imu_sha256": imu.sha256 or "",
+        "ins_gnss_fusion.imu_original": "true" if imu.original else "false",
+        "ins_gnss_fusion.imu_rate_hz": repr(float(imu.freq)),
+        "ins_gnss_fusion.imu_noise": json.dumps({
+            "arw_rad_s_sqrt_hz": np.asarray(imu_model.arw, dtype=float).tolist(),
+            "vrw_m_s2_sqrt_hz": np.asarray(imu_model.vrw, dtype=float).tolist()}),
+        "ins_gnss_fusion.seed": "" if seed is None else str(int(seed)),
+        "ins_gnss_fusion.frames": json.dumps(_frames_text()),
+        "ins_gnss_fusion.time_base": "GPS time of week, s (the dataset's own stamps, not "
+                                     "shifted to Unix time)",
+        "ins_gnss_fusion.datum": json.dumps({"lat_deg": math.degrees(datum[0]),
+                                             "lon_deg": math.degrees(datum[1]),
+                                             "h_m": float(datum[2]),
+                                             "what": "first reference point (ref.mat)"}),
+        "ins_gnss_fusion.lever_arm": json.dumps({"body_frd_m": lever.tolist(),
+                                                 "body_flu_m": (lever @ FLU_FRD).tolist(),
+                                                 "what": "GNSS antenna w.r.t. the IMU"}),
+        "ins_gnss_fusion.gnss_std": json.dumps({
+            "pos_ned_m": np.asarray(dataset.gnss.std_pos_ned, dtype=float).tolist(),
+            "vel_ned_m_s": np.asarray(dataset.gnss.std_vel_ned, dtype=float).tolist()}),
+        "ins_gnss_fusion.outages": "none: every fix of the dataset is in the bag; GNSS "
+                                   "outages are injected at replay (outage_injector)",
+        "ins_gnss_fusion.truth": truth_text,
+        "ins_gnss_fusion.span": _span_text(stamps, duration),
+    }

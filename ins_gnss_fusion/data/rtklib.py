@@ -142,7 +142,8 @@ def read_pos(path):
     Raises
     ------
     ValueError
-        Malformed input, naming the file, line and column.
+        Malformed input, naming the file, line and column (fields counted from 1, the time
+        being columns 1-2).
     """
     path = Path(path)
     with path.open("r", encoding="utf-8", errors="replace") as f:

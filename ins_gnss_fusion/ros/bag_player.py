@@ -86,6 +86,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..data.cdr import header_stamp
+
 try:                                   # the exception rclpy raises when publish() fails
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     _RCLError = _rclpy.RCLError
@@ -145,13 +147,10 @@ def lossless_qos():
 
 
 def header_stamp_ns(data) -> int | None:
-    """Stamp (ns) of a serialized message whose first field is a std_msgs/Header."""
-    if len(data) < 12 or data[1] not in (0, 1):
-        return None
-    order = "little" if data[1] == 1 else "big"
-    sec = int.from_bytes(data[4:8], order, signed=True)
-    nsec = int.from_bytes(data[8:12], order)
-    return sec * _NS + nsec
+    """Stamp (ns) of a serialized message whose first field is a std_msgs/Header, from
+    its bytes (:func:`ins_gnss_fusion.data.cdr.header_stamp`); None if not plain CDR."""
+    stamp = header_stamp(data)
+    return None if stamp is None else stamp[0] * _NS + stamp[1]
 
 
 @dataclass
@@ -249,15 +248,13 @@ class BagPlayer(Node):
         return cfg
 
     def _open_bag(self):
-        from rosbags.rosbag2 import Reader
+        from ..data.bag_contract import BagError
+        from ..data.bag_read import open_reader
         path = Path(self.cfg["bag"])
-        if not path.exists():
-            raise PlayerError(f"bag {path}: not found")
         try:
-            reader = Reader(path)
-            reader.open()
-        except Exception as exc:
-            raise PlayerError(f"bag {path}: cannot open: {exc}") from None
+            reader = open_reader(path)
+        except BagError as exc:
+            raise PlayerError(str(exc)) from None
         self.reader = reader
         present = {}
         for c in reader.connections:

@@ -3,8 +3,9 @@
 Each topic is subscribed with ``raw=True`` as soon as it appears in the graph (its type is
 taken from ``get_topic_names_and_types``; the recorder keeps looking for topics that are
 not there yet), and the CDR bytes are written as they arrive, never deserialized, so any
-message type the rosbags typestore knows (every ROS 2 Jazzy standard type; others are
-looked up as ``.msg`` files in the ament index) can be recorded.
+message type the package's rosbags typestore (:func:`ins_gnss_fusion.data.cdr.typestore`)
+knows (every ROS 2 Jazzy standard type; others are looked up as ``.msg`` files in the ament
+index and registered on it) can be recorded.
 
 Parameters (``--ros-args -p name:=value``)
 ------------------------------------------
@@ -50,6 +51,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..data.cdr import typestore
 from .bag_player import as_float, as_str_list, header_stamp_ns, message_class
 from .runner import make_executor
 
@@ -158,7 +160,6 @@ class BagRecorder(Node):
     # ------------------------------------------------------------------ the bag
     def _open_writer(self):
         from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-        from rosbags.typesys import Stores, get_typestore
         out = Path(self.cfg["output"])
         if out.exists():
             if not self.cfg["force"]:
@@ -175,7 +176,7 @@ class BagRecorder(Node):
                 p.unlink()
             out.rmdir()
         plugin = StoragePlugin.MCAP if self.cfg["storage"] == "mcap" else StoragePlugin.SQLITE3
-        self.ts = get_typestore(Stores.ROS2_JAZZY)
+        self.ts = typestore()
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
             writer = Writer(out, version=9, storage_plugin=plugin)

@@ -27,7 +27,6 @@ from the CDR header (the first field of all three types), so nothing is deserial
 """
 import bisect
 import math
-import struct
 import sys
 
 import rclpy
@@ -39,6 +38,7 @@ from sensor_msgs.msg import Imu, NavSatFix
 from std_msgs.msg import Bool
 
 from .. import config
+from ..data.cdr import header_stamp
 from ..data.outages import OutageSchedule, load_outages
 from . import params as rosparams
 from .runner import run_node
@@ -96,18 +96,6 @@ def validate(values):
         except ValueError as exc:
             raise ValueError(f"outage_starts/outage_durations: {exc}") from None
     return out
-
-
-def stamp_of(data):
-    """Header stamp (s) of a serialized message whose first field is a std_msgs/Header.
-
-    Reads the CDR encapsulation (plain CDR, little or big endian) and the two stamp words;
-    returns None for another encapsulation (the caller then deserializes).
-    """
-    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
-        return None
-    sec, ns = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
-    return sec + ns * 1e-9
 
 
 class OutageInjector(Node):
@@ -215,11 +203,12 @@ class OutageInjector(Node):
 
     # ------------------------------------------------------------------ callbacks
     def _stamp(self, data, msg_type):
-        t = stamp_of(data)
-        if t is None:
+        """Header stamp (s) from the CDR bytes, deserialized when not plain CDR."""
+        stamp = header_stamp(data)
+        if stamp is None:
             st = deserialize_message(data, msg_type).header.stamp
-            t = st.sec + st.nanosec * 1e-9
-        return t
+            stamp = (st.sec, st.nanosec)
+        return stamp[0] + stamp[1] * 1e-9
 
     def _on_imu(self, data):
         self.counts["imu"] += 1

@@ -1,0 +1,114 @@
+"""The fusion node's diagnostics: the engine's statistics and the node's own counts as
+``(key, value)`` pairs, a level and a message.
+
+Keys: ``state``, the input rates (from stamps), ``imu received/accepted/rejected``,
+``imu rejected: <reason>``, ``imu gaps``, ``gnss fixes received``, ``gnss velocities
+received``; for each measurement kind (``gnss_pos``, ``gnss_vel``, ...) ``<kind> applied``,
+``<kind> rejected``, ``<kind> rejected: <reason>``, ``<kind> late``, ``<kind> gated``,
+``<kind> forced``, ``<kind> last nis``; the engine's and the node's counts by name
+(``source restarts``, ``bad covariance replaced``, ``outputs published``, ...); the time
+since the last GNSS update, the position sigmas and the sort buffer's length.
+"""
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from ..core.measurements import KINDS
+
+#: Diagnostics WARN when no GNSS update was applied for this long (s of stamps).
+GNSS_STALE = 2.0
+#: Diagnostics ERROR when this many malformed inputs arrived since the previous report.
+BAD_INPUT_ERROR = 10
+#: reasons that mean a malformed message (as opposed to a valid one not used)
+MALFORMED = ("non-finite", "not provided", "out of range", "went backwards", "duplicate",
+             "not positive definite", "implausible")
+
+
+def _rejections(stats, counts):
+    """IMU and per-kind rejections of the filter and of the edge, by reason."""
+    imu = dict(stats.imu_rejected)
+    kinds = {k: dict(v) for k, v in stats.rejected.items()}
+    for key, n in counts.items():
+        head, sep, reason = key.partition(" rejected: ")
+        if not sep:
+            continue
+        table = imu if head == "imu" else kinds.setdefault(head, {})
+        table[reason] = table.get(reason, 0) + n
+    return imu, kinds
+
+
+def _kind_values(stats, kinds_rej):
+    kv = []
+    for kind in sorted(set(KINDS) | set(kinds_rej), key=lambda k: (k not in KINDS, k)):
+        rej = kinds_rej.get(kind, {})
+        kv.append((f"{kind} applied", stats.applied.get(kind, 0)))
+        kv.append((f"{kind} rejected", sum(rej.values())))
+        for reason in sorted(rej):
+            kv.append((f"{kind} rejected: {reason}", rej[reason]))
+        kv.append((f"{kind} late", stats.late.get(kind, 0)))
+        kv.append((f"{kind} gated", rej.get("innovation gate", 0)))
+        kv.append((f"{kind} forced", stats.forced.get(kind, 0)))
+        kv.append((f"{kind} last nis", stats.last_nis.get(kind, math.nan)))
+    return kv
+
+
+def diagnostics_values(engine, received, rates, counts, held):
+    """``(kv, malformed)``: the pairs of the module docstring and the number of malformed
+    inputs so far. ``received``: messages per input; ``rates``: Hz per input; ``counts``:
+    the node's own counts (merged with the engine's)."""
+    stats = engine.stats
+    all_counts = dict(engine.counts)
+    for k, n in counts.items():
+        all_counts[k] = all_counts.get(k, 0) + n
+    imu_rej, kinds_rej = _rejections(stats, all_counts)
+    kv = [("state", engine.state), ("imu rate [Hz]", rates["imu"]),
+          ("gnss rate [Hz]", rates["gnss"]), ("imu received", received["imu"]),
+          ("imu accepted", stats.imu_accepted), ("imu rejected", sum(imu_rej.values()))]
+    kv += [(f"imu rejected: {k}", imu_rej[k]) for k in sorted(imu_rej)]
+    kv += [("imu gaps", stats.imu_gaps), ("gnss fixes received", received["fix"]),
+           ("gnss velocities received", received["vel"])]
+    kv += _kind_values(stats, kinds_rej)
+    kv += [(k, n) for k, n in sorted(all_counts.items()) if " rejected: " not in k]
+    kv += _filter_values(engine)
+    kv.append(("sort buffer", held))
+    malformed = sum(n for table in [imu_rej, *kinds_rej.values()] for r, n in table.items()
+                    if any(m in r for m in MALFORMED))
+    malformed += sum(n for k, n in all_counts.items() if "replaced" in k)
+    return kv, malformed
+
+
+def _filter_values(engine):
+    filt = engine.filter
+    since = sig_h = sig_v = math.nan
+    if filt is not None:
+        last = filt.stats.last_update_t
+        if math.isfinite(last):
+            since = max(filt.t - last, 0.0)
+        d = np.diag(filt.P)
+        sig_h = math.sqrt(d[3] + d[4])
+        sig_v = math.sqrt(d[5])
+    return [("time since last gnss update [s]", since),
+            ("position sigma horizontal [m]", sig_h),
+            ("position sigma vertical [m]", sig_v)]
+
+
+def level_and_message(kv, new_malformed):
+    """The DiagnosticStatus level and message of a report."""
+    values = dict(kv)
+    since = values["time since last gnss update [s]"]
+    if new_malformed >= BAD_INPUT_ERROR:
+        return DiagnosticStatus.ERROR, f"{new_malformed} malformed inputs since last report"
+    if values["state"] != "running":
+        return DiagnosticStatus.WARN, values["state"]
+    if not since <= GNSS_STALE:
+        return DiagnosticStatus.WARN, ("no GNSS update yet" if math.isnan(since)
+                                       else f"no GNSS update for {since:.1f} s")
+    return DiagnosticStatus.OK, "running"
+
+
+def fmt(v):
+    """A diagnostics value as text."""
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.6g}"
+    return str(v)
