@@ -28,9 +28,8 @@ def main():
     from ins_gnss_fusion import config, pipeline
     from ins_gnss_fusion.cli import _imu_source, run_offline
     from ins_gnss_fusion.core import mechanization
-    from ins_gnss_fusion.core.filter import InsGnssFilter
     from ins_gnss_fusion.data.outages import load_outages
-    from ins_gnss_fusion.data.turin import load_dataset
+    from ins_gnss_fusion.data.turin import load_dataset, turin_parameters
 
     exe = os.path.join(os.path.dirname(sys.executable), "ins-gnss-fusion")
     walls = []
@@ -50,7 +49,7 @@ def main():
     print(f"  real-time factor {duration / best:.0f}x (target >= 100x, i.e. < {duration / 100:.1f} s)")
 
     imu, synth = _imu_source(ds, "ekinox", 0)
-    params = config.validate({})
+    params = config.validate(turin_parameters())
     sched = load_outages("config/outages_paper.yaml")
     n = len(imu.t) - 1
     t = time.perf_counter()
@@ -63,15 +62,15 @@ def main():
         state, _ = mechanization.step(state, g[k], a[k], tl[k] - tl[k - 1])
     mech = time.perf_counter() - t
     nav, P0 = pipeline.initial_state(ds.ref, imu.t[0], params)
-    filt = InsGnssFilter(params.filter_config(), imu.t[0], nav, P0)
     t = time.perf_counter()
-    pipeline.run_filter(filt, imu.t[1:], imu.gyro[1:], imu.accel[1:], [], 10.0)
+    pipeline.run_filter(params, imu.t[0], nav, P0, imu.t[1:], imu.gyro[1:], imu.accel[1:], [],
+                        10.0)
     ins = time.perf_counter() - t
     print(f"per IMU step ({n} steps):")
     print(f"  mechanization alone          {mech / n * 1e6:6.1f} us")
     print(f"  filter, no GNSS (cov 20 Hz)  {ins / n * 1e6:6.1f} us")
     print(f"  filter with GNSS and outages {res.wall_time / n * 1e6:6.1f} us "
-          f"({res.stats['gnss_applied']} updates; loop {res.wall_time:.2f} s, "
+          f"({res.stats.applied.get('gnss_pos', 0)} updates; loop {res.wall_time:.2f} s, "
           f"run_offline {full:.2f} s)")
 
 

@@ -53,9 +53,8 @@ ins_gnss_fusion:
       # roll, pitch, yaw of the FRD body w.r.t. NED, ZYX (mode parameters) [rad]; default [0.0,
       #   0.0, 0.0]
       rpy: [0.0, 0.0, 0.0]
-      # one-sigma of the initial roll, pitch, yaw [rad]; default [0.00872664626, 0.00872664626,
-      #   0.01745329252]
-      att_std: [0.00872664626, 0.00872664626, 0.01745329252]
+      # one-sigma of the initial roll, pitch, yaw [rad]; default [0.05, 0.05, 0.2]
+      att_std: [0.05, 0.05, 0.2]
       # one-sigma of the initial N, E, D position [m]; default [1.0, 1.0, 3.0]
       pos_std: [1.0, 1.0, 3.0]
       # one-sigma of the initial NED velocity [m/s]; default [0.05, 0.05, 0.05]
@@ -70,40 +69,35 @@ ins_gnss_fusion:
       # auto mode: one-sigma given to the course heading [rad]; default 0.1
       heading_std: 0.1
     imu:
-      # gyro angle random walk (W_arw) [rad/s/sqrt(Hz)]; default [0.0001575177769, 0.000160369576,
-      #   0.0001805521527]
-      gyro_arw: [0.0001575177769, 0.000160369576, 0.0001805521527]
-      # accelerometer velocity random walk (W_vrw) [m/s^2/sqrt(Hz)]; default [0.0001907273207,
-      #   0.0001880219407, 0.0001938775439]
-      accel_vrw: [0.0001907273207, 0.0001880219407, 0.0001938775439]
-      # gyro bias random walk (W_rrw) [rad/s/sqrt(s)]; default [1.3498002348333332e-07,
-      #   1.1836959303333334e-07, 1.6411724245e-07]
-      gyro_rrw: [1.3498002348333332e-07, 1.1836959303333334e-07, 1.6411724245e-07]
-      # accelerometer bias random walk (W_accrw) [m/s^2/sqrt(s)]; default [1.3954273319999998e-06,
-      #   1.1224593065e-06, 1.2298072016666668e-06]
-      accel_rrw: [1.3954273319999998e-06, 1.1224593065e-06, 1.2298072016666668e-06]
-      # gyro Gauss-Markov bias stationary sigma (bias instability) [rad/s]; default
-      #   [8.098801409e-06, 7.102175582e-06, 9.847034547e-06]
-      gyro_gm_std: [8.098801409e-06, 7.102175582e-06, 9.847034547e-06]
-      # gyro Gauss-Markov correlation time [s]; default [10.0, 10.0, 10.0]
-      gyro_gm_tau: [10.0, 10.0, 10.0]
-      # accelerometer Gauss-Markov bias stationary sigma [m/s^2]; default [8.372563992e-05,
-      #   6.734755839e-05, 7.37884321e-05]
-      accel_gm_std: [8.372563992e-05, 6.734755839e-05, 7.37884321e-05]
-      # accelerometer Gauss-Markov correlation time [s]; default [0.5, 2.0, 1.0]
-      accel_gm_tau: [0.5, 2.0, 1.0]
-      # calibrated static gyro bias: prior mean of the estimate (FRD) [rad/s]; default
-      #   [-0.0002451067395, 0.0001230132793, -2.216165166e-05]
-      gyro_bias: [-0.0002451067395, 0.0001230132793, -2.216165166e-05]
+      # gyro angle random walk (W_arw) [rad/s/sqrt(Hz)]; default [0.0003, 0.0003, 0.0003]
+      gyro_arw: [0.0003, 0.0003, 0.0003]
+      # accelerometer velocity random walk (W_vrw) [m/s^2/sqrt(Hz)]; default [0.002, 0.002, 0.002]
+      accel_vrw: [0.002, 0.002, 0.002]
+      # gyro bias random walk (W_rrw) [rad/s/sqrt(s)]; default [1.0e-05, 1.0e-05, 1.0e-05]
+      gyro_rrw: [1.0e-05, 1.0e-05, 1.0e-05]
+      # accelerometer bias random walk (W_accrw) [m/s^2/sqrt(s)]; default [0.0001, 0.0001, 0.0001]
+      accel_rrw: [0.0001, 0.0001, 0.0001]
+      # gyro Gauss-Markov bias stationary sigma (bias instability) [rad/s]; default [0.0001,
+      #   0.0001, 0.0001]
+      gyro_gm_std: [0.0001, 0.0001, 0.0001]
+      # gyro Gauss-Markov correlation time [s]; default [100.0, 100.0, 100.0]
+      gyro_gm_tau: [100.0, 100.0, 100.0]
+      # accelerometer Gauss-Markov bias stationary sigma [m/s^2]; default [0.001, 0.001, 0.001]
+      accel_gm_std: [0.001, 0.001, 0.001]
+      # accelerometer Gauss-Markov correlation time [s]; default [100.0, 100.0, 100.0]
+      accel_gm_tau: [100.0, 100.0, 100.0]
+      # calibrated static gyro bias: prior mean of the estimate (FRD) [rad/s]; default [0.0, 0.0,
+      #   0.0]
+      gyro_bias: [0.0, 0.0, 0.0]
       # calibrated static accelerometer bias: prior mean of the estimate (FRD) [m/s^2]; default
-      #   [0.0001610829102, -0.02400545846, 0.003793076128]
-      accel_bias: [0.0001610829102, -0.02400545846, 0.003793076128]
-      # one-sigma of the constant gyro bias about its calibration [rad/s]; default [5.0e-05,
-      #   5.0e-05, 5.0e-05]
-      gyro_turn_on_std: [5.0e-05, 5.0e-05, 5.0e-05]
-      # one-sigma of the constant accelerometer bias about its calibration [m/s^2]; default [0.005,
-      #   0.005, 0.005]
-      accel_turn_on_std: [0.005, 0.005, 0.005]
+      #   [0.0, 0.0, 0.0]
+      accel_bias: [0.0, 0.0, 0.0]
+      # one-sigma of the constant gyro bias about its calibration [rad/s]; default [0.005, 0.005,
+      #   0.005]
+      gyro_turn_on_std: [0.005, 0.005, 0.005]
+      # one-sigma of the constant accelerometer bias about its calibration [m/s^2]; default [0.1,
+      #   0.1, 0.1]
+      accel_turn_on_std: [0.1, 0.1, 0.1]
       # calibrated S_g = K_g + G_g, row-major 3x3; default [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
       #   0.0]
       gyro_scale: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
@@ -111,8 +105,8 @@ ins_gnss_fusion:
       #   0.0]
       accel_scale: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     gnss:
-      # antenna position in the FRD body frame [m]; default [0.0, 0.0, -0.219]
-      lever_arm: [0.0, 0.0, -0.219]
+      # antenna position in the FRD body frame [m]; default [0.0, 0.0, 0.0]
+      lever_arm: [0.0, 0.0, 0.0]
       # N, E, D one-sigma used when a fix has no covariance (COVARIANCE_TYPE_UNKNOWN) [m]; default
       #   [1.0, 1.0, 3.0]
       pos_std: [1.0, 1.0, 3.0]

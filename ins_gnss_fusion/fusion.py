@@ -74,9 +74,10 @@ class FusionEngine:
         (re-)initialization."""
         self.params = params
         self._gnss = params.gnss
-        self._output_rate = float(output_rate or params.node.output_rate)
-        if getattr(self, "_clock", None) is not None:
-            self._clock = OutputClock(self._output_rate)
+        rate = float(output_rate or params.node.output_rate)
+        if getattr(self, "_clock", None) is not None and rate != self._output_rate:
+            self._clock = OutputClock(rate)
+        self._output_rate = rate
         if params.node.sort_window != self._window.window:
             self._window.resize(params.node.sort_window)
 

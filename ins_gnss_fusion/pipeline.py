@@ -165,8 +165,7 @@ def state_errors(sol, cov_blocks, truth_t, truth_llh, truth_vel, truth_quat):
 
 def nees_series(dq, dr, dv, blocks):
     """Per-row NEES of attitude, position and velocity (3 dof each)."""
-    out = {}
-    for name, err, sl in (("attitude", dq, ATT), ("position", dr, POS), ("velocity", dv, VEL)):
-        c = blocks[:, sl, sl]
-        out[name] = np.einsum("ni,ni->n", err, np.linalg.solve(c, err[..., None])[..., 0])
-    return out
+    from .analysis.metrics import nees
+    return {name: nees(err, blocks[:, sl, sl])
+            for name, err, sl in (("attitude", dq, ATT), ("position", dr, POS),
+                                  ("velocity", dv, VEL))}

@@ -81,7 +81,6 @@ def test_ins_only_with_an_error_free_imu_follows_the_truth(tmp_path):
     (["run", "--dataset", "no/such/dir", "--out", "{out}"], "no/such/dir"),
     (["run", "--outages", "no_such.yaml", "--out", "{out}"], "no_such.yaml"),
     (["run", "--params", "{bad_params}", "--out", "{out}"], "must not be negative"),
-    (["run", "--filter", "ukf", "--out", "{out}"], "ukf"),
     (["run", "--output-rate", "0", "--out", "{out}"], "output-rate"),
     (["evaluate", "--solution", "{bad_csv}", "--out", "{out}"], "bad.csv"),
 ])

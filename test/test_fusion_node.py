@@ -288,7 +288,8 @@ def test_frames_and_covariances_consistent_with_the_filter(same_input):
         assert f.status.status == NavSatStatus.STATUS_FIX
         llh = (sol["lat"][i], sol["lon"][i], sol["h"][i])
         o = m.pose.pose.orientation
-        quat = frames.quat_from_map_orientation((o.x, o.y, o.z, o.w), frames.map_rotation(llh, datum)[0])
+        quat = frames.quat_from_map_orientation((o.x, o.y, o.z, o.w),
+                                                frames.map_rotation(llh, datum)[0])
         pose_cov = np.array(m.pose.covariance).reshape(6, 6)
         expected = frames.pose_covariance(blocks[i], quat, frames.map_rotation(llh, datum)[1])
         assert np.allclose(pose_cov, expected, rtol=1e-9, atol=1e-18)

@@ -1,29 +1,18 @@
-"""The ROS edge conversions (``ins_gnss_fusion.ros.conversions``): every round trip, the
-orientation against scipy, the output covariances against finite differences of the exact
-maps, the input validation, and the parameters file (``config/fusion.yaml``) against its
-generator. No DDS: messages are built and read in memory."""
+"""The ROS edge conversions (``ins_gnss_fusion.ros.conversions``): stamps and units round
+trips, the input validation, and the parameters file (``config/fusion.yaml``) against its
+generator. No DDS: messages are built and read in memory. The frame maths they use is
+tested in test_frames.py."""
 import math
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from ins_gnss_fusion import config
 from ins_gnss_fusion.core import earth
-from ins_gnss_fusion.core.attitude import dcm_from_quat, quat_from_euler, quat_mult
-from ins_gnss_fusion.core.state import ATT, BG_GM, BG_RW, POS, VEL
 from ins_gnss_fusion.ros import conversions as cv
 from ins_gnss_fusion.ros import params as rosparams
 
 T = earth.NED_ENU
-D = np.diag([1.0, -1.0, -1.0])
-LLH = np.array([math.radians(45.06), math.radians(7.66), 250.0])
-DATUM = np.array([math.radians(45.02), math.radians(7.60), 240.0])
-
-
-def _random_spd(rng, n, scale=1.0):
-    a = rng.standard_normal((n, n)) * scale
-    return a @ a.T + n * scale * scale * np.eye(n) * 0.1
 
 
 # ---------------------------------------------------------------------------------- stamps
@@ -192,6 +181,19 @@ def test_fusion_yaml_is_the_generated_one():
     assert committed == rosparams.fusion_yaml(), (
         "config/fusion.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml fusion "
         "> config/fusion.yaml")
+
+
+def test_turin_yaml_is_the_generated_one_and_reads_back_as_the_turin_profile():
+    from ins_gnss_fusion.data.turin import turin_parameters
+    path = rosparams.CONFIG_DIR / "turin.yaml"
+    assert path.read_text(encoding="utf-8") == rosparams.turin_yaml(), (
+        "config/turin.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml turin "
+        "> config/turin.yaml")
+    values = config.validate(config.load_params_file(path)).values
+    assert values == config.validate(turin_parameters()).values
+    # the paper's profile is not the default one: nothing of the Ekinox leaks into defaults
+    defaults = config.validate().values
+    assert all(values[k] != defaults[k] for k in turin_parameters() if k != "imu.gyro_bias")
 
 
 def test_fusion_yaml_has_every_key_and_reads_back_as_the_defaults():

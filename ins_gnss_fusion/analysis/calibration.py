@@ -18,8 +18,13 @@ GNSS velocities); nothing is assumed from a datasheet or a vendor's configuratio
   dependency for the same figures), pooled over the standstills after resampling each on a
   uniform grid through the integrated angle (the recordings' stamps need not be uniform). The
   white density (ARW, VRW) and the flicker floor (bias instability ``B``, ``ADEV = 0.664 B``)
-  come from a non-negative least-squares fit of ``AVAR = N^2 / tau + 0.441 B^2 + K^2 tau / 3``
-  for ``tau >= tau_min`` (above a logger's low-pass and vibration lines). ``B`` counts as
+  come from a non-negative least-squares fit, relative residuals, of
+  ``AVAR = N^2 / tau + 0.441 B^2 + K^2 tau / 3`` for ``tau >= tau_min``, each tau weighted
+  by its equivalent degrees of freedom. A vibration line
+  of amplitude ``A`` at ``f`` adds ``3 A^2 / (8 (pi f tau)^2)`` on average and outweighs
+  white noise up to ``tau ~ (A / (pi f N))^2`` (1.7 s for 0.6 m/s^2 at 30 Hz and
+  500 ug/sqrt(Hz)): narrow spectral lines are first scaled down to the spectrum's running
+  median above 2 Hz (:func:`_remove_lines`). ``B`` counts as
   determined only when the deviation has turned (its minimum lies before the longest tau).
 * **Time offset** (:func:`estimate_time_offset`): heading increments of the gyro about the
   vertical against the GNSS course increments while moving.
@@ -31,9 +36,10 @@ from dataclasses import dataclass, field
 from typing import List, Optional
 
 import numpy as np
+from scipy.ndimage import median_filter
 from scipy.optimize import nnls
 
-from ins_gnss_fusion.analysis.allan import allan_deviation
+from ins_gnss_fusion.analysis.allan import allan_deviation, edf_overlapping
 from ins_gnss_fusion.core.attitude import dcm_from_euler, euler_from_dcm, wrap_angle
 from ins_gnss_fusion.core.earth import OMEGA_IE, gravity
 from ins_gnss_fusion.core.standstill import StandstillConfig, standstill_mask
@@ -218,14 +224,35 @@ def _uniform(t, y, dt):
     return np.diff(theta, axis=0) / dt
 
 
+def _remove_lines(y, dt, factor=20.0, half_width=16, f_min=2.0):
+    """Scale periodogram bins above ``f_min`` (Hz) and above ``factor`` times their running
+    median down to it (white noise exceeds 20 times its median in one bin in a million).
+
+    A vibration line (a narrow peak of the spectrum) outweighs white noise in the Allan
+    deviation up to long ``tau``; removing it here costs the white noise a few bins.
+
+    Parameters
+    ----------
+    y : ndarray, shape (n, 3)
+        Uniformly sampled rates.
+    """
+    spec = np.fft.rfft(y - y.mean(axis=0), axis=0)
+    power = np.abs(spec) ** 2
+    level = median_filter(power, size=(2 * half_width + 1, 1), mode="nearest")
+    freq = np.fft.rfftfreq(y.shape[0], dt)
+    line = (power > factor * np.maximum(level, 1e-300)) & (freq >= f_min)[:, None]
+    spec[line] *= np.sqrt(level[line] / power[line])
+    return np.fft.irfft(spec, n=y.shape[0], axis=0) + y.mean(axis=0)
+
+
 def _pooled_adev(pieces, dt, tau_max):
     """Allan deviation pooled over uniform pieces, on log-spaced factors up to ``tau_max``."""
     longest = max(p.shape[0] for p in pieces)
     top = int(min(tau_max / dt, longest // 2))
     if top < 2:
-        return None, None
+        return None, None, None
     m = np.unique(np.geomspace(1, top, 40).astype(int))
-    num, den = np.zeros((m.size, 3)), np.zeros((m.size, 1))
+    num, den, edf = np.zeros((m.size, 3)), np.zeros((m.size, 1)), np.zeros(m.size)
     for piece in pieces:
         ok = 2 * m <= piece.shape[0]
         if not ok.any():
@@ -234,8 +261,9 @@ def _pooled_adev(pieces, dt, tau_max):
         weight = (piece.shape[0] + 1 - 2 * m[ok])[:, None]
         num[ok] += adev ** 2 * weight
         den[ok] += weight
+        edf[ok] += edf_overlapping(piece.shape[0], m[ok], "white")
     ok = den[:, 0] > 0
-    return m[ok] * dt, np.sqrt(num[ok] / den[ok])
+    return m[ok] * dt, np.sqrt(num[ok] / den[ok]), edf[ok]
 
 
 def fit_allan(t, y, segments, tau_min=0.1):
@@ -262,20 +290,24 @@ def fit_allan(t, y, segments, tau_min=0.1):
     if not masks:
         return None
     dt = float(np.median(np.concatenate([np.diff(t[mk]) for mk in masks])))
-    pieces = [_uniform(t[mk], y[mk], dt) for mk in masks]
+    pieces = [_remove_lines(p, dt) for p in (_uniform(t[mk], y[mk], dt) for mk in masks)
+              if p.shape[0] >= 4]
     pieces = [p for p in pieces if p.shape[0] >= 4]
     longest = max((p.shape[0] for p in pieces), default=0) * dt
     if longest < 4.0 * tau_min:
         return None
-    tau, adev = _pooled_adev(pieces, dt, longest / 4.0)
+    tau, adev, edf = _pooled_adev(pieces, dt, longest / 4.0)
     if tau is None:
         return None
     use = tau >= tau_min
-    basis = np.stack([1.0 / tau[use], np.full(use.sum(), _FLICKER), tau[use] / 3.0], axis=-1)
+    tau_fit = tau[use]
+    basis = np.stack([1.0 / tau_fit, np.full(tau_fit.size, _FLICKER), tau_fit / 3.0], axis=-1)
     white, bi = np.empty(3), np.empty(3)
     for c in range(3):
         avar = adev[use, c] ** 2
-        coef, _ = nnls(basis / avar[:, None], np.ones(use.sum()))   # relative residuals
+        # relative residuals, each weighted by its sampling error (the AVAR's is sqrt(2/edf))
+        weight = np.sqrt(edf[use] / 2.0)
+        coef, _ = nnls(basis * (weight / avar)[:, None], weight)
         white[c], bi[c] = np.sqrt(coef[0]), np.sqrt(coef[1])
     at_min = np.argmin(adev, axis=0)
     determined = (at_min < tau.size - 3) & (bi > 0.0)

@@ -37,6 +37,20 @@ def _gravity(s2, h):
             + h * (earth.G_A3 + earth.G_A4 * s2) + earth.G_A5 * h * h)
 
 
+def _rotation_quat(x, y, z, small):
+    """The quaternion of the rotation vector ``(x, y, z)`` (rad); below ``small`` (its
+    squared norm) the series of sin and cos, exact to rounding there."""
+    a2 = x * x + y * y + z * z
+    if a2 > small:
+        a = math.sqrt(a2)
+        k = math.sin(0.5 * a) / a
+        c = math.cos(0.5 * a)
+    else:
+        k = 0.5 - a2 / 48.0
+        c = 1.0 - a2 / 8.0
+    return x * k, y * k, z * k, c
+
+
 def step(state, gyro, accel, dt):
     """Advance the navigation state over one IMU interval (see the module docstring).
 
@@ -68,27 +82,10 @@ def step(state, gyro, accel, dt):
     wen_e = -vn / (rm + h)
     wen_d = -ve * sl / cl * inv_nh
     # attitude: q_k = r (x) q (x) s, r = quat(omega_ib_b dt), s = quat(-omega_in_n dt)
-    ax, ay, az = gyro[0] * dt, gyro[1] * dt, gyro[2] * dt
-    a2 = ax * ax + ay * ay + az * az
-    if a2 > 1e-16:
-        a = math.sqrt(a2)
-        k = math.sin(0.5 * a) / a
-        r4 = math.cos(0.5 * a)
-    else:
-        k = 0.5 - a2 / 48.0
-        r4 = 1.0 - a2 / 8.0
-    r1, r2, r3 = ax * k, ay * k, az * k
-    bx, by, bz = -(wie_n + wen_n) * dt, -wen_e * dt, -(wie_d + wen_d) * dt
-    b2 = bx * bx + by * by + bz * bz
-    if b2 > 1e-12:
-        b = math.sqrt(b2)
-        k = math.sin(0.5 * b) / b
-        s4 = math.cos(0.5 * b)
-    else:
-        # |omega_in dt| < 1e-6 rad (any car at 200 Hz): the series is exact to rounding
-        k = 0.5 - b2 / 48.0
-        s4 = 1.0 - b2 / 8.0
-    s1, s2_, s3 = bx * k, by * k, bz * k
+    r1, r2, r3, r4 = _rotation_quat(gyro[0] * dt, gyro[1] * dt, gyro[2] * dt, 1e-16)
+    # |omega_in dt| < 1e-6 rad (any car at 200 Hz): the series is exact to rounding
+    s1, s2_, s3, s4 = _rotation_quat(-(wie_n + wen_n) * dt, -wen_e * dt,
+                                     -(wie_d + wen_d) * dt, 1e-12)
     # p = q (x) s
     p1 = q4 * s1 + s4 * q1 - (q2 * s3 - q3 * s2_)
     p2 = q4 * s2_ + s4 * q2 - (q3 * s1 - q1 * s3)

@@ -5,8 +5,9 @@ Method
 Time is cut into blocks of ``block`` seconds on a grid from the first sample (block ``k``
 holds the samples with ``floor((t - t_first) / block) == k``); each block is reduced to its
 mean rate and mean specific force. A block mean is a low-pass filter: a boxcar of 0.2 s has
-its nulls at multiples of 5 Hz and passes less than 2 % of a 29-31 Hz line (the idling engine
-of a car), and it divides white noise by ``sqrt(0.2 s * rate)``: what remains is motion. A window is the last ``window / block`` blocks;
+its nulls at multiples of 5 Hz and passes about 3 % of a 29 or 31 Hz line (the idling engine
+of a car), and it divides white noise by ``sqrt(0.2 s * rate)``: what remains is motion.
+A window is the last ``window / block`` blocks;
 it is still when all of them have samples and
 
 * every block-mean rate is within ``gyro_rate_max`` (rad/s) of ``gyro_bias``;
@@ -295,8 +296,8 @@ def standstill_mask(t, gyro, accel, config=StandstillConfig(), gyro_bias=(0.0, 0
         mask = np.where(block >= 1, still_end[np.maximum(block - 1, 0)], False)
     else:
         # block b lies in the windows ending at b .. b + m - 1
-        ends = np.convolve(still_end.astype(int), np.ones(m, dtype=int))[m - 1:m - 1 + still_end.size]
-        mask = ends[block] > 0
+        ends = np.convolve(still_end.astype(int), np.ones(m, dtype=int))
+        mask = ends[m - 1:m - 1 + still_end.size][block] > 0
     if speed_t is not None:
         mask &= ~_speed_veto(t, np.asarray(speed_t, dtype=float),
                              np.asarray(speed, dtype=float), config)

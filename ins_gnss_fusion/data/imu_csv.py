@@ -7,7 +7,8 @@ The map is a small dict (from YAML or the command line), for example the walk_08
      "accel": {"columns": [1, 2, 3], "unit": "g"},
      "header_lines": 0, "delimiter": ","}
 
-Columns count from 0; ``delimiter`` ``" "`` or ``"whitespace"`` splits at any whitespace. Units: time ``s``, ``ms``, ``us``, ``ns`` (then ``offset``, s, is added);
+Columns count from 0; ``delimiter`` ``" "`` or ``"whitespace"`` splits at any whitespace.
+Units: time ``s``, ``ms``, ``us``, ``ns`` (then ``offset``, s, is added);
 gyro ``rad/s`` or ``deg/s``; accelerometer ``m/s^2`` or ``g`` (times ``g_value``, default the
 standard 9.80665 m/s^2). The result is in SI and in the file's own sensor axes: the mounting
 (sensor to body) is a separate step.
@@ -68,7 +69,8 @@ class ImuColumns:
         known = {"time", "gyro", "accel", "header_lines", "delimiter", "g_value"}
         unknown = set(spec) - known
         if unknown:
-            raise ValueError(f"unknown IMU column map keys {sorted(unknown)}; known {sorted(known)}")
+            raise ValueError(f"unknown IMU column map keys {sorted(unknown)}; "
+                             f"known {sorted(known)}")
         time = dict(spec.get("time", {}))
         gyro = dict(spec.get("gyro", {}))
         accel = dict(spec.get("accel", {}))

@@ -12,7 +12,7 @@ params
     changes at run time, and writes ``config/fusion.yaml``.
 fusion_node
     The ``ins_gnss_fusion`` node (executable ``fusion_node``): a thin adapter around
-    :class:`~ins_gnss_fusion.core.filter.InsGnssFilter`.
+    :class:`~ins_gnss_fusion.fusion.FusionEngine`.
 outage_injector
     The ``outage_injector`` node: withholds GNSS on a schedule (by message stamps).
 bag_player, bag_recorder

@@ -15,8 +15,9 @@ Time
 :func:`stamp_to_sec` is ``sec + nanosec * 1e-9``; :func:`sec_to_stamp` rounds to the nearest
 nanosecond with the carry into ``sec`` (:mod:`ins_gnss_fusion.stamps`). The round trip
 ``stamp -> s -> stamp`` is exact while a float holds nanoseconds (``|t| < 2**23 s``, about
-97 days: GPS time of week, bag-relative time); for Unix-epoch stamps (1.7e9 s) a float resolves 0.24 us, so the node keeps the
-original ``(sec, nanosec)`` of each IMU sample to stamp its outputs.
+97 days: GPS time of week, bag-relative time); for Unix-epoch stamps (1.7e9 s) a float
+resolves 0.24 us, so the node keeps the original ``(sec, nanosec)`` of each IMU sample to
+stamp its outputs.
 
 Input validation
 ----------------

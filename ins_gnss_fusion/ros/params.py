@@ -191,6 +191,23 @@ def fusion_yaml():
     return yaml_text(FUSION_NODE_NAME, config.PARAMETERS, FUSION_HEADER)
 
 
+TURIN_HEADER = """\
+The fusion node's parameters for the paper's experiment (the Turin drive): the Ekinox IMU's
+noise figures, calibrated biases and alignment error (bags/turin/NOTICE.md) and the Turin
+antenna lever arm; every other key at its default. Generated from
+ins_gnss_fusion/data/turin.py (turin_parameters) by
+  python -m ins_gnss_fusion.ros.params --yaml turin > config/turin.yaml
+do not edit by hand. run, replay and demo apply these values for the Turin data themselves;
+the file is for the node started by hand (ros2 run / ros2 launch) on a Turin bag.
+For your own IMU start from config/fusion.yaml (generic consumer-MEMS defaults)."""
+
+
+def turin_yaml():
+    """The text of ``config/turin.yaml``."""
+    from ..data.turin import turin_parameters
+    return yaml_text(FUSION_NODE_NAME, config.PARAMETERS, TURIN_HEADER, turin_parameters())
+
+
 def injector_yaml():
     """The text of ``config/outage_injector.yaml`` (the paper's schedule)."""
     from ..data.outages import load_outages
@@ -206,10 +223,12 @@ def injector_yaml():
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m ins_gnss_fusion.ros.params",
                                  description="print a documented parameters file")
-    ap.add_argument("--yaml", nargs="?", const="fusion", choices=("fusion", "outage_injector"),
-                    required=True, help="which node's file (default: fusion)")
+    ap.add_argument("--yaml", nargs="?", const="fusion",
+                    choices=("fusion", "turin", "outage_injector"),
+                    required=True, help="which file (default: fusion)")
     args = ap.parse_args(argv)
-    sys.stdout.write(fusion_yaml() if args.yaml == "fusion" else injector_yaml())
+    text = {"fusion": fusion_yaml, "turin": turin_yaml, "outage_injector": injector_yaml}
+    sys.stdout.write(text[args.yaml]())
     return 0
 
 

@@ -1,0 +1,124 @@
+# The fusion node's parameters for the paper's experiment (the Turin drive): the Ekinox IMU's
+# noise figures, calibrated biases and alignment error (bags/turin/NOTICE.md) and the Turin
+# antenna lever arm; every other key at its default. Generated from
+# ins_gnss_fusion/data/turin.py (turin_parameters) by
+#   python -m ins_gnss_fusion.ros.params --yaml turin > config/turin.yaml
+# do not edit by hand. run, replay and demo apply these values for the Turin data themselves;
+# the file is for the node started by hand (ros2 run / ros2 launch) on a Turin bag.
+# For your own IMU start from config/fusion.yaml (generic consumer-MEMS defaults).
+ins_gnss_fusion:
+  ros__parameters:
+    # body axes of imu/data: 'flu' (REP-145) or 'frd'; default flu
+    imu_convention: flu
+    # message type of gnss/vel: 'twist_with_covariance' or 'twist' (TwistStamped); default
+    #   twist_with_covariance
+    gnss_vel_type: twist_with_covariance
+    # depth of the sensor-data QoS of the inputs [messages]; default 200
+    queue_size: 200
+    # subscribe the inputs RELIABLE instead of best effort (sensor-data QoS): for lossless replays,
+    #   where the publisher may wait; default false
+    reliable_inputs: false
+    # frame of the local ENU plane (REP-105 map); default map
+    map_frame: map
+    # body frame published (child of map); default base_link
+    base_frame: base_link
+    # broadcast map->base_link when tf2_ros is available; default true
+    publish_tf: true
+    # rate of odometry/filtered, fix/filtered and bias topics [Hz]; default 50.0
+    output_rate: 50.0
+    # rate of the diagnostics message [Hz]; default 1.0
+    diagnostics_rate: 1.0
+    # hold inputs this long and process them in stamp order (0: process on arrival; late fixes are
+    #   still applied exactly by rewinding) [s]; default 0.0
+    sort_window: 0.0
+    # origin of the map frame [lat, lon, h]; empty: the first valid fix [deg, deg, m]; default []
+    datum: []
+    initial_state:
+      # 'auto' (position from the first fix, level from the accelerometers at rest, heading from
+      #   the GNSS course when moving) or 'parameters' (the values below); default auto
+      mode: auto
+      # stamp of the initial state (mode parameters; 0: the first IMU sample) [s]; default 0.0
+      t: 0.0
+      # latitude (mode parameters) [deg]; default 0.0
+      lat: 0.0
+      # longitude (mode parameters) [deg]; default 0.0
+      lon: 0.0
+      # ellipsoidal height (mode parameters) [m]; default 0.0
+      h: 0.0
+      # NED velocity (mode parameters) [m/s]; default [0.0, 0.0, 0.0]
+      vel_ned: [0.0, 0.0, 0.0]
+      # roll, pitch, yaw of the FRD body w.r.t. NED, ZYX (mode parameters) [rad]; default [0.0,
+      #   0.0, 0.0]
+      rpy: [0.0, 0.0, 0.0]
+      # one-sigma of the initial roll, pitch, yaw [rad]; default [0.05, 0.05, 0.2]
+      att_std: [0.00872664626, 0.00872664626, 0.01745329252]
+      # one-sigma of the initial N, E, D position [m]; default [1.0, 1.0, 3.0]
+      pos_std: [1.0, 1.0, 3.0]
+      # one-sigma of the initial NED velocity [m/s]; default [0.05, 0.05, 0.05]
+      vel_std: [0.05, 0.05, 0.05]
+    init:
+      # auto mode: accelerometer averaging time at rest [s]; default 1.0
+      still_time: 1.0
+      # auto mode: largest rate counted as still [rad/s]; default 0.05
+      still_gyro_max: 0.05
+      # auto mode: GNSS speed above which the course gives the heading [m/s]; default 3.0
+      heading_speed: 3.0
+      # auto mode: one-sigma given to the course heading [rad]; default 0.1
+      heading_std: 0.1
+    imu:
+      # gyro angle random walk (W_arw) [rad/s/sqrt(Hz)]; default [0.0003, 0.0003, 0.0003]
+      gyro_arw: [0.0001575177769, 0.000160369576, 0.0001805521527]
+      # accelerometer velocity random walk (W_vrw) [m/s^2/sqrt(Hz)]; default [0.002, 0.002, 0.002]
+      accel_vrw: [0.0001907273207, 0.0001880219407, 0.0001938775439]
+      # gyro bias random walk (W_rrw) [rad/s/sqrt(s)]; default [1.0e-05, 1.0e-05, 1.0e-05]
+      gyro_rrw: [1.3498002348333332e-07, 1.1836959303333334e-07, 1.6411724245e-07]
+      # accelerometer bias random walk (W_accrw) [m/s^2/sqrt(s)]; default [0.0001, 0.0001, 0.0001]
+      accel_rrw: [1.3954273319999998e-06, 1.1224593065e-06, 1.2298072016666668e-06]
+      # gyro Gauss-Markov bias stationary sigma (bias instability) [rad/s]; default [0.0001,
+      #   0.0001, 0.0001]
+      gyro_gm_std: [8.098801409e-06, 7.102175582e-06, 9.847034547e-06]
+      # gyro Gauss-Markov correlation time [s]; default [100.0, 100.0, 100.0]
+      gyro_gm_tau: [10.0, 10.0, 10.0]
+      # accelerometer Gauss-Markov bias stationary sigma [m/s^2]; default [0.001, 0.001, 0.001]
+      accel_gm_std: [8.372563992e-05, 6.734755839e-05, 7.37884321e-05]
+      # accelerometer Gauss-Markov correlation time [s]; default [100.0, 100.0, 100.0]
+      accel_gm_tau: [0.5, 2.0, 1.0]
+      # calibrated static gyro bias: prior mean of the estimate (FRD) [rad/s]; default [0.0, 0.0,
+      #   0.0]
+      gyro_bias: [-0.0002451067395, 0.0001230132793, -2.216165166e-05]
+      # calibrated static accelerometer bias: prior mean of the estimate (FRD) [m/s^2]; default
+      #   [0.0, 0.0, 0.0]
+      accel_bias: [0.0001610829102, -0.02400545846, 0.003793076128]
+      # one-sigma of the constant gyro bias about its calibration [rad/s]; default [0.005, 0.005,
+      #   0.005]
+      gyro_turn_on_std: [5.0e-05, 5.0e-05, 5.0e-05]
+      # one-sigma of the constant accelerometer bias about its calibration [m/s^2]; default [0.1,
+      #   0.1, 0.1]
+      accel_turn_on_std: [0.005, 0.005, 0.005]
+      # calibrated S_g = K_g + G_g, row-major 3x3; default [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+      #   0.0]
+      gyro_scale: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+      # calibrated S_a = K_a + G_a, row-major 3x3; default [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+      #   0.0]
+      accel_scale: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    gnss:
+      # antenna position in the FRD body frame [m]; default [0.0, 0.0, 0.0]
+      lever_arm: [0.0, 0.0, -0.219]
+      # N, E, D one-sigma used when a fix has no covariance (COVARIANCE_TYPE_UNKNOWN) [m]; default
+      #   [1.0, 1.0, 3.0]
+      pos_std: [1.0, 1.0, 3.0]
+      # velocity one-sigma used when the twist has no covariance [m/s]; default [0.05, 0.05, 0.05]
+      vel_std: [0.05, 0.05, 0.05]
+      # apply the GNSS velocity with the position; default true
+      use_velocity: true
+    filter:
+      # covariance propagation interval [IMU steps]; default 10
+      cov_steps: 10
+      # IMU history kept to apply late fixes [s]; default 2.0
+      history: 2.0
+      # IMU interval counted as a gap [s]; default 0.1
+      max_imu_gap: 0.1
+      # chi-square gate of each 3-dof innovation; 0 disables the gate; default 0.9999
+      gate_probability: 0.9999
+      # apply the fix anyway after this long of consecutive gate rejections [s]; default 5.0
+      gate_reset_time: 5.0
