@@ -190,6 +190,14 @@ class NodeConfig:
     datum: tuple
 
 
+#: ImuErrorModel field -> imu.* parameter name (the scale factors are reshaped apart)
+_IMU_FIELDS = {"gyro_bias": "gyro_bias", "accel_bias": "accel_bias", "arw": "gyro_arw",
+               "vrw": "accel_vrw", "gyro_rrw": "gyro_rrw", "accel_rrw": "accel_rrw",
+               "gyro_gm_std": "gyro_gm_std", "gyro_gm_tau": "gyro_gm_tau",
+               "accel_gm_std": "accel_gm_std", "accel_gm_tau": "accel_gm_tau",
+               "gyro_turn_on_std": "gyro_turn_on_std", "accel_turn_on_std": "accel_turn_on_std"}
+
+
 @dataclass(frozen=True)
 class FusionParams:
     """Validated parameter values, by name (``params['imu.gyro_arw']``) and as typed
@@ -204,17 +212,9 @@ class FusionParams:
     @property
     def imu(self) -> ImuErrorModel:
         v = self.values
-        return ImuErrorModel(
-            gyro_bias=np.array(v["imu.gyro_bias"]), accel_bias=np.array(v["imu.accel_bias"]),
-            gyro_scale=np.array(v["imu.gyro_scale"]).reshape(3, 3),
-            accel_scale=np.array(v["imu.accel_scale"]).reshape(3, 3),
-            arw=np.array(v["imu.gyro_arw"]), vrw=np.array(v["imu.accel_vrw"]),
-            gyro_rrw=np.array(v["imu.gyro_rrw"]), accel_rrw=np.array(v["imu.accel_rrw"]),
-            gyro_gm_std=np.array(v["imu.gyro_gm_std"]), gyro_gm_tau=np.array(v["imu.gyro_gm_tau"]),
-            accel_gm_std=np.array(v["imu.accel_gm_std"]),
-            accel_gm_tau=np.array(v["imu.accel_gm_tau"]),
-            gyro_turn_on_std=np.array(v["imu.gyro_turn_on_std"]),
-            accel_turn_on_std=np.array(v["imu.accel_turn_on_std"]))
+        fields = {f: np.array(v["imu." + name]) for f, name in _IMU_FIELDS.items()}
+        return ImuErrorModel(gyro_scale=np.array(v["imu.gyro_scale"]).reshape(3, 3),
+                             accel_scale=np.array(v["imu.accel_scale"]).reshape(3, 3), **fields)
 
     @property
     def gnss(self) -> GnssConfig:

@@ -116,7 +116,11 @@ class FusionEngine:
             newest = None
         if newest is None or t > newest:
             self._newest_imu = t
-        self._window.push(t, IMU, (t, gyro, accel, stamp))
+        window = self._window
+        if window.window <= 0.0 and not window:     # nothing held: straight through (cheap)
+            self._process_imu(t, gyro, accel, stamp)
+        else:
+            window.push(t, IMU, (t, gyro, accel, stamp))
 
     def push(self, m):
         """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`)."""

@@ -137,6 +137,13 @@ def _finite3(v):
     return v.shape == (3,) and bool(np.all(np.isfinite(v)))
 
 
+def _stamp_and_vector_problem(t, vec, what):
+    """'' or the reason: a non-finite stamp, or ``vec`` not three finite numbers."""
+    if not math.isfinite(t):
+        return "non-finite stamp"
+    return "" if _finite3(vec) else f"non-finite {what}"
+
+
 @register
 @dataclass(frozen=True)
 class GnssPosition(Measurement):
@@ -151,10 +158,9 @@ class GnssPosition(Measurement):
     lever_arm_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def validate(self):
-        if not math.isfinite(self.t):
-            return "non-finite stamp"
-        if not _finite3(self.llh):
-            return "non-finite position"
+        problem = _stamp_and_vector_problem(self.t, self.llh, "position")
+        if problem:
+            return problem
         lat, lon, h = (float(v) for v in self.llh)
         if abs(lat) > math.pi / 2 or abs(lon) > math.pi:
             return "latitude or longitude out of range"
@@ -180,11 +186,8 @@ class GnssVelocity(Measurement):
     lever_arm_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def validate(self):
-        if not math.isfinite(self.t):
-            return "non-finite stamp"
-        if not _finite3(self.vel_n):
-            return "non-finite velocity"
-        return covariance_problem(self.cov_ned, 3, "velocity")
+        return (_stamp_and_vector_problem(self.t, self.vel_n, "velocity")
+                or covariance_problem(self.cov_ned, 3, "velocity"))
 
     def matrices(self, lin):
         llh, vel = lin.llh, lin.vel_n

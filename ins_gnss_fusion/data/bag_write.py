@@ -92,19 +92,9 @@ class ImuSeries:
 
 @dataclass
 class FixSeries:
-    """GNSS fixes for ``/gnss/fix_raw``.
-
-    Attributes
-    ----------
-    t : ndarray, shape (m,)
-        Stamps, s.
-    llh : ndarray, shape (m, 3)
-        Antenna latitude, longitude (rad), ellipsoidal height (m).
-    cov_ned : ndarray, shape (m, 3, 3) or (3, 3)
-        Position covariance, NED m^2 (one for all fixes, or one per fix).
-    status : ndarray of int, shape (m,), or None
-        ``sensor_msgs/NavSatStatus`` status (-1 no fix, 0 fix, 1 SBAS, 2 GBAS); None: 0.
-    """
+    """GNSS fixes for ``/gnss/fix_raw``: stamps ``t`` (m,) s; antenna ``llh`` (m, 3) rad,
+    rad, m; position covariance ``cov_ned`` (m, 3, 3) or one (3, 3) for all, NED m^2;
+    ``status`` (m,) ``NavSatStatus`` values (-1 no fix, 0 fix, 1 SBAS, 2 GBAS), None: 0."""
 
     t: np.ndarray
     llh: np.ndarray
@@ -114,17 +104,8 @@ class FixSeries:
 
 @dataclass
 class VelocitySeries:
-    """GNSS velocities for ``/gnss/vel_raw``.
-
-    Attributes
-    ----------
-    t : ndarray, shape (k,)
-        Stamps, s.
-    vel_ned : ndarray, shape (k, 3)
-        Velocity w.r.t. the Earth, NED m/s.
-    cov_ned : ndarray, shape (k, 3, 3) or (3, 3)
-        Its covariance, NED (m/s)^2.
-    """
+    """GNSS velocities for ``/gnss/vel_raw``: stamps ``t`` (k,) s; ``vel_ned`` (k, 3) m/s
+    w.r.t. the Earth; its covariance ``cov_ned`` (k, 3, 3) or one (3, 3), NED (m/s)^2."""
 
     t: np.ndarray
     vel_ned: np.ndarray
