@@ -392,7 +392,6 @@ class BagPlayer(Node):
         rate, cap = cfg["rate"], cfg["max_rate_hz"]
         burst = cfg["burst"]
         lead = int(round(cfg["pace_max_lead"] * _NS))
-        pace_timeout = cfg["pace_timeout"]
         clock_step = int(round(cfg["clock_period"] * _NS))
         start_ns, stop_ns = self.span
         span_ns = max(1, stop_ns - start_ns)
@@ -430,18 +429,7 @@ class BagPlayer(Node):
                 if now < target:
                     time.sleep(target - now)
             if self._pace_sub is not None:
-                while True:
-                    ref = self._pace_stamp if self._pace_stamp is not None else pace_base
-                    ref = max(ref, pace_base)
-                    if stamp <= ref + lead:
-                        break
-                    self._spin(executor, 0.002)
-                    if time.monotonic() - self._pace_wall > pace_timeout:
-                        pace_base = ref + lead
-                        self._pace_wall = time.monotonic()
-                        stats.pace_releases += 1
-                        log.warning(f"pace_topic {cfg['pace_topic']}: no progress for "
-                                    f"{pace_timeout:g} s; letting {lead / _NS:g} s more go")
+                pace_base = self._wait_for_consumer(executor, stamp, pace_base, lead, stats)
             if self.clock_pub is not None and (last_clock is None
                                                or stamp - last_clock >= clock_step):
                 self._send_clock(stamp, stats)
@@ -459,16 +447,40 @@ class BagPlayer(Node):
                 while next_report <= done:
                     next_report += 0.1
         stats.wall_time = time.monotonic() - wall0
+        return self._finish(executor, stats)
+
+    def _wait_for_consumer(self, executor, stamp, pace_base, lead, stats):
+        """Hold the message stamped ``stamp`` until the pace topic's consumer is within
+        ``lead`` ns of it; after ``pace_timeout`` s without progress let ``lead`` more go.
+        Returns the (possibly advanced) pacing base."""
+        cfg = self.cfg
+        while True:
+            ref = self._pace_stamp if self._pace_stamp is not None else pace_base
+            ref = max(ref, pace_base)
+            if stamp <= ref + lead:
+                return pace_base
+            self._spin(executor, 0.002)
+            if time.monotonic() - self._pace_wall > cfg["pace_timeout"]:
+                pace_base = ref + lead
+                self._pace_wall = time.monotonic()
+                stats.pace_releases += 1
+                self.get_logger().warning(
+                    f"pace_topic {cfg['pace_topic']}: no progress for "
+                    f"{cfg['pace_timeout']:g} s; letting {lead / _NS:g} s more go")
+
+    def _finish(self, executor, stats):
+        """The last /clock, the wait for acknowledgements, the summary line."""
         if self.clock_pub is not None and stats.last_ns is not None:
             self._send_clock(stats.last_ns, stats)
         t_ack = time.monotonic()
         stats.acked = self._wait_acked(executor)
         stats.ack_time = time.monotonic() - t_ack
         rtf = stats.real_time_factor
-        log.info(f"done: {stats.count} messages in {stats.wall_time:.2f} s "
-                 f"({stats.rate:.0f} msg/s, {rtf:.1f}x real time), {stats.retries} "
-                 f"publish retries, {stats.clock_count} /clock; all acknowledged "
-                 f"{'' if stats.acked else 'NOT '}after {stats.ack_time:.2f} s")
+        self.get_logger().info(
+            f"done: {stats.count} messages in {stats.wall_time:.2f} s "
+            f"({stats.rate:.0f} msg/s, {rtf:.1f}x real time), {stats.retries} "
+            f"publish retries, {stats.clock_count} /clock; all acknowledged "
+            f"{'' if stats.acked else 'NOT '}after {stats.ack_time:.2f} s")
         return stats
 
     def _wait_acked(self, executor):
