@@ -132,11 +132,15 @@ def _pose(quat, llh):
     return pos, rot
 
 
-def test_pose_covariance_matches_finite_differences_of_the_exact_map():
-    rng = np.random.default_rng(8)
+def _moving_state(seed):
+    """A turning, moving state and a random 21 x 21 covariance (for the Jacobian tests)."""
     quat = quat_from_euler([0.05, -0.03, 1.1])
     vel = np.array([8.0, -3.0, 0.2])
-    P = _random_spd(rng, 21, 1e-2)
+    return quat, vel, _random_spd(np.random.default_rng(seed), 21, 1e-2)
+
+
+def test_pose_covariance_matches_finite_differences_of_the_exact_map():
+    quat, vel, P = _moving_state(8)
     jfd = np.zeros((6, 6))
     for i in range(6):
         # rad/2 and m; ECEF coordinates round at 1e-9 m, hence the metre step
@@ -162,10 +166,7 @@ def test_pose_covariance_matches_finite_differences_of_the_exact_map():
 
 
 def test_twist_covariance_matches_finite_differences():
-    rng = np.random.default_rng(9)
-    quat = quat_from_euler([0.05, -0.03, 1.1])
-    vel = np.array([8.0, -3.0, 0.2])
-    P = _random_spd(rng, 21, 1e-2)
+    quat, vel, P = _moving_state(9)
     jfd = np.zeros((6, 21))
     eps = 1e-6
     for i in list(range(0, 3)) + list(range(6, 9)) + list(range(9, 15)):
