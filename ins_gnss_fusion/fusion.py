@@ -65,7 +65,6 @@ class FusionEngine:
         self.configure(params, output_rate)
         self._newest_imu = None
         self._last_gnss_t = -math.inf
-        self.last_result = None
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -147,7 +146,6 @@ class FusionEngine:
         self._window.clear()
         self._newest_imu = None
         self._last_gnss_t = -math.inf
-        self.last_result = None
         self.reset()
 
     @property
@@ -196,7 +194,7 @@ class FusionEngine:
             if self.initializer.result() is not None:
                 self._start_from_initializer()
             return
-        self.last_result = self.filter.push(m)
+        self.filter.push(m)
         if m.t > self._last_gnss_t:
             self._last_gnss_t = m.t
 

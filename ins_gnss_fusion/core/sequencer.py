@@ -255,9 +255,8 @@ class TimeOrderedFilter:
         counts, for rewinds. Returns one UpdateResult per measurement, in order."""
         self._effects = []
         try:
-            outcomes = {id(m): o for m, o in zip(sorted(group, key=lambda m: m.order),
-                                                 self.estimator.update(group))}
-            results = [self._tally(m, outcomes[id(m)]) for m in group]
+            # groups leave the pending list in (t, order) order: the estimator's own order
+            results = [self._tally(m, o) for m, o in zip(group, self.estimator.update(group))]
         finally:
             effects, self._effects = self._effects, None
         self._seen.append((group, effects))
