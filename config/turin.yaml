@@ -13,8 +13,9 @@ ins_gnss_fusion:
     # message type of gnss/vel: 'twist_with_covariance' or 'twist' (TwistStamped); default
     #   twist_with_covariance
     gnss_vel_type: twist_with_covariance
-    # depth of the sensor-data QoS of the inputs [messages]; default 200
-    queue_size: 200
+    # input queue length in time: the depth of the inputs' QoS is queue_time x 1000 messages (any
+    #   IMU rate up to 1 kHz) [s]; default 1.0
+    queue_time: 1.0
     # subscribe the inputs RELIABLE instead of best effort (sensor-data QoS): for lossless replays,
     #   where the publisher may wait; default false
     reliable_inputs: false
@@ -59,13 +60,48 @@ ins_gnss_fusion:
     init:
       # auto mode: accelerometer averaging time at rest [s]; default 1.0
       still_time: 1.0
-      # auto mode: largest rate counted as still [rad/s]; default 0.05
-      still_gyro_max: 0.05
       # auto mode: GNSS speed above which the course gives the heading [m/s]; default 3.0
       heading_speed: 3.0
       # auto mode: one-sigma given to the course heading [rad]; default 0.1
       heading_std: 0.1
+    standstill:
+      # decision window of the standstill detector [s]; default 1.0
+      window: 1.0
+      # largest 0.2 s block-mean rate (prior gyro bias removed) counted as still [rad/s]; default
+      #   0.02
+      gyro_rate_max: 0.02
+      # largest deviation of a 0.2 s block-mean specific force from the window mean counted as
+      #   still [m/s^2]; default 0.2
+      accel_dev_max: 0.2
+      # GNSS speed above which the standstill is vetoed (the second witness) [m/s]; default 0.2
+      speed_max: 0.2
+    aids:
+      # zero-velocity update at standstill; default true
+      zupt: false
+      # zero angular-rate update (gyro bias) at standstill; default true
+      zaru: false
+      # non-holonomic constraint: no lateral or vertical body velocity (wheeled vehicles only;
+      #   needs imu.mount_rpy); default false
+      nhc: false
+      # rate of the ZUPT and NHC updates [Hz]; default 5.0
+      rate: 5.0
+      # one-sigma of the zero velocity [m/s]; default 0.02
+      zupt_std: 0.02
+      # one-sigma of a window's mean rate at rest [rad/s]; default 0.001
+      zaru_std: 0.001
+      # one-sigma of the lateral and vertical body velocity [m/s]; default [0.1, 0.1]
+      nhc_std: [0.1, 0.1]
+      # NHC only above this speed [m/s]; default 2.0
+      nhc_min_speed: 2.0
+      # NHC only below this yaw rate [rad/s]; default 0.3
+      nhc_max_rate: 0.3
     imu:
+      # orientation of the IMU frame in base_link (roll, pitch, yaw, REP-103, in the convention of
+      #   imu_convention; with flu as in /tf_static): the IMU data are rotated into the vehicle
+      #   frame [rad]; default [0.0, 0.0, 0.0]
+      mount_rpy: [0.0, 0.0, 0.0]
+      # added to every IMU stamp (IMU stamps 0.25 s late: -0.25) [s]; default 0.0
+      time_offset: 0.0
       # gyro angle random walk (W_arw) [rad/s/sqrt(Hz)]; default [0.0003, 0.0003, 0.0003]
       gyro_arw: [0.0001575177769, 0.000160369576, 0.0001805521527]
       # accelerometer velocity random walk (W_vrw) [m/s^2/sqrt(Hz)]; default [0.002, 0.002, 0.002]
@@ -109,16 +145,27 @@ ins_gnss_fusion:
       pos_std: [1.0, 1.0, 3.0]
       # velocity one-sigma used when the twist has no covariance [m/s]; default [0.05, 0.05, 0.05]
       vel_std: [0.05, 0.05, 0.05]
-      # apply the GNSS velocity with the position; default true
+      # apply the GNSS velocities (each at its own stamp); default true
       use_velocity: true
+      # added to every GNSS stamp [s]; default 0.0
+      time_offset: 0.0
+      # floor of the N, E, D one-sigma of a fix: a receiver's stated sigma is raised to it (RTK
+      #   receivers state 1 cm; time-correlated errors, lever arm and timing are not in that
+      #   figure) [m]; default [0.05, 0.05, 0.1]
+      pos_std_min: [0.05, 0.05, 0.1]
+      # floor of the N, E, D one-sigma of a GNSS velocity [m/s]; default [0.02, 0.02, 0.02]
+      vel_std_min: [0.02, 0.02, 0.02]
     filter:
-      # covariance propagation interval [IMU steps]; default 10
-      cov_steps: 10
+      # covariance propagation interval (0: every IMU sample); 10 samples at 200 Hz, 5 at 100 Hz
+      #   [s]; default 0.05
+      cov_interval: 0.05
       # IMU history kept to apply late fixes [s]; default 2.0
       history: 2.0
       # IMU interval counted as a gap [s]; default 0.1
       max_imu_gap: 0.1
       # chi-square gate of each 3-dof innovation; 0 disables the gate; default 0.9999
       gate_probability: 0.9999
-      # apply the fix anyway after this long of consecutive gate rejections [s]; default 5.0
+      # after this long of consecutive gate rejections of one kind (GNSS position or velocity),
+      #   inflate its states' covariance by the innovation and apply it (re-anchor; counted as
+      #   forced) [s]; default 5.0
       gate_reset_time: 5.0

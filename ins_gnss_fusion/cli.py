@@ -321,6 +321,8 @@ def _extras_without_cov(imu, synth, dataset):
 def cmd_convert(args):
     from .data.bag_contract import BagError
     from .data.bag_write import convert_dataset
+    if args.pos or args.imu_csv:
+        return _convert_recording(args)
     if args.duration is not None and not args.duration > 0:
         raise UsageError("--duration must be positive (s)")
     out = Path(args.out)
@@ -344,10 +346,48 @@ def cmd_convert(args):
     return 0
 
 
+def _convert_recording(args):
+    """``convert --pos F.pos --imu-csv F.csv --imu-columns MAP``: a recording into a bag."""
+    from .data.bag_contract import BagError
+    from .recording import import_recording
+    if not (args.pos and args.imu_csv and args.imu_columns):
+        raise UsageError("importing a recording needs --pos, --imu-csv and --imu-columns")
+    if args.out == "bags/turin_bag":
+        raise UsageError("give --out for the imported bag")
+    try:
+        res = import_recording(args.pos, args.imu_csv, args.imu_columns, args.out,
+                               storage=args.storage, progress=Progress("convert"),
+                               force=args.force)
+    except (BagError, ValueError, OSError) as exc:
+        raise UsageError(str(exc)) from None
+    counts = ", ".join(f"{k} {v}" for k, v in res.counts.items())
+    print(f"wrote {res.path} ({res.storage}, {res.size_bytes / 1e6:.1f} MB, "
+          f"{res.t_end - res.t_start:.0f} s of data) in {res.wall_time:.1f} s: {counts}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- calibrate
+def cmd_calibrate(args):
+    from .data.bag_contract import BagError
+    from .recording import calibrate_bag, calibration_report, write_params_yaml
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise UsageError(f"--out {out}: exists (use --force to overwrite)")
+    try:
+        cal = calibrate_bag(args.bag, imu_topic=args.imu_topic, fix_topic=args.fix_topic,
+                            vel_topic=args.vel_topic, convention=args.convention,
+                            min_standstill=args.min_standstill)
+    except (BagError, ValueError, OSError) as exc:
+        raise UsageError(f"{args.bag}: {exc}") from None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_params_yaml(cal, out)
+    print(calibration_report(cal))
+    print(f"wrote {out}: give it to replay (--params) or the node (--params-file)")
+    return 0
+
+
 # ----------------------------------------------------------------------------- replay
 def cmd_replay(args):
-    from .analysis.solution_io import write_meta, write_solution
-    from .analysis.resources import cpu_shares
     from .data.bag_contract import BagError
     from .data.bag_read import read_bag_arrays
     from .data.bag_solution import odometry_bag_to_solution
@@ -367,17 +407,27 @@ def cmd_replay(args):
     schedule = _load_schedule(args.outages)
     if args.params:
         _load_params(args.params)
+    topics = (args.imu_topic, args.fix_topic, args.vel_topic)
     try:
-        arrays = read_bag_arrays(bag)
+        arrays = read_bag_arrays(bag, imu_topic=topics[0], fix_topic=topics[1],
+                                 vel_topic=topics[2])
     except (BagError, OSError, ValueError) as exc:
         raise UsageError(f"{bag}: {exc}") from None
+    if not arrays["imu"]:
+        raise UsageError(f"{bag}: no IMU topic {topics[0]} (has "
+                         f"{', '.join(sorted(arrays['topics'])) or 'no topics'}; --imu-topic)")
+    if not arrays["gnss"]:
+        raise UsageError(f"{bag}: neither {topics[1]} nor {topics[2]} is in the bag "
+                         f"(--fix-topic, --vel-topic)")
+    has_truth = bool(arrays["truth"])
+    init = args.init or ("truth" if has_truth else "auto")
     if args.force and out.is_dir():
         _clear_outputs(out)
     t_start = time.perf_counter()
     try:
         rep = run_replay(bag, out, args.outages if len(schedule) else None, rate, args.params,
-                         output_rate=args.output_rate, arrays=arrays,
-                         log=lambda m: print(m, file=sys.stderr))
+                         output_rate=args.output_rate, arrays=arrays, init=init,
+                         topics=topics, log=lambda m: print(m, file=sys.stderr))
     except ReplayError as exc:
         print(f"ins-gnss-fusion replay: error: {exc}", file=sys.stderr)
         return 1
@@ -398,6 +448,11 @@ def cmd_replay(args):
         sol["gnss_on"] = on.astype(float)
     wall = time.perf_counter() - t_start
     duration = float(arrays["imu"]["t"][-1] - arrays["imu"]["t"][0])
+    from .replay import compare_solutions, is_turin_bag, offline_solution
+    offline = offline_solution(arrays, rep["node_params"], schedule, t_first, args.output_rate)
+    if not is_turin_bag(arrays):
+        return _report_generic_replay(args, out, sol, arrays, rep, schedule, offline, init,
+                                      wall, duration)
     dataset = _load_dataset(args)
     custom = arrays.get("custom") or {}
     meta = {"mode": "replay through the ROS 2 graph", "filter": "ekf", "bag": str(bag),
@@ -426,10 +481,16 @@ def cmd_replay(args):
                                "accel": np.asarray(dataset.params.ab_sta),
                                "label": "reference constant drifts (gb_sta, ab_sta)"}
     del truth
-    from .replay import compare_solutions, offline_solution
-    offline = offline_solution(arrays, rep["node_params"], schedule, t_first, args.output_rate)
-    meta["replay_vs_offline"] = compare_solutions(sol, offline)
+    meta["init"] = init
+    rep["replay_vs_offline"] = meta["replay_vs_offline"] = compare_solutions(sol, offline)
     metrics = _write_outputs(out, sol, dataset, schedule, t_first, extras, meta)
+    _print_graph_summary(rep, duration)
+    del metrics
+    return 0
+
+
+def _print_graph_summary(rep, duration):
+    from .analysis.resources import cpu_shares
     c = rep["counts"]
     print(f"graph: {c['imu_in']} IMU and {c['fix_in']} fixes in the bag; the injector let "
           f"{c['fix_relayed']} fixes through; the node took {c['imu_node']} IMU messages and "
@@ -440,18 +501,86 @@ def cmd_replay(args):
         print("CPU while playing (share of one core): "
               + cpu_shares(rep["cpu_s"], rep["wall_time_s"]))
     kv = c.get("node_diagnostics") or {}
-    late = int(kv.get("late fixes", 0)) + int(kv.get(
-        "gnss rejected: older than the kept IMU history", 0))
+    late = sum(int(kv.get(f"{k} late", 0)) + int(kv.get(
+        f"{k} rejected: older than the kept IMU history", 0)) for k in ("gnss_pos", "gnss_vel"))
     if late:
         print(f"warning: {late} fixes reached the fusion node after the IMU had passed them "
               f"(delivered late by the transport, beyond the sort window): this replay "
               f"differs from the offline run", file=sys.stderr)
-    cmp_ = meta["replay_vs_offline"]
+    cmp_ = rep.get("replay_vs_offline") or {}
     if cmp_.get("rows_compared"):
         print(f"replay vs offline run on the same data: {cmp_['rows_compared']} rows, "
               f"max position difference {cmp_['max_position_diff_m']:.2e} m, attitude "
               f"{cmp_['max_attitude_diff_rad']:.2e} rad")
-    del metrics
+
+
+def _truth_scores(sol, truth, schedule, t_first):
+    """Errors against the bag's own ground truth: GNSS-on accuracy and, with outages, the
+    outage table a(T_OFF)."""
+    from types import SimpleNamespace
+    from .analysis.metrics import accuracy_stats, outage_table, solution_errors
+    ref = SimpleNamespace(t=truth["t"], lat=truth["llh"][:, 0], lon=truth["llh"][:, 1],
+                          h=truth["llh"][:, 2], vel_n=truth["vel_n"], roll=truth["euler"][:, 0],
+                          pitch=truth["euler"][:, 1], yaw=truth["euler"][:, 2])
+    err = solution_errors(sol, ref)
+    out = {"gnss_on": accuracy_stats(err, err["gnss_on"] == 1)}
+    if len(schedule):
+        starts, _ = schedule.absolute(t_first)
+        table = outage_table(err, starts)
+        out["outages"] = {"t_offs": [float(x) for x in table["t_offs"]],
+                          "a": {k: [float(x) for x in v] for k, v in table["a"].items()}}
+    return out
+
+
+def _print_gnss_summary(metrics, out):
+    print(f"wrote {out}/solution.csv, report.md, metrics.json and "
+          f"{len(list(Path(out).glob('*.png')))} figures")
+    res = (metrics.get("gnss_on") or {}).get("position") or {}
+    if res.get("horizontal_rms_m") is not None:
+        print(f"GNSS-on residuals (solution - fix): horizontal RMS "
+              f"{res['horizontal_rms_m']:.3f} m, vertical RMS {res['vertical_rms_m']:.3f} m")
+    truth = metrics.get("truth") or {}
+    acc = truth.get("gnss_on") or {}
+    if acc.get("n_samples"):
+        print(f"GNSS-on error vs the bag's truth: horizontal RMS "
+              f"{acc['horizontal_rms_m']:.3f} m, vertical RMS {acc['vertical_rms_m']:.3f} m")
+    o = truth.get("outages")
+    if o:
+        cells = ", ".join(f"{int(t)} s {a:.2f} m" for t, a in zip(o["t_offs"], o["a"]["E_XYZ"])
+                          if a == a)
+        print(f"outage drift vs truth, E_XYZ a(T_OFF): {cells}")
+
+
+def _report_generic_replay(args, out, sol, arrays, rep, schedule, offline, init, wall,
+                           duration):
+    """A user's bag: the solution against the bag's GNSS (GNSS-on residuals, outage drift
+    against the withheld fixes, sigmas, biases) and, when the bag has a ground truth, the
+    error figures against it."""
+    from . import config
+    from .analysis.gnss_evaluation import (evaluate_against_gnss, gnss_figures,
+                                           write_gnss_report)
+    from .analysis.solution_io import write_meta, write_solution
+    from .replay import compare_solutions
+    params = config.validate(rep["node_params"])
+    t_first = rep["t_first_imu"]
+    meta = {"mode": "replay through the ROS 2 graph", "filter": "ekf", "bag": str(args.bag),
+            "init": init, "outages": schedule.to_dict(), "t_first_imu": t_first,
+            "run_time_s": wall, "graph_time_s": rep["wall_time_s"],
+            "data_duration_s": duration, "command": " ".join(sys.argv),
+            "rate": str(args.rate), "counts": rep["counts"], "params_file": args.params,
+            "graph_cpu_s": rep["cpu_s"], "topics": [args.imu_topic, args.fix_topic,
+                                                    args.vel_topic]}
+    rep["replay_vs_offline"] = meta["replay_vs_offline"] = compare_solutions(sol, offline)
+    write_solution(out / "solution.csv", sol)
+    metrics = evaluate_against_gnss(sol, arrays["gnss"], schedule if len(schedule) else None,
+                                    t_first, params.gnss.lever_arm_b)
+    if arrays["truth"]:
+        metrics["truth"] = _truth_scores(sol, arrays["truth"], schedule, t_first)
+    write_meta(out, meta)
+    figures = gnss_figures(out, sol, arrays["gnss"], metrics)
+    write_gnss_report(out, metrics, figures, meta)
+    _print_graph_summary(rep, duration)
+    _print_gnss_summary(metrics, out)
     return 0
 
 
@@ -536,7 +665,25 @@ def build_parser():
     c.add_argument("--seed", type=int, default=0, help="seed of the synthesized IMU")
     c.add_argument("--duration", type=float, default=None,
                    help="only the first S seconds of the drive")
+    c.add_argument("--pos", default=None, help="import instead: an RTKLIB .pos solution file "
+                   "(llh or xyz, with velocities when present)")
+    c.add_argument("--imu-csv", default=None, help="import: the IMU CSV file")
+    c.add_argument("--imu-columns", default=None, help="import: the CSV's column map and units "
+                   "(YAML or JSON; e.g. config/walk_0827_imu_columns.yaml)")
     c.set_defaults(func=cmd_convert)
+
+    k = sub.add_parser("calibrate", help="a parameters file from a standstill in a bag")
+    k.add_argument("bag")
+    k.add_argument("--out", required=True, help="parameters YAML to write")
+    k.add_argument("--imu-topic", default="/imu/data")
+    k.add_argument("--fix-topic", default="/gnss/fix_raw")
+    k.add_argument("--vel-topic", default="/gnss/vel_raw")
+    k.add_argument("--convention", choices=("flu", "frd"), default="flu",
+                   help="the IMU message axes (imu_convention)")
+    k.add_argument("--min-standstill", type=float, default=2.0,
+                   help="shortest standstill used (s)")
+    k.add_argument("--force", action="store_true", help="overwrite --out")
+    k.set_defaults(func=cmd_calibrate)
 
     p_ = sub.add_parser("replay", help="a bag through the live ROS 2 graph, then evaluate")
     p_.add_argument("bag")
@@ -544,7 +691,16 @@ def build_parser():
     p_.add_argument("--rate", default="max", help="playback rate factor, or max (lossless)")
     p_.add_argument("--params", default=None, help="fusion node parameters YAML")
     p_.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
-    p_.add_argument("--dataset", default="bags/turin", help="dataset with the reference")
+    p_.add_argument("--dataset", default="bags/turin", help="dataset with the reference "
+                    "(a bag converted from Turin)")
+    p_.add_argument("--init", choices=("auto", "truth"), default=None,
+                    help="auto: the node initializes itself from the bag (the default when "
+                    "the bag has no ground truth); truth: from the bag's first truth state")
+    p_.add_argument("--imu-topic", default="/imu/data", help="the bag's sensor_msgs/Imu topic")
+    p_.add_argument("--fix-topic", default="/gnss/fix_raw",
+                    help="the bag's sensor_msgs/NavSatFix topic")
+    p_.add_argument("--vel-topic", default="/gnss/vel_raw",
+                    help="the bag's TwistWithCovarianceStamped topic (ENU), optional")
     p_.add_argument("--out", required=True)
     p_.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p_.set_defaults(func=cmd_replay)

@@ -21,10 +21,13 @@ from dataclasses import dataclass
 import numpy as np
 import yaml
 
+from .core.aids import AidsConfig
+from .core.attitude import mount_matrix
 from .core.error_state_ekf import EkfConfig
 from .core.imu_model import ImuErrorModel
 from .core.initialization import InitConfig
 from .core.sequencer import OrderingConfig
+from .core.standstill import StandstillConfig
 
 #: the default sensor figures (FRD, per axis): a consumer MEMS IMU, pessimistic for its class
 GENERIC_MEMS = {
@@ -62,7 +65,8 @@ PARAMETERS = (
     Param("gnss_vel_type", "twist_with_covariance", "-",
           "message type of gnss/vel: 'twist_with_covariance' or 'twist' (TwistStamped)",
           "str", "twist_with_covariance|twist"),
-    Param("queue_size", 200, "messages", "depth of the sensor-data QoS of the inputs", "int", "pos"),
+    Param("queue_time", 1.0, "s", "input queue length in time: the depth of the inputs' QoS is "
+          "queue_time x 1000 messages (any IMU rate up to 1 kHz)", "float", "pos"),
     Param("reliable_inputs", False, "-", "subscribe the inputs RELIABLE instead of best effort "
           "(sensor-data QoS): for lossless replays, where the publisher may wait", "bool"),
     Param("map_frame", "map", "-", "frame of the local ENU plane (REP-105 map)", "str"),
@@ -98,13 +102,38 @@ PARAMETERS = (
           "velocity", "vec3", "pos"),
     Param("init.still_time", 1.0, "s", "auto mode: accelerometer averaging time at rest",
           "float", "pos"),
-    Param("init.still_gyro_max", 0.05, "rad/s", "auto mode: largest rate counted as still",
-          "float", "pos"),
     Param("init.heading_speed", 3.0, "m/s", "auto mode: GNSS speed above which the course "
           "gives the heading", "float", "pos"),
     Param("init.heading_std", 0.1, "rad", "auto mode: one-sigma given to the course heading",
           "float", "pos"),
+    # --- standstill detection (levelling, ZUPT, ZARU): block means, robust to vibration
+    Param("standstill.window", 1.0, "s", "decision window of the standstill detector",
+          "float", "pos"),
+    Param("standstill.gyro_rate_max", 0.02, "rad/s", "largest 0.2 s block-mean rate (prior "
+          "gyro bias removed) counted as still", "float", "pos"),
+    Param("standstill.accel_dev_max", 0.2, "m/s^2", "largest deviation of a 0.2 s block-mean "
+          "specific force from the window mean counted as still", "float", "pos"),
+    Param("standstill.speed_max", 0.2, "m/s", "GNSS speed above which the standstill is "
+          "vetoed (the second witness)", "float", "pos"),
+    # --- land-vehicle aids
+    Param("aids.zupt", True, "-", "zero-velocity update at standstill", "bool"),
+    Param("aids.zaru", True, "-", "zero angular-rate update (gyro bias) at standstill", "bool"),
+    Param("aids.nhc", False, "-", "non-holonomic constraint: no lateral or vertical body "
+          "velocity (wheeled vehicles only; needs imu.mount_rpy)", "bool"),
+    Param("aids.rate", 5.0, "Hz", "rate of the ZUPT and NHC updates", "float", "pos"),
+    Param("aids.zupt_std", 0.02, "m/s", "one-sigma of the zero velocity", "float", "pos"),
+    Param("aids.zaru_std", 1e-3, "rad/s", "one-sigma of a window's mean rate at rest",
+          "float", "pos"),
+    Param("aids.nhc_std", [0.1, 0.1], "m/s", "one-sigma of the lateral and vertical body "
+          "velocity", "floats", "pos"),
+    Param("aids.nhc_min_speed", 2.0, "m/s", "NHC only above this speed", "float", "nonneg"),
+    Param("aids.nhc_max_rate", 0.3, "rad/s", "NHC only below this yaw rate", "float", "pos"),
     # --- sensor error model (FRD body, per axis x, y, z)
+    Param("imu.mount_rpy", [0.0, 0.0, 0.0], "rad", "orientation of the IMU frame in base_link "
+          "(roll, pitch, yaw, REP-103, in the convention of imu_convention; with flu as in "
+          "/tf_static): the IMU data are rotated into the vehicle frame", "vec3"),
+    Param("imu.time_offset", 0.0, "s", "added to every IMU stamp (IMU stamps 0.25 s late: "
+          "-0.25)", "float"),
     Param("imu.gyro_arw", _g("gyro_arw"), "rad/s/sqrt(Hz)", "gyro angle random walk (W_arw)",
           "vec3", "nonneg"),
     Param("imu.accel_vrw", _g("accel_vrw"), "m/s^2/sqrt(Hz)", "accelerometer velocity random "
@@ -140,15 +169,24 @@ PARAMETERS = (
           "covariance (COVARIANCE_TYPE_UNKNOWN)", "vec3", "pos"),
     Param("gnss.vel_std", [0.05, 0.05, 0.05], "m/s", "velocity one-sigma used when the twist "
           "has no covariance", "vec3", "pos"),
-    Param("gnss.use_velocity", True, "-", "apply the GNSS velocity with the position", "bool"),
+    Param("gnss.use_velocity", True, "-", "apply the GNSS velocities (each at its own stamp)",
+          "bool"),
+    Param("gnss.time_offset", 0.0, "s", "added to every GNSS stamp", "float"),
+    Param("gnss.pos_std_min", [0.05, 0.05, 0.1], "m", "floor of the N, E, D one-sigma of a fix: "
+          "a receiver's stated sigma is raised to it (RTK receivers state 1 cm; time-"
+          "correlated errors, lever arm and timing are not in that figure)", "vec3", "nonneg"),
+    Param("gnss.vel_std_min", [0.02, 0.02, 0.02], "m/s", "floor of the N, E, D one-sigma of a "
+          "GNSS velocity", "vec3", "nonneg"),
     # --- filter
-    Param("filter.cov_steps", 10, "IMU steps", "covariance propagation interval", "int", "pos"),
+    Param("filter.cov_interval", 0.05, "s", "covariance propagation interval (0: every IMU "
+          "sample); 10 samples at 200 Hz, 5 at 100 Hz", "float", "nonneg"),
     Param("filter.history", 2.0, "s", "IMU history kept to apply late fixes", "float", "pos"),
     Param("filter.max_imu_gap", 0.1, "s", "IMU interval counted as a gap", "float", "pos"),
     Param("filter.gate_probability", 0.9999, "-", "chi-square gate of each 3-dof innovation; "
           "0 disables the gate", "float", "prob0"),
-    Param("filter.gate_reset_time", 5.0, "s", "apply the fix anyway after this long of "
-          "consecutive gate rejections", "float", "pos"),
+    Param("filter.gate_reset_time", 5.0, "s", "after this long of consecutive gate rejections "
+          "of one kind (GNSS position or velocity), inflate its states' covariance by the "
+          "innovation and apply it (re-anchor; counted as forced)", "float", "pos"),
 )
 
 BY_NAME = {p.name: p for p in PARAMETERS}
@@ -163,6 +201,9 @@ class GnssConfig:
     pos_std: np.ndarray
     vel_std: np.ndarray
     use_velocity: bool
+    time_offset: float = 0.0
+    pos_std_min: np.ndarray = None
+    vel_std_min: np.ndarray = None
 
 
 @dataclass(frozen=True)
@@ -179,7 +220,7 @@ class NodeConfig:
 
     imu_convention: str
     gnss_vel_type: str
-    queue_size: int
+    queue_time: float
     reliable_inputs: bool
     map_frame: str
     base_frame: str
@@ -220,13 +261,37 @@ class FusionParams:
     def gnss(self) -> GnssConfig:
         v = self.values
         return GnssConfig(np.array(v["gnss.lever_arm"]), np.array(v["gnss.pos_std"]),
-                          np.array(v["gnss.vel_std"]), v["gnss.use_velocity"])
+                          np.array(v["gnss.vel_std"]), v["gnss.use_velocity"],
+                          v["gnss.time_offset"], np.array(v["gnss.pos_std_min"]),
+                          np.array(v["gnss.vel_std_min"]))
+
+    @property
+    def mount(self):
+        """``M`` (3 x 3): the IMU's FRD vectors to the vehicle's (``imu.mount_rpy``)."""
+        return mount_matrix(self.values["imu.mount_rpy"], self.values["imu_convention"])
+
+    @property
+    def standstill(self) -> StandstillConfig:
+        v = self.values
+        return StandstillConfig(window=v["standstill.window"],
+                                gyro_rate_max=v["standstill.gyro_rate_max"],
+                                accel_dev_max=v["standstill.accel_dev_max"],
+                                speed_max=v["standstill.speed_max"])
+
+    @property
+    def aids(self) -> AidsConfig:
+        v = self.values
+        return AidsConfig(zupt=v["aids.zupt"], zaru=v["aids.zaru"], nhc=v["aids.nhc"],
+                          rate=v["aids.rate"], zupt_std=v["aids.zupt_std"],
+                          zaru_std=v["aids.zaru_std"], nhc_std=tuple(v["aids.nhc_std"]),
+                          nhc_min_speed=v["aids.nhc_min_speed"],
+                          nhc_max_rate=v["aids.nhc_max_rate"], standstill=self.standstill)
 
     @property
     def filter(self) -> FilterSection:
         v = self.values
         gate = v["filter.gate_probability"]
-        ekf = EkfConfig(imu=self.imu, cov_steps=v["filter.cov_steps"],
+        ekf = EkfConfig(imu=self.imu, cov_interval=v["filter.cov_interval"],
                         gate_probability=None if gate == 0.0 else gate,
                         gate_reset_time=v["filter.gate_reset_time"])
         return FilterSection(ekf, OrderingConfig(v["filter.history"], v["filter.max_imu_gap"]))
@@ -237,7 +302,7 @@ class FusionParams:
         t0 = v["initial_state.t"]
         return InitConfig(
             mode=v["initial_state.mode"], still_time=v["init.still_time"],
-            still_gyro_max=v["init.still_gyro_max"], heading_speed=v["init.heading_speed"],
+            standstill=self.standstill, heading_speed=v["init.heading_speed"],
             heading_std=v["init.heading_std"], t0=None if t0 == 0.0 else float(t0),
             llh=np.array([math.radians(v["initial_state.lat"]),
                           math.radians(v["initial_state.lon"]), v["initial_state.h"]]),
@@ -307,6 +372,9 @@ def validate(values: dict | None = None) -> FusionParams:
     out = {}
     for p in PARAMETERS:
         out[p.name] = coerce(p, values.get(p.name, p.default))
+    if len(out["aids.nhc_std"]) != 2:
+        raise ValueError("aids.nhc_std: expected 2 numbers (lateral, vertical), got "
+                         f"{len(out['aids.nhc_std'])}")
     datum = out["datum"]
     if datum and len(datum) != 3:
         raise ValueError("datum: expected [] or [lat_deg, lon_deg, h_m]")

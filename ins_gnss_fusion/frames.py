@@ -52,6 +52,17 @@ twist (``Odometry.twist.covariance``, in ``base_link``)
     ``arw^2 / T_out`` (= ``arw^2 * output_rate``).
 fix (``NavSatFix.position_covariance``)
     ``T P_rr T^T``: ENU at the fix itself (what the message means), type KNOWN.
+
+Mounting of the IMU
+-------------------
+``imu.mount_rpy = (roll, pitch, yaw)`` (rad, REP-103 fixed axes X-Y-Z, i.e. ``R = Rz(yaw)
+Ry(pitch) Rx(roll)``) is the orientation of the IMU's frame in ``base_link``, as in
+``/tf_static``: ``v_base = R v_imu``. It is stated in the convention of the data
+(``imu_convention``): with ``flu`` the IMU frame and ``base_link`` are both REP-103 frames
+(the tf case), with ``frd`` both are FRD. The core takes FRD vectors: the message vector in
+FRD is ``u`` (``D v_msg`` for flu, ``v_msg`` for frd) and the vehicle's FRD vector is
+``M u`` with ``M = D R D`` (flu) or ``M = R`` (frd): :func:`mount_matrix`;
+:func:`mount_rpy` is its inverse (both live in ``core.attitude``, for the engine).
 """
 from __future__ import annotations
 
@@ -61,7 +72,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .core import earth
-from .core.attitude import dcm_from_quat, euler_rate_matrix, quat_from_dcm
+from .core.attitude import (dcm_from_quat, euler_rate_matrix, mount_matrix, mount_rpy,
+                            quat_from_dcm)
 from .core.state import ATT, BG_GM, BG_RW, POS, VEL
 
 __all__ = [
@@ -71,7 +83,7 @@ __all__ = [
     "datum_rotation", "map_rotation", "map_orientation", "quat_from_map_orientation",
     "map_rotation_matrices", "enu_flu_quaternion", "quat_nb_from_enu_flu", "rate_wrt_map",
     "pose_covariance", "twist_covariance", "navsat_covariance",
-    "euler_covariance_from_map_rotation",
+    "euler_covariance_from_map_rotation", "mount_matrix", "mount_rpy",
 ]
 
 #: NED <-> ENU (its own inverse): ``vec_enu = NED_ENU @ vec_ned``.
@@ -378,3 +390,4 @@ def euler_covariance_from_map_rotation(cov_map, mat_nb, mat_map, euler):
     cov_ned = np.swapaxes(mat_map, -1, -2) @ cov_map @ mat_map
     jac = euler_rate_matrix(euler) @ mat_nb                 # d(euler) / d(theta_n)
     return jac @ cov_ned @ np.swapaxes(jac, -1, -2)
+

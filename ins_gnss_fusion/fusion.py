@@ -14,17 +14,28 @@ core wants them) in arrival order and does everything between them and a solutio
   :meth:`FusionEngine.start` with a state the caller has (the paper's run from the truth);
 * the filter: :class:`~ins_gnss_fusion.core.sequencer.TimeOrderedFilter` around
   :class:`~ins_gnss_fusion.core.error_state_ekf.ErrorStateEkf`;
+* the vehicle's own conventions, before anything else: the IMU time offset
+  (``imu.time_offset``, added to the IMU stamps) and mounting (``imu.mount_rpy``: the samples
+  rotated into the vehicle frame), the GNSS time offset (``gnss.time_offset``) and the floor of
+  the GNSS sigmas (``gnss.pos_std_min``, ``gnss.vel_std_min``: a stated variance below the
+  floor is raised to it); repeated IMU samples (every value equal to the previous sample's:
+  a logger's sample-and-hold) are counted and used as they are (a zero-order hold);
+* land-vehicle aids (:mod:`ins_gnss_fusion.core.aids`, ``aids.*``): ZUPT, ZARU and NHC
+  measurements generated from the IMU stream (and the GNSS speed as the standstill witness),
+  applied at their stamps like any measurement;
 * outputs: ``on_output(t)`` at the IMU stamps :class:`~ins_gnss_fusion.solution.OutputClock`
   chooses, when the filter state is at that stamp; :func:`solution_row` makes the row.
 
 Statistics survive resets (:attr:`FusionEngine.stats` folds the filters' counts;
 :attr:`FusionEngine.counts` holds the engine's own). No ROS here.
 """
+import dataclasses
 import math
 
 import numpy as np
 
 from .config import FusionParams
+from .core.aids import LandVehicleAids
 from .core.attitude import euler_from_quat
 from .core.error_state_ekf import ErrorStateEkf
 from .core.estimator import euler_covariance
@@ -65,6 +76,8 @@ class FusionEngine:
         self.configure(params, output_rate)
         self._newest_imu = None
         self._last_gnss_t = -math.inf
+        self._last_sample = None
+        self._sample = None
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -73,6 +86,12 @@ class FusionEngine:
         (re-)initialization."""
         self.params = params
         self._gnss = params.gnss
+        self._imu_offset = float(params["imu.time_offset"])
+        mount = params.mount
+        self._mount = None if np.allclose(mount, np.eye(3), rtol=0.0, atol=1e-15) \
+            else mount.tolist()
+        self._floors = {GnssPosition: np.square(self._gnss.pos_std_min),
+                        GnssVelocity: np.square(self._gnss.vel_std_min)}
         rate = float(output_rate or params.node.output_rate)
         if getattr(self, "_clock", None) is not None and rate != self._output_rate:
             self._clock = OutputClock(rate)
@@ -86,6 +105,7 @@ class FusionEngine:
             self._folded = self._folded.merged(self.filter.stats)
         self.filter = None
         self._clock = None
+        self.aids = None
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
         init = self.params.init
         self._auto = init.mode == "auto"
@@ -100,6 +120,8 @@ class FusionEngine:
     def start(self, t0, nav, P0):
         """Start the filter at ``t0`` from ``nav`` (NavState) and ``P0`` (21 x 21)."""
         self.filter = new_filter(self.params, t0, nav, P0, self.record, self._on_step)
+        aids = self.params.aids
+        self.aids = LandVehicleAids(aids, nav.gyro_bias) if aids.any else None
         self.initializer = None
         self._clock = OutputClock(self._output_rate)
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
@@ -108,7 +130,24 @@ class FusionEngine:
     def push_imu(self, t, gyro, accel, stamp=None):
         """One raw sample (rad/s, m/s^2, FRD), ``gyro`` and ``accel`` as tuples or lists;
         ``stamp`` (any value, e.g. the message's own (sec, nanosec)) is handed back with the
-        output at this sample."""
+        output at this sample (None is given back when ``imu.time_offset`` moves the stamp)."""
+        if self._imu_offset:
+            t += self._imu_offset
+            stamp = None
+        g0, g1, g2 = gyro
+        a0, a1, a2 = accel
+        m = self._mount
+        if m is not None:
+            gyro = (m[0][0] * g0 + m[0][1] * g1 + m[0][2] * g2,
+                    m[1][0] * g0 + m[1][1] * g1 + m[1][2] * g2,
+                    m[2][0] * g0 + m[2][1] * g1 + m[2][2] * g2)
+            accel = (m[0][0] * a0 + m[0][1] * a1 + m[0][2] * a2,
+                     m[1][0] * a0 + m[1][1] * a1 + m[1][2] * a2,
+                     m[2][0] * a0 + m[2][1] * a1 + m[2][2] * a2)
+        values = (g0, g1, g2, a0, a1, a2)
+        if values == self._last_sample:
+            self._count("imu repeated samples")
+        self._last_sample = values
         newest = self._newest_imu
         if newest is not None and t < newest - RESTART_BACKWARDS:
             self.restart(f"IMU stamp went back {newest - t:.3f} s")
@@ -123,6 +162,11 @@ class FusionEngine:
 
     def push(self, m):
         """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`)."""
+        floor = self._floors.get(type(m))
+        if floor is not None:
+            if self._gnss.time_offset:
+                m = dataclasses.replace(m, t=m.t + self._gnss.time_offset)
+            m = _floored(m, floor)
         self._window.push(m.t, MEASUREMENT, m)
 
     def gnss_position(self, t, llh, cov_ned):
@@ -146,6 +190,8 @@ class FusionEngine:
         self._window.clear()
         self._newest_imu = None
         self._last_gnss_t = -math.inf
+        self._last_sample = None
+        self._sample = None
         self.reset()
 
     @property
@@ -180,12 +226,15 @@ class FusionEngine:
             # the sample at the initial state's own stamp only fixes the time
             self._output_if_due(t)
             return
+        self._sample = (gyro, accel)
         filt.push_imu(t, gyro, accel)
 
     def _process_measurement(self, m):
         if isinstance(m, GnssVelocity) and not self._gnss.use_velocity:
             self._count("velocities not used (gnss.use_velocity false)")
             return
+        if self.aids is not None and isinstance(m, GnssVelocity):
+            self.aids.push_speed(m.t, math.hypot(m.vel_n[0], m.vel_n[1]))
         if self.filter is None:
             if self.initializer is None:
                 self._count(f"{m.kind} rejected: before the initial state")
@@ -207,11 +256,18 @@ class FusionEngine:
         filt = self.filter
         self._stamp = None
         for t, g, a in init.samples_after(t0):
+            self._sample = (g, a)
             filt.push_imu(t, g, a)
             if self.filter is not filt:       # reset by the output (non-finite state)
                 return
 
     def _on_step(self, t, dt):
+        aids = self.aids
+        if aids is not None:
+            g, a = self._sample
+            aids.push_imu(t, g, a)
+            for m in aids.due(t, self.filter.estimator):
+                self.filter.push(m)
         w = self.filter.estimator.rate
         acc = self._rate_sum
         acc[0] += w[0] * dt
@@ -253,6 +309,18 @@ class FusionEngine:
 
     def _count(self, key, n=1):
         self.counts[key] = self.counts.get(key, 0) + n
+
+
+def _floored(m, floor_var):
+    """``m`` with the diagonal of its covariance raised to ``floor_var`` where below it."""
+    cov = np.asarray(m.cov_ned, dtype=float)
+    d = np.diagonal(cov) if cov.shape == (3, 3) else None
+    if d is None or not np.any(d < floor_var):
+        return m
+    raise_by = np.maximum(floor_var - d, 0.0)
+    if not np.all(np.isfinite(raise_by)):
+        return m                    # the measurement's own validation will refuse it
+    return dataclasses.replace(m, cov_ned=cov + np.diag(raise_by))
 
 
 def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None):

@@ -7,10 +7,16 @@ on this machine::
     bag_player --/imu/data-----------------------------------> fusion_node --> bag_recorder
                --/gnss/fix_raw, /gnss/vel_raw--> outage_injector --/gnss/fix, /gnss/vel-->
 
-The fusion node starts from the bag's first ground-truth state (as the paper does: initial
-alignment is not treated), with ``sort_window`` so that it processes the messages in stamp
-order, and the solution rate of the offline run; so a lossless replay gives the offline
-numbers. The recorder writes ``DIR/output_bag`` (MCAP); the solution rebuilt from it is
+Any rosbag2 with an IMU, a NavSatFix and optionally a twist topic plays, under the names the
+user gives (the player remaps them onto the graph's). The fusion node either initializes
+itself from the bag (``init="auto"``: levelling at a standstill, heading from the GNSS
+course; the default when the bag has no ground truth) or starts from the bag's first
+ground-truth state (``init="truth"``, as the paper does: initial alignment is not treated).
+A bag converted from the Turin dataset gets the paper's profile
+(:func:`ins_gnss_fusion.data.turin.turin_parameters`) under the user's parameters; any other
+bag only the user's. The node runs with ``sort_window`` so that it processes the messages in
+stamp order, and the solution rate of the offline run; so a lossless replay gives the
+offline numbers (:func:`offline_solution`). The recorder writes ``DIR/output_bag`` (MCAP); the solution rebuilt from it is
 ``DIR/solution.csv``, evaluated like ``run``'s.
 
 The player starts once every subscription is seen in the graph; when it has published the
@@ -39,10 +45,11 @@ RECORDED = ("/odometry/filtered", "/fix/filtered", "/imu/bias/gyro", "/imu/bias/
 
 
 #: the fusion node's sort window in a replay (s: the injector may fall seconds behind when
-#: the two cores are busy), its input queue depth (messages) and
-#: the IMU history it keeps for fixes that still come late (s)
+#: the two cores are busy), the injector's queue depth (messages), the node's input queue
+#: (s) and the IMU history it keeps for fixes that still come late (s)
 SORT_WINDOW = 5.0
 QUEUE_SIZE = 4000
+QUEUE_TIME = 20.0
 HISTORY = 10.0
 
 
@@ -80,9 +87,13 @@ def _exe(name):
 
 
 def node_parameters(truth0, t_first_imu, user_values, output_rate):
-    """The fusion node's parameters for a replay: the user's, plus the initial state."""
+    """The fusion node's parameters for a replay: the user's, plus the initial state
+    (``truth0`` = (llh, vel_n, quat) at ``t_first_imu``; None: ``initial_state.mode: auto``)."""
+    values = replay_settings(user_values, output_rate)
+    if truth0 is None:
+        values["initial_state.mode"] = "auto"
+        return values
     from .core.attitude import euler_from_quat
-    values = dict(user_values)
     llh, vel, quat = truth0
     euler = euler_from_quat(np.asarray(quat, dtype=float))
     values.update({
@@ -93,16 +104,25 @@ def node_parameters(truth0, t_first_imu, user_values, output_rate):
         "initial_state.h": float(llh[2]),
         "initial_state.vel_ned": [float(v) for v in vel],
         "initial_state.rpy": [float(v) for v in euler],
+        "datum": [float(np.degrees(llh[0])), float(np.degrees(llh[1])), float(llh[2])],
+    })
+    return values
+
+
+def replay_settings(user_values, output_rate):
+    """The user's values with what a lossless replay needs of the node (rate, window,
+    queues, history, reliable inputs)."""
+    values = dict(user_values)
+    values.update({
         "output_rate": float(output_rate),
         # long enough that a fix relayed by the injector reaches the node before the IMU
         # has passed it, even while the graph is still connecting
         "sort_window": max(float(values.get("sort_window", 0.0)), SORT_WINDOW),
         # the player may lead by sort_window + 0.5 s: the input queues must hold that much
-        # (at 200 Hz) so that nothing is dropped by the best-effort inputs
-        "queue_size": max(int(values.get("queue_size", 0)), QUEUE_SIZE),
+        # so that nothing is dropped
+        "queue_time": max(float(values.get("queue_time", 0.0)), QUEUE_TIME),
         "filter.history": max(float(values.get("filter.history", 0.0)), HISTORY),
         "reliable_inputs": True,
-        "datum": [float(np.degrees(llh[0])), float(np.degrees(llh[1])), float(llh[2])],
     })
     return values
 
@@ -299,29 +319,60 @@ def _forward_progress(path, seen, log):
     return len(lines)
 
 
+#: the graph's names of the played topics, in the order of PLAYED
+GRAPH_TOPICS = PLAYED
+
+
+def is_turin_bag(arrays):
+    """Whether the bag was converted from the Turin dataset (its custom data says so)."""
+    return "ins_gnss_fusion.dataset" in (arrays.get("custom") or {})
+
+
+def replay_values(arrays, params_file, init, output_rate):
+    """The node's parameters for a replay of ``arrays`` (read_bag_arrays) with ``init``
+    'truth' or 'auto': the Turin profile for a Turin bag, the user's file, the replay's
+    settings and, for 'truth', the initial state. ValueError for a bad choice or value."""
+    from . import config
+    from .data.turin import turin_parameters
+    user = dict(turin_parameters()) if is_turin_bag(arrays) else {}
+    user.update(config.load_params_file(params_file) if params_file else {})
+    t_first = float(arrays["imu"]["t"][0])
+    truth0 = None
+    if init == "truth":
+        truth = arrays.get("truth") or {}
+        if not len(truth.get("t", ())) or not np.all(np.isfinite(truth["llh"][0])):
+            raise ValueError("--init truth: the bag has no usable ground-truth topic "
+                             "(/ground_truth/odometry with /ground_truth/fix); use --init auto")
+        k = int(np.argmin(np.abs(truth["t"] - t_first)))
+        truth0 = (truth["llh"][k], truth["vel_n"][k], truth["quat"][k])
+    elif init != "auto":
+        raise ValueError(f"--init {init}: expected auto or truth")
+    values = node_parameters(truth0, t_first, user, output_rate)
+    config.validate(values)     # refuse bad parameters before starting anything
+    return values
+
+
 def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, output_rate=10.0,
-               timeout=3600.0, log=print, arrays=None):
+               timeout=3600.0, log=print, arrays=None, init="truth", topics=PLAYED):
     """Replay ``bag`` through the graph into ``out``; returns a dict with the run's figures.
 
     ``schedule_file``: outage YAML or None for no outage; ``rate``: 'max' (lossless, as fast
-    as the graph keeps up) or a factor of real time.
+    as the graph keeps up) or a factor of real time; ``init``: 'truth' or 'auto'
+    (:func:`replay_values`); ``topics``: the bag's IMU, fix and velocity topics (played
+    under the graph's names /imu/data, /gnss/fix_raw, /gnss/vel_raw).
     """
-    from . import config
     from .data.bag_read import read_bag_arrays
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if arrays is None:
-        arrays = read_bag_arrays(bag)
-    truth = arrays["truth"]
+        arrays = read_bag_arrays(bag, imu_topic=topics[0], fix_topic=topics[1],
+                                 vel_topic=topics[2])
     t_first = float(arrays["imu"]["t"][0])
-    k = int(np.argmin(np.abs(truth["t"] - t_first)))
-    truth0 = (truth["llh"][k], truth["vel_n"][k], truth["quat"][k])
-    from .data.turin import turin_parameters
-    # the replay is the paper's experiment: its IMU profile, then the user's values
-    user = dict(turin_parameters())
-    user.update(config.load_params_file(params_file) if params_file else {})
-    values = node_parameters(truth0, t_first, user, output_rate)
-    config.validate(values)     # refuse bad parameters before starting anything
+    try:
+        values = replay_values(arrays, params_file, init, output_rate)
+    except ValueError as exc:
+        raise ReplayError(str(exc)) from None
+    present = [(b, name) for b, name in zip(topics, GRAPH_TOPICS) if b in arrays["topics"]]
     env = ros_env()
     node_yaml = _params_file(out / "fusion_node.params.yaml", "ins_gnss_fusion", values)
     out_bag = out / "output_bag"
@@ -351,9 +402,12 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         player = [_exe("bag_player"), "--ros-args",
                   "-p", f"bag:={Path(bag).resolve()}",
                   "-p", f"rate:={player_rate}",
-                  "-p", f"topics:=[{','.join(PLAYED)}]",
-                  "-p", f"wait_topics:=[{','.join(PLAYED)}]",
+                  "-p", f"topics:=[{','.join(b for b, _ in present)}]",
+                  "-p", f"wait_topics:=[{','.join(b for b, _ in present)}]",
                   "-p", "exit_when_done:=true"]
+        for bag_topic, graph_topic in present:     # the bag's names onto the graph's
+            if bag_topic != graph_topic:
+                player += ["-r", f"{bag_topic}:={graph_topic}"]
         if rate == "max":
             # the node's outputs trail its input by the sort window: the lead allows for it
             lead = float(values["sort_window"]) + 0.5
@@ -441,27 +495,47 @@ def _counts(out_bag, arrays):
 
 
 def offline_solution(arrays, values, schedule, t_first, output_rate):
-    """The offline run on the bag's own arrays with the node's parameters and initial state:
-    what the replay must reproduce."""
+    """The offline run on the bag's own arrays with the node's parameters: what the replay
+    must reproduce. With ``initial_state.mode: parameters`` it starts at ``t_first`` from the
+    stated state; with ``auto`` the engine initializes itself from the same samples as the
+    node. A fix the node would refuse (STATUS_NO_FIX) is left out here too, and a fix or
+    velocity without covariance gets the configured one, as at the node's edge."""
     from . import config, pipeline
     from .core.initialization import from_parameters
-    from .core.measurements import GnssPosition, GnssVelocity
+    from .fusion import FusionEngine
     params = config.validate(values)
-    imu, gnss = arrays["imu"], arrays["gnss"]
-    keep = ~schedule.in_outage(gnss["t"], t_first) if len(schedule) else \
-        np.ones(len(gnss["t"]), dtype=bool)
-    vel_keep = ~schedule.in_outage(gnss["vel_t"], t_first) if len(schedule) else \
-        np.ones(len(gnss["vel_t"]), dtype=bool)
+    imu = arrays["imu"]
+    ms = bag_measurements(arrays["gnss"], params, schedule, t_first)
+    if params.init.mode == "parameters":
+        _, nav, P0 = from_parameters(params.init, params.imu)
+        return pipeline.run_filter(params, t_first, nav, P0, imu["t"][1:], imu["gyro"][1:],
+                                   imu["accel"][1:], ms, output_rate).solution
+    engine = FusionEngine(params, output_rate=output_rate)
+    return pipeline.run_engine(engine, imu["t"], imu["gyro"], imu["accel"], ms).solution
+
+
+def bag_measurements(gnss, params, schedule, t_first):
+    """The bag's GNSS as measurements (position and velocity, each at its own stamp, outside
+    the outages), in (stamp, kind) order."""
+    from .core.measurements import GnssPosition, GnssVelocity
     lever = params.gnss.lever_arm_b
-    ms = [GnssPosition(float(gnss["t"][i]), gnss["llh"][i], gnss["pos_cov_ned"][i], lever)
-          for i in np.flatnonzero(keep)]
-    if params.gnss.use_velocity:
-        ms += [GnssVelocity(float(gnss["vel_t"][j]), gnss["vel_n"][j], gnss["vel_cov_ned"][j],
-                            lever) for j in np.flatnonzero(vel_keep)]
+    ms = []
+    for key, tk, cls, std, use in (("llh", "t", GnssPosition, params.gnss.pos_std, True),
+                                   ("vel_n", "vel_t", GnssVelocity, params.gnss.vel_std,
+                                    params.gnss.use_velocity)):
+        if not use or key not in gnss:
+            continue
+        t = np.asarray(gnss[tk], dtype=float)
+        keep = ~schedule.in_outage(t, t_first) if len(schedule) else np.ones(len(t), bool)
+        if key == "llh":
+            keep &= np.asarray(gnss["status"]) != -1
+        covs = gnss["pos_cov_ned" if key == "llh" else "vel_cov_ned"]
+        default = np.diag(np.square(std))
+        for i in np.flatnonzero(keep):
+            cov = covs[i] if np.any(covs[i]) else default
+            ms.append(cls(float(t[i]), gnss[key][i], cov, lever))
     ms.sort(key=lambda m: (m.t, m.order))
-    _, nav, P0 = from_parameters(params.init, params.imu)
-    return pipeline.run_filter(params, t_first, nav, P0, imu["t"][1:], imu["gyro"][1:],
-                               imu["accel"][1:], ms, output_rate).solution
+    return ms
 
 
 def compare_solutions(replayed, offline):

@@ -164,7 +164,7 @@ def _short(ref, seconds=30.0, seed=5):
 
 def _feed(params, sr, fixes, nav, P0, n, lag=0, cov_steps=None):
     if cov_steps is not None:
-        params = config.validate({**params.values, "filter.cov_steps": cov_steps})
+        params = config.validate({**params.values, "filter.cov_interval": cov_steps * 0.005})
     filt = new_filter(params, sr.imu.t[0], nav, P0)
     t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
     fi, results = 0, []
@@ -198,7 +198,7 @@ def test_a_fix_between_samples_is_applied_at_its_own_stamp(ref):
     t_fix = fix[0].t
     assert not np.any(np.isclose(sr.imu.t, t_fix, atol=1e-6, rtol=0))
     k = int(np.searchsorted(sr.imu.t, t_fix))
-    params = config.validate({**params.values, "filter.cov_steps": 1})
+    params = config.validate({**params.values, "filter.cov_interval": 0.0})
     split = new_filter(params, sr.imu.t[0], nav, P0)
     extra = new_filter(params, sr.imu.t[0], nav, P0)
     for j in range(1, k + 3):

@@ -559,6 +559,9 @@ def _bad_cases():
     def set_no_fix(m):
         m.status.status = -1
 
+    def set_status_unknown(m):
+        m.status.status = -2            # Jazzy's default, left by a driver: still a fix
+
     def set_zero_cov(m):
         m.position_covariance = np.zeros(9)
         m.position_covariance_type = NavSatFix.COVARIANCE_TYPE_KNOWN
@@ -587,7 +590,9 @@ def _bad_cases():
         "fix_nan": (fix_mut(set_lat_nan), {"gnss_pos rejected: non-finite position": 1,
                                            "gnss_vel rejected": 0}),
         "fix_inf": (fix_mut(set_alt_inf), {"gnss_pos rejected: non-finite position": 1}),
-        "fix_no_fix": (fix_mut(set_no_fix), {"gnss_pos rejected: no fix (status < 0)": 1}),
+        "fix_no_fix": (fix_mut(set_no_fix), {"gnss_pos rejected: no fix (STATUS_NO_FIX)": 1}),
+        "fix_status_unknown": (fix_mut(set_status_unknown), {
+            "gnss_pos status unknown (used)": 1, "gnss_pos rejected": 0}),
         "fix_zero_cov": (fix_mut(set_zero_cov), {"bad covariance replaced": 1,
                                                  "gnss_pos rejected": 0}),
         "fix_negative_cov": (fix_mut(set_neg_cov), {"bad covariance replaced": 1,

@@ -77,12 +77,13 @@ def test_from_parameters_degrees_and_covariance():
 def test_status_levelling_then_heading():
     init = auto_initializer(PARAMS)
     assert "waiting for a fix" in init.status and "waiting for IMU" in init.status
-    samples = _still_imu(0.02, -0.03, n=300)
-    for s in samples[:81]:
+    samples = _still_imu(0.02, -0.03, n=500)
+    # the standstill detector decides on a full window (1 s of 0.2 s blocks) first
+    for s in samples[:281]:
         init.push_imu(*s)
     assert "levelling: 0.4/1.0 s still" in init.status
-    init.push_gnss(_fix(samples[100][0], [0.05, 0.0, 0.0]))
-    for s in samples[81:]:
+    init.push_gnss(_fix(samples[300][0], [0.05, 0.0, 0.0]))
+    for s in samples[281:]:
         init.push_imu(*s)
     st = init.status
     assert "waiting for a fix" not in st and "levelling" not in st

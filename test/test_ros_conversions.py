@@ -140,13 +140,23 @@ def test_navsatfix_to_fix_unknown_and_bad_covariances():
 
 
 def test_navsatfix_to_fix_refusals():
-    assert cv.navsatfix_to_fix(_fix(status=-1), DEFAULT_POS) == (None, "no fix (status < 0)")
+    assert cv.navsatfix_to_fix(_fix(status=-1), DEFAULT_POS) == (None,
+                                                                 "no fix (STATUS_NO_FIX)")
+    assert cv.navsatfix_to_fix(_fix(status=-3), DEFAULT_POS) == (None, "invalid status -3")
     assert cv.navsatfix_to_fix(_fix(lat=math.nan), DEFAULT_POS)[1] == "non-finite position"
     assert cv.navsatfix_to_fix(_fix(alt=math.inf), DEFAULT_POS)[1] == "non-finite position"
     assert cv.navsatfix_to_fix(_fix(lat=91.0), DEFAULT_POS)[1] == \
         "latitude or longitude out of range"
     fx, reason = cv.navsatfix_to_fix(_fix(status=2), DEFAULT_POS)    # GBAS fix is a fix
-    assert reason == "" and fx is not None
+    assert reason == "" and fx is not None and not fx.status_unknown
+
+
+def test_status_unknown_is_a_fix_and_is_flagged():
+    """Jazzy's default STATUS_UNKNOWN (-2), left by a driver that never sets it, is used (as
+    robot_localization does): only STATUS_NO_FIX refuses a fix."""
+    fx, reason = cv.navsatfix_to_fix(_fix(status=-2), DEFAULT_POS)
+    assert reason == "" and fx.status_unknown
+    assert np.allclose(np.degrees(fx.llh[:2]), [_fix().latitude, _fix().longitude])
 
 
 def test_twist_to_velocity():
@@ -193,7 +203,8 @@ def test_turin_yaml_is_the_generated_one_and_reads_back_as_the_turin_profile():
     assert values == config.validate(turin_parameters()).values
     # the paper's profile is not the default one: nothing of the Ekinox leaks into defaults
     defaults = config.validate().values
-    assert all(values[k] != defaults[k] for k in turin_parameters() if k != "imu.gyro_bias")
+    assert all(values[k] != defaults[k] for k in turin_parameters()
+               if k != "imu.gyro_bias" and not k.startswith("aids."))
 
 
 def test_fusion_yaml_has_every_key_and_reads_back_as_the_defaults():

@@ -198,3 +198,29 @@ def euler_rate_matrix(euler):
     out[..., 1, 1], out[..., 1, 2] = cr, -sr
     out[..., 2, 1], out[..., 2, 2] = sr / cp, cr / cp
     return out
+
+
+#: FRD <-> FLU body axes (pi about x)
+_FLU_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def mount_matrix(rpy, convention="flu"):
+    """``M`` (3 x 3) taking the IMU's FRD vectors to the vehicle's FRD.
+
+    ``rpy``: ``imu.mount_rpy``, the IMU frame's roll, pitch, yaw in ``base_link`` (rad,
+    REP-103 fixed axes, ``v_base = R v_imu`` with ``R = Rz Ry Rx``), stated in ``convention``:
+    'flu' (both REP-103 frames, as in tf: ``M = D R D``) or 'frd' (``M = R``); see
+    ``ins_gnss_fusion.frames``, "Mounting of the IMU"."""
+    R = dcm_from_euler(np.asarray(rpy, dtype=float)).T
+    if convention == "flu":
+        return _FLU_FRD @ R @ _FLU_FRD
+    if convention == "frd":
+        return R
+    raise ValueError(f"unknown body convention {convention!r} (expected flu or frd)")
+
+
+def mount_rpy(mat, convention="flu"):
+    """The ``imu.mount_rpy`` (rad) of a mounting matrix ``M`` (:func:`mount_matrix`)."""
+    mat = np.asarray(mat, dtype=float)
+    R = _FLU_FRD @ mat @ _FLU_FRD if convention == "flu" else mat
+    return euler_from_dcm(R.T)

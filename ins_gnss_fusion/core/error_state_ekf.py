@@ -7,13 +7,18 @@ It owns
   factors;
 * the total bias estimates (the calibrated static biases as prior mean, plus the closed-loop
   corrections; their Gauss-Markov parts decay with their correlation times);
-* the 21 x 21 error covariance, propagated every ``cov_steps`` IMU intervals with the mean
-  rate and specific force of those intervals, and always up to the exact time of an update
+* the 21 x 21 error covariance, propagated every ``cov_interval`` seconds (at the IMU
+  sample that brings the time since the last propagation within half an interval of it: 10
+  samples at 200 Hz for 0.05 s, 5 at 100 Hz, whatever the rate) with the mean rate and
+  specific force of those intervals, and always up to the exact time of an update
   (``test/test_filter.py`` shows that propagating every step gives the same solution to well
   below the noise); intervals longer than MAX_COV_STEP are propagated in sub-steps;
 * the innovation gate: each kind of measurement is gated by the chi-square quantile of its
-  own degrees of freedom; after ``gate_reset_time`` s of consecutive rejections the gated
-  kinds are let in again with their states' covariance inflated by the innovation.
+  own degrees of freedom. Each kind keeps its own streak of consecutive rejections (another
+  kind applied meanwhile does not end it); after ``gate_reset_time`` s of such a streak the
+  kind's states' covariance is inflated by the innovation (``P_ii += z_i^2``) and the
+  measurement is applied with that covariance: the filter re-anchors on the sensor instead
+  of drifting away from it for good. The outcome says ``forced`` (counted per kind).
 
 The corrections are injected into the nominal state after every update (error reset), as
 the paper's closed loop does.
@@ -44,20 +49,20 @@ class EkfConfig:
     imu : ImuErrorModel
         Noise densities, Gauss-Markov correlation times and calibrated scale factors. The
         biases of the model are *not* used: the prior bias means come with the initial state.
-    cov_steps : IMU intervals per covariance propagation.
+    cov_interval : seconds between covariance propagations (0: at every IMU sample).
     gate_probability : chi-square gate probability of each kind's innovation; None: no gate.
     gate_reset_time : after this many seconds of consecutive gate rejections the gated
         kinds are applied anyway (re-anchoring after a long outage instead of diverging).
     """
 
     imu: ImuErrorModel
-    cov_steps: int = 10
+    cov_interval: float = 0.05
     gate_probability: float | None = 0.9999
     gate_reset_time: float = 5.0
 
     def __post_init__(self):
-        if int(self.cov_steps) < 1:
-            raise ValueError("cov_steps must be at least 1")
+        if not (self.cov_interval >= 0.0 and math.isfinite(self.cov_interval)):
+            raise ValueError("cov_interval must be a finite number of seconds >= 0")
         if self.gate_probability is not None and not 0.0 < self.gate_probability < 1.0:
             raise ValueError("gate_probability must lie in (0, 1) or be None")
         if not self.gate_reset_time > 0.0:
@@ -104,7 +109,7 @@ class ErrorStateEkf:
         self._sg_list = self._sg_inv.tolist()
         self._sa_list = self._sa_inv.tolist()
         self._gate = _Gate(config.gate_probability)
-        self._cov_steps = int(config.cov_steps)
+        self._cov_interval = float(config.cov_interval)
         P0 = np.array(P0, dtype=float)
         if P0.shape != (N_STATES, N_STATES) or not np.all(np.isfinite(P0)):
             raise ValueError("P0 must be a finite 21 x 21 matrix")
@@ -126,7 +131,7 @@ class ErrorStateEkf:
         # since the last covariance propagation: time, sum of rate * dt, of force * dt, steps
         self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
         self._rate = (0.0, 0.0, 0.0)
-        self._rejecting_since = None
+        self._rejecting_since = {}          # kind -> stamp of its first consecutive rejection
         self.record = [] if record else None
 
     # ------------------------------------------------------------------ state access
@@ -147,11 +152,12 @@ class ErrorStateEkf:
     def snapshot(self):
         n_rec = None if self.record is None else len(self.record)
         return (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P,
-                self._acc, self._rate, self._rejecting_since, n_rec)
+                self._acc, self._rate, dict(self._rejecting_since), n_rec)
 
     def restore(self, snap):
         (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P, self._acc,
-         self._rate, self._rejecting_since, n_rec) = snap
+         self._rate, streaks, n_rec) = snap
+        self._rejecting_since = dict(streaks)
         if n_rec is not None:
             del self.record[n_rec:]
 
@@ -180,7 +186,7 @@ class ErrorStateEkf:
         n += 1
         self._acc = (T + dt, sw0 + w0 * dt, sw1 + w1 * dt, sw2 + w2 * dt,
                      sf0 + f0 * dt, sf1 + f1 * dt, sf2 + f2 * dt, n)
-        if n >= self._cov_steps:
+        if T + dt >= self._cov_interval - 0.5 * dt:
             self._propagate_cov()
 
     def _decay_gm(self, dt):
@@ -228,7 +234,8 @@ class ErrorStateEkf:
     def linearization(self) -> Linearization:
         x = self._x
         return Linearization(dcm_from_quat(np.array(x[0:4])).T, np.array(x[4:7]),
-                             np.array(x[7:10]), np.array(self._rate), self._sg_inv)
+                             np.array(x[7:10]), np.array(self._rate), self._sg_inv,
+                             np.array(self._bg))
 
     def update(self, measurements):
         """Apply measurements stamped at :attr:`t` in one stacked correction (module doc)."""
@@ -251,11 +258,11 @@ class ErrorStateEkf:
                     for i, (m, g) in enumerate(zip(ms, gated))]
         if any(gated):
             P, gated = self._gate_recovery(P, parts, gated, outcomes)
-            if gated is None:        # let in: the gain is computed from the inflated P
-                PHt = S_all = None
-                gated = [False] * len(ms)
-        else:
-            self._rejecting_since = None
+            PHt = S_all = None
+        streaks = self._rejecting_since
+        for m, g in zip(ms, gated):
+            if not g:
+                streaks.pop(m.kind, None)
         kept = [p for p, g in zip(parts, gated) if not g]
         if not kept:
             return outcomes
@@ -280,22 +287,27 @@ class ErrorStateEkf:
         return outcomes
 
     def _gate_recovery(self, P, parts, gated, outcomes):
-        """Gated kinds: count the streak; after ``gate_reset_time`` inflate their states by
-        the innovation and let them in (returns the covariance to use, and None for the gated
-        flags then; else the flags unchanged)."""
+        """Gated kinds: extend their streaks; a kind refused for ``gate_reset_time`` s has
+        its states' covariance inflated by its innovation and is applied ('forced').
+        Returns the covariance to use and the flags of what stays gated."""
         t = self.t
-        if self._rejecting_since is None:
-            self._rejecting_since = t
-        if t - self._rejecting_since < self.config.gate_reset_time:
-            return P, gated
-        self._rejecting_since = None
-        P = P.copy()
-        for (m, z, _, _), g, o in zip(parts, gated, outcomes):
-            if g:
-                if m.states is not None:
-                    P[m.states, m.states] += np.diag(z * z)
-                o.status = "forced"
-        return P, None
+        streaks = self._rejecting_since
+        still = list(gated)
+        inflated = None
+        for i, ((m, z, _, _), g, o) in enumerate(zip(parts, gated, outcomes)):
+            if not g or not m.recover:
+                continue
+            since = streaks.setdefault(m.kind, t)
+            if t - since < self.config.gate_reset_time:
+                continue
+            if inflated is None:
+                inflated = P.copy()
+            if m.states is not None:
+                inflated[m.states, m.states] += np.diag(z * z)
+            o.status = "forced"
+            still[i] = False
+            del streaks[m.kind]
+        return (P if inflated is None else inflated), still
 
     def _inject(self, dx):
         """Closed loop: correct the nominal state with the estimated errors (error reset)."""

@@ -5,10 +5,11 @@
 :mod:`ins_gnss_fusion.core.measurements`, or :class:`GnssEpoch` with both). It is ready once it has
 
 1. **level** -- roll and pitch from the mean specific force over a still period of at least
-   ``init.still_time``. A sample is still when the rate norm is below
-   ``init.still_gyro_max`` *and* its specific force is within :data:`STILL_ACCEL_DEV` of the
-   run's mean (a car that drives off straight does not turn: its acceleration shows it)
-   *and* the latest GNSS speed is below :data:`STILL_SPEED_MAX`; a fix that shows that speed
+   ``init.still_time``. A sample is still when the standstill detector
+   (:class:`~ins_gnss_fusion.core.standstill.StandstillDetector`, ``standstill.*``: 0.2 s
+   block means of rate and specific force, so an idling engine's vibration does not count
+   as motion, and a car that drives off straight shows its acceleration) says so *and* the
+   latest GNSS speed is below :data:`STILL_SPEED_MAX`; a fix that shows that speed
    during a still run keeps only the part of the run older than :data:`MOTION_MARGIN`
    before it. At rest ``f_b = -C_n^b g^n``, so with ``f = mean(accel) - b_a`` (prior bias
    removed) ``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, hypot(f_y, f_z))``. The body
@@ -58,6 +59,7 @@ from .attitude import (dcm_from_quat, euler_from_dcm, quat_from_euler, quat_from
 from .estimator import NavState, initial_covariance
 from .imu_model import ImuErrorModel
 from .measurements import GnssPosition, GnssVelocity, antenna_llh
+from .standstill import StandstillConfig, StandstillDetector
 from .state import POS, VEL
 
 #: gravity at mid latitudes (m/s^2), only to tell a working accelerometer from a broken one
@@ -68,9 +70,6 @@ LEVEL_ASSUMED_STD = 0.1
 VELOCITY_MATCH = 0.25
 #: Shortest baseline (s) of two fixes whose difference gives the velocity of a fix without one.
 POSITION_DIFFERENCE_BASELINE = 1.0
-#: A sample is not still when its specific force is this far from the still run's mean
-#: (m/s^2): a car that starts moving without turning is caught by its acceleration.
-STILL_ACCEL_DEV = 0.5
 #: No sample is still while the latest GNSS speed is at least this (m/s) ...
 STILL_SPEED_MAX = 0.5
 #: ... and a still run that such a fix ends keeps only its part older than this before the
@@ -95,7 +94,7 @@ class InitConfig:
 
     mode: str = "auto"
     still_time: float = 1.0
-    still_gyro_max: float = 0.05
+    standstill: StandstillConfig = field(default_factory=StandstillConfig)
     heading_speed: float = 3.0
     heading_std: float = 0.1
     t0: float | None = None
@@ -112,18 +111,18 @@ class AutoInitializer:
 
     Parameters
     ----------
-    still_time, still_gyro_max, heading_speed, heading_std : the ``init.*`` parameters
-        (s, rad/s, m/s, rad).
+    still_time, heading_speed, heading_std : the ``init.*`` parameters (s, m/s, rad).
+    standstill : StandstillConfig of the still test.
     imu : ImuErrorModel, for the bias statistics of the covariance.
     gyro_bias, accel_bias : (3,) prior bias means (FRD).
     lever_arm_b : (3,) antenna position in the body frame (m, FRD).
     keep : seconds of IMU samples kept for :meth:`samples_after`.
     """
 
-    def __init__(self, still_time, still_gyro_max, heading_speed, heading_std,
+    def __init__(self, still_time, standstill, heading_speed, heading_std,
                  imu: ImuErrorModel, gyro_bias, accel_bias, lever_arm_b, keep=2.0):
         self.still_time = float(still_time)
-        self.still_gyro_max = float(still_gyro_max)
+        self._detector = StandstillDetector(standstill)
         self.heading_speed = float(heading_speed)
         self.heading_std = float(heading_std)
         self.imu = imu
@@ -175,12 +174,8 @@ class AutoInitializer:
         self._t = t
         self._omega = (g0, g1, g2)
         w = self._win
-        still = (math.sqrt(g0 * g0 + g1 * g1 + g2 * g2) < self.still_gyro_max
+        still = (self._detector.update(t, (g0, g1, g2), (a0, a1, a2))
                  and (self._speed is None or self._speed < STILL_SPEED_MAX))
-        if still and w is not None and w[1] >= 20:
-            n = w[1]
-            d0, d1, d2 = a0 - w[2] / n, a1 - w[3] / n, a2 - w[4] / n
-            still = d0 * d0 + d1 * d1 + d2 * d2 < STILL_ACCEL_DEV * STILL_ACCEL_DEV
         if still:
             if w is None:
                 w = self._win = [t, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
@@ -364,7 +359,7 @@ def _sym(c):
 def auto_initializer(init: InitConfig, imu: ImuErrorModel, lever_arm_b, keep=2.0):
     """An :class:`AutoInitializer` from the typed ``init`` section, the IMU model (its biases
     are the prior means) and the antenna lever arm."""
-    return AutoInitializer(init.still_time, init.still_gyro_max, init.heading_speed,
+    return AutoInitializer(init.still_time, init.standstill, init.heading_speed,
                            init.heading_std, imu, imu.gyro_bias, imu.accel_bias, lever_arm_b,
                            keep=keep)
 

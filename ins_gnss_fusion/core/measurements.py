@@ -75,7 +75,8 @@ class Linearization:
     """The navigation state a measurement is linearized at.
 
     ``mat_nb`` C_b^n, ``llh`` (rad, rad, m), ``vel_n`` NED m/s, ``omega_ib_b`` the compensated
-    rate of the last IMU interval (rad/s), ``gyro_scale_inv`` ``(I + S_g)^-1``.
+    rate of the last IMU interval (rad/s), ``gyro_scale_inv`` ``(I + S_g)^-1``, ``gyro_bias``
+    the total gyro bias estimate (rad/s, FRD).
     """
 
     mat_nb: np.ndarray
@@ -83,6 +84,7 @@ class Linearization:
     vel_n: np.ndarray
     omega_ib_b: np.ndarray
     gyro_scale_inv: np.ndarray
+    gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 #: the registered measurement kinds by name, in stacking order
@@ -107,6 +109,9 @@ class Measurement:
     #: the error states the kind measures directly (same size as ``z``), or None: they are
     #: inflated when a gate that refused the kind for too long lets it in again
     states: ClassVar[slice | None] = None
+    #: whether the gate's recovery may force the kind in after a streak of rejections
+    #: (True for the sensors that anchor the solution; False for aids such as a ZUPT)
+    recover: ClassVar[bool] = True
     t: float
 
     def validate(self) -> str:

@@ -6,6 +6,13 @@ arrays in the core's conventions (:class:`ImuSeries`, :class:`FixSeries`, option
 :class:`VelocitySeries` and :class:`TruthSeries`): any source of IMU samples and fixes can
 reuse it. :func:`convert_dataset` is the Turin dataset's caller: it selects the span, makes
 the covariances from the dataset's figures and writes the custom data (:data:`CUSTOM_KEYS`).
+
+Optional, for sensors that are not the body frame: :attr:`ImuSeries.frame_id` (default
+``base_link``, the contract's) names the IMU messages' frame, and ``static_transforms``
+(:class:`StaticTransform`) adds one ``tf2_msgs/msg/TFMessage`` on ``/tf_static``, stamped at
+the bag's first stamp and recorded with the QoS a ``/tf_static`` publisher offers (reliable,
+transient local, keep last 1: :func:`tf_static_qos`), e.g. ``base_link -> imu_link`` with the
+IMU's mounting. Without them the bag is byte for byte what it was.
 """
 from __future__ import annotations
 
@@ -32,8 +39,12 @@ from .bag_contract import (BASE_FRAME, GNSS_FRAME, IMU_FRAME, MAP_FRAME, TOPIC_F
                            BagError)
 from .cdr import padded, typestore
 
-__all__ = ["ImuSeries", "FixSeries", "VelocitySeries", "TruthSeries", "BagWriteResult",
-           "CUSTOM_KEYS", "write_bag", "convert_dataset"]
+__all__ = ["ImuSeries", "FixSeries", "VelocitySeries", "TruthSeries", "StaticTransform",
+           "BagWriteResult", "CUSTOM_KEYS", "TOPIC_TF_STATIC", "tf_static_qos", "write_bag",
+           "convert_dataset"]
+
+#: The static transforms topic (tf2_msgs/msg/TFMessage), written when asked.
+TOPIC_TF_STATIC = "/tf_static"
 
 #: The custom_data keys written by :func:`convert_dataset` (values are strings; JSON where
 #: marked).
@@ -58,7 +69,8 @@ CUSTOM_KEYS = {
     "ins_gnss_fusion.span": "JSON: t_start, t_end (s) of the bag, duration limit",
 }
 
-_COUNT_ORDER = (TOPIC_IMU, TOPIC_FIX, TOPIC_VEL, TOPIC_TRUTH_ODOM, TOPIC_TRUTH_FIX)
+_COUNT_ORDER = (TOPIC_IMU, TOPIC_FIX, TOPIC_VEL, TOPIC_TRUTH_ODOM, TOPIC_TRUTH_FIX,
+                TOPIC_TF_STATIC)
 _BAG_FILE_SUFFIXES = (".mcap", ".db3", ".db3-wal", ".db3-shm", ".db3-journal", ".zstd")
 _STATUS_FIX, _SERVICE_GPS = 0, 1                 # sensor_msgs/NavSatStatus
 _COV_UNKNOWN, _COV_DIAGONAL_KNOWN, _COV_KNOWN = 0, 2, 3   # NavSatFix covariance types
@@ -81,6 +93,10 @@ class ImuSeries:
     gyro_cov, accel_cov : ndarray, shape (3, 3)
         White-noise covariance of one sample, FRD (for a noise density ``arw``:
         ``diag(arw^2 * rate)``).
+    frame_id : str
+        ``header.frame_id`` of the messages: ``base_link`` (the contract: the IMU is the body
+        frame), or the sensor's own frame (e.g. ``imu_link``, with its mounting on
+        ``/tf_static``) when the data are in the sensor's axes.
     """
 
     t: np.ndarray
@@ -88,6 +104,7 @@ class ImuSeries:
     accel: np.ndarray
     gyro_cov: np.ndarray
     accel_cov: np.ndarray
+    frame_id: str = IMU_FRAME
 
 
 @dataclass
@@ -132,6 +149,39 @@ class TruthSeries:
     llh: np.ndarray
     vel_ned: np.ndarray
     quat_nb: np.ndarray
+
+
+@dataclass
+class StaticTransform:
+    """One static transform for ``/tf_static``: the pose of ``child`` in ``parent``.
+
+    Attributes
+    ----------
+    parent, child : str
+        ``header.frame_id`` and ``child_frame_id`` (e.g. ``base_link``, ``imu_link``).
+    translation : array_like, shape (3,)
+        Origin of ``child`` in ``parent`` (m, the parent's REP-103 axes).
+    rotation : array_like, shape (4,)
+        Hamilton quaternion ``(x, y, z, w)`` of the rotation ``R`` with ``v_parent = R
+        v_child`` (as tf: REP-103 frames).
+    """
+
+    parent: str
+    child: str
+    translation: Any = (0.0, 0.0, 0.0)
+    rotation: Any = (0.0, 0.0, 0.0, 1.0)
+
+
+def tf_static_qos():
+    """The QoS a tf2 static broadcaster offers, as a rosbags ``Qos``: reliable, transient
+    local, keep last 1 (durations infinite, as ``ros2 bag record`` writes them)."""
+    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                    QosReliability, QosTime)
+    infinite = QosTime(sec=9223372036, nsec=854775807)
+    return Qos(history=QosHistory.KEEP_LAST, depth=1, reliability=QosReliability.RELIABLE,
+               durability=QosDurability.TRANSIENT_LOCAL, deadline=infinite, lifespan=infinite,
+               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=infinite,
+               avoid_ros_namespace_conventions=False)
 
 
 @dataclass
@@ -207,14 +257,14 @@ class _MessageBuilder:
     def _vector(self, xyz):
         return self.Vector3(x=xyz[0], y=xyz[1], z=xyz[2])
 
-    def imu(self, sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov):
+    def imu(self, sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov, frame=IMU_FRAME):
         serialize = self.store.serialize_cdr
         orientation = self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
         orientation_cov = np.zeros(9)
         orientation_cov[0] = -1.0
         gyro, accel = gyro_flu.tolist(), accel_flu.tolist()
         for k in range(len(sec)):
-            msg = self.Imu(header=self._header(sec[k], nanosec[k], IMU_FRAME),
+            msg = self.Imu(header=self._header(sec[k], nanosec[k], frame),
                            orientation=orientation, orientation_covariance=orientation_cov,
                            angular_velocity=self._vector(gyro[k]),
                            angular_velocity_covariance=gyro_cov,
@@ -243,6 +293,23 @@ class _MessageBuilder:
             msg = self.TwistWCS(header=self._header(sec[k], nanosec[k], GNSS_FRAME),
                                 twist=self.TwistWC(twist=twist, covariance=cov6[k]))
             yield padded(serialize(msg, "geometry_msgs/msg/TwistWithCovarianceStamped"))
+
+    def tf_static(self, sec, nanosec, transforms):
+        """One TFMessage holding every static transform, all stamped ``sec, nanosec``."""
+        types = self.store.types
+        stamped = []
+        for tf in transforms:
+            p = [float(v) for v in np.asarray(tf.translation, dtype=float).reshape(3)]
+            q = np.asarray(tf.rotation, dtype=float).reshape(4)
+            q = [float(v) for v in q / np.linalg.norm(q)]
+            transform = types["geometry_msgs/msg/Transform"](
+                translation=self.Vector3(x=p[0], y=p[1], z=p[2]),
+                rotation=self.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+            stamped.append(types["geometry_msgs/msg/TransformStamped"](
+                header=self._header(sec[0], nanosec[0], tf.parent),
+                child_frame_id=tf.child, transform=transform))
+        msg = types["tf2_msgs/msg/TFMessage"](transforms=stamped)
+        yield padded(self.store.serialize_cdr(msg, "tf2_msgs/msg/TFMessage"))
 
     def odometry(self, sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu):
         serialize = self.store.serialize_cdr
@@ -305,11 +372,16 @@ def _truth_messages(build, truth, datum):
                             np.full(n, _COV_UNKNOWN), np.full(n, _STATUS_FIX)))
 
 
-def _streams(imu, fixes, velocities, truth, datum):
+def _streams(imu, fixes, velocities, truth, datum, static_transforms=None, t_first=None):
     """``{topic: (msgtype, stamps s, message generator)}`` in the order of the bag's
-    connections, which is also the order at equal stamps."""
+    connections, which is also the order at equal stamps (``/tf_static``, when written, is
+    stamped ``t_first`` and comes first)."""
     build = _MessageBuilder()
     out = {}
+    if static_transforms:
+        sec, nanosec = stamps_from_seconds(np.array([t_first], dtype=float))
+        out[TOPIC_TF_STATIC] = ("tf2_msgs/msg/TFMessage", sec, nanosec,
+                                build.tf_static(sec, nanosec, list(static_transforms)))
     if velocities is not None:
         n = len(velocities.t)
         sec, nanosec = stamps_from_seconds(velocities.t)
@@ -329,7 +401,8 @@ def _streams(imu, fixes, velocities, truth, datum):
                       build.imu(sec, nanosec, np.asarray(imu.gyro) @ FLU_FRD,
                                 np.asarray(imu.accel) @ FLU_FRD,
                                 _no_negative_zero(cov_flu_frd(imu.gyro_cov)).ravel(),
-                                _no_negative_zero(cov_flu_frd(imu.accel_cov)).ravel()))
+                                _no_negative_zero(cov_flu_frd(imu.accel_cov)).ravel(),
+                                imu.frame_id))
     if truth is not None:
         sec, nanosec = stamps_from_seconds(truth.t)
         odometry, true_fix = _truth_messages(build, truth, datum)
@@ -390,7 +463,9 @@ def _write_messages(bag_dir, storage, custom_data, streams, progress):
     writer.open()
     written = 0
     try:
-        connections = [writer.add_connection(topic, msgtype, typestore=typestore())
+        connections = [writer.add_connection(topic, msgtype, typestore=typestore(),
+                                             **({"offered_qos_profiles": [tf_static_qos()]}
+                                                if topic == TOPIC_TF_STATIC else {}))
                        for topic, (msgtype, _, _, _) in streams.items()]
         keyed = [_keyed(messages, sec, nanosec, priority) for priority, (_, sec, nanosec, messages)
                  in enumerate(streams.values())]
@@ -412,7 +487,8 @@ def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
               velocities: VelocitySeries | None = None, truth: TruthSeries | None = None, *,
               datum=None, custom_data: dict | None = None, storage: str = "mcap",
               progress: Callable[[float], Any] | None = None,
-              force: bool = False) -> BagWriteResult:
+              force: bool = False,
+              static_transforms: list[StaticTransform] | None = None) -> BagWriteResult:
     """Write a bag of the contract (:mod:`ins_gnss_fusion.data.bag_contract`) from arrays.
 
     Parameters
@@ -438,6 +514,9 @@ def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
     force : bool
         Replace the bag files of an existing bag at ``out_path`` (other files there are
         kept); without it an existing non-empty ``out_path`` is refused.
+    static_transforms : list of StaticTransform, optional
+        Written as one ``/tf_static`` message (tf2_msgs/msg/TFMessage) at the first stamp of
+        the bag, offered QoS reliable + transient local; None or empty: no such topic.
 
     Returns
     -------
@@ -460,7 +539,8 @@ def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
         raise BagError("cannot stamp a non-finite time")
     if truth is not None and datum is None and len(truth.t):
         datum = np.asarray(truth.llh, dtype=float)[0]
-    streams = _streams(imu, fixes, velocities, truth, datum)
+    streams = _streams(imu, fixes, velocities, truth, datum, static_transforms,
+                       float(all_t.min()))
     tmp_root = out.parent / f".{out.name}.partial-{os.getpid()}"
     if tmp_root.exists():
         shutil.rmtree(tmp_root)

@@ -680,7 +680,10 @@ def turin_parameters(params: EkinoxParams = EKINOX) -> dict:
     """The parameter values of the paper's experiment: the Ekinox noise figures, calibrated
     biases and initial alignment error (of ``params``, by default the dataset's), and the
     Turin lever arm. The commands that run the Turin drive apply these explicitly; a user's
-    own IMU starts from the package's generic defaults (``config/fusion.yaml``)."""
+    own IMU starts from the package's generic defaults (``config/fusion.yaml``).
+
+    The paper's run has no land-vehicle aids (``aids.zupt``, ``aids.zaru`` and ``aids.nhc``
+    are off here); ``turin_aids_parameters`` is the profile with them."""
     m = ekinox_model(params)
     vals = {"imu.gyro_arw": m.arw, "imu.accel_vrw": m.vrw, "imu.gyro_rrw": m.gyro_rrw,
             "imu.accel_rrw": m.accel_rrw, "imu.gyro_gm_std": m.gyro_gm_std,
@@ -689,4 +692,6 @@ def turin_parameters(params: EkinoxParams = EKINOX) -> dict:
             "imu.accel_bias": m.accel_bias, "imu.gyro_turn_on_std": m.gyro_turn_on_std,
             "imu.accel_turn_on_std": m.accel_turn_on_std,
             "initial_state.att_std": params.ini_align_err, "gnss.lever_arm": TURIN_LEVER_ARM}
-    return {k: [float(x) for x in np.asarray(v, dtype=float).ravel()] for k, v in vals.items()}
+    out = {k: [float(x) for x in np.asarray(v, dtype=float).ravel()] for k, v in vals.items()}
+    out.update({"aids.zupt": False, "aids.zaru": False, "aids.nhc": False})
+    return out

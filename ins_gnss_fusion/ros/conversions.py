@@ -98,13 +98,19 @@ def is_covariance(c):
 
 
 # ---------------------------------------------------------------------------------- inputs
+#: NavSatStatus.STATUS_UNKNOWN (new in Jazzy; spelled out for the older message packages)
+STATUS_UNKNOWN = -2
+
+
 class FixInput(NamedTuple):
-    """A valid NavSatFix: stamp (s and ints), antenna llh (rad), NED covariance (m^2)."""
+    """A valid NavSatFix: stamp (s and ints), antenna llh (rad), NED covariance (m^2);
+    ``status_unknown``: the driver left ``status`` at STATUS_UNKNOWN (-2, Jazzy's default)."""
 
     t: float
     llh: np.ndarray
     cov_ned: np.ndarray
     cov_replaced: bool
+    status_unknown: bool = False
 
 
 class VelocityInput(NamedTuple):
@@ -149,8 +155,13 @@ def navsatfix_to_fix(msg: NavSatFix, default_cov_ned):
     ``default_cov_ned``: the configured 3 x 3 NED covariance (``gnss.pos_std``).
     """
     t = stamp_to_sec(msg.header.stamp)
-    if msg.status.status < NavSatStatus.STATUS_FIX:
-        return None, "no fix (status < 0)"
+    status = msg.status.status
+    # only STATUS_NO_FIX (-1) says there is no fix (as robot_localization reads it); a driver
+    # that never sets the field leaves Jazzy's STATUS_UNKNOWN (-2): used, and counted
+    if status == NavSatStatus.STATUS_NO_FIX:
+        return None, "no fix (STATUS_NO_FIX)"
+    if status < STATUS_UNKNOWN:
+        return None, f"invalid status {status}"
     lat, lon, alt = msg.latitude, msg.longitude, msg.altitude
     if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
         return None, "non-finite position"
@@ -169,7 +180,8 @@ def navsatfix_to_fix(msg: NavSatFix, default_cov_ned):
         else:
             cov = np.array(default_cov_ned, dtype=float)
             replaced = True
-    return FixInput(t, llh_from_degrees(lat, lon, alt), cov, replaced), ""
+    return FixInput(t, llh_from_degrees(lat, lon, alt), cov, replaced,
+                    status == STATUS_UNKNOWN), ""
 
 
 def twist_to_velocity(msg, with_covariance, default_cov_ned):

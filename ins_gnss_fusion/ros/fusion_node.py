@@ -1,7 +1,7 @@
 """The ``ins_gnss_fusion`` node: a thin ROS 2 adapter around the fusion engine.
 
-Inputs (``qos_profile_sensor_data`` with depth ``queue_size``; RELIABLE with
-``reliable_inputs``)
+Inputs (``qos_profile_sensor_data`` with depth ``queue_time`` x MAX_INPUT_RATE messages;
+RELIABLE with ``reliable_inputs``)
     ``imu/data`` (sensor_msgs/Imu, axes ``imu_convention``), ``gnss/fix``
     (sensor_msgs/NavSatFix), ``gnss/vel`` (geometry_msgs/TwistWithCovarianceStamped, or
     TwistStamped with ``gnss_vel_type: twist``; ENU; not subscribed when
@@ -67,6 +67,15 @@ class _OutputConfig(NamedTuple):
     gyro_arw: np.ndarray
 
 
+#: the highest input rate the queues are sized for (Hz): depth = queue_time x this
+MAX_INPUT_RATE = 1000.0
+
+
+def queue_depth(queue_time):
+    """The input QoS depth (messages) that holds ``queue_time`` s at MAX_INPUT_RATE."""
+    return max(10, int(math.ceil(queue_time * MAX_INPUT_RATE)))
+
+
 class FusionNode(Node):
     """The fusion node (module docstring). ``kwargs`` go to ``rclpy.node.Node``."""
 
@@ -109,7 +118,7 @@ class FusionNode(Node):
 
     def _subscribe(self):
         p = self.params.node
-        in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.queue_size,
+        in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=queue_depth(p.queue_time),
                             reliability=(ReliabilityPolicy.RELIABLE if p.reliable_inputs
                                          else ReliabilityPolicy.BEST_EFFORT),
                             durability=DurabilityPolicy.VOLATILE)
@@ -192,6 +201,8 @@ class FusionNode(Node):
             return
         if fx.cov_replaced:
             self._count("bad covariance replaced")
+        if fx.status_unknown:
+            self._count("gnss_pos status unknown (used)")
         self.engine.push(self.engine.gnss_position(fx.t, fx.llh, fx.cov_ned))
 
     def _on_vel(self, msg):

@@ -1,0 +1,212 @@
+"""Land-vehicle aids: zero velocity (ZUPT), zero angular rate (ZARU) and the non-holonomic
+constraint (NHC), as measurement kinds, and :class:`LandVehicleAids`, which decides when
+each applies.
+
+Kinds (``z`` measured minus predicted, ``H`` w.r.t. the error state of
+:mod:`ins_gnss_fusion.core.state`; ``C = Chat_b^n``, the filter's error convention
+``C_n^b = (I - 2 [dq x]) Chat_n^b``):
+
+``zupt`` (3 dof)
+    at rest the IMU's NED velocity is zero: ``z = -vhat_n``, ``H_v = I``, ``R = zupt_std^2 I``.
+``zaru`` (3 dof)
+    at rest the vehicle turns with the Earth only. The mean raw rate of the standstill window
+    ``wbar`` (vehicle FRD) is modelled as ``(I + S_g) C^T omega_ie^n + b``, so ``z = wbar -
+    (I + S_g) C^T omega_ie^n - bhat``, ``H_bg = I`` (both gyro bias states), ``H_att = 2 (I +
+    S_g) [(C^T omega_ie^n) x]``, ``R = zaru_std^2 I``. One ZARU per window of fresh samples
+    (the same samples never count twice).
+``nhc`` (2 dof)
+    a wheeled vehicle does not slide sideways nor leave the road: the body velocity ``v_b =
+    C^T v_n`` has ``v_y = v_z = 0``. ``v_b = vhat_b + C^T dv + 2 [vhat_b x] dq``, so ``z =
+    -vhat_b[1:3]``, ``H`` the rows 1, 2 of ``[2 [vhat_b x], C^T]`` on (attitude, velocity),
+    ``R = diag(nhc_std)^2``. It holds at the rear axle; at an IMU a distance ``d`` ahead of it
+    a turn at rate ``r`` adds ``r d`` sideways, so it is applied only while the vehicle moves
+    faster than ``nhc_min_speed`` and turns slower than ``nhc_max_rate`` (and never at rest).
+    It needs the IMU's axes to be the vehicle's: give ``imu.mount_rpy``.
+
+When (:class:`LandVehicleAids`): the standstill is detected from the IMU
+(:class:`~ins_gnss_fusion.core.standstill.StandstillDetector`: block means, robust to engine
+vibration) with the GNSS speed as a second witness that can only veto. ZUPT and NHC are
+applied at ``rate`` Hz. Aids are gated like any kind, and never forced in by the gate's
+recovery (a wrong standstill must not pull a moving vehicle to rest).
+"""
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from . import earth
+from .attitude import skew
+from .measurements import Measurement, register
+from .standstill import StandstillConfig, StandstillDetector
+from .state import ATT, BG_GM, BG_RW, N_STATES, VEL
+
+
+@dataclass(frozen=True)
+class AidsConfig:
+    """The ``aids.*`` and ``standstill.*`` parameters (SI)."""
+
+    zupt: bool = True
+    zaru: bool = True
+    nhc: bool = False
+    rate: float = 5.0                      # Hz, ZUPT and NHC
+    zupt_std: float = 0.02                 # m/s
+    zaru_std: float = 1e-3                 # rad/s
+    nhc_std: tuple = (0.1, 0.1)            # m/s, lateral and vertical
+    nhc_min_speed: float = 2.0             # m/s
+    nhc_max_rate: float = 0.3              # rad/s
+    standstill: StandstillConfig = field(default_factory=StandstillConfig)
+
+    @property
+    def any(self):
+        return self.zupt or self.zaru or self.nhc
+
+
+def _finite(v, n):
+    v = np.asarray(v, dtype=float)
+    return v.shape == (n,) and bool(np.all(np.isfinite(v)))
+
+
+@register
+@dataclass(frozen=True)
+class ZeroVelocity(Measurement):
+    """ZUPT at ``t``: the vehicle is at rest (module docstring)."""
+
+    kind: ClassVar[str] = "zupt"
+    dof: ClassVar[int] = 3
+    states: ClassVar[slice] = VEL
+    recover: ClassVar[bool] = False
+    t: float
+    std: float
+
+    def validate(self):
+        return "" if math.isfinite(self.t) and self.std > 0.0 else "bad zupt"
+
+    def matrices(self, lin):
+        H = np.zeros((3, N_STATES))
+        H[:, VEL] = np.eye(3)
+        return -np.asarray(lin.vel_n, dtype=float), H, np.eye(3) * self.std ** 2
+
+
+@register
+@dataclass(frozen=True)
+class ZeroRate(Measurement):
+    """ZARU at ``t``: ``rate`` the mean raw rate of the standstill window (rad/s, FRD)."""
+
+    kind: ClassVar[str] = "zaru"
+    dof: ClassVar[int] = 3
+    states: ClassVar[slice] = BG_RW
+    recover: ClassVar[bool] = False
+    t: float
+    rate: np.ndarray
+    std: float
+
+    def validate(self):
+        ok = math.isfinite(self.t) and _finite(self.rate, 3) and self.std > 0.0
+        return "" if ok else "bad zaru"
+
+    def matrices(self, lin):
+        scale = np.linalg.inv(lin.gyro_scale_inv)              # I + S_g
+        w_ie_b = lin.mat_nb.T @ earth.rate_ie_n(lin.llh[0])
+        z = np.asarray(self.rate, dtype=float) - scale @ w_ie_b - lin.gyro_bias
+        H = np.zeros((3, N_STATES))
+        H[:, ATT] = 2.0 * scale @ skew(w_ie_b)
+        H[:, BG_RW] = np.eye(3)
+        H[:, BG_GM] = np.eye(3)
+        return z, H, np.eye(3) * self.std ** 2
+
+
+@register
+@dataclass(frozen=True)
+class NonHolonomic(Measurement):
+    """NHC at ``t``: no lateral and no vertical body velocity (module docstring)."""
+
+    kind: ClassVar[str] = "nhc"
+    dof: ClassVar[int] = 2
+    recover: ClassVar[bool] = False
+    t: float
+    std: tuple
+
+    def validate(self):
+        ok = math.isfinite(self.t) and len(self.std) == 2 and min(self.std) > 0.0
+        return "" if ok else "bad nhc"
+
+    def matrices(self, lin):
+        c_bn = lin.mat_nb.T
+        v_b = c_bn @ lin.vel_n
+        H = np.zeros((3, N_STATES))
+        H[:, ATT] = 2.0 * skew(v_b)
+        H[:, VEL] = c_bn
+        return -v_b[1:3], H[1:3], np.diag(np.square(np.asarray(self.std, dtype=float)))
+
+
+class LandVehicleAids:
+    """Decides, sample by sample, which aids apply (module docstring).
+
+    Feed it the raw IMU samples (vehicle FRD) with :meth:`push_imu` and the GNSS speeds with
+    :meth:`push_speed`; :meth:`due` returns the aid measurements stamped ``t``.
+    ``counts`` holds 'standstills' (periods detected) and 'standstill s' (their time).
+    """
+
+    def __init__(self, config: AidsConfig, gyro_bias=(0.0, 0.0, 0.0)):
+        self.config = config
+        self.detector = StandstillDetector(config.standstill, gyro_bias)
+        self._period = 1.0 / config.rate
+        self._next = -math.inf
+        self._still = False
+        self._still_since = None
+        self._zaru_sums = [0.0, 0.0, 0.0, 0]
+        self._zaru_from = None
+        self.counts = {"standstills": 0, "standstill s": 0.0}
+
+    def push_speed(self, t, speed):
+        """A GNSS horizontal speed (m/s) stamped ``t``: the standstill witness."""
+        self.detector.update_speed(t, speed)
+
+    def push_imu(self, t, gyro, accel):
+        """One raw sample; returns whether the vehicle is at rest."""
+        still = self.detector.update(t, gyro, accel)
+        if still != self._still:
+            self._still = still
+            if still:
+                self.counts["standstills"] += 1
+                self._still_since = t
+                self._zaru_sums = [0.0, 0.0, 0.0, 0]
+                self._zaru_from = t
+            else:
+                self.counts["standstill s"] += t - self._still_since
+        if still:
+            s = self._zaru_sums
+            s[0] += gyro[0]
+            s[1] += gyro[1]
+            s[2] += gyro[2]
+            s[3] += 1
+        return still
+
+    @property
+    def still(self):
+        return self._still
+
+    def due(self, t, estimator):
+        """The aids stamped ``t`` (a list, often empty); ``estimator`` (its ``nav`` velocity
+        and compensated ``rate``) decides the NHC conditions."""
+        cfg = self.config
+        out = []
+        if self._still and cfg.zaru and t - self._zaru_from >= cfg.standstill.window:
+            s = self._zaru_sums
+            if s[3] > 0:
+                out.append(ZeroRate(t, np.array(s[0:3]) / s[3], cfg.zaru_std))
+            self._zaru_sums = [0.0, 0.0, 0.0, 0]
+            self._zaru_from = t
+        if t < self._next:
+            return out
+        self._next = t + self._period
+        if self._still:
+            if cfg.zupt:
+                out.append(ZeroVelocity(t, cfg.zupt_std))
+        elif cfg.nhc:
+            vel_n = estimator.nav.vel_n
+            speed = math.sqrt(vel_n[0] ** 2 + vel_n[1] ** 2 + vel_n[2] ** 2)
+            if speed > cfg.nhc_min_speed and abs(estimator.rate[2]) < cfg.nhc_max_rate:
+                out.append(NonHolonomic(t, tuple(cfg.nhc_std)))
+        return out

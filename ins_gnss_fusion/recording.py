@@ -1,0 +1,666 @@
+"""A real recording (RTKLIB ``.pos`` + IMU CSV) to a bag, its calibration, the node's parameters.
+
+No ROS imports. Four steps a command line strings together:
+
+:func:`import_recording`
+    reads an RTKLIB ``.pos`` file (:func:`ins_gnss_fusion.data.rtklib.read_pos`) and an IMU
+    CSV with a column map (:func:`ins_gnss_fusion.data.imu_csv.read_imu_csv`, the map from a
+    dict or a YAML/JSON file, :func:`load_columns`) and writes a bag of the contract
+    (:mod:`ins_gnss_fusion.data.bag_contract`: ``/imu/data``, ``/gnss/fix_raw``,
+    ``/gnss/vel_raw``, no truth) with :func:`ins_gnss_fusion.data.bag_write.write_bag`.
+:func:`calibrate_bag`
+    reads the IMU and GNSS of a bag back, runs
+    :func:`ins_gnss_fusion.analysis.calibration.calibrate` and turns the figures into the
+    node's parameters (:class:`BagCalibration`).
+:func:`write_params_yaml`
+    writes them as a ROS params file for ``fusion_node --ros-args --params-file``.
+:func:`calibration_report`
+    a short plain-text summary.
+
+Axes of the IMU messages
+------------------------
+A real driver publishes the sensor's own axes, unrotated, and so does the import: the
+sensor's x, y, z are the message's x, y, z. ``ImuSeries`` takes FRD arrays and writes
+``D v`` (``D = diag(1, -1, -1)``), so it is handed ``D v_sensor``. The mounting of the
+sensor in the vehicle is a parameter, ``imu.mount_rpy`` (:mod:`ins_gnss_fusion.frames`):
+with ``imu_convention: flu`` the message vector is read as ``u = D v_msg`` and the vehicle's
+FRD vector is ``M u``; with ``frd``, ``u = v_msg``. :func:`calibrate_bag` estimates ``M``
+for the convention asked and writes ``imu.mount_rpy = frames.mount_rpy(M, convention)``.
+``write_bag`` stamps the IMU messages with the contract's frame id (``base_link``); the bag's
+custom data (``ins_gnss_fusion.frames``) says that their axes are the sensor's.
+
+Stamps
+------
+Both files keep their own time bases, not shifted: RTKLIB's calendar time as a Unix-style
+count (``rtklib`` module docstring) and the CSV's time column in its unit plus the map's
+``offset``. For walk_0827 they are one base (``bags/walk_0827/NOTICE.md``); a residual
+offset between them is what :func:`calibrate_bag` estimates as ``imu.time_offset``.
+
+Residual bias uncertainty after calibration (``imu.*_turn_on_std``)
+--------------------------------------------------------------------
+The sigma of the constant bias about the calibrated value, for the recording calibrated
+(the same power-on; for another run use the datasheet's turn-on repeatability). In the IMU
+axes, per axis, the root sum of squares of
+
+* gyro: the white noise of the standstill mean, ``N / sqrt(T)`` (``N`` the ARW, ``T`` the
+  total standstill time); the bias's change within the recording, the larger of the
+  largest departure of one standstill's mean from the pooled mean and the Allan deviation
+  at the longest tau; the Earth rate left in the bias, ``OMEGA_IE cos(lat)`` on the
+  horizontal (``OMEGA_IE`` on every axis when the latitude is unknown);
+* accelerometer, along the vertical (the one direction observed): ``N / sqrt(T)`` (``N``
+  the VRW along the vertical), the largest departure of one standstill's mean vertical
+  specific force from the pooled one, and the gravity model (1e-3 m/s^2 from normal
+  gravity at the fix's latitude, 0.03 m/s^2 without a latitude); on the horizontal the
+  generic default (``config.GENERIC_MEMS``), since a horizontal bias is not told from the
+  level at one attitude.
+
+The covariance so made is rotated into the vehicle frame, ``M C M^T``, and the square roots
+of its diagonal are written.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, List, Tuple
+
+import numpy as np
+import yaml
+
+from . import config
+from .analysis.calibration import Calibration, calibrate, to_parameters
+from .core.earth import OMEGA_IE
+from .data.bag_contract import TOPIC_FIX, TOPIC_IMU, TOPIC_VEL, BagError
+from .data.bag_read import read_bag_arrays
+from .data.bag_write import BagWriteResult, FixSeries, ImuSeries, VelocitySeries, write_bag
+from .data.imu_csv import ImuColumns, read_imu_csv
+from .data.rtklib import read_pos
+from .frames import FLU_FRD, mount_rpy
+
+__all__ = ["BagCalibration", "load_columns", "import_recording", "calibrate_bag",
+           "write_params_yaml", "calibration_report", "NAVSAT_STATUS_FROM_Q"]
+
+#: RTKLIB Q -> sensor_msgs/NavSatStatus status: fix, float and DGPS are ground-based
+#: augmentation (GBAS_FIX 2), SBAS is SBAS_FIX (1), single and PPP a plain FIX (0); any other
+#: Q is NO_FIX (-1, ignored by the node).
+NAVSAT_STATUS_FROM_Q = {1: 2, 2: 2, 3: 1, 4: 2, 5: 0, 6: 0}
+_RTKLIB_Q = {1: "fix", 2: "float", 3: "sbas", 4: "dgps", 5: "single", 6: "ppp"}
+_NODE = "ins_gnss_fusion"
+#: gravity model error along the vertical, m/s^2: normal gravity at the latitude, or none
+_G_MODEL_STD, _G_UNKNOWN_STD = 1e-3, 0.03
+_DEG = math.pi / 180.0
+_UG = 9.80665e-6
+
+
+@dataclass
+class BagCalibration:
+    """The parameters calibrated from a bag (:func:`calibrate_bag`).
+
+    Attributes
+    ----------
+    values : dict
+        Parameter name (``ins_gnss_fusion.config``) -> value: lists of floats (vehicle FRD,
+        SI), ``imu.mount_rpy`` (rad), ``imu.time_offset`` (s), ``imu_convention``.
+    determined : list of str
+        Names of the parameters estimated from the bag.
+    not_determined : list of (str, str)
+        Name (or name and component) and the reason; those not in ``values`` keep their
+        defaults.
+    calibration : Calibration
+        The figures in the IMU's FRD axes (``u`` of the module docstring).
+    mat_bs : ndarray, shape (3, 3)
+        ``M``: the IMU's FRD axes to the vehicle's FRD.
+    notes : list of str
+        Caveats of the figures (the calibration's, and the rule of the turn-on sigmas).
+    source : str
+        The bag.
+    t_first : float
+        First IMU stamp, s (the report's times count from it).
+    """
+
+    values: dict
+    determined: List[str]
+    not_determined: List[Tuple[str, str]]
+    calibration: Calibration
+    mat_bs: np.ndarray = field(default_factory=lambda: np.eye(3))
+    notes: List[str] = field(default_factory=list)
+    source: str = ""
+    t_first: float = 0.0
+
+
+# ------------------------------------------------------------------------------ the import
+def load_columns(path_or_dict) -> ImuColumns:
+    """The IMU column map (:mod:`ins_gnss_fusion.data.imu_csv`) from a dict or a file.
+
+    Parameters
+    ----------
+    path_or_dict : dict, ImuColumns, str or Path
+        The map itself, or a YAML (``.yaml``, ``.yml``) or JSON (``.json``) file holding it.
+
+    Returns
+    -------
+    ImuColumns
+
+    Raises
+    ------
+    ValueError
+        One line: the file cannot be read, or the map is malformed (names the problem).
+    """
+    if isinstance(path_or_dict, ImuColumns):
+        return path_or_dict
+    source = "IMU column map"
+    spec = path_or_dict
+    if isinstance(path_or_dict, (str, os.PathLike)):
+        source = f"{path_or_dict}"
+        spec = _read_mapping_file(Path(path_or_dict))
+    if not isinstance(spec, dict):
+        raise ValueError(f"{source}: malformed IMU column map: expected a mapping, got "
+                         f"{type(spec).__name__}")
+    try:
+        return ImuColumns.from_dict(spec)
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        reason = " ".join(str(exc).split()) or exc.__class__.__name__
+        raise ValueError(f"{source}: malformed IMU column map: {reason}") from None
+
+
+def _read_mapping_file(path: Path):
+    """The document of a YAML or JSON file; ValueError (one line) when it cannot be read."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the IMU column map ({exc.strerror})") from None
+    try:
+        return json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+    except (ValueError, yaml.YAMLError) as exc:
+        raise ValueError(f"{path}: not valid {'JSON' if path.suffix == '.json' else 'YAML'} "
+                         f"({exc.__class__.__name__})") from None
+
+
+def _input_file(path, what) -> Path:
+    """``path`` as a Path when it is a readable file; ValueError (one line) otherwise."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{p}: {what} not found" if not p.exists() else
+                         f"{p}: {what} is not a file")
+    if not os.access(p, os.R_OK):
+        raise ValueError(f"{p}: {what} is not readable")
+    return p
+
+
+def _file_info(path: Path) -> dict:
+    """Path, size (bytes) and SHA-256 of a file."""
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {"path": os.fspath(path.resolve()), "bytes": path.stat().st_size,
+            "sha256": digest.hexdigest()}
+
+
+def _navsat_status(quality):
+    """NavSatStatus values (n,) of RTKLIB Q values (:data:`NAVSAT_STATUS_FROM_Q`)."""
+    return np.array([NAVSAT_STATUS_FROM_Q.get(int(q), -1) for q in quality], dtype=int)
+
+
+def import_recording(pos_path, imu_csv_path, columns, out, *, storage="mcap",
+                     progress: Callable[[float], Any] | None = None,
+                     force=False) -> BagWriteResult:
+    """Write an RTKLIB ``.pos`` file and an IMU CSV to a bag of the contract.
+
+    Parameters
+    ----------
+    pos_path : path-like
+        RTKLIB solution (llh or xyz, velocities used when present): ``/gnss/fix_raw`` (antenna
+        position, the file's NED covariance, status from Q: :data:`NAVSAT_STATUS_FROM_Q`) and
+        ``/gnss/vel_raw`` (NED velocity and covariance; zero covariance, "unknown", when the
+        file has no velocity sigmas).
+    imu_csv_path : path-like
+        IMU samples: ``/imu/data`` in the sensor's own axes (module docstring), rate rad/s,
+        specific force m/s^2; covariances zero ("unknown": the noise comes from the
+        parameters).
+    columns : dict, ImuColumns or path-like
+        The column map (:func:`load_columns`).
+    out : path-like
+        The bag directory to create.
+    storage : {'mcap', 'sqlite3'}
+    progress : callable, optional
+        ``progress(fraction)`` while writing.
+    force : bool
+        Replace an existing bag at ``out``.
+
+    Returns
+    -------
+    BagWriteResult
+        With the custom data written (source files and their SHA-256, the column map, the
+        IMU sample report, the time base, the GNSS quality counts).
+
+    Raises
+    ------
+    ValueError
+        One line: a missing or malformed input file or column map (BagError for the output).
+    """
+    cols = load_columns(columns)
+    pos_file = _input_file(pos_path, "RTKLIB .pos file")
+    imu_file = _input_file(imu_csv_path, "IMU CSV file")
+    _refuse_existing(Path(out), force)
+    pos = read_pos(pos_file)
+    rec = read_imu_csv(imu_file, cols)
+    zero = np.zeros((3, 3))
+    imu = ImuSeries(t=rec.t, gyro=rec.gyro @ FLU_FRD, accel=rec.accel @ FLU_FRD,
+                    gyro_cov=zero, accel_cov=zero)
+    fixes = FixSeries(t=pos.t, llh=pos.llh, cov_ned=pos.cov_ned,
+                      status=_navsat_status(pos.quality))
+    velocities = None
+    if pos.vel_ned is not None:
+        velocities = VelocitySeries(t=pos.t, vel_ned=pos.vel_ned,
+                                    cov_ned=zero if pos.vel_cov_ned is None else pos.vel_cov_ned)
+    custom = _custom_data(pos, rec, cols, _file_info(pos_file), _file_info(imu_file))
+    return write_bag(out, imu, fixes, velocities, None, custom_data=custom, storage=storage,
+                     progress=progress, force=force)
+
+
+def _refuse_existing(out: Path, force: bool):
+    """Fail before reading the inputs when ``write_bag`` would refuse ``out``."""
+    if out.exists() and not force and (not out.is_dir() or any(out.iterdir())):
+        raise BagError(f"{out}: a bag (or other files) already exists there; refusing to "
+                       "overwrite without force")
+
+
+def _custom_data(pos, rec, cols, pos_info, imu_info) -> dict:
+    """The bag's custom data (str -> str, JSON where structured)."""
+    from . import __version__
+    report = rec.report
+    q_counts = {_RTKLIB_Q.get(int(q), f"Q{int(q)}"): int(n)
+                for q, n in zip(*np.unique(pos.quality, return_counts=True))}
+    t_all = np.concatenate([rec.t, pos.t])
+    return {
+        "ins_gnss_fusion.format": "1",
+        "ins_gnss_fusion.created_by": f"ins_gnss_fusion {__version__} "
+                                      "recording.import_recording",
+        "ins_gnss_fusion.source_files": json.dumps({"gnss_pos": pos_info, "imu_csv": imu_info}),
+        "ins_gnss_fusion.imu_source": f"file {imu_info['path']} (sha256 {imu_info['sha256']})",
+        "ins_gnss_fusion.imu_synthesized": "false",
+        "ins_gnss_fusion.imu_sha256": imu_info["sha256"],
+        "ins_gnss_fusion.imu_columns": json.dumps(cols.to_dict()),
+        "ins_gnss_fusion.imu_rate_hz": repr(float(report.rate)),
+        "ins_gnss_fusion.imu_samples": json.dumps({
+            "samples": int(rec.t.size), "rate_hz": float(report.rate),
+            "dt_median_s": float(report.dt_median), "dt_max_s": float(report.dt_max),
+            "gaps": int(report.gaps), "repeated": report.n_repeated,
+            "non_monotonic": report.n_non_monotonic, "summary": report.summary()}),
+        "ins_gnss_fusion.frames": json.dumps(_frames_text()),
+        "ins_gnss_fusion.time_base": (
+            f"{pos.time_system} calendar time as a Unix-style count, s (RTKLIB .pos, "
+            f"rtklib.read_pos); IMU stamps: the CSV's column {cols.time} in {cols.time_unit} "
+            f"plus {cols.time_offset} s; neither shifted (imu.time_offset corrects the IMU)"),
+        "ins_gnss_fusion.gnss_quality": json.dumps({
+            "rtklib_q_counts": q_counts,
+            "navsat_status_from_q": {str(k): v for k, v in NAVSAT_STATUS_FROM_Q.items()},
+            "other_q": -1}),
+        "ins_gnss_fusion.outages": "none: every epoch of the .pos file is in the bag; GNSS "
+                                   "outages are injected at replay (outage_injector)",
+        "ins_gnss_fusion.truth": "none (a real recording)",
+        "ins_gnss_fusion.span": json.dumps({"t_start": float(t_all.min()),
+                                            "t_end": float(t_all.max())}),
+    }
+
+
+def _frames_text() -> dict:
+    return {
+        TOPIC_IMU: "the sensor's own axes, unrotated (as its driver publishes them; frame_id "
+                   "is the contract's base_link): angular_velocity rad/s, linear_acceleration "
+                   "specific force m/s^2; the mounting is the parameter imu.mount_rpy; "
+                   "covariances zero (unknown)",
+        TOPIC_FIX: "frame gnss_link (antenna); lat/lon deg, altitude ellipsoidal m; "
+                   "position_covariance ENU m^2 from the .pos sigmas",
+        TOPIC_VEL: "twist.linear on the ENU world axes, m/s, from the .pos velocities",
+    }
+
+
+# ------------------------------------------------------------------------------ calibration
+def _imu_view(imu: dict, convention: str):
+    """The bag's IMU as the node reads it: ``u`` (n, 3) of the module docstring.
+
+    ``read_bag_arrays`` gives ``D v_msg`` (the flu reading); the frd reading is ``v_msg``.
+    """
+    if convention == "flu":
+        return imu["gyro"], imu["accel"]
+    return imu["gyro"] @ FLU_FRD, imu["accel"] @ FLU_FRD
+
+
+def _first_fix(gnss: dict):
+    """Latitude (rad) and height (m) of the first usable fix, or (None, None)."""
+    llh = np.asarray(gnss.get("llh", np.empty((0, 3))))
+    status = np.asarray(gnss.get("status", np.zeros(len(llh))))
+    ok = np.flatnonzero((status >= 0) & np.all(np.isfinite(llh), axis=1)) if len(llh) else []
+    if len(ok) == 0:
+        return None, None
+    return float(llh[ok[0], 0]), float(llh[ok[0], 2])
+
+
+def _level_matrix(accel_mean, axis, sign):
+    """``M`` from the level alone: the gravity axis to the vehicle's z, then the small tilt.
+
+    A right-angle rotation ``P`` takes the sensor axis carrying gravity (``axis``, ``sign``
+    +1 when it points up) to the vehicle's down axis (vehicle x: the first other sensor axis);
+    the shortest rotation then takes the measured down direction onto it. The yaw is that of
+    ``P``: not observed.
+    """
+    down = np.zeros(3)
+    down[axis] = -float(sign)
+    x_axis = np.zeros(3)
+    x_axis[1 if axis == 0 else 0] = 1.0
+    perm = np.stack([x_axis, np.cross(down, x_axis), down])
+    a = -perm @ np.asarray(accel_mean, dtype=float)
+    a /= np.linalg.norm(a)
+    v = np.cross(a, [0.0, 0.0, 1.0])
+    s2, c = float(v @ v), float(a[2])
+    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    tilt = np.eye(3) + vx + (vx @ vx) * ((1.0 - c) / s2 if s2 > 1e-30 else 0.5)
+    return tilt @ perm
+
+
+def _mounting(cal: Calibration):
+    """``M`` and the (name, reason) entries of what of it is not determined."""
+    if cal.mounting is not None:
+        return cal.mounting.mat_bs, []
+    why = _notes(cal, ("mounting", "time offset and mounting")) or "no mounting fit"
+    if cal.accel_mean is None:
+        return np.eye(3), [("imu.mount_rpy", f"{why}; no standstill for the level either: "
+                                              "identity")]
+    mat = _level_matrix(cal.accel_mean, cal.gravity_axis, cal.gravity_sign)
+    return mat, [("imu.mount_rpy yaw", f"{why}; roll and pitch from the level at rest, yaw "
+                                       "that of the gravity axis (a right-angle rotation)")]
+
+
+def _notes(cal: Calibration, prefixes) -> str:
+    """The calibration's notes starting with any of ``prefixes``, joined."""
+    return "; ".join(n for n in cal.undetermined if n.startswith(tuple(prefixes)))
+
+
+def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TOPIC_VEL,
+                  convention="flu", min_standstill=2.0) -> BagCalibration:
+    """Calibrate the IMU of a bag and express the figures as the node's parameters.
+
+    Parameters
+    ----------
+    bag : path-like
+        A rosbag2 directory.
+    imu_topic, fix_topic, vel_topic : str
+        sensor_msgs/Imu, sensor_msgs/NavSatFix, geometry_msgs/TwistWithCovarianceStamped
+        (ENU); the GNSS topics are optional (latitude, speed witness, time offset, mounting).
+    convention : {'flu', 'frd'}
+        How the node reads the IMU messages (``imu_convention``, written too).
+    min_standstill : float
+        Shortest standstill used, s.
+
+    Returns
+    -------
+    BagCalibration
+        ``imu.gyro_bias``, ``imu.accel_bias``, ``imu.gyro_arw``, ``imu.accel_vrw`` (and the
+        Gauss-Markov figures when the bias instability is determined) in the vehicle FRD
+        frame (``to_parameters(cal, mat_bs=M)``), ``imu.mount_rpy`` (rad), ``imu.time_offset``
+        (s, added to the IMU stamps) when determined, ``imu.gyro_turn_on_std`` and
+        ``imu.accel_turn_on_std`` (module docstring).
+
+    Raises
+    ------
+    ValueError
+        Unknown convention; BagError: the bag cannot be read or has no IMU messages.
+    """
+    if convention not in ("flu", "frd"):
+        raise ValueError(f"convention must be 'flu' or 'frd', got {convention!r}")
+    arrays = read_bag_arrays(bag, imu_topic=imu_topic, fix_topic=fix_topic, vel_topic=vel_topic)
+    imu, gnss = arrays["imu"], arrays["gnss"]
+    if not imu or len(imu["t"]) == 0:
+        raise BagError(f"{bag}: no IMU messages on {imu_topic}")
+    t = imu["t"]
+    gyro, accel = _imu_view(imu, convention)
+    lat, h = _first_fix(gnss)
+    vel_t, vel = gnss.get("vel_t"), gnss.get("vel_n")
+    if vel_t is None or len(vel_t) < 2:
+        vel_t = vel = None
+    cal = calibrate(t, gyro, accel, vel_t, vel, lat=lat, h=h, min_duration=min_standstill)
+    mat_bs, mount_missing = _mounting(cal)
+    values = {"imu_convention": convention}
+    values.update({k: _rounded_zero(x) for k, x in to_parameters(cal, mat_bs=mat_bs).items()})
+    values["imu.mount_rpy"] = [float(a) for a in mount_rpy(mat_bs, convention)]
+    # the offset comes from the gyro's heading increments against the GNSS course: it holds
+    # when the IMU turns with the course, which a determined mounting yaw shows; a handheld
+    # device (the walk: -0.35 s, where a replay tracks best near 0 to +0.1 s) does not
+    if cal.time_offset is not None and not mount_missing:
+        values["imu.time_offset"] = float(cal.time_offset.offset)
+    turn_on, rule = _turn_on_stds(cal, t, accel, mat_bs, lat)
+    values.update(turn_on)
+    determined, missing = _bookkeeping(cal, values, lat)
+    if cal.time_offset is not None and mount_missing:
+        missing = [m for m in missing if m[0] != "imu.time_offset"] + [(
+            "imu.time_offset", f"estimate {cal.time_offset.offset:+.3f} s (heading increments "
+            f"against the GNSS course) not written: it assumes the IMU turns with the course, "
+            f"and the mounting yaw was not determined; check it with a replay")]
+    return BagCalibration(values=values, determined=determined,
+                          not_determined=mount_missing + missing, calibration=cal,
+                          mat_bs=np.asarray(mat_bs, dtype=float),
+                          notes=[n for n in cal.undetermined if _is_caveat(n)] + rule,
+                          source=os.fspath(bag), t_first=float(t[0]))
+
+
+def _is_caveat(note: str) -> bool:
+    """A calibration note that qualifies a figure written (rather than one missing)."""
+    return note.startswith(("gyro bias:", "accelerometer norm error:"))
+
+
+def _rounded_zero(vec):
+    """A vector (list) with the components below 1e-15 of its norm set to 0 (rotation
+    rounding of exact zeros)."""
+    v = np.asarray(vec, dtype=float)
+    return np.where(np.abs(v) < 1e-15 * np.max(np.abs(v), initial=0.0), 0.0, v).tolist()
+
+
+# ------------------------------------------------------------------------------ residual bias
+def _still_masks(cal: Calibration, t):
+    return [(t >= a) & (t <= b) for a, b in cal.standstills]
+
+
+def _gyro_residual_cov(cal: Calibration, still_time, up, lat):
+    """Covariance (3, 3) of the gyro bias about its calibration, IMU axes, (rad/s)^2."""
+    white = cal.gyro_noise.white if cal.gyro_noise is not None else np.zeros(3)
+    spread = np.max(np.abs(cal.gyro_bias_segments - cal.gyro_bias), axis=0)
+    drift = cal.gyro_noise.adev[-1] if cal.gyro_noise is not None else np.zeros(3)
+    change = np.maximum(spread, drift)
+    cov = np.diag(white ** 2 / still_time + change ** 2)
+    if lat is None:
+        return cov + OMEGA_IE ** 2 * np.eye(3)
+    return cov + (OMEGA_IE * math.cos(lat)) ** 2 * (np.eye(3) - np.outer(up, up))
+
+
+def _accel_residual_cov(cal: Calibration, t, accel, still_time, up, lat):
+    """Covariance (3, 3) of the accelerometer bias about its calibration, IMU axes."""
+    vrw = cal.accel_noise.white if cal.accel_noise is not None else np.zeros(3)
+    vertical = np.array([accel[mk].mean(axis=0) @ up for mk in _still_masks(cal, t)])
+    spread = float(np.max(np.abs(vertical - cal.accel_mean @ up)))
+    g_model = _G_UNKNOWN_STD if lat is None else _G_MODEL_STD
+    var_v = float(up @ np.diag(vrw ** 2) @ up) / still_time + spread ** 2 + g_model ** 2
+    var_h = config.GENERIC_MEMS["accel_turn_on_std"] ** 2
+    return var_v * np.outer(up, up) + var_h * (np.eye(3) - np.outer(up, up))
+
+
+def _turn_on_stds(cal: Calibration, t, accel, mat_bs, lat):
+    """``imu.gyro_turn_on_std`` and ``imu.accel_turn_on_std`` (vehicle FRD) and the rule's
+    text; nothing without a standstill (module docstring)."""
+    if cal.gyro_bias is None:
+        return {}, []
+    still_time = float(np.sum(cal.standstills[:, 1] - cal.standstills[:, 0]))
+    up = cal.accel_mean / np.linalg.norm(cal.accel_mean)
+    out = {}
+    for name, cov in (("imu.gyro_turn_on_std", _gyro_residual_cov(cal, still_time, up, lat)),
+                      ("imu.accel_turn_on_std",
+                       _accel_residual_cov(cal, t, accel, still_time, up, lat))):
+        out[name] = np.sqrt(np.diag(mat_bs @ cov @ mat_bs.T)).tolist()
+    rule = (f"turn-on sigmas: residual after calibration over {still_time:.1f} s at rest "
+            "(white noise of the mean, bias change between standstills, Earth rate left in "
+            "the gyro bias, gravity model); horizontal accelerometer: the generic default "
+            f"{config.GENERIC_MEMS['accel_turn_on_std']} m/s^2 (not observable at one "
+            "attitude); valid for this recording's power-on")
+    return out, [rule]
+
+
+# ------------------------------------------------------------------------------ bookkeeping
+_NOT_ESTIMATED = (
+    ("imu.gyro_rrw, imu.accel_rrw", "bias random walk: not estimated (the recording's "
+                                    "standstills are too short); defaults kept"),
+    ("imu.gyro_scale, imu.accel_scale", "scale factors: not estimated (needs several "
+                                        "attitudes or rates); defaults kept"),
+    ("gnss.lever_arm", "antenna lever arm: not estimated; default kept"),
+)
+
+
+def _bookkeeping(cal: Calibration, values: dict, lat):
+    """``determined`` (names) and ``not_determined`` ((name, reason)) beyond the mounting."""
+    determined = [k for k in values if k.startswith("imu.") and k != "imu.mount_rpy"]
+    if cal.mounting is not None or cal.accel_mean is not None:
+        determined.insert(0, "imu.mount_rpy")
+    missing = []
+    if cal.gyro_bias is None:
+        missing.append(("imu.gyro_bias, imu.accel_bias, imu.gyro_arw, imu.accel_vrw",
+                        _notes(cal, ("biases",)) or "no standstill"))
+    else:
+        missing.append(("imu.accel_bias horizontal", _notes(cal, ("accelerometer bias",))))
+    for kind, fit, unit in (("gyro", cal.gyro_noise, "deg/s"), ("accel", cal.accel_noise, "ug")):
+        if f"imu.{kind}_gm_std" not in values:
+            missing.append((f"imu.{kind}_gm_std, imu.{kind}_gm_tau",
+                            _instability_reason(cal, kind, fit, unit)))
+    if "imu.time_offset" not in values:
+        missing.append(("imu.time_offset", _notes(cal, ("time offset",)) or "no estimate"))
+    if lat is None:
+        missing.append(("latitude", "no fix: Earth rate and local gravity not removed"))
+    return determined, missing + list(_NOT_ESTIMATED)
+
+
+def _instability_reason(cal: Calibration, kind, fit, unit) -> str:
+    """Why the bias instability of ``kind`` is not determined, with its upper bounds in
+    ``unit`` ('deg/s' or 'ug')."""
+    if fit is None:
+        return _notes(cal, (f"{kind} noise",)) or "no Allan deviation"
+    axes = "".join(a for a, ok in zip("xyz", fit.bi_determined) if not ok)
+    scale, fmt = (1 / _DEG, "{:.2g}") if unit == "deg/s" else (1 / _UG, "{:.0f}")
+    bound = _vec(fit.adev[-1] / 0.664 * scale, fmt=fmt)
+    return (f"the Allan deviation still falls at the longest tau ({fit.tau[-1]:.1f} s) on "
+            f"{axes}; upper bounds {bound} {unit} (IMU axes); defaults kept")
+
+
+# ------------------------------------------------------------------------------ outputs
+def _nested(values: dict) -> dict:
+    """Dotted names to nested mappings (the params-file layout of ``replay._params_file``)."""
+    nested = {}
+    for key, val in values.items():
+        d = nested
+        parts = key.split(".")
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = val
+    return nested
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def write_params_yaml(calibration: BagCalibration, path) -> Path:
+    """Write the calibrated parameters as the node's params file.
+
+    Layout ``ins_gnss_fusion: ros__parameters:`` with nested keys (``imu: gyro_bias: [...]``),
+    preceded by YAML comments listing what was determined and what was not, and why. The
+    values are checked with ``config.validate`` first (nothing is written when they fail).
+    An existing file at ``path`` is replaced.
+
+    Parameters
+    ----------
+    calibration : BagCalibration
+    path : path-like
+
+    Returns
+    -------
+    Path
+    """
+    values = {k: _plain(v) for k, v in calibration.values.items()}
+    config.validate(values)
+    lines = [f"# {_NODE} parameters calibrated from {calibration.source or 'a bag'}",
+             "# (ins_gnss_fusion.recording.calibrate_bag); SI units, vehicle FRD, angles rad.",
+             "# determined: " + ", ".join(calibration.determined), "# not determined:"]
+    lines += [f"#   {name}: {_one_line(reason)}" for name, reason in calibration.not_determined]
+    lines += [f"# note: {_one_line(n)}" for n in calibration.notes]
+    body = yaml.safe_dump({_NODE: {"ros__parameters": _nested(values)}}, sort_keys=False,
+                          default_flow_style=None, width=100)
+    path = Path(path)
+    path.write_text("\n".join(lines) + "\n" + body, encoding="utf-8")
+    return path
+
+
+def _plain(value):
+    """numpy values to plain Python floats/lists (for YAML)."""
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [float(x) for x in value]
+    if isinstance(value, (np.floating, np.integer)):
+        return float(value)
+    return value
+
+
+def _vec(values, scale=1.0, fmt="{:.4g}"):
+    return "(" + ", ".join(fmt.format(v * scale) for v in values) + ")"
+
+
+def calibration_report(calibration: BagCalibration) -> str:
+    """A short plain-text summary of a :class:`BagCalibration` (figures with units)."""
+    c, v = calibration.calibration, calibration.values
+    lines = [f"calibration of {calibration.source or 'the bag'} "
+             f"(imu_convention {v.get('imu_convention', 'flu')})"]
+    lines += _static_lines(calibration)
+    rpy = np.degrees(v["imu.mount_rpy"])
+    lines.append(f"imu.mount_rpy: {_vec(rpy, fmt='{:.2f}')} deg (roll, pitch, yaw of the IMU "
+                 f"in base_link)" + ("" if c.mounting is None else
+                                    f", yaw fit {c.mounting.yaw_fit:.2f}"))
+    if c.time_offset is not None and "imu.time_offset" in v:
+        off = c.time_offset
+        lines.append(f"imu.time_offset: {off.offset:+.3f} s (added to the IMU stamps; "
+                     f"correlation {off.correlation:.3f}, {off.pairs} pairs)")
+    lines.append("not determined:")
+    lines += [f"  - {name}: {_one_line(reason)}" for name, reason in calibration.not_determined]
+    return "\n".join(lines) + "\n"
+
+
+def _gravity_line(c: Calibration, convention: str) -> str:
+    """Where gravity is, in the message's axes, and the level of the IMU's FRD axes."""
+    axis = c.gravity_axis
+    sign = c.gravity_sign * (FLU_FRD[axis, axis] if convention == "flu" else 1.0)
+    g = float(np.linalg.norm(c.accel_mean))
+    return (f"gravity: on the messages' {'+' if sign > 0 else '-'}{'xyz'[axis]} axis (reads "
+            f"{g / 9.80665:.4f} g at rest: that axis points up); level of the IMU axes read "
+            f"as {convention}: roll {math.degrees(c.roll):.2f}, pitch "
+            f"{math.degrees(c.pitch):.2f} deg")
+
+
+def _static_lines(calibration: BagCalibration):
+    """Report lines of the standstill figures (empty without a standstill)."""
+    c, v = calibration.calibration, calibration.values
+    if c.gyro_bias is None:
+        return ["no standstill: no bias, level or noise figures"]
+    spans = ", ".join(f"{a - calibration.t_first:.1f}-{b - calibration.t_first:.1f}"
+                      for a, b in c.standstills)
+    total = float(np.sum(c.standstills[:, 1] - c.standstills[:, 0]))
+    lines = [f"standstills: {spans} s from the first IMU stamp ({total:.1f} s in all)",
+             _gravity_line(c, v.get("imu_convention", "flu")),
+             f"imu.gyro_bias: {_vec(v['imu.gyro_bias'], 1 / _DEG)} deg/s (vehicle FRD)",
+             f"imu.accel_bias: {_vec(v['imu.accel_bias'])} m/s^2 (vehicle FRD; |f| - g = "
+             f"{c.accel_norm_error:+.4f} m/s^2 along the vertical only)"]
+    if "imu.gyro_arw" in v:
+        lines.append(f"imu.gyro_arw: {_vec(v['imu.gyro_arw'], 1 / _DEG)} deg/s/sqrt(Hz)")
+    if "imu.accel_vrw" in v:
+        lines.append(f"imu.accel_vrw: {_vec(v['imu.accel_vrw'], 1 / _UG, '{:.0f}')} "
+                     "ug/sqrt(Hz)")
+    lines.append(f"imu.gyro_turn_on_std: {_vec(v['imu.gyro_turn_on_std'], 1 / _DEG)} deg/s; "
+                 f"imu.accel_turn_on_std: {_vec(v['imu.accel_turn_on_std'])} m/s^2")
+    return lines

@@ -1,0 +1,311 @@
+"""A vehicle that is not the Turin one: mounting, time offsets, other IMU rates, velocity
+stamped apart from its fix, repeated samples, sigma floors, the gate's recovery and the
+land-vehicle aids. All through :class:`ins_gnss_fusion.fusion.FusionEngine`, the code the node
+runs, on the seeded synthetic drive of ``synthetic_drive.py``."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from ins_gnss_fusion import config
+from ins_gnss_fusion.core import earth
+from ins_gnss_fusion.core.aids import NonHolonomic, ZeroRate, ZeroVelocity
+from ins_gnss_fusion.core.attitude import mount_matrix
+from ins_gnss_fusion.core.error_state_ekf import ErrorStateEkf
+from ins_gnss_fusion.core.estimator import NavState, initial_covariance
+from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
+from ins_gnss_fusion.fusion import FusionEngine
+from ins_gnss_fusion.pipeline import run_engine
+
+from synthetic_drive import LEVER_ARM, POS_STD, VEL_STD, make_drive
+
+#: an IMU somewhat worse than the drive's (so that the aids have something to do)
+BASE = {"gnss.lever_arm": LEVER_ARM.tolist(), "aids.zupt": False, "aids.zaru": False,
+        "gnss.pos_std_min": [0.0, 0.0, 0.0], "gnss.vel_std_min": [0.0, 0.0, 0.0]}
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return make_drive(duration=70.0, rest=12.0, seed=3)
+
+
+def _gnss(d, keep=None, vel_shift=0.0, pos=True, vel=True):
+    ms = []
+    for j, k in enumerate(d.gnss_idx):
+        t = float(d.t[k])
+        if keep is not None and not keep(t - d.t[0]):
+            continue
+        if pos:
+            ms.append(GnssPosition(t, d.gnss_llh[j], np.diag(POS_STD ** 2), LEVER_ARM))
+        if vel:
+            # a velocity stamped vel_shift from the fix is the velocity at its own stamp (the
+            # lever-arm rate, under 1 cm/s here, left out of the shifted ones)
+            v = d.gnss_vel[j]
+            if vel_shift:
+                k2 = k + int(round(vel_shift * 200.0))
+                v = v - d.truth.vel_n[k] + d.truth.vel_n[k2]
+                t2 = float(d.t[k2])
+            else:
+                t2 = t
+            ms.append(GnssVelocity(t2, v, np.diag(VEL_STD ** 2), LEVER_ARM))
+    ms.sort(key=lambda m: (m.t, m.order))
+    return ms
+
+
+def _start(d, params, llh_error=(0.0, 0.0, 0.0), pos_std=None):
+    tr = d.truth
+    p = params.imu
+    nav = NavState(tr.quat[0].copy(), earth.ned_to_llh(np.asarray(llh_error), tr.llh[0]),
+                   tr.vel_n[0].copy(), np.zeros(3), np.zeros(3))
+    P0 = initial_covariance(tr.euler[0], np.full(3, 0.01), pos_std or POS_STD, VEL_STD, p)
+    return nav, P0
+
+
+def _run(d, values, t=None, gyro=None, accel=None, ms=None, start=True, **kw):
+    params = config.validate({**BASE, **values})
+    eng = FusionEngine(params, output_rate=10.0)
+    t = d.t if t is None else t
+    gyro = d.gyro if gyro is None else gyro
+    accel = d.accel if accel is None else accel
+    if start:
+        nav, P0 = _start(d, params, **kw)
+        eng.start(float(t[0]), nav, P0)
+        t, gyro, accel = t[1:], gyro[1:], accel[1:]
+    res = run_engine(eng, t, gyro, accel, _gnss(d) if ms is None else ms)
+    return res, eng
+
+
+def _horizontal_error(d, sol, t_rel=None):
+    """Horizontal error (m) of each solution row against the truth (rows on IMU stamps)."""
+    tr = d.truth
+    k = np.clip(np.searchsorted(d.t, sol["t"] - 1e-7), 0, len(d.t) - 1)
+    llh = np.column_stack([sol["lat"], sol["lon"], sol["h"]])
+    e = earth.llh_delta_to_ned(llh, tr.llh[k])
+    return np.hypot(e[:, 0], e[:, 1])
+
+
+def _same(a, b, tol=1e-6):
+    ta, tb = np.round(a["t"], 6), np.round(b["t"], 6)
+    common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
+    assert len(common) > 0.95 * len(ta)
+    la = np.column_stack([a["lat"], a["lon"], a["h"]])[ia]
+    lb = np.column_stack([b["lat"], b["lon"], b["h"]])[ib]
+    return float(np.max(np.linalg.norm(earth.llh_delta_to_ned(la, lb), axis=1)))
+
+
+def test_a_rotated_imu_with_its_mount_gives_the_aligned_solution(drive):
+    d = drive
+    ref, _ = _run(d, {})
+    for conv in ("flu", "frd"):
+        rpy = [math.radians(-0.5), math.radians(-6.4), math.radians(185.6)]
+        M = mount_matrix(rpy, conv)
+        # the sensor's FRD data: u_imu = M^T u_vehicle
+        res, _ = _run(d, {"imu.mount_rpy": rpy, "imu_convention": conv},
+                      gyro=d.gyro @ M, accel=d.accel @ M)
+        assert _same(ref.solution, res.solution) < 1e-6
+    # without the mount the same data go wrong
+    res, _ = _run(d, {}, gyro=d.gyro @ M, accel=d.accel @ M)
+    assert _same(ref.solution, res.solution) > 10.0
+
+
+def test_imu_stamps_late_are_undone_by_the_time_offset(drive):
+    d = drive
+    ref, _ = _run(d, {})
+    late = d.t + 0.25
+    # the engine adds imu.time_offset to each stamp before anything else
+    params = config.validate({**BASE, "imu.time_offset": -0.25})
+    eng = FusionEngine(params, output_rate=10.0)
+    nav, P0 = _start(d, params)
+    eng.start(float(d.t[0]), nav, P0)
+    res = run_engine(eng, late[1:], d.gyro[1:], d.accel[1:], _gnss(d))
+    assert _same(ref.solution, res.solution) < 1e-6
+    # uncorrected, the 0.25 s shows: metres at 12 m/s
+    eng = FusionEngine(config.validate(BASE), output_rate=10.0)
+    nav, P0 = _start(d, config.validate(BASE))
+    eng.start(float(late[0]), nav, P0)
+    bad = run_engine(eng, late[1:], d.gyro[1:], d.accel[1:], _gnss(d))
+    assert np.max(_horizontal_error(d, bad.solution)) > 1.0
+    # the GNSS offset shifts the measurements the same way (a receiver stamping 0.5 s early)
+    shifted = [dataclasses.replace(m, t=m.t - 0.5) for m in _gnss(d)]
+    res, _ = _run(d, {"gnss.time_offset": 0.5}, ms=shifted)
+    assert _same(ref.solution, res.solution) < 1e-6
+
+
+def _resampled(d, factor):
+    """The drive's IMU at 200 Hz * factor: pairs averaged (factor 1/2) or each interval
+    split in two with the same mean rate and force (factor 2): the same motion."""
+    if factor == 0.5:
+        n = (len(d.t) - 1) // 2 * 2
+        t = d.t[0:n + 1:2]
+        g = 0.5 * (d.gyro[1:n + 1:2] + d.gyro[2:n + 1:2])
+        a = 0.5 * (d.accel[1:n + 1:2] + d.accel[2:n + 1:2])
+        return t, np.vstack([d.gyro[:1], g]), np.vstack([d.accel[:1], a])
+    mid = 0.5 * (d.t[:-1] + d.t[1:])
+    t = np.empty(2 * len(d.t) - 1)
+    t[0::2], t[1::2] = d.t, mid
+    g = np.empty((len(t), 3))
+    a = np.empty((len(t), 3))
+    g[0::2], g[1::2] = d.gyro, d.gyro[1:]
+    a[0::2], a[1::2] = d.accel, d.accel[1:]
+    return t, g, a
+
+
+@pytest.mark.parametrize("factor", [0.5, 2.0])
+def test_100_and_400_hz_inputs_track_and_propagate_in_seconds(drive, factor):
+    d = drive
+    t, g, a = _resampled(d, factor)
+    params = config.validate(BASE)
+    eng = FusionEngine(params, output_rate=10.0, record=True)
+    nav, P0 = _start(d, params)
+    eng.start(float(t[0]), nav, P0)
+    res = run_engine(eng, t[1:], g[1:], a[1:], _gnss(d))
+    err = _horizontal_error(d, res.solution)
+    assert np.sqrt(np.mean(err ** 2)) < 0.5 and err.max() < 1.5
+    # covariance steps every 0.05 s (filter.cov_interval) whatever the rate: about 20 per
+    # second plus one at each GNSS stamp (5 Hz, position and velocity together)
+    steps = len(eng.filter.estimator.record) / (t[-1] - t[0])
+    assert 20.0 <= steps <= 26.0
+
+
+def test_velocity_stamped_before_its_fix_is_used_and_initializes(drive):
+    d = drive
+    ms = _gnss(d, vel_shift=-0.125)
+    res, eng = _run(d, {}, ms=ms)
+    st = eng.stats
+    n = len(d.gnss_idx)
+    assert st.applied.get("gnss_vel", 0) >= n - 1 and st.applied.get("gnss_pos", 0) == n
+    assert np.sqrt(np.mean(_horizontal_error(d, res.solution) ** 2)) < 0.5
+    # auto-initialization pairs a velocity within 0.25 s of its fix
+    res, eng = _run(d, {"initial_state.mode": "auto", "aids.zupt": True}, ms=ms, start=False)
+    assert eng.filter is not None and len(res.solution["t"]) > 0
+    err = _horizontal_error(d, res.solution)
+    assert np.sqrt(np.mean(err[-200:] ** 2)) < 1.0
+
+
+def test_position_only_and_velocity_only_sources(drive):
+    d = drive
+    res, eng = _run(d, {}, ms=_gnss(d, vel=False))
+    assert eng.stats.applied.get("gnss_vel", 0) == 0
+    assert np.sqrt(np.mean(_horizontal_error(d, res.solution) ** 2)) < 0.6
+    res, eng = _run(d, {"initial_state.mode": "auto"}, ms=_gnss(d, vel=False), start=False)
+    assert eng.filter is not None     # velocity from the difference of fixes
+    # velocity only: the position is held by the initial state, its error grows slowly
+    res, eng = _run(d, {}, ms=_gnss(d, pos=False))
+    assert eng.stats.applied.get("gnss_pos", 0) == 0
+    assert _horizontal_error(d, res.solution).max() < 5.0
+
+
+def test_repeated_samples_are_counted_and_used(drive):
+    d = drive
+    g, a = d.gyro.copy(), d.accel.copy()
+    rep = np.arange(100, len(d.t), 50)            # 2 %: sample-and-hold of the previous
+    g[rep], a[rep] = g[rep - 1], a[rep - 1]
+    res, eng = _run(d, {}, gyro=g, accel=a)
+    assert eng.counts["imu repeated samples"] == len(rep)
+    assert eng.stats.imu_accepted == len(d.t) - 1
+    assert np.sqrt(np.mean(_horizontal_error(d, res.solution) ** 2)) < 0.6
+
+
+def test_the_sigma_floor_raises_an_over_confident_receiver(drive):
+    params = config.validate({"gnss.pos_std_min": [0.05, 0.05, 0.1]})
+    eng = FusionEngine(params)
+    t = float(drive.t[10])
+    m = GnssPosition(t, drive.gnss_llh[0], np.diag([1e-4, 4e-4, 1e-4]), LEVER_ARM)
+    seen = []
+    eng._window._sink = lambda prio, item: seen.append(item)
+    eng.push(m)
+    assert np.allclose(np.diag(seen[0].cov_ned), [0.0025, 0.0025, 0.01])
+    m = GnssPosition(t, drive.gnss_llh[0], np.diag([1.0, 1.0, 4.0]), LEVER_ARM)
+    eng.push(m)
+    assert seen[1] is m          # above the floor: untouched
+
+
+def test_a_gnss_jump_is_refused_and_a_drifted_state_is_brought_back(drive):
+    d = drive
+    ref, _ = _run(d, {})
+    # a 200 m jump for 3 s (shorter than gate_reset_time): refused, the solution stays
+    ms = _gnss(d)
+    jumped = []
+    for m in ms:
+        if isinstance(m, GnssPosition) and 30.0 <= m.t - d.t[0] < 33.0:
+            m = GnssPosition(m.t, earth.ned_to_llh(np.array([200.0, 0.0, 0.0]), m.llh),
+                             m.cov_ned, LEVER_ARM)
+        jumped.append(m)
+    res, eng = _run(d, {}, ms=jumped)
+    assert eng.stats.rejected["gnss_pos"]["innovation gate"] == 15
+    assert eng.stats.forced.get("gnss_pos", 0) == 0
+    assert _horizontal_error(d, res.solution).max() < 1.5
+    # an over-confident state 50 m off (a drifted INS): the gate refuses the fixes, and
+    # after gate_reset_time s of refusals it re-anchors; the velocity updates, applied
+    # meanwhile, do not end the position's streak
+    res, eng = _run(d, {}, llh_error=(50.0, 0.0, 0.0), pos_std=[0.05, 0.05, 0.05])
+    assert eng.stats.forced.get("gnss_pos", 0) >= 1
+    err = _horizontal_error(d, res.solution)
+    t_rel = res.solution["t"] - d.t[0]
+    assert err[t_rel < 4.0].min() > 40.0           # refused at first
+    assert err[t_rel > 10.0].max() < 1.5            # back on the GNSS for the rest
+
+
+def _aided(d, values, outage):
+    keep = (lambda t: not (outage[0] <= t < outage[1]))
+    res, eng = _run(d, {**values, "imu.accel_bias": [0.0, 0.0, 0.0]}, ms=_gnss(d, keep=keep),
+                    gyro=d.gyro + np.radians([0.05, -0.05, 0.08]),
+                    accel=d.accel + np.array([0.04, -0.03, 0.02]))
+    t_rel = res.solution["t"] - d.t[0]
+    inside = (t_rel >= outage[0]) & (t_rel < outage[1])
+    return _horizontal_error(d, res.solution)[inside].max(), eng
+
+
+def test_zupt_and_zaru_hold_a_vehicle_at_rest_through_an_outage(drive):
+    noisy = {"imu.gyro_turn_on_std": [0.002] * 3, "imu.accel_turn_on_std": [0.05] * 3}
+    off, _ = _aided(drive, noisy, (1.0, 11.0))
+    on, eng = _aided(drive, {**noisy, "aids.zupt": True, "aids.zaru": True}, (1.0, 11.0))
+    assert eng.stats.applied.get("zupt", 0) > 30 and eng.stats.applied.get("zaru", 0) >= 5
+    assert eng.aids.counts["standstills"] >= 1
+    assert on < 0.2 * off and on < 0.3, (on, off)
+
+
+def test_nhc_reduces_the_drift_of_an_outage_while_driving(drive):
+    noisy = {"imu.gyro_turn_on_std": [0.002] * 3, "imu.accel_turn_on_std": [0.05] * 3}
+    off, _ = _aided(drive, noisy, (30.0, 50.0))
+    # the drive's pitch does not follow its climb (0.36 m/s of body vertical velocity): only
+    # the lateral constraint holds, the vertical one is given a sigma that says so
+    on, eng = _aided(drive, {**noisy, "aids.nhc": True, "aids.nhc_std": [0.05, 1.0]},
+                     (30.0, 50.0))
+    assert eng.stats.applied.get("nhc", 0) > 50
+    assert on < 0.7 * off, (on, off)
+
+
+def _jacobian_check(m, nav, P_diag=1e-6):
+    """H of ``m`` against finite differences of z through the filter's own injection."""
+    from ins_gnss_fusion.core.error_state_ekf import EkfConfig
+    params = config.validate()
+    P0 = np.eye(21) * P_diag
+    ekf = ErrorStateEkf(EkfConfig(params.imu), 0.0, nav, P0)
+    ekf._rate = (0.05, -0.02, 0.3)
+    z0, H, _ = m.matrices(ekf.linearization())
+    num = np.zeros_like(H)
+    for i in range(21):
+        e = ErrorStateEkf(EkfConfig(params.imu), 0.0, nav, P0)
+        e._rate = ekf._rate
+        dx = np.zeros(21)
+        dx[i] = 1e-6
+        e._inject(dx)
+        z1, _, _ = m.matrices(e.linearization())
+        # z = y - h(x): the true state x = xhat + dx makes h grow by H dx, z shrink by it
+        num[:, i] = (z0 - z1) / 1e-6
+    return H, num
+
+
+@pytest.mark.parametrize("kind", ["zupt", "zaru", "nhc"])
+def test_aid_jacobians_match_finite_differences(kind):
+    from ins_gnss_fusion.core.attitude import quat_from_euler
+    nav = NavState(quat_from_euler(np.array([0.1, -0.2, 2.0])),
+                   np.array([0.8, 0.13, 250.0]), np.array([8.0, -5.0, 0.4]),
+                   np.array([1e-3, -2e-3, 5e-4]), np.zeros(3))
+    m = {"zupt": ZeroVelocity(0.0, 0.02), "zaru": ZeroRate(0.0, np.array([1e-3, 2e-3, 0.0]),
+                                                           1e-3),
+         "nhc": NonHolonomic(0.0, (0.1, 0.1))}[kind]
+    H, num = _jacobian_check(m, nav)
+    assert np.allclose(H, num, atol=2e-5 * max(1.0, np.abs(H).max())), np.abs(H - num).max()
