@@ -535,10 +535,18 @@ def _truth_scores(sol, truth, schedule, t_first):
 def _print_gnss_summary(metrics, out):
     print(f"wrote {out}/solution.csv, report.md, metrics.json and "
           f"{len(list(Path(out).glob('*.png')))} figures")
-    res = (metrics.get("gnss_on") or {}).get("position") or {}
+    res = metrics.get("position_residuals") or {}
     if res.get("horizontal_rms_m") is not None:
-        print(f"GNSS-on residuals (solution - fix): horizontal RMS "
-              f"{res['horizontal_rms_m']:.3f} m, vertical RMS {res['vertical_rms_m']:.3f} m")
+        print(f"GNSS-on residuals (solution - fix, {res['n_used']} fixes): horizontal RMS "
+              f"{res['horizontal_rms_m']:.3f} m, vertical RMS {res['vertical_rms_m']:.3f} m "
+              f"(receiver's stated sigma {res['stated_horizontal_sigma_median_m']:.3f} m)")
+    drift = metrics.get("outage_drift") or {}
+    for o in drift.get("outages") or []:
+        cells = ", ".join(f"{t:g} s {d:.2f} m" for t, d in zip(drift["drift_times_s"],
+                                                              o["horizontal_at_m"]) if d is not None)
+        print(f"outage {o['index']} ({o['duration_s']:.0f} s), horizontal distance from the "
+              f"withheld fixes: {cells}; {o['last_horizontal_m']:.2f} m at "
+              f"{o['last_tau_s']:.1f} s")
     truth = metrics.get("truth") or {}
     acc = truth.get("gnss_on") or {}
     if acc.get("n_samples"):
