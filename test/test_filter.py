@@ -288,7 +288,8 @@ def test_a_gnss_jump_is_gated_then_accepted_when_it_persists(ref):
             fi += 1
     bad = [(tt - jump_t, r) for tt, r in out if tt < jump_t and r.status != "applied"]
     assert not bad, bad
-    after = [r for tt, r in out if jump_t < tt < jump_t + 1.9]
+    # refused until 2 s after the last applied fix (0.2 s before the jump), then re-anchored
+    after = [r for tt, r in out if jump_t < tt < jump_t + 1.75]
     assert after and all(r.status == "gated" for r in after), after
     assert filt.stats.forced.get("gnss_pos", 0) >= 1
     late = [r for tt, r in out if tt > jump_t + 10.0]

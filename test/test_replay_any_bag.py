@@ -45,9 +45,10 @@ def test_replay_without_truth_is_scored_against_the_gnss(walk):
     assert meta["init"] == "auto"
     assert meta["replay_vs_offline"]["max_position_diff_m"] < 1e-6
     res = m["position_residuals"]
-    assert res["n_used"] > 350 and res["horizontal_rms_m"] < 1.0
+    assert res["n_used"] > 350 and res["horizontal_rms_m"] < 0.15     # 0.062 m measured
     drift = m["outage_drift"]["outages"][0]
     assert drift["n_fixes"] == 60 and 0.2 < drift["last_horizontal_m"] < 10.0
+    assert int(meta["counts"]["node_diagnostics"]["gnss_pos gated"]) == 0
     assert (out / "report.md").is_file() and len(list(out.glob("*.png"))) >= 5
     kv = meta["counts"]["node_diagnostics"]
     assert int(kv["zupt applied"]) > 0 and int(kv["zaru applied"]) > 0

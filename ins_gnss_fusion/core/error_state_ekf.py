@@ -14,11 +14,15 @@ It owns
   (``test/test_filter.py`` shows that propagating every step gives the same solution to well
   below the noise); intervals longer than MAX_COV_STEP are propagated in sub-steps;
 * the innovation gate: each kind of measurement is gated by the chi-square quantile of its
-  own degrees of freedom. Each kind keeps its own streak of consecutive rejections (another
-  kind applied meanwhile does not end it); after ``gate_reset_time`` s of such a streak the
-  kind's states' covariance is inflated by the innovation (``P_ii += z_i^2``) and the
-  measurement is applied with that covariance: the filter re-anchors on the sensor instead
-  of drifting away from it for good. The outcome says ``forced`` (counted per kind).
+  own degrees of freedom. A refused measurement of a kind that has had no applied update
+  for ``gate_reset_time`` s (each kind on its own clock: another kind applied meanwhile does
+  not count) has the kind's states' covariance inflated by the innovation (``P_ii +=
+  z_i^2``; for a position also its rate, the velocity, by ``(z_i / tau)^2`` over the time
+  ``tau`` without an update) and is applied with that covariance: the filter re-anchors on the sensor instead
+  of drifting away from it for good. So a jump of a sensor that was being applied is refused
+  for ``gate_reset_time`` s, while the first fixes after an outage that outlasted it (the
+  INS has drifted, its covariance may not show how far) re-anchor at once. The outcome says
+  ``forced`` (counted per kind).
 
 The corrections are injected into the nominal state after every update (error reset), as
 the paper's closed loop does.
@@ -119,6 +123,7 @@ class ErrorStateEkf:
             raise ValueError("P0 is not positive definite: every state needs a positive "
                              "initial variance (check the *_std and imu.* figures)") from None
         self.t = float(t0)
+        self._t0 = self.t
         self._x = tuple(float(v) for v in np.concatenate([nav0.quat, nav0.llh, nav0.vel_n]))
         self._bg = tuple(float(v) for v in nav0.gyro_bias)
         self._ba = tuple(float(v) for v in nav0.accel_bias)
@@ -131,7 +136,7 @@ class ErrorStateEkf:
         # since the last covariance propagation: time, sum of rate * dt, of force * dt, steps
         self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
         self._rate = (0.0, 0.0, 0.0)
-        self._rejecting_since = {}          # kind -> stamp of its first consecutive rejection
+        self._last_applied = {}             # kind -> stamp of its last applied update
         self.record = [] if record else None
 
     # ------------------------------------------------------------------ state access
@@ -152,12 +157,12 @@ class ErrorStateEkf:
     def snapshot(self):
         n_rec = None if self.record is None else len(self.record)
         return (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P,
-                self._acc, self._rate, dict(self._rejecting_since), n_rec)
+                self._acc, self._rate, dict(self._last_applied), n_rec)
 
     def restore(self, snap):
         (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P, self._acc,
-         self._rate, streaks, n_rec) = snap
-        self._rejecting_since = dict(streaks)
+         self._rate, applied, n_rec) = snap
+        self._last_applied = dict(applied)
         if n_rec is not None:
             del self.record[n_rec:]
 
@@ -259,10 +264,10 @@ class ErrorStateEkf:
         if any(gated):
             P, gated = self._gate_recovery(P, parts, gated, outcomes)
             PHt = S_all = None
-        streaks = self._rejecting_since
+        applied = self._last_applied
         for m, g in zip(ms, gated):
             if not g:
-                streaks.pop(m.kind, None)
+                applied[m.kind] = self.t
         kept = [p for p, g in zip(parts, gated) if not g]
         if not kept:
             return outcomes
@@ -287,26 +292,30 @@ class ErrorStateEkf:
         return outcomes
 
     def _gate_recovery(self, P, parts, gated, outcomes):
-        """Gated kinds: extend their streaks; a kind refused for ``gate_reset_time`` s has
-        its states' covariance inflated by its innovation and is applied ('forced').
-        Returns the covariance to use and the flags of what stays gated."""
+        """Gated kinds: a kind that has gone ``gate_reset_time`` s without an applied update
+        (refused that long, or back after an outage) has its states' covariance inflated by
+        its innovation and is applied ('forced'). Returns the covariance to use and the flags
+        of what stays gated."""
         t = self.t
-        streaks = self._rejecting_since
+        applied = self._last_applied
         still = list(gated)
         inflated = None
         for i, ((m, z, _, _), g, o) in enumerate(zip(parts, gated, outcomes)):
             if not g or not m.recover:
                 continue
-            since = streaks.setdefault(m.kind, t)
+            since = applied.setdefault(m.kind, self._t0)
             if t - since < self.config.gate_reset_time:
                 continue
             if inflated is None:
                 inflated = P.copy()
             if m.states is not None:
                 inflated[m.states, m.states] += np.diag(z * z)
+            if m.rate_states is not None:
+                # the error grew over the time without an update: its rate is unknown too
+                tau = max(t - since, 1e-3)
+                inflated[m.rate_states, m.rate_states] += np.diag((z / tau) ** 2)
             o.status = "forced"
             still[i] = False
-            del streaks[m.kind]
         return (P if inflated is None else inflated), still
 
     def _inject(self, dx):

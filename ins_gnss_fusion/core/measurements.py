@@ -109,6 +109,9 @@ class Measurement:
     #: the error states the kind measures directly (same size as ``z``), or None: they are
     #: inflated when a gate that refused the kind for too long lets it in again
     states: ClassVar[slice | None] = None
+    #: the states whose errors integrate into ``states`` (a position's velocity): inflated
+    #: too by the recovery, by the innovation over the time without an update
+    rate_states: ClassVar[slice | None] = None
     #: whether the gate's recovery may force the kind in after a streak of rejections
     #: (True for the sensors that anchor the solution; False for aids such as a ZUPT)
     recover: ClassVar[bool] = True
@@ -157,6 +160,7 @@ class GnssPosition(Measurement):
     kind: ClassVar[str] = "gnss_pos"
     dof: ClassVar[int] = 3
     states: ClassVar[slice] = POS
+    rate_states: ClassVar[slice] = VEL
     t: float
     llh: np.ndarray
     cov_ned: np.ndarray
