@@ -340,10 +340,14 @@ def cmd_convert(args):
                               force=args.force)
     except BagError as exc:
         raise UsageError(str(exc)) from None
+    _print_bag_written(res)
+    return 0
+
+
+def _print_bag_written(res):
     counts = ", ".join(f"{k} {v}" for k, v in res.counts.items())
     print(f"wrote {res.path} ({res.storage}, {res.size_bytes / 1e6:.1f} MB, "
           f"{res.t_end - res.t_start:.0f} s of data) in {res.wall_time:.1f} s: {counts}")
-    return 0
 
 
 def _convert_recording(args):
@@ -360,9 +364,7 @@ def _convert_recording(args):
                                force=args.force)
     except (BagError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None
-    counts = ", ".join(f"{k} {v}" for k, v in res.counts.items())
-    print(f"wrote {res.path} ({res.storage}, {res.size_bytes / 1e6:.1f} MB, "
-          f"{res.t_end - res.t_start:.0f} s of data) in {res.wall_time:.1f} s: {counts}")
+    _print_bag_written(res)
     return 0
 
 
@@ -518,7 +520,7 @@ def _truth_scores(sol, truth, schedule, t_first):
     """Errors against the bag's own ground truth: GNSS-on accuracy and, with outages, the
     outage table a(T_OFF)."""
     from types import SimpleNamespace
-    from .analysis.metrics import accuracy_stats, outage_table, solution_errors
+    from .analysis.metrics import PARAMS, accuracy_stats, outage_table, solution_errors
     ref = SimpleNamespace(t=truth["t"], lat=truth["llh"][:, 0], lon=truth["llh"][:, 1],
                           h=truth["llh"][:, 2], vel_n=truth["vel_n"], roll=truth["euler"][:, 0],
                           pitch=truth["euler"][:, 1], yaw=truth["euler"][:, 2])
@@ -526,7 +528,7 @@ def _truth_scores(sol, truth, schedule, t_first):
     out = {"gnss_on": accuracy_stats(err, err["gnss_on"] == 1)}
     if len(schedule):
         starts, _ = schedule.absolute(t_first)
-        table = outage_table(err, starts)
+        table = outage_table(err, starts, params=PARAMS + ("horizontal",))
         out["outages"] = {"t_offs": [float(x) for x in table["t_offs"]],
                           "a": {k: [float(x) for x in v] for k, v in table["a"].items()}}
     return out

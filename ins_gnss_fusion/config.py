@@ -387,6 +387,18 @@ def validate(values: dict | None = None) -> FusionParams:
     return FusionParams(out)
 
 
+def nest(values: dict) -> dict:
+    """Dotted names to nested mappings (the params-file layout; :func:`_flatten` undoes it)."""
+    nested = {}
+    for key, val in values.items():
+        d = nested
+        parts = key.split(".")
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = val
+    return nested
+
+
 def _flatten(d, prefix=""):
     flat = {}
     for k, v in d.items():

@@ -29,6 +29,7 @@ core wants them) in arrival order and does everything between them and a solutio
 Statistics survive resets (:attr:`FusionEngine.stats` folds the filters' counts;
 :attr:`FusionEngine.counts` holds the engine's own). No ROS here.
 """
+import bisect
 import dataclasses
 import math
 
@@ -75,7 +76,7 @@ class FusionEngine:
         self._window = SortWindow(params.node.sort_window, self._release)
         self.configure(params, output_rate)
         self._newest_imu = None
-        self._last_gnss_t = -math.inf
+        self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
         self._last_sample = None
         self._sample = None
         self.reset()
@@ -189,7 +190,7 @@ class FusionEngine:
             self.on_restart(why)
         self._window.clear()
         self._newest_imu = None
-        self._last_gnss_t = -math.inf
+        self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
         self._last_sample = None
         self._sample = None
         self.reset()
@@ -244,8 +245,11 @@ class FusionEngine:
                 self._start_from_initializer()
             return
         self.filter.push(m)
-        if m.t > self._last_gnss_t:
-            self._last_gnss_t = m.t
+        if isinstance(m, (GnssPosition, GnssVelocity)):
+            stamps = self._gnss_stamps
+            bisect.insort(stamps, m.t)
+            if len(stamps) > 64:
+                del stamps[:32]
 
     def _start_from_initializer(self):
         init = self.initializer
@@ -291,7 +295,9 @@ class FusionEngine:
 
     def gnss_on(self, t):
         """Whether a measurement stamped within GNSS_ON_WINDOW before ``t`` was used."""
-        return t - self._last_gnss_t <= GNSS_ON_WINDOW
+        stamps = self._gnss_stamps
+        i = bisect.bisect_right(stamps, t)       # (a measurement may be ahead of the IMU)
+        return i > 0 and t - stamps[i - 1] <= GNSS_ON_WINDOW
 
     @property
     def stats(self) -> FilterStats:

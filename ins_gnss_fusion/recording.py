@@ -553,18 +553,6 @@ def _instability_reason(cal: Calibration, kind, fit, unit) -> str:
 
 
 # ------------------------------------------------------------------------------ outputs
-def _nested(values: dict) -> dict:
-    """Dotted names to nested mappings (the params-file layout of ``replay._params_file``)."""
-    nested = {}
-    for key, val in values.items():
-        d = nested
-        parts = key.split(".")
-        for p in parts[:-1]:
-            d = d.setdefault(p, {})
-        d[parts[-1]] = val
-    return nested
-
-
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
@@ -593,7 +581,7 @@ def write_params_yaml(calibration: BagCalibration, path) -> Path:
              "# determined: " + ", ".join(calibration.determined), "# not determined:"]
     lines += [f"#   {name}: {_one_line(reason)}" for name, reason in calibration.not_determined]
     lines += [f"# note: {_one_line(n)}" for n in calibration.notes]
-    body = yaml.safe_dump({_NODE: {"ros__parameters": _nested(values)}}, sort_keys=False,
+    body = yaml.safe_dump({_NODE: {"ros__parameters": config.nest(values)}}, sort_keys=False,
                           default_flow_style=None, width=100)
     path = Path(path)
     path.write_text("\n".join(lines) + "\n" + body, encoding="utf-8")

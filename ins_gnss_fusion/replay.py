@@ -50,6 +50,8 @@ RECORDED = ("/odometry/filtered", "/fix/filtered", "/imu/bias/gyro", "/imu/bias/
 SORT_WINDOW = 5.0
 QUEUE_SIZE = 4000
 QUEUE_TIME = 20.0
+#: the player's rate (x real time) until the node's first output (bag_player docstring)
+PACE_INITIAL_RATE = 2.0
 HISTORY = 10.0
 
 
@@ -128,15 +130,9 @@ def replay_settings(user_values, output_rate):
 
 
 def _params_file(path, node, values):
-    nested = {}
-    for key, val in values.items():
-        d = nested
-        parts = key.split(".")
-        for p in parts[:-1]:
-            d = d.setdefault(p, {})
-        d[parts[-1]] = val
+    from .config import nest
     with open(path, "w", encoding="utf-8") as fh:
-        yaml.safe_dump({node: {"ros__parameters": nested}}, fh, sort_keys=False)
+        yaml.safe_dump({node: {"ros__parameters": nest(values)}}, fh, sort_keys=False)
     return path
 
 
@@ -328,10 +324,12 @@ def is_turin_bag(arrays):
     return "ins_gnss_fusion.dataset" in (arrays.get("custom") or {})
 
 
-def replay_values(arrays, params_file, init, output_rate):
+def replay_values(arrays, params_file, init, output_rate, mount=None):
     """The node's parameters for a replay of ``arrays`` (read_bag_arrays) with ``init``
     'truth' or 'auto': the Turin profile for a Turin bag, the user's file, the replay's
-    settings and, for 'truth', the initial state. ValueError for a bad choice or value."""
+    settings and, for 'truth', the initial state; ``mount`` (rad, the bag's ``/tf_static``,
+    :func:`~ins_gnss_fusion.data.bag_read.static_mount`) is ``imu.mount_rpy`` unless the
+    user's file gives it. ValueError for a bad choice or value."""
     from . import config
     from .data.turin import turin_parameters
     user = dict(turin_parameters()) if is_turin_bag(arrays) else {}
@@ -347,6 +345,8 @@ def replay_values(arrays, params_file, init, output_rate):
         truth0 = (truth["llh"][k], truth["vel_n"][k], truth["quat"][k])
     elif init != "auto":
         raise ValueError(f"--init {init}: expected auto or truth")
+    if mount is not None and "imu.mount_rpy" not in user:
+        user["imu.mount_rpy"] = [float(v) for v in mount]
     values = node_parameters(truth0, t_first, user, output_rate)
     config.validate(values)     # refuse bad parameters before starting anything
     return values
@@ -368,8 +368,14 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         arrays = read_bag_arrays(bag, imu_topic=topics[0], fix_topic=topics[1],
                                  vel_topic=topics[2])
     t_first = float(arrays["imu"]["t"][0])
+    from .data.bag_read import static_mount
+    tf = static_mount(bag, topics[0])
+    if tf is not None:
+        log(f"replay: {tf[1]} -> {tf[2]} in the bag's /tf_static: imu.mount_rpy "
+            f"{np.degrees(tf[0]).round(2).tolist()} deg (unless the parameters give it)")
     try:
-        values = replay_values(arrays, params_file, init, output_rate)
+        values = replay_values(arrays, params_file, init, output_rate,
+                               None if tf is None else tf[0])
     except ValueError as exc:
         raise ReplayError(str(exc)) from None
     present = [(b, name) for b, name in zip(topics, GRAPH_TOPICS) if b in arrays["topics"]]
@@ -411,7 +417,10 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         if rate == "max":
             # the node's outputs trail its input by the sort window: the lead allows for it
             lead = float(values["sort_window"]) + 0.5
-            player += ["-p", "pace_topic:=/odometry/filtered", "-p", f"pace_max_lead:={lead}"]
+            player += ["-p", "pace_topic:=/odometry/filtered", "-p", f"pace_max_lead:={lead}",
+                       # until the node publishes (it may be initializing from the bag):
+                       # 2x real time, so that relayed fixes keep within its sort window
+                       "-p", f"pace_initial_rate:={PACE_INITIAL_RATE}"]
         g.start("player", player)
         player = g.procs["player"][0]
         seen = 0

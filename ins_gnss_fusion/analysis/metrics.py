@@ -55,11 +55,13 @@ PARAMS = ("phi", "lambda", "h", "E_XYZ", "v_N", "v_E", "v_D", "roll", "pitch", "
 
 #: Unit of each row (as in the paper).
 PARAM_UNITS = {"phi": "rad", "lambda": "rad", "h": "m", "E_XYZ": "m", "v_N": "m/s",
-               "v_E": "m/s", "v_D": "m/s", "roll": "deg", "pitch": "deg", "yaw": "deg"}
+               "v_E": "m/s", "v_D": "m/s", "roll": "deg", "pitch": "deg", "yaw": "deg",
+               "horizontal": "m"}
 
 #: Which series of :func:`solution_errors` each row is computed from.
 PARAM_ERROR_KEY = {"phi": "lat", "lambda": "lon", "h": "h", "E_XYZ": "e_xyz", "v_N": "vn",
-                   "v_E": "ve", "v_D": "vd", "roll": "roll", "pitch": "pitch", "yaw": "yaw"}
+                   "v_E": "ve", "v_D": "vd", "roll": "roll", "pitch": "pitch", "yaw": "yaw",
+                   "horizontal": "horizontal"}
 
 #: The columns of the paper's table: T_OFF, s.
 PAPER_T_OFFS = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0)
@@ -206,7 +208,8 @@ def _rms(x: np.ndarray) -> float:
 
 
 def outage_table(errors: Mapping[str, np.ndarray], starts_abs: Sequence[float],
-                 t_offs: Sequence[float] = PAPER_T_OFFS) -> dict[str, Any]:
+                 t_offs: Sequence[float] = PAPER_T_OFFS,
+                 params: Sequence[str] = PARAMS) -> dict[str, Any]:
     """The paper's table: RMSE of each parameter over the first T_OFF seconds of each outage.
 
     Parameters
@@ -217,6 +220,8 @@ def outage_table(errors: Mapping[str, np.ndarray], starts_abs: Sequence[float],
         Outage starts in the data's time base, s (:meth:`OutageSchedule.absolute`).
     t_offs : sequence of float, shape (k,)
         The T_OFF columns, s.
+    params : sequence of str
+        The rows (:data:`PARAMS`, the paper's; ``'horizontal'`` is also known).
 
     Returns
     -------
@@ -241,7 +246,7 @@ def outage_table(errors: Mapping[str, np.ndarray], starts_abs: Sequence[float],
     rmse: dict[str, np.ndarray] = {}
     a: dict[str, np.ndarray] = {}
     used = (counts > 0).sum(axis=0)
-    for param in PARAMS:
+    for param in params:
         e = np.asarray(errors[PARAM_ERROR_KEY[param]], dtype=float)
         m = np.full((n, k), np.nan)
         for i in range(n):
@@ -252,7 +257,8 @@ def outage_table(errors: Mapping[str, np.ndarray], starts_abs: Sequence[float],
         with np.errstate(invalid="ignore"):
             a[param] = np.array([np.nanmean(m[:, j]) if used[j] else np.nan
                                  for j in range(k)])
-    return {"params": PARAMS, "units": dict(PARAM_UNITS), "t_offs": offs,
+    return {"params": tuple(params), "units": {p: PARAM_UNITS[p] for p in params},
+            "t_offs": offs,
             "starts_abs": starts, "a": a, "rmse": rmse, "n_samples": counts,
             "n_outages_used": used}
 

@@ -21,8 +21,10 @@ It owns
   ``tau`` without an update) and is applied with that covariance: the filter re-anchors on the sensor instead
   of drifting away from it for good. So a jump of a sensor that was being applied is refused
   for ``gate_reset_time`` s, while the first fixes after an outage that outlasted it (the
-  INS has drifted, its covariance may not show how far) re-anchor at once. The outcome says
-  ``forced`` (counted per kind).
+  INS has drifted, its covariance may not show how far) re-anchor at once. A recovery so
+  begun lasts ``gate_reset_time`` s, during which each refused measurement of the kind is
+  forced in the same way: a single re-anchoring fix leaves the velocity and attitude errors
+  of a long drift, and the next fixes would be refused for another ``gate_reset_time``. The outcome says ``forced`` (counted per kind).
 
 The corrections are injected into the nominal state after every update (error reset), as
 the paper's closed loop does.
@@ -137,6 +139,7 @@ class ErrorStateEkf:
         self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
         self._rate = (0.0, 0.0, 0.0)
         self._last_applied = {}             # kind -> stamp of its last applied update
+        self._forced = {}                   # kind -> stamp of the force that began a recovery
         self.record = [] if record else None
 
     # ------------------------------------------------------------------ state access
@@ -157,12 +160,13 @@ class ErrorStateEkf:
     def snapshot(self):
         n_rec = None if self.record is None else len(self.record)
         return (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P,
-                self._acc, self._rate, dict(self._last_applied), n_rec)
+                self._acc, self._rate, (dict(self._last_applied), dict(self._forced)), n_rec)
 
     def restore(self, snap):
         (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P, self._acc,
-         self._rate, applied, n_rec) = snap
+         self._rate, (applied, forced), n_rec) = snap
         self._last_applied = dict(applied)
+        self._forced = dict(forced)
         if n_rec is not None:
             del self.record[n_rec:]
 
@@ -304,8 +308,12 @@ class ErrorStateEkf:
             if not g or not m.recover:
                 continue
             since = applied.setdefault(m.kind, self._t0)
-            if t - since < self.config.gate_reset_time:
+            reset = self.config.gate_reset_time
+            recovering = t - self._forced.get(m.kind, -math.inf) < reset
+            if t - since < reset and not recovering:
                 continue
+            if not recovering:
+                self._forced[m.kind] = t
             if inflated is None:
                 inflated = P.copy()
             if m.states is not None:

@@ -24,7 +24,7 @@ from .bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_OD
 from .cdr import RawTopic, TopicFields
 
 __all__ = ["read_custom_data", "decode_custom_data", "open_reader", "read_topics", "iter_bag",
-           "read_bag_arrays", "llh_from_fields", "rows_at_stamps"]
+           "read_bag_arrays", "llh_from_fields", "rows_at_stamps", "static_mount"]
 
 
 def read_custom_data(path) -> dict:
@@ -215,3 +215,27 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
         out["truth"] = _truth_arrays(fields[truth_odom_topic], fields.get(truth_fix_topic),
                                      _datum_of(custom))
     return out
+
+
+def static_mount(path, imu_topic=TOPIC_IMU, base_frame="base_link"):
+    """The IMU's mounting from the bag's ``/tf_static``: ``(mount_rpy, parent, child)`` with
+    ``mount_rpy`` (rad, REP-103, the ``imu.mount_rpy`` of the flu convention) of the
+    transform ``base_frame -> <frame_id of the IMU messages>``; None when the bag has no
+    such transform (or no IMU message, or the IMU's frame is ``base_frame`` itself)."""
+    from scipy.spatial.transform import Rotation
+    from .cdr import typestore
+    store = typestore()
+    frame = None
+    for _, msgtype, _, data in iter_bag(path, topics=[imu_topic]):
+        frame = store.deserialize_cdr(data, msgtype).header.frame_id
+        break
+    if not frame or frame == base_frame:
+        return None
+    for _, msgtype, _, data in iter_bag(path, topics=["/tf_static"]):
+        for tf in store.deserialize_cdr(data, msgtype).transforms:
+            if tf.header.frame_id.lstrip("/") == base_frame and \
+                    tf.child_frame_id.lstrip("/") == frame.lstrip("/"):
+                q = tf.transform.rotation
+                R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()   # v_base = R v_imu
+                return euler_from_dcm(R.T), base_frame, frame
+    return None

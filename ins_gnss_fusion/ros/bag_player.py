@@ -32,12 +32,15 @@ Parameters (``--ros-args -p name:=value``)
     it (measured: with no settle time, a recorder subscribing at the same moment missed
     the first 75 of 100 fixes). On localhost both ends match within milliseconds.
 ``pace_topic`` (string, default off), ``pace_type`` (string, default: from the graph),
-``pace_max_lead`` (s, 0.5), ``pace_timeout`` (s, 5.0)
+``pace_max_lead`` (s, 0.5), ``pace_timeout`` (s, 5.0), ``pace_initial_rate`` (0 = off)
     Progress pacing: a stamped topic the consumer publishes as it goes (the fusion node's
     ``/odometry/filtered``); the player never gets more than ``pace_max_lead`` of bag time
     ahead of the newest stamp seen there. If nothing new arrives for ``pace_timeout`` s of
     wall time, one more ``pace_max_lead`` is let through (with a warning) so that a
-    consumer that is initializing (publishing nothing yet) cannot stall the replay.
+    consumer that is initializing (publishing nothing yet) cannot stall the replay. With
+    ``pace_initial_rate`` > 0, until the first progress message the player plays at that
+    factor of real time instead (no burst of ``pace_max_lead`` at once: a consumer that
+    sorts its inputs in a window shorter than the lead would see a relayed topic late).
 ``max_rate_hz`` (float, 0 = no cap)
     At most this many messages per second of wall time.
 ``burst`` (int, 200)
@@ -193,7 +196,8 @@ class BagPlayer(Node):
             "bag": "", "topics": None, "rate": 1.0, "start_offset": 0.0, "duration": 0.0,
             "loop": False, "publish_clock": True, "clock_period": 0.01, "wait_topics": None,
             "wait_count": 1, "wait_timeout": 30.0, "wait_settle": 0.5, "pace_topic": "",
-            "pace_type": "", "pace_max_lead": 0.5, "pace_timeout": 5.0, "max_rate_hz": 0.0,
+            "pace_type": "", "pace_max_lead": 0.5, "pace_timeout": 5.0,
+            "pace_initial_rate": 0.0, "max_rate_hz": 0.0,
             "burst": 200, "exit_when_done": True, "ack_timeout": 30.0,
         }
         raw = {k: self.declare_parameter(k, v, _DYN).value for k, v in defaults.items()}
@@ -226,7 +230,8 @@ class BagPlayer(Node):
             rate = 0.0
         cfg["rate"] = as_float(rate, "rate", 0.0)
         for key in ("start_offset", "duration", "clock_period", "wait_timeout", "wait_settle",
-                    "pace_max_lead", "pace_timeout", "max_rate_hz", "ack_timeout"):
+                    "pace_max_lead", "pace_timeout", "pace_initial_rate", "max_rate_hz",
+                    "ack_timeout"):
             cfg[key] = as_float(raw[key], key, 0.0)
         if cfg["pace_max_lead"] <= 0:
             raise PlayerError("parameter pace_max_lead must be > 0")
@@ -411,7 +416,7 @@ class BagPlayer(Node):
             if stats.first_ns is None:
                 stats.first_ns = stamp
                 pace_base = stamp
-                self._pace_wall = time.monotonic()
+                self._pace_wall = self._pace_start = time.monotonic()
             # pacing: wall clock (rate), message cap, consumer progress
             if rate > 0.0:
                 target = wall0 + (stamp - stats.first_ns) / _NS / rate
@@ -454,6 +459,12 @@ class BagPlayer(Node):
         ``lead`` ns of it; after ``pace_timeout`` s without progress let ``lead`` more go.
         Returns the (possibly advanced) pacing base."""
         cfg = self.cfg
+        initial = cfg["pace_initial_rate"]
+        while initial > 0.0 and self._pace_stamp is None:
+            played = (time.monotonic() - self._pace_start) * initial * _NS
+            if stamp <= pace_base + played:
+                return pace_base
+            self._spin(executor, 0.002)
         while True:
             ref = self._pace_stamp if self._pace_stamp is not None else pace_base
             ref = max(ref, pace_base)

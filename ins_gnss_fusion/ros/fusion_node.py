@@ -41,6 +41,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, NavSatFix
 
+from .. import config
 from ..fusion import FusionEngine
 from ..stamps import sec_to_sec_nsec
 from . import conversions as cv
@@ -105,6 +106,8 @@ class FusionNode(Node):
         self._solution = SolutionPublisher(self)
         self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", OUTPUT_QOS)
         self._subscribe()
+        self._static_tf = {}            # (parent, child) -> rotation matrix, from /tf_static
+        self._subscribe_tf_static()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # when the input stops (end of a bag, a dead driver) the sort window must not hold
         # the last messages for ever: after IDLE_FLUSH s without input, process them all
@@ -134,6 +137,47 @@ class FusionNode(Node):
             sub = self.create_subscription(msg_type, topic, callback, in_qos)
             if batched:
                 callback.subscription = sub
+
+    def _subscribe_tf_static(self):
+        """``/tf_static`` (where tf2_msgs is installed: a ROS install, not the pip wheels):
+        the transform base_frame -> the IMU's frame_id gives ``imu.mount_rpy`` unless the
+        parameters state a mount of their own."""
+        try:
+            from tf2_msgs.msg import TFMessage
+        except ImportError:
+            return
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.create_subscription(TFMessage, "/tf_static", self._guarded(self._on_tf_static),
+                                 qos)
+
+    def _on_tf_static(self, msg):
+        from scipy.spatial.transform import Rotation
+        for tf in msg.transforms:
+            q = tf.transform.rotation
+            key = (tf.header.frame_id.lstrip("/"), tf.child_frame_id.lstrip("/"))
+            self._static_tf[key] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+        self._mount_from_tf()
+
+    def _mount_from_tf(self):
+        """Apply the /tf_static mount once the IMU's frame is known (module docstring)."""
+        if not self._static_tf or not self._imu_frame or self.counts.get("mount from /tf_static"):
+            return
+        if any(self.params["imu.mount_rpy"]):
+            return                      # the parameters' own mount wins
+        R = self._static_tf.get((self.params.node.base_frame, self._imu_frame.lstrip("/")))
+        if R is None:
+            return
+        from ..core.attitude import euler_from_dcm, mount_matrix
+        rpy = euler_from_dcm(R.T)       # v_base = R v_imu (REP-103 roll, pitch, yaw)
+        if self.params.node.imu_convention == "frd":
+            rpy = euler_from_dcm((mount_matrix(rpy, "flu")).T)
+        values = dict(self.params.values, **{"imu.mount_rpy": [float(v) for v in rpy]})
+        self._on_params(config.validate(values))
+        self._count("mount from /tf_static")
+        self.get_logger().info(f"imu.mount_rpy from /tf_static ({self.params.node.base_frame} "
+                               f"-> {self._imu_frame}): {np.degrees(rpy).round(2).tolist()} deg")
 
     # ------------------------------------------------------------------ parameters
     def _apply_live(self, p):
@@ -183,6 +227,7 @@ class FusionNode(Node):
         if not self._imu_frame:
             self._imu_frame = msg.header.frame_id or self.params.node.base_frame
             self._out_cfg = self._out_cfg._replace(imu_frame=self._imu_frame)
+            self._mount_from_tf()
         self._mark_rate("imu", t)
         if reason:
             self._count("imu rejected: " + reason)
