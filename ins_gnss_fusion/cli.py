@@ -278,6 +278,8 @@ def cmd_evaluate(args):
     except (SolutionError, OSError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     out = _prepare_out_dir(args.out, args.force)
+    if args.bag:
+        return _evaluate_on_bag(args, sol, out)
     meta = read_meta(sol_path.parent, missing_ok=True) or {}
     dataset = _load_dataset(args)
     if args.outages is not None:
@@ -308,6 +310,39 @@ def cmd_evaluate(args):
     figures = make_figures(out, sol, dataset.ref, metrics, extras)
     write_report(out, metrics, figures, meta)
     _print_summary(metrics, out)
+    return 0
+
+
+def _evaluate_on_bag(args, sol, out):
+    """``evaluate --bag``: a solution against a user's bag (its GNSS; its truth if any)."""
+    from . import config
+    from .analysis.gnss_evaluation import (evaluate_against_gnss, gnss_figures,
+                                           write_gnss_report)
+    from .data.bag_contract import BagError
+    from .data.bag_read import read_bag_arrays
+    try:
+        arrays = read_bag_arrays(args.bag, imu_topic=args.imu_topic, fix_topic=args.fix_topic,
+                                 vel_topic=args.vel_topic)
+    except (BagError, OSError, ValueError) as exc:
+        raise UsageError(f"{args.bag}: {exc}") from None
+    if not arrays["gnss"]:
+        raise UsageError(f"{args.bag}: no GNSS topic {args.fix_topic} or {args.vel_topic}")
+    params = _load_params(args.params) if args.params else config.validate()
+    schedule = _load_schedule(args.outages)
+    imu_t = arrays["imu"].get("t")
+    t_first = float(imu_t[0]) if imu_t is not None and len(imu_t) else float(sol["t"][0])
+    metrics = evaluate_against_gnss(sol, arrays["gnss"], schedule if len(schedule) else None,
+                                    t_first, params.gnss.lever_arm_b)
+    if arrays["truth"]:
+        metrics["truth"] = _truth_scores(sol, arrays["truth"], schedule, t_first)
+    meta = {"mode": "evaluation of a solution against a bag", "solution": str(args.solution),
+            "bag": str(args.bag), "outages": schedule.to_dict(), "t_first_imu": t_first,
+            "command": " ".join(sys.argv), "params_file": args.params}
+    out.mkdir(parents=True, exist_ok=True)
+    figures = gnss_figures(out, sol, arrays["gnss"], metrics)
+    write_gnss_report(out, metrics, figures, meta)
+    _append_truth_section(out, metrics.get("truth"))
+    _print_gnss_summary(metrics, out)
     return 0
 
 
@@ -534,6 +569,29 @@ def _truth_scores(sol, truth, schedule, t_first):
     return out
 
 
+def _append_truth_section(out, truth):
+    """The bag's own ground truth, when it has one: a section at the end of report.md."""
+    if not truth:
+        return
+    acc = truth.get("gnss_on") or {}
+    lines = ["", "## Against the bag's ground truth", "",
+             "Errors of the solution at the truth epochs (estimate minus truth).", "",
+             f"GNSS on: horizontal RMS {acc.get('horizontal_rms_m', float('nan')):.3f} m, "
+             f"vertical RMS {acc.get('vertical_rms_m', float('nan')):.3f} m, yaw RMS "
+             f"{acc.get('yaw_rms_deg', float('nan')):.3f} deg ({acc.get('n_samples', 0)} "
+             f"epochs).", ""]
+    o = truth.get("outages")
+    if o:
+        lines += ["Outages, a(T_OFF): RMS from the outage start to T_OFF, mean over the "
+                  "outages:", "", "| row | " + " | ".join(f"{t:g} s" for t in o["t_offs"])
+                  + " |", "|---|" + "---|" * len(o["t_offs"])]
+        for row in ("horizontal", "E_XYZ", "h", "v_N", "v_E", "yaw"):
+            lines.append(f"| {row} | " + " | ".join(f"{a:.3g}" for a in o["a"][row]) + " |")
+        lines.append("")
+    with open(Path(out) / "report.md", "a", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
 def _print_gnss_summary(metrics, out):
     print(f"wrote {out}/solution.csv, report.md, metrics.json and "
           f"{len(list(Path(out).glob('*.png')))} figures")
@@ -589,6 +647,7 @@ def _report_generic_replay(args, out, sol, arrays, rep, schedule, offline, init,
     write_meta(out, meta)
     figures = gnss_figures(out, sol, arrays["gnss"], metrics)
     write_gnss_report(out, metrics, figures, meta)
+    _append_truth_section(out, metrics.get("truth"))
     _print_graph_summary(rep, duration)
     _print_gnss_summary(metrics, out)
     return 0
@@ -732,6 +791,13 @@ def build_parser():
     e.add_argument("--solution", required=True)
     common(e)
     e.add_argument("--outages", default=None, help="outage schedule YAML (default: as run)")
+    e.add_argument("--bag", default=None, help="score against this bag's GNSS (and its truth "
+                   "when it has one) instead of the dataset's reference")
+    e.add_argument("--params", default=None, help="with --bag: the parameters of the run "
+                   "(the lever arm)")
+    e.add_argument("--fix-topic", default="/gnss/fix_raw")
+    e.add_argument("--vel-topic", default="/gnss/vel_raw")
+    e.add_argument("--imu-topic", default="/imu/data")
     e.add_argument("--out", required=True)
     e.set_defaults(func=cmd_evaluate)
     return p

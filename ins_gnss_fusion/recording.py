@@ -26,8 +26,8 @@ sensor in the vehicle is a parameter, ``imu.mount_rpy`` (:mod:`ins_gnss_fusion.f
 with ``imu_convention: flu`` the message vector is read as ``u = D v_msg`` and the vehicle's
 FRD vector is ``M u``; with ``frd``, ``u = v_msg``. :func:`calibrate_bag` estimates ``M``
 for the convention asked and writes ``imu.mount_rpy = frames.mount_rpy(M, convention)``.
-``write_bag`` stamps the IMU messages with the contract's frame id (``base_link``); the bag's
-custom data (``ins_gnss_fusion.frames``) says that their axes are the sensor's.
+The IMU messages carry the frame id ``imu_link``, and the bag's custom data
+(``ins_gnss_fusion.frames``) says that their axes are the sensor's.
 
 Stamps
 ------
@@ -250,7 +250,7 @@ def import_recording(pos_path, imu_csv_path, columns, out, *, storage="mcap",
     rec = read_imu_csv(imu_file, cols)
     zero = np.zeros((3, 3))
     imu = ImuSeries(t=rec.t, gyro=rec.gyro @ FLU_FRD, accel=rec.accel @ FLU_FRD,
-                    gyro_cov=zero, accel_cov=zero)
+                    gyro_cov=zero, accel_cov=zero, frame_id="imu_link")
     fixes = FixSeries(t=pos.t, llh=pos.llh, cov_ned=pos.cov_ned,
                       status=_navsat_status(pos.quality))
     velocities = None
@@ -311,7 +311,7 @@ def _custom_data(pos, rec, cols, pos_info, imu_info) -> dict:
 def _frames_text() -> dict:
     return {
         TOPIC_IMU: "the sensor's own axes, unrotated (as its driver publishes them; frame_id "
-                   "is the contract's base_link): angular_velocity rad/s, linear_acceleration "
+                   "imu_link): angular_velocity rad/s, linear_acceleration "
                    "specific force m/s^2; the mounting is the parameter imu.mount_rpy; "
                    "covariances zero (unknown)",
         TOPIC_FIX: "frame gnss_link (antenna); lat/lon deg, altitude ellipsoidal m; "

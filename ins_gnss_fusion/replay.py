@@ -320,8 +320,11 @@ GRAPH_TOPICS = PLAYED
 
 
 def is_turin_bag(arrays):
-    """Whether the bag was converted from the Turin dataset (its custom data says so)."""
-    return "ins_gnss_fusion.dataset" in (arrays.get("custom") or {})
+    """Whether the bag is the Turin dataset converted by ``convert`` (its custom data says so:
+    written by ``convert_dataset``; a vehicle profile along the Turin trajectory is not)."""
+    custom = arrays.get("custom") or {}
+    return "ins_gnss_fusion.dataset" in custom and \
+        str(custom.get("ins_gnss_fusion.created_by", "")).endswith("convert_dataset")
 
 
 def replay_values(arrays, params_file, init, output_rate, mount=None):

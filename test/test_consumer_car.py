@@ -75,3 +75,34 @@ def test_the_aids_reduce_the_outage_drift(car):
         inside = (t >= OUTAGE[0]) & (t < OUTAGE[0] + OUTAGE[1])
         drift.append(float(np.max(e["horizontal"][inside])))
     assert drift[1] < 0.7 * drift[0], drift
+
+
+def test_replay_of_the_car_takes_its_mount_from_tf_and_scores_its_truth(tmp_path):
+    """The graph end to end on 100 s of the car: the user's file gives the IMU noise and the
+    0.25 s delay but no mount (the bag's /tf_static has it), the node initializes itself, and
+    the bag's truth is scored beside the GNSS."""
+    import json
+
+    import yaml
+
+    from ins_gnss_fusion import cli, config
+    rec = consumer_car(load_dataset("bags/turin"), seed=1, duration=100.0)
+    bag = tmp_path / "bag"
+    write_profile_bag(rec, bag)
+    values = profile_parameters(rec)
+    del values["imu.mount_rpy"]
+    params = tmp_path / "car.yaml"
+    params.write_text(yaml.safe_dump({"ins_gnss_fusion": {"ros__parameters":
+                                                          config.nest(values)}}))
+    outages = tmp_path / "o.yaml"
+    outages.write_text("time_reference: first_imu\noutages:\n  - {start: 60.0, duration: 20.0}\n")
+    out = tmp_path / "replay"
+    assert cli.main(["replay", str(bag), "--init", "auto", "--params", str(params),
+                     "--outages", str(outages), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    node = config.load_params_file(out / "fusion_node.params.yaml")
+    assert np.allclose(node["imu.mount_rpy"], rec.mount_rpy, atol=1e-9)
+    assert m["meta"]["replay_vs_offline"]["max_position_diff_m"] < 1e-6
+    truth = m["truth"]
+    assert truth["gnss_on"]["horizontal_rms_m"] < 0.05
+    assert "Against the bag's ground truth" in (out / "report.md").read_text()

@@ -263,3 +263,18 @@ def test_position_and_velocity_measurements_pair_whichever_comes_first(order):
     assert ea[2] == pytest.approx(math.pi / 2, abs=1e-12)
     np.testing.assert_allclose(eb, ea, rtol=0, atol=1e-12)
     np.testing.assert_allclose(vb, va, rtol=0, atol=1e-12)
+
+
+def test_levelling_under_engine_vibration():
+    """A car idling: a 30 Hz line of 0.7 deg/s and 0.6 m/s^2 on every axis over the white
+    noise. Per sample its specific force strays 1 m/s^2 from the mean; the standstill
+    detector's 0.2 s block means do not, so the still period levels (to the accelerometer
+    bias's 0.3-0.5 deg, the one thing a level at rest cannot tell from a tilt)."""
+    from synthetic_imu import synthetic_imu
+    imu = synthetic_imu(seed=4, still=(15.0, 5.0), moving=10.0)
+    init = auto_initializer(PARAMS)
+    for t, g, a in zip(imu.t, imu.gyro, imu.accel):
+        assert init.push_imu(t, tuple(g), tuple(a)) == ""
+    assert init.levelled
+    roll, pitch = init._level[0], init._level[1]
+    assert abs(math.degrees(roll) - 2.0) < 0.8 and abs(math.degrees(pitch) + 1.0) < 0.8

@@ -63,3 +63,18 @@ def test_replay_names_a_missing_imu_topic(walk, tmp_path):
     _, bag, _, _ = walk
     assert cli.main(["replay", str(bag), "--imu-topic", "/nope", "--out",
                      str(tmp_path / "o")]) == 2
+
+
+def test_evaluate_scores_a_solution_against_the_bag(walk, tmp_path):
+    _, bag, _, out = walk
+    ev = tmp_path / "ev"
+    assert cli.main(["evaluate", "--solution", str(out / "solution.csv"), "--bag", str(bag),
+                     "--params", str(CONFIG / "walk_0827.yaml"),
+                     "--outages", str(CONFIG / "outages_walk.yaml"), "--out", str(ev)]) == 0
+    a = json.loads((ev / "metrics.json").read_text())
+    b = json.loads((out / "metrics.json").read_text())
+    # the same figures as the replay's own report
+    assert a["position_residuals"]["horizontal_rms_m"] == \
+        pytest.approx(b["position_residuals"]["horizontal_rms_m"], rel=1e-9)
+    assert a["outage_drift"]["outages"][0]["last_horizontal_m"] == \
+        pytest.approx(b["outage_drift"]["outages"][0]["last_horizontal_m"], rel=1e-9)

@@ -713,7 +713,7 @@ def _custom_data(dataset, imu, imu_model, seed, datum, truth_text, duration, sta
     return {
         "ins_gnss_fusion.format": "1",
         # the name the format has carried since version 1 (bags stay byte-identical)
-        "ins_gnss_fusion.created_by": f"ins_gnss_fusion {version} data.bags.convert_dataset",
+        "ins_gnss_fusion.created_by": f"ins_gnss_fusion {version} data.bag_write.convert_dataset",
         "ins_gnss_fusion.dataset": json.dumps({"directory": os.fspath(dataset.directory),
                                                "checksums_ok": {k: bool(v)
                                                                 for k, v in sums.items()}}),
