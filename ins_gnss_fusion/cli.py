@@ -693,10 +693,12 @@ def cmd_demo(args):
         print(f"== reusing {bag} (seed {args.seed}; --reconvert to make it again)",
               file=sys.stderr)
     print(f"== replay {bag} with {args.outages} -> {args.out}", file=sys.stderr)
-    code = cmd_replay(argparse.Namespace(bag=str(bag), outages=args.outages, rate=args.rate,
-                                         params=args.params, output_rate=10.0,
-                                         dataset=args.dataset, out=args.out,
-                                         force=args.force))
+    # the replay's own defaults (topics, --init) through its parser: one set of options
+    replay_argv = ["replay", str(bag), "--outages", str(args.outages), "--rate", str(args.rate),
+                   "--dataset", str(args.dataset), "--out", str(args.out)]
+    replay_argv += (["--params", str(args.params)] if args.params else []) + \
+        (["--force"] if args.force else [])
+    code = cmd_replay(build_parser().parse_args(replay_argv))
     print(f"demo finished in {time.perf_counter() - t0:.0f} s: {args.out}/report.md",
           file=sys.stderr)
     return code
