@@ -133,7 +133,9 @@ def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_onl
         measurements = pipeline.gnss_measurements(dataset.gnss, params, keep)
     nav, P0 = pipeline.initial_state(dataset.ref, t0, params,
                                      synth.truth if synth is not None else None)
-    result = pipeline.run_filter(params, t0, nav, P0, imu.t[1:], imu.gyro[1:], imu.accel[1:],
+    # the first sample fixes the time of the initial state (and its output row), as in the
+    # node: the same rows as a replay of the same data
+    result = pipeline.run_filter(params, t0, nav, P0, imu.t, imu.gyro, imu.accel,
                                  measurements, output_rate, progress)
     if not ins_only and len(schedule):
         # inside an outage GNSS is off even in the second after its last fix

@@ -327,6 +327,26 @@ def is_turin_bag(arrays):
         str(custom.get("ins_gnss_fusion.created_by", "")).endswith("convert_dataset")
 
 
+def truth_state_at(truth, t, sampled=True):
+    """(llh, vel_n, quat) of the bag's truth at ``t``: with ``sampled``, the truth's own sample
+    when it has one at ``t`` (the trajectory a synthesized IMU was made from); else the state
+    ``run`` starts from, the cubic spline of
+    :func:`ins_gnss_fusion.pipeline.reference_state` through the truth's epochs (a 1 Hz
+    reference, whose own velocity ``run`` does not use): so ``replay --init truth`` starts
+    where ``run`` does."""
+    from types import SimpleNamespace
+    from .core.attitude import quat_from_euler
+    from .pipeline import reference_state
+    k = int(np.argmin(np.abs(truth["t"] - t)))
+    if sampled and abs(truth["t"][k] - t) < 1e-9:
+        return truth["llh"][k], truth["vel_n"][k], truth["quat"][k]
+    e = truth["euler"]
+    ref = SimpleNamespace(t=truth["t"], lat=truth["llh"][:, 0], lon=truth["llh"][:, 1],
+                          h=truth["llh"][:, 2], roll=e[:, 0], pitch=e[:, 1], yaw=e[:, 2])
+    llh, vel, euler = reference_state(ref, t)
+    return llh, vel, quat_from_euler(euler)
+
+
 def replay_values(arrays, params_file, init, output_rate, mount=None):
     """The node's parameters for a replay of ``arrays`` (read_bag_arrays) with ``init``
     'truth' or 'auto': the Turin profile for a Turin bag, the user's file, the replay's
@@ -344,8 +364,12 @@ def replay_values(arrays, params_file, init, output_rate, mount=None):
         if not len(truth.get("t", ())) or not np.all(np.isfinite(truth["llh"][0])):
             raise ValueError("--init truth: the bag has no usable ground-truth topic "
                              "(/ground_truth/odometry with /ground_truth/fix); use --init auto")
-        k = int(np.argmin(np.abs(truth["t"] - t_first)))
-        truth0 = (truth["llh"][k], truth["vel_n"][k], truth["quat"][k])
+        # a Turin bag of an IMU file carries the 1 Hz reference as its truth: run starts from
+        # its spline; one of a synthesized IMU carries the trajectory itself
+        custom = arrays.get("custom") or {}
+        sampled = not is_turin_bag(arrays) or \
+            str(custom.get("ins_gnss_fusion.imu_synthesized", "")).lower() == "true"
+        truth0 = truth_state_at(truth, t_first, sampled)
     elif init != "auto":
         raise ValueError(f"--init {init}: expected auto or truth")
     if mount is not None and "imu.mount_rpy" not in user:
@@ -520,8 +544,8 @@ def offline_solution(arrays, values, schedule, t_first, output_rate):
     ms = bag_measurements(arrays["gnss"], params, schedule, t_first)
     if params.init.mode == "parameters":
         _, nav, P0 = from_parameters(params.init, params.imu)
-        return pipeline.run_filter(params, t_first, nav, P0, imu["t"][1:], imu["gyro"][1:],
-                                   imu["accel"][1:], ms, output_rate).solution
+        return pipeline.run_filter(params, t_first, nav, P0, imu["t"], imu["gyro"],
+                                   imu["accel"], ms, output_rate).solution
     engine = FusionEngine(params, output_rate=output_rate)
     return pipeline.run_engine(engine, imu["t"], imu["gyro"], imu["accel"], ms).solution
 

@@ -72,6 +72,8 @@ def read_topics(path, wanted) -> dict[str, RawTopic]:
         out = {}
         for c in conns:
             out.setdefault(c.topic, RawTopic(c.msgtype))
+        if not conns:       # (rosbags reads every connection when given none)
+            return out
         for conn, log_ns, data in reader.messages(connections=conns):
             out[conn.topic].add(log_ns, data)
         return out
@@ -84,6 +86,8 @@ def iter_bag(path, topics=None) -> Iterator[tuple[str, str, int, bytes]]:
     reader = open_reader(path)
     try:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if not conns:       # (rosbags reads every connection when given none)
+            return
         for conn, log_ns, data in reader.messages(connections=conns):
             yield conn.topic, conn.msgtype, log_ns, bytes(data)
     finally:

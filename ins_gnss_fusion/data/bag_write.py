@@ -561,12 +561,18 @@ def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
 # The dataset
 # --------------------------------------------------------------------------------------
 
-def _span_selector(t0, duration):
-    """Indices of the stamps before ``t0 + duration`` (all of them when None)."""
-    if duration is None:
+#: GNSS and truth are written up to this long after the last IMU sample (s): an IMU file
+#: shorter than the drive makes a bag of its own span (a replay has nothing to do after it)
+IMU_SPAN_MARGIN = 1.0
+
+
+def _span_selector(t0, duration, t_end=np.inf):
+    """Indices of the stamps before ``t0 + duration`` (no bound when None) and at most
+    ``t_end``."""
+    t_stop = np.inf if duration is None else t0 + duration - 1e-9
+    if t_stop == np.inf and t_end == np.inf:
         return lambda t: np.arange(len(t))
-    t_stop = t0 + duration
-    return lambda t: np.flatnonzero(np.asarray(t) < t_stop - 1e-9)
+    return lambda t: np.flatnonzero((np.asarray(t) < t_stop) & (np.asarray(t) <= t_end))
 
 
 def _dataset_truth(dataset, truth, in_span, truth_rate):
@@ -644,7 +650,7 @@ def convert_dataset(dataset, imu, truth=None, out_path="bags/turin_bag", *, stor
         imu_model = ImuErrorModel.from_navego(dataset.params)
     gnss, ref = dataset.gnss, dataset.ref
     t0 = float(min(imu.t[0], gnss.t[0]))
-    in_span = _span_selector(t0, duration)
+    in_span = _span_selector(t0, duration, float(imu.t[-1]) + IMU_SPAN_MARGIN)
     k_imu, k_gnss = in_span(imu.t), in_span(gnss.t)
     if len(k_imu) == 0:
         raise BagError("no IMU sample in the selected span")
