@@ -78,9 +78,23 @@ def _load_schedule(value):
         raise UsageError(str(exc)) from None
 
 
-def _load_params(path, dataset=None, error_free=False):
+#: the IMU file field (NaveGo format) each parameter of the Turin profile comes from
+_FILE_FIELDS = {"initial_state.att_std": "ini_align_err", "imu.gyro_arw": "arw",
+                "imu.accel_vrw": "vrw", "imu.gyro_gm_std": "gb_dyn",
+                "imu.accel_gm_std": "ab_dyn", "imu.gyro_gm_tau": "gb_corr",
+                "imu.accel_gm_tau": "ab_corr", "imu.gyro_bias": "gb_sta",
+                "imu.accel_bias": "ab_sta"}
+#: what the filter's covariance needs of the profile; a pure-inertial run needs none of it
+_COVARIANCE_ONLY = ("initial_state.att_std",)
+
+
+def _load_params(path, dataset=None, error_free=False, ins_only=False):
     """The parameters of a run: the Turin profile when the run is on the Turin dataset (the
-    Ekinox figures of its IMU file when one is given), then the user's file over them."""
+    Ekinox figures of its IMU file when one is given), then the user's file over them.
+
+    A figure of the IMU file the filter cannot use is refused in one line naming the file's
+    field; with ``ins_only`` (no GNSS: the covariance only gives the sigma columns) an
+    unusable initial attitude sigma is replaced by the default."""
     from . import config
     values = {}
     if dataset is not None:
@@ -90,6 +104,10 @@ def _load_params(path, dataset=None, error_free=False):
         if error_free and dataset.imu is None:
             # an error-free synthesized IMU has no static bias to remove
             values.update({"imu.gyro_bias": [0.0] * 3, "imu.accel_bias": [0.0] * 3})
+        if ins_only:
+            for key in _COVARIANCE_ONLY:
+                if min(values.get(key, [1.0])) <= 0.0:
+                    del values[key]
     if path:
         try:
             values.update(config.load_params_file(path))
@@ -98,7 +116,13 @@ def _load_params(path, dataset=None, error_free=False):
     try:
         return config.validate(values)
     except ValueError as exc:
-        raise UsageError(f"{path or 'parameters'}: {exc}") from None
+        msg = str(exc)
+        name = msg.split(":", 1)[0]
+        if dataset is not None and dataset.imu is not None and name in _FILE_FIELDS and \
+                not (path and name in config.load_params_file(path)):
+            raise UsageError(f"{dataset.imu.source}: field '{_FILE_FIELDS[name]}' gives "
+                             f"{msg} (the filter needs it; --ins-only runs without)") from None
+        raise UsageError(f"{path or 'parameters'}: {msg}") from None
 
 
 def _imu_source(dataset, imu_errors, seed):
@@ -121,6 +145,10 @@ def _imu_meta(imu, synth, seed, imu_errors):
 
 
 # ----------------------------------------------------------------------------- run
+#: variance given to a state the IMU file leaves at zero in a pure-inertial run (SI units)
+PURE_INERTIAL_VARIANCE = 1e-12
+
+
 def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_only=False,
                 progress=None):
     """The offline run on a dataset; returns the pipeline's RunResult."""
@@ -133,6 +161,11 @@ def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_onl
         measurements = pipeline.gnss_measurements(dataset.gnss, params, keep)
     nav, P0 = pipeline.initial_state(dataset.ref, t0, params,
                                      synth.truth if synth is not None else None)
+    if ins_only:
+        # pure inertial: the covariance only gives the sigma columns; an error-free IMU
+        # (zero noise figures) leaves states without variance, which no update needs here
+        d = np.diag(P0).copy()
+        P0 = P0 + np.diag(np.where(d > 0.0, 0.0, PURE_INERTIAL_VARIANCE))
     # the first sample fixes the time of the initial state (and its output row), as in the
     # node: the same rows as a replay of the same data
     result = pipeline.run_filter(params, t0, nav, P0, imu.t, imu.gyro, imu.accel,
@@ -229,7 +262,8 @@ def cmd_run(args):
     t_start = time.perf_counter()
     dataset = _load_dataset(args)
     schedule = _load_schedule(args.outages)
-    params = _load_params(args.params, dataset, error_free=args.imu_errors == "none")
+    params = _load_params(args.params, dataset, error_free=args.imu_errors == "none",
+                          ins_only=args.ins_only)
     imu, synth = _imu_source(dataset, args.imu_errors, args.seed)
     print(f"IMU: {imu.source}", file=sys.stderr)
     result = run_offline(dataset, imu, synth, schedule, params, args.output_rate,

@@ -318,6 +318,16 @@ class FusionParams:
         return NodeConfig(**{k: (tuple(v[k]) if k == "datum" else v[k]) for k in names})
 
 
+#: how the kinds read in a message
+_KIND_WORDS = {"float": "a number", "int": "a whole number", "bool": "true or false",
+               "str": "text", "vec3": "3 numbers", "vec9": "9 numbers", "floats": "numbers"}
+
+
+def _invalid(p: Param, value):
+    return (f"{p.name}: invalid value {value!r} (expected {_KIND_WORDS.get(p.kind, p.kind)}, "
+            f"unit {p.unit})")
+
+
 def coerce(p: Param, value):
     """One parameter value checked and converted to its kind; ValueError names the problem."""
     name = p.name
@@ -346,10 +356,12 @@ def coerce(p: Param, value):
             if not all(math.isfinite(x) for x in out):
                 raise ValueError
     except ValueError as exc:
-        msg = str(exc) or f"{name}: invalid value {value!r} (expected {p.kind}, unit {p.unit})"
-        raise ValueError(msg) from None
+        # our own messages name the parameter; Python's ("could not convert string to
+        # float: 'abc'") do not, and are replaced
+        own = str(exc).startswith(name + ":")
+        raise ValueError(str(exc) if own else _invalid(p, value)) from None
     except TypeError:
-        raise ValueError(f"{name}: invalid value {value!r} (expected {p.kind})") from None
+        raise ValueError(_invalid(p, value)) from None
     nums = out if isinstance(out, list) else [out] if p.kind in ("float", "int") else []
     if p.check == "pos" and any(x <= 0 for x in nums):
         raise ValueError(f"{name}: must be positive, got {value!r} ({p.unit})")

@@ -278,3 +278,30 @@ def test_levelling_under_engine_vibration():
     assert init.levelled
     roll, pitch = init._level[0], init._level[1]
     assert abs(math.degrees(roll) - 2.0) < 0.8 and abs(math.degrees(pitch) + 1.0) < 0.8
+
+
+def test_a_fix_takes_the_nearest_velocity_whatever_the_order_of_arrival():
+    """GNSS position and velocity of one epoch come on two topics: whichever arrives first,
+    the fix is paired with its own velocity, not with the previous epoch's (0.25 s before,
+    within VELOCITY_MATCH at 4 Hz), and the initial state is the same."""
+    from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
+    samples = _still_imu(0.02, -0.03, n=800, noise=0.02)
+
+    def run(order):
+        init = auto_initializer(PARAMS)
+        for s in samples:
+            init.push_imu(*s)
+        t = samples[-1][0]
+        for k in range(12):
+            tk = t + 0.25 * (k + 1)
+            v = np.array([1.0 + k, 0.5, 0.0])     # above 3 m/s from the 4th epoch
+            fix = _fix(tk, v)
+            ms = [GnssPosition(tk, fix.llh, fix.cov_pos_ned),
+                  GnssVelocity(tk, v, np.eye(3) * 0.01)]
+            for m in (ms if order == "pos first" else ms[::-1]):
+                init.push(m)
+            init.push_imu(tk, (0.0, 0.0, 0.0), samples[-1][2])
+        return init.result()
+    a, b = run("pos first"), run("vel first")
+    assert a is not None and b is not None and a[0] == b[0]
+    assert np.allclose(a[1].vel_n, b[1].vel_n, atol=1e-12)

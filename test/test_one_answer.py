@@ -43,3 +43,26 @@ def test_run_and_replay_of_an_imu_file_agree(tmp_path, seed):
     lb = np.column_stack([b["lat"], b["lon"], b["h"]])
     d = np.linalg.norm(earth.llh_delta_to_ned(la, lb), axis=1)
     assert d.max() < 1e-6, (d.max(), a["t"][np.argmax(d)] - a["t"][0])
+
+
+def test_an_error_free_imu_file_runs_pure_inertial_and_is_refused_in_one_line(tmp_path,
+                                                                             capsys):
+    """A NaveGo file whose error fields are all zero (an error-free simulation): --ins-only
+    needs no covariance and follows the trajectory (5 cm in 60 s); with GNSS the filter needs
+    an initial attitude sigma, and says which field of the file lacks it."""
+    import json
+    ds = load_dataset("bags/turin")
+    s = synthesize_imu(ds.ref, None, seed=0)
+    n = 60 * 200 + 1
+    fields = {"t": s.imu.t[:n], "wb": s.imu.gyro[:n], "fb": s.imu.accel[:n], "freq": 200.0}
+    fields.update({k: np.zeros(3) for k in EKINOX.as_dict()})
+    fields.update({"ab_corr": np.full(3, 100.0), "gb_corr": np.full(3, 100.0)})
+    imu = tmp_path / "zero.mat"
+    scipy.io.savemat(imu, {"ekinox_imu": fields})
+    assert cli.main(["run", "--ins-only", "--imu", str(imu), "--out", str(tmp_path / "a")]) == 0
+    acc = json.loads((tmp_path / "a" / "metrics.json").read_text())["accuracy"]["whole_run"]
+    assert acc["e_xyz_max_m"] < 0.1
+    capsys.readouterr()
+    assert cli.main(["run", "--imu", str(imu), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "field 'ini_align_err'" in err[0] and "Traceback" not in err[0]

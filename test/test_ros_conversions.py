@@ -237,3 +237,14 @@ def test_fusion_yaml_has_every_key_and_reads_back_as_the_defaults():
         assert text.startswith(p.doc.split()[0]), p.name
         assert f"default {rosparams._yaml_value(p.default)}" in text, p.name
         assert p.unit == "-" or f"[{p.unit}]" in text, p.name
+
+
+def test_a_text_for_a_number_is_refused_naming_the_parameter():
+    for values, words in (({"output_rate": "abc"}, "output_rate: invalid value 'abc' "
+                           "(expected a number, unit Hz)"),
+                          ({"imu.gyro_arw": ["a", 1, 2]}, "imu.gyro_arw: invalid value"),
+                          ({"aids.zupt": "yes"}, "aids.zupt: invalid value 'yes' "
+                           "(expected true or false")):
+        with pytest.raises(ValueError) as exc:
+            config.validate(values)
+        assert str(exc.value).startswith(words) and "could not convert" not in str(exc.value)

@@ -86,6 +86,7 @@ class GnssEpoch:
     cov_pos_ned: np.ndarray
     vel_n: np.ndarray | None = None
     cov_vel_ned: np.ndarray | None = None
+    vel_t: float | None = None          # stamp of the velocity (None: the fix's own)
 
 
 @dataclass(frozen=True)
@@ -206,13 +207,19 @@ class AutoInitializer:
             v = self._velocity
             paired = v is not None and abs(v.t - m.t) <= VELOCITY_MATCH
             self.push_gnss(GnssEpoch(m.t, m.llh, m.cov_ned, v.vel_n if paired else None,
-                                     v.cov_ned if paired else None))
+                                     v.cov_ned if paired else None,
+                                     v.t if paired else None))
         elif isinstance(m, GnssVelocity):
             self._velocity = m
             last = self._fixes[-1] if self._fixes else None
-            if last is not None and last.vel_n is None and abs(m.t - last.t) <= VELOCITY_MATCH:
+            if last is None or abs(m.t - last.t) > VELOCITY_MATCH:
+                return
+            # the latest fix takes the velocity nearest to it, whichever arrived first
+            used_t = last.t if last.vel_t is None else last.vel_t
+            if last.vel_n is None or abs(m.t - last.t) < abs(used_t - last.t):
                 self._fixes.pop()
-                self.push_gnss(GnssEpoch(last.t, last.llh, last.cov_pos_ned, m.vel_n, m.cov_ned))
+                self.push_gnss(GnssEpoch(last.t, last.llh, last.cov_pos_ned, m.vel_n,
+                                         m.cov_ned, m.t))
 
     def push_gnss(self, fix):
         """One :class:`GnssEpoch` (antenna position; velocity optional)."""

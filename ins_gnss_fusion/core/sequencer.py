@@ -306,7 +306,7 @@ MEASUREMENT, IMU = 0, 1
 
 class SortWindow:
     """Holds inputs for ``window`` seconds of stamps and hands them to ``sink(prio, item)``
-    in stamp order. The window follows the IMU stamps (one measurement with a wild stamp
+    in stamp order (at equal stamps measurements first, in kind order). The window follows the IMU stamps (one measurement with a wild stamp
     cannot push it ahead); ``window = 0`` passes everything through at once."""
 
     def __init__(self, window, sink):
@@ -324,7 +324,10 @@ class SortWindow:
             self._sink(prio, item)
             return
         self._seq += 1
-        heapq.heappush(self._heap, (t, prio, self._seq, item))
+        # at equal stamps: measurements before the IMU, and measurements in kind order (the
+        # offline order), whatever their order of arrival
+        kind = item.order if prio == MEASUREMENT else 0
+        heapq.heappush(self._heap, (t, prio, kind, self._seq, item))
         if prio == IMU and t > self._newest:
             self._newest = t
         self.drain()
@@ -336,7 +339,7 @@ class SortWindow:
             limit = self._newest - self.window
         heap = self._heap
         while heap and heap[0][0] < limit:
-            _, prio, _, item = heapq.heappop(heap)
+            _, prio, _, _, item = heapq.heappop(heap)
             self._sink(prio, item)
 
     def resize(self, window):
