@@ -559,6 +559,9 @@ def _bad_cases():
     def set_no_fix(m):
         m.status.status = -1
 
+    def set_jump(m):
+        m.latitude += 200.0 / 111_000.0     # 200 m north for one fix: refused by the gate
+
     def set_status_unknown(m):
         m.status.status = -2            # Jazzy's default, left by a driver: still a fix
 
@@ -591,6 +594,7 @@ def _bad_cases():
                                            "gnss_vel rejected": 0}),
         "fix_inf": (fix_mut(set_alt_inf), {"gnss_pos rejected: non-finite position": 1}),
         "fix_no_fix": (fix_mut(set_no_fix), {"gnss_pos rejected: no fix (STATUS_NO_FIX)": 1}),
+        "fix_jump": (fix_mut(set_jump), {"gnss_pos gated": 1, "gnss_pos forced": 0}),
         "fix_status_unknown": (fix_mut(set_status_unknown), {
             "gnss_pos status unknown (used)": 1, "gnss_pos rejected": 0}),
         "fix_zero_cov": (fix_mut(set_zero_cov), {"bad covariance replaced": 1,
@@ -632,7 +636,11 @@ def test_bad_input_is_refused_or_handled_and_counted(ros, short_drive, case):
             # the last fix is at 2.8 s, the last IMU sample at 6.0 s
             assert st.level == DiagnosticStatus.WARN and "no GNSS update for 3.2 s" in st.message
             assert float(kv["time since last gnss update [s]"]) == pytest.approx(3.2, abs=1e-6)
-        elif case != "imu_gap":
+        elif case in ("imu_gap", "fix_jump"):
+            # a degraded solution is not OK: the report after the gap or the refusal says so
+            assert st.level == DiagnosticStatus.WARN and "degraded" in st.message, st.message
+            assert ("IMU gap" if case == "imu_gap" else "refused by the gate") in st.message
+        else:
             assert st.level == DiagnosticStatus.OK, (st.message, kv)
         if case == "imu_restart":
             # re-initialized at the first stamp of the new loop, outputs start again there

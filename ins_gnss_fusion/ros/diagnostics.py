@@ -93,8 +93,28 @@ def _filter_values(engine):
             ("position sigma vertical [m]", sig_v)]
 
 
-def level_and_message(kv, new_malformed):
-    """The DiagnosticStatus level and message of a report."""
+#: counters whose growth since the previous report makes it WARN: the solution is degraded
+#: (re-anchored on a sensor the gate refused, sensor refused by the gate, input missing)
+DEGRADED = (("gnss_pos forced", "forced GNSS position"), ("gnss_vel forced",
+            "forced GNSS velocity"), ("gnss_pos gated", "GNSS position refused by the gate"),
+            ("gnss_vel gated", "GNSS velocity refused by the gate"), ("imu gaps", "IMU gap"))
+
+
+def degraded(kv, previous):
+    """What grew since the ``previous`` report's values (a dict): '' or e.g. '2 IMU gap, 1
+    forced GNSS position'."""
+    values = dict(kv)
+    parts = []
+    for key, what in DEGRADED:
+        n = int(values.get(key, 0) or 0) - int(previous.get(key, 0) or 0)
+        if n > 0:
+            parts.append(f"{n} {what}")
+    return ", ".join(parts)
+
+
+def level_and_message(kv, new_malformed, previous=None):
+    """The DiagnosticStatus level and message of a report (``previous``: the values of the
+    report before, for what grew since)."""
     values = dict(kv)
     since = values["time since last gnss update [s]"]
     if new_malformed >= BAD_INPUT_ERROR:
@@ -104,6 +124,9 @@ def level_and_message(kv, new_malformed):
     if not since <= GNSS_STALE:
         return DiagnosticStatus.WARN, ("no GNSS update yet" if math.isnan(since)
                                        else f"no GNSS update for {since:.1f} s")
+    grew = degraded(kv, previous or {})
+    if grew:
+        return DiagnosticStatus.WARN, f"degraded since last report: {grew}"
     return DiagnosticStatus.OK, "running"
 
 

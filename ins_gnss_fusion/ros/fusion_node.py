@@ -94,6 +94,8 @@ class FusionNode(Node):
         self._rate_marks = {"imu": None, "gnss": None}
         self._last_stamp = {"imu": None, "gnss": None}
         self._malformed_at_report = 0
+        self._kv_at_report = {}
+        self._reported = (DiagnosticStatus.OK, "")
         self._imu_frame = ""
         self._datum = None
         self.latency_log = None        # a list to append per-IMU callback times to (bench)
@@ -356,7 +358,16 @@ class FusionNode(Node):
                                                 self.counts, self.engine.held)
         new = malformed - self._malformed_at_report
         self._malformed_at_report = malformed
-        level, message = diag.level_and_message(kv, new)
+        level, message = diag.level_and_message(kv, new, self._kv_at_report)
+        self._kv_at_report = dict(kv)
+        if (level, message) != self._reported:
+            # a line in the log when the state of the solution changes (at most one a
+            # report, at diagnostics_rate), not only in /diagnostics
+            self._reported = (level, message)
+            if level == DiagnosticStatus.OK:     # (rclpy: one severity per call site)
+                self.get_logger().info(f"diagnostics: {message}")
+            else:
+                self.get_logger().warning(f"diagnostics: {message}")
         return kv, level, message
 
     def _rate(self, which, count):
