@@ -19,7 +19,9 @@ core wants them) in arrival order and does everything between them and a solutio
   rotated into the vehicle frame), the GNSS time offset (``gnss.time_offset``) and the floor of
   the GNSS sigmas (``gnss.pos_std_min``, ``gnss.vel_std_min``: a stated variance below the
   floor is raised to it); repeated IMU samples (every value equal to the previous sample's:
-  a logger's sample-and-hold) are counted and used as they are (a zero-order hold);
+  a logger's sample-and-hold) are counted and used as they are (a zero-order hold); samples
+  missing in stamp gaps (dropped by a queue or a driver) are counted against the measured
+  interval;
 * land-vehicle aids (:mod:`ins_gnss_fusion.core.aids`, ``aids.*``): ZUPT, ZARU and NHC
   measurements generated from the IMU stream (and the GNSS speed as the standstill witness),
   applied at their stamps like any measurement;
@@ -48,6 +50,11 @@ from .solution import GNSS_ON_WINDOW, OutputClock
 
 #: An IMU stamp this much older than the newest means the source restarted (s).
 RESTART_BACKWARDS = 1.0
+#: An IMU interval above this many measured intervals has samples missing (dropped by a
+#: queue, a driver or a logger), counted; the measured interval is a running mean of weight
+#: MISSING_EWMA.
+MISSING_FACTOR = 1.5
+MISSING_EWMA = 0.01
 
 
 class FusionEngine:
@@ -79,6 +86,7 @@ class FusionEngine:
         self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
         self._last_sample = None
         self._sample = None
+        self._imu_dt = None             # measured IMU interval (s), for missing samples
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -150,6 +158,8 @@ class FusionEngine:
             self._count("imu repeated samples")
         self._last_sample = values
         newest = self._newest_imu
+        if newest is not None and t > newest:
+            self._count_missing(t - newest)
         if newest is not None and t < newest - RESTART_BACKWARDS:
             self.restart(f"IMU stamp went back {newest - t:.3f} s")
             newest = None
@@ -160,6 +170,18 @@ class FusionEngine:
             self._process_imu(t, gyro, accel, stamp)
         else:
             window.push(t, IMU, (t, gyro, accel, stamp))
+
+    def _count_missing(self, dt):
+        """Samples missing in the gap ``dt`` to the newest stamp, against the measured
+        interval (a running mean, weight MISSING_EWMA, so a rate change is learnt within a
+        few hundred samples): counted as 'imu missing samples (stamp gaps)'."""
+        nominal = self._imu_dt
+        if nominal is None:
+            self._imu_dt = dt
+            return
+        if dt > MISSING_FACTOR * nominal:
+            self._count("imu missing samples (stamp gaps)", int(round(dt / nominal)) - 1)
+        self._imu_dt = nominal + MISSING_EWMA * (min(dt, 4.0 * nominal) - nominal)
 
     def push(self, m):
         """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`)."""
@@ -193,6 +215,7 @@ class FusionEngine:
         self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
         self._last_sample = None
         self._sample = None
+        self._imu_dt = None             # measured IMU interval (s), for missing samples
         self.reset()
 
     @property

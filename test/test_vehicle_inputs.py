@@ -309,3 +309,20 @@ def test_aid_jacobians_match_finite_differences(kind):
          "nhc": NonHolonomic(0.0, (0.1, 0.1))}[kind]
     H, num = _jacobian_check(m, nav)
     assert np.allclose(H, num, atol=2e-5 * max(1.0, np.abs(H).max())), np.abs(H - num).max()
+
+
+def test_missing_samples_are_counted_from_the_stamp_gaps(drive):
+    """Samples a queue or a driver dropped leave gaps in the stamps: counted against the
+    measured interval, whatever the rate; an even rate counts none."""
+    d = drive
+    _, eng = _run(d, {})
+    assert "imu missing samples (stamp gaps)" not in eng.counts
+    keep = np.ones(len(d.t), dtype=bool)
+    keep[3000:3025] = False                   # a burst of 25 lost
+    keep[np.arange(5000, 9000, 400)] = False   # and 10 single ones
+    res, eng = _run(d, {}, t=d.t[keep], gyro=d.gyro[keep], accel=d.accel[keep])
+    assert eng.counts["imu missing samples (stamp gaps)"] == 35
+    assert eng.stats.imu_accepted == keep.sum() - 1
+    t, g, a = _resampled(d, 0.5)              # 100 Hz: the interval is measured, not assumed
+    _, eng = _run(d, {}, t=t, gyro=g, accel=a)
+    assert "imu missing samples (stamp gaps)" not in eng.counts

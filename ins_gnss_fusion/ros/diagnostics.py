@@ -97,7 +97,8 @@ def _filter_values(engine):
 #: (re-anchored on a sensor the gate refused, sensor refused by the gate, input missing)
 DEGRADED = (("gnss_pos forced", "forced GNSS position"), ("gnss_vel forced",
             "forced GNSS velocity"), ("gnss_pos gated", "GNSS position refused by the gate"),
-            ("gnss_vel gated", "GNSS velocity refused by the gate"), ("imu gaps", "IMU gap"))
+            ("gnss_vel gated", "GNSS velocity refused by the gate"), ("imu gaps", "IMU gap"),
+            ("imu missing samples (stamp gaps)", "IMU samples missing"))
 
 
 def degraded(kv, previous):
