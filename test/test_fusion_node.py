@@ -778,3 +778,37 @@ def test_shrinking_the_sort_window_to_zero_processes_all_it_holds(ros, short_dri
     assert int(kv["imu accepted"]) == len(imu) - 1
     assert int(kv["gnss_pos applied"]) == sum(1 for _, f, _ in gnss if f is not None)
     assert int(kv["sort buffer"]) == 0
+
+
+def test_a_static_transform_sets_the_mount_through_the_parameter(ros):
+    """What the node does with a /tf_static message (the subscription itself needs tf2_msgs,
+    not on the pip wheels): base_link -> the IMU's frame becomes imu.mount_rpy, through the
+    node's own parameter (so later parameter changes keep it); a mount the parameters state
+    is not overridden."""
+    from scipy.spatial.transform import Rotation
+    from ins_gnss_fusion.core.attitude import mount_matrix
+    rpy = [0.01, -0.1, 0.2]
+    R = Rotation.from_euler("xyz", rpy).as_matrix()       # REP-103: Rz Ry Rx
+    h = Harness({})
+    try:
+        node = h.node
+        node._imu_frame = "imu_link"
+        node._static_tf = {("base_link", "imu_link"): R}
+        node._mount_from_tf()
+        assert np.allclose(node.get_parameter("imu.mount_rpy").value, rpy)
+        assert np.allclose(node.engine.params.mount, mount_matrix(rpy, "flu"))
+        assert node.counts["mount from /tf_static"] == 1
+        from rclpy.parameter import Parameter
+        node.set_parameters([Parameter("output_rate", value=20.0)])    # kept by a change
+        assert np.allclose(node.engine.params["imu.mount_rpy"], rpy)
+    finally:
+        h.close()
+    h = Harness({"imu.mount_rpy": [0.0, 0.0, 0.5]})
+    try:
+        h.node._imu_frame = "imu_link"
+        h.node._static_tf = {("base_link", "imu_link"): R}
+        h.node._mount_from_tf()
+        assert list(h.node.get_parameter("imu.mount_rpy").value) == [0.0, 0.0, 0.5]
+        assert "mount from /tf_static" not in h.node.counts
+    finally:
+        h.close()

@@ -41,7 +41,6 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, NavSatFix
 
-from .. import config
 from ..fusion import FusionEngine
 from ..stamps import sec_to_sec_nsec
 from . import conversions as cv
@@ -164,7 +163,8 @@ class FusionNode(Node):
 
     def _mount_from_tf(self):
         """Apply the /tf_static mount once the IMU's frame is known (module docstring)."""
-        if not self._static_tf or not self._imu_frame or self.counts.get("mount from /tf_static"):
+        if not self._static_tf or not self._imu_frame or self.counts.get("mount from /tf_static") \
+                or self.counts.get("mount from /tf_static refused"):
             return
         if any(self.params["imu.mount_rpy"]):
             return                      # the parameters' own mount wins
@@ -175,8 +175,15 @@ class FusionNode(Node):
         rpy = euler_from_dcm(R.T)       # v_base = R v_imu (REP-103 roll, pitch, yaw)
         if self.params.node.imu_convention == "frd":
             rpy = euler_from_dcm((mount_matrix(rpy, "flu")).T)
-        values = dict(self.params.values, **{"imu.mount_rpy": [float(v) for v in rpy]})
-        self._on_params(config.validate(values))
+        from rclpy.parameter import Parameter
+        # through the node's own parameter (validated, applied by _on_params, and kept by
+        # later parameter changes)
+        result = self.set_parameters([Parameter("imu.mount_rpy", Parameter.Type.DOUBLE_ARRAY,
+                                                [float(v) for v in rpy])])[0]
+        if not result.successful:
+            self._count("mount from /tf_static refused")
+            self.get_logger().warning(f"imu.mount_rpy from /tf_static refused: {result.reason}")
+            return
         self._count("mount from /tf_static")
         self.get_logger().info(f"imu.mount_rpy from /tf_static ({self.params.node.base_frame} "
                                f"-> {self._imu_frame}): {np.degrees(rpy).round(2).tolist()} deg")
