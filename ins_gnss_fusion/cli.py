@@ -352,8 +352,6 @@ def cmd_evaluate(args):
 def _evaluate_on_bag(args, sol, out):
     """``evaluate --bag``: a solution against a user's bag (its GNSS; its truth if any)."""
     from . import config
-    from .analysis.gnss_evaluation import (evaluate_against_gnss, gnss_figures,
-                                           write_gnss_report)
     from .data.bag_contract import BagError
     from .data.bag_read import read_bag_arrays
     try:
@@ -367,19 +365,28 @@ def _evaluate_on_bag(args, sol, out):
     schedule = _load_schedule(args.outages)
     imu_t = arrays["imu"].get("t")
     t_first = float(imu_t[0]) if imu_t is not None and len(imu_t) else float(sol["t"][0])
-    metrics = evaluate_against_gnss(sol, arrays["gnss"], schedule if len(schedule) else None,
-                                    t_first, params.gnss.lever_arm_b)
-    if arrays["truth"]:
-        metrics["truth"] = _truth_scores(sol, arrays["truth"], schedule, t_first)
     meta = {"mode": "evaluation of a solution against a bag", "solution": str(args.solution),
             "bag": str(args.bag), "outages": schedule.to_dict(), "t_first_imu": t_first,
             "command": " ".join(sys.argv), "params_file": args.params}
     out.mkdir(parents=True, exist_ok=True)
+    metrics = _bag_report(out, sol, arrays, schedule, t_first, params.gnss.lever_arm_b, meta)
+    _print_gnss_summary(metrics, out)
+    return 0
+
+
+def _bag_report(out, sol, arrays, schedule, t_first, lever_arm_b, meta):
+    """report.md, metrics.json and figures of ``sol`` against a bag's own GNSS, and against
+    its truth when it has one (replay and evaluate --bag). Returns the metrics."""
+    from .analysis.gnss_evaluation import (evaluate_against_gnss, gnss_figures,
+                                           write_gnss_report)
+    metrics = evaluate_against_gnss(sol, arrays["gnss"], schedule if len(schedule) else None,
+                                    t_first, lever_arm_b)
+    if arrays["truth"]:
+        metrics["truth"] = _truth_scores(sol, arrays["truth"], schedule, t_first)
     figures = gnss_figures(out, sol, arrays["gnss"], metrics)
     write_gnss_report(out, metrics, figures, meta)
     _append_truth_section(out, metrics.get("truth"))
-    _print_gnss_summary(metrics, out)
-    return 0
+    return metrics
 
 
 def _extras_without_cov(imu, synth, dataset):
@@ -661,8 +668,6 @@ def _report_generic_replay(args, out, sol, arrays, rep, schedule, offline, init,
     against the withheld fixes, sigmas, biases) and, when the bag has a ground truth, the
     error figures against it."""
     from . import config
-    from .analysis.gnss_evaluation import (evaluate_against_gnss, gnss_figures,
-                                           write_gnss_report)
     from .analysis.solution_io import write_meta, write_solution
     from .replay import compare_solutions
     params = config.validate(rep["node_params"])
@@ -676,14 +681,8 @@ def _report_generic_replay(args, out, sol, arrays, rep, schedule, offline, init,
                                                     args.vel_topic]}
     rep["replay_vs_offline"] = meta["replay_vs_offline"] = compare_solutions(sol, offline)
     write_solution(out / "solution.csv", sol)
-    metrics = evaluate_against_gnss(sol, arrays["gnss"], schedule if len(schedule) else None,
-                                    t_first, params.gnss.lever_arm_b)
-    if arrays["truth"]:
-        metrics["truth"] = _truth_scores(sol, arrays["truth"], schedule, t_first)
     write_meta(out, meta)
-    figures = gnss_figures(out, sol, arrays["gnss"], metrics)
-    write_gnss_report(out, metrics, figures, meta)
-    _append_truth_section(out, metrics.get("truth"))
+    metrics = _bag_report(out, sol, arrays, schedule, t_first, params.gnss.lever_arm_b, meta)
     _print_graph_summary(rep, duration)
     _print_gnss_summary(metrics, out)
     return 0

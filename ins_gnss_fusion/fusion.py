@@ -82,11 +82,7 @@ class FusionEngine:
         self._folded = FilterStats()
         self._window = SortWindow(params.node.sort_window, self._release)
         self.configure(params, output_rate)
-        self._newest_imu = None
-        self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
-        self._last_sample = None
-        self._sample = None
-        self._imu_dt = None             # measured IMU interval (s), for missing samples
+        self._forget_inputs()
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -158,12 +154,13 @@ class FusionEngine:
             self._count("imu repeated samples")
         self._last_sample = values
         newest = self._newest_imu
-        if newest is not None and t > newest:
+        if newest is None:
+            self._newest_imu = t
+        elif t > newest:
             self._count_missing(t - newest)
-        if newest is not None and t < newest - RESTART_BACKWARDS:
+            self._newest_imu = t
+        elif t < newest - RESTART_BACKWARDS:
             self.restart(f"IMU stamp went back {newest - t:.3f} s")
-            newest = None
-        if newest is None or t > newest:
             self._newest_imu = t
         window = self._window
         if window.window <= 0.0 and not window:     # nothing held: straight through (cheap)
@@ -185,11 +182,10 @@ class FusionEngine:
 
     def push(self, m):
         """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`)."""
-        floor = self._floors.get(type(m))
-        if floor is not None:
+        if isinstance(m, (GnssPosition, GnssVelocity)):
             if self._gnss.time_offset:
                 m = dataclasses.replace(m, t=m.t + self._gnss.time_offset)
-            m = _floored(m, floor)
+            m = _floored(m, self._floors[type(m)])
         self._window.push(m.t, MEASUREMENT, m)
 
     def gnss_position(self, t, llh, cov_ned):
@@ -211,12 +207,16 @@ class FusionEngine:
         if self.on_restart is not None:
             self.on_restart(why)
         self._window.clear()
+        self._forget_inputs()
+        self.reset()
+
+    def _forget_inputs(self):
+        """What the engine knows of the input streams (at start-up and after a restart)."""
         self._newest_imu = None
         self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
-        self._last_sample = None
-        self._sample = None
+        self._last_sample = None        # the previous raw sample, for repeated ones
+        self._sample = None             # the sample being processed, for the aids
         self._imu_dt = None             # measured IMU interval (s), for missing samples
-        self.reset()
 
     @property
     def held(self):

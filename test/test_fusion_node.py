@@ -732,7 +732,7 @@ def test_one_executor_wake_takes_a_batch_of_waiting_messages(ros, short_drive):
     executor wakes instead of N, and every message is processed once, in order."""
     from ins_gnss_fusion.ros.fusion_node import DRAIN_BATCH
     drive, imu, _ = short_drive
-    n = 150          # within the default queue_size (200)
+    n = 150          # within the default input queue (queue_time 1 s: 1000 messages)
     h = Harness(dict(_param_init(drive), output_rate=50.0))
     try:
         for m in imu[:n]:

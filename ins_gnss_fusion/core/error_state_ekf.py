@@ -275,9 +275,7 @@ class ErrorStateEkf:
         kept = [p for p, g in zip(parts, gated) if not g]
         if not kept:
             return outcomes
-        if len(kept) < len(parts):
-            PHt = S_all = None
-        if PHt is None:
+        if PHt is None:             # some were gated: the gain of what is kept (or forced)
             H_all = np.vstack([p[2] for p in kept])
             R_all = _block_diag([p[3] for p in kept])
         z = np.concatenate([p[1] for p in kept])
@@ -298,8 +296,9 @@ class ErrorStateEkf:
     def _gate_recovery(self, P, parts, gated, outcomes):
         """Gated kinds: a kind that has gone ``gate_reset_time`` s without an applied update
         (refused that long, or back after an outage) has its states' covariance inflated by
-        its innovation and is applied ('forced'). Returns the covariance to use and the flags
-        of what stays gated."""
+        its innovation and is applied ('forced'), and so is each refused one of that kind for
+        ``gate_reset_time`` s after (the recovery). Returns the covariance to use and the
+        flags of what stays gated."""
         t = self.t
         applied = self._last_applied
         still = list(gated)
