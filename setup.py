@@ -42,6 +42,7 @@ setup(
         'matplotlib',
         'rosbags',
         'mcap',
+        'dask[distributed]>=2024.1',   # ins-gnss-fusion batch
     ],
     extras_require={
         'ros': ROS_WHEELS,
