@@ -89,10 +89,15 @@ class RunResult:
 def run_filter(params, t0, nav, P0, imu_t, imu_gyro, imu_accel, measurements,
                output_rate=10.0, progress=None, record=False):
     """The filter started at ``t0`` from ``nav``, ``P0``, driven through the IMU record and
-    the measurements (outages removed): a :class:`RunResult` at ``output_rate``."""
+    the measurements (outages removed): a :class:`RunResult` at ``output_rate``. With
+    ``record``, ``extras['record']`` holds the estimator's step record (for
+    :func:`ins_gnss_fusion.smoothing.smooth_run`)."""
     engine = FusionEngine(params, output_rate=output_rate, record=record)
     engine.start(t0, nav, P0)
-    return run_engine(engine, imu_t, imu_gyro, imu_accel, measurements, progress)
+    result = run_engine(engine, imu_t, imu_gyro, imu_accel, measurements, progress)
+    if record:      # (of the filter running at the end: a restart begins a new record)
+        result.extras["record"] = [] if engine.filter is None else engine.filter.estimator.record
+    return result
 
 
 def run_engine(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progress=None):

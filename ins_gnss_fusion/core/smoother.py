@@ -1,0 +1,231 @@
+"""Rauch-Tung-Striebel smoothing over the record of a closed-loop error-state filter.
+
+The forward pass keeps one :class:`~.estimator.StepRecord` per covariance step ``k = 0 .. n-1``
+(:class:`~.error_state_ekf.ErrorStateEkf` with ``record=True``; record 0 is the initial
+state): the transition ``Phi_k`` and the prior ``P-_k`` propagated from the posterior of
+step ``k-1``, the posterior ``P+_k`` after the updates at ``t_k``, the correction ``dx_k``
+those updates injected and the nominal state ``nav_k`` after it.
+
+The backward pass
+-----------------
+Errors are true minus nominal (:mod:`.state`). Let ``e+_k`` be the error of ``nav_k`` and
+``e-_k`` the error of the nominal just before the updates at ``t_k``. To first order
+
+    e-_{k+1} = Phi_{k+1} e+_k + w_k,    w_k ~ N(0, Qd_{k+1})
+    e+_k     = e-_k - dx_k               (nav_k = that nominal with dx_k injected)
+
+The injection adds ``dx`` to the nominal (position in metres north, east, down; the
+attitude by ``q <- dqbar(dx) (x) q``: :func:`inject`, the filter's own correction), so the
+error left is the error before it minus ``dx`` (exactly for the additive states, to first
+order for the attitude). The closed loop resets the error mean: given the data ``Z_k`` up
+to ``t_k``, ``e+_k`` has mean 0 and covariance ``P+_k``, and ``e-_{k+1}`` mean 0 and
+covariance ``P-_{k+1}``, with cross-covariance ``P+_k Phi_{k+1}^T``. Conditioning this
+Gaussian pair on all the data ``Z_n`` (the RTS step):
+
+    A_k   = P+_k Phi_{k+1}^T (P-_{k+1})^-1
+    dxs_k = E[e+_k | Z_n] = A_k (E[e-_{k+1} | Z_n] - 0) = A_k (dxs_{k+1} + dx_{k+1})
+    Ps_k  = P+_k + A_k (Ps_{k+1} - P-_{k+1}) A_k^T
+
+since ``e-_{k+1} = e+_{k+1} + dx_{k+1}`` and ``dx_{k+1}`` is known given ``Z_n``:
+``E[e-_{k+1} | Z_n] = dxs_{k+1} + dx_{k+1}`` and its covariance is ``Ps_{k+1}``. The last
+step starts it: ``dxs_{n-1} = 0``, ``Ps_{n-1} = P+_{n-1}``. The smoothed state is
+``nav_k`` with ``dxs_k`` injected, its covariance ``Ps_k``. With ``Ps_{k+1} <= P+_{k+1} <=
+P-_{k+1}`` the subtracted term is positive semi-definite: the smoother never reports a
+larger variance than the filter.
+
+``A_k^T = (P-_{k+1})^-1 Phi_{k+1} P+_k`` is a linear solve (no inverse) with the prior
+equilibrated to unit diagonal first, ``P- = D C D``: the 21 variances span some 14
+decades (attitude half-angles about 1e-9, gyro biases 1e-13, positions 1 to 100 m^2), the
+correlation matrix ``C`` does not. The gains depend on the forward pass only, so they are
+solved in batches of :data:`CHUNK` steps; the recursion itself is two 21 x 21 products per
+step.
+
+Between two records the nominal runs on without injection, so the smoothed correction is
+continuous: ``dxs_k`` at ``t_k`` (after the update) and ``dxs_{k+1} + dx_{k+1}`` just
+before ``t_{k+1}``. :func:`at_times` interpolates it linearly there; at a record's own time
+it is exact.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from .attitude import quat_mult
+from .earth import radii
+from .estimator import NavState
+from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, POS, VEL
+
+#: steps whose gains are solved in one batch (bounds the memory of the stacked matrices)
+CHUNK = 256
+#: the states whose smoothed covariance is kept in full: [dq, dr, dv]
+NAV_BLOCK = slice(0, 9)
+#: two times closer than this are the same epoch (s)
+SAME_TIME = 1e-9
+
+
+@dataclass(frozen=True)
+class Smoothed:
+    """The backward pass over ``n`` records.
+
+    Attributes
+    ----------
+    t : (n,) record times (s).
+    dx : (n, 21) smoothed error of each record's nominal ``nav`` (inject it to smooth).
+    dx_prior : (n, 21) the same for the nominal just before each record's update
+        (``dx + record.dx``): the correction's value at ``t_k`` approached from before.
+    var : (n, 21) diagonal of the smoothed covariance (in the record's error coordinates).
+    block : (n, b, b) smoothed covariance of the states ``block_states``.
+    block_states : slice of the 21 states kept in ``block`` (default [dq, dr, dv]).
+    """
+
+    t: np.ndarray
+    dx: np.ndarray
+    dx_prior: np.ndarray
+    var: np.ndarray
+    block: np.ndarray
+    block_states: slice
+
+
+def rts(records, block_states=NAV_BLOCK, chunk=CHUNK) -> Smoothed:
+    """The RTS smoother over a forward record (module docstring).
+
+    Parameters
+    ----------
+    records : sequence of :class:`~.estimator.StepRecord` in time order (only ``t``,
+        ``phi``, ``p_prior``, ``p_post`` and ``dx`` are read; any number of states).
+    block_states : slice of the states whose smoothed covariance is returned in full.
+    chunk : steps whose gains are solved together.
+
+    Returns
+    -------
+    Smoothed
+    """
+    n = len(records)
+    if n == 0:
+        raise ValueError("rts: the record is empty (was the filter run with record=True?)")
+    dim = records[-1].p_post.shape[0]
+    nb = len(range(dim)[block_states])
+    t = np.array([r.t for r in records], dtype=float)
+    if np.any(np.diff(t) <= 0.0):
+        raise ValueError("rts: record times must increase")
+    dxs = np.zeros((n, dim))
+    var = np.empty((n, dim))
+    blk = np.empty((n, nb, nb))
+    ps = records[-1].p_post
+    var[-1] = np.diagonal(ps)
+    blk[-1] = ps[block_states, block_states]
+    m = np.zeros(dim)
+    for hi in range(n - 1, 0, -chunk):
+        lo = max(0, hi - chunk)
+        gains = _gains(records, lo, hi)
+        for k in range(hi - 1, lo - 1, -1):
+            nxt = records[k + 1]
+            a = gains[k - lo]
+            m = a @ (m + nxt.dx)
+            ps = records[k].p_post + a @ (ps - nxt.p_prior) @ a.T
+            ps = 0.5 * (ps + ps.T)
+            dxs[k] = m
+            var[k] = np.diagonal(ps)
+            blk[k] = ps[block_states, block_states]
+    dx_prior = dxs + np.array([r.dx for r in records])
+    return Smoothed(t, dxs, dx_prior, var, blk, block_states)
+
+
+def _gains(records, lo, hi):
+    """``A_k`` for ``k = lo .. hi-1``, shape (hi - lo, 21, 21): one batched solve of the
+    equilibrated priors of the steps ``k + 1``."""
+    post = np.array([records[k].p_post for k in range(lo, hi)])
+    phi = np.array([records[k].phi for k in range(lo + 1, hi + 1)])
+    prior = np.array([records[k].p_prior for k in range(lo + 1, hi + 1)])
+    d = np.sqrt(np.einsum("kii->ki", prior))
+    if not np.all(d > 0.0):
+        k = lo + 1 + int(np.flatnonzero(~np.all(d > 0.0, axis=1))[0])
+        raise ValueError(f"rts: the prior covariance at t = {records[k].t!r} has a state "
+                         f"without variance")
+    corr = prior / (d[:, :, None] * d[:, None, :])
+    rhs = (phi @ post) / d[:, :, None]
+    try:
+        at = np.linalg.solve(corr, rhs)
+    except np.linalg.LinAlgError:        # a singular prior: the least-squares gain
+        at = np.array([np.linalg.lstsq(c, r, rcond=None)[0] for c, r in zip(corr, rhs)])
+    return np.swapaxes(at / d[:, :, None], 1, 2)
+
+
+def inject(nav: NavState, dx) -> NavState:
+    """``nav`` corrected by the error estimate ``dx``, as the filter corrects its nominal.
+
+    One state (``(4,)`` quaternion, ``(21,)`` ``dx``) or n states (``(n, 4)``, ``(n, 21)``)
+    alike: attitude ``q <- dqbar (x) q`` with ``dqbar = [dq, sqrt(1 - |dq|^2)]``; latitude,
+    longitude and height from the NED metres ``dr`` (radii at the uncorrected latitude);
+    ``v <- v + dv``; each total bias plus its random-walk and Gauss-Markov errors.
+    """
+    dx = np.asarray(dx, dtype=float)
+    dq = dx[..., ATT]
+    scalar = np.sqrt(np.maximum(1.0 - np.sum(dq * dq, axis=-1, keepdims=True), 0.0))
+    q = quat_mult(np.concatenate([dq, scalar], axis=-1), nav.quat)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    llh = np.array(nav.llh, dtype=float)
+    lat, h = llh[..., 0], llh[..., 2]
+    m, n = radii(lat)
+    dr = dx[..., POS]
+    out_llh = np.stack([lat + dr[..., 0] / (m + h),
+                        llh[..., 1] + dr[..., 1] / ((n + h) * np.cos(lat)),
+                        h - dr[..., 2]], axis=-1)
+    return NavState(q, out_llh, np.asarray(nav.vel_n) + dx[..., VEL],
+                    np.asarray(nav.gyro_bias) + dx[..., BG_RW] + dx[..., BG_GM],
+                    np.asarray(nav.accel_bias) + dx[..., BA_RW] + dx[..., BA_GM])
+
+
+def smoothed_states(records, smoothed: Smoothed) -> NavState:
+    """The smoothed states at the record times: each record's ``nav`` with its ``dxs``
+    injected; a NavState of (n, .) arrays."""
+    navs = NavState(*(np.array([getattr(r.nav, f) for r in records])
+                      for f in ("quat", "llh", "vel_n", "gyro_bias", "accel_bias")))
+    return inject(navs, smoothed.dx)
+
+
+@dataclass(frozen=True)
+class AtTimes:
+    """The smoothed correction at given times (:func:`at_times`).
+
+    Attributes
+    ----------
+    dx : (m, 21) corrections to inject into the forward nominal at each time.
+    block : (m, b, b) smoothed covariance of ``block_states`` of the record at or before
+        each time (NaN where not covered).
+    covered : (m,) False before the first record and after the last one, where ``dx`` is
+        zero: no later data, the forward state and covariance stand.
+    record : (m,) index of the record at that time, -1 between records or outside.
+    """
+
+    dx: np.ndarray
+    block: np.ndarray
+    covered: np.ndarray
+    record: np.ndarray
+
+
+def at_times(smoothed: Smoothed, t) -> AtTimes:
+    """The smoothed correction and covariance block at the times ``t`` (m,).
+
+    At a record's time (within SAME_TIME) its own ``dx`` and ``block``. Between records
+    ``k`` and ``k + 1`` the linear interpolation in time of ``dx_k`` and ``dx_prior_{k+1}``
+    (the correction is continuous there: no injection in between), and the block of record
+    ``k``: the covariance a forward filter reports between its covariance steps is that of
+    the last one (:class:`~.error_state_ekf.ErrorStateEkf` propagates it at the steps
+    only), so a smoothed row pairs with the same step's smoothed covariance.
+    """
+    t = np.asarray(t, dtype=float)
+    ts = smoothed.t
+    n = len(ts)
+    k = np.searchsorted(ts, t + SAME_TIME, side="right") - 1
+    on = (k >= 0) & (np.abs(t - ts[np.clip(k, 0, n - 1)]) <= SAME_TIME)
+    between = (k >= 0) & (k < n - 1) & ~on
+    dx = np.zeros((t.size, smoothed.dx.shape[1]))
+    nb = smoothed.block.shape[-1]
+    block = np.full((t.size, nb, nb), np.nan)
+    dx[on] = smoothed.dx[k[on]]
+    block[on] = smoothed.block[k[on]]
+    kb = k[between]
+    w = ((t[between] - ts[kb]) / (ts[kb + 1] - ts[kb]))[:, None]
+    dx[between] = (1.0 - w) * smoothed.dx[kb] + w * smoothed.dx_prior[kb + 1]
+    block[between] = smoothed.block[kb]
+    return AtTimes(dx, block, on | between, np.where(on, k, -1))

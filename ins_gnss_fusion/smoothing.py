@@ -1,0 +1,225 @@
+"""Post-processing of an offline run: the RTS-smoothed solution beside the forward one.
+
+:func:`smooth_run` runs :func:`ins_gnss_fusion.core.smoother.rts` backwards over the record
+of a forward run (:func:`ins_gnss_fusion.pipeline.run_filter` with ``record=True``) and
+gives the smoothed solution at the forward solution's rows, same columns, as a
+:class:`~ins_gnss_fusion.pipeline.RunResult`; :func:`write_outputs` writes it as
+``solution_smoothed.csv`` and puts its outage table beside the forward one in ``report.md``
+and ``metrics.json``. Every figure of it is post-processing: each epoch uses the data after
+it, which a filter running in real time cannot.
+
+Rows
+----
+The record has one step per covariance interval (0.05 s) and one at each update (the
+covariance steps restart there), the solution one row per output epoch (10 Hz), on IMU
+stamps. A row at a record's time (most of them on Turin) is that record's nominal with its
+smoothed correction injected, and its smoothed covariance: exact. A row between two records
+is the forward row's state (the filter's nominal there: nothing was injected between the
+two) with the correction interpolated linearly in time between them (over 0.05 s it changes
+by far less than its sigma), and the smoothed covariance of the earlier record: the forward
+row's covariance is that record's too, the filter propagates it at the steps only
+(:func:`~ins_gnss_fusion.core.smoother.at_times`). The rows after the last record (the last
+IMU samples, less than one interval) keep the forward state and sigmas: no data came after
+them.
+"""
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .core import smoother
+from .core.attitude import euler_from_quat, euler_rate_matrix, quat_from_euler
+from .core.estimator import NavState
+from .core.state import ATT, POS, VEL
+from .pipeline import RunResult
+from .solution import SOLUTION_COLUMNS
+
+#: the smoothed solution, beside ``solution.csv``
+SMOOTHED_FILE = "solution_smoothed.csv"
+#: what every table and line of the smoothed figures says it is
+POST = "post-processing"
+
+
+def smooth_run(result: RunResult, records) -> RunResult:
+    """The smoothed solution of the forward run ``result`` whose step record is
+    ``records``: same rows and columns, ``cov_blocks`` the smoothed [dq, dr, dv]
+    covariances, ``wall_time`` the smoother's own time (backward pass and rows), and
+    ``extras['smoothed']`` the :class:`~ins_gnss_fusion.core.smoother.Smoothed` pass."""
+    start = time.perf_counter()
+    sm = smoother.rts(records)
+    sol, blocks = smoothed_solution(result.solution, result.cov_blocks, records, sm)
+    wall = time.perf_counter() - start
+    return RunResult(sol, blocks, result.stats, wall, result.imu_steps,
+                     {"smoothed": sm, "records": len(records)})
+
+
+def smoothed_solution(sol, cov_blocks, records, sm):
+    """The solution dict and (n, 9, 9) covariance blocks of ``sm`` at the rows of the
+    forward solution ``sol`` (module docstring, Rows)."""
+    t = np.asarray(sol["t"], dtype=float)
+    at = smoother.at_times(sm, t)
+    rows = NavState(quat_from_euler(_cols(sol, "roll", "pitch", "yaw")),
+                    _cols(sol, "lat", "lon", "h"), _cols(sol, "vn", "ve", "vd"),
+                    _cols(sol, "bgx", "bgy", "bgz"), _cols(sol, "bax", "bay", "baz"))
+    nav = smoother.inject(rows, at.dx)
+    on = at.record >= 0
+    if np.any(on):
+        exact = smoother.smoothed_states([records[k] for k in at.record[on]],
+                                         _select(sm, at.record[on]))
+        nav = NavState(*(_put(getattr(nav, f), on, getattr(exact, f))
+                         for f in ("quat", "llh", "vel_n", "gyro_bias", "accel_bias")))
+    blocks = np.where(at.covered[:, None, None], at.block, np.asarray(cov_blocks, dtype=float))
+    euler = euler_from_quat(nav.quat)
+    e = euler_rate_matrix(euler)
+    eul_var = np.einsum("nij,njk,nik->ni", e, 4.0 * blocks[:, ATT, ATT], e)
+    values = np.column_stack([
+        t, nav.llh, nav.vel_n, euler, nav.gyro_bias, nav.accel_bias,
+        np.sqrt(np.einsum("nii->ni", blocks[:, POS, POS])),
+        np.sqrt(np.einsum("nii->ni", blocks[:, VEL, VEL])), np.sqrt(eul_var),
+        np.asarray(sol["gnss_on"], dtype=float)])
+    return {c: values[:, i].copy() for i, c in enumerate(SOLUTION_COLUMNS)}, blocks
+
+
+def _cols(sol, *names):
+    return np.column_stack([np.asarray(sol[c], dtype=float) for c in names])
+
+
+def _put(values, mask, new):
+    out = np.array(values, dtype=float)
+    out[mask] = new
+    return out
+
+
+def _select(sm, idx):
+    """The part of a smoothed pass at the record indices ``idx`` (for its corrections)."""
+    return smoother.Smoothed(sm.t[idx], sm.dx[idx], sm.dx_prior[idx], sm.var[idx],
+                             sm.block[idx], sm.block_states)
+
+
+# ----------------------------------------------------------------------------- outputs
+def write_outputs(out, smoothed: RunResult, forward_metrics, dataset, schedule, t_first_imu,
+                  extras, quiet=False):
+    """``solution_smoothed.csv`` in ``out``, the smoothed figures beside the forward ones in
+    ``report.md`` and under ``smoothed`` in ``metrics.json`` (written before by the forward
+    run's report); ``extras`` as for the forward report (its NEES series of the smoothed
+    solution, the data duration). Returns the smoothed solution's metrics."""
+    from .analysis.report import evaluate_solution
+    from .analysis.solution_io import to_jsonable, write_solution
+    out = Path(out)
+    write_solution(out / SMOOTHED_FILE, smoothed.solution)
+    extras = dict(extras, run_time_s=smoothed.wall_time)
+    metrics = evaluate_solution(smoothed.solution, dataset.ref, dataset.gnss, schedule,
+                                t_first_imu, extras)
+    has_truth = extras.get("nees") is not None
+    _insert_section(out / "report.md",
+                    _section(forward_metrics, metrics, smoothed, has_truth))
+    path = out / "metrics.json"
+    doc = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+    doc["smoothed"] = to_jsonable({
+        "what": f"{POST}: RTS smoother over the forward pass", "file": SMOOTHED_FILE,
+        "records": smoothed.extras.get("records"), "outages": metrics.get("outages"),
+        "accuracy": metrics.get("accuracy"), "nees": metrics.get("nees"),
+        "final_bias": metrics.get("final_bias"), "run": metrics.get("run")})
+    path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    if not quiet:
+        _print_summary(forward_metrics, metrics, out)
+    return metrics
+
+
+def _insert_section(report, lines):
+    """The section goes after the forward outage table (before the accuracy section), or
+    at the end of a report without one."""
+    text = report.read_text(encoding="utf-8") if report.exists() else ""
+    block = "\n".join(lines) + "\n"
+    anchor = "\n## Accuracy against"
+    i = text.find(anchor)
+    text = text.rstrip("\n") + "\n\n" + block if i < 0 else \
+        text[:i + 1] + block + "\n" + text[i + 1:]
+    report.write_text(text, encoding="utf-8")
+
+
+def _section(fwd, sm, smoothed, has_truth):
+    lines = [f"## Smoothed solution ({POST}) beside the forward filter", "",
+             f"`{SMOOTHED_FILE}` is **{POST}**, not what the filter gives in real time: a "
+             f"Rauch-Tung-Striebel smoother ran backwards over the forward pass (its "
+             f"transition, prior and posterior covariances and corrections at each of "
+             f"{smoothed.extras.get('records')} covariance steps), so each epoch also uses "
+             f"the fixes after it. The forward (real-time) columns are the table above.", ""]
+    lines += _outage_rows(fwd.get("outages"), sm.get("outages"))
+    on_f = (fwd.get("accuracy") or {}).get("gnss_on") or {}
+    on_s = (sm.get("accuracy") or {}).get("gnss_on") or {}
+    lines += [f"GNSS on, forward / smoothed ({POST}): horizontal RMS "
+              f"{_cell(on_f.get('horizontal_rms_m'), 'm')} / "
+              f"{_cell(on_s.get('horizontal_rms_m'), 'm')} m, vertical RMS "
+              f"{_cell(on_f.get('vertical_rms_m'), 'm')} / "
+              f"{_cell(on_s.get('vertical_rms_m'), 'm')} m.", ""]
+    lines += _nees_lines(fwd.get("nees") or {}, sm.get("nees") or {}, has_truth)
+    run = sm.get("run") or {}
+    rtf = run.get("real_time_factor")
+    lines += [f"Smoother ({POST}, after the forward run): {smoothed.wall_time:.2f} s for the "
+              f"backward pass and the rows"
+              + (f", {rtf:.0f}x real time." if rtf else "."), ""]
+    return lines
+
+
+def _nees_lines(fwd, sm, has_truth):
+    names = [n for n in ("position", "velocity", "attitude") if n in sm]
+    if not names:
+        return []
+    against = "the synthesized truth" if has_truth else "`ref` (diagonal sigmas)"
+    cells = [f"{n} {_cell(sm[n].get('mean'), '')} (forward "
+             f"{_cell((fwd.get(n) or {}).get('mean'), '')})" for n in names]
+    band = sm[names[0]]
+    return [f"Mean NEES against {against}, 3 dof, smoothed ({POST}) and forward: "
+            + "; ".join(cells) + f"; the 95 % band of the mean is "
+            f"[{_cell(band.get('band_low'), '')}, {_cell(band.get('band_high'), '')}]. The "
+            f"filter models the fixes' errors as white noise of the stated sigmas; errors of "
+            f"a real receiver against the reference (slowly varying, a height offset) are "
+            f"outside that model, and a smoother, with its smaller sigmas, shows them as a "
+            f"larger NEES.", ""]
+
+
+def _outage_rows(fwd, sm):
+    if not fwd or not sm:
+        return [f"No outages: no outage table ({POST}).", ""]
+    offs = [float(x) for x in sm["t_offs"]]
+    head = ["parameter"]
+    for off in offs:
+        head += [f"{off:g} s forward", f"{off:g} s smoothed ({POST})"]
+    lines = ["a(x), the mean over the outages of the RMS error from the outage start to "
+             "T_OFF (as above):", "", "| " + " | ".join(head) + " |",
+             "|" + "---|" * len(head)]
+    for p in sm["params"]:
+        unit = sm["units"][p]
+        row = [f"{p}, {unit}"]
+        for j in range(len(offs)):
+            row += [_cell(fwd["a"][p][j], unit), _cell(sm["a"][p][j], unit)]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines + [""]
+
+
+def _cell(x, unit):
+    if x is None or not np.isfinite(float(x)):
+        return "n/a"
+    x = float(x)
+    if unit == "rad":
+        return f"{x:.2e}"
+    if unit == "m":
+        return f"{x:.2f}"
+    if unit in ("m/s", "deg"):
+        return f"{x:.3f}"
+    return f"{x:.3g}"
+
+
+def _print_summary(fwd, sm, out):
+    print(f"wrote {out}/{SMOOTHED_FILE} ({POST}: RTS smoother)")
+    o_f, o_s = fwd.get("outages"), sm.get("outages")
+    if o_f and o_s:
+        cells = ", ".join(f"{t:g} s {_cell(a, 'm')}/{_cell(b, 'm')}" for t, a, b in
+                          zip(o_s["t_offs"], o_f["a"]["E_XYZ"], o_s["a"]["E_XYZ"]))
+        print(f"E_XYZ a(T_OFF) forward/smoothed ({POST}), m: {cells}")
+    run = sm.get("run") or {}
+    if run.get("run_time_s"):
+        print(f"smoother time {run['run_time_s']:.2f} s, real-time factor "
+              f"{run.get('real_time_factor') or float('nan'):.0f}x")
