@@ -1,0 +1,420 @@
+"""The paper's next step: an error-state sigma-point (cubature) filter, as an
+:class:`~.estimator.Estimator` beside :class:`~.error_state_ekf.ErrorStateEkf`.
+
+Same 21 error states (:mod:`~ins_gnss_fusion.core.state`), same nominal state, same
+measurement kinds, same per-kind chi-square gate and gate recovery, same closed loop; what
+differs is how the error covariance goes through the nonlinear models.
+
+The sigma points
+    The spherical-radial cubature rule (Arasaratnam and Haykin 2009): ``2 n`` points
+    ``+-sqrt(n) s_j``, ``s_j`` the columns of a square root of the covariance (Cholesky),
+    equal weights ``1 / 2n``. It is the unscented transform with ``alpha = 1, beta = 0,
+    kappa = 0`` (no centre weight): positive weights, so every covariance it forms is
+    positive semi-definite, and no tuning. An error point ``dx`` is a navigation state by
+    the closed loop's own injection (:meth:`ErrorStateEkf._inject`): ``q = [dq, sqrt(1 -
+    |dq|^2)] (x) qhat``, latitude ``+ dr_N / (M + h)``, longitude ``+ dr_E / ((N + h) cos
+    lat)``, height ``- dr_D``, velocity ``+ dv``, biases ``+ db``; the error of a state is
+    the inverse map (:func:`local_errors`). Points farther than ``|dq| = 1`` (an attitude
+    sigma above about 25 deg) are clipped to a half turn.
+Time propagation
+    The nominal state by :func:`mechanization.step` at the IMU rate: the EKF's own
+    ``predict`` (bias compensation, Gauss-Markov decay of the estimates). The covariance every ``cov_interval`` (the EKF's rule, and always up to an update): the
+    error points drawn at the start of the interval are carried over it by the same
+    mechanization, vectorized over the points (:func:`mechanize_points`, one call for all),
+    with the interval's mean compensated rate and specific force (the inputs the EKF's
+    ``F`` takes), each point compensated by its own bias errors (whose Gauss-Markov parts
+    decay as the model says); the centre point goes along, and the errors are taken
+    against it. With ``cov_interval = 0`` the points go through every IMU sample. (A batched
+    call per IMU sample within the interval would cost ten of them, 0.3 to 0.6 ms each on
+    the 2-core machine, too slow for 20x real time; ``test/test_ukf.py`` shows the
+    interval's mean gives the solution of every sample, as for the EKF.) The new covariance is the second moment of the propagated errors about
+    the nominal (the points' mean offset, second order in the covariance, is kept in the
+    covariance rather than moved into the nominal, which stays the mechanization's) plus
+    the process noise.
+Process noise
+    Additive: the EKF's own ``Qd`` (:func:`ekf.discretize` of ``F``, ``G`` at the mean rate
+    and specific force of the interval, sub-stepped as the EKF does). The noises enter the
+    mechanization linearly (added to the rate and the specific force; the bias models are
+    linear), so augmenting the points with the 18 noise states would only add the product
+    of an attitude error and a noise, negligible; and a noise point held over the interval
+    would miss the within-interval random walk (``q T^3 / 4`` instead of ``q T^3 / 3`` in
+    position) that the series of ``discretize`` has. Both filters thus have one ``Q``, and
+    a comparison of the two is a comparison of their treatment of the state nonlinearity.
+Measurement update
+    Each kind's own model (``Measurement.matrices``) is evaluated at sigma points, i.e. at
+    the nominal state moved by each error point: the first element ``z_i`` (measured minus
+    predicted there) is used. A kind sees the state through the :class:`Linearization`
+    only, which holds attitude, position, velocity and the *total* gyro bias: the points
+    are drawn in those 12 coordinates ``y = T dx`` (:data:`LIN_MAP`), and within them over
+    the coordinates the kind's Jacobian at the nominal touches (its support: position and
+    attitude for a GNSS fix, at most 12 points; velocity, attitude and gyro bias for a GNSS
+    velocity with a lever arm, at most 18; fewer when the lever arm lies along a body axis,
+    whose rotation does not move the antenna). The other states enter through their correlation with
+    those, ``Cov(dx, z) = P T_s^T P_ss^-1 Cov(y_s, z)``, exact for a Gaussian prior. From
+    the points: the mean innovation ``zbar``, its covariance ``S`` and the regression
+    ``G = Cov(z, y_s) P_ss^-1``; as the statistically linearized measurement ``H = G T_s``
+    with ``R' = S - H P H^T`` (``R`` plus the spread the regression leaves), the update is
+    the EKF's :func:`ekf.correct` (Cholesky solve, Joseph form), algebraically the UKF's
+    ``K = P_xz S^-1``, ``P - K S K^T``. That is how it is done: the EKF's own update
+    (stacking, per-kind gate, jump and recovery rules, residuals, record) runs on the
+    measurements seen through :class:`SigmaPointView`, whose ``matrices`` is this
+    statistical linearization; the kinds of one stamp stack with their cross-covariances
+    through ``H P H^T``, and a forced recovery applies the linearization with the inflated
+    covariance, as the EKF applies its Jacobian. With a tiny covariance the regression is
+    the Jacobian and the update the EKF's (``test/test_ukf.py``).
+Record
+    With ``record`` a :class:`~.estimator.StepRecord` per covariance step as the EKF's, with
+    ``phi`` the statistical linearization of the propagation (the regression of the
+    propagated error points on the drawn ones) and ``qd`` the additive noise.
+"""
+import math
+
+import numpy as np
+from scipy.linalg.lapack import dpotrf
+
+from . import earth, ekf
+from .attitude import dcm_from_quat
+from .error_state_ekf import MAX_COV_STEP, ErrorStateEkf
+from .estimator import StepRecord
+from .measurements import Linearization
+from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
+
+_A, _E2, _W = earth.A, earth.E2, earth.OMEGA_IE
+_AM = earth.A * (1.0 - earth.E2)
+
+#: number of linearization coordinates: dq, dr, dv and the total gyro bias error
+N_LIN = 12
+#: ``T`` (12 x 21): the error state to the coordinates a measurement kind can depend on
+LIN_MAP = np.zeros((N_LIN, N_STATES))
+LIN_MAP[0:9, 0:9] = np.eye(9)
+LIN_MAP[9:12, BG_RW] = np.eye(3)
+LIN_MAP[9:12, BG_GM] = np.eye(3)
+#: the error state to the total gyro and accelerometer bias errors (6 x 21)
+_BIAS_SUM = np.zeros((6, N_STATES))
+_BIAS_SUM[0:3, BG_RW] = _BIAS_SUM[0:3, BG_GM] = np.eye(3)
+_BIAS_SUM[3:6, BA_RW] = _BIAS_SUM[3:6, BA_GM] = np.eye(3)
+
+
+# ---------------------------------------------------------------------------------- points
+def square_root(P):
+    """A square root ``S`` (``S S^T = P``) of a symmetric positive semi-definite matrix:
+    the lower Cholesky factor, or from the eigen-decomposition (negative eigenvalues of
+    rounding set to zero) when that fails."""
+    L, info = dpotrf(P, lower=1, clean=1)
+    if info == 0:
+        return L
+    vals, vecs = np.linalg.eigh(0.5 * (P + P.T))
+    return vecs * np.sqrt(np.maximum(vals, 0.0))
+
+
+def cubature_points(P):
+    """The ``2 n`` cubature points of ``N(0, P)``: ``(n, 2n)`` columns ``+-sqrt(n) s_j``,
+    and the square root ``S`` they come from (each point has weight ``1 / 2n``)."""
+    S = square_root(P)
+    n = P.shape[0]
+    D = math.sqrt(n) * S
+    return np.hstack([D, -D]), S
+
+
+def _right_product(q):
+    """The 4 x 4 matrix ``M`` with ``M @ p == quat_mult(p, q)`` for any ``p``."""
+    q1, q2, q3, q4 = q
+    return np.array([[q4, -q3, q2, q1], [q3, q4, -q1, q2], [-q2, q1, q4, q3],
+                     [-q1, -q2, -q3, q4]])
+
+
+def _llh_scale(lat, h):
+    """``[1 / (M + h), 1 / ((N + h) cos lat), -1]``: metres north, east, down to the
+    latitude, longitude (rad) and height differences (the closed loop's convention)."""
+    m, n = earth.radii(lat)
+    return np.array([1.0 / (m + h), 1.0 / ((n + h) * math.cos(lat)), -1.0])
+
+
+def retract(x, dq, dr, dv):
+    """States ``x (+) dx`` of the error points: the closed loop's injection, vectorized.
+
+    Parameters
+    ----------
+    x : 10 floats ``(q1, q2, q3, q4, lat, lon, h, vn, ve, vd)``, the nominal state.
+    dq, dr, dv : (3, n) attitude (half-angle vector part), position (m NED) and velocity
+        (m/s NED) errors of n points.
+
+    Returns
+    -------
+    (10, n) array, the states (rows in the order of ``x``).
+    """
+    n = dq.shape[1]
+    err = np.empty((4, n))
+    err[0:3] = dq
+    err[3] = np.sqrt(np.maximum(1.0 - (dq * dq).sum(axis=0), 0.0))
+    out = np.empty((10, n))
+    q = _right_product(x[0:4]) @ err                  # [dq, sqrt(1 - |dq|^2)] (x) q
+    out[0:4] = q / np.sqrt((q * q).sum(axis=0))
+    out[4:7] = np.array(x[4:7])[:, None] + _llh_scale(x[4], x[6])[:, None] * dr
+    out[7:10] = np.array(x[7:10])[:, None] + dv
+    return out
+
+
+def local_errors(states):
+    """The errors (9, n) ``[dq, dr, dv]`` of states (10, n) against the first one (the
+    inverse of :func:`retract` there): ``dq`` the vector part of ``q_i (x) q_0^-1`` with a
+    non-negative scalar part, ``dr`` the curvilinear difference in metres with the radii of
+    the first state (:func:`earth.llh_delta_to_ned`), ``dv`` the velocity difference."""
+    ref = states[:, 0].tolist()
+    q_ref = ref[0:4]
+    err = _right_product((-q_ref[0], -q_ref[1], -q_ref[2], q_ref[3])) @ states[0:4]
+    out = np.empty((9, states.shape[1]))
+    out[0:3] = err[0:3] * np.where(err[3] < 0.0, -1.0, 1.0)
+    d = states[4:10] - states[4:10, 0:1]
+    d[1] = (d[1] + math.pi) % (2.0 * math.pi) - math.pi        # longitude across +-pi
+    out[3:6] = d[0:3] / _llh_scale(ref[4], ref[6])[:, None]
+    out[6:9] = d[3:6]
+    return out
+
+
+def mechanize_points(states, gyro, accel, dt):
+    """:func:`mechanization.step` for n states at once (the same equations, term for term).
+
+    Parameters
+    ----------
+    states : (10, n) states, rows in the order of the mechanization's state.
+    gyro, accel : (3, n) compensated ``omega_ib_b`` (rad/s) and ``f_b`` (m/s^2) of each.
+    dt : float, the interval (s).
+
+    Two details differ, below rounding for the differences between points: the longitude
+    is not wrapped (:func:`local_errors` wraps the differences), and the tiny rotation of
+    the navigation frame ``s`` is taken as ``[-omega_in dt / 2, 1]``, which the
+    normalization makes exact to ``|omega_in dt|^3`` (below 1e-17 rad at 20 Hz).
+    """
+    q1, q2, q3, q4, lat, lon, h, vn, ve, vd = states
+    sl = np.sin(lat)
+    cl = np.cos(lat)
+    s2 = sl * sl
+    w = 1.0 - _E2 * s2
+    sw = np.sqrt(w)
+    rm = _AM / (w * sw)
+    inv_nh = sw / (_A + h * sw)                       # 1 / (N + h)
+    wie_n = _W * cl
+    wie_d = -_W * sl
+    wen_n = ve * inv_nh
+    wen_e = vn / (-(rm + h))
+    wen_d = -wen_n * (sl / cl)
+    hdt = -0.5 * dt
+    n1, n2, n3, n4 = _rotate_points((q1, q2, q3, q4), gyro * dt, (
+        (wie_n + wen_n) * hdt, wen_e * hdt, (wie_d + wen_d) * hdt))
+    fn, fe, fd = _mean_force((q1, q2, q3, q4), (n1, n2, n3, n4), accel)
+    # velocity
+    g = (earth.G0 * (1.0 + earth.G_A1 * s2 + earth.G_A2 * s2 * s2)
+         + h * (earth.G_A3 + earth.G_A4 * s2) + earth.G_A5 * h * h)
+    cx, cz = 2.0 * wie_n + wen_n, 2.0 * wie_d + wen_d
+    vn1 = vn + (fn - (wen_e * vd - cz * ve)) * dt
+    ve1 = ve + (fe - (cz * vn - cx * vd)) * dt
+    vd1 = vd + (fd + g - (cx * ve - wen_e * vn)) * dt
+    # position
+    h1 = h - (0.5 * dt) * (vd + vd1)
+    hm = 0.5 * (h + h1)
+    lat1 = lat + (0.5 * dt) * (vn + vn1) / (rm + hm)
+    latm = 0.5 * (lat + lat1)
+    slm = np.sin(latm)
+    rnm = _A / np.sqrt(1.0 - _E2 * slm * slm)
+    lon1 = lon + (0.5 * dt) * (ve + ve1) / ((rnm + hm) * np.cos(latm))
+    return np.array([n1, n2, n3, n4, lat1, lon1, h1, vn1, ve1, vd1])
+
+
+def _rotate_points(q, angle, s):
+    """``r (x) q (x) s`` normalized: ``r`` the quaternion of the body rotation vectors
+    ``angle`` (3, n), ``s = [s_v, 1]`` the navigation frame's (vector parts ``s``)."""
+    q1, q2, q3, q4 = q
+    gx, gy, gz = angle
+    a = np.sqrt(gx * gx + gy * gy + gz * gz)
+    k = np.sin(0.5 * a) / np.maximum(a, 1e-300)
+    r1, r2, r3, r4 = gx * k, gy * k, gz * k, np.cos(0.5 * a)
+    s1, s2, s3 = s
+    p1 = q4 * s1 + q1 - (q2 * s3 - q3 * s2)
+    p2 = q4 * s2 + q2 - (q3 * s1 - q1 * s3)
+    p3 = q4 * s3 + q3 - (q1 * s2 - q2 * s1)
+    p4 = q4 - (q1 * s1 + q2 * s2 + q3 * s3)
+    n1 = r4 * p1 + p4 * r1 - (r2 * p3 - r3 * p2)
+    n2 = r4 * p2 + p4 * r2 - (r3 * p1 - r1 * p3)
+    n3 = r4 * p3 + p4 * r3 - (r1 * p2 - r2 * p1)
+    n4 = r4 * p4 - (r1 * p1 + r2 * p2 + r3 * p3)
+    inv = 1.0 / np.sqrt(n1 * n1 + n2 * n2 + n3 * n3 + n4 * n4)
+    return n1 * inv, n2 * inv, n3 * inv, n4 * inv
+
+
+def _mean_force(q, n, accel):
+    """``0.5 (A(q)^T + A(n)^T) f``: the specific force (3, n) in NED with the mean C_b^n of
+    the step's two ends (A as in :mod:`~ins_gnss_fusion.core.attitude`)."""
+    q1, q2, q3, q4 = q
+    n1, n2, n3, n4 = n
+    fx, fy, fz = accel
+    xx, yy, zz, ww = q1 * q1 + n1 * n1, q2 * q2 + n2 * n2, q3 * q3 + n3 * n3, q4 * q4 + n4 * n4
+    xy, xz, yz = q1 * q2 + n1 * n2, q1 * q3 + n1 * n3, q2 * q3 + n2 * n3
+    wx, wy, wz = q4 * q1 + n4 * n1, q4 * q2 + n4 * n2, q4 * q3 + n4 * n3
+    return ((0.5 * (ww + xx - yy - zz)) * fx + (xy - wz) * fy + (xz + wy) * fz,
+            (xy + wz) * fx + (0.5 * (ww - xx + yy - zz)) * fy + (yz - wx) * fz,
+            (xz - wy) * fx + (yz + wx) * fy + (0.5 * (ww - xx - yy + zz)) * fz)
+
+
+# ---------------------------------------------------------------------------------- filter
+class ErrorStateUkf(ErrorStateEkf):
+    """Closed-loop INS/GNSS error-state cubature Kalman filter (module docstring).
+
+    The parameters are the EKF's (:class:`~.error_state_ekf.ErrorStateEkf`, with its
+    :class:`~.error_state_ekf.EkfConfig`). Inherited: ``predict`` (the nominal state, the
+    bias estimates and the sums of the interval's rate and force, ``_acc``), the update's
+    stacking, gates and recovery, the injection, snapshots (extended by the interval's start
+    state). Its own: the covariance propagation (``_propagate_cov``, which ``predict`` and
+    ``update`` call) and each kind's matrices (:class:`SigmaPointView`).
+    """
+
+    def __init__(self, config, t0, nav0, P0, record=False):
+        super().__init__(config, t0, nav0, P0, record)
+        # the nominal state at the start of the covariance interval (the EKF's ``predict``
+        # integrates the nominal and sums the interval's rate and force, and calls
+        # ``_propagate_cov`` when it is due)
+        self._start = self._x
+        self._gm_tau = np.concatenate([self._gyro_tau, self._accel_tau])
+        self._scale_inv = np.zeros((6, 6))
+        self._scale_inv[0:3, 0:3], self._scale_inv[3:6, 3:6] = self._sg_inv, self._sa_inv
+        self._points = None         # during an update: support -> its sigma points
+
+    # ------------------------------------------------------------------ state access
+    def snapshot(self):
+        # the EKF's tuple first (its first element is the time, which the sequencer reads)
+        return super().snapshot() + (self._start,)
+
+    def restore(self, snap):
+        super().restore(snap[:-1])
+        self._start = snap[-1]
+
+    # ------------------------------------------------------------------ prediction
+    def _propagate_cov(self):
+        T, sw0, sw1, sw2, sf0, sf1, sf2, _ = self._acc
+        if T <= 0.0:
+            return
+        w, f = np.array([sw0, sw1, sw2]) / T, np.array([sf0, sf1, sf2]) / T   # the means
+        # the Gauss-Markov bias errors decay over the interval: their mean factor over it
+        # and the factor at its end
+        gm_end = np.exp(-T / self._gm_tau)
+        gm_mean = (1.0 - gm_end) * self._gm_tau / T
+        D0, S = cubature_points(self._P)
+        D1 = self._propagate_points(self._start, D0, w, f, T, gm_mean, gm_end)
+        qd = self._process_noise(w, f, T)
+        P = D1 @ D1.T / D1.shape[1] + qd
+        P = 0.5 * (P + P.T)
+        if self.record is not None:
+            half = D0.shape[1] // 2
+            slope = (D1[:, :half] - D1[:, half:]) / (2.0 * math.sqrt(half))
+            phi = np.linalg.lstsq(S.T, slope.T, rcond=None)[0].T   # slope S^-1
+            self.record.append(StepRecord(self.t, phi, qd, P, P, self.nav))
+        self._P = P
+        self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+        self._start = self._x
+
+    def _propagate_points(self, x0, D0, w, f, T, gm_mean, gm_end):
+        """The error points ``D0`` (21, m) drawn at ``x0`` carried over ``T`` by the
+        mechanization with the mean rate ``w`` and force ``f`` (in sub-steps of at most
+        MAX_COV_STEP), each point compensated by its own bias errors (their Gauss-Markov
+        parts with the factors ``gm_mean`` over the interval, ``gm_end`` at its end)."""
+        Dc = np.hstack([np.zeros((N_STATES, 1)), D0])           # the centre goes along
+        factor = np.ones(N_STATES)
+        factor[BG_GM], factor[BA_GM] = gm_mean[0:3], gm_mean[3:6]
+        bias = (_BIAS_SUM * factor) @ Dc                        # (6, m + 1) gyro, accel
+        if self._scaled:
+            bias = self._scale_inv @ bias
+        inputs = np.concatenate([w, f])[:, None] - bias
+        n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
+        states = retract(x0, Dc[ATT], Dc[POS], Dc[VEL])
+        for _ in range(n):
+            states = mechanize_points(states, inputs[0:3], inputs[3:6], T / n)
+        factor[BG_GM], factor[BA_GM] = gm_end[0:3], gm_end[3:6]
+        D1 = D0 * factor[:, None]                  # the bias errors: their linear model
+        D1[0:9] = local_errors(states)[:, 1:]
+        return D1
+
+    def _process_noise(self, w, f, T):
+        """The EKF's ``Qd`` over ``T`` (F, G at the end state, the mean rate and force),
+        in sub-steps of at most MAX_COV_STEP."""
+        x = self._x
+        mat_nb = dcm_from_quat(np.array(x[0:4])).T
+        F, G = ekf.error_dynamics(mat_nb, x[4:7], x[7:10], w, f, self._gyro_tau,
+                                  self._accel_tau, self._sg_inv, self._sa_inv)
+        n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
+        phi, qd = ekf.discretize(F, G, self._q_psd, T / n)
+        qd_all = qd
+        for _ in range(n - 1):
+            qd_all = phi @ qd_all @ phi.T + qd
+        return qd_all
+
+    # ------------------------------------------------------------------ update
+    def update(self, measurements):
+        """Apply measurements stamped at :attr:`t` in one stacked correction: the EKF's
+        update (gate, recovery, correction, injection) on each kind's statistical
+        linearization over the sigma points (module docstring)."""
+        self._propagate_cov()
+        self._points = {}
+        try:
+            return super().update([SigmaPointView(m, self) for m in measurements])
+        finally:
+            self._points = None
+            self._start = self._x           # the next interval starts after the correction
+
+    def statistical_matrices(self, m, lin):
+        """``(zbar, H, R')`` of measurement ``m`` from its sigma points about the current
+        state (``lin`` its linearization; the points from the current covariance)."""
+        z0, H0, R = m.matrices(lin)
+        # the coordinates the kind's Jacobian touches (a gyro bias column: the total bias)
+        support = np.flatnonzero(np.any(np.abs(H0) @ LIN_MAP.T != 0.0, axis=0))
+        if support.size == 0:
+            return np.asarray(z0, dtype=float), np.zeros_like(H0), R
+        key = tuple(support)
+        points = self._points if self._points is not None else {}
+        if key not in points:
+            P_ss = (LIN_MAP @ self._P @ LIN_MAP.T)[np.ix_(support, support)]
+            Y_s, _ = cubature_points(P_ss)
+            Y = np.zeros((N_LIN, Y_s.shape[1]))
+            Y[support] = Y_s
+            points[key] = (Y_s, P_ss, self._linearizations(Y))
+        Y_s, P_ss, lins = points[key]
+        Z = np.column_stack([m.matrices(p)[0] for p in lins])
+        zbar = Z.mean(axis=1)
+        dZ = Z - zbar[:, None]
+        n_pts = Z.shape[1]
+        cov_yz = -(Y_s @ dZ.T) / n_pts                 # Cov(y_s, h), h = measured - z
+        G = np.linalg.lstsq(P_ss, cov_yz, rcond=None)[0].T     # Cov(z, y_s) P_ss^-1
+        # R' = S - G P_ss G^T, S = Cov(z) + R
+        R_eff = dZ @ dZ.T / n_pts - G @ P_ss @ G.T + R
+        return zbar, G @ LIN_MAP[support], 0.5 * (R_eff + R_eff.T)
+
+    def _linearizations(self, Y):
+        """The :class:`Linearization` of the nominal state moved by each point ``Y`` (12, m)
+        of the linearization coordinates."""
+        states = retract(self._x, Y[0:3], Y[3:6], Y[6:9]).T
+        mat_nb = np.swapaxes(dcm_from_quat(states[:, 0:4]), 1, 2)
+        llh, vel = states[:, 4:7], states[:, 7:10]
+        dbg = Y[9:12]
+        omega = (np.array(self._rate)[:, None] - self._sg_inv @ dbg).T
+        bias = (np.array(self._bg)[:, None] + dbg).T
+        sg = self._sg_inv
+        return [Linearization(mat_nb[i], llh[i], vel[i], omega[i], sg, bias[i])
+                for i in range(Y.shape[1])]
+
+
+class SigmaPointView:
+    """A measurement as the sigma-point filter presents it to the EKF's update: the kind's
+    own attributes (``kind``, ``dof``, ``order``, ``states``, ...), and ``matrices(lin)``
+    giving its statistical linearization over the sigma points
+    (:meth:`ErrorStateUkf.statistical_matrices`) instead of the Jacobian at ``lin``."""
+
+    __slots__ = ("measurement", "_filter")
+
+    def __init__(self, measurement, ukf):
+        self.measurement = measurement
+        self._filter = ukf
+
+    def __getattr__(self, name):
+        return getattr(self.measurement, name)
+
+    def matrices(self, lin):
+        return self._filter.statistical_matrices(self.measurement, lin)
