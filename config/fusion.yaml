@@ -99,6 +99,10 @@ ins_gnss_fusion:
       nhc_min_speed: 2.0
       # NHC only below this yaw rate [rad/s]; default 0.3
       nhc_max_rate: 0.3
+      # the IMU's roll, pitch, yaw (FRD) in the frame of the NHC, whose x axis is the direction the
+      #   vehicle moves in: a residual misalignment that imu.mount_rpy does not take out; calibrate
+      #   estimates it from a drive [rad]; default [0.0, 0.0, 0.0]
+      nhc_mount_rpy: [0.0, 0.0, 0.0]
     imu:
       # orientation of the IMU frame in base_link (roll, pitch, yaw, REP-103, in the convention of
       #   imu_convention; with flu as in /tf_static): the IMU data are rotated into the vehicle
@@ -106,6 +110,12 @@ ins_gnss_fusion:
       mount_rpy: [0.0, 0.0, 0.0]
       # added to every IMU stamp (IMU stamps 0.25 s late: -0.25) [s]; default 0.0
       time_offset: 0.0
+      # the gyros' full scale (datasheet; 2000 deg/s = 34.9): a sample with an axis at it is
+      #   saturated, refused and bridged as an IMU gap; 0: not stated [rad/s]; default 0.0
+      gyro_range: 0.0
+      # the accelerometers' full scale (16 g = 156.9), as imu.gyro_range; 0: not stated [m/s^2];
+      #   default 0.0
+      accel_range: 0.0
       # gyro angle random walk (W_arw) [rad/s/sqrt(Hz)]; default [0.0003, 0.0003, 0.0003]
       gyro_arw: [0.0003, 0.0003, 0.0003]
       # accelerometer velocity random walk (W_vrw) [m/s^2/sqrt(Hz)]; default [0.002, 0.002, 0.002]
@@ -160,6 +170,10 @@ ins_gnss_fusion:
       # floor of the N, E, D one-sigma of a GNSS velocity [m/s]; default [0.02, 0.02, 0.02]
       vel_std_min: [0.02, 0.02, 0.02]
     filter:
+      # the estimator: 'ekf' (the paper's error-state EKF) or 'ukf' (the error-state sigma-point
+      #   filter of the same 21 states: cubature points through the mechanization and the
+      #   measurement models, core/ukf.py); default ekf
+      type: ekf
       # covariance propagation interval (0: every IMU sample); 10 samples at 200 Hz, 5 at 100 Hz
       #   [s]; default 0.05
       cov_interval: 0.05
@@ -167,9 +181,27 @@ ins_gnss_fusion:
       history: 2.0
       # IMU interval counted as a gap [s]; default 0.1
       max_imu_gap: 0.1
+      # over an IMU gap (an interval above max_imu_gap) the motion was not measured: the velocity
+      #   variance grows by (this x gap)^2 and the position's by (this x gap^2 / 2)^2 (a car's
+      #   manoeuvre) [m/s^2]; default 2.0
+      gap_accel_std: 2.0
+      # over an IMU gap the attitude variance grows by (this x gap)^2 (the turn rate not measured)
+      #   [rad/s]; default 0.2
+      gap_rate_std: 0.2
+      # an IMU gap longer than this ends the solution: the filter is re-initialized from the GNSS
+      #   (auto-initialization, whatever initial_state.mode says: the stated state was the start's)
+      #   [s]; default 5.0
+      reinit_gap: 5.0
       # chi-square gate of each 3-dof innovation; 0 disables the gate; default 0.9999
       gate_probability: 0.9999
       # after this long of consecutive gate rejections of one kind (GNSS position or velocity),
       #   inflate its states' covariance by the innovation and apply it (re-anchor; counted as
       #   forced) [s]; default 5.0
       gate_reset_time: 5.0
+      # a refused GNSS kind whose innovation stepped between two fixes by more than the INS can
+      #   drift in that time is a GNSS jump: it is refused (not forced) until a fix fits again or
+      #   for at most this long, then re-anchored as after gate_reset_time [s]; default 10.0
+      jump_time: 10.0
+      # a step of the GNSS position smaller than this is never a jump (it is a drift, or a noise
+      #   figure stated too small) [m]; default 1.0
+      jump_min: 1.0

@@ -49,6 +49,12 @@ class Progress:
         self.stream.flush()
 
 
+def _about(path, exc):
+    """``'<path>: <error>'``, the path once (the bag readers' errors name it already)."""
+    text = str(exc)
+    return text if text.startswith(str(path)) else f"{path}: {text}"
+
+
 def _prepare_out_dir(path, force):
     out = Path(path)
     if out.exists() and not out.is_dir():
@@ -88,9 +94,11 @@ _FILE_FIELDS = {"initial_state.att_std": "ini_align_err", "imu.gyro_arw": "arw",
 _COVARIANCE_ONLY = ("initial_state.att_std",)
 
 
-def _load_params(path, dataset=None, error_free=False, ins_only=False):
+def _load_params(path, dataset=None, error_free=False, ins_only=False, aids=False):
     """The parameters of a run: the Turin profile when the run is on the Turin dataset (the
     Ekinox figures of its IMU file when one is given), then the user's file over them.
+    ``aids``: ZUPT, ZARU and NHC on (on Turin its aids profile, turin_aids_parameters),
+    over the file.
 
     A figure of the IMU file the filter cannot use is refused in one line naming the file's
     field; with ``ins_only`` (no GNSS: the covariance only gives the sigma columns) an
@@ -98,9 +106,9 @@ def _load_params(path, dataset=None, error_free=False, ins_only=False):
     from . import config
     values = {}
     if dataset is not None:
-        from .data.turin import turin_parameters
-        values.update(turin_parameters(dataset.params) if dataset.imu is not None
-                      else turin_parameters())
+        from .data.turin import turin_aids_parameters, turin_parameters
+        profile = turin_aids_parameters if aids else turin_parameters
+        values.update(profile(dataset.params) if dataset.imu is not None else profile())
         if error_free and dataset.imu is None:
             # an error-free synthesized IMU has no static bias to remove
             values.update({"imu.gyro_bias": [0.0] * 3, "imu.accel_bias": [0.0] * 3})
@@ -113,6 +121,8 @@ def _load_params(path, dataset=None, error_free=False, ins_only=False):
             values.update(config.load_params_file(path))
         except ValueError as exc:
             raise UsageError(str(exc)) from None
+    if aids:
+        values.update({"aids.zupt": True, "aids.zaru": True, "aids.nhc": True})
     try:
         return config.validate(values)
     except ValueError as exc:
@@ -150,8 +160,9 @@ PURE_INERTIAL_VARIANCE = 1e-12
 
 
 def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_only=False,
-                progress=None):
-    """The offline run on a dataset; returns the pipeline's RunResult."""
+                progress=None, record=False):
+    """The offline run on a dataset; returns the pipeline's RunResult (with the filter's
+    step record in ``extras['record']`` when ``record``, for the smoother)."""
     from . import pipeline
     t0 = float(imu.t[0])
     if ins_only:
@@ -169,7 +180,7 @@ def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_onl
     # the first sample fixes the time of the initial state (and its output row), as in the
     # node: the same rows as a replay of the same data
     result = pipeline.run_filter(params, t0, nav, P0, imu.t, imu.gyro, imu.accel,
-                                 measurements, output_rate, progress)
+                                 measurements, output_rate, progress, record=record)
     if not ins_only and len(schedule):
         # inside an outage GNSS is off even in the second after its last fix
         sol = result.solution
@@ -263,14 +274,19 @@ def cmd_run(args):
     dataset = _load_dataset(args)
     schedule = _load_schedule(args.outages)
     params = _load_params(args.params, dataset, error_free=args.imu_errors == "none",
-                          ins_only=args.ins_only)
+                          ins_only=args.ins_only, aids=args.aids)
+    if args.filter is not None:         # over the parameters file's filter.type
+        from .config import validate
+        params = validate({**params.values, "filter.type": args.filter})
     imu, synth = _imu_source(dataset, args.imu_errors, args.seed)
     print(f"IMU: {imu.source}", file=sys.stderr)
     result = run_offline(dataset, imu, synth, schedule, params, args.output_rate,
-                         args.ins_only, Progress("filter"))
+                         args.ins_only, Progress("filter"), record=args.smooth)
     run_time = time.perf_counter() - t_start
     duration = float(imu.t[-1] - imu.t[0])
-    meta = {"mode": "offline run", "filter": "ekf", "ins_only": bool(args.ins_only),
+    meta = {"mode": "offline run", "filter": params["filter.type"],
+            "aids": [k for k in ("zupt", "zaru", "nhc") if params[f"aids.{k}"]],
+            "ins_only": bool(args.ins_only),
             "imu": _imu_meta(imu, synth, args.seed, args.imu_errors),
             "outages": schedule.to_dict(), "t_first_imu": float(imu.t[0]),
             "run_time_s": run_time, "filter_time_s": result.wall_time,
@@ -282,13 +298,27 @@ def cmd_run(args):
     extras["data_duration_s"] = duration
     if args.force and out.is_dir():
         _clear_outputs(out)
-    _write_outputs(out, result.solution, dataset, schedule, float(imu.t[0]), extras, meta)
+    metrics = _write_outputs(out, result.solution, dataset, schedule, float(imu.t[0]), extras,
+                             meta)
+    if args.smooth:
+        _write_smoothed(out, result, metrics, dataset, schedule, imu, synth, duration)
     return 0
+
+
+def _write_smoothed(out, result, metrics, dataset, schedule, imu, synth, duration):
+    """``run --smooth``: the RTS-smoothed solution (post-processing) beside the forward one."""
+    from . import smoothing
+    smoothed = smoothing.smooth_run(result, result.extras.pop("record"))
+    print(f"smoother: {smoothed.extras['records']} covariance steps in "
+          f"{smoothed.wall_time:.1f} s", file=sys.stderr)
+    extras = _extras(smoothed, imu, synth, dataset)
+    extras["data_duration_s"] = duration
+    smoothing.write_outputs(out, smoothed, metrics, dataset, schedule, float(imu.t[0]), extras)
 
 
 #: what run, evaluate and replay write into --out; --force replaces these and nothing else
 OUTPUT_FILES = ("solution.csv", "solution.meta.json", "report.md", "metrics.json", "*.png",
-                "fusion_node.params.yaml")
+                "fusion_node.params.yaml", "solution_smoothed.csv")
 OUTPUT_DIRS = ("output_bag", "logs")
 
 
@@ -358,7 +388,7 @@ def _evaluate_on_bag(args, sol, out):
         arrays = read_bag_arrays(args.bag, imu_topic=args.imu_topic, fix_topic=args.fix_topic,
                                  vel_topic=args.vel_topic)
     except (BagError, OSError, ValueError) as exc:
-        raise UsageError(f"{args.bag}: {exc}") from None
+        raise UsageError(_about(args.bag, exc)) from None
     if not arrays["gnss"]:
         raise UsageError(f"{args.bag}: no GNSS topic {args.fix_topic} or {args.vel_topic}")
     params = _load_params(args.params) if args.params else config.validate()
@@ -458,7 +488,7 @@ def cmd_calibrate(args):
                             vel_topic=args.vel_topic, convention=args.convention,
                             min_standstill=args.min_standstill)
     except (BagError, ValueError, OSError) as exc:
-        raise UsageError(f"{args.bag}: {exc}") from None
+        raise UsageError(_about(args.bag, exc)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     write_params_yaml(cal, out)
     print(calibration_report(cal))
@@ -492,10 +522,14 @@ def cmd_replay(args):
         arrays = read_bag_arrays(bag, imu_topic=topics[0], fix_topic=topics[1],
                                  vel_topic=topics[2])
     except (BagError, OSError, ValueError) as exc:
-        raise UsageError(f"{bag}: {exc}") from None
+        raise UsageError(_about(bag, exc)) from None
     if not arrays["imu"]:
+        inventory = arrays["topics"]
+        if topics[0] in inventory:
+            raise UsageError(f"{bag}: no messages on {topics[0]} (the bag holds "
+                             f"{sum(n for _, n in inventory.values())} messages in all)")
         raise UsageError(f"{bag}: no IMU topic {topics[0]} (has "
-                         f"{', '.join(sorted(arrays['topics'])) or 'no topics'}; --imu-topic)")
+                         f"{', '.join(sorted(inventory)) or 'no topics'}; --imu-topic)")
     if not arrays["gnss"]:
         raise UsageError(f"{bag}: neither {topics[1]} nor {topics[2]} is in the bag "
                          f"(--fix-topic, --vel-topic)")
@@ -759,8 +793,18 @@ def build_parser():
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--outages", default="none", help="outage schedule YAML, or none")
     r.add_argument("--params", default=None, help="parameters YAML (config/fusion.yaml)")
+    r.add_argument("--filter", choices=("ekf", "ukf"), default=None,
+                   help="the estimator (parameter filter.type): ekf, the paper's EKF, or "
+                        "ukf, the sigma-point filter (default: the parameters' value, ekf)")
+    r.add_argument("--aids", action="store_true",
+                   help="land-vehicle aids on (aids.zupt, aids.zaru, aids.nhc; on Turin its "
+                   "aids profile with the NHC misalignment): the paper's run has none")
     r.add_argument("--ins-only", action="store_true", help="mechanization only, no GNSS")
     r.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
+    r.add_argument("--smooth", action="store_true",
+                   help="also the RTS-smoothed solution (post-processing, uses the data after "
+                   "each epoch): solution_smoothed.csv, same columns, and its outage table "
+                   "beside the forward one in report.md")
     r.add_argument("--out", required=True)
     r.set_defaults(func=cmd_run)
 
@@ -837,6 +881,8 @@ def build_parser():
     e.add_argument("--imu-topic", default="/imu/data")
     e.add_argument("--out", required=True)
     e.set_defaults(func=cmd_evaluate)
+    from .batch import register as register_batch
+    register_batch(sub)
     return p
 
 

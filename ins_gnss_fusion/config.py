@@ -128,12 +128,21 @@ PARAMETERS = (
           "velocity", "floats", "pos"),
     Param("aids.nhc_min_speed", 2.0, "m/s", "NHC only above this speed", "float", "nonneg"),
     Param("aids.nhc_max_rate", 0.3, "rad/s", "NHC only below this yaw rate", "float", "pos"),
+    Param("aids.nhc_mount_rpy", [0.0, 0.0, 0.0], "rad", "the IMU's roll, pitch, yaw (FRD) in "
+          "the frame of the NHC, whose x axis is the direction the vehicle moves in: a "
+          "residual misalignment that imu.mount_rpy does not take out; calibrate estimates "
+          "it from a drive", "vec3"),
     # --- sensor error model (FRD body, per axis x, y, z)
     Param("imu.mount_rpy", [0.0, 0.0, 0.0], "rad", "orientation of the IMU frame in base_link "
           "(roll, pitch, yaw, REP-103, in the convention of imu_convention; with flu as in "
           "/tf_static): the IMU data are rotated into the vehicle frame", "vec3"),
     Param("imu.time_offset", 0.0, "s", "added to every IMU stamp (IMU stamps 0.25 s late: "
           "-0.25)", "float"),
+    Param("imu.gyro_range", 0.0, "rad/s", "the gyros' full scale (datasheet; 2000 deg/s = "
+          "34.9): a sample with an axis at it is saturated, refused and bridged as an IMU "
+          "gap; 0: not stated", "float", "nonneg"),
+    Param("imu.accel_range", 0.0, "m/s^2", "the accelerometers' full scale (16 g = 156.9), "
+          "as imu.gyro_range; 0: not stated", "float", "nonneg"),
     Param("imu.gyro_arw", _g("gyro_arw"), "rad/s/sqrt(Hz)", "gyro angle random walk (W_arw)",
           "vec3", "nonneg"),
     Param("imu.accel_vrw", _g("accel_vrw"), "m/s^2/sqrt(Hz)", "accelerometer velocity random "
@@ -178,15 +187,35 @@ PARAMETERS = (
     Param("gnss.vel_std_min", [0.02, 0.02, 0.02], "m/s", "floor of the N, E, D one-sigma of a "
           "GNSS velocity", "vec3", "nonneg"),
     # --- filter
+    Param("filter.type", "ekf", "-", "the estimator: 'ekf' (the paper's error-state EKF) or "
+          "'ukf' (the error-state sigma-point filter of the same 21 states: cubature points "
+          "through the mechanization and the measurement models, core/ukf.py)", "str",
+          "ekf|ukf"),
     Param("filter.cov_interval", 0.05, "s", "covariance propagation interval (0: every IMU "
           "sample); 10 samples at 200 Hz, 5 at 100 Hz", "float", "nonneg"),
     Param("filter.history", 2.0, "s", "IMU history kept to apply late fixes", "float", "pos"),
     Param("filter.max_imu_gap", 0.1, "s", "IMU interval counted as a gap", "float", "pos"),
+    Param("filter.gap_accel_std", 2.0, "m/s^2", "over an IMU gap (an interval above "
+          "max_imu_gap) the motion was not measured: the velocity variance grows by "
+          "(this x gap)^2 and the position's by (this x gap^2 / 2)^2 (a car's manoeuvre)",
+          "float", "nonneg"),
+    Param("filter.gap_rate_std", 0.2, "rad/s", "over an IMU gap the attitude variance grows "
+          "by (this x gap)^2 (the turn rate not measured)", "float", "nonneg"),
+    Param("filter.reinit_gap", 5.0, "s", "an IMU gap longer than this ends the solution: "
+          "the filter is re-initialized from the GNSS (auto-initialization, whatever "
+          "initial_state.mode says: the stated state was the start's)", "float", "pos"),
     Param("filter.gate_probability", 0.9999, "-", "chi-square gate of each 3-dof innovation; "
           "0 disables the gate", "float", "prob0"),
     Param("filter.gate_reset_time", 5.0, "s", "after this long of consecutive gate rejections "
           "of one kind (GNSS position or velocity), inflate its states' covariance by the "
           "innovation and apply it (re-anchor; counted as forced)", "float", "pos"),
+    Param("filter.jump_time", 10.0, "s", "a refused GNSS kind whose innovation stepped "
+          "between two fixes by more than the INS can drift in that time is a GNSS jump: it "
+          "is refused (not forced) until a fix fits again or for at most this long, then "
+          "re-anchored as after gate_reset_time", "float", "pos"),
+    Param("filter.jump_min", 1.0, "m", "a step of the GNSS position smaller than this is "
+          "never a jump (it is a drift, or a noise figure stated too small)", "float",
+          "nonneg"),
 )
 
 BY_NAME = {p.name: p for p in PARAMETERS}
@@ -285,7 +314,9 @@ class FusionParams:
                           rate=v["aids.rate"], zupt_std=v["aids.zupt_std"],
                           zaru_std=v["aids.zaru_std"], nhc_std=tuple(v["aids.nhc_std"]),
                           nhc_min_speed=v["aids.nhc_min_speed"],
-                          nhc_max_rate=v["aids.nhc_max_rate"], standstill=self.standstill)
+                          nhc_max_rate=v["aids.nhc_max_rate"],
+                          nhc_mount_rpy=tuple(v["aids.nhc_mount_rpy"]),
+                          standstill=self.standstill)
 
     @property
     def filter(self) -> FilterSection:
@@ -293,7 +324,11 @@ class FusionParams:
         gate = v["filter.gate_probability"]
         ekf = EkfConfig(imu=self.imu, cov_interval=v["filter.cov_interval"],
                         gate_probability=None if gate == 0.0 else gate,
-                        gate_reset_time=v["filter.gate_reset_time"])
+                        gate_reset_time=v["filter.gate_reset_time"],
+                        jump_time=v["filter.jump_time"], jump_min=v["filter.jump_min"],
+                        gap_time=v["filter.max_imu_gap"],
+                        gap_accel_std=v["filter.gap_accel_std"],
+                        gap_rate_std=v["filter.gap_rate_std"])
         return FilterSection(ekf, OrderingConfig(v["filter.history"], v["filter.max_imu_gap"]))
 
     @property

@@ -5,9 +5,10 @@ core wants them) in arrival order and does everything between them and a solutio
 
 * the sort window (:class:`~ins_gnss_fusion.core.sequencer.SortWindow`, ``sort_window`` s):
   inputs released in stamp order, measurements before the IMU at equal stamps;
-* restarts: an IMU stamp more than RESTART_BACKWARDS s older than the newest means the
-  source restarted (a bag loop); what is held is processed, the filter is reset and
-  initializes again;
+* restarts: IMU stamps more than RESTART_BACKWARDS s older than the newest, RESTART_CONFIRM
+  of them in a row, mean the source restarted (a bag loop); what is held is processed, the
+  filter is reset and initializes again. A stray old stamp (the old timeline goes on) is
+  refused as going backwards;
 * initialization: ``initial_state.mode: auto`` through
   :class:`~ins_gnss_fusion.core.initialization.AutoInitializer` (the IMU samples it kept
   after its stamp are replayed into the filter), ``parameters`` from the stated state, or
@@ -20,6 +21,8 @@ core wants them) in arrival order and does everything between them and a solutio
   the GNSS sigmas (``gnss.pos_std_min``, ``gnss.vel_std_min``: a stated variance below the
   floor is raised to it); repeated IMU samples (every value equal to the previous sample's:
   a logger's sample-and-hold) are counted and used as they are (a zero-order hold); samples
+  at the stated full scale (``imu.gyro_range``, ``imu.accel_range``) are saturated, refused
+  and so bridged as a gap; samples
   missing in stamp gaps (dropped by a queue or a driver) are counted against the measured
   interval;
 * land-vehicle aids (:mod:`ins_gnss_fusion.core.aids`, ``aids.*``): ZUPT, ZARU and NHC
@@ -44,12 +47,16 @@ from .core.error_state_ekf import ErrorStateEkf
 from .core.estimator import euler_covariance
 from .core.initialization import auto_initializer, from_parameters
 from .core.measurements import GnssPosition, GnssVelocity
-from .core.sequencer import IMU, MEASUREMENT, FilterStats, SortWindow, TimeOrderedFilter
+from .core.sequencer import (IMU, MEASUREMENT, FilterStats, RestartDetector, SortWindow,
+                             TimeOrderedFilter)
 from .core.state import POS, VEL
+from .core.ukf import ErrorStateUkf
 from .solution import GNSS_ON_WINDOW, OutputClock
 
-#: An IMU stamp this much older than the newest means the source restarted (s).
+#: An IMU stamp this much older than the newest means the source restarted (s), once
+#: RESTART_CONFIRM samples in a row go on from it (fewer are stray stamps, refused).
 RESTART_BACKWARDS = 1.0
+RESTART_CONFIRM = 5
 #: An IMU interval above this many measured intervals has samples missing (dropped by a
 #: queue, a driver or a logger), counted; the measured interval is a running mean of weight
 #: MISSING_EWMA.
@@ -65,7 +72,8 @@ class FusionEngine:
     params : FusionParams
     on_output : ``callable(t, stamp)`` called for each solution epoch (read :attr:`filter`);
         ``stamp`` is what was given with that IMU sample (None when nothing was).
-    on_restart : ``callable(why)`` called when the source restarted.
+    on_restart : ``callable(why)`` called when the source restarted or the filter is
+        re-initialized (after a long IMU gap).
     on_initialized : ``callable(t0, status)`` called when the auto-initializer is ready.
     output_rate : Hz of the outputs (default: the ``output_rate`` parameter).
     record : let the estimator keep its step record (for a smoother).
@@ -92,6 +100,10 @@ class FusionEngine:
         self.params = params
         self._gnss = params.gnss
         self._imu_offset = float(params["imu.time_offset"])
+        self._reinit_gap = float(params["filter.reinit_gap"])
+        w_max, f_max = float(params["imu.gyro_range"]), float(params["imu.accel_range"])
+        self._ranges = None if not (w_max or f_max) else (w_max or math.inf, f_max or math.inf)
+        self._history = params.filter.ordering.history
         mount = params.mount
         self._mount = None if np.allclose(mount, np.eye(3), rtol=0.0, atol=1e-15) \
             else mount.tolist()
@@ -104,8 +116,9 @@ class FusionEngine:
         if params.node.sort_window != self._window.window:
             self._window.resize(params.node.sort_window)
 
-    def reset(self):
-        """Forget the filter; the next inputs initialize it again (as at start-up)."""
+    def reset(self, auto=None):
+        """Forget the filter; the next inputs initialize it again (as at start-up; ``auto``
+        True: by auto-initialization whatever the mode)."""
         if getattr(self, "filter", None) is not None:
             self._folded = self._folded.merged(self.filter.stats)
         self.filter = None
@@ -113,7 +126,7 @@ class FusionEngine:
         self.aids = None
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
         init = self.params.init
-        self._auto = init.mode == "auto"
+        self._auto = init.mode == "auto" if auto is None else auto
         self.initializer = None
         if self._auto:
             self.initializer = auto_initializer(init, self.params.imu, self._gnss.lever_arm_b,
@@ -141,6 +154,12 @@ class FusionEngine:
             stamp = None
         g0, g1, g2 = gyro
         a0, a1, a2 = accel
+        if self._ranges is not None:
+            w_max, f_max = self._ranges
+            if (max(abs(g0), abs(g1), abs(g2)) >= w_max
+                    or max(abs(a0), abs(a1), abs(a2)) >= f_max):
+                self._count("imu rejected: saturated (at imu.*_range)")
+                return
         m = self._mount
         if m is not None:
             gyro = (m[0][0] * g0 + m[0][1] * g1 + m[0][2] * g2,
@@ -153,15 +172,32 @@ class FusionEngine:
         if values == self._last_sample:
             self._count("imu repeated samples")
         self._last_sample = values
-        newest = self._newest_imu
-        if newest is None:
-            self._newest_imu = t
-        elif t > newest:
+        restarts = self._restarts
+        newest = restarts.newest
+        if newest is not None and newest - RESTART_BACKWARDS <= t and not restarts.held:
+            # the common case, in line: the timeline goes on (or a small step back, which
+            # the filter refuses and counts)
+            if t > newest:
+                self._count_missing(t - newest)
+                restarts.newest = t
+            self._accept_imu(t, gyro, accel, stamp)
+            return
+        if not math.isfinite(t):
+            self._accept_imu(t, gyro, accel, stamp)     # the filter refuses it, counted
+            return
+        restarted, release, strays = restarts.push(t, (t, gyro, accel, stamp))
+        if strays:
+            self._count("imu rejected: stamp went backwards", len(strays))
+        if restarted:
+            self.restart(f"IMU stamp went back {newest - release[0][0]:.3f} s: source "
+                         "restarted")
+            self._restarts.newest = release[-1][0]
+        elif release and newest is not None and t > newest:
             self._count_missing(t - newest)
-            self._newest_imu = t
-        elif t < newest - RESTART_BACKWARDS:
-            self.restart(f"IMU stamp went back {newest - t:.3f} s")
-            self._newest_imu = t
+        for item in release:
+            self._accept_imu(*item)
+
+    def _accept_imu(self, t, gyro, accel, stamp):
         window = self._window
         if window.window <= 0.0 and not window:     # nothing held: straight through (cheap)
             self._process_imu(t, gyro, accel, stamp)
@@ -181,11 +217,17 @@ class FusionEngine:
         self._imu_dt = nominal + MISSING_EWMA * (min(dt, 4.0 * nominal) - nominal)
 
     def push(self, m):
-        """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`)."""
+        """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`). One stamped
+        more than the IMU history ahead of the newest IMU sample (a clock from the future)
+        is refused at once: held, it would take the stamp of the good one that comes then."""
         if isinstance(m, (GnssPosition, GnssVelocity)):
             if self._gnss.time_offset:
                 m = dataclasses.replace(m, t=m.t + self._gnss.time_offset)
             m = _floored(m, self._floors[type(m)])
+        newest = self._restarts.newest
+        if newest is not None and m.t > newest + self._history:
+            self._count(f"{m.kind} rejected: ahead of the IMU by more than the history")
+            return
         self._window.push(m.t, MEASUREMENT, m)
 
     def gnss_position(self, t, llh, cov_ned):
@@ -212,7 +254,7 @@ class FusionEngine:
 
     def _forget_inputs(self):
         """What the engine knows of the input streams (at start-up and after a restart)."""
-        self._newest_imu = None
+        self._restarts = RestartDetector(RESTART_BACKWARDS, RESTART_CONFIRM)
         self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
         self._last_sample = None        # the previous raw sample, for repeated ones
         self._sample = None             # the sample being processed, for the aids
@@ -246,12 +288,32 @@ class FusionEngine:
             self.start(t, nav, P0)
             self._output_if_due(t)
             return
+        if t - filt.t > self._reinit_gap:
+            self._reinitialize(t, f"IMU gap of {t - filt.t:.1f} s")
+            self._process_imu(t, gyro, accel, stamp)
+            return
         if t == filt.t and filt.stats.imu_accepted == 0:
             # the sample at the initial state's own stamp only fixes the time
             self._output_if_due(t)
             return
         self._sample = (gyro, accel)
         filt.push_imu(t, gyro, accel)
+
+    def _reinitialize(self, t, why):
+        """The INS cannot bridge an IMU gap this long (up to the sample at ``t``): a new
+        filter, auto-initialized from the GNSS that follows. The measurements the old one
+        held for the IMU, stamped inside the gap, have no IMU to go with: refused, counted;
+        any stamped from ``t`` on go to the initializer."""
+        pending = self.filter.take_pending()
+        self._count("re-initialized after an IMU gap")
+        if self.on_restart is not None:
+            self.on_restart(why)
+        self.reset(auto=True)
+        for m in pending:
+            if m.t < t:
+                self._count(f"{m.kind} rejected: inside an IMU gap")
+            else:
+                self._process_measurement(m)
 
     def _process_measurement(self, m):
         if isinstance(m, GnssVelocity) and not self._gnss.use_velocity:
@@ -353,9 +415,11 @@ def _floored(m, floor_var):
 
 
 def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None):
-    """The paper's EKF at ``t0`` (NavState ``nav``, covariance ``P0``), in stamp order."""
+    """The estimator of ``filter.type`` (the paper's EKF, or the sigma-point filter) at
+    ``t0`` (NavState ``nav``, covariance ``P0``), in stamp order."""
     f = params.filter
-    return TimeOrderedFilter(ErrorStateEkf(f.ekf, t0, nav, P0, record=record), f.ordering,
+    estimator = ErrorStateUkf if params["filter.type"] == "ukf" else ErrorStateEkf
+    return TimeOrderedFilter(estimator(f.ekf, t0, nav, P0, record=record), f.ordering,
                              on_step=on_step)
 
 

@@ -619,7 +619,8 @@ def test_bad_input_is_refused_or_handled_and_counted(ros, short_drive, case):
     d, imu, gnss = short_drive
     mutate, expected = _bad_cases()[case]
     imu2, gnss2 = mutate(imu, gnss)
-    h = Harness(dict(_param_init(d), output_rate=20.0))
+    # one diagnostics report, the one asked for at the end: it covers the whole run
+    h = Harness(dict(_param_init(d), output_rate=20.0, diagnostics_rate=0.01))
     try:
         h.feed(imu2, gnss2)
         h.settle()

@@ -187,8 +187,16 @@ def test_first_imu_reference_and_source_restart(ros):
         expected = [_sn(t) for t in stamps if not (T0 + 11.0 <= t < T0 + 11.5)]
         from sensor_msgs.msg import NavSatFix
         assert _stamps_of(h.got["fix"], NavSatFix) == expected
-        # the source restarts (a bag loop): the reference is the new first stamp
-        h.send_imu(T0 + 5.0)
+        # one stray old stamp (a zero stamp, say) while the old timeline goes on: no restart
+        h.send_imu(0.0)
+        assert h.node._t_ref == T0 + 10.0
+        h.send_imu(T0 + 10.5)
+        assert h.node._t_ref == T0 + 10.0 and h.node.counts["imu stray stamps"] == 1
+        # the source restarts (a bag loop): confirmed by five stamps going on from the new
+        # first one, which is the reference
+        for k in range(5):
+            assert h.node._t_ref == T0 + 10.0
+            h.send_imu(T0 + 5.0 + 0.005 * k)
         assert h.node._t_ref == T0 + 5.0
         n = len(h.got["fix"])
         h.send_gnss([T0 + 6.2, T0 + 6.6])     # inside [6.0, 6.5) of the new reference
@@ -318,3 +326,26 @@ def test_injector_yaml_is_the_generated_one():
     paper = load_outages(os.path.join(REPO, "config", "outages_paper.yaml"))
     assert list(sched.starts) == list(paper.starts)
     assert list(sched.durations) == list(paper.durations)
+
+
+def test_an_injector_restarted_mid_drive_keeps_an_absolute_schedule(ros):
+    """The injector killed and started again (fault matrix): with time_reference absolute
+    the schedule is in the messages' own time, so the new one gates exactly as the old one
+    would have; nothing it is given is lost (every message passed or dropped by schedule).
+    (A first_imu schedule counts from the first IMU stamp each instance sees.)"""
+    from sensor_msgs.msg import NavSatFix
+    params = {"outage_starts": [T0 + 1.0], "outage_durations": [0.5],
+              "time_reference": "absolute"}
+    stamps = [T0 + 0.1 * k for k in range(20)]
+    got = []
+    for part in (stamps[:12], stamps[12:]):            # killed after the stamp T0 + 1.1
+        h = Harness(params)
+        try:
+            h.send_gnss(part)
+            h.settle()
+            c = h.node.counts
+            assert c["fix passed"] + c["fix dropped"] == len(part)
+            got += _stamps_of(h.got["fix"], NavSatFix)
+        finally:
+            h.close()
+    assert got == [_sn(t) for t in stamps if not (T0 + 1.0 <= t < T0 + 1.5)]

@@ -221,21 +221,49 @@ def test_the_sigma_floor_raises_an_over_confident_receiver(drive):
     assert seen[1] is m          # above the floor: untouched
 
 
-def test_a_gnss_jump_is_refused_and_a_drifted_state_is_brought_back(drive):
-    d = drive
-    ref, _ = _run(d, {})
-    # a 200 m jump for 3 s (shorter than gate_reset_time): refused, the solution stays
-    ms = _gnss(d)
-    jumped = []
-    for m in ms:
-        if isinstance(m, GnssPosition) and 30.0 <= m.t - d.t[0] < 33.0:
-            m = GnssPosition(m.t, earth.ned_to_llh(np.array([200.0, 0.0, 0.0]), m.llh),
+def _jumped_fixes(d, start, end, north=200.0):
+    out = []
+    for m in _gnss(d):
+        if isinstance(m, GnssPosition) and start <= m.t - d.t[0] < end:
+            m = GnssPosition(m.t, earth.ned_to_llh(np.array([north, 0.0, 0.0]), m.llh),
                              m.cov_ned, LEVER_ARM)
-        jumped.append(m)
-    res, eng = _run(d, {}, ms=jumped)
-    assert eng.stats.rejected["gnss_pos"]["innovation gate"] == 15
+        out.append(m)
+    return out
+
+
+@pytest.mark.parametrize("length", [3.0, 5.0, 8.0])
+def test_a_gnss_jump_is_refused_as_a_jump_and_never_forced_in(drive, length):
+    """200 m for 3, 5 and 8 s, also longer than gate_reset_time (5 s): the step between two
+    fixes is beyond what the INS can drift in 0.2 s, so it is a jump of the GNSS, refused
+    (not forced onto the state) until the good fixes return, which fit at once."""
+    d = drive
+    res, eng = _run(d, {}, ms=_jumped_fixes(d, 30.0, 30.0 + length))
+    n = int(round(length * 5))
+    assert eng.stats.rejected["gnss_pos"] == {"innovation gate (jump)": n}
     assert eng.stats.forced.get("gnss_pos", 0) == 0
-    assert _horizontal_error(d, res.solution).max() < 1.5
+    err = _horizontal_error(d, res.solution)
+    t_rel = res.solution["t"] - d.t[0]
+    assert err.max() < 1.5
+    assert err[t_rel > 30.0 + length + 1.0].max() < 0.3     # on the good fixes again
+
+
+def test_a_gnss_that_stays_moved_is_followed_after_jump_time(drive):
+    """A jump that does not end (a new datum, a receiver re-initialized elsewhere) is held
+    off for filter.jump_time, then re-anchored on: no lock-out."""
+    d = drive
+    res, eng = _run(d, {"filter.jump_time": 4.0}, ms=_jumped_fixes(d, 20.0, 1e9, north=50.0))
+    assert eng.stats.forced.get("gnss_pos", 0) >= 1
+    jumps = eng.stats.rejected["gnss_pos"]["innovation gate (jump)"]
+    assert 19 <= jumps <= 20                           # 4 s of fixes at 5 Hz
+    err = _horizontal_error(d, res.solution)
+    t_rel = res.solution["t"] - d.t[0]
+    assert err[(t_rel > 20.0) & (t_rel < 23.9)].max() < 1.5    # held off: on the truth
+    moved = np.abs(err[t_rel > 30.0] - 50.0)
+    assert moved.max() < 1.5                          # then on the moved GNSS
+
+
+def test_a_drifted_state_is_brought_back(drive):
+    d = drive
     # an over-confident state 50 m off (a drifted INS): the gate refuses the fixes, and
     # after gate_reset_time s of refusals it re-anchors; the velocity updates, applied
     # meanwhile, do not end the position's streak
@@ -298,7 +326,7 @@ def _jacobian_check(m, nav, P_diag=1e-6):
     return H, num
 
 
-@pytest.mark.parametrize("kind", ["zupt", "zaru", "nhc"])
+@pytest.mark.parametrize("kind", ["zupt", "zaru", "nhc", "nhc_rotated"])
 def test_aid_jacobians_match_finite_differences(kind):
     from ins_gnss_fusion.core.attitude import quat_from_euler
     nav = NavState(quat_from_euler(np.array([0.1, -0.2, 2.0])),
@@ -306,7 +334,9 @@ def test_aid_jacobians_match_finite_differences(kind):
                    np.array([1e-3, -2e-3, 5e-4]), np.zeros(3))
     m = {"zupt": ZeroVelocity(0.0, 0.02), "zaru": ZeroRate(0.0, np.array([1e-3, 2e-3, 0.0]),
                                                            1e-3),
-         "nhc": NonHolonomic(0.0, (0.1, 0.1))}[kind]
+         "nhc": NonHolonomic(0.0, (0.1, 0.1)),
+         "nhc_rotated": NonHolonomic(0.0, (0.1, 0.1), mount_matrix([0.01, -0.02, 0.03], "frd"))
+         }[kind]
     H, num = _jacobian_check(m, nav)
     assert np.allclose(H, num, atol=2e-5 * max(1.0, np.abs(H).max())), np.abs(H - num).max()
 

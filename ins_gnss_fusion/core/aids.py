@@ -36,7 +36,7 @@ from typing import ClassVar
 import numpy as np
 
 from . import earth
-from .attitude import skew
+from .attitude import mount_matrix, skew
 from .measurements import Measurement, register
 from .standstill import StandstillConfig, StandstillDetector
 from .state import ATT, BG_GM, BG_RW, N_STATES, VEL
@@ -55,6 +55,9 @@ class AidsConfig:
     nhc_std: tuple = (0.1, 0.1)            # m/s, lateral and vertical
     nhc_min_speed: float = 2.0             # m/s
     nhc_max_rate: float = 0.3              # rad/s
+    #: the IMU body's roll, pitch, yaw in the frame of the constraint (FRD, rad; as
+    #: attitude.mount_matrix(..., 'frd')): the axes along which the vehicle does not slide
+    nhc_mount_rpy: tuple = (0.0, 0.0, 0.0)
     standstill: StandstillConfig = field(default_factory=StandstillConfig)
 
     @property
@@ -119,13 +122,15 @@ class ZeroRate(Measurement):
 @register
 @dataclass(frozen=True)
 class NonHolonomic(Measurement):
-    """NHC at ``t``: no lateral and no vertical body velocity (module docstring)."""
+    """NHC at ``t``: no lateral and no vertical velocity in the vehicle frame (module
+    docstring); ``mat_vb`` takes body FRD vectors to that frame (identity: the body's)."""
 
     kind: ClassVar[str] = "nhc"
     dof: ClassVar[int] = 2
     recover: ClassVar[bool] = False
     t: float
     std: tuple
+    mat_vb: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     def validate(self):
         ok = math.isfinite(self.t) and len(self.std) == 2 and min(self.std) > 0.0
@@ -134,10 +139,11 @@ class NonHolonomic(Measurement):
     def matrices(self, lin):
         c_bn = lin.mat_nb.T
         v_b = c_bn @ lin.vel_n
+        m = self.mat_vb
         H = np.zeros((3, N_STATES))
-        H[:, ATT] = 2.0 * skew(v_b)
-        H[:, VEL] = c_bn
-        return -v_b[1:3], H[1:3], np.diag(np.square(np.asarray(self.std, dtype=float)))
+        H[:, ATT] = m @ (2.0 * skew(v_b))
+        H[:, VEL] = m @ c_bn
+        return -(m @ v_b)[1:3], H[1:3], np.diag(np.square(np.asarray(self.std, dtype=float)))
 
 
 class LandVehicleAids:
@@ -157,6 +163,7 @@ class LandVehicleAids:
         self._still_since = None
         self._zaru_sums = [0.0, 0.0, 0.0, 0]
         self._zaru_from = None
+        self._nhc_frame = mount_matrix(config.nhc_mount_rpy, "frd")
         self.counts = {"standstills": 0, "standstill s": 0.0}
 
     def push_speed(self, t, speed):
@@ -208,5 +215,5 @@ class LandVehicleAids:
             vel_n = estimator.nav.vel_n
             speed = math.sqrt(vel_n[0] ** 2 + vel_n[1] ** 2 + vel_n[2] ** 2)
             if speed > cfg.nhc_min_speed and abs(estimator.rate[2]) < cfg.nhc_max_rate:
-                out.append(NonHolonomic(t, tuple(cfg.nhc_std)))
+                out.append(NonHolonomic(t, tuple(cfg.nhc_std), self._nhc_frame))
         return out

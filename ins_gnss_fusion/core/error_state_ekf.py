@@ -38,12 +38,15 @@ from . import earth, ekf
 from .attitude import dcm_from_quat
 from .estimator import KindOutcome, NavState, StepRecord
 from .imu_model import ImuErrorModel
-from .measurements import Linearization
+from .measurements import GnssVelocity, Linearization
 from .mechanization import step as mech_step
 from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
 
 #: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
 MAX_COV_STEP = 0.1
+#: the correction of a record without an update (shared, read-only: records add to it)
+_NO_CORRECTION = np.zeros(N_STATES)
+_NO_CORRECTION.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -59,12 +62,26 @@ class EkfConfig:
     gate_probability : chi-square gate probability of each kind's innovation; None: no gate.
     gate_reset_time : after this many seconds of consecutive gate rejections the gated
         kinds are applied anyway (re-anchoring after a long outage instead of diverging).
+    jump_time : a kind refused because its innovation *stepped* (between two measurements
+        of the kind, by more than the state's uncertainty allows: the GNSS jumped, the INS
+        cannot have drifted that far in that time) is refused until one fits the gate again,
+        for at most this many seconds from the step; then it is re-anchored as above.
+        ``jump_min`` (m): a smaller step is not a jump.
+    gap_time, gap_accel_std, gap_rate_std : an IMU interval longer than ``gap_time`` (s) is
+        a gap: the motion in it was not measured, so the covariance grows by it (velocity
+        ``(a dt)^2``, position ``(a dt^2 / 2)^2``, attitude half-angle ``(w dt / 2)^2``),
+        beyond the sensor noise (:meth:`ErrorStateEkf._widen`).
     """
 
     imu: ImuErrorModel
     cov_interval: float = 0.05
     gate_probability: float | None = 0.9999
     gate_reset_time: float = 5.0
+    jump_time: float = 10.0
+    jump_min: float = 1.0
+    gap_time: float = 0.1
+    gap_accel_std: float = 2.0
+    gap_rate_std: float = 0.2
 
     def __post_init__(self):
         if not (self.cov_interval >= 0.0 and math.isfinite(self.cov_interval)):
@@ -73,6 +90,8 @@ class EkfConfig:
             raise ValueError("gate_probability must lie in (0, 1) or be None")
         if not self.gate_reset_time > 0.0:
             raise ValueError("gate_reset_time must be positive (s)")
+        if not self.jump_time > 0.0:
+            raise ValueError("jump_time must be positive (s)")
 
 
 class _Gate:
@@ -100,7 +119,11 @@ class ErrorStateEkf:
     t0 : float, time of the initial state (s).
     nav0 : NavState, the initial navigation state and prior bias means.
     P0 : (21, 21) initial error covariance, positive definite.
-    record : keep a :class:`~.estimator.StepRecord` of every covariance step (for a smoother).
+    record : keep a :class:`~.estimator.StepRecord` of every covariance step (for a smoother,
+        :mod:`~.smoother`): the first is the initial state (``phi = I``, ``qd = 0``), so that
+        updates at ``t0`` are kept too; a gate recovery's inflation of the covariance is
+        recorded as process noise of the step that ends at the update (``qd`` and
+        ``p_prior``), the model the correction was computed with. A rewind truncates it.
     """
 
     def __init__(self, config: EkfConfig, t0, nav0: NavState, P0, record=False):
@@ -140,7 +163,12 @@ class ErrorStateEkf:
         self._rate = (0.0, 0.0, 0.0)
         self._last_applied = {}             # kind -> stamp of its last applied update
         self._forced = {}                   # kind -> stamp of the force that began a recovery
-        self.record = [] if record else None
+        self._residual = {}                 # kind -> its last residual (post-fit if applied)
+        self._jumped = {}                   # kind -> stamp of the step that began a GNSS jump
+        self.record = None
+        if record:
+            self.record = [StepRecord(self.t, np.eye(N_STATES), np.zeros((N_STATES, N_STATES)),
+                                      self._P, self._P, self.nav, _NO_CORRECTION)]
 
     # ------------------------------------------------------------------ state access
     @property
@@ -160,13 +188,16 @@ class ErrorStateEkf:
     def snapshot(self):
         n_rec = None if self.record is None else len(self.record)
         return (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P,
-                self._acc, self._rate, (dict(self._last_applied), dict(self._forced)), n_rec)
+                self._acc, self._rate, (dict(self._last_applied), dict(self._forced),
+                                        dict(self._residual), dict(self._jumped)), n_rec)
 
     def restore(self, snap):
         (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P, self._acc,
-         self._rate, (applied, forced), n_rec) = snap
+         self._rate, (applied, forced, residual, jumped), n_rec) = snap
         self._last_applied = dict(applied)
         self._forced = dict(forced)
+        self._residual = dict(residual)
+        self._jumped = dict(jumped)
         if n_rec is not None:
             del self.record[n_rec:]
 
@@ -197,6 +228,25 @@ class ErrorStateEkf:
                      sf0 + f0 * dt, sf1 + f1 * dt, sf2 + f2 * dt, n)
         if T + dt >= self._cov_interval - 0.5 * dt:
             self._propagate_cov()
+        if dt > self.config.gap_time:
+            self._widen(dt)
+
+    def _widen(self, dt):
+        """The covariance after an IMU gap of ``dt`` s (EkfConfig): the unmeasured motion
+        as process noise of the step that ends here (recorded as such)."""
+        self._propagate_cov()
+        a, w = self.config.gap_accel_std, self.config.gap_rate_std
+        q = np.zeros(N_STATES)
+        q[ATT] = (0.5 * w * dt) ** 2
+        q[VEL] = (a * dt) ** 2
+        q[POS] = (0.5 * a * dt * dt) ** 2
+        extra = np.diag(q)
+        self._P = self._P + extra
+        if self.record is not None and self.record[-1].t == self.t:
+            last = self.record[-1]
+            last.qd = last.qd + extra
+            last.p_prior = last.p_prior + extra
+            last.p_post = self._P
 
     def _decay_gm(self, dt):
         """Gauss-Markov parts of the bias estimates: b <- b exp(-dt / tau)."""
@@ -237,7 +287,19 @@ class ErrorStateEkf:
         for _ in range(n - 1):
             phi_all = phi @ phi_all
             qd_all = phi @ qd_all @ phi.T + qd
-        return StepRecord(self.t, phi_all, qd_all, p_prior, p_prior, self.nav)
+        return StepRecord(self.t, phi_all, qd_all, p_prior, p_prior, self.nav, _NO_CORRECTION)
+
+    def _record_update(self, p_used, p_new, dx):
+        """The update at :attr:`t` into the last record, which is at :attr:`t` (the update
+        propagated the covariance to it first; record 0 is the initial state). A covariance
+        inflated by a gate recovery (``p_used`` is not the posterior so far) is process noise
+        of that step."""
+        last = self.record[-1]
+        extra = None if p_used is last.p_post else p_used - last.p_post
+        if extra is not None and np.any(extra):
+            last.qd = last.qd + extra
+            last.p_prior = last.p_prior + extra
+        last.p_post, last.nav, last.dx = p_new, self.nav, last.dx + dx
 
     # ------------------------------------------------------------------ update
     def linearization(self) -> Linearization:
@@ -257,21 +319,26 @@ class ErrorStateEkf:
         R_all = _block_diag([p[3] for p in parts])
         PHt = P @ H_all.T
         S_all = H_all @ PHt + R_all
-        nis, row = [], 0
+        nis, blocks, row = [], [], 0
         for m, z, _, _ in parts:
             blk = slice(row, row + m.dof)
-            nis.append(float(z @ np.linalg.solve(S_all[blk, blk], z)))
+            blocks.append(S_all[blk, blk])
+            nis.append(float(z @ np.linalg.solve(blocks[-1], z)))
             row += m.dof
         gated = [nis[i] > self._gate.threshold(m.dof) for i, m in enumerate(ms)]
         outcomes = [KindOutcome(m.kind, "gated" if g else "applied", nis[i])
                     for i, (m, g) in enumerate(zip(ms, gated))]
         if any(gated):
+            self._classify_jumps(parts, gated, blocks)
             P, gated = self._gate_recovery(P, parts, gated, outcomes)
             PHt = S_all = None
         applied = self._last_applied
-        for m, g in zip(ms, gated):
+        for (m, z, _, R), g in zip(parts, gated):
             if not g:
                 applied[m.kind] = self.t
+                self._jumped.pop(m.kind, None)
+            elif m.recover:
+                self._residual[m.kind] = (z, R, m)
         kept = [p for p, g in zip(parts, gated) if not g]
         if not kept:
             return outcomes
@@ -287,18 +354,61 @@ class ErrorStateEkf:
             return outcomes
         self._P = P_new
         self._inject(dx)
-        if self.record:
-            last = self.record[-1]
-            if last.t == self.t:
-                last.p_post, last.nav, last.dx = P_new, self.nav, last.dx + dx
+        for m, z, H, R in kept:
+            if m.recover:
+                self._residual[m.kind] = (z - H @ dx, R, m)
+        if self.record is not None:
+            self._record_update(P, P_new, dx)
         return outcomes
+
+    def _classify_jumps(self, parts, gated, blocks):
+        """Whether a refused GNSS position is a jump of the receiver (held off) rather than
+        a drift of the INS (re-anchored).
+
+        With a GNSS velocity (of this stamp, or within 1 s): the receiver against itself,
+        no INS involved -- the fix moved from the previous fix by more than the velocity
+        times the interval allows (both fixes' and the velocity's covariances). Without
+        one: the innovation stepped from the previous residual by more than the state's
+        uncertainty allows. Either way not when the GNSS velocity is refused at the same
+        stamp too: position and velocity both off say the INS moved (bad IMU samples). A
+        step under ``jump_min`` is never a jump (a noise figure stated too small), nor is
+        the first refusal after ``gate_reset_time`` without an applied update of the kind
+        (after an outage the INS has drifted: the recovery re-anchors it)."""
+        if sum(1 for (m, *_), g in zip(parts, gated) if g and m.recover) > 1:
+            for m, *_ in parts:
+                self._jumped.pop(m.kind, None)      # it was the INS after all
+            return
+        vel = next((m for m, *_ in parts if isinstance(m, GnssVelocity)), None)
+        if vel is None and GnssVelocity.kind in self._residual:
+            vel = self._residual[GnssVelocity.kind][2]
+        threshold = self._gate.threshold
+        reset = self.config.gate_reset_time
+        for (m, z, _, R), g, S in zip(parts, gated, blocks):
+            if not (g and m.can_jump) or m.kind in self._jumped or m.kind not in self._residual:
+                continue
+            if self.t - self._last_applied.get(m.kind, self._t0) >= reset:
+                continue        # back after an outage: the INS drifted, re-anchor on it
+            z_prev, R_prev, m_prev = self._residual[m.kind]
+            dt = m.t - m_prev.t
+            if vel is not None and abs(vel.t - m.t) <= 1.0 and 0.0 < dt <= 2.0:
+                step = earth.llh_delta_to_ned(m.llh, m_prev.llh) - vel.vel_n * dt
+                cov = m.cov_ned + m_prev.cov_ned + vel.cov_ned * dt * dt
+            else:
+                step, cov = z - z_prev, S + R_prev
+            if float(step @ step) > self.config.jump_min ** 2 and \
+                    float(step @ np.linalg.solve(cov, step)) > threshold(m.dof):
+                self._jumped[m.kind] = self.t
 
     def _gate_recovery(self, P, parts, gated, outcomes):
         """Gated kinds: a kind that has gone ``gate_reset_time`` s without an applied update
         (refused that long, or back after an outage) has its states' covariance inflated by
         its innovation and is applied ('forced'), and so is each refused one of that kind for
         ``gate_reset_time`` s after (the recovery). Returns the covariance to use and the
-        flags of what stays gated."""
+        flags of what stays gated.
+
+        A kind in a GNSS jump (:meth:`_classify_jumps`) is refused, reason 'jump', for
+        ``jump_time`` s from its step instead: the state is not moved onto the jumped fixes,
+        and the good ones after it still fit."""
         t = self.t
         applied = self._last_applied
         still = list(gated)
@@ -309,7 +419,15 @@ class ErrorStateEkf:
             since = applied.setdefault(m.kind, self._t0)
             reset = self.config.gate_reset_time
             recovering = t - self._forced.get(m.kind, -math.inf) < reset
-            if t - since < reset and not recovering:
+            jumped = self._jumped.get(m.kind)
+            held_off = False
+            if jumped is not None and not recovering:
+                if t - jumped < self.config.jump_time:
+                    o.reason = "jump"
+                    continue
+                del self._jumped[m.kind]
+                held_off = True                 # refused long enough: re-anchor now
+            if t - since < reset and not (recovering or held_off):
                 continue
             if not recovering:
                 self._forced[m.kind] = t

@@ -115,6 +115,10 @@ class Measurement:
     #: whether the gate's recovery may force the kind in after a streak of rejections
     #: (True for the sensors that anchor the solution; False for aids such as a ZUPT)
     recover: ClassVar[bool] = True
+    #: whether the sensor itself can jump (a position fix: multipath, a wrong ambiguity, a
+    #: new datum): a step of its innovation is then held off as a jump (EKF gate). A
+    #: velocity's step is the INS's (bad IMU samples), so it is not
+    can_jump: ClassVar[bool] = False
     t: float
 
     def validate(self) -> str:
@@ -161,6 +165,7 @@ class GnssPosition(Measurement):
     dof: ClassVar[int] = 3
     states: ClassVar[slice] = POS
     rate_states: ClassVar[slice] = VEL
+    can_jump: ClassVar[bool] = True
     t: float
     llh: np.ndarray
     cov_ned: np.ndarray

@@ -25,6 +25,10 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+#: rejection reasons of the innovation gate: refused, and refused as a jump of the sensor
+GATE = "innovation gate"
+GATE_JUMP = "innovation gate (jump)"
+
 #: inputs beyond these are refused as implausible (rad/s, m/s^2)
 MAX_RATE = 50.0
 MAX_SPECIFIC_FORCE = 500.0
@@ -167,6 +171,12 @@ class TimeOrderedFilter:
             self.on_step(t, dt)
         return True
 
+    def take_pending(self):
+        """The measurements waiting for the IMU to reach them, taken out (for a new filter
+        after a re-initialization)."""
+        out, self._pending = self._pending, []
+        return out
+
     def push(self, m) -> UpdateResult:
         """One measurement: applied now, held until the IMU reaches it, or refused."""
         reason = m.validate()
@@ -271,7 +281,10 @@ class TimeOrderedFilter:
             st.last_update_t = m.t
             st.last_nis[m.kind] = outcome.nis
             return UpdateResult(outcome.status, "", outcome.nis)
-        reason = "innovation gate" if outcome.status == "gated" else outcome.reason
+        if outcome.status == "gated":
+            reason = GATE_JUMP if outcome.reason == "jump" else GATE
+        else:
+            reason = outcome.reason
         self._effect("rejected", m.kind, reason)
         return UpdateResult(outcome.status, reason, outcome.nis)
 
@@ -297,11 +310,62 @@ def imu_sample_problem(t, gyro, accel):
     if not (-m < gyro[0] < m and -m < gyro[1] < m and -m < gyro[2] < m
             and -a < accel[0] < a and -a < accel[1] < a and -a < accel[2] < a):
         return "implausible value"
+    if (accel[0] == 0.0 and accel[1] == 0.0 and accel[2] == 0.0 and gyro[0] == 0.0
+            and gyro[1] == 0.0 and gyro[2] == 0.0):
+        # no real sensor reads exactly zero on six axes (gravity, noise): a driver's empty
+        # message or a failed read
+        return "all values zero"
     return ""
 
 
 #: release priorities at equal stamps: measurements first, then the IMU (the offline order)
 MEASUREMENT, IMU = 0, 1
+
+
+class RestartDetector:
+    """Tells a source's restart (a bag played again, a driver restarted: the stamps go back
+    more than ``backwards`` s and go on from there) from a stray old stamp (one message of
+    another time, a zero stamp): a restart is taken once ``confirm`` samples in a row
+    continue the new timeline; until then they are held. If the old timeline goes on first,
+    the held ones were strays.
+
+    :meth:`push` returns ``(restarted, release, strays)``: the items to process now (after a
+    restart: the held ones, the new loop's first samples) and the items refused as strays.
+    """
+
+    def __init__(self, backwards=1.0, confirm=5, max_step=1.0):
+        self.backwards = float(backwards)
+        self.confirm = int(confirm)
+        self.max_step = float(max_step)
+        self.reset()
+
+    def reset(self):
+        self.newest = None
+        self._held = []                 # (t, item) continuing a new timeline
+
+    @property
+    def held(self):
+        """Samples held as the possible start of a new timeline."""
+        return len(self._held)
+
+    def push(self, t, item):
+        newest = self.newest
+        if newest is None or t >= newest - self.backwards:
+            strays, self._held = [i for _, i in self._held], []
+            if newest is None or t > newest:
+                self.newest = t
+            return False, [item], strays
+        held = self._held
+        if held and held[-1][0] < t <= held[-1][0] + self.max_step:
+            held.append((t, item))
+        else:
+            strays, self._held = [i for _, i in held], [(t, item)]
+            return False, [], strays
+        if len(held) < self.confirm:
+            return False, [], []
+        self._held = []
+        self.newest = held[-1][0]
+        return True, [i for _, i in held], []
 
 
 class SortWindow:

@@ -74,11 +74,30 @@ def read_topics(path, wanted) -> dict[str, RawTopic]:
             out.setdefault(c.topic, RawTopic(c.msgtype))
         if not conns:       # (rosbags reads every connection when given none)
             return out
-        for conn, log_ns, data in reader.messages(connections=conns):
-            out[conn.topic].add(log_ns, data)
+        try:
+            for conn, log_ns, data in reader.messages(connections=conns):
+                out[conn.topic].add(log_ns, data)
+        except Exception as exc:        # a damaged file: rosbags' and mcap's own errors
+            raise BagError(f"{path}: cannot read the bag (damaged or truncated?): "
+                           f"{type(exc).__name__}: {exc}") from None
         return out
     finally:
         reader.close()
+
+
+#: the message types each role of a bag may carry
+ROLE_TYPES = {"IMU": ("sensor_msgs/msg/Imu",), "fix": ("sensor_msgs/msg/NavSatFix",),
+              "velocity": ("geometry_msgs/msg/TwistWithCovarianceStamped",
+                           "geometry_msgs/msg/TwistStamped"),
+              "truth odometry": ("nav_msgs/msg/Odometry",),
+              "truth fix": ("sensor_msgs/msg/NavSatFix",)}
+
+
+def check_role(path, role, topic, msgtype):
+    """:class:`BagError` unless ``topic`` carries a type the ``role`` can use."""
+    if msgtype not in ROLE_TYPES[role]:
+        raise BagError(f"{path}: {topic} carries {msgtype}, not {'an' if role[0] in 'IAEOU' else 'a'} {role} message "
+                       f"({' or '.join(ROLE_TYPES[role])})")
 
 
 def iter_bag(path, topics=None) -> Iterator[tuple[str, str, int, bytes]]:
@@ -199,9 +218,13 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
     parsed as arrays straight from the CDR bytes (checked against rosbags' deserializer on
     the first and last message); others are deserialized one by one.
     """
-    raw = read_topics(path, {imu_topic, fix_topic, vel_topic, truth_odom_topic,
-                             truth_fix_topic})
-    fields = {topic: TopicFields(data) for topic, data in raw.items()}
+    roles = {imu_topic: "IMU", fix_topic: "fix", vel_topic: "velocity",
+             truth_odom_topic: "truth odometry", truth_fix_topic: "truth fix"}
+    raw = read_topics(path, set(roles))
+    for topic, data in raw.items():
+        check_role(path, roles[topic], topic, data.msgtype)
+    # a topic without messages is as good as missing (the callers say what is missing)
+    fields = {topic: TopicFields(data) for topic, data in raw.items() if len(data)}
     custom = decode_custom_data(read_custom_data(path))
     reader = open_reader(path)
     try:

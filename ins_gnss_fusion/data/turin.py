@@ -695,3 +695,20 @@ def turin_parameters(params: EkinoxParams = EKINOX) -> dict:
     out = {k: [float(x) for x in np.asarray(v, dtype=float).ravel()] for k, v in vals.items()}
     out.update({"aids.zupt": False, "aids.zaru": False, "aids.nhc": False})
     return out
+
+
+#: The Ekinox's residual misalignment to the car's direction of motion (rad, FRD roll, pitch,
+#: yaw of the IMU in the NHC frame): from the paper's own run with GNSS on (no truth used),
+#: the median direction of the body velocity above 5 m/s on straight stretches, 1.09 deg
+#: of yaw and 1.01 deg of pitch. Without it the NHC fights a 1 deg side slip that is not
+#: there (0.15 m/s at 30 km/h).
+TURIN_NHC_MOUNT_RPY = (0.0, -0.01761, -0.01895)
+
+
+def turin_aids_parameters(params: EkinoxParams = EKINOX) -> dict:
+    """:func:`turin_parameters` with the land-vehicle aids on: ZUPT and ZARU at the stops,
+    NHC while driving, in the frame of TURIN_NHC_MOUNT_RPY (``run --aids`` on Turin)."""
+    out = turin_parameters(params)
+    out.update({"aids.zupt": True, "aids.zaru": True, "aids.nhc": True,
+                "aids.nhc_mount_rpy": list(TURIN_NHC_MOUNT_RPY)})
+    return out

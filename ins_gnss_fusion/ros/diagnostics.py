@@ -5,7 +5,7 @@ Keys: ``state``, the input rates (from stamps), ``imu received/accepted/rejected
 ``imu rejected: <reason>``, ``imu gaps``, ``gnss fixes received``, ``gnss velocities
 received``; for each measurement kind (``gnss_pos``, ``gnss_vel``, ...) ``<kind> applied``,
 ``<kind> rejected``, ``<kind> rejected: <reason>``, ``<kind> late``, ``<kind> gated``,
-``<kind> forced``, ``<kind> last nis``; the engine's and the node's counts by name
+``<kind> gated as a jump``, ``<kind> forced``, ``<kind> last nis``; the engine's and the node's counts by name
 (``source restarts``, ``bad covariance replaced``, ``outputs published``, ...); the time
 since the last GNSS update, the position sigmas and the sort buffer's length.
 """
@@ -15,6 +15,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
 from ..core.measurements import KINDS
+from ..core.sequencer import GATE, GATE_JUMP
 
 #: Diagnostics WARN when no GNSS update was applied for this long (s of stamps).
 GNSS_STALE = 2.0
@@ -47,7 +48,8 @@ def _kind_values(stats, kinds_rej):
         for reason in sorted(rej):
             kv.append((f"{kind} rejected: {reason}", rej[reason]))
         kv.append((f"{kind} late", stats.late.get(kind, 0)))
-        kv.append((f"{kind} gated", rej.get("innovation gate", 0)))
+        kv.append((f"{kind} gated", rej.get(GATE, 0) + rej.get(GATE_JUMP, 0)))
+        kv.append((f"{kind} gated as a jump", rej.get(GATE_JUMP, 0)))
         kv.append((f"{kind} forced", stats.forced.get(kind, 0)))
         kv.append((f"{kind} last nis", stats.last_nis.get(kind, math.nan)))
     return kv
@@ -98,7 +100,8 @@ def _filter_values(engine):
 DEGRADED = (("gnss_pos forced", "forced GNSS position"), ("gnss_vel forced",
             "forced GNSS velocity"), ("gnss_pos gated", "GNSS position refused by the gate"),
             ("gnss_vel gated", "GNSS velocity refused by the gate"), ("imu gaps", "IMU gap"),
-            ("imu missing samples (stamp gaps)", "IMU samples missing"))
+            ("imu missing samples (stamp gaps)", "IMU samples missing"),
+            ("re-initialized after an IMU gap", "re-initialization after an IMU gap"))
 
 
 def degraded(kv, previous):
@@ -106,10 +109,17 @@ def degraded(kv, previous):
     forced GNSS position'."""
     values = dict(kv)
     parts = []
+    def grown(key):
+        return int(values.get(key, 0) or 0) - int(previous.get(key, 0) or 0)
+
     for key, what in DEGRADED:
-        n = int(values.get(key, 0) or 0) - int(previous.get(key, 0) or 0)
+        n = grown(key)
         if n > 0:
-            parts.append(f"{n} {what}")
+            jumps = grown(key + " as a jump") if key.endswith(" gated") else 0
+            parts.append(f"{n} {what}" + (f" ({jumps} as a jump)" if jumps > 0 else ""))
+    for key in sorted(values):
+        if key.startswith("incompatible qos: ") and grown(key) > 0:
+            parts.append(key)
     return ", ".join(parts)
 
 
@@ -120,12 +130,12 @@ def level_and_message(kv, new_malformed, previous=None):
     since = values["time since last gnss update [s]"]
     if new_malformed >= BAD_INPUT_ERROR:
         return DiagnosticStatus.ERROR, f"{new_malformed} malformed inputs since last report"
+    grew = degraded(kv, previous or {})
     if values["state"] != "running":
-        return DiagnosticStatus.WARN, values["state"]
+        return DiagnosticStatus.WARN, values["state"] + (f"; {grew}" if grew else "")
     if not since <= GNSS_STALE:
         return DiagnosticStatus.WARN, ("no GNSS update yet" if math.isnan(since)
                                        else f"no GNSS update for {since:.1f} s")
-    grew = degraded(kv, previous or {})
     if grew:
         return DiagnosticStatus.WARN, f"degraded since last report: {grew}"
     return DiagnosticStatus.OK, "running"

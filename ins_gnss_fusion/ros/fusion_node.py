@@ -38,7 +38,9 @@ from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile,
+                       ReliabilityPolicy)
 from sensor_msgs.msg import Imu, NavSatFix
 
 from ..fusion import FusionEngine
@@ -96,6 +98,7 @@ class FusionNode(Node):
         self._kv_at_report = {}
         self._reported = (DiagnosticStatus.OK, "")
         self._imu_frame = ""
+        self._imu_frame_in = ""         # the frame_id of the first IMU message
         self._datum = None
         self.latency_log = None        # a list to append per-IMU callback times to (bench)
         self.engine = FusionEngine(
@@ -104,8 +107,11 @@ class FusionNode(Node):
                 f"initialized at t = {t0:.3f} s: {status}"))
         self._apply_live(self.params)
         self._set_datum_parameter()
-        self._solution = SolutionPublisher(self)
-        self._pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", OUTPUT_QOS)
+        self._solution = SolutionPublisher(self, lambda topic: PublisherEventCallbacks(
+            incompatible_qos=self._qos_reporter(topic, "subscriber")))
+        self._pub_diag = self.create_publisher(
+            DiagnosticArray, "diagnostics", OUTPUT_QOS, event_callbacks=PublisherEventCallbacks(
+                incompatible_qos=self._qos_reporter("diagnostics", "subscriber")))
         self._subscribe()
         self._static_tf = {}            # (parent, child) -> rotation matrix, from /tf_static
         self._subscribe_tf_static()
@@ -135,9 +141,34 @@ class FusionNode(Node):
                            "gnss/vel", self._on_vel, False))
         for msg_type, topic, handler, batched in inputs:
             callback = self._guarded(handler)
-            sub = self.create_subscription(msg_type, topic, callback, in_qos)
+            sub = self.create_subscription(
+                msg_type, topic, callback, in_qos, event_callbacks=SubscriptionEventCallbacks(
+                    incompatible_qos=self._qos_reporter(topic, "publisher")))
             if batched:
                 callback.subscription = sub
+
+    def _qos_reporter(self, topic, peer):
+        """The incompatible-QoS event handler of ``topic``: a ``peer`` (publisher of an
+        input, subscriber of an output) that the QoS policies keep from matching, so no
+        message flows between them; counted as 'incompatible qos: <topic> (<policy>)' (the
+        diagnostics WARN when it grows) and logged."""
+        def report(info):
+            try:
+                policy = QoSPolicyKind(info.last_policy_kind).name
+            except ValueError:
+                policy = str(info.last_policy_kind)
+            self._count(f"incompatible qos: {topic} ({policy})",
+                        max(int(info.total_count_change), 1))
+            self.get_logger().warning(
+                f"{topic}: a {peer} with an incompatible QoS ({policy}) cannot be matched; "
+                f"this node offers or requests {self._qos_text(topic)}")
+        return report
+
+    def _qos_text(self, topic):
+        if topic in ("imu/data", "gnss/fix", "gnss/vel"):
+            rel = "RELIABLE" if self.params.node.reliable_inputs else "BEST_EFFORT"
+            return f"{rel}, VOLATILE (reliable_inputs: {self.params.node.reliable_inputs})"
+        return "RELIABLE, VOLATILE"
 
     def _subscribe_tf_static(self):
         """``/tf_static`` (where tf2_msgs is installed: a ROS install, not the pip wheels):
@@ -235,8 +266,14 @@ class FusionNode(Node):
         t, gyro, accel, reason = cv.imu_sample(msg, self._flu)
         if not self._imu_frame:
             self._imu_frame = msg.header.frame_id or self.params.node.base_frame
+            self._imu_frame_in = msg.header.frame_id
             self._out_cfg = self._out_cfg._replace(imu_frame=self._imu_frame)
             self._mount_from_tf()
+        elif msg.header.frame_id != self._imu_frame_in:
+            self._count("imu frame_id changed (first one kept)")
+            self.get_logger().warning(
+                f"imu/data frame_id is '{msg.header.frame_id}', was '{self._imu_frame_in}': "
+                "the samples are used with the first frame's mount", throttle_duration_sec=10.0)
         self._mark_rate("imu", t)
         if reason:
             self._count("imu rejected: " + reason)
@@ -326,7 +363,7 @@ class FusionNode(Node):
 
     # ------------------------------------------------------------------ engine events
     def _on_restart(self, why):
-        self.get_logger().warning(f"{why}: source restarted, re-initializing the filter")
+        self.get_logger().warning(f"{why}: re-initializing the filter")
         self._rate_marks = {"imu": None, "gnss": None}
         self._set_datum_parameter()
 

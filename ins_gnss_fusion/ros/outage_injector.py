@@ -17,8 +17,9 @@ Schedule
     ``time_reference: absolute``: starts are in the messages' own time base.
     ``time_reference: first_imu``: starts count from the first stamp seen on ``imu/data``;
     if a GNSS message comes before any IMU message, its stamp is the reference instead
-    (logged once). An IMU stamp more than 1 s older than the newest one means the source
-    restarted (a bag loop): the reference becomes that stamp.
+    (logged once). IMU stamps more than 1 s older than the newest one, five in a row, mean
+    the source restarted (a bag loop): the reference becomes the first of them. A stray old
+    stamp (the old timeline goes on) changes nothing; it is counted.
 
 Every decision uses the header stamp of the message itself (never the wall clock); the
 ``gnss/outage`` state follows the newest stamp seen on any input, or the manual gate.
@@ -38,14 +39,17 @@ from sensor_msgs.msg import Imu, NavSatFix
 from std_msgs.msg import Bool
 
 from .. import config
+from ..core.sequencer import RestartDetector
 from ..data.cdr import header_stamp
 from ..data.outages import OutageSchedule, load_outages
 from . import params as rosparams
 from .runner import run_node
 
 NODE_NAME = "outage_injector"
-#: An IMU stamp this much older than the newest means the source restarted (s).
+#: IMU stamps this much older than the newest mean the source restarted (s), once
+#: RESTART_CONFIRM of them in a row go on from there (as in the fusion engine).
 RESTART_BACKWARDS = 1.0
+RESTART_CONFIRM = 5
 
 PARAMETERS = (
     config.Param("outage_starts", [], "s", "outage starts, in the time_reference", "floats"),
@@ -110,13 +114,13 @@ class OutageInjector(Node):
             self.destroy_node()
             raise
         self._t_ref = None            # reference stamp of first_imu schedules
-        self._imu_newest = None
+        self._restarts = RestartDetector(RESTART_BACKWARDS, RESTART_CONFIRM)
         self._newest = -math.inf      # newest stamp seen on any input
         self._manual = False
         self._state = None            # last published outage state
         self._warned_gnss_ref = False
         self.counts = {"fix passed": 0, "fix dropped": 0, "vel passed": 0, "vel dropped": 0,
-                       "imu": 0}
+                       "imu": 0, "imu stray stamps": 0}
         self.schedule = cfg["schedule"]
         self._absolute()
         q = cfg["queue_size"]
@@ -213,17 +217,22 @@ class OutageInjector(Node):
     def _on_imu(self, data):
         self.counts["imu"] += 1
         t = self._stamp(data, Imu)
-        if self._imu_newest is not None and t < self._imu_newest - RESTART_BACKWARDS:
-            self._imu_newest = None
+        restarted, release, strays = self._restarts.push(t, t)
+        if strays:
+            self.counts["imu stray stamps"] += len(strays)
+            self.get_logger().warning(
+                f"{len(strays)} IMU stamps went back and the old timeline went on: ignored",
+                throttle_duration_sec=10.0)
+        if restarted:
             self._newest = -math.inf
             if self.schedule.time_reference == "first_imu":
-                self._set_reference(t, "the IMU source restarted")
-            self.get_logger().warning(f"IMU stamp went back to {t:.3f} s: source restarted")
-        if self._imu_newest is None or t > self._imu_newest:
-            self._imu_newest = t
-        if self._t_ref is None and self.schedule.time_reference == "first_imu":
-            self._set_reference(t, "first IMU stamp")
-        self._observe(t)
+                self._set_reference(release[0], "the IMU source restarted")
+            self.get_logger().warning(
+                f"IMU stamp went back to {release[0]:.3f} s: source restarted")
+        for t in release:
+            if self._t_ref is None and self.schedule.time_reference == "first_imu":
+                self._set_reference(t, "first IMU stamp")
+            self._observe(t)
 
     def _gnss(self, data, msg_type, pub, kind):
         t = self._stamp(data, msg_type)

@@ -26,11 +26,16 @@ OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 class SolutionPublisher:
     """Publishers and reused messages of the solution topics of ``node``."""
 
-    def __init__(self, node):
-        self._pub_odom = node.create_publisher(Odometry, "odometry/filtered", OUTPUT_QOS)
-        self._pub_fix = node.create_publisher(NavSatFix, "fix/filtered", OUTPUT_QOS)
-        self._pub_bg = node.create_publisher(Vector3Stamped, "imu/bias/gyro", OUTPUT_QOS)
-        self._pub_ba = node.create_publisher(Vector3Stamped, "imu/bias/accel", OUTPUT_QOS)
+    def __init__(self, node, event_callbacks=None):
+        """``event_callbacks(topic)``: the PublisherEventCallbacks of a topic, or None."""
+        def pub(msg_type, topic):
+            events = event_callbacks(topic) if event_callbacks is not None else None
+            return node.create_publisher(msg_type, topic, OUTPUT_QOS, event_callbacks=events)
+
+        self._pub_odom = pub(Odometry, "odometry/filtered")
+        self._pub_fix = pub(NavSatFix, "fix/filtered")
+        self._pub_bg = pub(Vector3Stamped, "imu/bias/gyro")
+        self._pub_ba = pub(Vector3Stamped, "imu/bias/accel")
         self._tf = None
         try:
             from tf2_ros import TransformBroadcaster   # on a ROS install, not in the wheels

@@ -72,8 +72,26 @@ def _plain(p, v):
     return v
 
 
+#: parameters every rclpy node has, or that rclpy itself reads
+ROS_OWN = ("use_sim_time", "start_type_description_service")
+
+
+def unknown_overrides(node, table):
+    """Names given to ``node`` (a parameters file, ``-p``) that ``table`` does not have: a
+    misspelt key would otherwise be dropped without a word and its default used."""
+    known = {p.name for p in table}
+    given = getattr(node, "_parameter_overrides", {}) or {}
+    return sorted(n for n in given if n not in known and n not in ROS_OWN
+                  and not n.startswith("qos_overrides."))
+
+
 def read(node, table=config.PARAMETERS, validator=config.validate):
-    """Validated parameters of ``node``; raises :class:`ParameterError` on a bad value."""
+    """Validated parameters of ``node``; raises :class:`ParameterError` on a bad value or
+    a parameter the node does not have."""
+    unknown = unknown_overrides(node, table)
+    if unknown:
+        raise ParameterError(f"unknown parameter(s): {', '.join(unknown)} (not parameters "
+                             f"of {node.get_name()}: a misspelt key?)")
     try:
         return validator(values(node, table))
     except ValueError as exc:
