@@ -180,6 +180,8 @@ class FusionEngine:
             if t > newest:
                 self._count_missing(t - newest)
                 restarts.newest = t
+            if self._held_back:
+                self._release_held_back()
             self._accept_imu(t, gyro, accel, stamp)
             return
         if not math.isfinite(t):
@@ -189,13 +191,23 @@ class FusionEngine:
         if strays:
             self._count("imu rejected: stamp went backwards", len(strays))
         if restarted:
+            held_back, self._held_back = self._held_back, []
             self.restart(f"IMU stamp went back {newest - release[0][0]:.3f} s: source "
                          "restarted")
             self._restarts.newest = release[-1][0]
+            self._held_back = held_back
+            self._release_held_back()
         elif release and newest is not None and t > newest:
             self._count_missing(t - newest)
         for item in release:
             self._accept_imu(*item)
+
+    def _release_held_back(self):
+        """The measurements held while a restart was undecided, into the sort window: on
+        the new timeline after a restart; else refused there as too old, and counted."""
+        held, self._held_back = self._held_back, []
+        for m in held:
+            self._window.push(m.t, MEASUREMENT, m)
 
     def _accept_imu(self, t, gyro, accel, stamp):
         window = self._window
@@ -228,6 +240,11 @@ class FusionEngine:
         if newest is not None and m.t > newest + self._history:
             self._count(f"{m.kind} rejected: ahead of the IMU by more than the history")
             return
+        if newest is not None and m.t < newest - RESTART_BACKWARDS:
+            # of a new timeline (the source restarting, its first fix before its IMU), or
+            # simply too old: decided with the IMU samples that follow
+            self._held_back.append(m)
+            return
         self._window.push(m.t, MEASUREMENT, m)
 
     def gnss_position(self, t, llh, cov_ned):
@@ -240,6 +257,8 @@ class FusionEngine:
 
     def flush(self):
         """Process everything the sort window holds."""
+        if self._held_back:
+            self._release_held_back()
         self._window.drain(math.inf)
 
     def restart(self, why="restart"):
@@ -255,6 +274,7 @@ class FusionEngine:
     def _forget_inputs(self):
         """What the engine knows of the input streams (at start-up and after a restart)."""
         self._restarts = RestartDetector(RESTART_BACKWARDS, RESTART_CONFIRM)
+        self._held_back = []            # measurements older than the IMU timeline, undecided
         self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
         self._last_sample = None        # the previous raw sample, for repeated ones
         self._sample = None             # the sample being processed, for the aids

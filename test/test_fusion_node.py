@@ -494,10 +494,13 @@ def _bad_cases():
         return [imu[k] for k in keep], out
 
     def restart(imu, gnss):
-        # the source restarts from its beginning (a bag loop) after 4 s
+        # the source restarts from its beginning (a bag loop) after 4 s; the new loop's
+        # first fix comes before its first IMU sample (it must not be lost)
         n = 800
+        k0, f0, v0 = gnss[0]
         return (list(imu[:n]) + list(imu),
-                [g for g in gnss if g[0] < n] + [(k + n, f_, v) for k, f_, v in gnss])
+                [g for g in gnss if g[0] < n] + [(n, _copy(f0), _copy(v0))]
+                + [(k + n, f_, v) for k, f_, v in gnss[1:]])
 
     def fix_mut(mutate, index=10):
         def f(imu, gnss):
@@ -528,7 +531,9 @@ def _bad_cases():
     def old_fix(imu, gnss):
         gnss = list(gnss)
         k, f_, v = gnss[5]
-        gnss.append((gnss[-1][0], _copy(f_), None))   # 4 s late: older than the history
+        # 4 s late, older than the history; published with the fixes at 5.2 s (an IMU
+        # sample after it decides that it is too old and not the start of a new loop)
+        gnss.insert(-2, (gnss[-3][0], _copy(f_), None))
         return imu, gnss
 
     def gnss_gap(imu, gnss):
@@ -588,7 +593,8 @@ def _bad_cases():
                                             "source restarts": 0}),
         "imu_duplicate": (imu_stamp(0.0), {"imu rejected: duplicate stamp": 1}),
         "imu_gap": (gap, {"imu gaps": 1, "imu rejected": 0}),
-        "imu_restart": (restart, {"source restarts": 1}),
+        "imu_restart": (restart, {"source restarts": 1, "gnss_pos rejected": 0,
+                                  "gnss_vel rejected": 0}),
         "imu_nan_burst": (nan_burst, {"imu rejected: non-finite value": 20}),
         "fix_nan": (fix_mut(set_lat_nan), {"gnss_pos rejected: non-finite position": 1,
                                            "gnss_vel rejected": 0}),
