@@ -18,7 +18,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from ins_gnss_fusion.cli import _truth_scores                       # noqa: E402
+from ins_gnss_fusion.analysis.truth_scores import truth_scores     # noqa: E402
 from ins_gnss_fusion.data.bag_read import read_bag_arrays           # noqa: E402
 from ins_gnss_fusion.data.outages import load_outages               # noqa: E402
 from ins_gnss_fusion.data.turin import load_dataset                 # noqa: E402
@@ -47,7 +47,7 @@ def run(seed, dataset, schedule_file, log=print):
         sol = offline_solution(arrays, {**base, **aids}, schedule, t_first, 10.0)
         wall = time.perf_counter() - start
         # the solution is in the corrected (GNSS) time base; the truth too
-        out[name] = dict(_truth_scores(sol, arrays["truth"], schedule, t_first), wall=wall,
+        out[name] = dict(truth_scores(sol, arrays["truth"], schedule, t_first), wall=wall,
                          t0=float(sol["t"][0]) - t_first)
         log(f"seed {seed} {name}: {wall:.1f} s")
     return out, rec

@@ -100,9 +100,14 @@ ins_gnss_fusion:
       # NHC only below this yaw rate [rad/s]; default 0.3
       nhc_max_rate: 0.3
       # the IMU's roll, pitch, yaw (FRD) in the frame of the NHC, whose x axis is the direction the
-      #   vehicle moves in: a residual misalignment that imu.mount_rpy does not take out; calibrate
-      #   estimates it from a drive [rad]; default [0.0, 0.0, 0.0]
+      #   vehicle moves in: a residual misalignment that imu.mount_rpy does not take out (estimated
+      #   with aids.nhc_lever from a GNSS-aided drive by ins-gnss-fusion nhc-frame) [rad]; default
+      #   [0.0, 0.0, 0.0]
       nhc_mount_rpy: [0.0, 0.0, 0.0]
+      # from the IMU to the point that does not slide sideways (the rear axle's centre), in the NHC
+      #   frame (FRD): in a turn an IMU ahead of the axle moves sideways at the yaw rate times the
+      #   distance [m]; default [0.0, 0.0, 0.0]
+      nhc_lever: [0.0, 0.0, 0.0]
     imu:
       # orientation of the IMU frame in base_link (roll, pitch, yaw, REP-103, in the convention of
       #   imu_convention; with flu as in /tf_static): the IMU data are rotated into the vehicle

@@ -4,9 +4,10 @@ Each pair is the replay's offline run of the bag (no ROS graph): the node's para
 :func:`ins_gnss_fusion.replay.replay_values` (the Turin profile for a Turin bag, the user's
 file, the initial state from the bag's truth or ``auto``, the mount of its ``/tf_static``),
 the bag's GNSS as measurements (:func:`ins_gnss_fusion.replay.bag_measurements`) and the
-one driver of the package (:func:`ins_gnss_fusion.pipeline.run_engine`); so its solution is
-the one :func:`ins_gnss_fusion.replay.offline_solution` gives, with the innovation of every
-update kept for the NIS. It is scored like ``replay`` and ``evaluate --bag`` score a user's
+one driver of the package (:func:`ins_gnss_fusion.pipeline.run_engine`), through the
+replay's own :func:`ins_gnss_fusion.replay.offline_run`; so its solution is the one
+:func:`ins_gnss_fusion.replay.offline_solution` gives, with the innovation of every update
+kept for the NIS. It is scored like ``replay`` and ``evaluate --bag`` score a user's
 bag: against the bag's own GNSS, and against its truth when it has one. Each pair writes
 ``DIR/<bag>__<params>/``: ``solution.csv``, ``solution.meta.json``, ``report.md``,
 ``metrics.json`` (and the figures with ``--figures``), then ``done.json`` last: the marker
@@ -130,25 +131,17 @@ def _observed_engine(params, log, output_rate):
 
 
 def offline_run(arrays, values, schedule, t_first, output_rate):
-    """:func:`ins_gnss_fusion.replay.offline_solution` of the bag's ``arrays`` with the node's
+    """:func:`ins_gnss_fusion.replay.offline_run` of the bag's ``arrays`` with the node's
     ``values``, returning the pipeline's RunResult and the NIS series
     (:meth:`InnovationLog.series`). Like ``run``, a row inside a scheduled outage is not
     GNSS-aided, even in the second after its last fix."""
-    from . import config, pipeline
-    from .core.initialization import from_parameters
-    from .replay import bag_measurements
-    params = config.validate(values)
-    imu = arrays["imu"]
-    ms = bag_measurements(arrays["gnss"], params, schedule, t_first)
+    from functools import partial
+    from . import replay
     log = InnovationLog()
-    engine = _observed_engine(params, log, output_rate)
-    if params.init.mode == "parameters":
-        _, nav, P0 = from_parameters(params.init, params.imu)
-        engine.start(t_first, nav, P0)
-    result = pipeline.run_engine(engine, imu["t"], imu["gyro"], imu["accel"], ms)
-    sol = result.solution
-    if len(schedule) and len(sol["t"]):
-        sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t_first), 0.0, sol["gnss_on"])
+    observed = partial(_observed_engine, log=log, output_rate=output_rate)
+    result = replay.offline_run(arrays, values, schedule, t_first, output_rate,
+                                engine_factory=observed)
+    replay.outages_not_aided(result.solution, schedule, t_first)
     return result, log.series()
 
 
@@ -170,7 +163,7 @@ def solve_pair(pair, out):
     content."""
     from . import config
     from .analysis.solution_io import write_meta, write_solution
-    from .cli import _stats_json
+    from .analysis.solution_io import stats_json
     from .data.bag_read import static_mount
     from .data.outages import OutageSchedule, load_outages
     from .replay import replay_values
@@ -188,17 +181,19 @@ def solve_pair(pair, out):
         raise BatchError(f"the filter gave no solution (init {init}: "
                          f"{'it never initialized' if init == 'auto' else 'no IMU after t0'})")
     imu_t = arrays["imu"]["t"]
-    meta = {"mode": "batch: the offline run of a bag (no ROS graph)", "filter": "ekf",
+    params = config.validate(values)
+    meta = {"mode": "batch: the offline run of a bag (no ROS graph)",
+            "filter": params["filter.type"],
             "bag": pair.bag, "params": pair.params_path or DEFAULT_PARAMS,
             "params_file": pair.params_path, "init": init, "outages": schedule.to_dict(),
             "t_first_imu": t_first, "filter_time_s": result.wall_time,
             "data_duration_s": float(imu_t[-1] - imu_t[0]),
-            "stats": _stats_json(result.stats), "node_params": values,
+            "stats": stats_json(result.stats), "node_params": values,
             "run_time_s": time.perf_counter() - t_start}
     out.mkdir(parents=True, exist_ok=True)
     write_solution(out / "solution.csv", sol)
     write_meta(out, meta)
-    lever = config.validate(values).gnss.lever_arm_b
+    lever = params.gnss.lever_arm_b
     score(out, sol, arrays, schedule, t_first, lever, nis, meta, pair.figures)
     return json.loads((out / "metrics.json").read_text(encoding="utf-8"))
 
@@ -209,14 +204,14 @@ def score(out, sol, arrays, schedule, t_first, lever_arm_b, nis, meta, figures=F
     figures too when ``figures``."""
     from .analysis.gnss_evaluation import (evaluate_against_gnss, gnss_figures,
                                            write_gnss_report)
-    from .cli import _append_truth_section, _truth_scores
+    from .analysis.truth_scores import append_truth_section, truth_scores
     metrics = evaluate_against_gnss(sol, arrays["gnss"], schedule if len(schedule) else None,
                                     t_first, lever_arm_b, nis)
     if arrays["truth"]:
-        metrics["truth"] = _truth_scores(sol, arrays["truth"], schedule, t_first)
+        metrics["truth"] = truth_scores(sol, arrays["truth"], schedule, t_first)
     paths = gnss_figures(out, sol, arrays["gnss"], metrics, nis=nis) if figures else []
     write_gnss_report(out, metrics, paths, meta)
-    _append_truth_section(out, metrics.get("truth"))
+    append_truth_section(out, metrics.get("truth"))
     return metrics
 
 
@@ -259,11 +254,11 @@ def summary_row(doc):
 
 
 def _clear_pair(out):
-    from .cli import _clear_outputs
+    from .analysis.solution_io import clear_outputs
     for name in (DONE_FILE, ERROR_FILE):     # the marker first: a half-written pair is not done
         (out / name).unlink(missing_ok=True)
     if out.is_dir():
-        _clear_outputs(out)
+        clear_outputs(out)
 
 
 def run_pair(pair):

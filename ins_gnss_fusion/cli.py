@@ -4,14 +4,14 @@ Bad arguments or unreadable inputs print one line on stderr and exit with status
 anything is written; an existing output is never overwritten without ``--force``.
 """
 import argparse
-import json
-import os
-import shutil
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from .analysis.solution_io import clear_outputs, stats_json
+from .analysis.truth_scores import append_truth_section, truth_scores
 
 EXIT_USAGE = 2
 
@@ -291,49 +291,44 @@ def cmd_run(args):
             "outages": schedule.to_dict(), "t_first_imu": float(imu.t[0]),
             "run_time_s": run_time, "filter_time_s": result.wall_time,
             "data_duration_s": duration, "dataset": str(args.dataset),
-            "command": " ".join(sys.argv), "stats": _stats_json(result.stats),
+            "command": " ".join(sys.argv), "stats": stats_json(result.stats),
             "params_file": args.params}
     extras = _extras(result, imu, synth, dataset)
     extras["run_time_s"] = run_time
     extras["data_duration_s"] = duration
     if args.force and out.is_dir():
-        _clear_outputs(out)
+        clear_outputs(out)
     metrics = _write_outputs(out, result.solution, dataset, schedule, float(imu.t[0]), extras,
                              meta)
-    if args.smooth:
-        _write_smoothed(out, result, metrics, dataset, schedule, imu, synth, duration)
+    smoothed = _smooth(result, "run") if args.smooth else None
+    if smoothed is not None:
+        _write_smoothed(out, smoothed, metrics, dataset, schedule, imu, synth, duration)
     return 0
 
 
-def _write_smoothed(out, result, metrics, dataset, schedule, imu, synth, duration):
-    """``run --smooth``: the RTS-smoothed solution (post-processing) beside the forward one."""
+def _smooth(result, command):
+    """The RTS-smoothed solution (post-processing) of a forward run made with ``record``
+    (its rows, ``gnss_on`` included); None, with a one-line warning, when the run left no
+    step record (no filter running at its end)."""
     from . import smoothing
-    smoothed = smoothing.smooth_run(result, result.extras.pop("record"))
+    records = result.extras.pop("record")
+    if not records:
+        print(f"ins-gnss-fusion {command}: warning: --smooth: the offline run left no step "
+              f"record to smooth (no filter was running at its end); no "
+              f"{smoothing.SMOOTHED_FILE}", file=sys.stderr)
+        return None
+    smoothed = smoothing.smooth_run(result, records)
     print(f"smoother: {smoothed.extras['records']} covariance steps in "
           f"{smoothed.wall_time:.1f} s", file=sys.stderr)
+    return smoothed
+
+
+def _write_smoothed(out, smoothed, metrics, dataset, schedule, imu, synth, duration):
+    """``run --smooth``: the smoothed solution beside the forward one."""
+    from . import smoothing
     extras = _extras(smoothed, imu, synth, dataset)
     extras["data_duration_s"] = duration
     smoothing.write_outputs(out, smoothed, metrics, dataset, schedule, float(imu.t[0]), extras)
-
-
-#: what run, evaluate and replay write into --out; --force replaces these and nothing else
-OUTPUT_FILES = ("solution.csv", "solution.meta.json", "report.md", "metrics.json", "*.png",
-                "fusion_node.params.yaml", "solution_smoothed.csv")
-OUTPUT_DIRS = ("output_bag", "logs")
-
-
-def _clear_outputs(out):
-    for pattern in OUTPUT_FILES:
-        for p in out.glob(pattern):
-            p.unlink()
-    for name in OUTPUT_DIRS:
-        if (out / name).is_dir():
-            shutil.rmtree(out / name)
-
-
-def _stats_json(stats):
-    import dataclasses
-    return json.loads(json.dumps(dataclasses.asdict(stats), default=float))
 
 
 def cmd_evaluate(args):
@@ -407,15 +402,22 @@ def _evaluate_on_bag(args, sol, out):
 def _bag_report(out, sol, arrays, schedule, t_first, lever_arm_b, meta):
     """report.md, metrics.json and figures of ``sol`` against a bag's own GNSS, and against
     its truth when it has one (replay and evaluate --bag). Returns the metrics."""
-    from .analysis.gnss_evaluation import (evaluate_against_gnss, gnss_figures,
-                                           write_gnss_report)
+    from .analysis.gnss_evaluation import gnss_figures, write_gnss_report
+    metrics = _bag_metrics(sol, arrays, schedule, t_first, lever_arm_b)
+    figures = gnss_figures(out, sol, arrays["gnss"], metrics)
+    write_gnss_report(out, metrics, figures, meta)
+    append_truth_section(out, metrics.get("truth"))
+    return metrics
+
+
+def _bag_metrics(sol, arrays, schedule, t_first, lever_arm_b):
+    """The metrics of ``sol`` against a bag's own GNSS, and under ``truth`` against its
+    truth when it has one."""
+    from .analysis.gnss_evaluation import evaluate_against_gnss
     metrics = evaluate_against_gnss(sol, arrays["gnss"], schedule if len(schedule) else None,
                                     t_first, lever_arm_b)
     if arrays["truth"]:
-        metrics["truth"] = _truth_scores(sol, arrays["truth"], schedule, t_first)
-    figures = gnss_figures(out, sol, arrays["gnss"], metrics)
-    write_gnss_report(out, metrics, figures, meta)
-    _append_truth_section(out, metrics.get("truth"))
+        metrics["truth"] = truth_scores(sol, arrays["truth"], schedule, t_first)
     return metrics
 
 
@@ -496,6 +498,41 @@ def cmd_calibrate(args):
     return 0
 
 
+def cmd_nhc_frame(args):
+    """The NHC's frame and lever from a GNSS-aided solution, as a parameters file."""
+    import yaml
+    from . import config
+    from .analysis.calibration import estimate_nhc_frame
+    from .analysis.solution_io import read_solution
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise UsageError(f"--out {out}: exists (use --force to overwrite)")
+    try:
+        sol = read_solution(args.solution)
+    except (OSError, ValueError, KeyError) as exc:
+        raise UsageError(_about(args.solution, exc)) from None
+    frame = estimate_nhc_frame(sol, min_speed=args.min_speed)
+    if frame is None:
+        raise UsageError(f"{args.solution}: fewer than 100 GNSS-aided rows driving straight "
+                         f"faster than {args.min_speed:g} m/s: no NHC frame")
+    values = {"aids.nhc_mount_rpy": [round(float(x), 5) for x in frame.rpy],
+              "aids.nhc_lever": [round(float(x), 3) for x in frame.lever]}
+    config.validate(values)
+    head = [f"# NHC frame from {args.solution} (ins-gnss-fusion nhc-frame; {frame.samples} "
+            f"GNSS-aided rows faster than {args.min_speed:g} m/s)",
+            f"# lateral velocity in that frame: {frame.lateral_rms:.3f} m/s RMS, "
+            f"{frame.lateral_rms_lever:.3f} m/s with the lever (aids.nhc_std above it)"]
+    body = yaml.safe_dump({"ins_gnss_fusion": {"ros__parameters": config.nest(values)}},
+                          sort_keys=False, default_flow_style=None)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(head) + "\n" + body, encoding="utf-8")
+    print("\n".join(h[2:] for h in head))
+    print(f"aids.nhc_mount_rpy {values['aids.nhc_mount_rpy']} rad, aids.nhc_lever "
+          f"{values['aids.nhc_lever']} m")
+    print(f"wrote {out}: give it to run or replay (--params) or the node (--params-file)")
+    return 0
+
+
 # ----------------------------------------------------------------------------- replay
 def cmd_replay(args):
     from .data.bag_contract import BagError
@@ -536,7 +573,7 @@ def cmd_replay(args):
     has_truth = bool(arrays["truth"])
     init = args.init or ("truth" if has_truth else "auto")
     if args.force and out.is_dir():
-        _clear_outputs(out)
+        clear_outputs(out)
     t_start = time.perf_counter()
     try:
         rep = run_replay(bag, out, args.outages if len(schedule) else None, rate, args.params,
@@ -546,30 +583,30 @@ def cmd_replay(args):
         print(f"ins-gnss-fusion replay: error: {exc}", file=sys.stderr)
         return 1
     sol = odometry_bag_to_solution(rep["output_bag"])
+    if len(sol["t"]) < 2:
+        print(f"ins-gnss-fusion replay: error: the fusion node gave {len(sol['t'])} solution "
+              f"rows, nothing to evaluate (init {init}: "
+              f"{'it never initialized from the bag' if init == 'auto' else 'no IMU after t0'}"
+              f"); see {out / 'logs' / 'fusion_node.log'}", file=sys.stderr)
+        return 1
     t_first = rep["t_first_imu"]
-    if len(sol["t"]):
-        # as in run: GNSS-aided when a fix (as the injector let it through) is stamped
-        # within GNSS_ON_WINDOW before the row, and never inside a scheduled outage
-        from .solution import GNSS_ON_WINDOW
-        from .replay import recorded_stamps
-        fix_t = recorded_stamps(rep["output_bag"], "/gnss/fix")
-        i = np.searchsorted(fix_t, sol["t"], side="right") - 1
-        last = np.where(i >= 0, fix_t[np.clip(i, 0, None)], -np.inf) if len(fix_t) else \
-            np.full(len(sol["t"]), -np.inf)
-        on = (sol["t"] - last <= GNSS_ON_WINDOW)
-        if len(schedule):
-            on &= ~schedule.in_outage(sol["t"], t_first)
-        sol["gnss_on"] = on.astype(float)
+    _graph_gnss_on(sol, rep["output_bag"], schedule, t_first)
     wall = time.perf_counter() - t_start
     duration = float(arrays["imu"]["t"][-1] - arrays["imu"]["t"][0])
-    from .replay import compare_solutions, is_turin_bag, offline_solution
-    offline = offline_solution(arrays, rep["node_params"], schedule, t_first, args.output_rate)
+    from . import config
+    from .replay import compare_solutions, is_turin_bag, offline_run, outages_not_aided
+    offline = offline_run(arrays, rep["node_params"], schedule, t_first, args.output_rate,
+                          record=args.smooth)
+    # gnss_on as in the graph's rows (off inside the outages): the smoothed rows keep it
+    outages_not_aided(offline.solution, schedule, t_first)
+    smoothed = _smooth(offline, "replay") if args.smooth else None
     if not is_turin_bag(arrays):
-        return _report_generic_replay(args, out, sol, arrays, rep, schedule, offline, init,
-                                      wall, duration)
+        return _report_generic_replay(args, out, sol, arrays, rep, schedule, offline.solution,
+                                      init, wall, duration, smoothed)
     dataset = _load_dataset(args)
     custom = arrays.get("custom") or {}
-    meta = {"mode": "replay through the ROS 2 graph", "filter": "ekf", "bag": str(bag),
+    meta = {"mode": "replay through the ROS 2 graph",
+            "filter": config.validate(rep["node_params"])["filter.type"], "bag": str(bag),
             "imu": _bag_imu_meta(custom), "outages": schedule.to_dict(),
             "t_first_imu": t_first, "run_time_s": wall, "graph_time_s": rep["wall_time_s"],
             "data_duration_s": duration, "dataset": str(args.dataset),
@@ -596,11 +633,30 @@ def cmd_replay(args):
                                "label": "reference constant drifts (gb_sta, ab_sta)"}
     del truth
     meta["init"] = init
-    rep["replay_vs_offline"] = meta["replay_vs_offline"] = compare_solutions(sol, offline)
+    rep["replay_vs_offline"] = meta["replay_vs_offline"] = compare_solutions(
+        sol, offline.solution)
     metrics = _write_outputs(out, sol, dataset, schedule, t_first, extras, meta)
     _print_graph_summary(rep, duration)
-    del metrics
+    if smoothed is not None:
+        from . import smoothing
+        smoothing.write_outputs(out, smoothed, metrics, dataset, schedule, t_first, extras)
     return 0
+
+
+def _graph_gnss_on(sol, output_bag, schedule, t_first):
+    """``gnss_on`` of the graph's rows, as in run: GNSS-aided when a fix (as the injector
+    let it through) is stamped within GNSS_ON_WINDOW before the row, and never inside a
+    scheduled outage."""
+    from .replay import recorded_stamps
+    from .solution import GNSS_ON_WINDOW
+    fix_t = recorded_stamps(output_bag, "/gnss/fix")
+    i = np.searchsorted(fix_t, sol["t"], side="right") - 1
+    last = np.where(i >= 0, fix_t[np.clip(i, 0, None)], -np.inf) if len(fix_t) else \
+        np.full(len(sol["t"]), -np.inf)
+    on = (sol["t"] - last <= GNSS_ON_WINDOW)
+    if len(schedule):
+        on &= ~schedule.in_outage(sol["t"], t_first)
+    sol["gnss_on"] = on.astype(float)
 
 
 def _print_graph_summary(rep, duration):
@@ -626,47 +682,6 @@ def _print_graph_summary(rep, duration):
         print(f"replay vs offline run on the same data: {cmp_['rows_compared']} rows, "
               f"max position difference {cmp_['max_position_diff_m']:.2e} m, attitude "
               f"{cmp_['max_attitude_diff_rad']:.2e} rad")
-
-
-def _truth_scores(sol, truth, schedule, t_first):
-    """Errors against the bag's own ground truth: GNSS-on accuracy and, with outages, the
-    outage table a(T_OFF)."""
-    from types import SimpleNamespace
-    from .analysis.metrics import PARAMS, accuracy_stats, outage_table, solution_errors
-    ref = SimpleNamespace(t=truth["t"], lat=truth["llh"][:, 0], lon=truth["llh"][:, 1],
-                          h=truth["llh"][:, 2], vel_n=truth["vel_n"], roll=truth["euler"][:, 0],
-                          pitch=truth["euler"][:, 1], yaw=truth["euler"][:, 2])
-    err = solution_errors(sol, ref)
-    out = {"gnss_on": accuracy_stats(err, err["gnss_on"] == 1)}
-    if len(schedule):
-        starts, _ = schedule.absolute(t_first)
-        table = outage_table(err, starts, params=PARAMS + ("horizontal",))
-        out["outages"] = {"t_offs": [float(x) for x in table["t_offs"]],
-                          "a": {k: [float(x) for x in v] for k, v in table["a"].items()}}
-    return out
-
-
-def _append_truth_section(out, truth):
-    """The bag's own ground truth, when it has one: a section at the end of report.md."""
-    if not truth:
-        return
-    acc = truth.get("gnss_on") or {}
-    lines = ["", "## Against the bag's ground truth", "",
-             "Errors of the solution at the truth epochs (estimate minus truth).", "",
-             f"GNSS on: horizontal RMS {acc.get('horizontal_rms_m', float('nan')):.3f} m, "
-             f"vertical RMS {acc.get('vertical_rms_m', float('nan')):.3f} m, yaw RMS "
-             f"{acc.get('yaw_rms_deg', float('nan')):.3f} deg ({acc.get('n_samples', 0)} "
-             f"epochs).", ""]
-    o = truth.get("outages")
-    if o:
-        lines += ["Outages, a(T_OFF): RMS from the outage start to T_OFF, mean over the "
-                  "outages:", "", "| row | " + " | ".join(f"{t:g} s" for t in o["t_offs"])
-                  + " |", "|---|" + "---|" * len(o["t_offs"])]
-        for row in ("horizontal", "E_XYZ", "h", "v_N", "v_E", "yaw"):
-            lines.append(f"| {row} | " + " | ".join(f"{a:.3g}" for a in o["a"][row]) + " |")
-        lines.append("")
-    with open(Path(out) / "report.md", "a", encoding="utf-8") as fh:
-        fh.write("\n".join(lines) + "\n")
 
 
 def _print_gnss_summary(metrics, out):
@@ -697,17 +712,19 @@ def _print_gnss_summary(metrics, out):
 
 
 def _report_generic_replay(args, out, sol, arrays, rep, schedule, offline, init, wall,
-                           duration):
+                           duration, smoothed=None):
     """A user's bag: the solution against the bag's GNSS (GNSS-on residuals, outage drift
     against the withheld fixes, sigmas, biases) and, when the bag has a ground truth, the
-    error figures against it."""
+    error figures against it; the same of ``smoothed`` (the smoothed offline rebuild) beside
+    them."""
     from . import config
     from .analysis.solution_io import write_meta, write_solution
     from .replay import compare_solutions
     params = config.validate(rep["node_params"])
     t_first = rep["t_first_imu"]
-    meta = {"mode": "replay through the ROS 2 graph", "filter": "ekf", "bag": str(args.bag),
-            "init": init, "outages": schedule.to_dict(), "t_first_imu": t_first,
+    meta = {"mode": "replay through the ROS 2 graph", "filter": params["filter.type"],
+            "bag": str(args.bag), "init": init, "outages": schedule.to_dict(),
+            "t_first_imu": t_first,
             "run_time_s": wall, "graph_time_s": rep["wall_time_s"],
             "data_duration_s": duration, "command": " ".join(sys.argv),
             "rate": str(args.rate), "counts": rep["counts"], "params_file": args.params,
@@ -719,6 +736,11 @@ def _report_generic_replay(args, out, sol, arrays, rep, schedule, offline, init,
     metrics = _bag_report(out, sol, arrays, schedule, t_first, params.gnss.lever_arm_b, meta)
     _print_graph_summary(rep, duration)
     _print_gnss_summary(metrics, out)
+    if smoothed is not None:
+        from . import smoothing
+        smoothing.write_bag_outputs(out, smoothed, metrics,
+                                    _bag_metrics(smoothed.solution, arrays, schedule, t_first,
+                                                 params.gnss.lever_arm_b))
     return 0
 
 
@@ -766,7 +788,7 @@ def cmd_demo(args):
     replay_argv = ["replay", str(bag), "--outages", str(args.outages), "--rate", str(args.rate),
                    "--dataset", str(args.dataset), "--out", str(args.out)]
     replay_argv += (["--params", str(args.params)] if args.params else []) + \
-        (["--force"] if args.force else [])
+        (["--force"] if args.force else []) + (["--smooth"] if args.smooth else [])
     code = cmd_replay(build_parser().parse_args(replay_argv))
     print(f"demo finished in {time.perf_counter() - t0:.0f} s: {args.out}/report.md",
           file=sys.stderr)
@@ -835,6 +857,15 @@ def build_parser():
     k.add_argument("--force", action="store_true", help="overwrite --out")
     k.set_defaults(func=cmd_calibrate)
 
+    n = sub.add_parser("nhc-frame", help="aids.nhc_mount_rpy and aids.nhc_lever from a "
+                                         "GNSS-aided solution of a drive")
+    n.add_argument("solution", help="solution.csv (or solution_smoothed.csv) of a run or "
+                   "replay without the NHC")
+    n.add_argument("--out", required=True, help="parameters YAML to write")
+    n.add_argument("--min-speed", type=float, default=2.0, help="rows faster than this (m/s)")
+    n.add_argument("--force", action="store_true", help="overwrite --out")
+    n.set_defaults(func=cmd_nhc_frame)
+
     p_ = sub.add_parser("replay", help="a bag through the live ROS 2 graph, then evaluate")
     p_.add_argument("bag")
     p_.add_argument("--outages", default="none", help="outage schedule YAML, or none")
@@ -851,6 +882,10 @@ def build_parser():
                     help="the bag's sensor_msgs/NavSatFix topic")
     p_.add_argument("--vel-topic", default="/gnss/vel_raw",
                     help="the bag's TwistWithCovarianceStamped topic (ENU), optional")
+    p_.add_argument("--smooth", action="store_true",
+                    help="also the RTS-smoothed offline rebuild (post-processing, uses the "
+                    "data after each epoch): solution_smoothed.csv, same columns, and its "
+                    "figures beside the forward ones in report.md and metrics.json")
     p_.add_argument("--out", required=True)
     p_.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p_.set_defaults(func=cmd_replay)
@@ -866,6 +901,8 @@ def build_parser():
     d.add_argument("--out", default="results/turin")
     d.add_argument("--force", action="store_true", help="overwrite existing results")
     d.add_argument("--reconvert", action="store_true", help="convert even if the bag exists")
+    d.add_argument("--smooth", action="store_true",
+                   help="replay --smooth: also the smoothed solution (post-processing)")
     d.set_defaults(func=cmd_demo)
 
     e = sub.add_parser("evaluate", help="report.md + metrics.json + figures of a solution")

@@ -130,8 +130,11 @@ PARAMETERS = (
     Param("aids.nhc_max_rate", 0.3, "rad/s", "NHC only below this yaw rate", "float", "pos"),
     Param("aids.nhc_mount_rpy", [0.0, 0.0, 0.0], "rad", "the IMU's roll, pitch, yaw (FRD) in "
           "the frame of the NHC, whose x axis is the direction the vehicle moves in: a "
-          "residual misalignment that imu.mount_rpy does not take out; calibrate estimates "
-          "it from a drive", "vec3"),
+          "residual misalignment that imu.mount_rpy does not take out (estimated with "
+          "aids.nhc_lever from a GNSS-aided drive by ins-gnss-fusion nhc-frame)", "vec3"),
+    Param("aids.nhc_lever", [0.0, 0.0, 0.0], "m", "from the IMU to the point that does not "
+          "slide sideways (the rear axle's centre), in the NHC frame (FRD): in a turn an IMU "
+          "ahead of the axle moves sideways at the yaw rate times the distance", "vec3"),
     # --- sensor error model (FRD body, per axis x, y, z)
     Param("imu.mount_rpy", [0.0, 0.0, 0.0], "rad", "orientation of the IMU frame in base_link "
           "(roll, pitch, yaw, REP-103, in the convention of imu_convention; with flu as in "
@@ -316,6 +319,7 @@ class FusionParams:
                           nhc_min_speed=v["aids.nhc_min_speed"],
                           nhc_max_rate=v["aids.nhc_max_rate"],
                           nhc_mount_rpy=tuple(v["aids.nhc_mount_rpy"]),
+                          nhc_lever=tuple(v["aids.nhc_lever"]),
                           standstill=self.standstill)
 
     @property

@@ -95,9 +95,15 @@ def run_filter(params, t0, nav, P0, imu_t, imu_gyro, imu_accel, measurements,
     engine = FusionEngine(params, output_rate=output_rate, record=record)
     engine.start(t0, nav, P0)
     result = run_engine(engine, imu_t, imu_gyro, imu_accel, measurements, progress)
-    if record:      # (of the filter running at the end: a restart begins a new record)
-        result.extras["record"] = [] if engine.filter is None else engine.filter.estimator.record
+    if record:
+        result.extras["record"] = step_record(engine)
     return result
+
+
+def step_record(engine: FusionEngine):
+    """The step record of ``engine``'s filter (of the filter running at the end: a restart
+    begins a new record; empty when none runs)."""
+    return [] if engine.filter is None else engine.filter.estimator.record
 
 
 def run_engine(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progress=None):

@@ -17,7 +17,8 @@ A bag converted from the Turin dataset gets the paper's profile
 bag only the user's. The node runs with ``sort_window`` so that it processes the messages in
 stamp order, and the solution rate of the offline run; so a lossless replay gives the
 offline numbers (:func:`offline_solution`). The recorder writes ``DIR/output_bag`` (MCAP); the solution rebuilt from it is
-``DIR/solution.csv``, evaluated like ``run``'s.
+``DIR/solution.csv``, evaluated like ``run``'s; with ``--smooth`` the offline run, recorded,
+is also smoothed (post-processing: :mod:`ins_gnss_fusion.smoothing`).
 
 The player starts once every subscription is seen in the graph; when it has published the
 bag and every reader has acknowledged it, the replay sets the node's ``sort_window`` to 0
@@ -531,23 +532,46 @@ def _counts(out_bag, arrays):
 
 
 def offline_solution(arrays, values, schedule, t_first, output_rate):
-    """The offline run on the bag's own arrays with the node's parameters: what the replay
-    must reproduce. With ``initial_state.mode: parameters`` it starts at ``t_first`` from the
-    stated state; with ``auto`` the engine initializes itself from the same samples as the
-    node. A fix the node would refuse (STATUS_NO_FIX) is left out here too, and a fix or
-    velocity without covariance gets the configured one, as at the node's edge."""
+    """The solution of :func:`offline_run`: what the replay must reproduce."""
+    return offline_run(arrays, values, schedule, t_first, output_rate).solution
+
+
+def offline_run(arrays, values, schedule, t_first, output_rate, record=False,
+                engine_factory=None):
+    """The offline run on the bag's own arrays with the node's parameters, as the pipeline's
+    :class:`~ins_gnss_fusion.pipeline.RunResult`. With ``initial_state.mode: parameters`` it
+    starts at ``t_first`` from the stated state; with ``auto`` the engine initializes itself
+    from the same samples as the node. A fix the node would refuse (STATUS_NO_FIX) is left
+    out here too, and a fix or velocity without covariance gets the configured one, as at
+    the node's edge.
+
+    ``record``: ``extras['record']`` holds the step record of the filter running at the end
+    (as :func:`ins_gnss_fusion.pipeline.run_filter`); ``engine_factory(params)`` builds the
+    :class:`~ins_gnss_fusion.fusion.FusionEngine` (default: one at ``output_rate`` that
+    records when ``record``; a factory's must record for ``record`` to give one)."""
     from . import config, pipeline
     from .core.initialization import from_parameters
     from .fusion import FusionEngine
     params = config.validate(values)
     imu = arrays["imu"]
     ms = bag_measurements(arrays["gnss"], params, schedule, t_first)
+    engine = FusionEngine(params, output_rate=output_rate, record=record) \
+        if engine_factory is None else engine_factory(params)
     if params.init.mode == "parameters":
         _, nav, P0 = from_parameters(params.init, params.imu)
-        return pipeline.run_filter(params, t_first, nav, P0, imu["t"], imu["gyro"],
-                                   imu["accel"], ms, output_rate).solution
-    engine = FusionEngine(params, output_rate=output_rate)
-    return pipeline.run_engine(engine, imu["t"], imu["gyro"], imu["accel"], ms).solution
+        engine.start(t_first, nav, P0)
+    result = pipeline.run_engine(engine, imu["t"], imu["gyro"], imu["accel"], ms)
+    if record:
+        result.extras["record"] = pipeline.step_record(engine)
+    return result
+
+
+def outages_not_aided(sol, schedule, t_first):
+    """``sol`` with ``gnss_on`` 0 inside the scheduled outages, as in ``run``: not GNSS-aided
+    even in the second after the outage's last fix (in place; returns ``sol``)."""
+    if len(schedule) and len(sol["t"]):
+        sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t_first), 0.0, sol["gnss_on"])
+    return sol
 
 
 def bag_measurements(gnss, params, schedule, t_first):

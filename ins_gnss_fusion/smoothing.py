@@ -5,8 +5,10 @@ of a forward run (:func:`ins_gnss_fusion.pipeline.run_filter` with ``record=True
 gives the smoothed solution at the forward solution's rows, same columns, as a
 :class:`~ins_gnss_fusion.pipeline.RunResult`; :func:`write_outputs` writes it as
 ``solution_smoothed.csv`` and puts its outage table beside the forward one in ``report.md``
-and ``metrics.json``. Every figure of it is post-processing: each epoch uses the data after
-it, which a filter running in real time cannot.
+and ``metrics.json`` (``run --smooth``, ``replay --smooth`` of a Turin bag);
+:func:`write_bag_outputs` does the same with the figures of a user's bag, scored against its
+own GNSS (``replay --smooth`` of any other bag). Every figure of it is post-processing: each
+epoch uses the data after it, which a filter running in real time cannot.
 
 Rows
 ----
@@ -105,7 +107,7 @@ def write_outputs(out, smoothed: RunResult, forward_metrics, dataset, schedule, 
     run's report); ``extras`` as for the forward report (its NEES series of the smoothed
     solution, the data duration). Returns the smoothed solution's metrics."""
     from .analysis.report import evaluate_solution
-    from .analysis.solution_io import to_jsonable, write_solution
+    from .analysis.solution_io import write_solution
     out = Path(out)
     write_solution(out / SMOOTHED_FILE, smoothed.solution)
     extras = dict(extras, run_time_s=smoothed.wall_time)
@@ -114,17 +116,40 @@ def write_outputs(out, smoothed: RunResult, forward_metrics, dataset, schedule, 
     has_truth = extras.get("nees") is not None
     _insert_section(out / "report.md",
                     _section(forward_metrics, metrics, smoothed, has_truth))
-    path = out / "metrics.json"
-    doc = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
-    doc["smoothed"] = to_jsonable({
-        "what": f"{POST}: RTS smoother over the forward pass", "file": SMOOTHED_FILE,
-        "records": smoothed.extras.get("records"), "outages": metrics.get("outages"),
-        "accuracy": metrics.get("accuracy"), "nees": metrics.get("nees"),
-        "final_bias": metrics.get("final_bias"), "run": metrics.get("run")})
-    path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    _add_to_metrics(out / "metrics.json", smoothed, {
+        k: metrics.get(k) for k in ("outages", "accuracy", "nees", "final_bias", "run")})
     if not quiet:
         _print_summary(forward_metrics, metrics, out)
     return metrics
+
+
+def write_bag_outputs(out, smoothed: RunResult, forward_metrics, metrics, quiet=False):
+    """``solution_smoothed.csv`` in ``out``, and the smoothed figures of a user's bag beside
+    the forward ones in ``report.md`` and under ``smoothed`` in ``metrics.json`` (written
+    before by the forward run's report). ``forward_metrics`` and ``metrics`` are the forward
+    and the smoothed solution scored against the bag's GNSS
+    (:func:`~ins_gnss_fusion.analysis.gnss_evaluation.evaluate_against_gnss`), with
+    ``truth`` when the bag has a ground truth."""
+    from .analysis.solution_io import write_solution
+    out = Path(out)
+    write_solution(out / SMOOTHED_FILE, smoothed.solution)
+    _insert_section(out / "report.md", _bag_section(forward_metrics, metrics, smoothed))
+    _add_to_metrics(out / "metrics.json", smoothed, dict(
+        {k: metrics.get(k) for k in ("position_residuals", "velocity_residuals",
+                                     "outage_drift", "sigmas", "final_bias", "truth")},
+        smoother_time_s=smoothed.wall_time))
+    if not quiet:
+        _print_bag_summary(forward_metrics, metrics, out)
+
+
+def _add_to_metrics(path, smoothed, figures):
+    """``smoothed`` in the metrics file at ``path``: what it is, its file and ``figures``."""
+    from .analysis.solution_io import to_jsonable
+    doc = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+    doc["smoothed"] = to_jsonable({
+        "what": f"{POST}: RTS smoother over the forward pass", "file": SMOOTHED_FILE,
+        "records": smoothed.extras.get("records"), **figures})
+    path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
 
 
 def _insert_section(report, lines):
@@ -140,27 +165,82 @@ def _insert_section(report, lines):
 
 
 def _section(fwd, sm, smoothed, has_truth):
-    lines = [f"## Smoothed solution ({POST}) beside the forward filter", "",
-             f"`{SMOOTHED_FILE}` is **{POST}**, not what the filter gives in real time: a "
-             f"Rauch-Tung-Striebel smoother ran backwards over the forward pass (its "
-             f"transition, prior and posterior covariances and corrections at each of "
-             f"{smoothed.extras.get('records')} covariance steps), so each epoch also uses "
-             f"the fixes after it. The forward (real-time) columns are the table above.", ""]
+    lines = _heading(smoothed, "columns are the table above")
     lines += _outage_rows(fwd.get("outages"), sm.get("outages"))
-    on_f = (fwd.get("accuracy") or {}).get("gnss_on") or {}
-    on_s = (sm.get("accuracy") or {}).get("gnss_on") or {}
-    lines += [f"GNSS on, forward / smoothed ({POST}): horizontal RMS "
-              f"{_cell(on_f.get('horizontal_rms_m'), 'm')} / "
-              f"{_cell(on_s.get('horizontal_rms_m'), 'm')} m, vertical RMS "
-              f"{_cell(on_f.get('vertical_rms_m'), 'm')} / "
-              f"{_cell(on_s.get('vertical_rms_m'), 'm')} m.", ""]
+    lines += _rms_line("GNSS on", (fwd.get("accuracy") or {}).get("gnss_on"),
+                       (sm.get("accuracy") or {}).get("gnss_on"))
     lines += _nees_lines(fwd.get("nees") or {}, sm.get("nees") or {}, has_truth)
-    run = sm.get("run") or {}
-    rtf = run.get("real_time_factor")
-    lines += [f"Smoother ({POST}, after the forward run): {smoothed.wall_time:.2f} s for the "
-              f"backward pass and the rows"
-              + (f", {rtf:.0f}x real time." if rtf else "."), ""]
-    return lines
+    return lines + _time_line(smoothed, (sm.get("run") or {}).get("real_time_factor"))
+
+
+def _bag_section(fwd, sm, smoothed):
+    """The section of a user's bag: GNSS-on residuals, drift from the withheld fixes and,
+    with a ground truth, the errors against it, forward and smoothed."""
+    lines = _heading(smoothed, "figures are the sections above")
+    lines += _rms_line("GNSS-on residuals (solution - fix)", fwd.get("position_residuals"),
+                       sm.get("position_residuals"))
+    lines += _drift_rows(fwd.get("outage_drift"), sm.get("outage_drift"))
+    truth_f, truth_s = fwd.get("truth") or {}, sm.get("truth") or {}
+    if truth_s:
+        lines += _rms_line("Against the bag's ground truth, GNSS on", truth_f.get("gnss_on"),
+                           truth_s.get("gnss_on"))
+        if truth_s.get("outages"):
+            lines += _outage_rows(truth_f.get("outages"), truth_s["outages"],
+                                  " against the bag's ground truth")
+    return lines + _time_line(smoothed)
+
+
+def _heading(smoothed, forward_where):
+    """The section's title and what the smoothed solution is; the forward figures are
+    where ``forward_where`` says."""
+    return [f"## Smoothed solution ({POST}) beside the forward filter", "",
+            f"`{SMOOTHED_FILE}` is **{POST}**, not what the filter gives in real time: a "
+            f"Rauch-Tung-Striebel smoother ran backwards over the forward pass (its "
+            f"transition, prior and posterior covariances and corrections at each of "
+            f"{smoothed.extras.get('records')} covariance steps), so each epoch also uses "
+            f"the fixes after it. The forward (real-time) {forward_where}.", ""]
+
+
+def _time_line(smoothed, real_time_factor=None):
+    return [f"Smoother ({POST}, after the forward run): {smoothed.wall_time:.2f} s for the "
+            f"backward pass and the rows"
+            + (f", {real_time_factor:.0f}x real time." if real_time_factor else "."), ""]
+
+
+def _rms_line(label, fwd, sm):
+    """Horizontal and vertical RMS (m) of the statistics ``fwd`` and ``sm``, one line."""
+    fwd, sm = fwd or {}, sm or {}
+    return [f"{label}, forward / smoothed ({POST}): horizontal RMS "
+            f"{_cell(fwd.get('horizontal_rms_m'), 'm')} / "
+            f"{_cell(sm.get('horizontal_rms_m'), 'm')} m, vertical RMS "
+            f"{_cell(fwd.get('vertical_rms_m'), 'm')} / "
+            f"{_cell(sm.get('vertical_rms_m'), 'm')} m.", ""]
+
+
+def _drift_rows(fwd, sm):
+    """The horizontal distance from the withheld fixes in each outage, forward and smoothed
+    (:func:`~ins_gnss_fusion.analysis.gnss_evaluation.outage_drift`)."""
+    if not fwd or not sm:
+        return [f"No outages: no drift table ({POST}).", ""]
+    # the times since the start that some outage lasts
+    cols = [j for j in range(len(sm["drift_times_s"]))
+            if any(_finite(o["horizontal_at_m"][j]) for o in sm["outages"])]
+    head = ["outage"]
+    for j in cols:
+        x = sm["drift_times_s"][j]
+        head += [f"{x:g} s forward", f"{x:g} s smoothed ({POST})"]
+    head += ["last fix forward", f"last fix smoothed ({POST})"]
+    lines = [f"Horizontal distance, m, of the forward and the smoothed ({POST}) solution "
+             f"(antenna) from the withheld fixes at times since the outage start (as above) "
+             f"and at the outage's last fix:", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for o_f, o_s in zip(fwd["outages"], sm["outages"]):
+        row = [str(o_s["index"])]
+        for j in cols:
+            row += [_cell(o_f["horizontal_at_m"][j], "m"), _cell(o_s["horizontal_at_m"][j], "m")]
+        row += [_cell(o_f["last_horizontal_m"], "m"), _cell(o_s["last_horizontal_m"], "m")]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines + [""]
 
 
 def _nees_lines(fwd, sm, has_truth):
@@ -180,16 +260,16 @@ def _nees_lines(fwd, sm, has_truth):
             f"larger NEES.", ""]
 
 
-def _outage_rows(fwd, sm):
+def _outage_rows(fwd, sm, against=""):
     if not fwd or not sm:
         return [f"No outages: no outage table ({POST}).", ""]
     offs = [float(x) for x in sm["t_offs"]]
     head = ["parameter"]
     for off in offs:
         head += [f"{off:g} s forward", f"{off:g} s smoothed ({POST})"]
-    lines = ["a(x), the mean over the outages of the RMS error from the outage start to "
-             "T_OFF (as above):", "", "| " + " | ".join(head) + " |",
-             "|" + "---|" * len(head)]
+    lines = [f"a(x){against}, forward and smoothed ({POST}), the mean over the outages of "
+             f"the RMS error from the outage start to T_OFF (as above):", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for p in sm["params"]:
         unit = sm["units"][p]
         row = [f"{p}, {unit}"]
@@ -199,8 +279,12 @@ def _outage_rows(fwd, sm):
     return lines + [""]
 
 
+def _finite(x):
+    return x is not None and bool(np.isfinite(float(x)))
+
+
 def _cell(x, unit):
-    if x is None or not np.isfinite(float(x)):
+    if not _finite(x):
         return "n/a"
     x = float(x)
     if unit == "rad":
@@ -210,6 +294,17 @@ def _cell(x, unit):
     if unit in ("m/s", "deg"):
         return f"{x:.3f}"
     return f"{x:.3g}"
+
+
+def _print_bag_summary(fwd, sm, out):
+    print(f"wrote {out}/{SMOOTHED_FILE} ({POST}: RTS smoother)")
+    d_f, d_s = fwd.get("outage_drift"), sm.get("outage_drift")
+    if d_f and d_s:
+        cells = ", ".join(f"outage {o_s['index']} {_cell(o_f['last_horizontal_m'], 'm')}/"
+                          f"{_cell(o_s['last_horizontal_m'], 'm')}"
+                          for o_f, o_s in zip(d_f["outages"], d_s["outages"]))
+        print(f"horizontal distance from the last withheld fix, forward/smoothed ({POST}), "
+              f"m: {cells}")
 
 
 def _print_summary(fwd, sm, out):

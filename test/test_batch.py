@@ -15,8 +15,10 @@ import pytest
 from ins_gnss_fusion import batch, cli, config, replay
 from ins_gnss_fusion.analysis.gnss_evaluation import evaluate_against_gnss
 from ins_gnss_fusion.analysis.solution_io import read_solution
-from ins_gnss_fusion.data.bag_read import read_bag_arrays, read_custom_data, static_mount
+from ins_gnss_fusion.analysis.truth_scores import truth_scores
+from ins_gnss_fusion.data.bag_read import read_bag_arrays, static_mount
 from ins_gnss_fusion.data.outages import load_outages
+from short_bags import cut_bag
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "bags" / "turin_sample"
@@ -34,42 +36,19 @@ CSV_TOLERANCE = {"t": 1e-10, "lat": 1e-15, "lon": 1e-15, "h": 1e-9, "vn": 1e-9, 
 PAIR_FILES = ("solution.csv", "solution.meta.json", "report.md", "metrics.json", "done.json")
 
 
-def _cut(src, dst, t_from, t_to):
-    """The messages of ``src`` logged in [t_from, t_to) s after its start, as a new bag with
-    the same connections and custom data."""
-    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
-    custom = read_custom_data(src)
-    with Reader(src) as reader:
-        writer = Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP)
-        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        for key, value in custom.items():
-            writer.set_custom_data(key, value)
-        writer.open()
-        conns = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data,
-                                             rihs01=c.digest,
-                                             serialization_format=c.ext.serialization_format,
-                                             offered_qos_profiles=c.ext.offered_qos_profiles)
-                 for c in reader.connections}
-        t0 = reader.start_time
-        for conn, log_ns, data in reader.messages(start=t0 + int(t_from * 1e9),
-                                                  stop=t0 + int(t_to * 1e9)):
-            writer.write(conns[conn.id], log_ns, data)
-        writer.close()
-
-
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
     d = tmp_path_factory.mktemp("batch")
     bags = d / "bags"
     bags.mkdir()
     for name, t_from, t_to in TURIN_CUTS:
-        _cut(SAMPLE, bags / name, t_from, t_to)
+        cut_bag(SAMPLE, bags / name, t_from, t_to)
     walk = d / "walk_full"
     assert cli.main(["convert", "--pos", str(WALK / "gnss_1730_sf.pos"),
                      "--imu-csv", str(WALK / "imu_1730_sf.csv"),
                      "--imu-columns", str(ROOT / "config" / "walk_0827_imu_columns.yaml"),
                      "--out", str(walk)]) == 0
-    _cut(walk, bags / "walk", 0.0, WALK_S)
+    cut_bag(walk, bags / "walk", 0.0, WALK_S)
     # a bag whose file was cut short (a copy interrupted): it cannot be read
     shutil.copytree(bags / "turin_00", bags / "truncated")
     mcap = next((bags / "truncated").glob("*.mcap"))
@@ -180,7 +159,7 @@ def test_the_summary_is_the_offline_run_of_each_pair_by_hand(first_run, inputs):
         if not arrays["truth"]:
             assert r["truth_h_rms_m"] == "" and r["exyz_a10s_m"] == "" and r["bag"] == "walk"
             continue
-        truth = cli._truth_scores(sol, arrays["truth"], schedule, t_first)
+        truth = truth_scores(sol, arrays["truth"], schedule, t_first)
         assert _close(r["truth_h_rms_m"], truth["gnss_on"]["horizontal_rms_m"]), pair
         assert _close(r["truth_v_rms_m"], truth["gnss_on"]["vertical_rms_m"]), pair
         for t_off, a in zip(truth["outages"]["t_offs"], truth["outages"]["a"]["E_XYZ"]):

@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 
 from ins_gnss_fusion.analysis.calibration import (calibrate, estimate_mounting,
-                                                  estimate_time_offset, fit_allan, gravity_axis,
+                                                  estimate_nhc_frame, estimate_time_offset,
+                                                  fit_allan, gravity_axis,
                                                   level_from_specific_force, to_parameters)
+from ins_gnss_fusion.analysis.solution_io import COLUMNS
 from ins_gnss_fusion.config import BY_NAME
-from ins_gnss_fusion.core.attitude import dcm_from_euler
+from ins_gnss_fusion.core.attitude import (dcm_from_euler, euler_from_quat, mount_matrix,
+                                           quat_from_dcm)
 from ins_gnss_fusion.data.imu_csv import read_imu_csv
 from ins_gnss_fusion.data.rtklib import read_pos
 from synthetic_imu import G, synthetic_imu
@@ -99,6 +102,63 @@ def test_mounting_recovered(mount):
     angle = np.degrees(np.arccos(np.clip((np.trace(m.mat_bs @ mat_sb) - 1) / 2, -1, 1)))
     assert angle < 1.0
     assert m.yaw_fit > 0.9 and m.scale == pytest.approx(1.0, abs=0.1)
+
+
+def _nhc_drive(rpy, lever):
+    """A car whose rear axle does not slide, with the IMU misaligned by ``rpy`` and ``lever``
+    from it: its 10 Hz solution with 0.02 m/s of velocity noise."""
+    rng = np.random.default_rng(5)
+    m = mount_matrix(np.array(rpy), "frd")                       # body -> vehicle
+    t = np.arange(0.0, 600.0, 0.1)
+    yaw_rate = 0.25 * np.sin(2.0 * np.pi * t / 40.0) ** 3        # turns and straight parts
+    u = 8.0 + 4.0 * np.sin(2.0 * np.pi * t / 170.0)
+    h = 40.0 / (2.0 * np.pi) * 0.25 * (np.cos(2.0 * np.pi * t / 40.0) ** 3 / 3.0
+                                       - np.cos(2.0 * np.pi * t / 40.0))   # its integral
+    w_b = np.column_stack([0 * t, 0 * t, yaw_rate]) @ m          # m^T w_v, row-wise
+    l_b = m.T @ np.array([lever, 0.0, 0.0])
+    v_b = np.column_stack([u, 0 * u, 0 * u]) @ m - np.cross(w_b, l_b)   # axle at rest sideways
+    c_nb = m.T @ dcm_from_euler(np.column_stack([0 * h, 0 * h, h]))     # C_v^b C_n^v
+    v_n = np.einsum("nji,nj->ni", c_nb, v_b) + 0.02 * rng.standard_normal((t.size, 3))
+    euler = euler_from_quat(quat_from_dcm(c_nb))
+    sol = {c: np.zeros(t.size) for c in COLUMNS}
+    sol.update({"t": t, "vn": v_n[:, 0], "ve": v_n[:, 1], "vd": v_n[:, 2], "roll": euler[:, 0],
+                "pitch": euler[:, 1], "yaw": euler[:, 2], "gnss_on": np.ones(t.size),
+                "lat": np.full(t.size, 0.8)})
+    return sol
+
+
+@pytest.mark.parametrize("rpy, lever", [((0.0, -0.018, -0.019), -0.45),
+                                         ((0.0, 0.03, 0.02), 0.3)])
+def test_nhc_frame_and_lever_recovered(rpy, lever):
+    """From the solution's own velocity and attitude: the frame to 1 mrad, the lever to 3 cm,
+    and the lever takes out the lateral velocity of the turns."""
+    frame = estimate_nhc_frame(_nhc_drive(rpy, lever))
+    np.testing.assert_allclose(frame.rpy, rpy, atol=1e-3)
+    assert frame.lever[0] == pytest.approx(lever, abs=0.03)
+    assert frame.lever[1:].tolist() == [0.0, 0.0]
+    assert frame.lateral_rms_lever < 0.5 * frame.lateral_rms
+
+
+def test_nhc_frame_command_writes_a_parameters_file(tmp_path, capsys):
+    from ins_gnss_fusion import cli
+    from ins_gnss_fusion.analysis.solution_io import write_solution
+    from ins_gnss_fusion.config import load_params_file
+    sol = _nhc_drive((0.0, -0.018, -0.019), -0.45)
+    write_solution(tmp_path / "solution.csv", sol)
+    out = tmp_path / "nhc.yaml"
+    assert cli.main(["nhc-frame", str(tmp_path / "solution.csv"), "--out", str(out)]) == 0
+    values = load_params_file(out)
+    frame = estimate_nhc_frame(sol)
+    np.testing.assert_allclose(values["aids.nhc_mount_rpy"], frame.rpy, atol=1e-5)
+    np.testing.assert_allclose(values["aids.nhc_lever"], frame.lever, atol=1e-3)
+    assert "aids.nhc_lever" in capsys.readouterr().out
+    assert cli.main(["nhc-frame", str(tmp_path / "solution.csv"), "--out", str(out)]) == 2
+    sol["gnss_on"][:] = 0                                        # nothing GNSS-aided
+    write_solution(tmp_path / "off.csv", sol)
+    assert cli.main(["nhc-frame", str(tmp_path / "off.csv"), "--out",
+                     str(tmp_path / "x.yaml")]) == 2
+    assert "no NHC frame" in capsys.readouterr().err
+    assert not (tmp_path / "x.yaml").exists()
 
 
 def test_to_parameters_rotates_to_the_body_and_uses_package_names():

@@ -207,6 +207,17 @@ def test_turin_yaml_is_the_generated_one_and_reads_back_as_the_turin_profile():
                if k != "imu.gyro_bias" and not k.startswith("aids."))
 
 
+def test_turin_aids_yaml_is_the_generated_one_and_reads_back_as_the_aids_profile():
+    from ins_gnss_fusion.data.turin import TURIN_NHC_LEVER, turin_aids_parameters
+    path = rosparams.CONFIG_DIR / "turin_aids.yaml"
+    assert path.read_text(encoding="utf-8") == rosparams.turin_aids_yaml(), (
+        "config/turin_aids.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml "
+        "turin_aids > config/turin_aids.yaml")
+    values = config.validate(config.load_params_file(path)).values
+    assert values == config.validate(turin_aids_parameters()).values
+    assert values["aids.nhc"] and values["aids.nhc_lever"] == list(TURIN_NHC_LEVER)
+
+
 def test_fusion_yaml_has_every_key_and_reads_back_as_the_defaults():
     path = rosparams.CONFIG_DIR / "fusion.yaml"
     values = config.load_params_file(path)

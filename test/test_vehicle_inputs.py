@@ -316,17 +316,18 @@ def _jacobian_check(m, nav, P_diag=1e-6):
     num = np.zeros_like(H)
     for i in range(21):
         e = ErrorStateEkf(EkfConfig(params.imu), 0.0, nav, P0)
-        e._rate = ekf._rate
         dx = np.zeros(21)
         dx[i] = 1e-6
         e._inject(dx)
+        # the same raw rate compensated with the perturbed bias (no scale factor here)
+        e._rate = tuple(np.add(ekf._rate, ekf._bg) - e._bg)
         z1, _, _ = m.matrices(e.linearization())
         # z = y - h(x): the true state x = xhat + dx makes h grow by H dx, z shrink by it
         num[:, i] = (z0 - z1) / 1e-6
     return H, num
 
 
-@pytest.mark.parametrize("kind", ["zupt", "zaru", "nhc", "nhc_rotated"])
+@pytest.mark.parametrize("kind", ["zupt", "zaru", "nhc", "nhc_rotated", "nhc_lever"])
 def test_aid_jacobians_match_finite_differences(kind):
     from ins_gnss_fusion.core.attitude import quat_from_euler
     nav = NavState(quat_from_euler(np.array([0.1, -0.2, 2.0])),
@@ -335,7 +336,9 @@ def test_aid_jacobians_match_finite_differences(kind):
     m = {"zupt": ZeroVelocity(0.0, 0.02), "zaru": ZeroRate(0.0, np.array([1e-3, 2e-3, 0.0]),
                                                            1e-3),
          "nhc": NonHolonomic(0.0, (0.1, 0.1)),
-         "nhc_rotated": NonHolonomic(0.0, (0.1, 0.1), mount_matrix([0.01, -0.02, 0.03], "frd"))
+         "nhc_rotated": NonHolonomic(0.0, (0.1, 0.1), mount_matrix([0.01, -0.02, 0.03], "frd")),
+         "nhc_lever": NonHolonomic(0.0, (0.1, 0.1), mount_matrix([0.01, -0.02, 0.03], "frd"),
+                                   np.array([-1.2, 0.3, 0.5])),
          }[kind]
     H, num = _jacobian_check(m, nav)
     assert np.allclose(H, num, atol=2e-5 * max(1.0, np.abs(H).max())), np.abs(H - num).max()

@@ -47,9 +47,11 @@ all optional:
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -335,3 +337,25 @@ def read_meta(directory: str | os.PathLike, missing_ok: bool = False) -> dict[st
     if not isinstance(doc, dict):
         raise SolutionError(f"{path}: expected a JSON object, got {type(doc).__name__}")
     return doc
+
+
+#: what run, evaluate, replay and batch write into an output folder; --force replaces these
+#: and nothing else
+OUTPUT_FILES = ("solution.csv", "solution.meta.json", "report.md", "metrics.json", "*.png",
+                "fusion_node.params.yaml", "solution_smoothed.csv")
+OUTPUT_DIRS = ("output_bag", "logs")
+
+
+def clear_outputs(out: Path) -> None:
+    """Remove the tool's own outputs (OUTPUT_FILES, OUTPUT_DIRS) from the folder ``out``."""
+    for pattern in OUTPUT_FILES:
+        for p in out.glob(pattern):
+            p.unlink()
+    for name in OUTPUT_DIRS:
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
+
+
+def stats_json(stats: Any) -> dict:
+    """A run's statistics (a dataclass such as ``FilterStats``) as plain JSON values."""
+    return json.loads(json.dumps(dataclasses.asdict(stats), default=float))

@@ -19,9 +19,14 @@ Kinds (``z`` measured minus predicted, ``H`` w.r.t. the error state of
     C^T v_n`` has ``v_y = v_z = 0``. ``v_b = vhat_b + C^T dv + 2 [vhat_b x] dq``, so ``z =
     -vhat_b[1:3]``, ``H`` the rows 1, 2 of ``[2 [vhat_b x], C^T]`` on (attitude, velocity),
     ``R = diag(nhc_std)^2``. It holds at the rear axle; at an IMU a distance ``d`` ahead of it
-    a turn at rate ``r`` adds ``r d`` sideways, so it is applied only while the vehicle moves
-    faster than ``nhc_min_speed`` and turns slower than ``nhc_max_rate`` (and never at rest).
-    It needs the IMU's axes to be the vehicle's: give ``imu.mount_rpy``.
+    a turn at rate ``r`` adds ``r d`` sideways. ``nhc_lever`` (``l``, from the IMU to the point
+    that does not slide, in the constraint's frame) moves the constraint there: ``v_b`` becomes
+    ``v_b + omega_nb x l_b`` with ``omega_nb = omega_ib - C^T omega_in^n``, which adds ``2 [l_b
+    x] [(C^T omega_in^n) x]`` to ``H_att`` and ``[l_b x] (I + S_g)^-1`` to ``H_bg`` (both gyro
+    bias states), as for the GNSS antenna's lever arm. It is applied only while the vehicle
+    moves faster than ``nhc_min_speed`` and turns slower than ``nhc_max_rate`` (and never at
+    rest). It needs the IMU's axes to be the vehicle's: give ``imu.mount_rpy``, and
+    ``nhc_mount_rpy`` for what remains.
 
 When (:class:`LandVehicleAids`): the standstill is detected from the IMU
 (:class:`~ins_gnss_fusion.core.standstill.StandstillDetector`: block means, robust to engine
@@ -58,6 +63,8 @@ class AidsConfig:
     #: the IMU body's roll, pitch, yaw in the frame of the constraint (FRD, rad; as
     #: attitude.mount_matrix(..., 'frd')): the axes along which the vehicle does not slide
     nhc_mount_rpy: tuple = (0.0, 0.0, 0.0)
+    #: from the IMU to the point that does not slide (the rear axle), in that frame (m)
+    nhc_lever: tuple = (0.0, 0.0, 0.0)
     standstill: StandstillConfig = field(default_factory=StandstillConfig)
 
     @property
@@ -123,7 +130,8 @@ class ZeroRate(Measurement):
 @dataclass(frozen=True)
 class NonHolonomic(Measurement):
     """NHC at ``t``: no lateral and no vertical velocity in the vehicle frame (module
-    docstring); ``mat_vb`` takes body FRD vectors to that frame (identity: the body's)."""
+    docstring); ``mat_vb`` takes body FRD vectors to that frame (identity: the body's),
+    ``lever`` is ``nhc_lever`` in that frame (m)."""
 
     kind: ClassVar[str] = "nhc"
     dof: ClassVar[int] = 2
@@ -131,9 +139,11 @@ class NonHolonomic(Measurement):
     t: float
     std: tuple
     mat_vb: np.ndarray = field(default_factory=lambda: np.eye(3))
+    lever: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def validate(self):
-        ok = math.isfinite(self.t) and len(self.std) == 2 and min(self.std) > 0.0
+        ok = (math.isfinite(self.t) and len(self.std) == 2 and min(self.std) > 0.0
+              and _finite(self.lever, 3))
         return "" if ok else "bad nhc"
 
     def matrices(self, lin):
@@ -141,8 +151,17 @@ class NonHolonomic(Measurement):
         v_b = c_bn @ lin.vel_n
         m = self.mat_vb
         H = np.zeros((3, N_STATES))
-        H[:, ATT] = m @ (2.0 * skew(v_b))
-        H[:, VEL] = m @ c_bn
+        H[:, ATT] = 2.0 * skew(v_b)
+        H[:, VEL] = c_bn
+        if np.any(self.lever):
+            llh, vel = lin.llh, lin.vel_n
+            w_in_b = c_bn @ (earth.rate_ie_n(llh[0]) + earth.rate_en_n(llh[0], llh[2], vel))
+            lever_b = m.T @ np.asarray(self.lever, dtype=float)
+            sl = skew(lever_b)
+            v_b = v_b + np.cross(np.asarray(lin.omega_ib_b, dtype=float) - w_in_b, lever_b)
+            H[:, ATT] += 2.0 * sl @ skew(w_in_b)
+            H[:, BG_RW] = H[:, BG_GM] = sl @ lin.gyro_scale_inv
+        H = m @ H
         return -(m @ v_b)[1:3], H[1:3], np.diag(np.square(np.asarray(self.std, dtype=float)))
 
 
@@ -164,6 +183,7 @@ class LandVehicleAids:
         self._zaru_sums = [0.0, 0.0, 0.0, 0]
         self._zaru_from = None
         self._nhc_frame = mount_matrix(config.nhc_mount_rpy, "frd")
+        self._nhc_lever = np.asarray(config.nhc_lever, dtype=float)
         self.counts = {"standstills": 0, "standstill s": 0.0}
 
     def push_speed(self, t, speed):
@@ -215,5 +235,6 @@ class LandVehicleAids:
             vel_n = estimator.nav.vel_n
             speed = math.sqrt(vel_n[0] ** 2 + vel_n[1] ** 2 + vel_n[2] ** 2)
             if speed > cfg.nhc_min_speed and abs(estimator.rate[2]) < cfg.nhc_max_rate:
-                out.append(NonHolonomic(t, tuple(cfg.nhc_std), self._nhc_frame))
+                out.append(NonHolonomic(t, tuple(cfg.nhc_std), self._nhc_frame,
+                                        self._nhc_lever))
         return out

@@ -698,17 +698,25 @@ def turin_parameters(params: EkinoxParams = EKINOX) -> dict:
 
 
 #: The Ekinox's residual misalignment to the car's direction of motion (rad, FRD roll, pitch,
-#: yaw of the IMU in the NHC frame): from the paper's own run with GNSS on (no truth used),
-#: the median direction of the body velocity above 5 m/s on straight stretches, 1.09 deg
-#: of yaw and 1.01 deg of pitch. Without it the NHC fights a 1 deg side slip that is not
-#: there (0.15 m/s at 30 km/h).
-TURIN_NHC_MOUNT_RPY = (0.0, -0.01761, -0.01895)
+#: yaw of the IMU in the NHC frame; 1.07 deg of yaw, 1.00 deg of pitch) and the point that
+#: does not slide (the rear axle, 0.39 m behind the IMU): ``ins-gnss-fusion nhc-frame`` on
+#: the smoothed solution of the paper's own run (seed 0, seven outages, GNSS-aided rows
+#: only; no truth used). Without the misalignment the NHC fights a 1 deg side slip that is
+#: not there (0.15 m/s at 30 km/h); without the lever, the 0.39 m times the yaw rate of each
+#: turn (0.12 m/s at 0.3 rad/s).
+TURIN_NHC_MOUNT_RPY = (0.0, -0.01742, -0.01865)
+TURIN_NHC_LEVER = (-0.394, 0.0, 0.0)
+#: what is left of the lateral velocity in that frame is 0.041 m/s RMS, but slowly varying
+#: (side slip): the lateral sigma is set above it; the vertical one stays the default
+TURIN_NHC_STD = (0.055, 0.1)
 
 
 def turin_aids_parameters(params: EkinoxParams = EKINOX) -> dict:
     """:func:`turin_parameters` with the land-vehicle aids on: ZUPT and ZARU at the stops,
-    NHC while driving, in the frame of TURIN_NHC_MOUNT_RPY (``run --aids`` on Turin)."""
+    NHC while driving, at the rear axle (TURIN_NHC_LEVER) in the frame of
+    TURIN_NHC_MOUNT_RPY (``run --aids`` on Turin)."""
     out = turin_parameters(params)
     out.update({"aids.zupt": True, "aids.zaru": True, "aids.nhc": True,
-                "aids.nhc_mount_rpy": list(TURIN_NHC_MOUNT_RPY)})
+                "aids.nhc_mount_rpy": list(TURIN_NHC_MOUNT_RPY),
+                "aids.nhc_lever": list(TURIN_NHC_LEVER), "aids.nhc_std": list(TURIN_NHC_STD)})
     return out

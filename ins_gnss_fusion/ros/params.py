@@ -227,6 +227,22 @@ def turin_yaml():
     return yaml_text(FUSION_NODE_NAME, config.PARAMETERS, TURIN_HEADER, turin_parameters())
 
 
+TURIN_AIDS_HEADER = """\
+The fusion node's parameters for the Turin drive with the land-vehicle aids (run --aids):
+config/turin.yaml with ZUPT, ZARU and the NHC on, the NHC at the rear axle in the Ekinox's
+measured misalignment (ins_gnss_fusion/data/turin.py, TURIN_NHC_*). Generated from
+turin_aids_parameters by
+  python -m ins_gnss_fusion.ros.params --yaml turin_aids > config/turin_aids.yaml
+do not edit by hand. Give it to replay or demo (--params) or to the node by hand."""
+
+
+def turin_aids_yaml():
+    """The text of ``config/turin_aids.yaml``."""
+    from ..data.turin import turin_aids_parameters
+    return yaml_text(FUSION_NODE_NAME, config.PARAMETERS, TURIN_AIDS_HEADER,
+                     turin_aids_parameters())
+
+
 def injector_yaml():
     """The text of ``config/outage_injector.yaml`` (the paper's schedule)."""
     from ..data.outages import load_outages
@@ -243,10 +259,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m ins_gnss_fusion.ros.params",
                                  description="print a documented parameters file")
     ap.add_argument("--yaml", nargs="?", const="fusion",
-                    choices=("fusion", "turin", "outage_injector"),
+                    choices=("fusion", "turin", "turin_aids", "outage_injector"),
                     required=True, help="which file (default: fusion)")
     args = ap.parse_args(argv)
-    text = {"fusion": fusion_yaml, "turin": turin_yaml, "outage_injector": injector_yaml}
+    text = {"fusion": fusion_yaml, "turin": turin_yaml, "turin_aids": turin_aids_yaml,
+            "outage_injector": injector_yaml}
     sys.stdout.write(text[args.yaml]())
     return 0
 

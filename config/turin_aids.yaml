@@ -1,0 +1,206 @@
+# The fusion node's parameters for the Turin drive with the land-vehicle aids (run --aids):
+# config/turin.yaml with ZUPT, ZARU and the NHC on, the NHC at the rear axle in the Ekinox's
+# measured misalignment (ins_gnss_fusion/data/turin.py, TURIN_NHC_*). Generated from
+# turin_aids_parameters by
+#   python -m ins_gnss_fusion.ros.params --yaml turin_aids > config/turin_aids.yaml
+# do not edit by hand. Give it to replay or demo (--params) or to the node by hand.
+ins_gnss_fusion:
+  ros__parameters:
+    # body axes of imu/data: 'flu' (REP-145) or 'frd'; default flu
+    imu_convention: flu
+    # message type of gnss/vel: 'twist_with_covariance' or 'twist' (TwistStamped); default
+    #   twist_with_covariance
+    gnss_vel_type: twist_with_covariance
+    # input queue length in time: the depth of the inputs' QoS is queue_time x 1000 messages (any
+    #   IMU rate up to 1 kHz) [s]; default 1.0
+    queue_time: 1.0
+    # subscribe the inputs RELIABLE instead of best effort (sensor-data QoS): for lossless replays,
+    #   where the publisher may wait; default false
+    reliable_inputs: false
+    # frame of the local ENU plane (REP-105 map); default map
+    map_frame: map
+    # body frame published (child of map); default base_link
+    base_frame: base_link
+    # broadcast map->base_link when tf2_ros is available; default true
+    publish_tf: true
+    # rate of odometry/filtered, fix/filtered and bias topics [Hz]; default 50.0
+    output_rate: 50.0
+    # rate of the diagnostics message [Hz]; default 1.0
+    diagnostics_rate: 1.0
+    # hold inputs this long and process them in stamp order (0: process on arrival; late fixes are
+    #   still applied exactly by rewinding) [s]; default 0.0
+    sort_window: 0.0
+    # origin of the map frame [lat, lon, h]; empty: the first valid fix [deg, deg, m]; default []
+    datum: []
+    initial_state:
+      # 'auto' (position from the first fix, level from the accelerometers at rest, heading from
+      #   the GNSS course when moving) or 'parameters' (the values below); default auto
+      mode: auto
+      # stamp of the initial state (mode parameters; 0: the first IMU sample) [s]; default 0.0
+      t: 0.0
+      # latitude (mode parameters) [deg]; default 0.0
+      lat: 0.0
+      # longitude (mode parameters) [deg]; default 0.0
+      lon: 0.0
+      # ellipsoidal height (mode parameters) [m]; default 0.0
+      h: 0.0
+      # NED velocity (mode parameters) [m/s]; default [0.0, 0.0, 0.0]
+      vel_ned: [0.0, 0.0, 0.0]
+      # roll, pitch, yaw of the FRD body w.r.t. NED, ZYX (mode parameters) [rad]; default [0.0,
+      #   0.0, 0.0]
+      rpy: [0.0, 0.0, 0.0]
+      # one-sigma of the initial roll, pitch, yaw [rad]; default [0.05, 0.05, 0.2]
+      att_std: [0.00872664626, 0.00872664626, 0.01745329252]
+      # one-sigma of the initial N, E, D position [m]; default [1.0, 1.0, 3.0]
+      pos_std: [1.0, 1.0, 3.0]
+      # one-sigma of the initial NED velocity [m/s]; default [0.05, 0.05, 0.05]
+      vel_std: [0.05, 0.05, 0.05]
+    init:
+      # auto mode: accelerometer averaging time at rest [s]; default 1.0
+      still_time: 1.0
+      # auto mode: GNSS speed above which the course gives the heading [m/s]; default 3.0
+      heading_speed: 3.0
+      # auto mode: one-sigma given to the course heading [rad]; default 0.1
+      heading_std: 0.1
+    standstill:
+      # decision window of the standstill detector [s]; default 1.0
+      window: 1.0
+      # largest 0.2 s block-mean rate (prior gyro bias removed) counted as still [rad/s]; default
+      #   0.02
+      gyro_rate_max: 0.02
+      # largest deviation of a 0.2 s block-mean specific force from the window mean counted as
+      #   still [m/s^2]; default 0.2
+      accel_dev_max: 0.2
+      # GNSS speed above which the standstill is vetoed (the second witness) [m/s]; default 0.2
+      speed_max: 0.2
+    aids:
+      # zero-velocity update at standstill; default true
+      zupt: true
+      # zero angular-rate update (gyro bias) at standstill; default true
+      zaru: true
+      # non-holonomic constraint: no lateral or vertical body velocity (wheeled vehicles only;
+      #   needs imu.mount_rpy); default false
+      nhc: true
+      # rate of the ZUPT and NHC updates [Hz]; default 5.0
+      rate: 5.0
+      # one-sigma of the zero velocity [m/s]; default 0.02
+      zupt_std: 0.02
+      # one-sigma of a window's mean rate at rest [rad/s]; default 0.001
+      zaru_std: 0.001
+      # one-sigma of the lateral and vertical body velocity [m/s]; default [0.1, 0.1]
+      nhc_std: [0.055, 0.1]
+      # NHC only above this speed [m/s]; default 2.0
+      nhc_min_speed: 2.0
+      # NHC only below this yaw rate [rad/s]; default 0.3
+      nhc_max_rate: 0.3
+      # the IMU's roll, pitch, yaw (FRD) in the frame of the NHC, whose x axis is the direction the
+      #   vehicle moves in: a residual misalignment that imu.mount_rpy does not take out (estimated
+      #   with aids.nhc_lever from a GNSS-aided drive by ins-gnss-fusion nhc-frame) [rad]; default
+      #   [0.0, 0.0, 0.0]
+      nhc_mount_rpy: [0.0, -0.01742, -0.01865]
+      # from the IMU to the point that does not slide sideways (the rear axle's centre), in the NHC
+      #   frame (FRD): in a turn an IMU ahead of the axle moves sideways at the yaw rate times the
+      #   distance [m]; default [0.0, 0.0, 0.0]
+      nhc_lever: [-0.394, 0.0, 0.0]
+    imu:
+      # orientation of the IMU frame in base_link (roll, pitch, yaw, REP-103, in the convention of
+      #   imu_convention; with flu as in /tf_static): the IMU data are rotated into the vehicle
+      #   frame [rad]; default [0.0, 0.0, 0.0]
+      mount_rpy: [0.0, 0.0, 0.0]
+      # added to every IMU stamp (IMU stamps 0.25 s late: -0.25) [s]; default 0.0
+      time_offset: 0.0
+      # the gyros' full scale (datasheet; 2000 deg/s = 34.9): a sample with an axis at it is
+      #   saturated, refused and bridged as an IMU gap; 0: not stated [rad/s]; default 0.0
+      gyro_range: 0.0
+      # the accelerometers' full scale (16 g = 156.9), as imu.gyro_range; 0: not stated [m/s^2];
+      #   default 0.0
+      accel_range: 0.0
+      # gyro angle random walk (W_arw) [rad/s/sqrt(Hz)]; default [0.0003, 0.0003, 0.0003]
+      gyro_arw: [0.0001575177769, 0.000160369576, 0.0001805521527]
+      # accelerometer velocity random walk (W_vrw) [m/s^2/sqrt(Hz)]; default [0.002, 0.002, 0.002]
+      accel_vrw: [0.0001907273207, 0.0001880219407, 0.0001938775439]
+      # gyro bias random walk (W_rrw) [rad/s/sqrt(s)]; default [1.0e-05, 1.0e-05, 1.0e-05]
+      gyro_rrw: [1.3498002348333332e-07, 1.1836959303333334e-07, 1.6411724245e-07]
+      # accelerometer bias random walk (W_accrw) [m/s^2/sqrt(s)]; default [0.0001, 0.0001, 0.0001]
+      accel_rrw: [1.3954273319999998e-06, 1.1224593065e-06, 1.2298072016666668e-06]
+      # gyro Gauss-Markov bias stationary sigma (bias instability) [rad/s]; default [0.0001,
+      #   0.0001, 0.0001]
+      gyro_gm_std: [8.098801409e-06, 7.102175582e-06, 9.847034547e-06]
+      # gyro Gauss-Markov correlation time [s]; default [100.0, 100.0, 100.0]
+      gyro_gm_tau: [10.0, 10.0, 10.0]
+      # accelerometer Gauss-Markov bias stationary sigma [m/s^2]; default [0.001, 0.001, 0.001]
+      accel_gm_std: [8.372563992e-05, 6.734755839e-05, 7.37884321e-05]
+      # accelerometer Gauss-Markov correlation time [s]; default [100.0, 100.0, 100.0]
+      accel_gm_tau: [0.5, 2.0, 1.0]
+      # calibrated static gyro bias: prior mean of the estimate (FRD) [rad/s]; default [0.0, 0.0,
+      #   0.0]
+      gyro_bias: [-0.0002451067395, 0.0001230132793, -2.216165166e-05]
+      # calibrated static accelerometer bias: prior mean of the estimate (FRD) [m/s^2]; default
+      #   [0.0, 0.0, 0.0]
+      accel_bias: [0.0001610829102, -0.02400545846, 0.003793076128]
+      # one-sigma of the constant gyro bias about its calibration [rad/s]; default [0.005, 0.005,
+      #   0.005]
+      gyro_turn_on_std: [5.0e-05, 5.0e-05, 5.0e-05]
+      # one-sigma of the constant accelerometer bias about its calibration [m/s^2]; default [0.1,
+      #   0.1, 0.1]
+      accel_turn_on_std: [0.005, 0.005, 0.005]
+      # calibrated S_g = K_g + G_g, row-major 3x3; default [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+      #   0.0]
+      gyro_scale: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+      # calibrated S_a = K_a + G_a, row-major 3x3; default [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+      #   0.0]
+      accel_scale: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    gnss:
+      # antenna position in the FRD body frame [m]; default [0.0, 0.0, 0.0]
+      lever_arm: [0.0, 0.0, -0.219]
+      # N, E, D one-sigma used when a fix has no covariance (COVARIANCE_TYPE_UNKNOWN) [m]; default
+      #   [1.0, 1.0, 3.0]
+      pos_std: [1.0, 1.0, 3.0]
+      # velocity one-sigma used when the twist has no covariance [m/s]; default [0.05, 0.05, 0.05]
+      vel_std: [0.05, 0.05, 0.05]
+      # apply the GNSS velocities (each at its own stamp); default true
+      use_velocity: true
+      # added to every GNSS stamp [s]; default 0.0
+      time_offset: 0.0
+      # floor of the N, E, D one-sigma of a fix: a receiver's stated sigma is raised to it (RTK
+      #   receivers state 1 cm; time-correlated errors, lever arm and timing are not in that
+      #   figure) [m]; default [0.05, 0.05, 0.1]
+      pos_std_min: [0.05, 0.05, 0.1]
+      # floor of the N, E, D one-sigma of a GNSS velocity [m/s]; default [0.02, 0.02, 0.02]
+      vel_std_min: [0.02, 0.02, 0.02]
+    filter:
+      # the estimator: 'ekf' (the paper's error-state EKF) or 'ukf' (the error-state sigma-point
+      #   filter of the same 21 states: cubature points through the mechanization and the
+      #   measurement models, core/ukf.py); default ekf
+      type: ekf
+      # covariance propagation interval (0: every IMU sample); 10 samples at 200 Hz, 5 at 100 Hz
+      #   [s]; default 0.05
+      cov_interval: 0.05
+      # IMU history kept to apply late fixes [s]; default 2.0
+      history: 2.0
+      # IMU interval counted as a gap [s]; default 0.1
+      max_imu_gap: 0.1
+      # over an IMU gap (an interval above max_imu_gap) the motion was not measured: the velocity
+      #   variance grows by (this x gap)^2 and the position's by (this x gap^2 / 2)^2 (a car's
+      #   manoeuvre) [m/s^2]; default 2.0
+      gap_accel_std: 2.0
+      # over an IMU gap the attitude variance grows by (this x gap)^2 (the turn rate not measured)
+      #   [rad/s]; default 0.2
+      gap_rate_std: 0.2
+      # an IMU gap longer than this ends the solution: the filter is re-initialized from the GNSS
+      #   (auto-initialization, whatever initial_state.mode says: the stated state was the start's)
+      #   [s]; default 5.0
+      reinit_gap: 5.0
+      # chi-square gate of each 3-dof innovation; 0 disables the gate; default 0.9999
+      gate_probability: 0.9999
+      # after this long of consecutive gate rejections of one kind (GNSS position or velocity),
+      #   inflate its states' covariance by the innovation and apply it (re-anchor; counted as
+      #   forced) [s]; default 5.0
+      gate_reset_time: 5.0
+      # a refused GNSS kind whose innovation stepped between two fixes by more than the INS can
+      #   drift in that time is a GNSS jump: it is refused (not forced) until a fix fits again or
+      #   for at most this long, then re-anchored as after gate_reset_time [s]; default 10.0
+      jump_time: 10.0
+      # a step of the GNSS position smaller than this is never a jump (it is a drift, or a noise
+      #   figure stated too small) [m]; default 1.0
+      jump_min: 1.0

@@ -1,0 +1,26 @@
+"""Short bags cut from a longer one, for the tests that replay or batch a bag (test_batch,
+test_replay_smooth): :func:`cut_bag`."""
+from ins_gnss_fusion.data.bag_read import read_custom_data
+
+
+def cut_bag(src, dst, t_from, t_to, custom=True):
+    """The messages of ``src`` logged in [t_from, t_to) s after its start, as a new bag with
+    the same connections and (with ``custom``) the same custom data; without it the bag is
+    no longer one ``convert`` wrote (a user's bag to the replay)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+    with Reader(src) as reader:
+        writer = Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        for key, value in (read_custom_data(src) if custom else {}).items():
+            writer.set_custom_data(key, value)
+        writer.open()
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data,
+                                             rihs01=c.digest,
+                                             serialization_format=c.ext.serialization_format,
+                                             offered_qos_profiles=c.ext.offered_qos_profiles)
+                 for c in reader.connections}
+        t0 = reader.start_time
+        for conn, log_ns, data in reader.messages(start=t0 + int(t_from * 1e9),
+                                                  stop=t0 + int(t_to * 1e9)):
+            writer.write(conns[conn.id], log_ns, data)
+        writer.close()
