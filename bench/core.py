@@ -55,7 +55,9 @@ def main():
     t = time.perf_counter()
     res = run_offline(ds, imu, synth, sched, params, 10.0)
     full = time.perf_counter() - t
-    state = tuple(synth.truth.state(0))
+    # Python floats, as the filter's own state (numpy float64 scalars would make the
+    # scalar mechanization two to four times slower than it is in the filter)
+    state = tuple(synth.truth.state(0).tolist())
     g, a, tl = imu.gyro.tolist(), imu.accel.tolist(), imu.t.tolist()
     t = time.perf_counter()
     for k in range(1, len(tl)):

@@ -308,11 +308,12 @@ class FusionEngine:
             self.start(t, nav, P0)
             self._output_if_due(t)
             return
-        if t - filt.t > self._reinit_gap:
-            self._reinitialize(t, f"IMU gap of {t - filt.t:.1f} s")
+        filt_t = filt.t
+        if t - filt_t > self._reinit_gap:
+            self._reinitialize(t, f"IMU gap of {t - filt_t:.1f} s")
             self._process_imu(t, gyro, accel, stamp)
             return
-        if t == filt.t and filt.stats.imu_accepted == 0:
+        if t == filt_t and filt.stats.imu_accepted == 0:
             # the sample at the initial state's own stamp only fixes the time
             self._output_if_due(t)
             return
@@ -426,7 +427,7 @@ def _floored(m, floor_var):
     """``m`` with the diagonal of its covariance raised to ``floor_var`` where below it."""
     cov = np.asarray(m.cov_ned, dtype=float)
     d = np.diagonal(cov) if cov.shape == (3, 3) else None
-    if d is None or not np.any(d < floor_var):
+    if d is None or not (d < floor_var).any():
         return m
     raise_by = np.maximum(floor_var - d, 0.0)
     if not np.all(np.isfinite(raise_by)):
@@ -447,10 +448,8 @@ def solution_row(filt, gnss_on):
     """One solution.csv row (tuple in SOLUTION_COLUMNS order) of ``filt``'s current state."""
     nav = filt.nav
     P = filt.P
-    d = np.diag(P)
-    eul_std = np.sqrt(np.diag(euler_covariance(nav.quat, P)))
-    return ((filt.t,) + tuple(nav.llh.tolist()) + tuple(nav.vel_n.tolist())
-            + tuple(euler_from_quat(nav.quat).tolist()) + tuple(nav.gyro_bias.tolist())
-            + tuple(nav.accel_bias.tolist()) + tuple(np.sqrt(d[POS]).tolist())
-            + tuple(np.sqrt(d[VEL]).tolist()) + tuple(eul_std.tolist())
-            + (1.0 if gnss_on else 0.0,))
+    d = P.diagonal()
+    euler = euler_from_quat(nav.quat)
+    std = np.sqrt(np.concatenate([d[POS], d[VEL], np.diag(euler_covariance(nav.quat, P, euler))]))
+    values = np.concatenate([nav.llh, nav.vel_n, euler, nav.gyro_bias, nav.accel_bias, std])
+    return (filt.t, *values.tolist(), 1.0 if gnss_on else 0.0)

@@ -350,3 +350,31 @@ def test_one_and_many_agree():
             one = f(x[k])
             assert one.shape == many.shape[1:], name
             np.testing.assert_allclose(one, many[k], atol=1e-15, err_msg=name, rtol=0)
+
+
+def test_one_value_takes_the_scalar_form_and_gets_the_array_forms_numbers_exactly():
+    # one quaternion, vector, matrix or Euler triple is computed in Python floats (the
+    # filter's per-step path); it must give the stack's numbers bit for bit, signs of
+    # zeros included, and clip the sine of the pitch as the stack does
+    rng = np.random.default_rng(RNG_SEED)
+    q = random_quats(rng, N)
+    e = random_euler(rng, N)
+    v = rng.normal(size=(N, 3))
+    v[0] = [0.0, -0.0, 2.0]
+    mats = att.dcm_from_quat(q)
+    mats[0, 0, 2], mats[1, 0, 2] = 1.0 + 2e-16, -1.0 - 2e-16
+    funcs = {"dcm_from_quat": (att.dcm_from_quat, q), "skew": (att.skew, v),
+             "euler_from_dcm": (att.euler_from_dcm, mats),
+             "euler_from_quat": (att.euler_from_quat, q),
+             "euler_rate_matrix": (att.euler_rate_matrix, e)}
+    for name, (f, x) in funcs.items():
+        many = f(x)
+        np.testing.assert_array_equal(f(x.reshape((20, -1) + x.shape[1:])),
+                                      many.reshape((20, -1) + many.shape[1:]), err_msg=name)
+        for k in range(N):
+            for one in (f(x[k]), f(x[k].tolist())):
+                assert one.shape == many.shape[1:], name
+                np.testing.assert_array_equal(one, many[k], err_msg=name)
+                np.testing.assert_array_equal(np.signbit(one), np.signbit(many[k]), err_msg=name)
+    assert att.euler_from_dcm(mats[0])[1] == -np.pi / 2
+    assert np.isnan(att.euler_from_dcm(np.full((3, 3), np.nan))).all()

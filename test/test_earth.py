@@ -395,3 +395,25 @@ def test_one_point_and_n_points_agree():
             # the same numbers, up to the rounding of a differently ordered product
             np.testing.assert_allclose(value, batch[name][k], rtol=1e-13,
                                        atol=1e-13 * np.abs(batch[name]).max(), err_msg=name)
+
+
+def test_one_point_takes_the_scalar_form_and_gets_the_array_forms_numbers_exactly():
+    # the Earth rate, the transport rate and the curvilinear difference of one point are
+    # computed in Python floats (the measurement models at every fix): the numbers of the
+    # array form bit for bit, the longitude wrapped across the antimeridian alike
+    rng = np.random.default_rng(RNG_SEED)
+    llh = random_llh(rng, 300)
+    ref = llh + rng.normal(size=llh.shape) * [1e-5, 1e-5, 10.0]
+    ref[:3, 1] = [np.pi - 1e-9, -np.pi + 1e-9, np.pi]
+    llh[:3, 1] = [-np.pi + 1e-9, np.pi - 1e-9, -np.pi]
+    vel = rng.normal(0, 20, llh.shape)
+    lat, h = llh[:, 0], llh[:, 2]
+    many = {"rate_ie_n": earth.rate_ie_n(lat), "rate_en_n": earth.rate_en_n(lat, h, vel),
+            "llh_delta_to_ned": earth.llh_delta_to_ned(llh, ref)}
+    for k in range(llh.shape[0]):
+        for one, kind in ((lambda p, r, v: earth.rate_ie_n(p[0]), "rate_ie_n"),
+                          (lambda p, r, v: earth.rate_en_n(p[0], p[2], v), "rate_en_n"),
+                          (lambda p, r, v: earth.llh_delta_to_ned(p, r), "llh_delta_to_ned")):
+            for args in ((llh[k], ref[k], vel[k]),
+                         (llh[k].tolist(), ref[k].tolist(), vel[k].tolist())):
+                np.testing.assert_array_equal(one(*args), many[kind][k], err_msg=kind)

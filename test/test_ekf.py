@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ins_gnss_fusion.core import earth, ekf, measurements
-from ins_gnss_fusion.core.attitude import (dcm_from_quat, gamma_matrix, omega_matrix,
+from ins_gnss_fusion.core.attitude import (dcm_from_quat, gamma_matrix, omega_matrix, skew,
                                            quat_conj, quat_from_euler, quat_mult)
 from ins_gnss_fusion.core.state import (ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS,
                                         STATE_NAMES, VEL)
@@ -250,3 +250,91 @@ def test_predict_and_discretize_against_closed_forms():
     np.testing.assert_allclose(phi, [[1, T], [0, 1]], rtol=0, atol=1e-15)
     np.testing.assert_allclose(qd, [[T ** 3 / 3, T ** 2 / 2], [T ** 2 / 2, T]], rtol=1e-12)
     assert qd[1, 1] == pytest.approx(T, rel=1e-12)
+
+
+def _error_dynamics_by_blocks(mat_nb, llh, vel_n, w, f, tau_g, tau_a, sg_inv, sa_inv):
+    """F and G assembled from 3 x 3 matrix products, as the module docstring writes them
+    (the reference for ekf.ErrorDynamics, which works them out entry by entry)."""
+    lat, _, h = llh
+    m, n = earth.radii(lat)
+    mh, nh = m + h, n + h
+    sl, cl = math.sin(lat), math.cos(lat)
+    tl = sl / cl
+    dn = n * earth.E2 * sl * cl / (1.0 - earth.E2 * sl * sl)
+    vn, ve, vd = vel_n
+    d_wie_dlat, d_wen_dlat, d_wen_dh, d_wen_dv, dg_dlat, dg_dh = (
+        np.array(x, dtype=float) for x in ekf.rate_jacobians(lat, h, vel_n))
+    d_win_dr = np.zeros((3, 3))
+    d_win_dr[:, 0] = (d_wie_dlat + d_wen_dlat) / mh
+    d_win_dr[:, 2] = -d_wen_dh
+    d_cor_dr = np.zeros((3, 3))
+    d_cor_dr[:, 0] = (2.0 * d_wie_dlat + d_wen_dlat) / mh
+    d_cor_dr[:, 2] = -d_wen_dh
+    cor = 2.0 * earth.rate_ie_n(lat) + earth.rate_en_n(lat, h, vel_n)
+    sv = skew(vel_n)
+    F = np.zeros((N_STATES, N_STATES))
+    F[ATT, ATT] = -skew(w)
+    F[ATT, POS] = -0.5 * mat_nb.T @ d_win_dr
+    F[ATT, VEL] = -0.5 * mat_nb.T @ d_wen_dv
+    F[ATT, BG_RW] = F[ATT, BG_GM] = -0.5 * sg_inv
+    F[POS, VEL] = np.eye(3)
+    F[3, 3], F[3, 5] = -vd / mh, vn / mh
+    F[4, 3] = (ve * tl - ve * dn / nh) / mh
+    F[4, 4] = dn * vn / (mh * nh) - vd / nh - vn * tl / mh
+    F[4, 5] = ve / nh
+    F[VEL, ATT] = -2.0 * mat_nb @ skew(f)
+    F[VEL, POS] = sv @ d_cor_dr
+    F[8, 3] += dg_dlat / mh
+    F[8, 5] -= dg_dh
+    F[VEL, VEL] = -skew(cor) + sv @ d_wen_dv
+    F[VEL, BA_RW] = F[VEL, BA_GM] = -mat_nb @ sa_inv
+    F[BG_GM, BG_GM] = np.diag(-1.0 / tau_g)
+    F[BA_GM, BA_GM] = np.diag(-1.0 / tau_a)
+    G = np.zeros((N_STATES, 18))
+    G[ATT, 0:3] = -0.5 * sg_inv
+    G[VEL, 9:12] = -mat_nb @ sa_inv
+    for rows, cols in ((BG_RW, slice(3, 6)), (BG_GM, slice(6, 9)), (BA_RW, slice(12, 15)),
+                       (BA_GM, slice(15, 18))):
+        G[rows, cols] = np.eye(3)
+    return F, G
+
+
+def test_F_and_G_entry_by_entry_are_the_matrix_products():
+    # ErrorDynamics writes the navigation blocks of F out in floats (the covariance step's
+    # cost); the same matrices as the block products, to rounding, at any state
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        q = rng.normal(size=4)
+        mat_nb = dcm_from_quat(q / np.linalg.norm(q)).T
+        llh = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-3.0, 3.0), rng.uniform(-400, 9e3)])
+        vel = rng.normal(0.0, 30.0, 3)
+        w, f = rng.normal(0.0, 0.5, 3), rng.normal(0.0, 3.0, 3) + [0.0, 0.0, -9.8]
+        tau_g, tau_a = rng.uniform(1.0, 1e3, 3), rng.uniform(1.0, 1e3, 3)
+        sg, sa = (np.linalg.inv(np.eye(3) + rng.normal(0.0, 1e-3, (3, 3))) for _ in range(2))
+        want_F, want_G = _error_dynamics_by_blocks(mat_nb, llh, vel, w, f, tau_g, tau_a, sg, sa)
+        model = ekf.ErrorDynamics(tau_g, tau_a, sg, sa)
+        for F, G in (model.matrices(mat_nb, llh, vel, w, f),
+                     model.matrices(mat_nb.tolist(), tuple(llh), list(vel), tuple(w), list(f)),
+                     ekf.error_dynamics(mat_nb, llh, vel, w, f, tau_g, tau_a, sg, sa)):
+            np.testing.assert_array_equal(G, want_G)
+            np.testing.assert_array_equal(F == 0.0, want_F == 0.0)
+            # each entry is a sum of products: rounding relative to the largest of its row
+            scale = np.abs(want_F).max(axis=1, keepdims=True)
+            assert np.all(np.abs(F - want_F) <= 4e-16 * scale)
+    # matrices() gives new arrays: the model's own are not handed out
+    F1, G1 = model.matrices(mat_nb, llh, vel, w, f)
+    F1[:] = G1[:] = np.nan
+    assert np.all(np.isfinite(model.matrices(mat_nb, llh, vel, w, f)[0]))
+
+
+def test_nis_is_the_solve_of_numpy():
+    # the same LAPACK routine as np.linalg.solve (scipy's build of it: equal to rounding)
+    rng = np.random.default_rng(5)
+    for dof in (1, 2, 3, 6):
+        for _ in range(50):
+            A = rng.normal(size=(dof, dof))
+            S = A @ A.T + 0.1 * np.eye(dof) + rng.normal(0.0, 1e-9, (dof, dof))  # not symmetric
+            z = rng.normal(size=dof)
+            assert ekf.nis(S, z) == pytest.approx(float(z @ np.linalg.solve(S, z)), rel=1e-13)
+    with pytest.raises(np.linalg.LinAlgError):
+        ekf.nis(np.zeros((3, 3)), np.ones(3))

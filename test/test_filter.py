@@ -364,3 +364,59 @@ def test_gauss_markov_bias_estimates_decay_with_their_correlation_time():
     for k in range(1, 201):                   # 1 s
         filt.push_imu(k * 0.005, *still)
     assert filt.nav.accel_bias[0] == pytest.approx(b0 * math.exp(-1.0 / 0.5), rel=1e-9)
+
+
+def test_a_snapshot_keeps_its_state_through_the_updates_after_it():
+    # snapshots (one per IMU sample) share the gate's memory with the estimator, which
+    # copies it before an update changes it: restoring one gives back the state, the
+    # covariance and the gate's memory it was taken with
+    filt, llh, still = _still_filter()
+    est = filt.estimator
+    for k in range(1, 41):
+        filt.push_imu(k * 0.005, *still)
+    snap = est.snapshot()
+    memory = [dict(d) for d in snap[9]]
+    before = (_x(filt), est.covariance.copy())
+    assert filt.push(GnssPosition(est.t, _north(llh, 0.5), np.eye(3))).status == "applied"
+    for k in range(41, 81):
+        filt.push_imu(k * 0.005, *still)
+    assert filt.push(GnssPosition(est.t, _north(llh, 300.0), np.eye(3))).status == "gated"
+    assert [dict(d) for d in snap[9]] == memory
+    est.restore(snap)
+    np.testing.assert_array_equal(_x(filt), before[0])
+    np.testing.assert_array_equal(est.covariance, before[1])
+    assert [est._last_applied, est._forced, est._residual, est._jumped] == memory
+
+
+def test_gauss_markov_decay_with_jittered_imu_intervals():
+    # the decay factors are kept per IMU interval (a few at a steady rate); with more
+    # distinct intervals than are kept, each step still decays by its own exp(-dt / tau)
+    filt, llh, still = _still_filter()
+    dx = np.zeros(21)
+    dx[BA_GM] = [1e-3, 0.0, 0.0]            # tau_x = 0.5 s for the Ekinox accelerometer
+    filt.estimator._inject(dx)
+    tau = filt.estimator.config.imu.accel_gm_tau[0]
+    rng = np.random.default_rng(4)
+    t, want = 0.0, filt.nav.accel_bias[0]
+    for dt in rng.choice(0.005 + 1e-6 * np.arange(-20, 21), 400).tolist():
+        filt.push_imu(t + dt, *still)
+        want *= math.exp(-(t + dt - t) / tau)
+        t += dt
+    assert filt.nav.accel_bias[0] == pytest.approx(want, rel=1e-12)
+
+
+def test_a_solution_row_holds_the_state_and_its_sigmas():
+    from ins_gnss_fusion.core.attitude import euler_from_quat
+    from ins_gnss_fusion.core.estimator import sigmas
+    from ins_gnss_fusion.fusion import solution_row
+    from ins_gnss_fusion.solution import SOLUTION_COLUMNS
+    filt, llh, still = _still_filter()
+    for k in range(1, 41):
+        filt.push_imu(k * 0.005, *still)
+    filt.push(GnssPosition(filt.t, _north(llh, 0.5), np.eye(3)))
+    row = dict(zip(SOLUTION_COLUMNS, solution_row(filt, True)))
+    nav, s = filt.nav, sigmas(filt.nav.quat, filt.P)
+    want = [filt.t, *nav.llh, *nav.vel_n, *euler_from_quat(nav.quat), *nav.gyro_bias,
+            *nav.accel_bias, *s.pos_ned, *s.vel_ned, *s.euler, 1.0]
+    assert list(row.values()) == want
+    assert all(type(v) is float for v in row.values())

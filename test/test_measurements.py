@@ -110,3 +110,27 @@ def test_an_invalid_measurement_is_refused_by_its_own_validation(height_kind):
     filt, _ = _still_filter()
     r = filt.push(height_kind(0.0, math.nan, 0.01))
     assert r.status == "rejected" and r.reason == "bad height"
+
+
+def test_the_covariance_check_refuses_what_a_cholesky_factorization_refuses():
+    # covariance_problem calls LAPACK's Cholesky factorization itself (every measurement is
+    # validated); it decides as np.linalg.cholesky of the symmetric part does
+    from ins_gnss_fusion.core.measurements import covariance_problem
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3, 3))
+    cases = [np.eye(3), np.diag([1e-12, 1.0, 4.0]), A @ A.T, A @ A.T + np.eye(3),
+             np.zeros((3, 3)), -np.eye(3), np.diag([1.0, -1e-12, 1.0]),
+             np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]),     # rank one
+             np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),   # indefinite
+             np.array([[1.0, 5.0, 0.0], [-5.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),  # skew part only
+             np.array([[2.0]]), np.array([[0.0]])]
+    cases += [rng.normal(size=(3, 3)) for _ in range(50)]
+    for c in cases:
+        try:
+            np.linalg.cholesky(0.5 * (c + c.T))
+            want = ""
+        except np.linalg.LinAlgError:
+            want = "position covariance not positive definite"
+        assert covariance_problem(c, c.shape[0], "position") == want, c
+    for bad in (None, np.eye(2), np.full((3, 3), np.nan), [[1.0, 0, 0], [0, np.inf, 0], [0, 0, 1]]):
+        assert covariance_problem(bad, 3, "velocity") == "velocity covariance not positive definite"

@@ -6,19 +6,33 @@ docstring): ``q = [q1, q2, q3, q4]`` with the scalar last, representing C_n^b, a
 *frame* is ``[u sin(a/2), cos(a/2)]`` and has ``A = I cos a - sin a [u x] + (1 - cos a) u u^T``.
 
 All functions take one ``(4,)``/``(3,)``/``(3, 3)`` value or stacks ``(n, 4)``/``(n, 3)``/
-``(n, 3, 3)`` alike.
+``(n, 3, 3)`` alike. The matrices are written once, as nested row tuples of their entries
+(``_*_entries``, for floats and arrays alike); one value takes them in Python floats and
+makes one array: the filter works on one state at a time, where numpy's per-call cost is
+ten times the arithmetic.
 """
 import numpy as np
+
+
+def _stack_rows(rows, shape):
+    """The ``shape + (3, 3)`` array of nested row tuples of (broadcast) entries."""
+    out = np.empty(shape + (3, 3))
+    for i, row in enumerate(rows):
+        for j, entry in enumerate(row):
+            out[..., i, j] = entry
+    return out
+
+
+def _skew_entries(x, y, z):
+    return (0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)
 
 
 def skew(v):
     """Cross-product matrix ``[v x]`` with ``skew(a) @ b == cross(a, b)``."""
     v = np.asarray(v, dtype=float)
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
+    if v.ndim == 1:
+        return np.array(_skew_entries(*v.tolist()))
+    return _stack_rows(_skew_entries(v[..., 0], v[..., 1], v[..., 2]), v.shape[:-1])
 
 
 def cross3(a, b):
@@ -53,21 +67,20 @@ def quat_normalize(q):
     return np.where(q[..., 3:4] < 0.0, -q, q)
 
 
+def _dcm_entries(x, y, z, w):
+    """The nine entries of ``A(q)``, row by row, from the components of ``q`` (floats or
+    arrays alike)."""
+    return ((w * w + x * x - y * y - z * z, 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
+            (2.0 * (x * y - w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z + w * x)),
+            (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z))
+
+
 def dcm_from_quat(q):
     """Attitude matrix ``A(q)`` (C_n^b for the navigation attitude)."""
     q = np.asarray(q, dtype=float)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty(q.shape[:-1] + (3, 3))
-    out[..., 0, 0] = w * w + x * x - y * y - z * z
-    out[..., 0, 1] = 2.0 * (x * y + w * z)
-    out[..., 0, 2] = 2.0 * (x * z - w * y)
-    out[..., 1, 0] = 2.0 * (x * y - w * z)
-    out[..., 1, 1] = w * w - x * x + y * y - z * z
-    out[..., 1, 2] = 2.0 * (y * z + w * x)
-    out[..., 2, 0] = 2.0 * (x * z + w * y)
-    out[..., 2, 1] = 2.0 * (y * z - w * x)
-    out[..., 2, 2] = w * w - x * x - y * y + z * z
-    return out
+    if q.ndim == 1:
+        return np.array(_dcm_entries(*q.tolist()))
+    return _stack_rows(_dcm_entries(q[..., 0], q[..., 1], q[..., 2], q[..., 3]), q.shape[:-1])
 
 
 def quat_from_dcm(mat):
@@ -112,13 +125,21 @@ def dcm_from_euler(euler):
     return out
 
 
+def _euler_entries(m00, m01, m02, m12, m22):
+    """Roll, pitch, yaw from five entries of C_n^b (floats or arrays alike)."""
+    return (np.arctan2(m12, m22), -np.arcsin(np.minimum(np.maximum(m02, -1.0), 1.0)),
+            np.arctan2(m01, m00))
+
+
 def euler_from_dcm(mat):
     """``[roll, pitch, yaw]`` (rad, ZYX) of C_n^b; yaw in (-pi, pi]."""
     mat = np.asarray(mat, dtype=float)
-    roll = np.arctan2(mat[..., 1, 2], mat[..., 2, 2])
-    pitch = -np.arcsin(np.clip(mat[..., 0, 2], -1.0, 1.0))
-    yaw = np.arctan2(mat[..., 0, 1], mat[..., 0, 0])
-    return np.stack([roll, pitch, yaw], axis=-1)
+    if mat.ndim == 2:
+        # (numpy's arctan2 and arcsin on floats: the same values as on arrays)
+        (m00, m01, m02), (_, _, m12), (_, _, m22) = mat.tolist()
+        return np.array(_euler_entries(m00, m01, m02, m12, m22))
+    return np.stack(_euler_entries(mat[..., 0, 0], mat[..., 0, 1], mat[..., 0, 2],
+                                   mat[..., 1, 2], mat[..., 2, 2]), axis=-1)
 
 
 def quat_from_euler(euler):
@@ -184,20 +205,22 @@ def wrap_angle(a):
     return np.pi - (np.pi - np.asarray(a, dtype=float)) % (2.0 * np.pi)
 
 
+def _euler_rate_entries(r, p):
+    """The rows of :func:`euler_rate_matrix` at roll ``r``, pitch ``p`` (floats or arrays)."""
+    sr, cr, tp, cp = np.sin(r), np.cos(r), np.tan(p), np.cos(p)
+    return ((1.0, sr * tp, cr * tp), (0.0, cr, -sr), (0.0, sr / cp, cr / cp))
+
+
 def euler_rate_matrix(euler):
     """``E`` with ``d[roll, pitch, yaw] = E dphi`` for a small body-frame rotation ``dphi``.
 
     One ``(3,)`` Euler triple gives ``(3, 3)``; ``(n, 3)`` gives ``(n, 3, 3)``.
     """
     euler = np.asarray(euler, dtype=float)
-    r, p = euler[..., 0], euler[..., 1]
-    sr, cr, tp, cp = np.sin(r), np.cos(r), np.tan(p), np.cos(p)
-    out = np.zeros(euler.shape[:-1] + (3, 3))
-    out[..., 0, 0] = 1.0
-    out[..., 0, 1], out[..., 0, 2] = sr * tp, cr * tp
-    out[..., 1, 1], out[..., 1, 2] = cr, -sr
-    out[..., 2, 1], out[..., 2, 2] = sr / cp, cr / cp
-    return out
+    if euler.ndim == 1:
+        r, p, _ = euler.tolist()
+        return np.array(_euler_rate_entries(r, p))
+    return _stack_rows(_euler_rate_entries(euler[..., 0], euler[..., 1]), euler.shape[:-1])
 
 
 #: FRD <-> FLU body axes (pi about x)

@@ -67,24 +67,36 @@ def gravity_n(lat, h):
     return out
 
 
+def _earth_rate(lat):
+    return OMEGA_IE * np.cos(lat), 0.0, -OMEGA_IE * np.sin(lat)
+
+
 def rate_ie_n(lat):
     """Earth rate omega_ie^n in NED (rad/s)."""
     lat = np.asarray(lat, dtype=float)
-    out = np.zeros(lat.shape + (3,))
-    out[..., 0] = OMEGA_IE * np.cos(lat)
-    out[..., 2] = -OMEGA_IE * np.sin(lat)
+    if lat.ndim == 0:
+        # one point (the measurement models, at every GNSS fix): one array of the entries
+        return np.array(_earth_rate(float(lat)))
+    out = np.empty(lat.shape + (3,))
+    out[..., 0], out[..., 1], out[..., 2] = _earth_rate(lat)
     return out
+
+
+def _transport_rate(lat, h, vn, ve):
+    m, n = radii(lat)
+    return ve / (n + h), -vn / (m + h), -ve * np.tan(lat) / (n + h)
 
 
 def rate_en_n(lat, h, vel_n):
     """Transport rate omega_en^n in NED (rad/s) of a point at ``lat``, ``h`` moving at ``vel_n``."""
     lat = np.asarray(lat, dtype=float)
     vel_n = np.asarray(vel_n, dtype=float)
-    m, n = radii(lat)
+    if lat.ndim == 0 and vel_n.ndim == 1 and np.ndim(h) == 0:
+        # one point (as rate_ie_n)
+        vn, ve, _ = vel_n.tolist()
+        return np.array(_transport_rate(float(lat), float(h), vn, ve))
     out = np.empty(np.broadcast_shapes(lat.shape + (3,), vel_n.shape))
-    out[..., 0] = vel_n[..., 1] / (n + h)
-    out[..., 1] = -vel_n[..., 0] / (m + h)
-    out[..., 2] = -vel_n[..., 1] * np.tan(lat) / (n + h)
+    out[..., 0], out[..., 1], out[..., 2] = _transport_rate(lat, h, vel_n[..., 0], vel_n[..., 1])
     return out
 
 
@@ -169,6 +181,14 @@ def enu_to_llh(r_enu, llh0):
     return ned_to_llh(np.asarray(r_enu, dtype=float) @ NED_ENU, llh0)
 
 
+def _ned_of_delta(d_lat, d_lon, d_h, lat_ref, h_ref):
+    """``[(M+h) dlat, (N+h) cos(lat) dlon, -dh]`` at ``lat_ref``, ``h_ref``, the longitude
+    difference wrapped (floats or arrays alike)."""
+    m, n = radii(lat_ref)
+    d_lon = (d_lon + np.pi) % (2.0 * np.pi) - np.pi
+    return d_lat * (m + h_ref), d_lon * (n + h_ref) * np.cos(lat_ref), -d_h
+
+
 def llh_delta_to_ned(llh, llh_ref):
     """Curvilinear difference ``llh - llh_ref`` expressed in metres north, east, down.
 
@@ -178,12 +198,12 @@ def llh_delta_to_ned(llh, llh_ref):
     """
     llh = np.asarray(llh, dtype=float)
     llh_ref = np.asarray(llh_ref, dtype=float)
-    lat, h = llh_ref[..., 0], llh_ref[..., 2]
-    m, n = radii(lat)
+    if llh.ndim == 1 and llh_ref.ndim == 1:
+        # one point (the innovation of each GNSS fix): floats, one array at the end
+        (lat, lon, h), (lat_r, lon_r, h_r) = llh.tolist(), llh_ref.tolist()
+        return np.array(_ned_of_delta(lat - lat_r, lon - lon_r, h - h_r, lat_r, h_r))
     d = llh - llh_ref
-    dlon = (d[..., 1] + np.pi) % (2.0 * np.pi) - np.pi
     out = np.empty(np.broadcast_shapes(llh.shape, llh_ref.shape))
-    out[..., 0] = d[..., 0] * (m + h)
-    out[..., 1] = dlon * (n + h) * np.cos(lat)
-    out[..., 2] = -d[..., 2]
+    out[..., 0], out[..., 1], out[..., 2] = _ned_of_delta(d[..., 0], d[..., 1], d[..., 2],
+                                                          llh_ref[..., 0], llh_ref[..., 2])
     return out

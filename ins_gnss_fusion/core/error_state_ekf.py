@@ -44,6 +44,9 @@ from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
 
 #: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
 MAX_COV_STEP = 0.1
+#: IMU intervals whose Gauss-Markov decay factors are kept (a steady rate has a few, the
+#: stamps' rounding: at 200 Hz on GPS time of week, 0.005 s give or take 3e-11 s)
+_DECAY_CACHE = 8
 #: the correction of a record without an update (shared, read-only: records add to it)
 _NO_CORRECTION = np.zeros(N_STATES)
 _NO_CORRECTION.flags.writeable = False
@@ -137,6 +140,8 @@ class ErrorStateEkf:
         self._scaled = not (np.allclose(imu.gyro_scale, 0.0) and np.allclose(imu.accel_scale, 0.0))
         self._sg_list = self._sg_inv.tolist()
         self._sa_list = self._sa_inv.tolist()
+        self._dynamics = ekf.ErrorDynamics(self._gyro_tau, self._accel_tau, self._sg_inv,
+                                           self._sa_inv)
         self._gate = _Gate(config.gate_probability)
         self._cov_interval = float(config.cov_interval)
         P0 = np.array(P0, dtype=float)
@@ -155,12 +160,14 @@ class ErrorStateEkf:
         # the Gauss-Markov parts of the bias estimates (included in _bg, _ba)
         self._bg_gm = (0.0, 0.0, 0.0)
         self._ba_gm = (0.0, 0.0, 0.0)
-        self._decay_dt = None
-        self._decay = None
+        self._gm_taus = (*self._gyro_tau.tolist(), *self._accel_tau.tolist())
+        self._decay = {}                    # IMU interval -> the six exp(-dt / tau)
         self._P = 0.5 * (P0 + P0.T)
         # since the last covariance propagation: time, sum of rate * dt, of force * dt, steps
         self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
         self._rate = (0.0, 0.0, 0.0)
+        # the gate's memory of each kind; snapshots share these dicts, so an update copies
+        # them before it changes them (:meth:`_own_gate_memory`)
         self._last_applied = {}             # kind -> stamp of its last applied update
         self._forced = {}                   # kind -> stamp of the force that began a recovery
         self._residual = {}                 # kind -> its last residual (post-fit if applied)
@@ -186,20 +193,28 @@ class ErrorStateEkf:
         return self._rate
 
     def snapshot(self):
+        # taken at every IMU sample (the sequencer's history): references only. The state
+        # is immutable tuples, and the covariance and the gate's dicts are replaced, never
+        # changed in place (an update copies the dicts first, :meth:`_own_gate_memory`)
         n_rec = None if self.record is None else len(self.record)
         return (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P,
-                self._acc, self._rate, (dict(self._last_applied), dict(self._forced),
-                                        dict(self._residual), dict(self._jumped)), n_rec)
+                self._acc, self._rate,
+                (self._last_applied, self._forced, self._residual, self._jumped), n_rec)
 
     def restore(self, snap):
         (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P, self._acc,
-         self._rate, (applied, forced, residual, jumped), n_rec) = snap
-        self._last_applied = dict(applied)
-        self._forced = dict(forced)
-        self._residual = dict(residual)
-        self._jumped = dict(jumped)
+         self._rate, (self._last_applied, self._forced, self._residual, self._jumped),
+         n_rec) = snap
         if n_rec is not None:
             del self.record[n_rec:]
+
+    def _own_gate_memory(self):
+        """Copies of the gate's dicts, which snapshots may share, before an update changes
+        them."""
+        self._last_applied = dict(self._last_applied)
+        self._forced = dict(self._forced)
+        self._residual = dict(self._residual)
+        self._jumped = dict(self._jumped)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, t_to, gyro, accel):
@@ -250,11 +265,11 @@ class ErrorStateEkf:
 
     def _decay_gm(self, dt):
         """Gauss-Markov parts of the bias estimates: b <- b exp(-dt / tau)."""
-        if dt != self._decay_dt:
-            self._decay_dt = dt
-            self._decay = tuple(math.exp(-dt / tau) for tau in
-                                (*self._gyro_tau.tolist(), *self._accel_tau.tolist()))
-        e = self._decay
+        e = self._decay.get(dt)
+        if e is None:
+            if len(self._decay) >= _DECAY_CACHE:
+                self._decay.clear()
+            e = self._decay[dt] = tuple(math.exp(-dt / tau) for tau in self._gm_taus)
         g, a = self._bg_gm, self._ba_gm
         ng = (g[0] * e[0], g[1] * e[1], g[2] * e[2])
         na = (a[0] * e[3], a[1] * e[4], a[2] * e[5])
@@ -268,10 +283,8 @@ class ErrorStateEkf:
         if T <= 0.0:
             return
         x = self._x
-        mat_nb = dcm_from_quat(np.array(x[0:4])).T
-        F, G = ekf.error_dynamics(mat_nb, x[4:7], x[7:10],
-                                  np.array([sw0, sw1, sw2]) / T, np.array([sf0, sf1, sf2]) / T,
-                                  self._gyro_tau, self._accel_tau, self._sg_inv, self._sa_inv)
+        F, G = self._dynamics.matrices(dcm_from_quat(x[0:4]).T, x[4:7], x[7:10],
+                                       (sw0 / T, sw1 / T, sw2 / T), (sf0 / T, sf1 / T, sf2 / T))
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
         phi, qd = ekf.discretize(F, G, self._q_psd, T / n)
         P = self._P
@@ -304,18 +317,19 @@ class ErrorStateEkf:
     # ------------------------------------------------------------------ update
     def linearization(self) -> Linearization:
         x = self._x
-        return Linearization(dcm_from_quat(np.array(x[0:4])).T, np.array(x[4:7]),
+        return Linearization(dcm_from_quat(x[0:4]).T, np.array(x[4:7]),
                              np.array(x[7:10]), np.array(self._rate), self._sg_inv,
                              np.array(self._bg))
 
     def update(self, measurements):
         """Apply measurements stamped at :attr:`t` in one stacked correction (module doc)."""
         self._propagate_cov()
+        self._own_gate_memory()
         ms = sorted(measurements, key=lambda m: m.order)
         lin = self.linearization()
         parts = [(m, *m.matrices(lin)) for m in ms]
         P = self._P
-        H_all = np.vstack([p[2] for p in parts])
+        H_all = np.concatenate([p[2] for p in parts])
         R_all = _block_diag([p[3] for p in parts])
         PHt = P @ H_all.T
         S_all = H_all @ PHt + R_all
@@ -323,7 +337,7 @@ class ErrorStateEkf:
         for m, z, _, _ in parts:
             blk = slice(row, row + m.dof)
             blocks.append(S_all[blk, blk])
-            nis.append(float(z @ np.linalg.solve(blocks[-1], z)))
+            nis.append(ekf.nis(blocks[-1], z))
             row += m.dof
         gated = [nis[i] > self._gate.threshold(m.dof) for i, m in enumerate(ms)]
         outcomes = [KindOutcome(m.kind, "gated" if g else "applied", nis[i])
@@ -343,11 +357,11 @@ class ErrorStateEkf:
         if not kept:
             return outcomes
         if PHt is None:             # some were gated: the gain of what is kept (or forced)
-            H_all = np.vstack([p[2] for p in kept])
+            H_all = np.concatenate([p[2] for p in kept])
             R_all = _block_diag([p[3] for p in kept])
         z = np.concatenate([p[1] for p in kept])
         dx, P_new, _, _ = ekf.correct(P, z, H_all, R_all, PHt, S_all)
-        if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(P_new))):
+        if not (np.isfinite(dx).all() and np.isfinite(P_new).all()):
             for o, g in zip(outcomes, gated):
                 if not g:
                     o.status, o.reason = "rejected", "non-finite correction"
@@ -446,7 +460,8 @@ class ErrorStateEkf:
     def _inject(self, dx):
         """Closed loop: correct the nominal state with the estimated errors (error reset)."""
         x = self._x
-        p1, p2, p3 = (float(v) for v in dx[ATT])
+        dx = np.asarray(dx, dtype=float).tolist()       # (the state is Python floats)
+        p1, p2, p3 = dx[ATT]
         p4 = math.sqrt(max(1.0 - (p1 * p1 + p2 * p2 + p3 * p3), 0.0))
         q1, q2, q3, q4 = x[0:4]
         # q = dqbar (x) q, the product of attitude.quat_mult written out for one pair
@@ -456,19 +471,16 @@ class ErrorStateEkf:
         q = [v / nq for v in q]
         lat, lon, h = x[4:7]
         m, n = earth.radii(lat)
-        dr = dx[POS]
-        lat1 = lat + dr[0] / (m + h)
-        lon1 = lon + dr[1] / ((n + h) * math.cos(lat))
-        h1 = h - dr[2]
-        v = np.array(x[7:10]) + dx[VEL]
-        self._x = (float(q[0]), float(q[1]), float(q[2]), float(q[3]),
-                   float(lat1), float(lon1), float(h1), float(v[0]), float(v[1]), float(v[2]))
-        dbg = dx[BG_RW] + dx[BG_GM]
-        dba = dx[BA_RW] + dx[BA_GM]
-        self._bg = tuple(float(self._bg[i] + dbg[i]) for i in range(3))
-        self._ba = tuple(float(self._ba[i] + dba[i]) for i in range(3))
-        self._bg_gm = tuple(float(self._bg_gm[i] + dx[BG_GM][i]) for i in range(3))
-        self._ba_gm = tuple(float(self._ba_gm[i] + dx[BA_GM][i]) for i in range(3))
+        dr_n, dr_e, dr_d = dx[POS]
+        lat1 = lat + dr_n / (m + h)
+        lon1 = lon + dr_e / ((n + h) * math.cos(lat))
+        h1 = h - dr_d
+        v = [a + b for a, b in zip(x[7:10], dx[VEL])]
+        self._x = (q[0], q[1], q[2], q[3], float(lat1), float(lon1), float(h1), v[0], v[1], v[2])
+        self._bg = tuple(b + (rw + gm) for b, rw, gm in zip(self._bg, dx[BG_RW], dx[BG_GM]))
+        self._ba = tuple(b + (rw + gm) for b, rw, gm in zip(self._ba, dx[BA_RW], dx[BA_GM]))
+        self._bg_gm = tuple(b + gm for b, gm in zip(self._bg_gm, dx[BG_GM]))
+        self._ba_gm = tuple(b + gm for b, gm in zip(self._ba_gm, dx[BA_GM]))
 
 
 def _block_diag(mats):

@@ -135,9 +135,12 @@ def initial_covariance(euler, att_std, pos_std_ned, vel_std_ned, imu: ImuErrorMo
     return P
 
 
-def euler_covariance(quat, P):
-    """3 x 3 covariance of roll, pitch, yaw (rad^2) from the ``dq`` block of ``P``."""
-    e = euler_rate_matrix(euler_from_quat(np.asarray(quat, dtype=float)))
+def euler_covariance(quat, P, euler=None):
+    """3 x 3 covariance of roll, pitch, yaw (rad^2) from the ``dq`` block of ``P``
+    (``euler``: the roll, pitch, yaw of ``quat``, when the caller has them already)."""
+    if euler is None:
+        euler = euler_from_quat(np.asarray(quat, dtype=float))
+    e = euler_rate_matrix(euler)
     return 4.0 * e @ P[ATT, ATT] @ e.T
 
 

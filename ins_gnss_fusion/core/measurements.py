@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf
 
 from . import earth
 from .attitude import cross3, skew
@@ -25,6 +26,8 @@ from .state import ATT, BG_GM, BG_RW, N_STATES, POS, VEL
 
 #: heights beyond this are refused as implausible (m)
 MAX_HEIGHT = 1e5
+_I3 = np.eye(3)
+_I3.flags.writeable = False
 
 
 def antenna_llh(llh, mat_nb, lever_arm_b):
@@ -47,7 +50,7 @@ def gnss_position(llh_meas, llh, mat_nb, lever_arm_b, cov_ned):
                                antenna_llh(llh, mat_nb, lever_arm_b))
     H = np.zeros((3, N_STATES))
     H[:, ATT] = -2.0 * mat_nb @ skew(lever_arm_b)
-    H[:, POS] = np.eye(3)
+    H[:, POS] = _I3
     return z, H, np.asarray(cov_ned, dtype=float)
 
 
@@ -63,7 +66,7 @@ def gnss_velocity(vel_meas, vel_n, mat_nb, omega_nb_b, lever_arm_b, cov_ned,
     H = np.zeros((3, N_STATES))
     sl = skew(lever_arm_b)
     H[:, ATT] = -2.0 * mat_nb @ (skew(lever_rate) - sl @ skew(omega_in_b))
-    H[:, VEL] = np.eye(3)
+    H[:, VEL] = _I3
     hb = mat_nb @ sl @ gyro_scale_inv
     H[:, BG_RW] = hb
     H[:, BG_GM] = hb
@@ -135,18 +138,17 @@ def covariance_problem(cov, dof, what):
     if cov is None:
         return f"{what} covariance not positive definite"
     c = np.asarray(cov, dtype=float)
-    if c.shape != (dof, dof) or not np.all(np.isfinite(c)):
+    if c.shape != (dof, dof) or not np.isfinite(c).all():
         return f"{what} covariance not positive definite"
-    try:
-        np.linalg.cholesky(0.5 * (c + c.T))
-    except np.linalg.LinAlgError:
-        return f"{what} covariance not positive definite"
-    return ""
+    # LAPACK's Cholesky factorization itself (info > 0: not positive definite): every
+    # measurement is validated, and np.linalg.cholesky's wrapping costs several times more
+    _, info = dpotrf(0.5 * (c + c.T), lower=True)
+    return "" if info == 0 else f"{what} covariance not positive definite"
 
 
 def _finite3(v):
     v = np.asarray(v, dtype=float)
-    return v.shape == (3,) and bool(np.all(np.isfinite(v)))
+    return v.shape == (3,) and bool(np.isfinite(v).all())
 
 
 def _stamp_and_vector_problem(t, vec, what):

@@ -153,19 +153,23 @@ class TimeOrderedFilter:
         """One raw IMU sample (rad/s, m/s^2, body FRD) covering ``(t_prev, t]``; ``gyro`` and
         ``accel`` are kept as given (pass tuples or lists). Returns True, or the reason."""
         t = float(t)
+        est = self.estimator
         reason = imu_sample_problem(t, gyro, accel)
-        if not reason and t <= self.estimator.t:
-            reason = "duplicate stamp" if t == self.estimator.t else "stamp went backwards"
+        if not reason and t <= est.t:
+            reason = "duplicate stamp" if t == est.t else "stamp went backwards"
         if reason:
             _bump(self.stats.imu_rejected, reason)
             return reason
-        dt = t - self.estimator.t
+        dt = t - est.t
         if dt > self.config.max_imu_gap:
             self.stats.imu_gaps += 1
         sample = (t, gyro, accel)
-        self._hist.append((self.estimator.snapshot(), sample))
+        self._hist.append((est.snapshot(), sample))
         self._trim(t - self._history)
-        self._process(sample)
+        if self._pending:
+            self._process(sample)
+        else:
+            est.predict(t, gyro, accel)     # (_process without a measurement to apply)
         self.stats.imu_accepted += 1
         if self.on_step is not None:
             self.on_step(t, dt)

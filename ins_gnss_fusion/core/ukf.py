@@ -337,9 +337,7 @@ class ErrorStateUkf(ErrorStateEkf):
         """The EKF's ``Qd`` over ``T`` (F, G at the end state, the mean rate and force),
         in sub-steps of at most MAX_COV_STEP."""
         x = self._x
-        mat_nb = dcm_from_quat(np.array(x[0:4])).T
-        F, G = ekf.error_dynamics(mat_nb, x[4:7], x[7:10], w, f, self._gyro_tau,
-                                  self._accel_tau, self._sg_inv, self._sa_inv)
+        F, G = self._dynamics.matrices(dcm_from_quat(x[0:4]).T, x[4:7], x[7:10], w, f)
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
         phi, qd = ekf.discretize(F, G, self._q_psd, T / n)
         qd_all = qd
