@@ -193,29 +193,23 @@ def test_fusion_yaml_is_the_generated_one():
         "> config/fusion.yaml")
 
 
-def test_turin_yaml_is_the_generated_one_and_reads_back_as_the_turin_profile():
-    from ins_gnss_fusion.data.turin import turin_parameters
-    path = rosparams.CONFIG_DIR / "turin.yaml"
-    assert path.read_text(encoding="utf-8") == rosparams.turin_yaml(), (
-        "config/turin.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml turin "
-        "> config/turin.yaml")
+@pytest.mark.parametrize("name", ["turin", "turin_aids"])
+def test_turin_yamls_are_the_generated_ones_and_read_back_as_their_profiles(name):
+    from ins_gnss_fusion.data import turin
+    profile = {"turin": turin.turin_parameters, "turin_aids": turin.turin_aids_parameters}[name]
+    path = rosparams.CONFIG_DIR / f"{name}.yaml"
+    assert path.read_text(encoding="utf-8") == getattr(rosparams, f"{name}_yaml")(), (
+        f"config/{name}.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml {name} "
+        f"> config/{name}.yaml")
     values = config.validate(config.load_params_file(path)).values
-    assert values == config.validate(turin_parameters()).values
-    # the paper's profile is not the default one: nothing of the Ekinox leaks into defaults
+    assert values == config.validate(profile()).values
+    # the profiles are not the default one: nothing of the Ekinox leaks into defaults
     defaults = config.validate().values
-    assert all(values[k] != defaults[k] for k in turin_parameters()
+    assert all(values[k] != defaults[k] for k in turin.turin_parameters()
                if k != "imu.gyro_bias" and not k.startswith("aids."))
-
-
-def test_turin_aids_yaml_is_the_generated_one_and_reads_back_as_the_aids_profile():
-    from ins_gnss_fusion.data.turin import TURIN_NHC_LEVER, turin_aids_parameters
-    path = rosparams.CONFIG_DIR / "turin_aids.yaml"
-    assert path.read_text(encoding="utf-8") == rosparams.turin_aids_yaml(), (
-        "config/turin_aids.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml "
-        "turin_aids > config/turin_aids.yaml")
-    values = config.validate(config.load_params_file(path)).values
-    assert values == config.validate(turin_aids_parameters()).values
-    assert values["aids.nhc"] and values["aids.nhc_lever"] == list(TURIN_NHC_LEVER)
+    assert values["aids.nhc"] == (name == "turin_aids")
+    assert values["aids.nhc_lever"] == (list(turin.TURIN_NHC_LEVER) if name == "turin_aids"
+                                        else [0.0, 0.0, 0.0])
 
 
 def test_fusion_yaml_has_every_key_and_reads_back_as_the_defaults():
