@@ -181,10 +181,10 @@ def run_offline(dataset, imu, synth, schedule, params, output_rate=10.0, ins_onl
     # node: the same rows as a replay of the same data
     result = pipeline.run_filter(params, t0, nav, P0, imu.t, imu.gyro, imu.accel,
                                  measurements, output_rate, progress, record=record)
-    if not ins_only and len(schedule):
+    if not ins_only:
         # inside an outage GNSS is off even in the second after its last fix
-        sol = result.solution
-        sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t0), 0.0, sol["gnss_on"])
+        from .replay import outages_not_aided
+        outages_not_aided(result.solution, schedule, t0)
     return result
 
 
@@ -616,7 +616,6 @@ def cmd_replay(args):
             "graph_finished_by_parameter": rep["finished_by_parameter"]}
     extras = {"imu_t": arrays["imu"]["t"], "imu_accel": arrays["imu"]["accel"],
               "run_time_s": wall, "data_duration_s": duration}
-    truth = arrays.get("truth")
     synthesized = bool(meta["imu"].get("synthesized"))
     if synthesized:
         from .core.imu_model import ImuErrorModel
@@ -631,7 +630,6 @@ def cmd_replay(args):
         extras["true_bias"] = {"gyro": np.asarray(dataset.params.gb_sta),
                                "accel": np.asarray(dataset.params.ab_sta),
                                "label": "reference constant drifts (gb_sta, ab_sta)"}
-    del truth
     meta["init"] = init
     rep["replay_vs_offline"] = meta["replay_vs_offline"] = compare_solutions(
         sol, offline.solution)
