@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .analysis.report import cell
 from .core import smoother
 from .core.attitude import euler_from_quat, euler_rate_matrix, quat_from_euler
 from .core.estimator import NavState
@@ -211,10 +212,10 @@ def _rms_line(label, fwd, sm):
     """Horizontal and vertical RMS (m) of the statistics ``fwd`` and ``sm``, one line."""
     fwd, sm = fwd or {}, sm or {}
     return [f"{label}, forward / smoothed ({POST}): horizontal RMS "
-            f"{_cell(fwd.get('horizontal_rms_m'), 'm')} / "
-            f"{_cell(sm.get('horizontal_rms_m'), 'm')} m, vertical RMS "
-            f"{_cell(fwd.get('vertical_rms_m'), 'm')} / "
-            f"{_cell(sm.get('vertical_rms_m'), 'm')} m.", ""]
+            f"{cell(fwd.get('horizontal_rms_m'), 'm')} / "
+            f"{cell(sm.get('horizontal_rms_m'), 'm')} m, vertical RMS "
+            f"{cell(fwd.get('vertical_rms_m'), 'm')} / "
+            f"{cell(sm.get('vertical_rms_m'), 'm')} m.", ""]
 
 
 def _drift_rows(fwd, sm):
@@ -237,8 +238,8 @@ def _drift_rows(fwd, sm):
     for o_f, o_s in zip(fwd["outages"], sm["outages"]):
         row = [str(o_s["index"])]
         for j in cols:
-            row += [_cell(o_f["horizontal_at_m"][j], "m"), _cell(o_s["horizontal_at_m"][j], "m")]
-        row += [_cell(o_f["last_horizontal_m"], "m"), _cell(o_s["last_horizontal_m"], "m")]
+            row += [cell(o_f["horizontal_at_m"][j], "m"), cell(o_s["horizontal_at_m"][j], "m")]
+        row += [cell(o_f["last_horizontal_m"], "m"), cell(o_s["last_horizontal_m"], "m")]
         lines.append("| " + " | ".join(row) + " |")
     return lines + [""]
 
@@ -248,12 +249,12 @@ def _nees_lines(fwd, sm, has_truth):
     if not names:
         return []
     against = "the synthesized truth" if has_truth else "`ref` (diagonal sigmas)"
-    cells = [f"{n} {_cell(sm[n].get('mean'), '')} (forward "
-             f"{_cell((fwd.get(n) or {}).get('mean'), '')})" for n in names]
+    cells = [f"{n} {cell(sm[n].get('mean'), '')} (forward "
+             f"{cell((fwd.get(n) or {}).get('mean'), '')})" for n in names]
     band = sm[names[0]]
     return [f"Mean NEES against {against}, 3 dof, smoothed ({POST}) and forward: "
             + "; ".join(cells) + f"; the 95 % band of the mean is "
-            f"[{_cell(band.get('band_low'), '')}, {_cell(band.get('band_high'), '')}]. The "
+            f"[{cell(band.get('band_low'), '')}, {cell(band.get('band_high'), '')}]. The "
             f"filter models the fixes' errors as white noise of the stated sigmas; errors of "
             f"a real receiver against the reference (slowly varying, a height offset) are "
             f"outside that model, and a smoother, with its smaller sigmas, shows them as a "
@@ -274,7 +275,7 @@ def _outage_rows(fwd, sm, against=""):
         unit = sm["units"][p]
         row = [f"{p}, {unit}"]
         for j in range(len(offs)):
-            row += [_cell(fwd["a"][p][j], unit), _cell(sm["a"][p][j], unit)]
+            row += [cell(fwd["a"][p][j], unit), cell(sm["a"][p][j], unit)]
         lines.append("| " + " | ".join(row) + " |")
     return lines + [""]
 
@@ -283,25 +284,12 @@ def _finite(x):
     return x is not None and bool(np.isfinite(float(x)))
 
 
-def _cell(x, unit):
-    if not _finite(x):
-        return "n/a"
-    x = float(x)
-    if unit == "rad":
-        return f"{x:.2e}"
-    if unit == "m":
-        return f"{x:.2f}"
-    if unit in ("m/s", "deg"):
-        return f"{x:.3f}"
-    return f"{x:.3g}"
-
-
 def _print_bag_summary(fwd, sm, out):
     print(f"wrote {out}/{SMOOTHED_FILE} ({POST}: RTS smoother)")
     d_f, d_s = fwd.get("outage_drift"), sm.get("outage_drift")
     if d_f and d_s:
-        cells = ", ".join(f"outage {o_s['index']} {_cell(o_f['last_horizontal_m'], 'm')}/"
-                          f"{_cell(o_s['last_horizontal_m'], 'm')}"
+        cells = ", ".join(f"outage {o_s['index']} {cell(o_f['last_horizontal_m'], 'm')}/"
+                          f"{cell(o_s['last_horizontal_m'], 'm')}"
                           for o_f, o_s in zip(d_f["outages"], d_s["outages"]))
         print(f"horizontal distance from the last withheld fix, forward/smoothed ({POST}), "
               f"m: {cells}")
@@ -311,7 +299,7 @@ def _print_summary(fwd, sm, out):
     print(f"wrote {out}/{SMOOTHED_FILE} ({POST}: RTS smoother)")
     o_f, o_s = fwd.get("outages"), sm.get("outages")
     if o_f and o_s:
-        cells = ", ".join(f"{t:g} s {_cell(a, 'm')}/{_cell(b, 'm')}" for t, a, b in
+        cells = ", ".join(f"{t:g} s {cell(a, 'm')}/{cell(b, 'm')}" for t, a, b in
                           zip(o_s["t_offs"], o_f["a"]["E_XYZ"], o_s["a"]["E_XYZ"]))
         print(f"E_XYZ a(T_OFF) forward/smoothed ({POST}), m: {cells}")
     run = sm.get("run") or {}

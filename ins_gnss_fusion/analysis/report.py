@@ -254,8 +254,9 @@ def make_figures(out_dir: str | os.PathLike, sol: Mapping[str, Any], ref: Any,
 # The report
 # --------------------------------------------------------------------------------------
 
-def _num(x: Any, unit: str) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+def cell(x: Any, unit: str) -> str:
+    """A figure as the reports print it: by its unit, ``n/a`` when missing or not finite."""
+    if x is None or not math.isfinite(float(x)):
         return "n/a"
     x = float(x)
     if unit == "rad":
@@ -322,18 +323,18 @@ def _outage_section(o: Mapping[str, Any], gvr: Mapping[str, Any] | None) -> list
     lines.append("|" + "---|" * len(head))
     gnss_cell = {}
     if gvr:
-        gnss_cell = {"phi": _num(gvr.get("lat_rms_rad"), "rad"),
-                     "lambda": _num(gvr.get("lon_rms_rad"), "rad"),
-                     "h": _num(gvr.get("h_rms_m"), "m"),
-                     "E_XYZ": _num(gvr.get("e_xyz_rms_m"), "m"),
-                     "v_N": _num(gvr.get("vn_rms_m_s"), "m/s"),
-                     "v_E": _num(gvr.get("ve_rms_m_s"), "m/s"),
-                     "v_D": _num(gvr.get("vd_rms_m_s"), "m/s")}
+        gnss_cell = {"phi": cell(gvr.get("lat_rms_rad"), "rad"),
+                     "lambda": cell(gvr.get("lon_rms_rad"), "rad"),
+                     "h": cell(gvr.get("h_rms_m"), "m"),
+                     "E_XYZ": cell(gvr.get("e_xyz_rms_m"), "m"),
+                     "v_N": cell(gvr.get("vn_rms_m_s"), "m/s"),
+                     "v_E": cell(gvr.get("ve_rms_m_s"), "m/s"),
+                     "v_D": cell(gvr.get("vd_rms_m_s"), "m/s")}
     for p in o["params"]:
         unit = o["units"][p]
         row = [f"{p}, {unit}"]
         for j, off in enumerate(t_offs):
-            row.append(_num(o["a"][p][j], unit))
+            row.append(cell(o["a"][p][j], unit))
             if off in paper_offs:
                 row.append(M.PAPER_TABLE_TEXT[p][paper_offs.index(off)])
             else:
@@ -344,9 +345,9 @@ def _outage_section(o: Mapping[str, Any], gvr: Mapping[str, Any] | None) -> list
     if gvr:
         lines.append(f"GNSS alone vs `ref` (lever arm "
                      f"{'removed' if gvr.get('lever_arm_corrected') else 'not removed'}): "
-                     f"horizontal RMS {_num(gvr.get('horizontal_rms_m'), 'm')} m, vertical "
-                     f"RMS {_num(gvr.get('vertical_rms_m'), 'm')} m, mean height offset "
-                     f"{_num(gvr.get('h_mean_m'), 'm')} m (GNSS minus ref), over "
+                     f"horizontal RMS {cell(gvr.get('horizontal_rms_m'), 'm')} m, vertical "
+                     f"RMS {cell(gvr.get('vertical_rms_m'), 'm')} m, mean height offset "
+                     f"{cell(gvr.get('h_mean_m'), 'm')} m (GNSS minus ref), over "
                      f"{gvr.get('n_samples')} reference epochs.")
         lines.append("")
     # per outage
@@ -360,8 +361,8 @@ def _outage_section(o: Mapping[str, Any], gvr: Mapping[str, Any] | None) -> list
         rel = float(o["starts"][i])
         row = [str(i + 1), f"{rel:g}" if o["time_reference"] == "first_imu" else "-",
                f"{float(starts_abs[i]):.3f}"]
-        row += [_num(o["rmse"]["E_XYZ"][i][j], "m") for j in range(len(t_offs))]
-        row.append(_num(o["max_e_xyz_m"][i], "m"))
+        row += [cell(o["rmse"]["E_XYZ"][i][j], "m") for j in range(len(t_offs))]
+        row.append(cell(o["max_e_xyz_m"][i], "m"))
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
     counts = o.get("n_samples")
@@ -391,8 +392,8 @@ def _accuracy_section(acc: Mapping[str, Any], gvr: Mapping[str, Any] | None) -> 
              "was applying GNSS (gnss_on = 1); \"whole run\": every epoch, outages included.",
              "", "| quantity | GNSS on | whole run | GNSS alone vs ref |", "|---|---|---|---|"]
     for label, key, unit in rows:
-        g = _num(gvr.get(key), unit) if key in gvr else "-"
-        lines.append(f"| {label} | {_num(on.get(key), unit)} | {_num(whole.get(key), unit)} "
+        g = cell(gvr.get(key), unit) if key in gvr else "-"
+        lines.append(f"| {label} | {cell(on.get(key), unit)} | {cell(whole.get(key), unit)} "
                      f"| {g} |")
     lines.append(f"| samples | {on.get('n_samples', 'n/a')} | {whole.get('n_samples', 'n/a')} "
                  f"| {gvr.get('n_samples', '-')} |")
@@ -516,7 +517,7 @@ def write_report(out_dir: str | os.PathLike, metrics: Mapping[str, Any],
         lines.append("- GNSS outages: none")
     lines.append(f"- solution: {span.get('n_solution_rows')} epochs from "
                  f"{_fmt_t(span.get('t_start'))} to {_fmt_t(span.get('t_end'))} s "
-                 f"({_num(span.get('duration_s'), 'm')} s), compared with `ref` at "
+                 f"({cell(span.get('duration_s'), 'm')} s), compared with `ref` at "
                  f"{span.get('n_ref_samples')} epochs; first IMU sample at "
                  f"{_fmt_t(span.get('t_first_imu'))} s ({span.get('t_first_imu_source')})")
     if meta.get("command"):
