@@ -5,10 +5,11 @@ core wants them) in arrival order and does everything between them and a solutio
 
 * the sort window (:class:`~ins_gnss_fusion.core.sequencer.SortWindow`, ``sort_window`` s):
   inputs released in stamp order, measurements before the IMU at equal stamps;
-* restarts: IMU stamps more than RESTART_BACKWARDS s older than the newest, RESTART_CONFIRM
-  of them in a row, mean the source restarted (a bag loop); what is held is processed, the
-  filter is reset and initializes again. A stray old stamp (the old timeline goes on) is
-  refused as going backwards;
+* restarts (:class:`~ins_gnss_fusion.core.sequencer.RestartDetector`): IMU stamps more than
+  RESTART_BACKWARDS s older than the newest, RESTART_CONFIRM of them in a row, mean the
+  source restarted (a bag loop); what is held is processed, the filter is reset and
+  initializes again. A stray old stamp (the old timeline goes on) is refused as going
+  backwards;
 * initialization: ``initial_state.mode: auto`` through
   :class:`~ins_gnss_fusion.core.initialization.AutoInitializer` (the IMU samples it kept
   after its stamp are replayed into the filter), ``parameters`` from the stated state, or
@@ -24,7 +25,7 @@ core wants them) in arrival order and does everything between them and a solutio
   at the stated full scale (``imu.gyro_range``, ``imu.accel_range``) are saturated, refused
   and so bridged as a gap; samples
   missing in stamp gaps (dropped by a queue or a driver) are counted against the measured
-  interval;
+  interval (:class:`MissingSamples`);
 * land-vehicle aids (:mod:`ins_gnss_fusion.core.aids`, ``aids.*``): ZUPT, ZARU and NHC
   measurements generated from the IMU stream (and the GNSS speed as the standstill witness),
   applied at their stamps like any measurement;
@@ -53,15 +54,15 @@ from .core.state import POS, VEL
 from .core.ukf import ErrorStateUkf
 from .solution import GNSS_ON_WINDOW, OutputClock
 
-#: An IMU stamp this much older than the newest means the source restarted (s), once
-#: RESTART_CONFIRM samples in a row go on from it (fewer are stray stamps, refused).
-RESTART_BACKWARDS = 1.0
-RESTART_CONFIRM = 5
-#: An IMU interval above this many measured intervals has samples missing (dropped by a
-#: queue, a driver or a logger), counted; the measured interval is a running mean of weight
-#: MISSING_EWMA.
+#: An IMU interval above MISSING_FACTOR measured intervals has samples missing (dropped by
+#: a queue, a driver or a logger), counted; the measured interval is a running mean of
+#: weight MISSING_EWMA. RATE_CHANGE_RUN such gaps in a row, each of the same number of
+#: samples, are a lower rate (200 Hz to 100 Hz looks like every other sample lost).
 MISSING_FACTOR = 1.5
 MISSING_EWMA = 0.01
+RATE_CHANGE_RUN = 20
+#: the count of :class:`MissingSamples` in :attr:`FusionEngine.counts`
+MISSING_KEY = "imu missing samples (stamp gaps)"
 
 
 class FusionEngine:
@@ -173,13 +174,12 @@ class FusionEngine:
             self._count("imu repeated samples")
         self._last_sample = values
         restarts = self._restarts
-        newest = restarts.newest
-        if newest is not None and newest - RESTART_BACKWARDS <= t and not restarts.held:
-            # the common case, in line: the timeline goes on (or a small step back, which
-            # the filter refuses and counts)
-            if t > newest:
-                self._count_missing(t - newest)
-                restarts.newest = t
+        step = restarts.step(t)
+        if step is not None:
+            # the common case: the timeline goes on (or a small step back, which the filter
+            # refuses and counts)
+            if step > 0.0:
+                self._missing.push(step)
             if self._held_back:
                 self._release_held_back()
             self._accept_imu(t, gyro, accel, stamp)
@@ -187,6 +187,7 @@ class FusionEngine:
         if not math.isfinite(t):
             self._accept_imu(t, gyro, accel, stamp)     # the filter refuses it, counted
             return
+        newest = restarts.newest
         restarted, release, strays = restarts.push(t, (t, gyro, accel, stamp))
         if strays:
             self._count("imu rejected: stamp went backwards", len(strays))
@@ -198,7 +199,7 @@ class FusionEngine:
             self._held_back = held_back
             self._release_held_back()
         elif release and newest is not None and t > newest:
-            self._count_missing(t - newest)
+            self._missing.push(t - newest)
         for item in release:
             self._accept_imu(*item)
 
@@ -216,18 +217,6 @@ class FusionEngine:
         else:
             window.push(t, IMU, (t, gyro, accel, stamp))
 
-    def _count_missing(self, dt):
-        """Samples missing in the gap ``dt`` to the newest stamp, against the measured
-        interval (a running mean, weight MISSING_EWMA, so a rate change is learnt within a
-        few hundred samples): counted as 'imu missing samples (stamp gaps)'."""
-        nominal = self._imu_dt
-        if nominal is None:
-            self._imu_dt = dt
-            return
-        if dt > MISSING_FACTOR * nominal:
-            self._count("imu missing samples (stamp gaps)", int(round(dt / nominal)) - 1)
-        self._imu_dt = nominal + MISSING_EWMA * (min(dt, 4.0 * nominal) - nominal)
-
     def push(self, m):
         """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`). One stamped
         more than the IMU history ahead of the newest IMU sample (a clock from the future)
@@ -236,11 +225,12 @@ class FusionEngine:
             if self._gnss.time_offset:
                 m = dataclasses.replace(m, t=m.t + self._gnss.time_offset)
             m = _floored(m, self._floors[type(m)])
-        newest = self._restarts.newest
+        restarts = self._restarts
+        newest = restarts.newest
         if newest is not None and m.t > newest + self._history:
             self._count(f"{m.kind} rejected: ahead of the IMU by more than the history")
             return
-        if newest is not None and m.t < newest - RESTART_BACKWARDS:
+        if restarts.behind(m.t):
             # of a new timeline (the source restarting, its first fix before its IMU), or
             # simply too old: decided with the IMU samples that follow
             self._held_back.append(m)
@@ -256,7 +246,9 @@ class FusionEngine:
         return GnssVelocity(t, vel_n, cov_ned, self._gnss.lever_arm_b)
 
     def flush(self):
-        """Process everything the sort window holds."""
+        """Process everything the sort window holds (and count the missing samples of
+        gaps that might yet have been a new rate)."""
+        self._missing.settle()
         if self._held_back:
             self._release_held_back()
         self._window.drain(math.inf)
@@ -273,12 +265,12 @@ class FusionEngine:
 
     def _forget_inputs(self):
         """What the engine knows of the input streams (at start-up and after a restart)."""
-        self._restarts = RestartDetector(RESTART_BACKWARDS, RESTART_CONFIRM)
+        self._restarts = RestartDetector()
         self._held_back = []            # measurements older than the IMU timeline, undecided
         self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
         self._last_sample = None        # the previous raw sample, for repeated ones
         self._sample = None             # the sample being processed, for the aids
-        self._imu_dt = None             # measured IMU interval (s), for missing samples
+        self._missing = MissingSamples(lambda n: self._count(MISSING_KEY, n))
 
     @property
     def held(self):
@@ -421,6 +413,59 @@ class FusionEngine:
 
     def _count(self, key, n=1):
         self.counts[key] = self.counts.get(key, 0) + n
+
+
+class MissingSamples:
+    """The IMU samples missing in the stamp gaps, against the measured interval.
+
+    :meth:`push` takes each step of the newest IMU stamp. A step above MISSING_FACTOR
+    measured intervals is a gap that holds ``k = round(step / interval) - 1`` missing
+    samples (stamp jitter below a quarter of an interval changes neither). The interval is a
+    running mean of weight MISSING_EWMA, to which a gap adds the mean interval of its
+    ``k + 1``, so that a burst of losses does not stretch the interval the next one is
+    measured against. RATE_CHANGE_RUN gaps in a row of the same ``k`` are a new, lower rate:
+    their mean becomes the interval and they count nothing. So a run of gaps is counted
+    (``report(n)``, n > 0) when it ends: at a step that is not a gap or is a gap of another
+    size, or at :meth:`settle`. A higher rate is learnt by the running mean (samples lost
+    meanwhile, within about a hundred samples, are not counted).
+    """
+
+    def __init__(self, report):
+        self.report = report
+        self.interval = None            # the measured interval (s)
+        self._run = 0                   # gaps in a row, each of _run_missing samples
+        self._run_missing = 0
+        self._run_time = 0.0            # their total length (s)
+
+    def push(self, dt):
+        """A step of ``dt`` > 0 s from the newest stamp to the next."""
+        interval = self.interval
+        if interval is None:
+            self.interval = dt
+            return
+        if dt <= MISSING_FACTOR * interval:
+            if self._run:
+                self.settle()
+            self.interval = interval + MISSING_EWMA * (dt - interval)
+            return
+        k = round(dt / interval) - 1
+        if self._run and k != self._run_missing:
+            self.settle()
+        self._run += 1
+        self._run_missing = k
+        self._run_time += dt
+        if self._run == RATE_CHANGE_RUN:
+            self.interval = self._run_time / RATE_CHANGE_RUN
+            self._run, self._run_time = 0, 0.0
+            return
+        self.interval = interval + MISSING_EWMA * (dt / (k + 1) - interval)
+
+    def settle(self):
+        """Count the gaps of the run under way as losses."""
+        n = self._run * self._run_missing
+        self._run, self._run_time = 0, 0.0
+        if n > 0:
+            self.report(n)
 
 
 def _floored(m, floor_var):

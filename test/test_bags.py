@@ -503,27 +503,27 @@ def _player(ros, bag, **params):
                      + [Parameter(k, value=v) for k, v in params.items()])
 
 
-@pytest.mark.parametrize("paced", [True, False])
-def test_pacing_protects_a_consumer_with_a_finite_queue(small_bag, ros, paced):
-    """rate max with pace_topic: no loss into a best-effort depth-30 queue; without it the
-    same consumer loses messages (so the first case proves something)."""
+def _play_to_slow_consumer(ros, bag, paced, passes=1):
+    """The first 3 s of ``bag``'s IMU at rate max into a best-effort depth-30 consumer that
+    reports its progress (with ``paced``, the player's pace_topic), ``passes`` times over;
+    returns the PlayStats of each pass and the stamps the consumer took, by pass (a pass
+    begins where the stamps go back)."""
     from rclpy.executors import SingleThreadedExecutor
 
-    src, result = small_bag
     params = dict(rate="max", topics=["/imu/data"], duration=3.0, wait_topics=["/imu/data"],
                   publish_clock=False, wait_settle=0.3)
     if paced:
         params.update(pace_topic="progress", pace_type="geometry_msgs/msg/Vector3Stamped",
                       pace_max_lead=0.1)
-    player = _player(ros, src, **params)
+    player = _player(ros, bag, **params)
     ns = player.get_namespace()
     consumer = _Consumer(ros, "/imu/data", f"{ns}/progress", depth=30, work_s=3e-4)
     ex = SingleThreadedExecutor()
     ex.add_node(player)
     ex.add_node(consumer.node)
     try:
-        stats = player.play(ex)
-        n = stats.per_topic["/imu/data"]
+        # a loop plays its passes back to back as these calls do (one play() a pass)
+        stats = [player.play(ex) for _ in range(passes)]
         deadline = time.monotonic() + 10.0
         last = -1
         while time.monotonic() < deadline and len(consumer.stamps) != last:
@@ -535,13 +535,36 @@ def test_pacing_protects_a_consumer_with_a_finite_queue(small_bag, ros, paced):
         player.close()
         player.destroy_node()
         consumer.node.destroy_node()
-    assert n == 600
+    by_pass = [[]]
+    for a, b in zip([None] + consumer.stamps, consumer.stamps):
+        if a is not None and b < a:
+            by_pass.append([])
+        by_pass[-1].append(b)
+    return stats, by_pass
+
+
+@pytest.mark.parametrize("paced", [True, False])
+def test_pacing_protects_a_consumer_with_a_finite_queue(small_bag, ros, paced):
+    """rate max with pace_topic: no loss into a best-effort depth-30 queue; without it the
+    same consumer loses messages (so the first case proves something)."""
+    (stats,), (stamps,) = _play_to_slow_consumer(ros, small_bag[0], paced)
+    assert stats.per_topic["/imu/data"] == 600
     if paced:
-        assert len(consumer.stamps) == 600
-        assert consumer.stamps == sorted(consumer.stamps)
+        assert len(stamps) == 600
+        assert stamps == sorted(stamps)
         assert stats.pace_releases == 0
     else:
-        assert len(consumer.stamps) < 600
+        assert len(stamps) < 600
+
+
+def test_every_pass_of_a_loop_is_paced_on_the_consumer(small_bag, ros):
+    """The second pass is paced like the first, though the consumer's newest progress is
+    then the first pass's end (3 s of bag time ahead of the second's start)."""
+    stats, by_pass = _play_to_slow_consumer(ros, small_bag[0], True, passes=2)
+    assert [s.per_topic["/imu/data"] for s in stats] == [600, 600]
+    assert [len(p) for p in by_pass] == [600, 600]
+    assert by_pass[0] == by_pass[1]
+    assert [s.pace_releases for s in stats] == [0, 0]
 
 
 def test_rate_factor_and_clock_in_process(small_bag, ros):

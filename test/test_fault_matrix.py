@@ -113,6 +113,17 @@ def jump_forward(seconds):
     return f
 
 
+def lost_in_bursts(imu, gnss):
+    """For 2 s: 7 samples lost after every 20 (a driver's queue overflowing in bursts; 100
+    in all), the stamps jittered by up to a fifth of the interval (seeded)."""
+    span = range(K, K + 2 * RATE)
+    keep = [k for k in range(len(imu)) if k not in span or (k - K) % 27 < 20]
+    rng = np.random.default_rng(5)
+    out = [_with_stamp(imu[k], _stamp(imu[k]) + rng.uniform(-0.2, 0.2) / RATE)
+           if k in span else imu[k] for k in keep]
+    return out, _remap(gnss, keep), FAULT_T + 2.0
+
+
 def rate_change(imu, gnss):
     """200 Hz, then 100 Hz (every other sample) from the fault on."""
     keep = [k for k in range(len(imu)) if k < K or (k - K) % 2 == 0]
@@ -195,7 +206,11 @@ CASES = {
     "imu_jump_1s": (jump_forward(1.0), {"imu gaps": 1, "re-initialized after an IMU gap": 0},
                     "OK", 1.0, 100),
     "imu_burst_1000": (lambda i, g: (i, g, FAULT_T), {"imu rejected": 0}, "OK", 0.0, 1000),
-    "imu_rate_200_to_100": (rate_change, {"imu rejected": 0}, "OK", 0.0, 100),
+    "imu_lost_in_bursts": (lost_in_bursts, {"imu missing samples (stamp gaps)": 100,
+                                            "imu rejected": 0}, "OK", 0.0, 100),
+    # a lower rate is not every other sample lost
+    "imu_rate_200_to_100": (rate_change, {"imu rejected": 0,
+                                          "imu missing samples (stamp gaps)": 0}, "OK", 0.0, 100),
     "imu_frame_id_change": (frame_change, {"imu frame_id changed (first one kept)": -1},
                             "OK", 0.0, 100),
     "gnss_jump_200m_5s": (gnss_jump, {"gnss_pos gated as a jump": 25, "gnss_pos forced": 0},

@@ -30,6 +30,7 @@ from ins_gnss_fusion.core.attitude import euler_from_quat, wrap_angle
 from ins_gnss_fusion.core.initialization import from_parameters
 from ins_gnss_fusion.data.turin import turin_parameters
 from ins_gnss_fusion.pipeline import run_filter
+from graph_helpers import NodeGraph
 from synthetic_drive import LEVER_ARM, make_drive, messages, offline_inputs
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -37,16 +38,14 @@ _ns = itertools.count()
 
 
 # ---------------------------------------------------------------------------------- harness
-class Harness:
+class Harness(NodeGraph):
     """A FusionNode and a tester node (publishers of the inputs, recorders of the outputs)
     in one executor, under a namespace of their own."""
 
     def __init__(self, overrides, vel_type=None):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
         from nav_msgs.msg import Odometry
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Imu, NavSatFix
@@ -56,12 +55,8 @@ class Harness:
         self.ns = f"/fn{os.getpid()}_{next(_ns)}"
         # the drives are synthesized with the Ekinox errors: the filter is told so
         overrides = {**turin_parameters(), **overrides}
-        self.node = FusionNode(namespace=self.ns, parameter_overrides=[
-            Parameter(k, value=v) for k, v in overrides.items()])
-        self.tester = rclpy.create_node("tester", namespace=self.ns)
-        self.ex = SingleThreadedExecutor()
-        self.ex.add_node(self.node)
-        self.ex.add_node(self.tester)
+        super().__init__(FusionNode(namespace=self.ns, parameter_overrides=[
+            Parameter(k, value=v) for k, v in overrides.items()]))
         q_in = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                           reliability=ReliabilityPolicy.RELIABLE)
         q_out = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100000,
@@ -82,14 +77,6 @@ class Harness:
                                            (self.pub_imu, self.pub_fix, self.pub_vel))
                                and all(s.get_publisher_count() >= 1 for s in self.subs), 10.0), \
             "the tester and the node did not discover each other"
-
-    def spin_until(self, cond, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while not cond():
-            if time.monotonic() > deadline:
-                return False
-            self.ex.spin_once(timeout_sec=0.01)
-        return True
 
     def consumed(self):
         r = self.node.received
@@ -131,11 +118,6 @@ class Harness:
         assert self.spin_until(lambda: len(self.out["diag"]) > n, 10.0)
         st = self.out["diag"][-1].status[0]
         return st, {kv.key: kv.value for kv in st.values}
-
-    def close(self):
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self.tester.destroy_node()
 
 
 def _finite_outputs(h):
@@ -564,6 +546,9 @@ def _bad_cases():
     def set_no_fix(m):
         m.status.status = -1
 
+    def set_invalid_status(m):
+        m.status.status = -3            # no status of NavSatStatus
+
     def set_jump(m):
         m.latitude += 200.0 / 111_000.0     # 200 m north for one fix: refused by the gate
 
@@ -600,6 +585,8 @@ def _bad_cases():
                                            "gnss_vel rejected": 0}),
         "fix_inf": (fix_mut(set_alt_inf), {"gnss_pos rejected: non-finite position": 1}),
         "fix_no_fix": (fix_mut(set_no_fix), {"gnss_pos rejected: no fix (STATUS_NO_FIX)": 1}),
+        "fix_invalid_status": (fix_mut(set_invalid_status), {
+            "gnss_pos rejected: invalid status -3": 1}),
         "fix_jump": (fix_mut(set_jump), {"gnss_pos gated": 1, "gnss_pos forced": 0}),
         "fix_status_unknown": (fix_mut(set_status_unknown), {
             "gnss_pos status unknown (used)": 1, "gnss_pos rejected": 0}),

@@ -6,11 +6,11 @@ import itertools
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 import yaml
 
+from graph_helpers import NodeGraph
 from ins_gnss_fusion.data.outages import load_outages
 from ins_gnss_fusion.ros import params as rosparams
 
@@ -19,11 +19,12 @@ T0 = 388800.0
 _ns = itertools.count()
 
 
-class Harness:
+class Harness(NodeGraph):
+    """An OutageInjector and a tester node in one executor, under a namespace of their
+    own."""
+
     def __init__(self, overrides, twist=False):
-        import rclpy
         from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Imu, NavSatFix
@@ -32,12 +33,8 @@ class Harness:
         from ins_gnss_fusion.ros.outage_injector import OutageInjector
 
         self.ns = f"/oi{os.getpid()}_{next(_ns)}"
-        self.node = OutageInjector(namespace=self.ns, parameter_overrides=[
-            Parameter(k, value=v) for k, v in overrides.items()])
-        self.tester = rclpy.create_node("tester", namespace=self.ns)
-        self.ex = SingleThreadedExecutor()
-        self.ex.add_node(self.node)
-        self.ex.add_node(self.tester)
+        super().__init__(OutageInjector(namespace=self.ns, parameter_overrides=[
+            Parameter(k, value=v) for k, v in overrides.items()]))
         q = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE)
         self.state_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -66,14 +63,6 @@ class Harness:
         assert self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in needed)
                                and all(s.get_publisher_count() >= 1 for s in self.subs))
         assert self.spin_until(lambda: self.got["state"] == [False])   # once at start
-
-    def spin_until(self, cond, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while not cond():
-            if time.monotonic() > deadline:
-                return False
-            self.ex.spin_once(timeout_sec=0.01)
-        return True
 
     def seen(self):
         c = self.node.counts
@@ -118,11 +107,6 @@ class Harness:
         c = self.node.counts
         assert self.spin_until(lambda: len(self.got["fix"]) == c["fix passed"]
                                and len(self.got["vel"]) == c["vel passed"])
-
-    def close(self):
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self.tester.destroy_node()
 
 
 def _stamps_of(raw_list, msg_type):

@@ -23,10 +23,11 @@ Inputs
 ``gnss``
     The ``gnss`` section of ``ins_gnss_fusion.data.bag_read.read_bag_arrays``: positions
     ``t`` (m,) s, ``llh`` (m, 3) rad/rad/m, ``std_pos_ned`` (m, 3) m (or ``pos_cov_ned``
-    (m, 3, 3) m^2), ``status`` (m,) (fixes with ``status < 0`` are left out, as the node
-    ignores them); velocities ``vel_t`` (k,) s, ``vel_n`` (k, 3) m/s NED, ``std_vel_ned``
-    (k, 3) (or ``vel_cov_ned``). Either group may be missing (a velocity-only or a
-    position-only source); missing sigmas are NaN.
+    (m, 3, 3) m^2), ``status`` (m,) (fixes with ``status < 0`` are left out and counted
+    as bad status: STATUS_NO_FIX (-1) and invalid ones, which the node refuses, but also
+    STATUS_UNKNOWN (-2), which the node uses); velocities ``vel_t`` (k,) s, ``vel_n``
+    (k, 3) m/s NED, ``std_vel_ned`` (k, 3) (or ``vel_cov_ned``). Either group may be
+    missing (a velocity-only or a position-only source); missing sigmas are NaN.
 ``lever_arm_b``
     The antenna in the body frame (FRD, m): antenna = IMU + C_b^n l_b; the antenna's
     velocity is v + C_b^n (w_nb^b x l_b), with the body rate w_nb^b from the attitude

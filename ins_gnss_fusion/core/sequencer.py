@@ -326,6 +326,13 @@ def imu_sample_problem(t, gyro, accel):
 MEASUREMENT, IMU = 0, 1
 
 
+#: An IMU stamp this much older than the newest means the source restarted (s), once
+#: RESTART_CONFIRM samples in a row go on from it (fewer are stray stamps, refused): the
+#: rule of :class:`RestartDetector`, for the fusion engine and the outage injector alike.
+RESTART_BACKWARDS = 1.0
+RESTART_CONFIRM = 5
+
+
 class RestartDetector:
     """Tells a source's restart (a bag played again, a driver restarted: the stamps go back
     more than ``backwards`` s and go on from there) from a stray old stamp (one message of
@@ -335,9 +342,10 @@ class RestartDetector:
 
     :meth:`push` returns ``(restarted, release, strays)``: the items to process now (after a
     restart: the held ones, the new loop's first samples) and the items refused as strays.
+    :meth:`step` is its common case in one cheap call, for a caller at the IMU rate.
     """
 
-    def __init__(self, backwards=1.0, confirm=5, max_step=1.0):
+    def __init__(self, backwards=RESTART_BACKWARDS, confirm=RESTART_CONFIRM, max_step=1.0):
         self.backwards = float(backwards)
         self.confirm = int(confirm)
         self.max_step = float(max_step)
@@ -352,14 +360,41 @@ class RestartDetector:
         """Samples held as the possible start of a new timeline."""
         return len(self._held)
 
-    def push(self, t, item):
+    def behind(self, t):
+        """Whether a stamp ``t`` is of another timeline than this one (a restart's, or a
+        stray): more than ``backwards`` s older than the newest stamp (or not a number)."""
         newest = self.newest
-        if newest is None or t >= newest - self.backwards:
-            strays, self._held = [i for _, i in self._held], []
-            if newest is None or t > newest:
-                self.newest = t
-            return False, [item], strays
+        return newest is not None and not t >= newest - self.backwards
+
+    def step(self, t):
+        """:meth:`push` of the common case, cheap: a timeline is under way, nothing is held
+        and ``t`` is not :meth:`behind` (the test written out here: this runs for every
+        sample). Then ``t`` is taken as :meth:`push` would take it (the newest stamp when
+        ahead) and its step from the newest stamp before is returned: > 0 ahead, <= 0 a
+        repeat or a small step back (for the filter to refuse). Else None: :meth:`push`
+        decides."""
+        newest = self.newest
+        if newest is None or self._held or not t >= newest - self.backwards:
+            return None
+        if t > newest:
+            self.newest = t
+        return t - newest
+
+    def push(self, t, item):
+        """The sample stamped ``t`` (``item``: what to hand back for it); see the class
+        docstring."""
+        if self.step(t) is not None:
+            return False, [item], []
+        if self.newest is None:
+            self.newest = t
+            return False, [item], []
         held = self._held
+        if not self.behind(t):
+            # the old timeline goes on: what was held were strays
+            self._held = []
+            if t > self.newest:
+                self.newest = t
+            return False, [item], [i for _, i in held]
         if held and held[-1][0] < t <= held[-1][0] + self.max_step:
             held.append((t, item))
         else:

@@ -41,6 +41,10 @@ Parameters (``--ros-args -p name:=value``)
     ``pace_initial_rate`` > 0, until the first progress message the player plays at that
     factor of real time instead (no burst of ``pace_max_lead`` at once: a consumer that
     sorts its inputs in a window shorter than the lead would see a relayed topic late).
+    Each pass of a ``loop`` is paced afresh: the progress counts from the pass's own first
+    message, and a progress stamp more than ``pace_max_lead`` ahead of what the pass has
+    published is not taken (a consumer is not ahead of its input: it is a late output of
+    the pass before).
 ``max_rate_hz`` (float, 0 = no cap)
     At most this many messages per second of wall time.
 ``burst`` (int, 200)
@@ -213,9 +217,11 @@ class BagPlayer(Node):
             self._clock_cls = Clock
             self.clock_pub = self.create_publisher(
                 Clock, CLOCK_TOPIC, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-        self._pace_stamp = None
+        self._pace_stamp = None         # the consumer's newest progress stamp (ns), this pass
         self._pace_sub = None
         self._pace_wall = None
+        self._played_ns = None          # the newest stamp this pass has published (ns)
+        self._pace_lead = int(round(self.cfg["pace_max_lead"] * _NS))
 
     # ------------------------------------------------------------------ set-up
     def _validate(self, raw):
@@ -357,7 +363,10 @@ class BagPlayer(Node):
 
     def _on_pace(self, data):
         stamp = header_stamp_ns(data)
-        if stamp is not None and (self._pace_stamp is None or stamp > self._pace_stamp):
+        played = self._played_ns
+        if stamp is None or played is None or stamp > played + self._pace_lead:
+            return                      # not this pass's progress (the module docstring)
+        if self._pace_stamp is None or stamp > self._pace_stamp:
             self._pace_stamp = stamp
             self._pace_wall = time.monotonic()
 
@@ -396,8 +405,10 @@ class BagPlayer(Node):
         stats = PlayStats(per_topic={t: 0 for t in self.pubs})
         rate, cap = cfg["rate"], cfg["max_rate_hz"]
         burst = cfg["burst"]
-        lead = int(round(cfg["pace_max_lead"] * _NS))
+        lead = self._pace_lead
         clock_step = int(round(cfg["clock_period"] * _NS))
+        # a pass is paced on its own progress, not on what the consumer did in the last one
+        self._pace_stamp = self._played_ns = None
         start_ns, stop_ns = self.span
         span_ns = max(1, stop_ns - start_ns)
         log = self.get_logger()
@@ -442,7 +453,7 @@ class BagPlayer(Node):
             self._publish(pubs[conn.id], data, executor, stats)
             stats.count += 1
             stats.per_topic[topic_of[conn.id]] += 1
-            stats.last_ns = stamp
+            stats.last_ns = self._played_ns = stamp
             if stats.count % burst == 0:
                 self._spin(executor, 0.0)
             done = (stamp - start_ns) / span_ns

@@ -17,9 +17,11 @@ Schedule
     ``time_reference: absolute``: starts are in the messages' own time base.
     ``time_reference: first_imu``: starts count from the first stamp seen on ``imu/data``;
     if a GNSS message comes before any IMU message, its stamp is the reference instead
-    (logged once). IMU stamps more than 1 s older than the newest one, five in a row, mean
-    the source restarted (a bag loop): the reference becomes the first of them. A stray old
-    stamp (the old timeline goes on) changes nothing; it is counted.
+    (logged once). IMU stamps more than RESTART_BACKWARDS (1 s) older than the newest one,
+    RESTART_CONFIRM (5) in a row, mean the source restarted (a bag loop): the reference
+    becomes the first of them. A stray old stamp (the old timeline goes on) changes nothing;
+    it is counted. The rule is the fusion engine's
+    (:class:`ins_gnss_fusion.core.sequencer.RestartDetector`, which holds the constants).
 
 Every decision uses the header stamp of the message itself (never the wall clock); the
 ``gnss/outage`` state follows the newest stamp seen on any input, or the manual gate.
@@ -46,10 +48,6 @@ from . import params as rosparams
 from .runner import run_node
 
 NODE_NAME = "outage_injector"
-#: IMU stamps this much older than the newest mean the source restarted (s), once
-#: RESTART_CONFIRM of them in a row go on from there (as in the fusion engine).
-RESTART_BACKWARDS = 1.0
-RESTART_CONFIRM = 5
 
 PARAMETERS = (
     config.Param("outage_starts", [], "s", "outage starts, in the time_reference", "floats"),
@@ -114,7 +112,7 @@ class OutageInjector(Node):
             self.destroy_node()
             raise
         self._t_ref = None            # reference stamp of first_imu schedules
-        self._restarts = RestartDetector(RESTART_BACKWARDS, RESTART_CONFIRM)
+        self._restarts = RestartDetector()      # the fusion engine's rule and constants
         self._newest = -math.inf      # newest stamp seen on any input
         self._manual = False
         self._state = None            # last published outage state
