@@ -38,16 +38,20 @@ PLAYER_DONE = re.compile(r"done: (\d+) messages in ([\d.]+) s .* all acknowledge
                          r"after ([\d.]+) s")
 
 
-def _bag(args):
-    if args.sample:
-        return ROOT / "bags" / "turin_sample"
-    bag = Path(args.bag) if args.bag else ROOT / "bags" / "turin_bag"
+def turin_bag(path=None):
+    """The bag at ``path`` (default ``bags/turin_bag``), converted from the Turin dataset
+    first when missing (about 15 s; bench/soak.py's bag too)."""
+    bag = Path(path) if path else ROOT / "bags" / "turin_bag"
     if not bag.exists():
         exe = Path(sys.executable).with_name("ins-gnss-fusion")
         print(f"converting the Turin dataset to {bag} ...", flush=True)
         subprocess.run([str(exe), "convert", "--out", str(bag)], check=True, cwd=ROOT,
                        stdout=subprocess.DEVNULL)
     return bag
+
+
+def _bag(args):
+    return ROOT / "bags" / "turin_sample" if args.sample else turin_bag(args.bag)
 
 
 def main():

@@ -32,14 +32,14 @@ Usage: ``.venv/bin/python bench/soak.py [--part load|soak|both] [--load-seconds 
    started once the node has processed its sort window (idle for twice the window, about
    11 s), or by the player's own ``loop`` option (``--loop player``; the player is stopped
    after its last pass's "done" line, and how many messages of one more pass it sent by
-   then is not known). The first is the lossless one: bag_player paces on the newest stamp
-   it has seen on the pace topic and keeps it across passes, so with ``loop`` every pass
-   after the first plays unpaced (and a new player started while the node still holds the
-   previous pass's tail sees that tail's stamps: unpaced too); unpaced, the node takes its
-   IMU in batches and the GNSS a message per wake, so the GNSS runs more than the IMU
-   history ahead and is refused (measured with ``--loop player`` on the Turin bag: the
-   second pass at 1.9x real time with 1328 publish retries, 99 % of its fixes refused "ahead
-   of the IMU by more than the history", horizontal error median 2.8 km; the first 0.99 m).
+   then is not known). Each pass is paced on the node's progress in that pass
+   (``bag_player`` ignores progress stamps ahead of what the pass has published, so the
+   previous pass's tail does not unpace it); unpaced, the node would take its IMU in
+   batches and the GNSS a message per wake, the GNSS would run more than the IMU history
+   ahead and be refused (as measured with ``--loop player`` before the player paced every
+   pass: the second pass at 1.9x real time, 99 % of its fixes refused "ahead of the IMU by
+   more than the history"; ``test_bags.py::test_every_pass_of_a_loop_is_paced_on_the_consumer``
+   now checks it).
    The node's resident memory (VmRSS of /proc/<pid>/status) is
    sampled every 10 s of wall time; printed: RSS at the start, after the first minute and at
    the end, the growth after the first minute (target: under 20 MB), the passes, messages the
@@ -72,6 +72,8 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "test"))      # the synthetic drive helpers
+
+from bench.replay import turin_bag  # noqa: E402  (the Turin bag, converted when missing)
 
 LOAD_RATE = 1000.0           # Hz of the IMU in the load part
 GNSS_RATE = 5.0              # Hz of the fixes and velocities
@@ -541,16 +543,6 @@ PLAYER_DONE = re.compile(r"done: (\d+) messages in ([\d.]+) s .*?(\d+) publish r
 PLAYED = ("/imu/data", "/gnss/fix_raw", "/gnss/vel_raw")
 
 
-def _bag(args):
-    bag = Path(args.bag) if args.bag else ROOT / "bags" / "turin_bag"
-    if not bag.exists():
-        exe = Path(sys.executable).with_name("ins-gnss-fusion")
-        print(f"converting the Turin dataset to {bag} ...", flush=True)
-        subprocess.run([str(exe), "convert", "--out", str(bag)], check=True, cwd=ROOT,
-                       stdout=subprocess.DEVNULL)
-    return bag
-
-
 class PlayerLog:
     """The new lines of a player's log: its 'done' lines and pace releases."""
 
@@ -588,7 +580,7 @@ def run_soak(args, out):
     from ins_gnss_fusion.data.bag_read import read_bag_arrays
     from ins_gnss_fusion.replay import PACE_INITIAL_RATE, Graph, replay_values, ros_env
 
-    bag = _bag(args)
+    bag = turin_bag(args.bag)
     t_read = time.perf_counter()
     arrays = read_bag_arrays(bag)
     t_imu = arrays["imu"]["t"]

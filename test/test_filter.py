@@ -269,8 +269,11 @@ def test_bad_input_is_refused_counted_and_loses_nothing(ref):
                                        "stamp went backwards": 1}
 
 
-def test_a_gnss_jump_is_gated_then_accepted_when_it_persists(ref):
-    params = _params(**{"filter.gate_reset_time": 2.0})
+def _gnss_jump_run(ref, **values):
+    """40 s of the seeded drive, ``filter.gate_reset_time`` 2 s and ``values`` set, whose
+    receiver position jumps 30 m north 20 s in and stays there: the jump's time, each
+    epoch's ``(stamp, result)`` and the filter."""
+    params = _params(**{"filter.gate_reset_time": 2.0, **values})
     sr, gnss, nav, P0 = _simulate(ref, 9, 40.0, params)
     fixes = _epochs(pipeline.gnss_measurements(gnss, params))
     filt = new_filter(params, sr.imu.t[0], nav, P0)
@@ -282,10 +285,15 @@ def test_a_gnss_jump_is_gated_then_accepted_when_it_persists(ref):
         # fixes delivered once the IMU has reached them, so each result is final
         while fi < len(fixes) and fixes[fi][0].t <= t[k]:
             fix = fixes[fi]
-            if fix[0].t > jump_t:   # the receiver's position jumps 30 m north and stays there
+            if fix[0].t > jump_t:
                 fix = _moved(fix, llh=earth.ned_to_llh([30.0, 0, 0], fix[0].llh))
             out.append((fix[0].t, _push(filt, fix)))
             fi += 1
+    return jump_t, out, filt
+
+
+def test_a_gnss_jump_is_gated_then_accepted_when_it_persists(ref):
+    jump_t, out, filt = _gnss_jump_run(ref)
     bad = [(tt - jump_t, r) for tt, r in out if tt < jump_t and r.status != "applied"]
     assert not bad, bad
     # refused until 2 s after the last applied fix (0.2 s before the jump), then re-anchored

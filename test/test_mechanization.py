@@ -6,7 +6,8 @@
 - ``inverse_steps`` then ``integrate`` on a smooth manoeuvring trajectory built here with
   analytic velocities, and ``inverse_steps`` against the analytic IMU signals;
 - the vertical channel's exponential instability;
-- non-uniform time stamps.
+- non-uniform time stamps;
+- ``step_points`` (n states at once) against ``step`` point by point.
 """
 import numpy as np
 import pytest
@@ -197,6 +198,36 @@ def test_nonuniform_time_stamps():
         s, _ = mech.step(s, gyro, accel, t[k] - t[k - 1])
     np.testing.assert_array_equal(out[49], s)
 
+
+
+# --- the n-point form: step for n states at once ----------------------------------------
+
+def car_states(rng, n):
+    """n navigation states about a car near Turin (quaternions unit), as 10 rows."""
+    q = rng.normal(size=(4, n))
+    q /= np.linalg.norm(q, axis=0)
+    base = np.array([0.7877, 0.1334, 250.0, 8.0, 6.0, -0.2])
+    scale = np.array([1e-5, 1e-5, 5.0, 3.0, 3.0, 0.5])
+    rest = base[:, None] + scale[:, None] * rng.normal(size=(6, n))
+    return np.vstack([q, rest])
+
+
+def test_step_points_is_step_point_by_point():
+    rng = np.random.default_rng(3)
+    n = 43
+    X = car_states(rng, n)
+    gyro = np.array([0.02, -0.01, 0.3])[:, None] + 1e-2 * rng.normal(size=(3, n))
+    accel = np.array([1.5, 0.8, -9.7])[:, None] + 0.5 * rng.normal(size=(3, n))
+    for dt in (0.005, 0.05):
+        out = mech.step_points(X, gyro, accel, dt)
+        ref = np.array([mech.step(tuple(X[:, i]), tuple(gyro[:, i]), tuple(accel[:, i]),
+                                  dt)[0] for i in range(n)]).T
+        # quaternion, then lat/lon as metres, height, velocity
+        np.testing.assert_allclose(out[0:4], ref[0:4], rtol=0, atol=1e-15)
+        np.testing.assert_allclose((out[4:6] - ref[4:6]) * earth.A, 0.0, atol=1e-8)
+        np.testing.assert_allclose(out[6:10], ref[6:10], rtol=0, atol=1e-11)
+    # and the step does move the states (the comparison is not of two copies of the input)
+    assert np.abs(out[7:10] - X[7:10]).max() > 0.1
 
 # --- inverse_steps then integrate on a manoeuvring trajectory -------------------------------
 

@@ -4,7 +4,6 @@ rewinds and gate recoveries, the smoothed sigmas against the forward ones and th
 drift and consistency on a seeded INS/GNSS simulation, and ``run --smooth``."""
 import dataclasses
 import json
-import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -12,22 +11,21 @@ import pytest
 import scipy.io
 from scipy.stats import chi2
 
-from ins_gnss_fusion import cli, config, pipeline, smoothing
+from ins_gnss_fusion import cli, pipeline, smoothing
 from ins_gnss_fusion.analysis.solution_io import COLUMNS, STD_COLUMNS, read_solution
 from ins_gnss_fusion.core import earth, smoother
-from ins_gnss_fusion.core.attitude import quat_from_euler, quat_mult
+from ins_gnss_fusion.core.attitude import quat_from_euler
 from ins_gnss_fusion.core.error_state_ekf import EkfConfig, ErrorStateEkf
-from ins_gnss_fusion.core.estimator import NavState, StepRecord, initial_covariance
+from ins_gnss_fusion.core.estimator import NavState, StepRecord
 from ins_gnss_fusion.core.imu_model import ImuErrorModel
 from ins_gnss_fusion.core.measurements import GnssPosition
-from ins_gnss_fusion.core.state import ATT, POS, VEL
+from ins_gnss_fusion.core.state import POS
 from ins_gnss_fusion.data.gnss_sim import simulate_gnss
 from ins_gnss_fusion.data.synth import synthesize_imu
-from ins_gnss_fusion.data.turin import EKINOX, ekinox_model, load_reference, turin_parameters
+from ins_gnss_fusion.data.turin import EKINOX, ekinox_model, load_reference
 from ins_gnss_fusion.fusion import new_filter
+from test_filter import LEVER, REF, _params, _start
 
-REF = "bags/turin/ref.mat"
-LEVER = np.array([0.0, 0.0, -0.219])
 
 
 # ------------------------------------------------------------------ linear-Gaussian model
@@ -153,23 +151,6 @@ def test_the_injection_is_the_filters_own_correction():
 
 
 # ------------------------------------------------------------------ the record of the EKF
-def _params(**values):
-    return config.validate({**turin_parameters(), **values})
-
-
-def _start(params, truth, seed):
-    """Initial state drawn from the initial covariance around the truth."""
-    P0 = initial_covariance(truth.euler[0], np.array(params["initial_state.att_std"]),
-                            np.array(params["initial_state.pos_std"]),
-                            np.array(params["initial_state.vel_std"]), params.imu)
-    d = np.linalg.cholesky(P0) @ np.random.default_rng(seed).normal(size=21)
-    dq = d[ATT]
-    q = quat_mult(np.array([*-dq, math.sqrt(1 - dq @ dq)]), truth.quat[0])
-    nav = NavState(q, earth.ned_to_llh(-d[POS], truth.llh[0]), truth.vel_n[0] - d[VEL],
-                   np.array(params["imu.gyro_bias"]), np.array(params["imu.accel_bias"]))
-    return nav, P0
-
-
 @pytest.fixture(scope="module")
 def ref():
     return load_reference(REF)

@@ -17,46 +17,18 @@ from ins_gnss_fusion.core.estimator import NavState, initial_covariance
 from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
 from ins_gnss_fusion.core.mechanization import step
 from ins_gnss_fusion.core.state import BA_GM, BA_RW, BG_GM, BG_RW, N_STATES
-from ins_gnss_fusion.core.ukf import (ErrorStateUkf, cubature_points, local_errors,
-                                      mechanize_points, retract)
+from ins_gnss_fusion.core.ukf import ErrorStateUkf, cubature_points, local_errors, retract
 from ins_gnss_fusion.fusion import FusionEngine, new_filter
-from test_filter import _epochs, _feed, _moved, _params, _push, _short, _simulate, _x
+from test_filter import _feed, _gnss_jump_run, _params, _short, _simulate, _x
+from test_mechanization import car_states
 
 UKF = {"filter.type": "ukf"}
 
 
-def _state(rng, n):
-    """n navigation states about a car near Turin (quaternions unit), as 10 rows."""
-    q = rng.normal(size=(4, n))
-    q /= np.linalg.norm(q, axis=0)
-    base = np.array([0.7877, 0.1334, 250.0, 8.0, 6.0, -0.2])
-    scale = np.array([1e-5, 1e-5, 5.0, 3.0, 3.0, 0.5])
-    rest = base[:, None] + scale[:, None] * rng.normal(size=(6, n))
-    return np.vstack([q, rest])
-
-
 # ---------------------------------------------------------------------------------- pieces
-def test_batched_mechanization_is_the_mechanization_point_by_point():
-    rng = np.random.default_rng(3)
-    n = 43
-    X = _state(rng, n)
-    gyro = np.array([0.02, -0.01, 0.3])[:, None] + 1e-2 * rng.normal(size=(3, n))
-    accel = np.array([1.5, 0.8, -9.7])[:, None] + 0.5 * rng.normal(size=(3, n))
-    for dt in (0.005, 0.05):
-        out = mechanize_points(X, gyro, accel, dt)
-        ref = np.array([step(tuple(X[:, i]), tuple(gyro[:, i]), tuple(accel[:, i]), dt)[0]
-                        for i in range(n)]).T
-        # quaternion, then lat/lon as metres, height, velocity
-        np.testing.assert_allclose(out[0:4], ref[0:4], rtol=0, atol=1e-15)
-        np.testing.assert_allclose((out[4:6] - ref[4:6]) * earth.A, 0.0, atol=1e-8)
-        np.testing.assert_allclose(out[6:10], ref[6:10], rtol=0, atol=1e-11)
-    # and the step does move the states (the comparison is not of two copies of the input)
-    assert np.abs(out[7:10] - X[7:10]).max() > 0.1
-
-
 def test_retract_and_local_errors_are_inverse_and_match_the_injection():
     rng = np.random.default_rng(4)
-    x = tuple(_state(rng, 1)[:, 0].tolist())
+    x = tuple(car_states(rng, 1)[:, 0].tolist())
     d = rng.normal(size=(9, 6)) * np.array([3e-2] * 3 + [5.0] * 3 + [0.5] * 3)[:, None]
     d[:, 0] = 0.0                                    # the first point is the reference
     states = retract(x, d[0:3], d[3:6], d[6:9])
@@ -322,22 +294,10 @@ def test_snapshot_and_restore_in_the_middle_of_a_covariance_interval(ref):
 
 
 def _jump_run(ref, filter_type):
-    params = _params(**{"filter.gate_reset_time": 2.0, "filter.type": filter_type})
-    sr, gnss, nav, P0 = _simulate(ref, 9, 40.0, params)
-    fixes = _epochs(pipeline.gnss_measurements(gnss, params))
-    filt = new_filter(params, sr.imu.t[0], nav, P0)
-    jump_t = sr.imu.t[0] + 20.0
-    t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
-    fi, out = 0, []
-    for k in range(1, 40 * 200):
-        filt.push_imu(t[k], g[k], a[k])
-        while fi < len(fixes) and fixes[fi][0].t <= t[k]:
-            fix = fixes[fi]
-            if fix[0].t > jump_t:   # the receiver's position jumps 30 m north and stays there
-                fix = _moved(fix, llh=earth.ned_to_llh([30.0, 0, 0], fix[0].llh))
-            out.append((fix[0].t - jump_t, _push(filt, fix).status))
-            fi += 1
-    return out, filt
+    """test_filter's GNSS jump run with this estimator: ``(time from the jump, status)`` of
+    each epoch, and the filter."""
+    jump_t, out, filt = _gnss_jump_run(ref, **{"filter.type": filter_type})
+    return [(tt - jump_t, r.status) for tt, r in out], filt
 
 
 def test_the_ukf_gate_refuses_a_gnss_jump_and_recovers_as_the_ekf_does(ref):

@@ -215,8 +215,8 @@ class LandVehicleAids:
         return self._still
 
     def due(self, t, estimator):
-        """The aids stamped ``t`` (a list, often empty); ``estimator`` (its ``nav`` velocity
-        and compensated ``rate``) decides the NHC conditions."""
+        """The aids stamped ``t`` (a list, often empty); ``estimator`` (its velocity
+        ``vel_n`` and compensated ``rate``) decides the NHC conditions."""
         cfg = self.config
         out = []
         if self._still and cfg.zaru and t - self._zaru_from >= cfg.standstill.window:
@@ -232,7 +232,7 @@ class LandVehicleAids:
             if cfg.zupt:
                 out.append(ZeroVelocity(t, cfg.zupt_std))
         elif cfg.nhc:
-            vel_n = estimator.nav.vel_n
+            vel_n = estimator.vel_n
             speed = math.sqrt(vel_n[0] ** 2 + vel_n[1] ** 2 + vel_n[2] ** 2)
             if speed > cfg.nhc_min_speed and abs(estimator.rate[2]) < cfg.nhc_max_rate:
                 out.append(NonHolonomic(t, tuple(cfg.nhc_std), self._nhc_frame,

@@ -192,6 +192,12 @@ class ErrorStateEkf:
     def rate(self):
         return self._rate
 
+    @property
+    def vel_n(self):
+        """The current NED velocity (m/s), three floats: ``nav.vel_n`` without building the
+        whole NavState (the land-vehicle aids read it at every aid epoch)."""
+        return self._x[7:10]
+
     def snapshot(self):
         # taken at every IMU sample (the sequencer's history): references only. The state
         # is immutable tuples, and the covariance and the gate's dicts are replaced, never
@@ -302,17 +308,19 @@ class ErrorStateEkf:
             qd_all = phi @ qd_all @ phi.T + qd
         return StepRecord(self.t, phi_all, qd_all, p_prior, p_prior, self.nav, _NO_CORRECTION)
 
-    def _record_update(self, p_used, p_new, dx):
+    def _record_update(self, p_used, p_new, dx, H, R, grown):
         """The update at :attr:`t` into the last record, which is at :attr:`t` (the update
         propagated the covariance to it first; record 0 is the initial state). A covariance
         inflated by a gate recovery (``p_used`` is not the posterior so far) is process noise
-        of that step."""
+        of that step; ``grown`` says by how much for each kind forced in."""
         last = self.record[-1]
         extra = None if p_used is last.p_post else p_used - last.p_post
         if extra is not None and np.any(extra):
             last.qd = last.qd + extra
             last.p_prior = last.p_prior + extra
         last.p_post, last.nav, last.dx = p_new, self.nav, last.dx + dx
+        last.updates.append((H, R))
+        last.recoveries.extend(grown)
 
     # ------------------------------------------------------------------ update
     def linearization(self) -> Linearization:
@@ -342,9 +350,13 @@ class ErrorStateEkf:
         gated = [nis[i] > self._gate.threshold(m.dof) for i, m in enumerate(ms)]
         outcomes = [KindOutcome(m.kind, "gated" if g else "applied", nis[i])
                     for i, (m, g) in enumerate(zip(ms, gated))]
+        if self.record is not None:
+            last = self.record[-1]
+            last.seen = last.seen + tuple(m.kind for m in ms)
+        grown = ()
         if any(gated):
             self._classify_jumps(parts, gated, blocks)
-            P, gated = self._gate_recovery(P, parts, gated, outcomes)
+            P, gated, grown = self._gate_recovery(P, parts, gated, outcomes)
             PHt = S_all = None
         applied = self._last_applied
         for (m, z, _, R), g in zip(parts, gated):
@@ -372,7 +384,7 @@ class ErrorStateEkf:
             if m.recover:
                 self._residual[m.kind] = (z - H @ dx, R, m)
         if self.record is not None:
-            self._record_update(P, P_new, dx)
+            self._record_update(P, P_new, dx, H_all, R_all, grown)
         return outcomes
 
     def _classify_jumps(self, parts, gated, blocks):
@@ -417,8 +429,9 @@ class ErrorStateEkf:
         """Gated kinds: a kind that has gone ``gate_reset_time`` s without an applied update
         (refused that long, or back after an outage) has its states' covariance inflated by
         its innovation and is applied ('forced'), and so is each refused one of that kind for
-        ``gate_reset_time`` s after (the recovery). Returns the covariance to use and the
-        flags of what stays gated.
+        ``gate_reset_time`` s after (the recovery). Returns the covariance to use, the
+        flags of what stays gated and the ``(kind, e, states, rate_states)`` of each kind
+        forced in (``e`` the (21,) diagonal added to the covariance, the slices the kind's).
 
         A kind in a GNSS jump (:meth:`_classify_jumps`) is refused, reason 'jump', for
         ``jump_time`` s from its step instead: the state is not moved onto the jumped fixes,
@@ -427,6 +440,7 @@ class ErrorStateEkf:
         applied = self._last_applied
         still = list(gated)
         inflated = None
+        grown = []
         for i, ((m, z, _, _), g, o) in enumerate(zip(parts, gated, outcomes)):
             if not g or not m.recover:
                 continue
@@ -447,15 +461,18 @@ class ErrorStateEkf:
                 self._forced[m.kind] = t
             if inflated is None:
                 inflated = P.copy()
+            e = np.zeros(N_STATES)
             if m.states is not None:
-                inflated[m.states, m.states] += np.diag(z * z)
+                e[m.states] += z * z
             if m.rate_states is not None:
                 # the error grew over the time without an update: its rate is unknown too
                 tau = max(t - since, 1e-3)
-                inflated[m.rate_states, m.rate_states] += np.diag((z / tau) ** 2)
+                e[m.rate_states] += (z / tau) ** 2
+            inflated[np.diag_indices(N_STATES)] += e
+            grown.append((m.kind, e, m.states, m.rate_states))
             o.status = "forced"
             still[i] = False
-        return (P if inflated is None else inflated), still
+        return (P if inflated is None else inflated), still, grown
 
     def _inject(self, dx):
         """Closed loop: correct the nominal state with the estimated errors (error reset)."""

@@ -71,6 +71,13 @@ class StepRecord:
     ``p_prior`` at ``t``; ``p_post`` and ``dx`` are the covariance after the updates at
     ``t`` and the correction they injected (equal to ``p_prior`` and zero without one).
     ``nav`` is the nominal state after the correction.
+
+    For a smoother to re-express a gate recovery (:func:`~.smoother.spread_recoveries`):
+    ``updates`` lists the ``(H, R)`` of each update applied at ``t`` in order (its stacked
+    rows), ``seen`` the kinds of measurement presented at ``t`` (applied or refused), and
+    ``recoveries`` the ``(kind, e, states, rate_states)`` of each kind the gate forced in
+    at ``t``: ``e`` the (21,) diagonal that recovery added to the prior (it is in ``qd`` and
+    ``p_prior``), the slices those of the kind (:class:`~.measurements.Measurement`).
     """
 
     t: float
@@ -80,6 +87,9 @@ class StepRecord:
     p_post: np.ndarray
     nav: NavState
     dx: np.ndarray = field(default_factory=lambda: np.zeros(N_STATES))
+    updates: list = field(default_factory=list)
+    seen: tuple = ()
+    recoveries: list = field(default_factory=list)
 
 
 class Estimator(Protocol):
@@ -101,6 +111,10 @@ class Estimator(Protocol):
     @property
     def rate(self) -> tuple:
         """The compensated angular rate of the last IMU interval (rad/s, body)."""
+
+    @property
+    def vel_n(self) -> Sequence[float]:
+        """The current NED velocity (m/s), as ``nav.vel_n`` without building the NavState."""
 
     def predict(self, t_to: float, gyro: Sequence[float], accel: Sequence[float]) -> None:
         """Integrate the raw sample (rad/s, m/s^2, body FRD) from ``t`` to ``t_to``."""

@@ -40,15 +40,44 @@ correlation matrix ``C`` does not. The gains depend on the forward pass only, so
 solved in batches of :data:`CHUNK` steps; the recursion itself is two 21 x 21 products per
 step.
 
+A gate recovery
+---------------
+A measurement the gate forces in after a time without one (:mod:`.error_state_ekf`, the
+first fix after an outage the INS drifted through further than its covariance says) was
+computed with the prior inflated by ``e`` (the innovation squared, on the kind's states and
+their rates): the record keeps it as process noise of the step that ends at the update. As
+such it says the whole error arose in that last step, and the backward gain into the outage
+``A_k = P+_k Phi^T (P-_{k+1})^-1`` is nearly zero: the fixes after the outage would not
+reach back into it. :func:`spread_recoveries` (called by :func:`rts`) spreads it instead
+over the time ``tau`` since the kind was last presented to the filter, when that is longer
+than :data:`ABSENCE` (an outage), as white noise:
+
+* a kind with rate states (a position, whose rate is the velocity): white noise on the
+  rates of PSD ``3 e_pos / tau^3``, the integrated random walk that reaches the inflation
+  ``e_pos`` of the position at the end, as a drift from unmodelled force or attitude errors
+  does (with both ends held, mid-span it leaves a variance of ``e_pos / 64``, where white
+  noise on the position would leave ``e_pos / 4``);
+* any other kind: white noise on its states of PSD ``e / tau``;
+
+then re-runs the covariance over that span and after it with each record's own
+transitions, noise and updates (their ``H``, ``R``) until it agrees with the record again,
+and smooths that. Refused measurements count as presented: a recovery after refusals (a
+receiver jump held off for a while) is still one step's inflation, as before.
+
+Where a recovery was spread, the smoothed variances stay below those of the re-run forward
+pass, not always below what the filter reported over that span: the recovery showed that the
+filter's covariance there was too small, and the smoother says so.
+
 Between two records the nominal runs on without injection, so the smoothed correction is
 continuous: ``dxs_k`` at ``t_k`` (after the update) and ``dxs_{k+1} + dx_{k+1}`` just
 before ``t_{k+1}``. :func:`at_times` interpolates it linearly there; at a record's own time
 it is exact.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import ekf
 from .attitude import quat_mult
 from .earth import radii
 from .estimator import NavState
@@ -60,6 +89,12 @@ CHUNK = 256
 NAV_BLOCK = slice(0, 9)
 #: two times closer than this are the same epoch (s)
 SAME_TIME = 1e-9
+#: a re-run covariance (:func:`spread_recoveries`) agrees with the record again when no
+#: correlation-scaled entry differs by more than this
+AGREE = 1e-9
+#: a kind forced in after it was absent longer than this (s: an outage, not its rate) has
+#: its recovery spread over the absence (:func:`spread_recoveries`)
+ABSENCE = 1.0
 
 
 @dataclass(frozen=True)
@@ -85,7 +120,7 @@ class Smoothed:
     block_states: slice
 
 
-def rts(records, block_states=NAV_BLOCK, chunk=CHUNK) -> Smoothed:
+def rts(records, block_states=NAV_BLOCK, chunk=CHUNK, spread=True) -> Smoothed:
     """The RTS smoother over a forward record (module docstring).
 
     Parameters
@@ -94,6 +129,7 @@ def rts(records, block_states=NAV_BLOCK, chunk=CHUNK) -> Smoothed:
         ``phi``, ``p_prior``, ``p_post`` and ``dx`` are read; any number of states).
     block_states : slice of the states whose smoothed covariance is returned in full.
     chunk : steps whose gains are solved together.
+    spread : re-express the gate's recoveries first (:func:`spread_recoveries`).
 
     Returns
     -------
@@ -102,6 +138,8 @@ def rts(records, block_states=NAV_BLOCK, chunk=CHUNK) -> Smoothed:
     n = len(records)
     if n == 0:
         raise ValueError("rts: the record is empty (was the filter run with record=True?)")
+    if spread:
+        records = spread_recoveries(records)
     dim = records[-1].p_post.shape[0]
     nb = len(range(dim)[block_states])
     t = np.array([r.t for r in records], dtype=float)
@@ -128,6 +166,83 @@ def rts(records, block_states=NAV_BLOCK, chunk=CHUNK) -> Smoothed:
             blk[k] = ps[block_states, block_states]
     dx_prior = dxs + np.array([r.dx for r in records])
     return Smoothed(t, dxs, dx_prior, var, blk, block_states)
+
+
+def spread_recoveries(records) -> list:
+    """The records with each gate recovery's inflation spread over the time since its kind
+    was last presented (module docstring, A gate recovery).
+
+    A recovery of kind ``K`` at record ``k`` with inflation ``e``: ``j`` is the last record
+    before it where ``K`` was presented (the first record when there is none) and
+    ``tau = t_k - t_j``. When ``tau > ABSENCE``, each step ``i`` of ``j + 1 .. k`` gets
+    ``q (t_i - t_(i-1))`` of noise (``q`` the PSD of the module docstring) instead of step
+    ``k`` getting all of ``e``. From the first such ``j`` on, the covariance is re-run in
+    one pass, to first order about the record (``P-_i = rec.P-_i + Phi_i dP_(i-1)
+    Phi_i^T`` plus that change of noise, ``dP`` the difference of the re-run posterior from
+    the record's; exact for the EKF's own propagation), through each record's updates in
+    Joseph form; where no span is open and ``dP`` is below :data:`AGREE` in correlation
+    units the records are the filter's again, up to the next span. Returns a new list; the
+    records changed are copies.
+    """
+    spans = []                                      # (j, k, e, q)
+    for k, rec in enumerate(records):
+        for kind, e, states, rate_states in rec.recoveries:
+            j = next((i for i in range(k - 1, -1, -1) if kind in records[i].seen), 0)
+            tau = records[k].t - records[j].t
+            if tau > ABSENCE:
+                e = np.asarray(e, dtype=float)
+                q = np.zeros(e.size)
+                if rate_states is not None:
+                    q[rate_states] = 3.0 * e[states] / tau ** 3
+                else:
+                    q[states] = e[states] / tau
+                spans.append((j, k, e, q))
+    out = list(records)
+    if spans:
+        _rerun(out, spans)
+    return out
+
+
+def _rerun(out, spans):
+    """:func:`spread_recoveries`' pass, in place on ``out``: for each span ``(j, k, e, q)``
+    the inflation ``e`` out of step ``k`` and the white noise of PSD ``q`` into the steps
+    ``j + 1 .. k``."""
+    dim = out[0].p_post.shape[0]
+    starts = sorted(j for j, *_ in spans)
+    dP = None
+    i = starts[0] + 1
+    while i < len(out):
+        r = out[i]
+        change = np.zeros(dim)
+        open_span = False
+        for j, k, e, q in spans:
+            if j < i <= k:
+                change += q * (r.t - out[i - 1].t)
+                open_span = True
+            if i == k:
+                change -= e
+        if dP is None and not open_span:         # between spans: the record as it is
+            later = [j for j in starts if j >= i]
+            if not later:
+                return
+            i = later[0] + 1
+            continue
+        prior = r.p_prior if dP is None else r.p_prior + r.phi @ dP @ r.phi.T
+        prior = prior.copy()
+        prior[np.diag_indices(dim)] += change
+        prior = 0.5 * (prior + prior.T)
+        post = prior
+        for H, R in r.updates:
+            post = ekf.correct(post, np.zeros(H.shape[0]), H, R)[1]
+        dP = post - r.p_post
+        qd = r.qd.copy()
+        qd[np.diag_indices(dim)] += change
+        out[i] = replace(r, qd=qd, p_prior=prior, p_post=post)
+        if not open_span:
+            d = np.sqrt(np.diagonal(r.p_post))
+            if np.all(np.abs(dP) <= AGREE * np.outer(d, d)):
+                dP = None
+        i += 1
 
 
 def _gains(records, lo, hi):

@@ -17,20 +17,21 @@ The sigma points
     the inverse map (:func:`local_errors`). Points farther than ``|dq| = 1`` (an attitude
     sigma above about 25 deg) are clipped to a half turn.
 Time propagation
-    The nominal state by :func:`mechanization.step` at the IMU rate: the EKF's own
-    ``predict`` (bias compensation, Gauss-Markov decay of the estimates). The covariance every ``cov_interval`` (the EKF's rule, and always up to an update): the
-    error points drawn at the start of the interval are carried over it by the same
-    mechanization, vectorized over the points (:func:`mechanize_points`, one call for all),
-    with the interval's mean compensated rate and specific force (the inputs the EKF's
-    ``F`` takes), each point compensated by its own bias errors (whose Gauss-Markov parts
-    decay as the model says); the centre point goes along, and the errors are taken
-    against it. With ``cov_interval = 0`` the points go through every IMU sample. (A batched
-    call per IMU sample within the interval would cost ten of them, 0.3 to 0.6 ms each on
-    the 2-core machine, too slow for 20x real time; ``test/test_ukf.py`` shows the
-    interval's mean gives the solution of every sample, as for the EKF.) The new covariance is the second moment of the propagated errors about
-    the nominal (the points' mean offset, second order in the covariance, is kept in the
-    covariance rather than moved into the nominal, which stays the mechanization's) plus
-    the process noise.
+    The nominal state by :func:`mechanization.step` at the IMU rate: the EKF's own ``predict``
+    (bias compensation, Gauss-Markov decay of the estimates). The covariance every
+    ``cov_interval`` (the EKF's rule, and always up to an update): the error points drawn at
+    the start of the interval are carried over it by the same mechanization in its n-point form
+    (:func:`mechanization.step_points`, one call for all the points), with the interval's mean
+    compensated rate and specific force (the inputs the EKF's ``F`` takes), each point
+    compensated by its own bias errors (whose Gauss-Markov parts decay as the model says); the
+    centre point goes along, and the errors are taken against it. With ``cov_interval = 0`` the
+    points go through every IMU sample. (A batched call per IMU sample within the interval
+    would cost ten of them, 0.3 to 0.6 ms each on the 2-core machine, too slow for 20x real
+    time; ``test/test_ukf.py`` shows the interval's mean gives the solution of every sample, as
+    for the EKF.) The new covariance is the second moment of the propagated errors about the
+    nominal (the points' mean offset, second order in the covariance, is kept in the covariance
+    rather than moved into the nominal, which stays the mechanization's) plus the process
+    noise.
 Process noise
     Additive: the EKF's own ``Qd`` (:func:`ekf.discretize` of ``F``, ``G`` at the mean rate
     and specific force of the interval, sub-stepped as the EKF does). The noises enter the
@@ -77,10 +78,8 @@ from .attitude import dcm_from_quat
 from .error_state_ekf import MAX_COV_STEP, ErrorStateEkf
 from .estimator import StepRecord
 from .measurements import Linearization
+from .mechanization import step_points
 from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
-
-_A, _E2, _W = earth.A, earth.E2, earth.OMEGA_IE
-_AM = earth.A * (1.0 - earth.E2)
 
 #: number of linearization coordinates: dq, dr, dv and the total gyro bias error
 N_LIN = 12
@@ -172,90 +171,6 @@ def local_errors(states):
     return out
 
 
-def mechanize_points(states, gyro, accel, dt):
-    """:func:`mechanization.step` for n states at once (the same equations, term for term).
-
-    Parameters
-    ----------
-    states : (10, n) states, rows in the order of the mechanization's state.
-    gyro, accel : (3, n) compensated ``omega_ib_b`` (rad/s) and ``f_b`` (m/s^2) of each.
-    dt : float, the interval (s).
-
-    Two details differ, below rounding for the differences between points: the longitude
-    is not wrapped (:func:`local_errors` wraps the differences), and the tiny rotation of
-    the navigation frame ``s`` is taken as ``[-omega_in dt / 2, 1]``, which the
-    normalization makes exact to ``|omega_in dt|^3`` (below 1e-17 rad at 20 Hz).
-    """
-    q1, q2, q3, q4, lat, lon, h, vn, ve, vd = states
-    sl = np.sin(lat)
-    cl = np.cos(lat)
-    s2 = sl * sl
-    w = 1.0 - _E2 * s2
-    sw = np.sqrt(w)
-    rm = _AM / (w * sw)
-    inv_nh = sw / (_A + h * sw)                       # 1 / (N + h)
-    wie_n = _W * cl
-    wie_d = -_W * sl
-    wen_n = ve * inv_nh
-    wen_e = vn / (-(rm + h))
-    wen_d = -wen_n * (sl / cl)
-    hdt = -0.5 * dt
-    n1, n2, n3, n4 = _rotate_points((q1, q2, q3, q4), gyro * dt, (
-        (wie_n + wen_n) * hdt, wen_e * hdt, (wie_d + wen_d) * hdt))
-    fn, fe, fd = _mean_force((q1, q2, q3, q4), (n1, n2, n3, n4), accel)
-    # velocity
-    g = (earth.G0 * (1.0 + earth.G_A1 * s2 + earth.G_A2 * s2 * s2)
-         + h * (earth.G_A3 + earth.G_A4 * s2) + earth.G_A5 * h * h)
-    cx, cz = 2.0 * wie_n + wen_n, 2.0 * wie_d + wen_d
-    vn1 = vn + (fn - (wen_e * vd - cz * ve)) * dt
-    ve1 = ve + (fe - (cz * vn - cx * vd)) * dt
-    vd1 = vd + (fd + g - (cx * ve - wen_e * vn)) * dt
-    # position
-    h1 = h - (0.5 * dt) * (vd + vd1)
-    hm = 0.5 * (h + h1)
-    lat1 = lat + (0.5 * dt) * (vn + vn1) / (rm + hm)
-    latm = 0.5 * (lat + lat1)
-    slm = np.sin(latm)
-    rnm = _A / np.sqrt(1.0 - _E2 * slm * slm)
-    lon1 = lon + (0.5 * dt) * (ve + ve1) / ((rnm + hm) * np.cos(latm))
-    return np.array([n1, n2, n3, n4, lat1, lon1, h1, vn1, ve1, vd1])
-
-
-def _rotate_points(q, angle, s):
-    """``r (x) q (x) s`` normalized: ``r`` the quaternion of the body rotation vectors
-    ``angle`` (3, n), ``s = [s_v, 1]`` the navigation frame's (vector parts ``s``)."""
-    q1, q2, q3, q4 = q
-    gx, gy, gz = angle
-    a = np.sqrt(gx * gx + gy * gy + gz * gz)
-    k = np.sin(0.5 * a) / np.maximum(a, 1e-300)
-    r1, r2, r3, r4 = gx * k, gy * k, gz * k, np.cos(0.5 * a)
-    s1, s2, s3 = s
-    p1 = q4 * s1 + q1 - (q2 * s3 - q3 * s2)
-    p2 = q4 * s2 + q2 - (q3 * s1 - q1 * s3)
-    p3 = q4 * s3 + q3 - (q1 * s2 - q2 * s1)
-    p4 = q4 - (q1 * s1 + q2 * s2 + q3 * s3)
-    n1 = r4 * p1 + p4 * r1 - (r2 * p3 - r3 * p2)
-    n2 = r4 * p2 + p4 * r2 - (r3 * p1 - r1 * p3)
-    n3 = r4 * p3 + p4 * r3 - (r1 * p2 - r2 * p1)
-    n4 = r4 * p4 - (r1 * p1 + r2 * p2 + r3 * p3)
-    inv = 1.0 / np.sqrt(n1 * n1 + n2 * n2 + n3 * n3 + n4 * n4)
-    return n1 * inv, n2 * inv, n3 * inv, n4 * inv
-
-
-def _mean_force(q, n, accel):
-    """``0.5 (A(q)^T + A(n)^T) f``: the specific force (3, n) in NED with the mean C_b^n of
-    the step's two ends (A as in :mod:`~ins_gnss_fusion.core.attitude`)."""
-    q1, q2, q3, q4 = q
-    n1, n2, n3, n4 = n
-    fx, fy, fz = accel
-    xx, yy, zz, ww = q1 * q1 + n1 * n1, q2 * q2 + n2 * n2, q3 * q3 + n3 * n3, q4 * q4 + n4 * n4
-    xy, xz, yz = q1 * q2 + n1 * n2, q1 * q3 + n1 * n3, q2 * q3 + n2 * n3
-    wx, wy, wz = q4 * q1 + n4 * n1, q4 * q2 + n4 * n2, q4 * q3 + n4 * n3
-    return ((0.5 * (ww + xx - yy - zz)) * fx + (xy - wz) * fy + (xz + wy) * fz,
-            (xy + wz) * fx + (0.5 * (ww - xx + yy - zz)) * fy + (yz - wx) * fz,
-            (xz - wy) * fx + (yz + wx) * fy + (0.5 * (ww - xx - yy + zz)) * fz)
-
-
 # ---------------------------------------------------------------------------------- filter
 class ErrorStateUkf(ErrorStateEkf):
     """Closed-loop INS/GNSS error-state cubature Kalman filter (module docstring).
@@ -327,7 +242,7 @@ class ErrorStateUkf(ErrorStateEkf):
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
         states = retract(x0, Dc[ATT], Dc[POS], Dc[VEL])
         for _ in range(n):
-            states = mechanize_points(states, inputs[0:3], inputs[3:6], T / n)
+            states = step_points(states, inputs[0:3], inputs[3:6], T / n)
         factor[BG_GM], factor[BA_GM] = gm_end[0:3], gm_end[3:6]
         D1 = D0 * factor[:, None]                  # the bias errors: their linear model
         D1[0:9] = local_errors(states)[:, 1:]
