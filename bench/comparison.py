@@ -77,7 +77,7 @@ def _worse(row, ekf):
     return out
 
 
-def _table(scores, seeds, units):
+def _table(scores, seeds, units, floor):
     paper = next(iter(scores.values()))["paper"]
     head = ("| seed | method | E_XYZ a(10, 20, 30, 40, 50, 60 s), m | "
             + " | ".join(f"{p} a(60)" for p in ROWS_60)
@@ -85,6 +85,9 @@ def _table(scores, seeds, units):
     lines = [head, "|" + "---|" * (len(ROWS_60) + 5)]
     lines.append("| | paper | " + " ".join(f"{x:.3g}" for x in paper["E_XYZ"]) + " | "
                  + " | ".join(_fmt(paper[p][-1], units[p]) for p in ROWS_60) + " | - | - |")
+    lines.append("| | the receiver carried across each outage (floor of a smoother) | "
+                 + " ".join(f"{x:.3g}" for x in floor["a"]) + " | "
+                 + " | ".join("-" for _ in ROWS_60) + " | - | - |")
     for seed in seeds:
         for method in ORDER:
             s = scores[(seed, method)]
@@ -121,6 +124,16 @@ def _figure(scores, seeds, path):
     plt.close(fig)
 
 
+def _floor(outages):
+    """:func:`receiver_bridge` of the Turin receiver over the runs' outages."""
+    sys.path.insert(0, str(ROOT))
+    from ins_gnss_fusion.analysis.metrics import receiver_bridge
+    from ins_gnss_fusion.data.turin import load_dataset
+    ds = load_dataset(str(ROOT / "bags" / "turin"))
+    return receiver_bridge(ds.gnss, ds.ref, outages["starts_abs"], outages["durations"],
+                           outages["t_offs"])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -139,7 +152,9 @@ def main():
         for method in ORDER:
             base = SMOOTHED.get(method, method)
             scores[(seed, method)] = _scores(dirs[(seed, base)], method in SMOOTHED)
-    units = json.loads((dirs[jobs[0]] / "metrics.json").read_text())["outages"]["units"]
+    outages = json.loads((dirs[jobs[0]] / "metrics.json").read_text())["outages"]
+    units = outages["units"]
+    floor = _floor(outages)
     loads = [float((d / "load.txt").read_text()) for d in dirs.values()
              if (d / "load.txt").exists()]
     load = f"{min(loads):.1f} to {max(loads):.1f}" if loads else "not recorded"
@@ -153,7 +168,15 @@ def main():
              "loop (the smoother's own pass for the smoothed rows) and its real-time factor, "
              f"with the machine's load average at the end of each run: {load} (2 cores; "
              f"runs in parallel share them).", ""]
-    lines += _table(scores, args.seeds, units) + [""]
+    lines += _table(scores, args.seeds, units, floor) + [""]
+    lines += ["The floor row is the receiver's own error against the reference (lever arm "
+              "removed), its mean over the 3 s before each outage going linearly to its mean "
+              "over the 3 s after: what an estimate would score that holds the receiver at "
+              "both ends of each outage and is exact in between (`analysis.metrics."
+              "receiver_bridge`). Per outage, its E_XYZ a(60 s) is "
+              + ", ".join(f"{x:.2f}" for x in floor["rmse"][:, -1]) + " m; the receiver's "
+              "error at the two ends of each: "
+              + ", ".join(f"{a:.1f}/{b:.1f}" for a, b in floor["ends"]) + " m.", ""]
     lines += ["Cells of the outage table where a method is worse than the EKF of the same "
               "seed:", ""]
     for seed in args.seeds:

@@ -232,6 +232,32 @@ def test_gnss_errors_lever_arm_and_offset():
     assert g0["h_mean_m"] == pytest.approx(2.0 + up, abs=2e-3)
 
 
+def test_receiver_bridge_carries_the_receiver_error_across_each_outage():
+    ref = make_reference(100.0)
+    tg = np.arange(ref.t[0], ref.t[-1] + 1e-9, 0.2)
+    t_rel = tg - ref.t[0]
+    # the receiver 3 m high until 40 s, then 4 m north: across an outage over 30 .. 50 s
+    # the bridge goes from (0, 0, -3) to (4, 0, 0), |e| = 5 x sqrt((1-x)^2 (9/25) + x^2 16/25)
+    north = np.where(t_rel < 40.0, 0.0, 4.0)
+    up = np.where(t_rel < 40.0, 3.0, 0.0)
+    m, _ = earth.radii(ref.lat[0])
+    gnss = GnssData(t=tg, lat=np.interp(tg, ref.t, ref.lat) + north / (m + H0),
+                    lon=np.interp(tg, ref.t, ref.lon), h=np.interp(tg, ref.t, ref.h) + up,
+                    vel_n=np.column_stack([np.interp(tg, ref.t, ref.vel_n[:, j])
+                                           for j in range(3)]),
+                    std_pos_ned=np.array([1.0, 1.0, 3.0]), std_vel_ned=np.full(3, 0.05),
+                    lever_arm_b=np.zeros(3), freq=5.0)
+    b = M.receiver_bridge(gnss, ref, [ref.t[0] + 30.0], [20.0], t_offs=(10.0, 20.0))
+    np.testing.assert_allclose(b["ends"][0], [3.0, 4.0], atol=0.02)
+    for off, a in zip((10.0, 20.0), b["a"]):
+        x = np.arange(0.0, off + 0.5, 1.0) / 20.0          # the 1 Hz reference epochs
+        e = np.sqrt((1 - x) ** 2 * 9.0 + x ** 2 * 16.0)
+        assert a == pytest.approx(np.sqrt(np.mean(e * e)), abs=0.02)
+    # an outage without fixes on one side is left out
+    late = M.receiver_bridge(gnss, ref, [ref.t[-1] - 5.0], [20.0])
+    assert np.isnan(late["a"]).all()
+
+
 # --------------------------------------------------------------------------------------
 # NEES
 # --------------------------------------------------------------------------------------

@@ -43,7 +43,9 @@ __all__ = [
     "outage_table",
     "accuracy_stats",
     "gnss_on_stats",
+    "gnss_error_series",
     "gnss_errors",
+    "receiver_bridge",
     "nees",
     "nees_summary",
     "solution_nees",
@@ -346,6 +348,44 @@ def gnss_errors(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, Any]:
         GNSS-minus-reference height, m), ``vn_rms_m_s``, ``ve_rms_m_s``, ``vd_rms_m_s``,
         ``lever_arm_corrected`` (bool).
     """
+    e = gnss_error_series(gnss, ref, lever_arm)
+    if e["t"].size == 0:
+        nan = float("nan")
+        return {"n_samples": 0, "horizontal_rms_m": nan, "vertical_rms_m": nan,
+                "e_xyz_rms_m": nan, "north_rms_m": nan, "east_rms_m": nan,
+                "lat_rms_rad": nan, "lon_rms_rad": nan, "h_rms_m": nan, "h_mean_m": nan,
+                "vn_rms_m_s": nan, "ve_rms_m_s": nan, "vd_rms_m_s": nan,
+                "lever_arm_corrected": e["lever_arm_corrected"]}
+    ned, dv, dh = e["ned"], e["vel"], e["h"]
+    return {
+        "n_samples": int(e["t"].size),
+        "horizontal_rms_m": _rms(np.hypot(ned[:, 0], ned[:, 1])),
+        "vertical_rms_m": _rms(ned[:, 2]),
+        "e_xyz_rms_m": _rms(e["e_xyz"]),
+        "north_rms_m": _rms(ned[:, 0]),
+        "east_rms_m": _rms(ned[:, 1]),
+        "lat_rms_rad": _rms(e["lat"]),
+        "lon_rms_rad": _rms(e["lon"]),
+        "h_rms_m": _rms(dh),
+        "h_mean_m": float(np.mean(dh)),
+        "vn_rms_m_s": _rms(dv[:, 0]),
+        "ve_rms_m_s": _rms(dv[:, 1]),
+        "vd_rms_m_s": _rms(dv[:, 2]),
+        "lever_arm_corrected": e["lever_arm_corrected"],
+    }
+
+
+def gnss_error_series(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, Any]:
+    """The receiver's error (GNSS minus reference) at each reference epoch that
+    :func:`gnss_errors` scores, with its rules.
+
+    Returns
+    -------
+    dict
+        ``t`` (m,) reference epochs (s), ``ned`` (m, 3) position error (m, at the reference
+        point), ``e_xyz`` (m,) (m, ECEF distance), ``lat``, ``lon`` (rad), ``h`` (m),
+        ``vel`` (m, 3) (m/s, NED), ``lever_arm_corrected`` (bool).
+    """
     tg = _field(gnss, "t")
     tr = _field(ref, "t")
     try:
@@ -359,19 +399,12 @@ def gnss_errors(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, Any]:
     gap = tg[r_c] - tg[r_c - 1]
     ok = exact | (inside & (gap <= 1.5 / freq))
     idx = np.flatnonzero(ok)
-    if idx.size == 0:
-        nan = float("nan")
-        return {"n_samples": 0, "horizontal_rms_m": nan, "vertical_rms_m": nan,
-                "e_xyz_rms_m": nan, "north_rms_m": nan, "east_rms_m": nan,
-                "lat_rms_rad": nan, "lon_rms_rad": nan, "h_rms_m": nan, "h_mean_m": nan,
-                "vn_rms_m_s": nan, "ve_rms_m_s": nan, "vd_rms_m_s": nan,
-                "lever_arm_corrected": bool(lever_arm)}
     t = tr[idx]
     g_llh = np.column_stack([np.interp(t, tg, _field(gnss, c)) for c in ("lat", "lon", "h")])
     g_vel = np.column_stack([np.interp(t, tg, _field(gnss, "vel_n")[:, j]) for j in range(3)])
     r_llh = np.column_stack([_field(ref, c)[idx] for c in ("lat", "lon", "h")])
     corrected = False
-    if lever_arm:
+    if lever_arm and idx.size:
         try:
             larm = _field(gnss, "lever_arm_b").reshape(3)
         except (AttributeError, KeyError):
@@ -386,26 +419,55 @@ def gnss_errors(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, Any]:
         ant[:, 2] -= arm_n[:, 2]
         r_llh = ant
         corrected = bool(np.any(larm != 0))
-    ned = earth.llh_delta_to_ned(g_llh, r_llh)
-    e_xyz = np.linalg.norm(earth.llh_to_ecef(g_llh) - earth.llh_to_ecef(r_llh), axis=1)
-    dv = g_vel - _field(ref, "vel_n")[idx]
-    dh = g_llh[:, 2] - r_llh[:, 2]
-    return {
-        "n_samples": int(idx.size),
-        "horizontal_rms_m": _rms(np.hypot(ned[:, 0], ned[:, 1])),
-        "vertical_rms_m": _rms(ned[:, 2]),
-        "e_xyz_rms_m": _rms(e_xyz),
-        "north_rms_m": _rms(ned[:, 0]),
-        "east_rms_m": _rms(ned[:, 1]),
-        "lat_rms_rad": _rms(g_llh[:, 0] - r_llh[:, 0]),
-        "lon_rms_rad": _rms(_wrap_rad(g_llh[:, 1] - r_llh[:, 1])),
-        "h_rms_m": _rms(dh),
-        "h_mean_m": float(np.mean(dh)),
-        "vn_rms_m_s": _rms(dv[:, 0]),
-        "ve_rms_m_s": _rms(dv[:, 1]),
-        "vd_rms_m_s": _rms(dv[:, 2]),
-        "lever_arm_corrected": corrected,
-    }
+    if not idx.size:
+        empty = np.zeros((0, 3))
+        return {"t": t, "ned": empty, "e_xyz": t.copy(), "lat": t.copy(), "lon": t.copy(),
+                "h": t.copy(), "vel": empty, "lever_arm_corrected": bool(lever_arm)}
+    return {"t": t, "ned": earth.llh_delta_to_ned(g_llh, r_llh),
+            "e_xyz": np.linalg.norm(earth.llh_to_ecef(g_llh) - earth.llh_to_ecef(r_llh),
+                                    axis=1),
+            "lat": g_llh[:, 0] - r_llh[:, 0], "lon": _wrap_rad(g_llh[:, 1] - r_llh[:, 1]),
+            "h": g_llh[:, 2] - r_llh[:, 2], "vel": g_vel - _field(ref, "vel_n")[idx],
+            "lever_arm_corrected": corrected}
+
+
+def receiver_bridge(gnss: Any, ref: Any, starts_abs: Sequence[float],
+                    durations: Sequence[float], t_offs: Sequence[float] = PAPER_T_OFFS,
+                    window: float = 3.0) -> dict[str, Any]:
+    """E_XYZ a(T_OFF) of the receiver's own error carried across each outage: the mean of
+    its NED error over the ``window`` s before the outage, going linearly to the mean over
+    the ``window`` s after it. That is what an estimate scores that holds the receiver at
+    both ends of each outage and is exact in between: a smoother that follows the receiver
+    where it is on cannot be expected below it (the floor of its outage table).
+
+    Returns
+    -------
+    dict
+        ``t_offs`` (k,), ``a`` (k,) (m: the mean over the outages of the RMS from the start
+        to T_OFF, as :func:`outage_table`), ``rmse`` (n, k), ``ends`` (n, 2) (m: the norm of
+        the error at the two ends).
+    """
+    e = gnss_error_series(gnss, ref)
+    t, ned = e["t"], e["ned"]
+    tt = _field(ref, "t")
+    offs = np.asarray(t_offs, dtype=float).reshape(-1)
+    rmse = np.full((len(starts_abs), offs.size), np.nan)
+    ends = np.full((len(starts_abs), 2), np.nan)
+    for i, (s, d) in enumerate(zip(starts_abs, durations)):
+        before = (t >= s - window - _EPS_T) & (t < s - _EPS_T)
+        after = (t > s + d + _EPS_T) & (t <= s + d + window + _EPS_T)
+        if not (before.any() and after.any()):
+            continue
+        e0, e1 = ned[before].mean(axis=0), ned[after].mean(axis=0)
+        ends[i] = np.linalg.norm(e0), np.linalg.norm(e1)
+        for j, off in enumerate(offs):
+            inside = tt[(tt >= s - _EPS_T) & (tt <= s + min(off, d) + _EPS_T)]
+            x = ((inside - s) / d)[:, None]
+            rmse[i, j] = _rms(np.linalg.norm((1.0 - x) * e0 + x * e1, axis=1))
+    with np.errstate(invalid="ignore"):
+        a = np.array([np.nanmean(rmse[:, j]) if np.isfinite(rmse[:, j]).any() else np.nan
+                      for j in range(offs.size)])
+    return {"t_offs": offs, "a": a, "rmse": rmse, "ends": ends}
 
 
 # --------------------------------------------------------------------------------------
