@@ -38,7 +38,7 @@ from . import earth, ekf
 from .attitude import dcm_from_quat
 from .estimator import KindOutcome, NavState, StepRecord
 from .imu_model import ImuErrorModel
-from .measurements import GnssVelocity, Linearization
+from .measurements import Linearization
 from .mechanization import step as mech_step
 from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
 
@@ -391,7 +391,9 @@ class ErrorStateEkf:
         """Whether a refused GNSS position is a jump of the receiver (held off) rather than
         a drift of the INS (re-anchored).
 
-        With a GNSS velocity (of this stamp, or within 1 s): the receiver against itself,
+        With the kind's ``rate_witness`` (a GNSS velocity, of this stamp or within 1 s; by
+        kind, so the sigma-point filter's views of the measurements find it too): the
+        receiver against itself,
         no INS involved -- the fix moved from the previous fix by more than the velocity
         times the interval allows (both fixes' and the velocity's covariances). Without
         one: the innovation stepped from the previous residual by more than the state's
@@ -404,9 +406,6 @@ class ErrorStateEkf:
             for m, *_ in parts:
                 self._jumped.pop(m.kind, None)      # it was the INS after all
             return
-        vel = next((m for m, *_ in parts if isinstance(m, GnssVelocity)), None)
-        if vel is None and GnssVelocity.kind in self._residual:
-            vel = self._residual[GnssVelocity.kind][2]
         threshold = self._gate.threshold
         reset = self.config.gate_reset_time
         for (m, z, _, R), g, S in zip(parts, gated, blocks):
@@ -416,6 +415,10 @@ class ErrorStateEkf:
                 continue        # back after an outage: the INS drifted, re-anchor on it
             z_prev, R_prev, m_prev = self._residual[m.kind]
             dt = m.t - m_prev.t
+            witness = m.rate_witness
+            vel = next((p for p, *_ in parts if p.kind == witness), None)
+            if vel is None and witness in self._residual:
+                vel = self._residual[witness][2]
             if vel is not None and abs(vel.t - m.t) <= 1.0 and 0.0 < dt <= 2.0:
                 step = earth.llh_delta_to_ned(m.llh, m_prev.llh) - vel.vel_n * dt
                 cov = m.cov_ned + m_prev.cov_ned + vel.cov_ned * dt * dt

@@ -122,6 +122,10 @@ class Measurement:
     #: new datum): a step of its innovation is then held off as a jump (EKF gate). A
     #: velocity's step is the INS's (bad IMU samples), so it is not
     can_jump: ClassVar[bool] = False
+    #: for a kind that can jump: the kind of the same sensor's rate (a GNSS velocity for a
+    #: GNSS position), with ``vel_n`` (m/s NED) and ``cov_ned``, against which the jump test
+    #: holds the step between two of its fixes (the receiver against itself), or None
+    rate_witness: ClassVar[str | None] = None
     t: float
 
     def validate(self) -> str:
@@ -168,6 +172,7 @@ class GnssPosition(Measurement):
     states: ClassVar[slice] = POS
     rate_states: ClassVar[slice] = VEL
     can_jump: ClassVar[bool] = True
+    rate_witness: ClassVar[str] = "gnss_vel"
     t: float
     llh: np.ndarray
     cov_ned: np.ndarray
