@@ -381,3 +381,32 @@ def test_the_node_runs_the_ukf_and_equals_the_offline_run(ros):
     llh = np.array([cv.llh_from_degrees(m.latitude, m.longitude, m.altitude) for m in out])
     ned = earth.llh_delta_to_ned(llh, np.column_stack([sol["lat"], sol["lon"], sol["h"]]))
     assert np.abs(ned).max() < 1e-6
+
+
+@pytest.mark.parametrize("cls", [ErrorStateEkf, ErrorStateUkf])
+def test_the_jump_test_reads_the_receivers_own_velocity_of_the_same_stamp(cls):
+    """A refused fix that moved as the same stamp's GNSS velocity says is not a jump of the
+    receiver, in both filters (the sigma-point filter hands the update views of the
+    measurements, which the test must find by kind). With the previous epoch's velocity
+    (0 m/s) the same fix would be a jump."""
+    params = _params()
+    nav = NavState(quat_from_euler([0.0, 0.0, 1.2]), np.array([0.7877, 0.1334, 250.0]),
+                   np.zeros(3), np.zeros(3), np.zeros(3))
+    P0 = initial_covariance([0.0, 0.0, 1.2], [0.01, 0.01, 0.03], [0.1] * 3, [0.1] * 3,
+                            params.imu)
+    f = cls(EkfConfig(params.imu, cov_interval=0.0), 0.0, nav, P0)
+    zero = np.zeros(3)
+    f.update([GnssPosition(0.0, nav.llh, 0.25 * np.eye(3), zero),
+              GnssVelocity(0.0, zero, 0.01 * np.eye(3), zero)])
+    g = earth.gravity(nav.llh[0], nav.llh[2])
+    for k in range(1, 201):                                    # 1 s at rest
+        f.predict(0.005 * k, (0.0, 0.0, 0.0), (0.0, 0.0, -g))
+    # the receiver moved 5 m north in the second and says 5 m/s (with a wide covariance,
+    # so the velocity is applied); the INS did not move, so the fix is refused
+    pos = GnssPosition(f.t, earth.ned_to_llh(np.array([5.0, 0.0, 0.0]), nav.llh),
+                       0.25 * np.eye(3), zero)
+    vel = GnssVelocity(f.t, np.array([5.0, 0.0, 0.0]), 4.0 * np.eye(3), zero)
+    by_kind = {o.kind: o for o in f.update([pos, vel])}
+    assert by_kind["gnss_vel"].status == "applied"
+    assert by_kind["gnss_pos"].status == "gated"
+    assert by_kind["gnss_pos"].reason != "jump" and "gnss_pos" not in f._jumped
