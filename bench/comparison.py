@@ -22,6 +22,11 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from ins_gnss_fusion.analysis.metrics import receiver_bridge  # noqa: E402
+from ins_gnss_fusion.data.turin import load_dataset  # noqa: E402
+
 #: method name -> run options; a smoothed method reads the smoothed part of its base run
 RUNS = {"EKF": ["--smooth"], "EKF + aids": ["--aids", "--smooth"], "UKF": ["--filter", "ukf"]}
 SMOOTHED = {"EKF + smoother": "EKF", "EKF + aids + smoother": "EKF + aids"}
@@ -126,9 +131,6 @@ def _figure(scores, seeds, path):
 
 def _floor(outages):
     """:func:`receiver_bridge` of the Turin receiver over the runs' outages."""
-    sys.path.insert(0, str(ROOT))
-    from ins_gnss_fusion.analysis.metrics import receiver_bridge
-    from ins_gnss_fusion.data.turin import load_dataset
     ds = load_dataset(str(ROOT / "bags" / "turin"))
     return receiver_bridge(ds.gnss, ds.ref, outages["starts_abs"], outages["durations"],
                            outages["t_offs"])

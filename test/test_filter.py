@@ -13,7 +13,7 @@ from ins_gnss_fusion.fusion import FusionEngine, new_filter
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import quat_mult
 from ins_gnss_fusion.core.estimator import NavState, initial_covariance
-from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
+from ins_gnss_fusion.core.measurements import GnssPosition
 from ins_gnss_fusion.core.state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, POS, VEL
 from ins_gnss_fusion.data.gnss_sim import simulate_gnss
 from ins_gnss_fusion.data.synth import synthesize_imu

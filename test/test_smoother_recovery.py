@@ -48,20 +48,20 @@ def drift():
 
 
 def _recovery(records):
-    """(k, j, kind, e, q) of the position recovery after the outage."""
+    """(k, j, e, states) of the position recovery after the outage."""
     t = np.array([r.t for r in records])
     for k, r in enumerate(records):
-        for kind, e, states, rate in r.recoveries:
+        for kind, e, states, _ in r.recoveries:
             if kind == "gnss_pos" and t[k] - t[0] > OUTAGE[0] + OUTAGE[1] - 1.0:
                 j = max(i for i in range(k) if kind in records[i].seen)
-                return k, j, e, states, rate
+                return k, j, e, states
     raise AssertionError("no forced position fix after the outage")
 
 
 def test_the_drift_is_forced_in_and_spread_over_the_outage(drift):
     assert drift.fwd.stats.forced.get("gnss_pos", 0) >= 1
     records, spread = drift.records, drift.spread
-    k, j, e, states, rate = _recovery(records)
+    k, j, e, states = _recovery(records)
     t = np.array([r.t for r in records])
     tau = t[k] - t[j]
     # the last fix presented before the recovery is the last one before the outage

@@ -227,17 +227,16 @@ def _rerun(out, spans):
                 return
             i = later[0] + 1
             continue
-        prior = r.p_prior if dP is None else r.p_prior + r.phi @ dP @ r.phi.T
-        prior = prior.copy()
-        prior[np.diag_indices(dim)] += change
+        added = np.diag(change)
+        prior = r.p_prior + added
+        if dP is not None:
+            prior += r.phi @ dP @ r.phi.T
         prior = 0.5 * (prior + prior.T)
         post = prior
         for H, R in r.updates:
             post = ekf.correct(post, np.zeros(H.shape[0]), H, R)[1]
         dP = post - r.p_post
-        qd = r.qd.copy()
-        qd[np.diag_indices(dim)] += change
-        out[i] = replace(r, qd=qd, p_prior=prior, p_post=post)
+        out[i] = replace(r, qd=r.qd + added, p_prior=prior, p_post=post)
         if not open_span:
             d = np.sqrt(np.diagonal(r.p_post))
             if np.all(np.abs(dP) <= AGREE * np.outer(d, d)):
