@@ -129,11 +129,15 @@ def _figure(scores, seeds, path):
     plt.close(fig)
 
 
-def _floor(outages):
+#: averaging windows (s) of the receiver's error at the ends of each outage, for the floor
+FLOOR_WINDOWS = (1.0, 3.0, 10.0, 20.0, 30.0, 60.0)
+
+
+def _floor(outages, window=3.0):
     """:func:`receiver_bridge` of the Turin receiver over the runs' outages."""
     ds = load_dataset(str(ROOT / "bags" / "turin"))
     return receiver_bridge(ds.gnss, ds.ref, outages["starts_abs"], outages["durations"],
-                           outages["t_offs"])
+                           outages["t_offs"], window=window)
 
 
 def main():
@@ -178,7 +182,11 @@ def main():
               "receiver_bridge`). Per outage, its E_XYZ a(60 s) is "
               + ", ".join(f"{x:.2f}" for x in floor["rmse"][:, -1]) + " m; the receiver's "
               "error at the two ends of each: "
-              + ", ".join(f"{a:.1f}/{b:.1f}" for a, b in floor["ends"]) + " m.", ""]
+              + ", ".join(f"{a:.1f}/{b:.1f}" for a, b in floor["ends"]) + " m. "
+              "Averaged over other windows at the ends, the same floor's a(60 s) is "
+              + ", ".join(f"{_floor(outages, w)['a'][-1]:.2f} m ({w:g} s)"
+                          for w in FLOOR_WINDOWS)
+              + ": a longer average of the receiver is hardly a better anchor.", ""]
     lines += ["Cells of the outage table where a method is worse than the EKF of the same "
               "seed:", ""]
     for seed in args.seeds:

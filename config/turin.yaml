@@ -91,6 +91,11 @@ ins_gnss_fusion:
       zaru_std: 0.001
       # one-sigma of the lateral and vertical body velocity [m/s]; default [0.1, 0.1]
       nhc_std: [0.1, 0.1]
+      # the filter's horizontal speed above which a standstill the IMU detects is vetoed (the
+      #   witness in a GNSS outage, when the GNSS speed is gone: an IMU without vibration looks
+      #   still at a steady speed); well above what the INS drifts to in an outage, or a real stop
+      #   is refused [m/s]; default 2.0
+      ins_speed_max: 2.0
       # NHC only above this speed [m/s]; default 2.0
       nhc_min_speed: 2.0
       # NHC only below this yaw rate [rad/s]; default 0.3
@@ -195,9 +200,9 @@ ins_gnss_fusion:
       reinit_gap: 5.0
       # chi-square gate of each 3-dof innovation; 0 disables the gate; default 0.9999
       gate_probability: 0.9999
-      # after this long of consecutive gate rejections of one kind (GNSS position or velocity),
-      #   inflate its states' covariance by the innovation and apply it (re-anchor; counted as
-      #   forced) [s]; default 5.0
+      # after this long of consecutive gate rejections of one kind (GNSS position or velocity, or
+      #   the ZUPT within one standstill), inflate its states' covariance by the innovation and
+      #   apply it (re-anchor; counted as forced) [s]; default 5.0
       gate_reset_time: 5.0
       # a refused GNSS kind whose innovation stepped between two fixes by more than the INS can
       #   drift in that time is a GNSS jump: it is refused (not forced) until a fix fits again or

@@ -126,6 +126,10 @@ PARAMETERS = (
           "float", "pos"),
     Param("aids.nhc_std", [0.1, 0.1], "m/s", "one-sigma of the lateral and vertical body "
           "velocity", "floats", "pos"),
+    Param("aids.ins_speed_max", 2.0, "m/s", "the filter's horizontal speed above which a "
+          "standstill the IMU detects is vetoed (the witness in a GNSS outage, when the GNSS "
+          "speed is gone: an IMU without vibration looks still at a steady speed); well above "
+          "what the INS drifts to in an outage, or a real stop is refused", "float", "pos"),
     Param("aids.nhc_min_speed", 2.0, "m/s", "NHC only above this speed", "float", "nonneg"),
     Param("aids.nhc_max_rate", 0.3, "rad/s", "NHC only below this yaw rate", "float", "pos"),
     Param("aids.nhc_mount_rpy", [0.0, 0.0, 0.0], "rad", "the IMU's roll, pitch, yaw (FRD) in "
@@ -210,8 +214,9 @@ PARAMETERS = (
     Param("filter.gate_probability", 0.9999, "-", "chi-square gate of each 3-dof innovation; "
           "0 disables the gate", "float", "prob0"),
     Param("filter.gate_reset_time", 5.0, "s", "after this long of consecutive gate rejections "
-          "of one kind (GNSS position or velocity), inflate its states' covariance by the "
-          "innovation and apply it (re-anchor; counted as forced)", "float", "pos"),
+          "of one kind (GNSS position or velocity, or the ZUPT within one standstill), inflate "
+          "its states' covariance by the innovation and apply it (re-anchor; counted as "
+          "forced)", "float", "pos"),
     Param("filter.jump_time", 10.0, "s", "a refused GNSS kind whose innovation stepped "
           "between two fixes by more than the INS can drift in that time is a GNSS jump: it "
           "is refused (not forced) until a fix fits again or for at most this long, then "
@@ -320,6 +325,7 @@ class FusionParams:
                           nhc_max_rate=v["aids.nhc_max_rate"],
                           nhc_mount_rpy=tuple(v["aids.nhc_mount_rpy"]),
                           nhc_lever=tuple(v["aids.nhc_lever"]),
+                          ins_speed_max=v["aids.ins_speed_max"],
                           standstill=self.standstill)
 
     @property

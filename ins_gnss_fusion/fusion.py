@@ -367,7 +367,7 @@ class FusionEngine:
         aids = self.aids
         if aids is not None:
             g, a = self._sample
-            aids.push_imu(t, g, a)
+            aids.push_imu(t, g, a, self.filter.estimator.vel_n)
             for m in aids.due(t, self.filter.estimator):
                 self.filter.push(m)
         w = self.filter.estimator.rate

@@ -393,7 +393,7 @@ def test_a_snapshot_keeps_its_state_through_the_updates_after_it():
     est.restore(snap)
     np.testing.assert_array_equal(_x(filt), before[0])
     np.testing.assert_array_equal(est.covariance, before[1])
-    assert [est._last_applied, est._forced, est._residual, est._jumped] == memory
+    assert [est._last_applied, est._forced, est._residual, est._jumped, est._refused] == memory
 
 
 def test_gauss_markov_decay_with_jittered_imu_intervals():

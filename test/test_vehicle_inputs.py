@@ -294,6 +294,102 @@ def test_zupt_and_zaru_hold_a_vehicle_at_rest_through_an_outage(drive):
     assert on < 0.2 * off and on < 0.3, (on, off)
 
 
+def test_a_stop_whose_zupts_the_gate_refuses_is_brought_to_rest(drive):
+    # a stop in an outage, the INS velocity 0.5 m/s off with a covariance that says 5 mm/s
+    # (and an IMU said to be nearly perfect, so that it stays small): every ZUPT is refused
+    # at first. A run of refusals gate_reset_time s long forces them in (the standstill is
+    # not vetoed: 0.5 m/s is below aids.ins_speed_max), and the vehicle is held at rest for
+    # the rest of the stop. Never forced, the refused ZUPTs let the velocity error carry the
+    # position off (0.5 m/s for 11 s).
+    d = drive
+    values = {"aids.zupt": True, "aids.zaru": False, "imu.accel_turn_on_std": [1e-3] * 3,
+              "imu.gyro_turn_on_std": [1e-5] * 3}
+    keep = (lambda t: t >= 11.5)
+
+    def run():
+        params = config.validate({**BASE, **values})
+        eng = FusionEngine(params, output_rate=10.0)
+        nav, _ = _start(d, params)
+        nav = dataclasses.replace(nav, vel_n=nav.vel_n + np.array([0.5, 0.0, 0.0]))
+        P0 = initial_covariance(d.truth.euler[0], np.full(3, 1e-3), POS_STD, [0.005] * 3,
+                                params.imu)
+        eng.start(float(d.t[0]), nav, P0)
+        forced = []
+        push = eng.filter.push
+
+        def watch(m):
+            r = push(m)
+            if m.kind == "zupt" and r.status in ("gated", "forced"):
+                forced.append((m.t - d.t[0], r.status))
+            return r
+
+        eng.filter.push = watch
+        res = run_engine(eng, d.t[1:], d.gyro[1:], d.accel[1:], _gnss(d, keep=keep))
+        return res, eng, forced
+
+    res, eng, outcomes = run()
+    assert eng.stats.forced.get("zupt", 0) >= 1
+    first_refused = outcomes[0][0]
+    first_forced = next(t for t, status in outcomes if status == "forced")
+    gate = config.validate({**BASE, **values}).filter.ekf.gate_reset_time
+    # a run of refusals forces it, not the first refusal of the stop
+    assert first_forced >= first_refused + gate - 0.25, outcomes[:3]
+    t_rel = res.solution["t"] - d.t[0]
+    err = _horizontal_error(d, res.solution)
+    speed = np.hypot(res.solution["vn"], res.solution["ve"])
+    late = (t_rel > first_forced + 1.0) & (t_rel < 11.0)
+    assert late.sum() > 10
+    assert speed[late].max() < 0.05, speed[late].max()
+    # held: the position stops moving once forced (the error of the refused part stays)
+    assert np.ptp(err[late]) < 0.3, np.ptp(err[late])
+    # never forced (the gate's recovery off for the ZUPT): the drift goes on to the end
+    from ins_gnss_fusion.core.aids import ZeroVelocity as Zupt
+    try:
+        Zupt.recover = False
+        res0, eng0, _ = run()
+    finally:
+        del Zupt.recover
+    assert eng0.stats.forced.get("zupt", 0) == 0
+    speed0 = np.hypot(res0.solution["vn"], res0.solution["ve"])
+    assert speed0[late].min() > 0.4
+    assert _horizontal_error(d, res0.solution)[late].max() > err[late].max() + 1.0
+
+
+def test_the_filter_speed_vetoes_a_standstill_the_imu_sees():
+    # constant samples look still to the IMU detector whatever the vehicle does (a steady
+    # speed on a straight road, an IMU without vibration): the filter's own speed vetoes
+    # the standstill above aids.ins_speed_max, and nothing but the NHC is due then
+    from ins_gnss_fusion.core.aids import AidsConfig, LandVehicleAids
+
+    class Est:
+        rate = (0.0, 0.0, 0.0)
+
+        def __init__(self, v):
+            self.vel_n = v
+
+    cfg = AidsConfig(zupt=True, zaru=True, nhc=True, ins_speed_max=2.0)
+    for v, still in (((10.0, 3.0, 0.0), False), ((1.2, -1.0, 0.3), True)):
+        aids = LandVehicleAids(cfg)
+        kinds, states = set(), []
+        for k in range(1, 601):
+            t = k * 0.005
+            states.append(aids.push_imu(t, (1e-4, -2e-4, 1e-4), (0.01, -0.02, -9.80), v))
+            kinds |= {m.kind for m in aids.due(t, Est(v))}
+        assert any(states) is still
+        if still:
+            assert aids.counts["standstills"] == 1
+            assert aids.counts["standstills vetoed by the filter speed"] == 0
+            assert {"zupt", "zaru"} <= kinds and "nhc" not in kinds
+        else:
+            assert aids.counts["standstills"] == 0
+            assert aids.counts["standstills vetoed by the filter speed"] == 1
+            assert kinds == {"nhc"}
+        # without the filter's speed the IMU alone says still in both cases
+        alone = LandVehicleAids(cfg)
+        assert any([alone.push_imu(k * 0.005, (1e-4, -2e-4, 1e-4), (0.01, -0.02, -9.80))
+                    for k in range(1, 601)])
+
+
 def test_nhc_reduces_the_drift_of_an_outage_while_driving(drive):
     noisy = {"imu.gyro_turn_on_std": [0.002] * 3, "imu.accel_turn_on_std": [0.05] * 3}
     off, _ = _aided(drive, noisy, (30.0, 50.0))

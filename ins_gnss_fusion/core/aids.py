@@ -30,9 +30,16 @@ Kinds (``z`` measured minus predicted, ``H`` w.r.t. the error state of
 
 When (:class:`LandVehicleAids`): the standstill is detected from the IMU
 (:class:`~ins_gnss_fusion.core.standstill.StandstillDetector`: block means, robust to engine
-vibration) with the GNSS speed as a second witness that can only veto. ZUPT and NHC are
-applied at ``rate`` Hz. Aids are gated like any kind, and never forced in by the gate's
-recovery (a wrong standstill must not pull a moving vehicle to rest).
+vibration) with two witnesses that can only veto: the GNSS speed (``standstill.speed_max``,
+while fixes come) and the filter's own horizontal speed (``ins_speed_max``, always; the
+GNSS's part in an outage, set well above what the INS drifts to there, so that a real stop
+is not refused). ZUPT and NHC are
+applied at ``rate`` Hz. Aids are gated like any kind. The ZARU and the NHC are never forced
+in by the gate's recovery. The ZUPT is, once, after ``gate_reset_time`` s of refusals in a
+row inside one standstill (both witnesses agreeing on rest all along), never at its first
+refusal, and without the recovery's window of forcing every one that follows: at a real stop in a GNSS outage the INS velocity has drifted, and a gate that
+refused every ZUPT would let it drift on for the whole stop; the first second of a "stop"
+may be the end of a smooth deceleration, which must not be pulled to rest.
 """
 import math
 from dataclasses import dataclass, field
@@ -65,6 +72,10 @@ class AidsConfig:
     nhc_mount_rpy: tuple = (0.0, 0.0, 0.0)
     #: from the IMU to the point that does not slide (the rear axle), in that frame (m)
     nhc_lever: tuple = (0.0, 0.0, 0.0)
+    #: the filter's own horizontal speed (m/s) above which a standstill the IMU detects is
+    #: vetoed: the witness that is always there, GNSS outages included (an IMU without
+    #: vibration looks still at a steady speed on a straight road)
+    ins_speed_max: float = 2.0
     standstill: StandstillConfig = field(default_factory=StandstillConfig)
 
     @property
@@ -85,7 +96,8 @@ class ZeroVelocity(Measurement):
     kind: ClassVar[str] = "zupt"
     dof: ClassVar[int] = 3
     states: ClassVar[slice] = VEL
-    recover: ClassVar[bool] = False
+    recover: ClassVar[bool] = True
+    reanchor: ClassVar[bool] = False
     t: float
     std: float
 
@@ -170,7 +182,9 @@ class LandVehicleAids:
 
     Feed it the raw IMU samples (vehicle FRD) with :meth:`push_imu` and the GNSS speeds with
     :meth:`push_speed`; :meth:`due` returns the aid measurements stamped ``t``.
-    ``counts`` holds 'standstills' (periods detected) and 'standstill s' (their time).
+    ``counts`` holds 'standstills' (periods detected) and 'standstill s' (their time), and
+    'standstills vetoed by the filter speed' (periods the IMU saw as still while the filter
+    moved faster than ``ins_speed_max``: not standstills, counted apart).
     """
 
     def __init__(self, config: AidsConfig, gyro_bias=(0.0, 0.0, 0.0)):
@@ -184,15 +198,27 @@ class LandVehicleAids:
         self._zaru_from = None
         self._nhc_frame = mount_matrix(config.nhc_mount_rpy, "frd")
         self._nhc_lever = np.asarray(config.nhc_lever, dtype=float)
-        self.counts = {"standstills": 0, "standstill s": 0.0}
+        self._ins_speed2 = config.ins_speed_max ** 2
+        self._vetoed = False
+        self.counts = {"standstills": 0, "standstill s": 0.0,
+                       "standstills vetoed by the filter speed": 0}
 
     def push_speed(self, t, speed):
         """A GNSS horizontal speed (m/s) stamped ``t``: the standstill witness."""
         self.detector.update_speed(t, speed)
 
-    def push_imu(self, t, gyro, accel):
-        """One raw sample; returns whether the vehicle is at rest."""
+    def push_imu(self, t, gyro, accel, vel_n=None):
+        """One raw sample, with the filter's NED velocity after it (``vel_n``, the second
+        witness; None: none); returns whether the vehicle is at rest."""
         still = self.detector.update(t, gyro, accel)
+        if still and vel_n is not None and \
+                vel_n[0] * vel_n[0] + vel_n[1] * vel_n[1] > self._ins_speed2:
+            still = False
+            if not self._vetoed:
+                self._vetoed = True
+                self.counts["standstills vetoed by the filter speed"] += 1
+        elif self._vetoed:
+            self._vetoed = False
         if still != self._still:
             self._still = still
             if still:

@@ -44,6 +44,10 @@ from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
 
 #: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
 MAX_COV_STEP = 0.1
+#: a kind that does not re-anchor (``Measurement.reanchor``, a ZUPT) is forced in only by a
+#: run of refusals ``gate_reset_time`` long, once (the refusals after it start a new run);
+#: a pause longer than this (s) between two refusals starts a new run (a new standstill)
+STREAK_GAP = 1.0
 #: IMU intervals whose Gauss-Markov decay factors are kept (a steady rate has a few, the
 #: stamps' rounding: at 200 Hz on GPS time of week, 0.005 s give or take 3e-11 s)
 _DECAY_CACHE = 8
@@ -172,6 +176,7 @@ class ErrorStateEkf:
         self._forced = {}                   # kind -> stamp of the force that began a recovery
         self._residual = {}                 # kind -> its last residual (post-fit if applied)
         self._jumped = {}                   # kind -> stamp of the step that began a GNSS jump
+        self._refused = {}                  # kind -> (first, last) stamp of its run of refusals
         self.record = None
         if record:
             self.record = [StepRecord(self.t, np.eye(N_STATES), np.zeros((N_STATES, N_STATES)),
@@ -205,12 +210,13 @@ class ErrorStateEkf:
         n_rec = None if self.record is None else len(self.record)
         return (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P,
                 self._acc, self._rate,
-                (self._last_applied, self._forced, self._residual, self._jumped), n_rec)
+                (self._last_applied, self._forced, self._residual, self._jumped,
+                 self._refused), n_rec)
 
     def restore(self, snap):
         (self.t, self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._P, self._acc,
-         self._rate, (self._last_applied, self._forced, self._residual, self._jumped),
-         n_rec) = snap
+         self._rate, (self._last_applied, self._forced, self._residual, self._jumped,
+                      self._refused), n_rec) = snap
         if n_rec is not None:
             del self.record[n_rec:]
 
@@ -221,6 +227,7 @@ class ErrorStateEkf:
         self._forced = dict(self._forced)
         self._residual = dict(self._residual)
         self._jumped = dict(self._jumped)
+        self._refused = dict(self._refused)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, t_to, gyro, accel):
@@ -430,8 +437,10 @@ class ErrorStateEkf:
 
     def _gate_recovery(self, P, parts, gated, outcomes):
         """Gated kinds: a kind that has gone ``gate_reset_time`` s without an applied update
-        (refused that long, or back after an outage) has its states' covariance inflated by
-        its innovation and is applied ('forced'), and so is each refused one of that kind for
+        (refused that long, or back after an outage; for a kind that does not ``reanchor``,
+        only refused that long in a run with no pause above STREAK_GAP) has its states'
+        covariance inflated by its innovation and is applied ('forced'), and so (except for
+        a kind that does not ``reanchor``: once per run) is each refused one of that kind for
         ``gate_reset_time`` s after (the recovery). Returns the covariance to use, the
         flags of what stays gated and the ``(kind, e, states, rate_states)`` of each kind
         forced in (``e`` the (21,) diagonal added to the covariance, the slices the kind's).
@@ -449,7 +458,15 @@ class ErrorStateEkf:
                 continue
             since = applied.setdefault(m.kind, self._t0)
             reset = self.config.gate_reset_time
-            recovering = t - self._forced.get(m.kind, -math.inf) < reset
+            if not m.reanchor:
+                # only a run of refusals this long forces it in, never the first one of a run
+                first, last = self._refused.get(m.kind, (t, t))
+                if t - last > STREAK_GAP or first <= since:
+                    first = t
+                self._refused[m.kind] = (first, t)
+                since = max(since, first)
+            # (a kind that does not re-anchor is forced once per run: no recovery window)
+            recovering = m.reanchor and t - self._forced.get(m.kind, -math.inf) < reset
             jumped = self._jumped.get(m.kind)
             held_off = False
             if jumped is not None and not recovering:

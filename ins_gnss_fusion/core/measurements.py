@@ -116,8 +116,14 @@ class Measurement:
     #: too by the recovery, by the innovation over the time without an update
     rate_states: ClassVar[slice | None] = None
     #: whether the gate's recovery may force the kind in after a streak of rejections
-    #: (True for the sensors that anchor the solution; False for aids such as a ZUPT)
+    #: (True for the sensors that anchor the solution and for the ZUPT; False for the ZARU
+    #: and the NHC)
     recover: ClassVar[bool] = True
+    #: whether the first refusal after ``gate_reset_time`` without an applied update forces
+    #: the kind in at once (back after an outage: the INS drifted, re-anchor on it); False:
+    #: only a run of refusals that long does, once (a ZUPT, whose first refusals at the
+    #: start of a standstill may be the end of a smooth deceleration)
+    reanchor: ClassVar[bool] = True
     #: whether the sensor itself can jump (a position fix: multipath, a wrong ambiguity, a
     #: new datum): a step of its innovation is then held off as a jump (EKF gate). A
     #: velocity's step is the INS's (bad IMU samples), so it is not
