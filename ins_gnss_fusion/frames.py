@@ -357,6 +357,30 @@ def twist_covariance(P, quat_nb, vel_b_frd, arw, period, mat_nb=None):
     return 0.5 * (cov + cov.T)
 
 
+#: NavSatStatus: no fix, and Jazzy's default for a driver that never sets the field
+STATUS_NO_FIX = -1
+STATUS_UNKNOWN = -2
+
+
+def fix_status_problem(status):
+    """'' when a NavSatFix of this ``status`` is a fix to use, else why not. Only
+    STATUS_NO_FIX (-1) says there is no fix (as robot_localization reads it);
+    STATUS_UNKNOWN (-2), left by a driver that never sets the field, is used (the node
+    counts it); below -2 is no status at all. The node's edge and the offline reading of a
+    bag both decide by this rule."""
+    if status == STATUS_NO_FIX:
+        return "no fix (STATUS_NO_FIX)"
+    if status < STATUS_UNKNOWN:
+        return f"invalid status {status}"
+    return ""
+
+
+def fix_status_usable(status):
+    """:func:`fix_status_problem` of an array of statuses: True where the fix is used."""
+    status = np.asarray(status)
+    return (status != STATUS_NO_FIX) & (status >= STATUS_UNKNOWN)
+
+
 def navsat_covariance(P):
     """3 x 3 ENU position covariance (m^2) of the filter's position: ``T P_rr T^T``."""
     c = NED_ENU @ P[POS, POS] @ NED_ENU.T

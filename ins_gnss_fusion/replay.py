@@ -38,6 +38,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .frames import fix_status_usable
+
 #: topics the player sends (the ground truth stays in the bag: the evaluation reads it)
 PLAYED = ("/imu/data", "/gnss/fix_raw", "/gnss/vel_raw")
 #: topics the recorder keeps: the node's outputs and what the injector let through
@@ -541,7 +543,8 @@ def offline_run(arrays, values, schedule, t_first, output_rate, record=False,
     """The offline run on the bag's own arrays with the node's parameters, as the pipeline's
     :class:`~ins_gnss_fusion.pipeline.RunResult`. With ``initial_state.mode: parameters`` it
     starts at ``t_first`` from the stated state; with ``auto`` the engine initializes itself
-    from the same samples as the node. A fix the node would refuse (STATUS_NO_FIX) is left
+    from the same samples as the node. A fix the node would refuse (STATUS_NO_FIX, or a
+    status below STATUS_UNKNOWN: :func:`ins_gnss_fusion.frames.fix_status_problem`) is left
     out here too, and a fix or velocity without covariance gets the configured one, as at
     the node's edge.
 
@@ -588,7 +591,7 @@ def bag_measurements(gnss, params, schedule, t_first):
         t = np.asarray(gnss[tk], dtype=float)
         keep = ~schedule.in_outage(t, t_first) if len(schedule) else np.ones(len(t), bool)
         if key == "llh":
-            keep &= np.asarray(gnss["status"]) != -1
+            keep &= fix_status_usable(gnss["status"])       # the node's rule
         covs = gnss["pos_cov_ned" if key == "llh" else "vel_cov_ned"]
         default = np.diag(np.square(std))
         for i in np.flatnonzero(keep):

@@ -194,11 +194,13 @@ def test_bad_status_and_unaided_fixes_are_left_out():
     sol, yaw_rate = circle_solution()
     gnss = gnss_from(sol, yaw_rate, offset_ned=(3.0, 0.0, 0.0))
     gnss["status"][:5] = -1
-    gnss["llh"][:5] += 1e-3                            # would be far off if used
+    gnss["status"][5:7] = -3                           # no status at all: refused too
+    gnss["status"][7:10] = -2                          # STATUS_UNKNOWN: the node uses it
+    gnss["llh"][:7] += 1e-3                            # would be far off if used
     sol["gnss_on"][(sol["t"] > T0 + 30.5) & (sol["t"] < T0 + 40.5)] = 0
     p = G.evaluate_against_gnss(sol, gnss, lever_arm_b=LEVER)["position_residuals"]
-    assert p["n_bad_status"] == 5 and p["n_not_aided"] == 10
-    assert p["n_used"] == 81 - 15
+    assert p["n_bad_status"] == 7 and p["n_not_aided"] == 10
+    assert p["n_used"] == 81 - 17
     assert p["horizontal_max_m"] == pytest.approx(3.0, abs=1e-5)
 
 

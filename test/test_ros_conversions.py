@@ -159,6 +159,26 @@ def test_status_unknown_is_a_fix_and_is_flagged():
     assert np.allclose(np.degrees(fx.llh[:2]), [_fix().latitude, _fix().longitude])
 
 
+def test_the_offline_reading_of_a_bag_keeps_the_fixes_the_node_keeps():
+    """One rule for a fix's status on every path: the node's edge (navsatfix_to_fix), the
+    offline rebuild of a replay (replay.bag_measurements) and the GNSS evaluation."""
+    from ins_gnss_fusion import frames
+    from ins_gnss_fusion.data.outages import OutageSchedule
+    from ins_gnss_fusion.replay import bag_measurements
+    statuses = np.array([-3, -2, -1, 0, 1, 2, -5])
+    node = [cv.navsatfix_to_fix(_fix(status=int(s)), DEFAULT_POS)[0] is not None
+            for s in statuses]
+    assert node == [False, True, False, True, True, True, False]
+    assert frames.fix_status_usable(statuses).tolist() == node
+    m = len(statuses)
+    gnss = {"t": 100.0 + np.arange(m), "llh": np.tile(np.radians([45.0, 7.6, 0.0]), (m, 1)),
+            "pos_cov_ned": np.tile(np.eye(3), (m, 1, 1)), "status": statuses}
+    gnss["llh"][:, 2] = 250.0
+    ms = bag_measurements(gnss, config.validate({"gnss.use_velocity": False}),
+                          OutageSchedule.none(), 100.0)
+    assert [m.t - 100.0 for m in ms] == [float(i) for i in np.flatnonzero(node)]
+
+
 def test_twist_to_velocity():
     from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
     default = np.diag([0.01, 0.01, 0.04])

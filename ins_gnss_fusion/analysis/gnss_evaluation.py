@@ -23,9 +23,10 @@ Inputs
 ``gnss``
     The ``gnss`` section of ``ins_gnss_fusion.data.bag_read.read_bag_arrays``: positions
     ``t`` (m,) s, ``llh`` (m, 3) rad/rad/m, ``std_pos_ned`` (m, 3) m (or ``pos_cov_ned``
-    (m, 3, 3) m^2), ``status`` (m,) (fixes with ``status < 0`` are left out and counted
-    as bad status: STATUS_NO_FIX (-1) and invalid ones, which the node refuses, but also
-    STATUS_UNKNOWN (-2), which the node uses); velocities ``vel_t`` (k,) s, ``vel_n``
+    (m, 3, 3) m^2), ``status`` (m,) (the fixes the node refuses are left out and counted
+    as bad status: STATUS_NO_FIX (-1) and statuses below STATUS_UNKNOWN (-2), by
+    :func:`ins_gnss_fusion.frames.fix_status_usable`; STATUS_UNKNOWN ones are scored, as
+    the node uses them); velocities ``vel_t`` (k,) s, ``vel_n``
     (k, 3) m/s NED, ``std_vel_ned`` (k, 3) (or ``vel_cov_ned``). Either group may be
     missing (a velocity-only or a position-only source); missing sigmas are NaN.
 ``lever_arm_b``
@@ -69,6 +70,7 @@ from ins_gnss_fusion.analysis import plots
 from ins_gnss_fusion.analysis.solution_io import to_jsonable
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import dcm_from_euler
+from ins_gnss_fusion.frames import fix_status_usable
 
 __all__ = ["SCHEMA", "DRIFT_TIMES_S", "MAX_INTERP_GAP_S", "REFERENCE_TEXT", "FIGURE_FILES",
            "outage_windows", "solution_at", "position_residuals", "velocity_residuals",
@@ -279,7 +281,7 @@ def position_residuals(sol: Mapping[str, Any], gnss: Mapping[str, Any] | None,
         None when ``gnss`` has no positions. Else (m = number of fixes): ``t`` (m,) s,
         ``llh`` (m, 3) the fixes, ``ned`` (m, 3) m the residual (NaN where the solution
         does not cover the stamp), ``std`` (m, 3) m stated sigma, ``sol_std`` (m, 3) m the
-        solution's sigma; masks (m,) ``ok`` (status >= 0, finite), ``covered``,
+        solution's sigma; masks (m,) ``ok`` (a status the node uses, finite), ``covered``,
         ``withheld`` (inside an outage), ``aided`` (``gnss_on``), ``used`` (ok, covered,
         aided, not withheld: the GNSS-on residuals).
     """
@@ -294,7 +296,7 @@ def position_residuals(sol: Mapping[str, Any], gnss: Mapping[str, Any] | None,
     ned[~at["valid"]] = np.nan
     status = (np.asarray(gnss["status"]).reshape(-1) if _has(gnss, "status")
               else np.zeros(t.size, int))
-    ok = (status >= 0) & np.all(np.isfinite(llh), axis=1)
+    ok = fix_status_usable(status) & np.all(np.isfinite(llh), axis=1)
     out = {"t": t, "llh": llh, "ned": ned, "sol_std": at["std_pos"],
            "std": _stated_std(gnss, "std_pos_ned", "pos_cov_ned", t.size)}
     out.update(_classify(t, ok, at, windows))

@@ -36,8 +36,9 @@ from typing import NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from sensor_msgs.msg import NavSatFix, NavSatStatus
+from sensor_msgs.msg import NavSatFix
 
+from .. import frames
 from ..frames import cov_enu_ned
 # the frame maths the node calls through this module (``cv.map_rotation`` ...); new code
 # imports them from ins_gnss_fusion.frames
@@ -99,7 +100,7 @@ def is_covariance(c):
 
 # ---------------------------------------------------------------------------------- inputs
 #: NavSatStatus.STATUS_UNKNOWN (new in Jazzy; spelled out for the older message packages)
-STATUS_UNKNOWN = -2
+STATUS_UNKNOWN = frames.STATUS_UNKNOWN
 
 
 class FixInput(NamedTuple):
@@ -156,12 +157,10 @@ def navsatfix_to_fix(msg: NavSatFix, default_cov_ned):
     """
     t = stamp_to_sec(msg.header.stamp)
     status = msg.status.status
-    # only STATUS_NO_FIX (-1) says there is no fix (as robot_localization reads it); a driver
-    # that never sets the field leaves Jazzy's STATUS_UNKNOWN (-2): used, and counted
-    if status == NavSatStatus.STATUS_NO_FIX:
-        return None, "no fix (STATUS_NO_FIX)"
-    if status < STATUS_UNKNOWN:
-        return None, f"invalid status {status}"
+    # only STATUS_NO_FIX (-1) says there is no fix; STATUS_UNKNOWN (-2) is used, and counted
+    problem = frames.fix_status_problem(status)
+    if problem:
+        return None, problem
     lat, lon, alt = msg.latitude, msg.longitude, msg.altitude
     if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
         return None, "non-finite position"
