@@ -153,6 +153,11 @@ class FusionEngine:
         if self._imu_offset:
             t += self._imu_offset
             stamp = None
+        if not math.isfinite(t):
+            # never a timeline's newest stamp, nor the end of a gap (+inf would make every
+            # stamp after it a restart, and the filter re-initialize)
+            self._count("imu rejected: non-finite stamp")
+            return
         g0, g1, g2 = gyro
         a0, a1, a2 = accel
         if self._ranges is not None:
@@ -183,9 +188,6 @@ class FusionEngine:
             if self._held_back:
                 self._release_held_back()
             self._accept_imu(t, gyro, accel, stamp)
-            return
-        if not math.isfinite(t):
-            self._accept_imu(t, gyro, accel, stamp)     # the filter refuses it, counted
             return
         newest = restarts.newest
         restarted, release, strays = restarts.push(t, (t, gyro, accel, stamp))

@@ -440,6 +440,28 @@ def test_aid_jacobians_match_finite_differences(kind):
     assert np.allclose(H, num, atol=2e-5 * max(1.0, np.abs(H).max())), np.abs(H - num).max()
 
 
+def test_an_infinite_imu_stamp_is_refused_and_is_not_a_restart(drive):
+    # a stamp of +inf or NaN (an API caller's, a converter's bug) is refused and counted: it
+    # never becomes the timeline's newest stamp, which would make the good samples after it
+    # look like a restart of the source, nor ends an IMU gap (a re-initialization)
+    d = drive
+    params = config.validate(BASE)
+    eng = FusionEngine(params, output_rate=10.0)
+    nav, P0 = _start(d, params)
+    eng.start(float(d.t[0]), nav, P0)
+    n = 400
+    for k in range(1, n):
+        if k in (100, 200):
+            eng.push_imu(math.inf if k == 200 else math.nan, d.gyro[k].tolist(),
+                         d.accel[k].tolist())
+        eng.push_imu(float(d.t[k]), d.gyro[k].tolist(), d.accel[k].tolist())
+    eng.flush()
+    assert eng.counts == {"imu rejected: non-finite stamp": 2}, eng.counts
+    st = eng.stats
+    assert st.imu_rejected == {} and st.imu_accepted == n - 1
+    assert eng.filter.t == float(d.t[n - 1])
+
+
 def test_missing_samples_are_counted_from_the_stamp_gaps(drive):
     """Samples a queue or a driver dropped leave gaps in the stamps: counted against the
     measured interval, whatever the rate; an even rate counts none."""
