@@ -329,6 +329,14 @@ def test_a_stop_whose_zupts_the_gate_refuses_is_brought_to_rest(drive):
 
     res, eng, outcomes = run()
     assert eng.stats.forced.get("zupt", 0) >= 1
+    # the node's diagnostics say so: the forced ZUPT (a degraded report) and the standstill
+    from ins_gnss_fusion.ros.diagnostics import degraded, diagnostics_values
+    kv, _ = diagnostics_values(eng, {"imu": 0, "fix": 0, "vel": 0}, {"imu": 200.0,
+                               "gnss": 5.0}, {}, 0)
+    diag = dict(kv)
+    assert diag["zupt forced"] == eng.stats.forced["zupt"]
+    assert diag["standstills"] >= 1 and diag["standstills vetoed by the filter speed"] == 0
+    assert "ZUPT forced in" in degraded(kv, {})
     first_refused = outcomes[0][0]
     first_forced = next(t for t, status in outcomes if status == "forced")
     gate = config.validate({**BASE, **values}).filter.ekf.gate_reset_time

@@ -6,8 +6,10 @@ Keys: ``state``, the input rates (from stamps), ``imu received/accepted/rejected
 received``; for each measurement kind (``gnss_pos``, ``gnss_vel``, ...) ``<kind> applied``,
 ``<kind> rejected``, ``<kind> rejected: <reason>``, ``<kind> late``, ``<kind> gated``,
 ``<kind> gated as a jump``, ``<kind> forced``, ``<kind> last nis``; the engine's and the node's counts by name
-(``source restarts``, ``bad covariance replaced``, ``outputs published``, ...); the time
-since the last GNSS update, the position sigmas and the sort buffer's length.
+(``source restarts``, ``bad covariance replaced``, ``outputs published``, ...); with the
+aids on, the standstill detector's ``standstills``, ``standstill s`` and ``standstills
+vetoed by the filter speed`` (of the filter running); the time since the last GNSS update,
+the position sigmas and the sort buffer's length.
 """
 import math
 
@@ -72,6 +74,8 @@ def diagnostics_values(engine, received, rates, counts, held):
            ("gnss velocities received", received["vel"])]
     kv += _kind_values(stats, kinds_rej)
     kv += [(k, n) for k, n in sorted(all_counts.items()) if " rejected: " not in k]
+    if engine.aids is not None:
+        kv += list(engine.aids.counts.items())
     kv += _filter_values(engine)
     kv.append(("sort buffer", held))
     malformed = sum(n for table in [imu_rej, *kinds_rej.values()] for r, n in table.items()
@@ -99,7 +103,9 @@ def _filter_values(engine):
 #: (re-anchored on a sensor the gate refused, sensor refused by the gate, input missing)
 DEGRADED = (("gnss_pos forced", "forced GNSS position"), ("gnss_vel forced",
             "forced GNSS velocity"), ("gnss_pos gated", "GNSS position refused by the gate"),
-            ("gnss_vel gated", "GNSS velocity refused by the gate"), ("imu gaps", "IMU gap"),
+            ("gnss_vel gated", "GNSS velocity refused by the gate"),
+            ("zupt forced", "ZUPT forced in (the INS velocity drifted at a stop)"),
+            ("imu gaps", "IMU gap"),
             ("imu missing samples (stamp gaps)", "IMU samples missing"),
             ("re-initialized after an IMU gap", "re-initialization after an IMU gap"))
 
