@@ -31,15 +31,17 @@ Kinds (``z`` measured minus predicted, ``H`` w.r.t. the error state of
 When (:class:`LandVehicleAids`): the standstill is detected from the IMU
 (:class:`~ins_gnss_fusion.core.standstill.StandstillDetector`: block means, robust to engine
 vibration) with two witnesses that can only veto: the GNSS speed (``standstill.speed_max``,
-while fixes come) and the filter's own horizontal speed (``ins_speed_max``, always; the
-GNSS's part in an outage, set well above what the INS drifts to there, so that a real stop
-is not refused). ZUPT and NHC are
-applied at ``rate`` Hz. Aids are gated like any kind. The ZARU and the NHC are never forced
-in by the gate's recovery. The ZUPT is, once, after ``gate_reset_time`` s of refusals in a
-row inside one standstill (both witnesses agreeing on rest all along), never at its first
-refusal, and without the recovery's window of forcing every one that follows: at a real stop in a GNSS outage the INS velocity has drifted, and a gate that
-refused every ZUPT would let it drift on for the whole stop; the first second of a "stop"
-may be the end of a smooth deceleration, which must not be pulled to rest.
+while fixes come) and the filter's own horizontal speed (``ins_speed_max``, always, so also
+in an outage; well above what the INS drifts to there, so that a real stop is not refused).
+ZUPT and NHC are applied at ``rate`` Hz.
+
+Aids are gated like any kind. The ZARU and the NHC are never forced in by the gate's
+recovery. The ZUPT is, once, after ``gate_reset_time`` s of refusals in a row inside one
+standstill (both witnesses agreeing on rest all along): at a real stop in a GNSS outage the
+INS velocity has drifted, and a gate that refused every ZUPT would let it drift on for the
+whole stop. It is never forced at the first refusal of a standstill, which may be the end of
+a smooth deceleration that must not be pulled to rest, and the recovery's window of forcing
+every refusal that follows does not apply to it.
 """
 import math
 from dataclasses import dataclass, field
