@@ -133,11 +133,12 @@ def _figure(scores, seeds, path):
 FLOOR_WINDOWS = (1.0, 3.0, 10.0, 20.0, 30.0, 60.0)
 
 
-def _floor(outages, window=3.0):
-    """:func:`receiver_bridge` of the Turin receiver over the runs' outages."""
+def _floors(outages):
+    """:func:`receiver_bridge` of the Turin receiver over the runs' outages, for each of
+    FLOOR_WINDOWS (dict window -> result)."""
     ds = load_dataset(str(ROOT / "bags" / "turin"))
-    return receiver_bridge(ds.gnss, ds.ref, outages["starts_abs"], outages["durations"],
-                           outages["t_offs"], window=window)
+    return {w: receiver_bridge(ds.gnss, ds.ref, outages["starts_abs"], outages["durations"],
+                               outages["t_offs"], window=w) for w in FLOOR_WINDOWS}
 
 
 def main():
@@ -160,7 +161,8 @@ def main():
             scores[(seed, method)] = _scores(dirs[(seed, base)], method in SMOOTHED)
     outages = json.loads((dirs[jobs[0]] / "metrics.json").read_text())["outages"]
     units = outages["units"]
-    floor = _floor(outages)
+    floors = _floors(outages)
+    floor = floors[3.0]
     loads = [float((d / "load.txt").read_text()) for d in dirs.values()
              if (d / "load.txt").exists()]
     load = f"{min(loads):.1f} to {max(loads):.1f}" if loads else "not recorded"
@@ -184,8 +186,7 @@ def main():
               "error at the two ends of each: "
               + ", ".join(f"{a:.1f}/{b:.1f}" for a, b in floor["ends"]) + " m. "
               "Averaged over other windows at the ends, the same floor's a(60 s) is "
-              + ", ".join(f"{_floor(outages, w)['a'][-1]:.2f} m ({w:g} s)"
-                          for w in FLOOR_WINDOWS)
+              + ", ".join(f"{b['a'][-1]:.2f} m ({w:g} s)" for w, b in floors.items())
               + ": a longer average of the receiver is hardly a better anchor.", ""]
     lines += ["Cells of the outage table where a method is worse than the EKF of the same "
               "seed:", ""]

@@ -367,12 +367,13 @@ class FusionEngine:
 
     def _on_step(self, t, dt):
         aids = self.aids
+        est = self.filter.estimator
         if aids is not None:
             g, a = self._sample
-            aids.push_imu(t, g, a, self.filter.estimator.vel_n)
-            for m in aids.due(t, self.filter.estimator):
+            aids.push_imu(t, g, a, est.vel_n)
+            for m in aids.due(t, est):
                 self.filter.push(m)
-        w = self.filter.estimator.rate
+        w = est.rate
         acc = self._rate_sum
         acc[0] += w[0] * dt
         acc[1] += w[1] * dt
