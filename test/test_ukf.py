@@ -11,10 +11,11 @@ from scipy.stats import chi2
 from ins_gnss_fusion import config, pipeline
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core import ekf as ekf_model
-from ins_gnss_fusion.core.attitude import quat_conj, quat_from_euler, quat_mult
+from ins_gnss_fusion.core.aids import NonHolonomic
+from ins_gnss_fusion.core.attitude import dcm_from_quat, quat_conj, quat_from_euler, quat_mult
 from ins_gnss_fusion.core.error_state_ekf import EkfConfig, ErrorStateEkf
 from ins_gnss_fusion.core.estimator import NavState, initial_covariance
-from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
+from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity, LinearizationPoints
 from ins_gnss_fusion.core.mechanization import step
 from ins_gnss_fusion.core.state import BA_GM, BA_RW, BG_GM, BG_RW, N_STATES
 from ins_gnss_fusion.core.ukf import ErrorStateUkf, cubature_points, local_errors, retract
@@ -42,6 +43,33 @@ def test_retract_and_local_errors_are_inverse_and_match_the_injection():
     ekf._inject(dx)
     got = states[:, 3]
     np.testing.assert_allclose(got, np.array(ekf._x), rtol=0, atol=1e-12)
+
+
+def test_the_innovations_at_all_points_equal_each_points_model():
+    # the sigma-point update asks each kind for z at up to 36 points at once: the GNSS kinds
+    # give it vectorized, the others (here the NHC with a lever) through the base class;
+    # either must be the first element of matrices() at each point
+    rng = np.random.default_rng(9)
+    n = 7
+    states = car_states(rng, n)
+    mat_nb = np.swapaxes(dcm_from_quat(states[0:4].T), 1, 2)
+    points = LinearizationPoints(mat_nb, states[4:7].T.copy(), states[7:10].T.copy(),
+                                 rng.normal(scale=0.3, size=(n, 3)),
+                                 np.eye(3) + rng.normal(scale=1e-3, size=(3, 3)),
+                                 rng.normal(scale=1e-4, size=(n, 3)))
+    lever = np.array([0.8, -0.3, -1.2])
+    llh_fix = states[4:7, 0] + np.array([2e-6, -3e-6, 4.0])
+    kinds = [GnssPosition(0.0, llh_fix, np.eye(3), lever),
+             GnssVelocity(0.0, np.array([3.0, -1.0, 0.2]), np.eye(3) * 0.01, lever),
+             NonHolonomic(0.0, (0.1, 0.1), np.eye(3), np.array([-0.4, 0.0, 0.3]))]
+    for m in kinds:
+        got = m.innovations(points)
+        want = np.column_stack([m.matrices(points.point(i))[0] for i in range(n)])
+        assert got.shape == (m.dof, n)
+        scale = np.abs(want).max()
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * scale + 1e-12)
+        # and not a copy of the first point: the points differ
+        assert np.ptp(got, axis=1).max() > 1e-3 * scale
 
 
 def test_cubature_points_have_zero_mean_and_the_covariance():

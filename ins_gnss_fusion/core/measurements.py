@@ -90,6 +90,29 @@ class Linearization:
     gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
+@dataclass(frozen=True)
+class LinearizationPoints:
+    """Navigation states at n points, as :class:`Linearization` with a first axis of n on
+    each field but ``gyro_scale_inv`` (shared): ``mat_nb`` (n, 3, 3), ``llh``, ``vel_n``,
+    ``omega_ib_b``, ``gyro_bias`` (n, 3). The sigma-point filter evaluates every
+    measurement's innovation at such a set (:meth:`Measurement.innovations`)."""
+
+    mat_nb: np.ndarray
+    llh: np.ndarray
+    vel_n: np.ndarray
+    omega_ib_b: np.ndarray
+    gyro_scale_inv: np.ndarray
+    gyro_bias: np.ndarray
+
+    def __len__(self):
+        return self.llh.shape[0]
+
+    def point(self, i):
+        """Point ``i`` as a :class:`Linearization`."""
+        return Linearization(self.mat_nb[i], self.llh[i], self.vel_n[i], self.omega_ib_b[i],
+                             self.gyro_scale_inv, self.gyro_bias[i])
+
+
 #: the registered measurement kinds by name, in stacking order
 KINDS = {}
 
@@ -141,6 +164,13 @@ class Measurement:
     def matrices(self, lin: Linearization):
         """``(z, H, R)`` at ``lin``: (dof,), (dof, 21), (dof, dof)."""
         raise NotImplementedError
+
+    def innovations(self, points: LinearizationPoints):
+        """``z`` at each of the n points, (dof, n): the first element of :meth:`matrices`
+        at each. A kind may give it without its Jacobian and for all points at once (the
+        GNSS kinds do; the sigma-point filter asks for it at up to 36 points per update)."""
+        return np.column_stack([self.matrices(points.point(i))[0]
+                                for i in range(len(points))])
 
 
 def covariance_problem(cov, dof, what):
@@ -198,6 +228,16 @@ class GnssPosition(Measurement):
     def matrices(self, lin):
         return gnss_position(self.llh, lin.llh, lin.mat_nb, self.lever_arm_b, self.cov_ned)
 
+    def innovations(self, points):
+        llh = points.llh
+        lat, h = llh[:, 0], llh[:, 2]
+        d = points.mat_nb @ np.asarray(self.lever_arm_b, dtype=float)      # (n, 3)
+        m, n = earth.radii(lat)
+        antenna = np.column_stack([lat + d[:, 0] / (m + h),
+                                   llh[:, 1] + d[:, 1] / ((n + h) * np.cos(lat)),
+                                   h - d[:, 2]])
+        return earth.llh_delta_to_ned(np.asarray(self.llh, dtype=float)[None, :], antenna).T
+
 
 @register
 @dataclass(frozen=True)
@@ -223,3 +263,12 @@ class GnssVelocity(Measurement):
         omega_nb = lin.omega_ib_b - w_in_b
         return gnss_velocity(self.vel_n, vel, lin.mat_nb, omega_nb, self.lever_arm_b,
                              self.cov_ned, lin.gyro_scale_inv, w_in_b)
+
+    def innovations(self, points):
+        llh, vel, c = points.llh, points.vel_n, points.mat_nb
+        w_in = earth.rate_ie_n(llh[:, 0]) + earth.rate_en_n(llh[:, 0], llh[:, 2], vel)
+        w_in_b = np.einsum("nji,nj->ni", c, w_in)                          # C^T w_in
+        lever_rate = np.cross(points.omega_ib_b - w_in_b,
+                              np.asarray(self.lever_arm_b, dtype=float))
+        antenna = vel + np.einsum("nij,nj->ni", c, lever_rate)
+        return (np.asarray(self.vel_n, dtype=float)[None, :] - antenna).T

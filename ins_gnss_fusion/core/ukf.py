@@ -42,27 +42,28 @@ Process noise
     position) that the series of ``discretize`` has. Both filters thus have one ``Q``, and
     a comparison of the two is a comparison of their treatment of the state nonlinearity.
 Measurement update
-    Each kind's own model (``Measurement.matrices``) is evaluated at sigma points, i.e. at
-    the nominal state moved by each error point: the first element ``z_i`` (measured minus
-    predicted there) is used. A kind sees the state through the :class:`Linearization`
-    only, which holds attitude, position, velocity and the *total* gyro bias: the points
-    are drawn in those 12 coordinates ``y = T dx`` (:data:`LIN_MAP`), and within them over
-    the coordinates the kind's Jacobian at the nominal touches (its support: position and
-    attitude for a GNSS fix, at most 12 points; velocity, attitude and gyro bias for a GNSS
-    velocity with a lever arm, at most 18; fewer when the lever arm lies along a body axis,
-    whose rotation does not move the antenna). The other states enter through their correlation with
-    those, ``Cov(dx, z) = P T_s^T P_ss^-1 Cov(y_s, z)``, exact for a Gaussian prior. From
-    the points: the mean innovation ``zbar``, its covariance ``S`` and the regression
-    ``G = Cov(z, y_s) P_ss^-1``; as the statistically linearized measurement ``H = G T_s``
-    with ``R' = S - H P H^T`` (``R`` plus the spread the regression leaves), the update is
-    the EKF's :func:`ekf.correct` (Cholesky solve, Joseph form), algebraically the UKF's
-    ``K = P_xz S^-1``, ``P - K S K^T``. That is how it is done: the EKF's own update
+    Each kind's own model is evaluated at sigma points, i.e. at the nominal state moved by each
+    error point: its innovation ``z_i`` (measured minus predicted there, the first element of
+    ``Measurement.matrices``; ``Measurement.innovations`` gives it at all the points in one
+    call, vectorized for the GNSS kinds). A kind sees the state through the
+    :class:`Linearization` only, which holds attitude, position, velocity and the *total* gyro
+    bias: the points are drawn in those 12 coordinates ``y = T dx`` (:data:`LIN_MAP`), and
+    within them over the coordinates the kind's Jacobian at the nominal touches (its support:
+    position and attitude for a GNSS fix, at most 12 points; velocity, attitude and gyro bias
+    for a GNSS velocity with a lever arm, at most 18; fewer when the lever arm lies along a
+    body axis, whose rotation does not move the antenna). The other states enter through their
+    correlation with those, ``Cov(dx, z) = P T_s^T P_ss^-1 Cov(y_s, z)``, exact for a Gaussian
+    prior. From the points: the mean innovation ``zbar``, its covariance ``S`` and the
+    regression ``G = Cov(z, y_s) P_ss^-1``; as the statistically linearized measurement
+    ``H = G T_s`` with ``R' = S - H P H^T`` (``R`` plus the spread the regression leaves), the
+    update is the EKF's :func:`ekf.correct` (Cholesky solve, Joseph form), algebraically the
+    UKF's ``K = P_xz S^-1``, ``P - K S K^T``. That is how it is done: the EKF's own update
     (stacking, per-kind gate, jump and recovery rules, residuals, record) runs on the
-    measurements seen through :class:`SigmaPointView`, whose ``matrices`` is this
-    statistical linearization; the kinds of one stamp stack with their cross-covariances
-    through ``H P H^T``, and a forced recovery applies the linearization with the inflated
-    covariance, as the EKF applies its Jacobian. With a tiny covariance the regression is
-    the Jacobian and the update the EKF's (``test/test_ukf.py``).
+    measurements seen through :class:`SigmaPointView`, whose ``matrices`` is this statistical
+    linearization; the kinds of one stamp stack with their cross-covariances through
+    ``H P H^T``, and a forced recovery applies the linearization with the inflated covariance,
+    as the EKF applies its Jacobian. With a tiny covariance the regression is the Jacobian and
+    the update the EKF's (``test/test_ukf.py``).
 Record
     With ``record`` a :class:`~.estimator.StepRecord` per covariance step as the EKF's, with
     ``phi`` the statistical linearization of the propagation (the regression of the
@@ -77,7 +78,7 @@ from . import earth, ekf
 from .attitude import dcm_from_quat
 from .error_state_ekf import MAX_COV_STEP, ErrorStateEkf
 from .estimator import StepRecord
-from .measurements import Linearization
+from .measurements import LinearizationPoints
 from .mechanization import step_points
 from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
 
@@ -290,7 +291,7 @@ class ErrorStateUkf(ErrorStateEkf):
             Y[support] = Y_s
             points[key] = (Y_s, P_ss, self._linearizations(Y))
         Y_s, P_ss, lins = points[key]
-        Z = np.column_stack([m.matrices(p)[0] for p in lins])
+        Z = m.innovations(lins)
         zbar = Z.mean(axis=1)
         dZ = Z - zbar[:, None]
         n_pts = Z.shape[1]
@@ -301,8 +302,8 @@ class ErrorStateUkf(ErrorStateEkf):
         return zbar, G @ LIN_MAP[support], 0.5 * (R_eff + R_eff.T)
 
     def _linearizations(self, Y):
-        """The :class:`Linearization` of the nominal state moved by each point ``Y`` (12, m)
-        of the linearization coordinates."""
+        """The nominal state moved by each point ``Y`` (12, m) of the linearization
+        coordinates, as :class:`LinearizationPoints`."""
         states = retract(self._x, Y[0:3], Y[3:6], Y[6:9]).T
         mat_nb = np.swapaxes(dcm_from_quat(states[:, 0:4]), 1, 2)
         llh, vel = states[:, 4:7], states[:, 7:10]
@@ -310,8 +311,7 @@ class ErrorStateUkf(ErrorStateEkf):
         omega = (np.array(self._rate)[:, None] - self._sg_inv @ dbg).T
         bias = (np.array(self._bg)[:, None] + dbg).T
         sg = self._sg_inv
-        return [Linearization(mat_nb[i], llh[i], vel[i], omega[i], sg, bias[i])
-                for i in range(Y.shape[1])]
+        return LinearizationPoints(mat_nb, llh, vel, omega, sg, bias)
 
 
 class SigmaPointView:
