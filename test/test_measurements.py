@@ -46,8 +46,9 @@ def height_kind():
 LLH = np.array([0.7877, 0.1334, 250.0])
 
 
-def _still_filter(gate=0.0):
-    params = config.validate({"filter.gate_probability": gate, "filter.history": 5.0})
+def _still_filter(gate=0.0, kind="ekf"):
+    params = config.validate({"filter.gate_probability": gate, "filter.history": 5.0,
+                              "filter.type": kind})
     euler = np.array([0.0, 0.0, 0.3])
     nav = NavState(quat_from_euler(euler), LLH.copy(), np.zeros(3), np.zeros(3), np.zeros(3))
     P0 = initial_covariance(euler, [0.01, 0.01, 0.05], [10, 10, 10], [0.1] * 3, params.imu)
@@ -78,6 +79,21 @@ def test_a_new_kind_is_applied_stacked_and_counted_by_its_own_name(height_kind):
     # 10 m sigma prior, 0.1 m measurement: the height moved (almost) all the way
     assert filt.nav.llh[2] - LLH[2] == pytest.approx(4.0, abs=0.05)
     assert math.isfinite(filt.stats.last_nis["test_height"])
+
+
+def test_a_new_kind_updates_the_sigma_point_filter_as_the_ekf(height_kind):
+    # the UKF evaluates the kind at its sigma points through Measurement.innovations, which
+    # the test kind does not define (the base class asks its matrices at each point); the
+    # kind is linear in the state, so the update is the EKF's
+    llh = {}
+    for kind in ("ekf", "ukf"):
+        filt, still = _still_filter(kind=kind)
+        results = _run(filt, still, {100: [height_kind(1.0, LLH[2] + 4.0, 0.01)]})
+        assert [r.status for r in results] == ["pending"]
+        assert filt.stats.applied == {"test_height": 1}
+        llh[kind] = filt.nav.llh
+    assert llh["ukf"][2] - LLH[2] == pytest.approx(4.0, abs=0.05)
+    np.testing.assert_allclose(llh["ukf"], llh["ekf"], rtol=0, atol=1e-6)
 
 
 def test_the_same_epoch_in_any_order_gives_one_answer(height_kind):

@@ -5,7 +5,8 @@ validate itself and how to give ``(z, H, R)`` at a navigation state.
 21-column Jacobian w.r.t. the error state and ``R`` its covariance. An estimator stacks the
 measurements of one stamp in the order of :data:`KINDS` and gates each kind by its own
 degrees of freedom. Adding a kind is one class with ``kind``, ``dof``, ``validate`` and
-``matrices`` plus ``@register`` (``test/test_measurements.py`` adds one).
+``matrices`` plus ``@register`` (``test/test_measurements.py`` adds one); ``innovations``
+(``z`` at many states at once, for the sigma-point filter) is optional.
 
 GNSS models, with the lever arm. Antenna position: ``r_ant = r + C_b^n l_b``; with
 ``C_b^n = Chat_b^n (I + 2 [dq x])``, ``d(C_b^n l_b) = -2 Chat_b^n [l_b x] dq``.
