@@ -32,12 +32,15 @@ _I3.flags.writeable = False
 
 
 def antenna_llh(llh, mat_nb, lever_arm_b):
-    """Geodetic position of the antenna at ``lever_arm_b`` (body, m) from the IMU at ``llh``."""
-    d = mat_nb @ lever_arm_b
-    m, n = earth.radii(llh[0])
-    return np.array([llh[0] + d[0] / (m + llh[2]),
-                     llh[1] + d[1] / ((n + llh[2]) * np.cos(llh[0])),
-                     llh[2] - d[2]])
+    """Geodetic position of the antenna at ``lever_arm_b`` (body, m) from the IMU at ``llh``:
+    ``llh`` (3,) with ``mat_nb`` (3, 3), or n points, (n, 3) with (n, 3, 3)."""
+    llh = np.asarray(llh, dtype=float)
+    d = mat_nb @ np.asarray(lever_arm_b, dtype=float)
+    lat, h = llh[..., 0], llh[..., 2]
+    m, n = earth.radii(lat)
+    return np.stack([lat + d[..., 0] / (m + h),
+                     llh[..., 1] + d[..., 1] / ((n + h) * np.cos(lat)),
+                     h - d[..., 2]], axis=-1)
 
 
 def antenna_velocity(vel_n, mat_nb, omega_nb_b, lever_arm_b):
@@ -230,13 +233,7 @@ class GnssPosition(Measurement):
         return gnss_position(self.llh, lin.llh, lin.mat_nb, self.lever_arm_b, self.cov_ned)
 
     def innovations(self, points):
-        llh = points.llh
-        lat, h = llh[:, 0], llh[:, 2]
-        d = points.mat_nb @ np.asarray(self.lever_arm_b, dtype=float)      # (n, 3)
-        m, n = earth.radii(lat)
-        antenna = np.column_stack([lat + d[:, 0] / (m + h),
-                                   llh[:, 1] + d[:, 1] / ((n + h) * np.cos(lat)),
-                                   h - d[:, 2]])
+        antenna = antenna_llh(points.llh, points.mat_nb, self.lever_arm_b)
         return earth.llh_delta_to_ned(np.asarray(self.llh, dtype=float)[None, :], antenna).T
 
 
