@@ -179,6 +179,13 @@ ins_gnss_fusion:
       pos_std_min: [0.05, 0.05, 0.1]
       # floor of the N, E, D one-sigma of a GNSS velocity [m/s]; default [0.02, 0.02, 0.02]
       vel_std_min: [0.02, 0.02, 0.02]
+      # random walk of the receiver's own position error, N, E, D (its slow wander: multipath,
+      #   atmosphere, a float solution), as position process noise: the filter and the smoother
+      #   follow the receiver's local fixes instead of averaging them over minutes, and the
+      #   position sigmas grow by it in an outage. 0: white fix errors only (the paper). A
+      #   post-processing setting: ins-gnss-fusion gnss-drift measures it from a recording's own
+      #   fixes and velocities [m/sqrt(s)]; default [0.0, 0.0, 0.0]
+      pos_rw: [0.0, 0.0, 0.0]
     filter:
       # the estimator: 'ekf' (the paper's error-state EKF) or 'ukf' (the error-state sigma-point
       #   filter of the same 21 states: cubature points through the mechanization and the

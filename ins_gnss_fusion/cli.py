@@ -533,6 +533,56 @@ def cmd_nhc_frame(args):
     return 0
 
 
+def cmd_gnss_drift(args):
+    """The receiver's position-error random walk from its own fixes and velocities."""
+    import yaml
+    from . import config
+    from .analysis.receiver_drift import receiver_drift
+    from .data.bag_contract import BagError
+    if (args.bag is None) == (args.dataset is None):
+        raise UsageError("give a bag or --dataset DIR (one of them)")
+    out = Path(args.out) if args.out else None
+    if out is not None and out.exists() and not args.force:
+        raise UsageError(f"--out {out}: exists (use --force to overwrite)")
+    source = args.bag or args.dataset
+    try:
+        if args.bag is not None:
+            from .data.bag_read import read_bag_arrays
+            gnss = read_bag_arrays(args.bag, fix_topic=args.fix_topic,
+                                   vel_topic=args.vel_topic)["gnss"]
+        else:
+            from .data.turin import load_dataset
+            g = load_dataset(args.dataset).gnss
+            gnss = {"t": g.t, "llh": g.llh, "vel_n": g.vel_n}
+        if "llh" not in gnss or "vel_n" not in gnss:
+            raise ValueError("needs both the fixes and the GNSS velocities")
+        drift = receiver_drift(gnss)
+    except (BagError, ValueError, OSError, KeyError) as exc:
+        raise UsageError(_about(source, exc)) from None
+    lines = [f"receiver position error against its own velocity, {source} "
+             f"({drift['steps']} steps, {drift['gaps']} breaks):",
+             "  lag (s)   var N, E, D (m^2)            var / lag (m^2/s)"]
+    for lag, var in zip(drift["lags_s"], drift["var_m2"]):
+        lines.append(f"  {lag:7.0f}   {var[0]:7.3f} {var[1]:7.3f} {var[2]:7.3f}"
+                     f"      {var[0] / lag:7.4f} {var[1] / lag:7.4f} {var[2] / lag:7.4f}")
+    rw = [round(float(v), 3) for v in drift["pos_rw"]]
+    lines.append(f"gnss.pos_rw {rw} m/sqrt(s) (the square root of the slope of var against "
+                 "the lag; var / lag flat: a random walk)")
+    print("\n".join(lines))
+    if out is not None:
+        values = {"gnss.pos_rw": rw}
+        config.validate(values)
+        head = [f"# gnss.pos_rw of {source}, measured by ins-gnss-fusion gnss-drift from the "
+                "receiver's own fixes and velocities", "# (no reference). A post-processing "
+                "setting: give it with --smooth to run or replay (--params)."]
+        body = yaml.safe_dump({"ins_gnss_fusion": {"ros__parameters": config.nest(values)}},
+                              sort_keys=False, default_flow_style=None)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text("\n".join(head) + "\n" + body, encoding="utf-8")
+        print(f"wrote {out}")
+    return 0
+
+
 # ----------------------------------------------------------------------------- replay
 def cmd_replay(args):
     from .data.bag_contract import BagError
@@ -863,6 +913,16 @@ def build_parser():
     n.add_argument("--min-speed", type=float, default=2.0, help="rows faster than this (m/s)")
     n.add_argument("--force", action="store_true", help="overwrite --out")
     n.set_defaults(func=cmd_nhc_frame)
+
+    gd = sub.add_parser("gnss-drift", help="gnss.pos_rw: how fast the receiver's position "
+                        "error wanders, from its own fixes and velocities (no reference)")
+    gd.add_argument("bag", nargs="?", default=None, help="a rosbag2 with fixes and velocities")
+    gd.add_argument("--dataset", default=None, help="or the Turin dataset folder")
+    gd.add_argument("--fix-topic", default="/gnss/fix_raw")
+    gd.add_argument("--vel-topic", default="/gnss/vel_raw")
+    gd.add_argument("--out", default=None, help="parameters YAML to write (gnss.pos_rw)")
+    gd.add_argument("--force", action="store_true", help="overwrite --out")
+    gd.set_defaults(func=cmd_gnss_drift)
 
     p_ = sub.add_parser("replay", help="a bag through the live ROS 2 graph, then evaluate")
     p_.add_argument("bag")

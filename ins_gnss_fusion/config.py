@@ -193,6 +193,13 @@ PARAMETERS = (
           "correlated errors, lever arm and timing are not in that figure)", "vec3", "nonneg"),
     Param("gnss.vel_std_min", [0.02, 0.02, 0.02], "m/s", "floor of the N, E, D one-sigma of a "
           "GNSS velocity", "vec3", "nonneg"),
+    Param("gnss.pos_rw", [0.0, 0.0, 0.0], "m/sqrt(s)", "random walk of the receiver's own "
+          "position error, N, E, D (its slow wander: multipath, atmosphere, a float solution), "
+          "as position process noise: the filter and the smoother follow the receiver's local "
+          "fixes instead of averaging them over minutes, and the position sigmas grow by it "
+          "in an outage. 0: white fix errors only (the paper). A post-processing setting: "
+          "ins-gnss-fusion gnss-drift measures it from a recording's own fixes and "
+          "velocities", "vec3", "nonneg"),
     # --- filter
     Param("filter.type", "ekf", "-", "the estimator: 'ekf' (the paper's error-state EKF) or "
           "'ukf' (the error-state sigma-point filter of the same 21 states: cubature points "
@@ -338,7 +345,8 @@ class FusionParams:
                         jump_time=v["filter.jump_time"], jump_min=v["filter.jump_min"],
                         gap_time=v["filter.max_imu_gap"],
                         gap_accel_std=v["filter.gap_accel_std"],
-                        gap_rate_std=v["filter.gap_rate_std"])
+                        gap_rate_std=v["filter.gap_rate_std"],
+                        pos_rw=tuple(v["gnss.pos_rw"]))
         return FilterSection(ekf, OrderingConfig(v["filter.history"], v["filter.max_imu_gap"]))
 
     @property

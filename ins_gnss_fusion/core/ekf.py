@@ -205,14 +205,18 @@ def _navigation_block(c, llh, vel_n, omega_ib_b, f_b):
     )
 
 
-def discretize(F, G, q_psd, dt):
+def discretize(F, G, q_psd, dt, q_pos=None):
     """Transition matrix and process noise covariance over ``dt`` (see the module docstring).
 
-    ``q_psd`` is the (18,) diagonal of the continuous noise PSD (see ``ImuErrorModel.noise_psd``).
+    ``q_psd`` is the (18,) diagonal of the continuous noise PSD (see ``ImuErrorModel.noise_psd``);
+    ``q_pos`` (3,) or None, a white-noise PSD on the position states (m^2/s, N, E, D: the
+    receiver's position error as a random walk, ``EkfConfig.pos_rw``), added to ``Q``.
     """
     fdt = F * dt
     phi = _identity(F.shape[0]) + fdt + 0.5 * (fdt @ fdt)
     q1 = (G * q_psd) @ G.T
+    if q_pos is not None:
+        q1[POS, POS] += np.diag(q_pos)
     fq = F @ q1
     qd = dt * q1 + (0.5 * dt * dt) * (fq + fq.T) + (dt ** 3 / 3.0) * (fq @ F.T)
     return phi, 0.5 * (qd + qd.T)

@@ -78,6 +78,8 @@ class EkfConfig:
         a gap: the motion in it was not measured, so the covariance grows by it (velocity
         ``(a dt)^2``, position ``(a dt^2 / 2)^2``, attitude half-angle ``(w dt / 2)^2``),
         beyond the sensor noise (:meth:`ErrorStateEkf._widen`).
+    pos_rw : (3,) random walk of the receiver's position error, N, E, D (m/sqrt(s)): white
+        noise of PSD ``pos_rw^2`` on the position states (``ekf.discretize``'s ``q_pos``).
     """
 
     imu: ImuErrorModel
@@ -89,6 +91,7 @@ class EkfConfig:
     gap_time: float = 0.1
     gap_accel_std: float = 2.0
     gap_rate_std: float = 0.2
+    pos_rw: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
         if not (self.cov_interval >= 0.0 and math.isfinite(self.cov_interval)):
@@ -99,6 +102,9 @@ class EkfConfig:
             raise ValueError("gate_reset_time must be positive (s)")
         if not self.jump_time > 0.0:
             raise ValueError("jump_time must be positive (s)")
+        if len(self.pos_rw) != 3 or not all(math.isfinite(v) and v >= 0.0
+                                            for v in self.pos_rw):
+            raise ValueError("pos_rw must be three finite numbers >= 0 (m/sqrt(s))")
 
 
 class _Gate:
@@ -137,6 +143,8 @@ class ErrorStateEkf:
         self.config = config
         imu = config.imu
         self._q_psd = np.asarray(imu.noise_psd(), dtype=float)
+        q_pos = np.square(np.asarray(config.pos_rw, dtype=float))
+        self._q_pos = q_pos if q_pos.any() else None
         self._gyro_tau = np.asarray(imu.gyro_gm_tau, dtype=float)
         self._accel_tau = np.asarray(imu.accel_gm_tau, dtype=float)
         self._sg_inv = np.linalg.inv(np.eye(3) + np.asarray(imu.gyro_scale, dtype=float))
@@ -299,7 +307,7 @@ class ErrorStateEkf:
         F, G = self._dynamics.matrices(dcm_from_quat(x[0:4]).T, x[4:7], x[7:10],
                                        (sw0 / T, sw1 / T, sw2 / T), (sf0 / T, sf1 / T, sf2 / T))
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
-        phi, qd = ekf.discretize(F, G, self._q_psd, T / n)
+        phi, qd = ekf.discretize(F, G, self._q_psd, T / n, self._q_pos)
         P = self._P
         for _ in range(n):
             P = ekf.predict(P, phi, qd)

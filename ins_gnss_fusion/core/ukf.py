@@ -255,7 +255,7 @@ class ErrorStateUkf(ErrorStateEkf):
         x = self._x
         F, G = self._dynamics.matrices(dcm_from_quat(x[0:4]).T, x[4:7], x[7:10], w, f)
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
-        phi, qd = ekf.discretize(F, G, self._q_psd, T / n)
+        phi, qd = ekf.discretize(F, G, self._q_psd, T / n, self._q_pos)
         qd_all = qd
         for _ in range(n - 1):
             qd_all = phi @ qd_all @ phi.T + qd
