@@ -1,6 +1,8 @@
 """The comparison of the methods on the Turin drive (issue "Beyond the toolbox"): EKF, EKF +
-aids, UKF, and the RTS smoother (post-processing) over the EKF and over EKF + aids, each for
-several seeds of the synthesized Ekinox IMU, with the paper's seven 60 s outages.
+aids, UKF, and the RTS smoother (post-processing) over the EKF and over EKF + aids, and EKF +
+aids with the receiver's position-error random walk (``config/turin_drift.yaml``, measured
+by ``ins-gnss-fusion gnss-drift``) with its smoother, each for several seeds of the
+synthesized Ekinox IMU, with the paper's seven 60 s outages.
 
 Each (seed, method) is one ``ins-gnss-fusion run`` into ``--work``; ``--smooth`` rides on the
 EKF and EKF + aids runs. The table in ``--out`` (markdown, and a PNG beside it) gives per
@@ -28,14 +30,21 @@ from ins_gnss_fusion.analysis.metrics import receiver_bridge  # noqa: E402
 from ins_gnss_fusion.data.turin import load_dataset  # noqa: E402
 
 #: method name -> run options; a smoothed method reads the smoothed part of its base run
-RUNS = {"EKF": ["--smooth"], "EKF + aids": ["--aids", "--smooth"], "UKF": ["--filter", "ukf"]}
-SMOOTHED = {"EKF + smoother": "EKF", "EKF + aids + smoother": "EKF + aids"}
-ORDER = ("EKF", "EKF + aids", "UKF", "EKF + smoother", "EKF + aids + smoother")
+#: (the receiver-drift runs: gnss.pos_rw measured from the receiver's own fixes and
+#: velocities by ``ins-gnss-fusion gnss-drift --dataset bags/turin``, a post-processing
+#: setting)
+RUNS = {"EKF": ["--smooth"], "EKF + aids": ["--aids", "--smooth"], "UKF": ["--filter", "ukf"],
+        "EKF + aids, receiver drift": ["--aids", "--smooth", "--params",
+                                       "config/turin_drift.yaml"]}
+SMOOTHED = {"EKF + smoother": "EKF", "EKF + aids + smoother": "EKF + aids",
+            "EKF + aids + smoother, receiver drift": "EKF + aids, receiver drift"}
+ORDER = ("EKF", "EKF + aids", "UKF", "EKF + smoother", "EKF + aids + smoother",
+         "EKF + aids, receiver drift", "EKF + aids + smoother, receiver drift")
 ROWS_60 = ("h", "v_N", "v_E", "v_D", "roll", "pitch", "yaw")
 
 
 def _run(seed, method, work, reuse):
-    out = work / f"seed{seed}_{method.replace(' ', '').replace('+', '_')}"
+    out = work / f"seed{seed}_{method.replace(' ', '').replace('+', '_').replace(',', '_')}"
     if reuse and (out / "metrics.json").exists():
         return out, 0.0
     exe = Path(sys.executable).with_name("ins-gnss-fusion")
@@ -114,7 +123,7 @@ def _figure(scores, seeds, path):
     for ax, seed in zip(axes[0], seeds):
         first = scores[(seed, "EKF")]
         ax.plot(first["t_offs"], first["paper"]["E_XYZ"], "k--", label="paper")
-        for method, style in zip(ORDER, ("o-", "o-", "x--", "s-", "s-")):
+        for method, style in zip(ORDER, ("o-", "o-", "x--", "s-", "s-", "^:", "D-")):
             s = scores[(seed, method)]     # (the UKF dashed: it lies on the EKF)
             ax.plot(s["t_offs"], s["a"]["E_XYZ"], style, ms=3,
                     label=method + (" (post-proc.)" if method in SMOOTHED else ""))
@@ -166,11 +175,14 @@ def main():
     loads = [float((d / "load.txt").read_text()) for d in dirs.values()
              if (d / "load.txt").exists()]
     load = f"{min(loads):.1f} to {max(loads):.1f}" if loads else "not recorded"
-    lines = ["# Turin: EKF, EKF + aids, UKF and the smoother", "",
+    lines = ["# Turin: EKF, EKF + aids, UKF, the smoother and the receiver drift", "",
              "Written by `bench/comparison.py`: the real "
              "Turin GNSS, the synthesized Ekinox IMU of each seed, the paper's seven 60 s "
              "outages, `ins-gnss-fusion run --seed S --outages config/outages_paper.yaml` with "
-             "`--aids`, `--filter ukf`, `--smooth`. a(x) is the paper's: the mean over the "
+             "`--aids`, `--filter ukf`, `--smooth`; 'receiver drift' adds `--params "
+             "config/turin_drift.yaml` (`gnss.pos_rw`, the receiver's position-error random "
+             "walk measured from its own fixes and velocities by `ins-gnss-fusion gnss-drift "
+             "--dataset bags/turin`, no reference). a(x) is the paper's: the mean over the "
              "outages of the RMS error from the outage start to T_OFF. The smoothed rows are "
              "**post-processing** (each epoch uses the data after it). Run time: the filter "
              "loop (the smoother's own pass for the smoothed rows) and its real-time factor, "
