@@ -479,12 +479,29 @@ def _convert_recording(args):
 
 
 # ----------------------------------------------------------------------------- calibrate
+def _new_output(path, force):
+    """``path`` as a Path; refused when it exists and not ``force``."""
+    out = Path(path)
+    if out.exists() and not force:
+        raise UsageError(f"--out {out}: exists (use --force to overwrite)")
+    return out
+
+
+def _write_params_file(out, head, values):
+    """A node parameters file: the comment lines ``head``, then ``values`` (validated)."""
+    import yaml
+    from . import config
+    config.validate(values)
+    body = yaml.safe_dump({"ins_gnss_fusion": {"ros__parameters": config.nest(values)}},
+                          sort_keys=False, default_flow_style=None)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(head) + "\n" + body, encoding="utf-8")
+
+
 def cmd_calibrate(args):
     from .data.bag_contract import BagError
     from .recording import calibrate_bag, calibration_report, write_params_yaml
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise UsageError(f"--out {out}: exists (use --force to overwrite)")
+    out = _new_output(args.out, args.force)
     try:
         cal = calibrate_bag(args.bag, imu_topic=args.imu_topic, fix_topic=args.fix_topic,
                             vel_topic=args.vel_topic, convention=args.convention,
@@ -500,13 +517,9 @@ def cmd_calibrate(args):
 
 def cmd_nhc_frame(args):
     """The NHC's frame and lever from a GNSS-aided solution, as a parameters file."""
-    import yaml
-    from . import config
     from .analysis.calibration import estimate_nhc_frame
     from .analysis.solution_io import read_solution
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise UsageError(f"--out {out}: exists (use --force to overwrite)")
+    out = _new_output(args.out, args.force)
     try:
         sol = read_solution(args.solution)
     except (OSError, ValueError, KeyError) as exc:
@@ -517,15 +530,11 @@ def cmd_nhc_frame(args):
                          f"faster than {args.min_speed:g} m/s: no NHC frame")
     values = {"aids.nhc_mount_rpy": [round(float(x), 5) for x in frame.rpy],
               "aids.nhc_lever": [round(float(x), 3) for x in frame.lever]}
-    config.validate(values)
     head = [f"# NHC frame from {args.solution} (ins-gnss-fusion nhc-frame; {frame.samples} "
             f"GNSS-aided rows faster than {args.min_speed:g} m/s)",
             f"# lateral velocity in that frame: {frame.lateral_rms:.3f} m/s RMS, "
             f"{frame.lateral_rms_lever:.3f} m/s with the lever (aids.nhc_std above it)"]
-    body = yaml.safe_dump({"ins_gnss_fusion": {"ros__parameters": config.nest(values)}},
-                          sort_keys=False, default_flow_style=None)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(head) + "\n" + body, encoding="utf-8")
+    _write_params_file(out, head, values)
     print("\n".join(h[2:] for h in head))
     print(f"aids.nhc_mount_rpy {values['aids.nhc_mount_rpy']} rad, aids.nhc_lever "
           f"{values['aids.nhc_lever']} m")
@@ -535,15 +544,11 @@ def cmd_nhc_frame(args):
 
 def cmd_gnss_drift(args):
     """The receiver's position-error random walk from its own fixes and velocities."""
-    import yaml
-    from . import config
     from .analysis.receiver_drift import receiver_drift
     from .data.bag_contract import BagError
     if (args.bag is None) == (args.dataset is None):
         raise UsageError("give a bag or --dataset DIR (one of them)")
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.force:
-        raise UsageError(f"--out {out}: exists (use --force to overwrite)")
+    out = _new_output(args.out, args.force) if args.out else None
     source = args.bag or args.dataset
     try:
         if args.bag is not None:
@@ -570,15 +575,10 @@ def cmd_gnss_drift(args):
                  "the lag; var / lag flat: a random walk)")
     print("\n".join(lines))
     if out is not None:
-        values = {"gnss.pos_rw": rw}
-        config.validate(values)
         head = [f"# gnss.pos_rw of {source}, measured by ins-gnss-fusion gnss-drift from the "
                 "receiver's own fixes and velocities", "# (no reference). A post-processing "
                 "setting: give it with --smooth to run or replay (--params)."]
-        body = yaml.safe_dump({"ins_gnss_fusion": {"ros__parameters": config.nest(values)}},
-                              sort_keys=False, default_flow_style=None)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text("\n".join(head) + "\n" + body, encoding="utf-8")
+        _write_params_file(out, head, {"gnss.pos_rw": rw})
         print(f"wrote {out}")
     return 0
 

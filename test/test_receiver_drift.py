@@ -68,6 +68,21 @@ def test_a_gap_in_the_fixes_breaks_the_sum_and_no_lag_spans_it():
     assert got["pairs"][-1] == ((1000 - 60) + (1500 - 60)) * 5
 
 
+def test_fixes_the_node_refuses_are_left_out():
+    # a fix without a solution (STATUS_NO_FIX) that reports garbage, as the node refuses it
+    data = _receiver(np.random.default_rng(5), np.array([0.08, 0.04, 0.12]), sigma=0.3,
+                     seconds=600.0)
+    plain = receiver_drift({k: v.copy() for k, v in data.items()})
+    bad = np.zeros(data["t"].size, dtype=bool)
+    bad[::7] = True
+    data["status"] = np.where(bad, -1, 0)
+    data["llh"][bad] += np.array([1e-4, -1e-4, 30.0])
+    got = receiver_drift(data)
+    np.testing.assert_allclose(got["psd_m2_s"], plain["psd_m2_s"], rtol=0.1)
+    data["status"][:] = 0                   # used, the garbage would dominate
+    assert np.all(receiver_drift(data)["var_m2"] > 10 * plain["var_m2"])
+
+
 def test_the_receiver_drift_refuses_what_it_cannot_measure():
     with pytest.raises(ValueError, match="fewer than three usable fixes"):
         receiver_drift({"t": np.array([0.0, 1.0]), "llh": np.zeros((2, 3)),

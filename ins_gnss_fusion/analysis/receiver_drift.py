@@ -24,6 +24,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ins_gnss_fusion.core import earth
+from ins_gnss_fusion.frames import fix_status_usable
 
 __all__ = ["LAGS_S", "MAX_STEP_S", "receiver_drift"]
 
@@ -61,6 +62,8 @@ def receiver_drift(gnss: Mapping[str, Any], lags: Sequence[float] = LAGS_S) -> d
         ``t`` (m,) s and ``llh`` (m, 3) rad/rad/m of the fixes; ``vel_n`` (k, 3) NED m/s
         with ``vel_t`` (k,) s (or at the fixes' own stamps when ``vel_t`` is absent): the
         ``gnss`` section of ``data.bag_read.read_bag_arrays``, or the Turin dataset's.
+        With ``status`` (m,), the fixes the node refuses are left out
+        (:func:`ins_gnss_fusion.frames.fix_status_usable`).
     lags : sequence of float
         The lags, s.
 
@@ -76,6 +79,8 @@ def receiver_drift(gnss: Mapping[str, Any], lags: Sequence[float] = LAGS_S) -> d
     t = np.asarray(gnss["t"], dtype=float).reshape(-1)
     llh = np.asarray(gnss["llh"], dtype=float).reshape(-1, 3)
     ok = np.isfinite(t) & np.all(np.isfinite(llh), axis=1)
+    if "status" in gnss:
+        ok &= fix_status_usable(np.asarray(gnss["status"]).reshape(-1))
     t, llh = t[ok], llh[ok]
     order = np.argsort(t, kind="stable")
     t, llh = t[order], llh[order]
