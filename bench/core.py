@@ -5,6 +5,11 @@ solution, metrics and figures), its real-time factor, and the cost of one IMU st
 filter (microseconds), split into mechanization only, filter without GNSS, and the full
 loop. Target: the whole 1260 s drive in under 12.6 s (100x real time).
 
+Then where the loop's time goes: the same loop with the EKF's numerics taken out (its
+``predict`` only moves the clock: no mechanization, no covariance), and with its updates
+taken out too. What is left is the cost of the layers around the filter (vehicle inputs,
+time ordering and history, output rows), the floor of any speed-up of the numerics.
+
     .venv/bin/python bench/core.py [--repeat N]
 """
 import argparse
@@ -74,6 +79,39 @@ def main():
     print(f"  filter with GNSS and outages {res.wall_time / n * 1e6:6.1f} us "
           f"({res.stats.applied.get('gnss_pos', 0)} updates; loop {res.wall_time:.2f} s, "
           f"run_offline {full:.2f} s)")
+    clock_only = _loop_without_numerics(ds, imu, synth, sched, params, updates=True)
+    layers = _loop_without_numerics(ds, imu, synth, sched, params, updates=False)
+    print("where the loop's time goes (the same loop, the EKF's numerics taken out):")
+    print(f"  without mechanization and covariance   {clock_only / n * 1e6:6.1f} us "
+          f"({duration / clock_only:.0f}x real time)")
+    print(f"  and without the updates (layers, rows)  {layers / n * 1e6:6.1f} us "
+          f"({duration / layers:.0f}x real time)")
+    print(f"  150x real time needs under {duration / 150 / n * 1e6:.1f} us per IMU step")
+
+
+def _loop_without_numerics(ds, imu, synth, sched, params, updates):
+    """The loop time of ``run_offline`` with an EKF whose ``predict`` only moves its clock
+    (and, without ``updates``, whose updates apply nothing): the cost of everything but the
+    filter's numerics."""
+    from ins_gnss_fusion import fusion
+    from ins_gnss_fusion.cli import run_offline
+    from ins_gnss_fusion.core.error_state_ekf import ErrorStateEkf
+    from ins_gnss_fusion.core.estimator import KindOutcome
+
+    class ClockOnly(ErrorStateEkf):
+        def predict(self, t_to, gyro, accel):
+            self.t = t_to
+            self._rate = tuple(gyro)
+
+        if not updates:
+            def update(self, measurements):
+                return [KindOutcome(m.kind, "applied", 0.0) for m in measurements]
+
+    fusion.ErrorStateEkf = ClockOnly
+    try:
+        return run_offline(ds, imu, synth, sched, params, 10.0).wall_time
+    finally:
+        fusion.ErrorStateEkf = ErrorStateEkf
 
 
 if __name__ == "__main__":
