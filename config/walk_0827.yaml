@@ -1,9 +1,9 @@
-# The walk of bags/walk_0827: `ins-gnss-fusion calibrate` of its imported bag (below, as
-# written), plus one line by hand: init.heading_speed 0.8 m/s (a walk never reaches the default
-# 3 m/s at which the GNSS course gives the heading). Commands: README, 'Your own vehicle'.
-# ins_gnss_fusion parameters calibrated from /tmp/w2/bag
+# The walk of bags/walk_0827: `ins-gnss-fusion calibrate` of its imported bag, as written
+# (it sets init.heading_speed 0.8 m/s itself: a walk never reaches the default 3 m/s at which
+# the GNSS course gives the heading). Commands: README, 'Your own vehicle'.
+# ins_gnss_fusion parameters calibrated from /tmp/walk/bag
 # (ins_gnss_fusion.recording.calibrate_bag); SI units, vehicle FRD, angles rad.
-# determined: imu.mount_rpy, imu.gyro_bias, imu.accel_bias, imu.gyro_arw, imu.accel_vrw, imu.gyro_turn_on_std, imu.accel_turn_on_std
+# determined: imu.mount_rpy, imu.gyro_bias, imu.accel_bias, imu.gyro_arw, imu.accel_vrw, imu.gyro_turn_on_std, imu.accel_turn_on_std, init.heading_speed
 # not determined:
 #   imu.mount_rpy yaw: mounting yaw: weak fit (0.45), not used; roll and pitch from the level at rest, yaw that of the gravity axis (a right-angle rotation)
 #   imu.accel_bias horizontal: accelerometer bias: at one attitude only |f| - g along the vertical is observable (bias and scale factor alike); the horizontal components are indistinguishable from the level
@@ -15,37 +15,16 @@
 #   imu.time_offset: estimate -0.349 s (heading increments against the GNSS course) not written: it assumes the IMU turns with the course, and the mounting yaw was not determined; check it with a replay
 # note: gyro bias: the horizontal Earth rate (OMEGA_IE cos(lat)) stays in it; its direction in the sensor frame needs the heading
 # note: turn-on sigmas: residual after calibration over 28.9 s at rest (white noise of the mean, bias change between standstills, Earth rate left in the gyro bias, gravity model); horizontal accelerometer: the generic default 0.1 m/s^2 (not observable at one attitude); valid for this recording's power-on
+# note: init.heading_speed 0.8 m/s: the GNSS speed stays below the default 3 m/s (at most 1.8 m/s); 10 times the receiver's velocity sigma (0.071 m/s)
 ins_gnss_fusion:
   ros__parameters:
     imu_convention: flu
     imu:
-      gyro_bias:
-      - 0.0013336084693070008
-      - 0.0023533359128485956
-      - -0.003196921376005466
-      accel_bias:
-      - 0.0
-      - 0.0
-      - -0.11701142514339938
-      gyro_arw:
-      - 0.00023836591114935482
-      - 0.0003212257765506977
-      - 7.595781421535134e-05
-      accel_vrw:
-      - 0.0018876017073685928
-      - 0.0026141102966951275
-      - 0.002586888983727624
-      mount_rpy:
-      - -0.029230323216974483
-      - -0.0016893518725171193
-      - 2.4691914614762254e-05
-      gyro_turn_on_std:
-      - 0.0005268921207615839
-      - 0.000344611969776638
-      - 0.0005405748570840608
-      accel_turn_on_std:
-      - 0.1
-      - 0.10000000000000003
-      - 0.01094019521086796
-    init:
-      heading_speed: 0.8
+      gyro_bias: [0.0013336084693070008, 0.0023533359128485956, -0.003196921376005466]
+      accel_bias: [0.0, 0.0, -0.11701142514339938]
+      gyro_arw: [0.00023836591114935482, 0.0003212257765506977, 7.595781421535134e-05]
+      accel_vrw: [0.0018876017073685928, 0.0026141102966951275, 0.002586888983727624]
+      mount_rpy: [-0.029230323216974483, -0.0016893518725171193, 2.4691914614762254e-05]
+      gyro_turn_on_std: [0.0005268921207615839, 0.000344611969776638, 0.0005405748570840608]
+      accel_turn_on_std: [0.1, 0.10000000000000003, 0.01094019521086796]
+    init: {heading_speed: 0.8}

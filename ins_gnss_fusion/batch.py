@@ -178,8 +178,10 @@ def solve_pair(pair, out):
     result, nis = offline_run(arrays, values, schedule, t_first, pair.output_rate)
     sol = result.solution
     if not len(sol["t"]):
-        raise BatchError(f"the filter gave no solution (init {init}: "
-                         f"{'it never initialized' if init == 'auto' else 'no IMU after t0'})")
+        state = result.extras.get("engine_state", "")
+        why = (f"it never initialized: {state.removeprefix('initializing: ')}"
+               if init == "auto" else "no IMU after t0")
+        raise BatchError(f"the filter gave no solution (init {init}: {why})")
     imu_t = arrays["imu"]["t"]
     params = config.validate(values)
     meta = {"mode": "batch: the offline run of a bag (no ROS graph)",
@@ -586,14 +588,46 @@ def _pairs_of(args, usage_error):
     try:
         bags = find_bags(args.bags)
         for p in args.params or []:
-            config.load_params_file(p)
+            try:
+                config.validate(config.load_params_file(p))
+            except ValueError as exc:
+                msg = str(exc)
+                raise ValueError(msg if msg.startswith(str(p)) else f"{p}: {msg}") from None
         if args.outages:
             load_outages(args.outages)
+        _check_topics(bags, (args.imu_topic, args.fix_topic, args.vel_topic))
     except ValueError as exc:
         raise usage_error(str(exc)) from None
     return make_pairs(bags, args.params or [], args.outages, out, args.init,
                       (args.imu_topic, args.fix_topic, args.vel_topic), args.output_rate,
                       args.figures)
+
+
+def _check_topics(bags, topics):
+    """ValueError when no bag that can be opened has the IMU topic and one of the GNSS
+    topics (a topic named wrong for the whole batch; the bags' metadata only, before any
+    pair starts). A bag that cannot be opened, or one without them among others that have
+    them, fails alone as its pairs run."""
+    from .data.bag_contract import BagError
+    from .data.bag_read import missing_topic, open_reader
+    imu_topic, fix_topic, vel_topic = topics
+    problem = ""
+    for bag in bags:
+        try:
+            reader = open_reader(bag)
+        except (BagError, OSError):
+            continue
+        try:
+            inventory = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+        finally:
+            reader.close()
+        problem = missing_topic(bag, inventory, "IMU", imu_topic, "--imu-topic")
+        if not problem and fix_topic not in inventory and vel_topic not in inventory:
+            problem = missing_topic(bag, inventory, "fix", fix_topic, "--fix-topic")
+        if not problem:
+            return
+    if problem:
+        raise ValueError(problem + (" (and in every other bag)" if len(bags) > 1 else ""))
 
 
 class _client:

@@ -1,4 +1,5 @@
-"""The ``ins-gnss-fusion`` command: convert, run, replay, evaluate, demo.
+"""The ``ins-gnss-fusion`` command: convert, calibrate, nhc-frame, gnss-drift, run, replay, batch,
+evaluate, demo.
 
 Bad arguments or unreadable inputs print one line on stderr and exit with status 2 before
 anything is written; an existing output is never overwritten without ``--force``.
@@ -53,6 +54,15 @@ def _about(path, exc):
     """``'<path>: <error>'``, the path once (the bag readers' errors name it already)."""
     text = str(exc)
     return text if text.startswith(str(path)) else f"{path}: {text}"
+
+
+def _default_dataset():
+    """``bags/turin`` of the working directory, else of the source tree the package runs
+    from (a command started outside the repository), else ``bags/turin`` (refused then,
+    with its name)."""
+    here = Path("bags/turin")
+    tree = Path(__file__).resolve().parents[1] / "bags" / "turin"
+    return str(tree) if not here.is_dir() and tree.is_dir() else str(here)
 
 
 def _prepare_out_dir(path, force):
@@ -395,7 +405,7 @@ def _evaluate_on_bag(args, sol, out):
             "command": " ".join(sys.argv), "params_file": args.params}
     out.mkdir(parents=True, exist_ok=True)
     metrics = _bag_report(out, sol, arrays, schedule, t_first, params.gnss.lever_arm_b, meta)
-    _print_gnss_summary(metrics, out)
+    _print_gnss_summary(metrics, out, solution=False)
     return 0
 
 
@@ -501,6 +511,8 @@ def _write_params_file(out, head, values):
 def cmd_calibrate(args):
     from .data.bag_contract import BagError
     from .recording import calibrate_bag, calibration_report, write_params_yaml
+    if not args.min_standstill > 0:
+        raise UsageError("--min-standstill must be positive (s)")
     out = _new_output(args.out, args.force)
     try:
         cal = calibrate_bag(args.bag, imu_topic=args.imu_topic, fix_topic=args.fix_topic,
@@ -519,6 +531,8 @@ def cmd_nhc_frame(args):
     """The NHC's frame and lever from a GNSS-aided solution, as a parameters file."""
     from .analysis.calibration import estimate_nhc_frame
     from .analysis.solution_io import read_solution
+    if not args.min_speed >= 0:
+        raise UsageError("--min-speed must be 0 or more (m/s)")
     out = _new_output(args.out, args.force)
     try:
         sol = read_solution(args.solution)
@@ -553,8 +567,15 @@ def cmd_gnss_drift(args):
     try:
         if args.bag is not None:
             from .data.bag_read import read_bag_arrays
-            gnss = read_bag_arrays(args.bag, fix_topic=args.fix_topic,
-                                   vel_topic=args.vel_topic)["gnss"]
+            from .data.bag_read import missing_topic
+            arrays = read_bag_arrays(args.bag, fix_topic=args.fix_topic,
+                                     vel_topic=args.vel_topic)
+            for role, topic, option in (("fix", args.fix_topic, "--fix-topic"),
+                                        ("velocity", args.vel_topic, "--vel-topic")):
+                problem = missing_topic(args.bag, arrays["topics"], role, topic, option)
+                if problem:
+                    raise UsageError(problem + " (gnss-drift needs both)")
+            gnss = arrays["gnss"]
         else:
             from .data.turin import load_dataset
             g = load_dataset(args.dataset).gnss
@@ -577,7 +598,8 @@ def cmd_gnss_drift(args):
     if out is not None:
         head = [f"# gnss.pos_rw of {source}, measured by ins-gnss-fusion gnss-drift from the "
                 "receiver's own fixes and velocities", "# (no reference). A post-processing "
-                "setting: give it with --smooth to run or replay (--params)."]
+                "setting (run or replay --smooth): --params takes one file, so copy the line",
+                "# into your parameters file (e.g. the one calibrate wrote)."]
         _write_params_file(out, head, {"gnss.pos_rw": rw})
         print(f"wrote {out}")
     return 0
@@ -592,6 +614,8 @@ def cmd_replay(args):
     bag = Path(args.bag)
     if not bag.exists():
         raise UsageError(f"{bag}: no such bag")
+    if not args.output_rate > 0:
+        raise UsageError("--output-rate must be positive (Hz)")
     rate = args.rate
     if rate != "max":
         try:
@@ -622,6 +646,17 @@ def cmd_replay(args):
                          f"(--fix-topic, --vel-topic)")
     has_truth = bool(arrays["truth"])
     init = args.init or ("truth" if has_truth else "auto")
+    from .data.bag_read import static_mount
+    from .replay import replay_values
+    tf = static_mount(bag, topics[0])
+    try:                # the node's parameters, refused here before anything is made
+        replay_values(arrays, args.params, init, args.output_rate,
+                      None if tf is None else tf[0])
+    except ValueError as exc:
+        raise UsageError(f"{args.params or bag}: {exc}") from None
+    from .replay import is_turin_bag
+    # a Turin bag is scored against the dataset's reference: refused now if it is missing
+    dataset = _load_dataset(args) if is_turin_bag(arrays) else None
     if args.force and out.is_dir():
         clear_outputs(out)
     t_start = time.perf_counter()
@@ -634,26 +669,29 @@ def cmd_replay(args):
         return 1
     sol = odometry_bag_to_solution(rep["output_bag"])
     if len(sol["t"]) < 2:
+        log_file = out / "logs" / "fusion_node.log"
+        why = "no IMU after t0"
+        if init == "auto":
+            waiting = _last_initializing(log_file)
+            why = "it never initialized from the bag" + (f": {waiting}" if waiting else "")
         print(f"ins-gnss-fusion replay: error: the fusion node gave {len(sol['t'])} solution "
-              f"rows, nothing to evaluate (init {init}: "
-              f"{'it never initialized from the bag' if init == 'auto' else 'no IMU after t0'}"
-              f"); see {out / 'logs' / 'fusion_node.log'}", file=sys.stderr)
+              f"rows, nothing to evaluate (init {init}: {why}); see {log_file}",
+              file=sys.stderr)
         return 1
     t_first = rep["t_first_imu"]
     _graph_gnss_on(sol, rep["output_bag"], schedule, t_first)
     wall = time.perf_counter() - t_start
     duration = float(arrays["imu"]["t"][-1] - arrays["imu"]["t"][0])
     from . import config
-    from .replay import compare_solutions, is_turin_bag, offline_run, outages_not_aided
+    from .replay import compare_solutions, offline_run, outages_not_aided
     offline = offline_run(arrays, rep["node_params"], schedule, t_first, args.output_rate,
                           record=args.smooth)
     # gnss_on as in the graph's rows (off inside the outages): the smoothed rows keep it
     outages_not_aided(offline.solution, schedule, t_first)
     smoothed = _smooth(offline, "replay") if args.smooth else None
-    if not is_turin_bag(arrays):
+    if dataset is None:
         return _report_generic_replay(args, out, sol, arrays, rep, schedule, offline.solution,
                                       init, wall, duration, smoothed)
-    dataset = _load_dataset(args)
     custom = arrays.get("custom") or {}
     meta = {"mode": "replay through the ROS 2 graph",
             "filter": config.validate(rep["node_params"])["filter.type"], "bag": str(bag),
@@ -689,6 +727,19 @@ def cmd_replay(args):
         from . import smoothing
         smoothing.write_outputs(out, smoothed, metrics, dataset, schedule, t_first, extras)
     return 0
+
+
+def _last_initializing(log_file):
+    """What the node's last 'initializing: ...' diagnostics line says it waits for, or ''."""
+    try:
+        lines = Path(log_file).read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return ""
+    marker = "initializing: "
+    for line in reversed(lines):
+        if marker in line:
+            return line.split(marker, 1)[1].strip()
+    return ""
 
 
 def _graph_gnss_on(sol, output_bag, schedule, t_first):
@@ -732,8 +783,11 @@ def _print_graph_summary(rep, duration):
               f"{cmp_['max_attitude_diff_rad']:.2e} rad")
 
 
-def _print_gnss_summary(metrics, out):
-    print(f"wrote {out}/solution.csv, report.md, metrics.json and "
+def _print_gnss_summary(metrics, out, solution=True):
+    """The figures of a solution against a bag's GNSS, after the files written (``solution``:
+    a solution.csv among them)."""
+    files = "solution.csv, report.md" if solution else "report.md"
+    print(f"wrote {out}/{files}, metrics.json and "
           f"{len(list(Path(out).glob('*.png')))} figures")
     res = metrics.get("position_residuals") or {}
     if res.get("horizontal_rms_m") is not None:
@@ -742,11 +796,16 @@ def _print_gnss_summary(metrics, out):
               f"(receiver's stated sigma {res['stated_horizontal_sigma_median_m']:.3f} m)")
     drift = metrics.get("outage_drift") or {}
     for o in drift.get("outages") or []:
+        last = o.get("last_horizontal_m")
+        if last is None or last != last:
+            print(f"warning: outage {o['index']} ({o['duration_s']:.0f} s) withheld no fix "
+                  f"(it lies outside the bag's GNSS, or its time_reference is not that of "
+                  f"its figures): no drift figure for it", file=sys.stderr)
+            continue
         cells = ", ".join(f"{t:g} s {d:.2f} m" for t, d in zip(drift["drift_times_s"],
                                                               o["horizontal_at_m"]) if d is not None)
         print(f"outage {o['index']} ({o['duration_s']:.0f} s), horizontal distance from the "
-              f"withheld fixes: {cells}; {o['last_horizontal_m']:.2f} m at "
-              f"{o['last_tau_s']:.1f} s")
+              f"withheld fixes: {cells}; {last:.2f} m at {o['last_tau_s']:.1f} s")
     truth = metrics.get("truth") or {}
     acc = truth.get("gnss_on") or {}
     if acc.get("n_samples"):
@@ -851,7 +910,7 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp, imu=True):
-        sp.add_argument("--dataset", default="bags/turin", help="dataset directory")
+        sp.add_argument("--dataset", default=_default_dataset(), help="dataset directory")
         if imu:
             sp.add_argument("--imu", default=None,
                             help="NaveGo-format ekinox_imu.mat to use instead of synthesizing")
@@ -895,9 +954,11 @@ def build_parser():
     k = sub.add_parser("calibrate", help="a parameters file from a standstill in a bag")
     k.add_argument("bag")
     k.add_argument("--out", required=True, help="parameters YAML to write")
-    k.add_argument("--imu-topic", default="/imu/data")
-    k.add_argument("--fix-topic", default="/gnss/fix_raw")
-    k.add_argument("--vel-topic", default="/gnss/vel_raw")
+    k.add_argument("--imu-topic", default="/imu/data", help="the bag's sensor_msgs/Imu topic")
+    k.add_argument("--fix-topic", default="/gnss/fix_raw",
+                   help="its NavSatFix topic (optional: latitude, level gravity)")
+    k.add_argument("--vel-topic", default="/gnss/vel_raw",
+                   help="its GNSS velocity topic (optional: speed witness, mounting, offset)")
     k.add_argument("--convention", choices=("flu", "frd"), default="flu",
                    help="the IMU message axes (imu_convention)")
     k.add_argument("--min-standstill", type=float, default=2.0,
@@ -930,7 +991,7 @@ def build_parser():
     p_.add_argument("--rate", default="max", help="playback rate factor, or max (lossless)")
     p_.add_argument("--params", default=None, help="fusion node parameters YAML")
     p_.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
-    p_.add_argument("--dataset", default="bags/turin", help="dataset with the reference "
+    p_.add_argument("--dataset", default=_default_dataset(), help="dataset with the reference "
                     "(a bag converted from Turin)")
     p_.add_argument("--init", choices=("auto", "truth"), default=None,
                     help="auto: the node initializes itself from the bag (the default when "
@@ -950,7 +1011,7 @@ def build_parser():
 
     d = sub.add_parser("demo", help="convert Turin, replay it through the graph with the "
                                     "paper's outages, evaluate (make demo)")
-    d.add_argument("--dataset", default="bags/turin")
+    d.add_argument("--dataset", default=_default_dataset())
     d.add_argument("--bag", default="bags/turin_bag", help="where the converted bag goes")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--outages", default="config/outages_paper.yaml")

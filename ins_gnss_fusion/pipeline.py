@@ -135,7 +135,9 @@ def run_engine(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, p
     wall = time.perf_counter() - start
     arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
     sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
-    return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t))
+    # engine_state: 'running', or what an engine still initializing waits for
+    return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t),
+                     {"engine_state": engine.state})
 
 
 def _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress):

@@ -74,11 +74,11 @@ from . import config
 from .analysis.calibration import Calibration, calibrate, to_parameters
 from .core.earth import OMEGA_IE
 from .data.bag_contract import TOPIC_FIX, TOPIC_IMU, TOPIC_VEL, BagError
-from .data.bag_read import read_bag_arrays
+from .data.bag_read import ROLE_TYPES, missing_topic, read_bag_arrays, static_mount
 from .data.bag_write import BagWriteResult, FixSeries, ImuSeries, VelocitySeries, write_bag
 from .data.imu_csv import ImuColumns, read_imu_csv
 from .data.rtklib import read_pos
-from .frames import FLU_FRD, mount_rpy
+from .frames import FLU_FRD, mount_matrix, mount_rpy
 
 __all__ = ["BagCalibration", "load_columns", "import_recording", "calibrate_bag",
            "write_params_yaml", "calibration_report", "NAVSAT_STATUS_FROM_Q"]
@@ -248,6 +248,7 @@ def import_recording(pos_path, imu_csv_path, columns, out, *, storage="mcap",
     _refuse_existing(Path(out), force)
     pos = read_pos(pos_file)
     rec = read_imu_csv(imu_file, cols)
+    _check_overlap(rec.t, pos.t, imu_file, pos_file)
     zero = np.zeros((3, 3))
     imu = ImuSeries(t=rec.t, gyro=rec.gyro @ FLU_FRD, accel=rec.accel @ FLU_FRD,
                     gyro_cov=zero, accel_cov=zero, frame_id="imu_link")
@@ -260,6 +261,15 @@ def import_recording(pos_path, imu_csv_path, columns, out, *, storage="mcap",
     custom = _custom_data(pos, rec, cols, _file_info(pos_file), _file_info(imu_file))
     return write_bag(out, imu, fixes, velocities, None, custom_data=custom, storage=storage,
                      progress=progress, force=force)
+
+
+def _check_overlap(imu_t, gnss_t, imu_file, pos_file):
+    """ValueError when the IMU and the GNSS stamps share no second (the column map's time
+    base or offset given wrong: a bag of both would never fuse)."""
+    if len(imu_t) and len(gnss_t) and (imu_t[-1] < gnss_t[0] or gnss_t[-1] < imu_t[0]):
+        raise ValueError(f"{imu_file} ({imu_t[0]:.3f}-{imu_t[-1]:.3f} s) and {pos_file} "
+                         f"({gnss_t[0]:.3f}-{gnss_t[-1]:.3f} s) do not overlap in time: check "
+                         f"the column map's time (unit, offset, time base)")
 
 
 def _refuse_existing(out: Path, force: bool):
@@ -413,10 +423,22 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     """
     if convention not in ("flu", "frd"):
         raise ValueError(f"convention must be 'flu' or 'frd', got {convention!r}")
+    if not (min_standstill > 0.0 and math.isfinite(min_standstill)):
+        raise ValueError(f"min_standstill must be a positive number of seconds, got "
+                         f"{min_standstill}")
     arrays = read_bag_arrays(bag, imu_topic=imu_topic, fix_topic=fix_topic, vel_topic=vel_topic)
     imu, gnss = arrays["imu"], arrays["gnss"]
     if not imu or len(imu["t"]) == 0:
-        raise BagError(f"{bag}: no IMU messages on {imu_topic}")
+        raise BagError(missing_topic(bag, arrays["topics"], "IMU", imu_topic, "--imu-topic")
+                       or f"{bag}: no IMU messages on {imu_topic}")
+    # the GNSS is optional, but a GNSS topic named wrong (the bag has others of its type)
+    # would quietly calibrate without it
+    inventory = arrays["topics"]
+    for role, topic, option in (("fix", fix_topic, "--fix-topic"),
+                                ("velocity", vel_topic, "--vel-topic")):
+        if topic not in inventory and any(msgtype in ROLE_TYPES[role]
+                                          for msgtype, _ in inventory.values()):
+            raise BagError(missing_topic(bag, inventory, role, topic, option))
     t = imu["t"]
     gyro, accel = _imu_view(imu, convention)
     lat, h = _first_fix(gnss)
@@ -425,6 +447,18 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
         vel_t = vel = None
     cal = calibrate(t, gyro, accel, vel_t, vel, lat=lat, h=h, min_duration=min_standstill)
     mat_bs, mount_missing = _mounting(cal)
+    tf_note = []
+    tf = static_mount(bag, imu_topic)
+    if tf is not None and mount_missing:
+        # the bag states its mounting (what a replay takes when the parameters give none):
+        # taken whole rather than written over with one whose yaw is not determined
+        level = mount_rpy(mat_bs, convention)
+        mat_bs = mount_matrix(tf[0], convention)
+        mount_missing = []
+        tf_note = [f"imu.mount_rpy: the bag's /tf_static {tf[1]} -> {tf[2]} "
+                   f"({_vec(np.degrees(tf[0]), fmt='{:.2f}')} deg), the mounting yaw not being "
+                   f"determined here (the level at rest alone gives roll, pitch "
+                   f"{math.degrees(level[0]):.2f}, {math.degrees(level[1]):.2f} deg)"]
     values = {"imu_convention": convention}
     values.update({k: _rounded_zero(x) for k, x in to_parameters(cal, mat_bs=mat_bs).items()})
     values["imu.mount_rpy"] = [float(a) for a in mount_rpy(mat_bs, convention)]
@@ -436,6 +470,15 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     turn_on, rule = _turn_on_stds(cal, t, accel, mat_bs, lat)
     values.update(turn_on)
     determined, missing = _bookkeeping(cal, values, lat)
+    if not determined:
+        raise ValueError(_nothing_determined(cal, accel, min_standstill))
+    speed, speed_note = _heading_speed(gnss)
+    if speed is not None:
+        values["init.heading_speed"] = speed
+        determined.append("init.heading_speed")
+    if speed_note:
+        rule = rule + [speed_note]
+    rule = tf_note + rule
     if cal.time_offset is not None and mount_missing:
         missing = [m for m in missing if m[0] != "imu.time_offset"] + [(
             "imu.time_offset", f"estimate {cal.time_offset.offset:+.3f} s (heading increments "
@@ -446,6 +489,50 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
                           mat_bs=np.asarray(mat_bs, dtype=float),
                           notes=[n for n in cal.undetermined if _is_caveat(n)] + rule,
                           source=os.fspath(bag), t_first=float(t[0]))
+
+
+#: velocity epochs above ``init.heading_speed`` a bag needs for the auto initialization
+HEADING_EPOCHS = 10
+#: the heading speed proposed for a slow platform: this many times the receiver's median
+#: horizontal velocity sigma (a course sigma of about 0.1 rad), at least HEADING_SPEED_MIN
+HEADING_SIGMAS = 10.0
+HEADING_SPEED_MIN = 0.5
+
+
+def _heading_speed(gnss):
+    """``init.heading_speed`` for a bag whose GNSS speed rarely reaches the default (a walk,
+    a slow robot): ``(value or None, note or '')``. None keeps the default: the bag has
+    HEADING_EPOCHS velocity epochs above it, or no velocities at all."""
+    vel = gnss.get("vel_n")
+    if vel is None or len(vel) == 0:
+        return None, ""
+    default = config.BY_NAME["init.heading_speed"].default
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    if np.count_nonzero(speed > default) >= HEADING_EPOCHS:
+        return None, ""
+    sigma = np.hypot(gnss["std_vel_ned"][:, 0], gnss["std_vel_ned"][:, 1])
+    sigma = float(np.median(sigma[np.isfinite(sigma)])) if np.isfinite(sigma).any() else 0.0
+    value = max(math.ceil(HEADING_SIGMAS * sigma * 10.0) / 10.0, HEADING_SPEED_MIN)
+    top = float(np.max(speed))
+    if value >= default or np.count_nonzero(speed > value) < HEADING_EPOCHS:
+        return None, (f"init.heading_speed: the GNSS speed reaches {top:.1f} m/s at most, "
+                      f"too slow for a course heading (needs {value:.1f} m/s); the auto "
+                      f"initialization will wait: start it from parameters (initial_state.mode)")
+    return value, (f"init.heading_speed {value:.1f} m/s: the GNSS speed stays below the "
+                   f"default {default:g} m/s (at most {top:.1f} m/s); {HEADING_SIGMAS:g} times "
+                   f"the receiver's velocity sigma ({sigma:.3f} m/s)")
+
+
+def _nothing_determined(cal: Calibration, accel, min_standstill) -> str:
+    """Why a calibration found nothing to write, with a hint when the accelerometer's
+    magnitude is not gravity's (a unit given wrong)."""
+    g = float(np.median(np.linalg.norm(accel, axis=1)))
+    hint = ""
+    if not 5.0 < g < 15.0:
+        hint = (f"; the accelerometer reads {g:.3g} m/s^2 at the median, not about 9.8: "
+                f"check its unit")
+    return (f"nothing to calibrate: no standstill of {min_standstill:g} s or more "
+            f"(--min-standstill) and no mounting fit{hint}")
 
 
 def _is_caveat(note: str) -> bool:

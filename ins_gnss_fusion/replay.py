@@ -391,23 +391,22 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
     (:func:`replay_values`); ``topics``: the bag's IMU, fix and velocity topics (played
     under the graph's names /imu/data, /gnss/fix_raw, /gnss/vel_raw).
     """
-    from .data.bag_read import read_bag_arrays
+    from .data.bag_read import read_bag_arrays, static_mount
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     if arrays is None:
         arrays = read_bag_arrays(bag, imu_topic=topics[0], fix_topic=topics[1],
                                  vel_topic=topics[2])
     t_first = float(arrays["imu"]["t"][0])
-    from .data.bag_read import static_mount
     tf = static_mount(bag, topics[0])
-    if tf is not None:
-        log(f"replay: {tf[1]} -> {tf[2]} in the bag's /tf_static: imu.mount_rpy "
-            f"{np.degrees(tf[0]).round(2).tolist()} deg (unless the parameters give it)")
     try:
         values = replay_values(arrays, params_file, init, output_rate,
                                None if tf is None else tf[0])
     except ValueError as exc:
         raise ReplayError(str(exc)) from None
+    if tf is not None:
+        log(f"replay: {tf[1]} -> {tf[2]} in the bag's /tf_static: imu.mount_rpy "
+            f"{np.degrees(tf[0]).round(2).tolist()} deg (unless the parameters give it)")
+    out.mkdir(parents=True, exist_ok=True)     # (after the checks: nothing made for bad input)
     present = [(b, name) for b, name in zip(topics, GRAPH_TOPICS) if b in arrays["topics"]]
     env = ros_env()
     node_yaml = _params_file(out / "fusion_node.params.yaml", "ins_gnss_fusion", values)

@@ -119,3 +119,22 @@ def test_force_replaces_our_outputs_and_nothing_else(tmp_path):
     assert (out / "notes.txt").read_text() == "mine"
     assert (out / "sub" / "data.bin").read_bytes() == b"\0\1"
     assert read_solution(out / "solution.csv")["t"].size > 1000
+
+
+def test_the_nodes_last_initializing_line_is_the_reason(tmp_path):
+    log = tmp_path / "fusion_node.log"
+    log.write_text("[INFO] [1.0] [ins_gnss_fusion]: started\n"
+                   "[WARN] [2.0] [ins_gnss_fusion]: diagnostics: initializing: waiting for the "
+                   "first fix\n"
+                   "[WARN] [3.0] [ins_gnss_fusion]: diagnostics: initializing: waiting for "
+                   "speed > 3 m/s for heading (now 1.3 m/s)\n[INFO] [4.0] [x]: done\n")
+    assert cli._last_initializing(log) == "waiting for speed > 3 m/s for heading (now 1.3 m/s)"
+    assert cli._last_initializing(tmp_path / "missing.log") == ""
+
+
+def test_the_dataset_default_is_found_outside_the_repository(tmp_path, monkeypatch):
+    repo_dataset = (cli.Path(cli.__file__).resolve().parents[1] / "bags" / "turin")
+    monkeypatch.chdir(tmp_path)                      # no bags/turin here
+    assert cli._default_dataset() == str(repo_dataset)
+    (tmp_path / "bags" / "turin").mkdir(parents=True)
+    assert cli._default_dataset() == "bags/turin"    # the working directory's comes first

@@ -449,8 +449,11 @@ def test_a_damaged_bag_gives_one_line_and_status_2(bags, bag, words, command, tm
     out = tmp_path / "out"
     argv = ([command, str(bags / bag), "--out", str(out)] if command == "replay" else
             [command, str(bags / bag), "--out", str(out) + ".yaml"])
-    if command == "calibrate" and bag in ("empty", "no_imu"):
+    if command == "calibrate" and bag == "empty":
         words = "no IMU messages on /imu/data"
+    if command == "calibrate" and bag == "no_imu":
+        words = "no IMU topic /imu/data (--imu-topic); it has no IMU topic; its topics: " \
+                "/gnss/fix_raw"
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0], err

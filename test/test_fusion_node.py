@@ -670,6 +670,18 @@ def test_invalid_parameter_at_start_up_exits_with_one_clear_line(arg, words):
     assert all(w in err[0] for w in words), err[0]
 
 
+@pytest.mark.parametrize("content", [None, "ins_gnss_fusion: [1, 2\n"])
+def test_a_missing_or_malformed_parameters_file_is_one_line(tmp_path, content):
+    path = tmp_path / "params.yaml"
+    if content is not None:
+        path.write_text(content)
+    r = _run_node("--params-file", str(path))
+    assert r.returncode == 1, (r.returncode, r.stderr)
+    err = [line for line in (r.stderr + r.stdout).splitlines() if "[ins_gnss_fusion]" in line]
+    assert len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "cannot start" in err[0] and "params file" in err[0] and str(path) in err[0]
+
+
 def test_invalid_parameter_at_run_time_is_refused(ros, drive):
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter

@@ -9,7 +9,8 @@ from ins_gnss_fusion import config
 from ins_gnss_fusion.core.earth import OMEGA_IE
 from ins_gnss_fusion.data.bag_contract import TOPIC_IMU, BagError
 from ins_gnss_fusion.data.bag_read import iter_bag, read_bag_arrays
-from ins_gnss_fusion.data.bag_write import FixSeries, ImuSeries, VelocitySeries, write_bag
+from ins_gnss_fusion.data.bag_write import (FixSeries, ImuSeries, StaticTransform,
+                                             VelocitySeries, write_bag)
 from ins_gnss_fusion.data.cdr import typestore
 from ins_gnss_fusion.data.imu_csv import read_imu_csv
 from ins_gnss_fusion.data.rtklib import read_pos
@@ -146,6 +147,15 @@ def test_malformed_column_file_and_missing_files(tmp_path):
     assert not (tmp_path / "bag").exists()             # nothing written
 
 
+def test_imu_and_gnss_that_never_overlap_are_refused(tmp_path):
+    # the column map's time offset given in the wrong base: 1e5 s away from the fixes
+    shifted = dict(NOTICE_MAP, time={"column": 0, "unit": "s", "offset": 100000.0})
+    with pytest.raises(ValueError) as excinfo:
+        import_recording(POS, CSV, shifted, tmp_path / "bag")
+    assert "do not overlap in time" in one_line_error(excinfo)
+    assert not (tmp_path / "bag").exists()
+
+
 def test_existing_bag_is_refused_without_force(walk_bag):
     out, _ = walk_bag
     with pytest.raises(BagError, match="refusing to overwrite"):
@@ -261,12 +271,17 @@ def _drive(t, still):
     return speed, heading, rate
 
 
-def synthetic_bag(path, mount_flu, gyro_bias_u, late, seed=0, still=20.0, drive=100.0):
+def synthetic_bag(path, mount_flu, gyro_bias_u, late, seed=0, still=20.0, drive=100.0,
+                  velocities=True, speed_scale=1.0, tf_rpy=None):
     """A bag of a car with an IMU mounted ``mount_flu`` (imu.mount_rpy, flu, rad) whose IMU
-    FRD axes read ``gyro_bias_u`` (rad/s) too much and whose stamps are ``late`` s late."""
+    FRD axes read ``gyro_bias_u`` (rad/s) too much and whose stamps are ``late`` s late
+    (without a GNSS velocity topic unless ``velocities``; the speed times ``speed_scale``;
+    with ``tf_rpy`` (rad), the IMU in ``imu_link`` and ``base_link -> imu_link`` of that
+    rotation in ``/tf_static``)."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, still + drive, 0.01)
     speed, heading, rate = _drive(t, still)
+    speed = speed * speed_scale
     zeros = np.zeros(t.size)
     f_vehicle = np.stack([np.gradient(speed, t), speed * rate, np.full(t.size, -G)], axis=-1)
     earth = OMEGA_IE * np.stack([np.cos(LAT0) * np.cos(heading), -np.cos(LAT0) * np.sin(heading),
@@ -282,11 +297,18 @@ def synthetic_bag(path, mount_flu, gyro_bias_u, late, seed=0, still=20.0, drive=
                            LON0 + north_east[:, 1] / (6.37e6 * np.cos(LAT0)),
                            np.full(k.size, H0)])
     t0 = 1_700_000_000.0
+    frame, tfs = {}, None
+    if tf_rpy is not None:
+        from scipy.spatial.transform import Rotation
+        q = Rotation.from_euler("xyz", tf_rpy).as_quat()          # v_base = R v_imu
+        frame = {"frame_id": "imu_link"}
+        tfs = [StaticTransform("base_link", "imu_link", np.zeros(3), q)]
     write_bag(path, ImuSeries(t=t0 + t + late, gyro=gyro_u, accel=accel_u,
-                              gyro_cov=np.zeros((3, 3)), accel_cov=np.zeros((3, 3))),
+                              gyro_cov=np.zeros((3, 3)), accel_cov=np.zeros((3, 3)), **frame),
               FixSeries(t=t0 + t[k], llh=llh, cov_ned=np.eye(3) * 0.02 ** 2),
               VelocitySeries(t=t0 + t[k], vel_ned=vel[k] + rng.normal(0, 0.02, (k.size, 3)),
-                             cov_ned=np.eye(3) * 0.02 ** 2))
+                             cov_ned=np.eye(3) * 0.02 ** 2) if velocities else None,
+              static_transforms=tfs)
     return mat
 
 
@@ -317,8 +339,8 @@ def test_synthetic_without_gnss_velocity_levels_only(tmp_path, mount_deg):
     # gravity on the IMU's z, y and x axes in turn
     mount = np.radians(mount_deg)
     mat = synthetic_bag(tmp_path / "bag", mount, np.array([0.004, -0.006, 0.005]), late=0.0,
-                        drive=10.0)
-    cal = calibrate_bag(tmp_path / "bag", vel_topic="/no/such/topic")
+                        drive=10.0, velocities=False)
+    cal = calibrate_bag(tmp_path / "bag")
     missing = dict(cal.not_determined)
     assert "imu.time_offset" not in cal.values and "imu.time_offset" in missing
     assert "imu.mount_rpy yaw" in missing and "no GNSS velocity" in missing["imu.mount_rpy yaw"]
@@ -328,3 +350,79 @@ def test_synthetic_without_gnss_velocity_levels_only(tmp_path, mount_deg):
     np.testing.assert_allclose(cal.values["imu.gyro_bias"][2],
                                (mat @ np.array([0.004, -0.006, 0.005]))[2], atol=2e-4)
     config.validate(cal.values)
+
+
+# ------------------------------------------------------------------ what a user gets wrong
+def test_a_gnss_topic_named_wrong_is_refused_with_the_bags_own(tmp_path):
+    # the bag has its fixes and velocities under the default names: naming others would
+    # calibrate without the GNSS (no latitude, no speed witness) and say nothing
+    synthetic_bag(tmp_path / "bag", np.radians([0.0, 0.0, 30.0]), np.zeros(3), late=0.0,
+                  drive=10.0)
+    with pytest.raises(BagError, match=r"no fix topic /gnss/fix \(--fix-topic\); its fix "
+                                       r"topics: /gnss/fix_raw"):
+        calibrate_bag(tmp_path / "bag", fix_topic="/gnss/fix")
+    with pytest.raises(BagError, match=r"no velocity topic /my/vel \(--vel-topic\); its "
+                                       r"velocity topics: /gnss/vel_raw"):
+        calibrate_bag(tmp_path / "bag", vel_topic="/my/vel")
+    with pytest.raises(BagError, match="given as both the IMU and the fix topic"):
+        calibrate_bag(tmp_path / "bag", imu_topic="/gnss/fix_raw")
+    with pytest.raises(BagError, match=r"no IMU topic /imu \(--imu-topic\); its IMU "
+                                       r"topics: /imu/data"):
+        calibrate_bag(tmp_path / "bag", imu_topic="/imu")
+
+
+def test_no_standstill_writes_nothing_and_says_so(tmp_path):
+    synthetic_bag(tmp_path / "bag", np.radians([0.0, 0.0, 30.0]), np.zeros(3), late=0.0,
+                  still=5.0, drive=10.0, velocities=False)
+    with pytest.raises(ValueError, match="nothing to calibrate: no standstill of 30 s"):
+        calibrate_bag(tmp_path / "bag", min_standstill=30.0)
+    with pytest.raises(ValueError, match="min_standstill must be a positive"):
+        calibrate_bag(tmp_path / "bag", min_standstill=-1.0)
+
+
+def test_the_heading_speed_follows_a_slow_platform(tmp_path):
+    # a car at 3-7 m/s keeps the default 3 m/s; the same drive at a tenth of the speed
+    # (0.3-0.7 m/s, velocity sigma 0.02 m/s) gets 10 sigma = 0.2 m/s, raised to 0.5
+    fast = synthetic_bag(tmp_path / "fast", np.radians([0.0, 0.0, 30.0]), np.zeros(3),
+                         late=0.0, drive=40.0)
+    assert fast is not None
+    cal = calibrate_bag(tmp_path / "fast")
+    assert "init.heading_speed" not in cal.values
+    synthetic_bag(tmp_path / "slow", np.radians([0.0, 0.0, 30.0]), np.zeros(3), late=0.0,
+                  drive=40.0, speed_scale=0.1)
+    cal = calibrate_bag(tmp_path / "slow")
+    assert cal.values["init.heading_speed"] == pytest.approx(0.5)
+    assert "init.heading_speed" in cal.determined
+    assert config.validate(cal.values)["init.heading_speed"] == pytest.approx(0.5)
+
+
+def test_walk_calibration_is_the_walks_parameters_file(walk_cal):
+    # config/walk_0827.yaml is calibrate's file of the walk, heading speed included
+    profile = config.load_params_file(Path(__file__).parents[1] / "config" / "walk_0827.yaml")
+    assert walk_cal.values["init.heading_speed"] == pytest.approx(0.8)
+    assert set(profile) == set(walk_cal.values)
+    for name, value in walk_cal.values.items():
+        if name == "imu_convention":
+            assert profile[name] == value
+        else:
+            np.testing.assert_allclose(profile[name], value, rtol=1e-12)
+
+
+def test_the_bags_tf_static_mount_is_kept_when_the_yaw_is_not_determined(tmp_path):
+    # no GNSS velocity: the level gives roll and pitch, not the yaw; the bag's /tf_static
+    # states the whole mount, which a replay would take: calibrate keeps it, not yaw 0
+    mount = np.radians([2.0, -3.0, 90.0])
+    mat = synthetic_bag(tmp_path / "bag", mount, np.array([0.004, -0.006, 0.005]), late=0.0,
+                        drive=10.0, velocities=False, tf_rpy=mount)
+    cal = calibrate_bag(tmp_path / "bag")
+    np.testing.assert_allclose(cal.values["imu.mount_rpy"], mount, atol=1e-9)
+    assert "imu.mount_rpy yaw" not in dict(cal.not_determined)
+    assert any("/tf_static base_link -> imu_link" in n for n in cal.notes)
+    # the biases in the vehicle frame of that mount
+    np.testing.assert_allclose(cal.values["imu.gyro_bias"],
+                               mat @ np.array([0.004, -0.006, 0.005]), atol=2e-4)
+    # a mount the GNSS determines stays calibrate's own (here within 1 deg of the truth)
+    mat = synthetic_bag(tmp_path / "bag2", mount, np.zeros(3), late=0.0,
+                        tf_rpy=np.radians([0.0, 0.0, 80.0]))
+    cal = calibrate_bag(tmp_path / "bag2")
+    assert rotation_angle_deg(mount_matrix(cal.values["imu.mount_rpy"], "flu"), mat) < 1.0

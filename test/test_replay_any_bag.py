@@ -33,7 +33,8 @@ def test_calibrate_writes_the_committed_walk_profile(walk):
     _, _, params, _ = walk
     written = config.load_params_file(params)
     profile = config.load_params_file(CONFIG / "walk_0827.yaml")
-    assert profile.pop("init.heading_speed") == 0.8          # the one line added by hand
+    # the heading speed too: a walk never reaches the default 3 m/s (calibrate sets it)
+    assert profile["init.heading_speed"] == written["init.heading_speed"] == 0.8
     assert written == profile
     config.validate(written)
 
@@ -54,9 +55,71 @@ def test_replay_without_truth_is_scored_against_the_gnss(walk):
     assert int(kv["zupt applied"]) > 0 and int(kv["zaru applied"]) > 0
 
 
-def test_replay_refuses_init_truth_without_a_truth_topic(walk, tmp_path):
+def test_replay_refuses_init_truth_without_a_truth_topic(walk, tmp_path, capsys):
     _, bag, _, _ = walk
-    assert cli.main(["replay", str(bag), "--init", "truth", "--out", str(tmp_path / "o")]) == 1
+    assert cli.main(["replay", str(bag), "--init", "truth", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no usable ground-truth topic" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["replay", "{bag}", "--output-rate", "0", "--out", "{out}"], "--output-rate"),
+    (["replay", "{bag}", "--params", "{bad}", "--out", "{out}"], "must not be negative"),
+    (["calibrate", "{bag}", "--min-standstill", "100", "--out", "{out}"],
+     "nothing to calibrate: no standstill of 100 s"),
+    (["calibrate", "{bag}", "--min-standstill", "-1", "--out", "{out}"], "--min-standstill"),
+    (["calibrate", "{bag}", "--fix-topic", "/gnss/fix", "--out", "{out}"],
+     "its fix topics: /gnss/fix_raw"),
+    (["calibrate", "{bag}", "--imu-topic", "/gnss/fix_raw", "--out", "{out}"],
+     "given as both the IMU and the fix topic"),
+    (["gnss-drift", "{bag}", "--vel-topic", "/gnss/vel", "--out", "{out}"],
+     "its velocity topics: /gnss/vel_raw"),
+    (["nhc-frame", "{solution}", "--min-speed", "-1", "--out", "{out}"], "--min-speed"),
+    (["batch", "{bag}", "--params", "{bad}", "--out", "{out}"], "must not be negative"),
+    (["batch", "{bag}", "--imu-topic", "/imu", "--out", "{out}"], "its IMU topics: /imu/data"),
+])
+def test_a_users_mistakes_give_one_line_and_status_2_and_write_nothing(walk, tmp_path,
+                                                                        capsys, argv, words):
+    _, bag, _, replay = walk
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("ins_gnss_fusion:\n  ros__parameters:\n    imu:\n"
+                   "      gyro_arw: [-1.0, 0.0, 0.0]\n")
+    out = tmp_path / "out"
+    argv = [a.format(bag=bag, out=out, bad=bad, solution=replay / "solution.csv")
+            for a in argv]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+    assert not out.exists()
+
+
+def test_an_outage_outside_the_bag_is_a_warning_not_a_crash(walk, tmp_path, capsys):
+    _, bag, _, out = walk
+    far = tmp_path / "far.yaml"
+    far.write_text("time_reference: first_imu\noutages:\n  - {start: 5000, duration: 60}\n")
+    ev = tmp_path / "ev"
+    assert cli.main(["evaluate", "--solution", str(out / "solution.csv"), "--bag", str(bag),
+                     "--outages", str(far), "--out", str(ev)]) == 0
+    text = capsys.readouterr()
+    assert "outage 1 (60 s) withheld no fix" in text.err and "Traceback" not in text.err
+    # evaluate writes no solution.csv, and says only what it wrote
+    assert f"wrote {ev}/report.md, metrics.json" in text.out and "solution.csv" not in text.out
+    assert not (ev / "solution.csv").exists() and (ev / "report.md").is_file()
+
+
+def test_an_engine_that_never_initializes_says_what_it_waits_for(walk):
+    from ins_gnss_fusion.data.bag_read import read_bag_arrays
+    from ins_gnss_fusion.data.outages import OutageSchedule
+    from ins_gnss_fusion.replay import offline_run, replay_values
+    _, bag, params, _ = walk
+    arrays = read_bag_arrays(bag)
+    values = replay_values(arrays, params, "auto", 10.0)
+    values["init.heading_speed"] = 3.0          # the default, which a walk never reaches
+    result = offline_run(arrays, values, OutageSchedule.none(), float(arrays["imu"]["t"][0]),
+                         10.0)
+    assert len(result.solution["t"]) == 0
+    assert result.extras["engine_state"].startswith("initializing: waiting for speed > 3 m/s")
 
 
 def test_replay_names_a_missing_imu_topic(walk, tmp_path):

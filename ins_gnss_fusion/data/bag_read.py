@@ -24,7 +24,8 @@ from .bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_OD
 from .cdr import RawTopic, TopicFields
 
 __all__ = ["read_custom_data", "decode_custom_data", "open_reader", "read_topics", "iter_bag",
-           "read_bag_arrays", "llh_from_fields", "rows_at_stamps", "static_mount"]
+           "read_bag_arrays", "llh_from_fields", "rows_at_stamps", "static_mount",
+           "missing_topic"]
 
 
 def read_custom_data(path) -> dict:
@@ -91,6 +92,18 @@ ROLE_TYPES = {"IMU": ("sensor_msgs/msg/Imu",), "fix": ("sensor_msgs/msg/NavSatFi
                            "geometry_msgs/msg/TwistStamped"),
               "truth odometry": ("nav_msgs/msg/Odometry",),
               "truth fix": ("sensor_msgs/msg/NavSatFix",)}
+
+
+def missing_topic(path, inventory, role, topic, option):
+    """'' when ``topic`` is in the bag (``inventory``: ``read_bag_arrays``' ``topics``), else
+    the line that says so, with the bag's topics of the ``role``'s types (``option``: the
+    command-line option that names it)."""
+    if topic in inventory:
+        return ""
+    others = sorted(t for t, (msgtype, _) in inventory.items() if msgtype in ROLE_TYPES[role])
+    where = (f"its {role} topics: {', '.join(others)}" if others else
+             f"it has no {role} topic; its topics: {', '.join(sorted(inventory)) or 'none'}")
+    return f"{path}: no {role} topic {topic} ({option}); {where}"
 
 
 def check_role(path, role, topic, msgtype):
@@ -218,8 +231,14 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
     parsed as arrays straight from the CDR bytes (checked against rosbags' deserializer on
     the first and last message); others are deserialized one by one.
     """
-    roles = {imu_topic: "IMU", fix_topic: "fix", vel_topic: "velocity",
-             truth_odom_topic: "truth odometry", truth_fix_topic: "truth fix"}
+    given = (("IMU", imu_topic), ("fix", fix_topic), ("velocity", vel_topic),
+             ("truth odometry", truth_odom_topic), ("truth fix", truth_fix_topic))
+    roles = {}
+    for role, topic in given:
+        if topic in roles:
+            raise BagError(f"{path}: {topic} is given as both the {roles[topic]} and the "
+                           f"{role} topic")
+        roles[topic] = role
     raw = read_topics(path, set(roles))
     for topic, data in raw.items():
         check_role(path, roles[topic], topic, data.msgtype)

@@ -24,10 +24,15 @@ def make_executor(context=None, events=True):
 def run_node(factory, name, args=None):
     """Create the node with ``factory()``, spin it until shutdown, clean up.
 
-    Returns the exit status: 0, or 1 when the node refused its parameters (one error line,
-    no traceback).
+    Returns the exit status: 0, or 1 when the node refused its parameters or rcl its
+    arguments (a parameters file missing or malformed): one error line, no traceback.
     """
-    rclpy.init(args=args)
+    from rclpy._rclpy_pybind11 import RCLError
+    try:
+        rclpy.init(args=args)
+    except RCLError as exc:
+        rclpy.logging.get_logger(name).error(f"cannot start: {' '.join(str(exc).split())}")
+        return 1
     node = None
     executor = None
     status = 0
