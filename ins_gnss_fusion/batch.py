@@ -604,13 +604,19 @@ def _pairs_of(args, usage_error):
 
 
 def _check_topics(bags, topics):
-    """ValueError when no bag that can be opened has the IMU topic and one of the GNSS
-    topics (a topic named wrong for the whole batch; the bags' metadata only, before any
-    pair starts). A bag that cannot be opened, or one without them among others that have
-    them, fails alone as its pairs run."""
+    """ValueError when one topic is given two roles, or when no bag that can be opened has
+    the IMU topic and one of the GNSS topics, of their types (a topic named wrong for the
+    whole batch; the bags' metadata only, before any pair starts). A bag that cannot be
+    opened, or one without them among others that have them, fails alone as its pairs
+    run."""
     from .data.bag_contract import BagError
-    from .data.bag_read import missing_topic, open_reader
+    from .data.bag_read import check_role, missing_topic, open_reader
     imu_topic, fix_topic, vel_topic = topics
+    for i, (role, topic) in enumerate(zip(("IMU", "fix", "velocity"), topics)):
+        if topic in topics[:i]:
+            raise ValueError(f"{topic} is given as both the "
+                             f"{('IMU', 'fix', 'velocity')[topics.index(topic)]} and the "
+                             f"{role} topic")
     problem = ""
     for bag in bags:
         try:
@@ -621,13 +627,21 @@ def _check_topics(bags, topics):
             inventory = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
         finally:
             reader.close()
+        try:
+            for role, topic in zip(("IMU", "fix", "velocity"), topics):
+                if topic in inventory:
+                    check_role(bag, role, topic, inventory[topic][0])
+        except BagError as exc:         # (a topic of another type)
+            problem = str(exc)
+            continue
         problem = missing_topic(bag, inventory, "IMU", imu_topic, "--imu-topic")
         if not problem and fix_topic not in inventory and vel_topic not in inventory:
             problem = missing_topic(bag, inventory, "fix", fix_topic, "--fix-topic")
         if not problem:
             return
     if problem:
-        raise ValueError(problem + (" (and in every other bag)" if len(bags) > 1 else ""))
+        raise ValueError(problem + (" (no other bag of the batch has them either)"
+                                    if len(bags) > 1 else ""))
 
 
 class _client:

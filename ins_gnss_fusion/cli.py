@@ -644,6 +644,12 @@ def cmd_replay(args):
     if not arrays["gnss"]:
         raise UsageError(f"{bag}: neither {topics[1]} nor {topics[2]} is in the bag "
                          f"(--fix-topic, --vel-topic)")
+    from .data.bag_read import missing_topic
+    for role, topic, option in (("fix", topics[1], "--fix-topic"),
+                                ("velocity", topics[2], "--vel-topic")):
+        problem = missing_topic(bag, arrays["topics"], role, topic, option)
+        if problem:         # position-only and velocity-only sources work: said, not refused
+            print(f"warning: {problem}: the replay runs without it", file=sys.stderr)
     has_truth = bool(arrays["truth"])
     init = args.init or ("truth" if has_truth else "auto")
     from .data.bag_read import static_mount
@@ -653,7 +659,8 @@ def cmd_replay(args):
         replay_values(arrays, args.params, init, args.output_rate,
                       None if tf is None else tf[0])
     except ValueError as exc:
-        raise UsageError(f"{args.params or bag}: {exc}") from None
+        about = bag if str(exc).startswith("--init") or not args.params else args.params
+        raise UsageError(f"{about}: {exc}") from None
     from .replay import is_turin_bag
     # a Turin bag is scored against the dataset's reference: refused now if it is missing
     dataset = _load_dataset(args) if is_turin_bag(arrays) else None
@@ -956,9 +963,10 @@ def build_parser():
     k.add_argument("--out", required=True, help="parameters YAML to write")
     k.add_argument("--imu-topic", default="/imu/data", help="the bag's sensor_msgs/Imu topic")
     k.add_argument("--fix-topic", default="/gnss/fix_raw",
-                   help="its NavSatFix topic (optional: latitude, level gravity)")
+                   help="its NavSatFix topic (latitude, local gravity; none: without)")
     k.add_argument("--vel-topic", default="/gnss/vel_raw",
-                   help="its GNSS velocity topic (optional: speed witness, mounting, offset)")
+                   help="its GNSS velocity topic (speed witness, mounting, time offset; "
+                   "none: without)")
     k.add_argument("--convention", choices=("flu", "frd"), default="flu",
                    help="the IMU message axes (imu_convention)")
     k.add_argument("--min-standstill", type=float, default=2.0,

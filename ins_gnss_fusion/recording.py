@@ -73,12 +73,16 @@ import yaml
 from . import config
 from .analysis.calibration import Calibration, calibrate, to_parameters
 from .core.earth import OMEGA_IE
-from .data.bag_contract import TOPIC_FIX, TOPIC_IMU, TOPIC_VEL, BagError
+from .data.bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM,
+                                 TOPIC_VEL, BagError)
 from .data.bag_read import ROLE_TYPES, missing_topic, read_bag_arrays, static_mount
 from .data.bag_write import BagWriteResult, FixSeries, ImuSeries, VelocitySeries, write_bag
 from .data.imu_csv import ImuColumns, read_imu_csv
 from .data.rtklib import read_pos
 from .frames import FLU_FRD, mount_matrix, mount_rpy
+
+#: the ground truth's topics, never taken for the GNSS
+TRUTH_TOPICS = (TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM)
 
 __all__ = ["BagCalibration", "load_columns", "import_recording", "calibrate_bag",
            "write_params_yaml", "calibration_report", "NAVSAT_STATUS_FROM_Q"]
@@ -423,6 +427,7 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     """
     if convention not in ("flu", "frd"):
         raise ValueError(f"convention must be 'flu' or 'frd', got {convention!r}")
+    fix_topic, vel_topic = (None if t in (None, "", "none") else t for t in (fix_topic, vel_topic))
     if not (min_standstill > 0.0 and math.isfinite(min_standstill)):
         raise ValueError(f"min_standstill must be a positive number of seconds, got "
                          f"{min_standstill}")
@@ -431,14 +436,16 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     if not imu or len(imu["t"]) == 0:
         raise BagError(missing_topic(bag, arrays["topics"], "IMU", imu_topic, "--imu-topic")
                        or f"{bag}: no IMU messages on {imu_topic}")
-    # the GNSS is optional, but a GNSS topic named wrong (the bag has others of its type)
-    # would quietly calibrate without it
+    # the GNSS is optional, but a GNSS topic named wrong (the bag has others of its type,
+    # the ground truth's aside) would quietly calibrate without it; 'none' says so
     inventory = arrays["topics"]
     for role, topic, option in (("fix", fix_topic, "--fix-topic"),
                                 ("velocity", vel_topic, "--vel-topic")):
-        if topic not in inventory and any(msgtype in ROLE_TYPES[role]
-                                          for msgtype, _ in inventory.values()):
-            raise BagError(missing_topic(bag, inventory, role, topic, option))
+        others = sorted(t for t, (msgtype, _) in inventory.items()
+                        if msgtype in ROLE_TYPES[role] and t not in TRUTH_TOPICS)
+        if topic is not None and topic not in inventory and others:
+            raise BagError(f"{bag}: no {role} topic {topic} ({option}); its {role} topics: "
+                           f"{', '.join(others)} ({option} none: calibrate without)")
     t = imu["t"]
     gyro, accel = _imu_view(imu, convention)
     lat, h = _first_fix(gnss)
@@ -447,25 +454,16 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
         vel_t = vel = None
     cal = calibrate(t, gyro, accel, vel_t, vel, lat=lat, h=h, min_duration=min_standstill)
     mat_bs, mount_missing = _mounting(cal)
-    tf_note = []
-    tf = static_mount(bag, imu_topic)
-    if tf is not None and mount_missing:
-        # the bag states its mounting (what a replay takes when the parameters give none):
-        # taken whole rather than written over with one whose yaw is not determined
-        level = mount_rpy(mat_bs, convention)
-        mat_bs = mount_matrix(tf[0], convention)
-        mount_missing = []
-        tf_note = [f"imu.mount_rpy: the bag's /tf_static {tf[1]} -> {tf[2]} "
-                   f"({_vec(np.degrees(tf[0]), fmt='{:.2f}')} deg), the mounting yaw not being "
-                   f"determined here (the level at rest alone gives roll, pitch "
-                   f"{math.degrees(level[0]):.2f}, {math.degrees(level[1]):.2f} deg)"]
+    yaw_fitted = cal.mounting is not None
+    mat_bs, mount_missing, tf_note = _tf_mount(bag, imu_topic, convention, cal, mat_bs,
+                                               mount_missing)
     values = {"imu_convention": convention}
     values.update({k: _rounded_zero(x) for k, x in to_parameters(cal, mat_bs=mat_bs).items()})
     values["imu.mount_rpy"] = [float(a) for a in mount_rpy(mat_bs, convention)]
     # the offset comes from the gyro's heading increments against the GNSS course: it holds
     # when the IMU turns with the course, which a determined mounting yaw shows; a handheld
     # device (the walk: -0.35 s, where a replay tracks best near 0 to +0.1 s) does not
-    if cal.time_offset is not None and not mount_missing:
+    if cal.time_offset is not None and yaw_fitted:
         values["imu.time_offset"] = float(cal.time_offset.offset)
     turn_on, rule = _turn_on_stds(cal, t, accel, mat_bs, lat)
     values.update(turn_on)
@@ -479,7 +477,7 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     if speed_note:
         rule = rule + [speed_note]
     rule = tf_note + rule
-    if cal.time_offset is not None and mount_missing:
+    if cal.time_offset is not None and not yaw_fitted:
         missing = [m for m in missing if m[0] != "imu.time_offset"] + [(
             "imu.time_offset", f"estimate {cal.time_offset.offset:+.3f} s (heading increments "
             f"against the GNSS course) not written: it assumes the IMU turns with the course, "
@@ -489,6 +487,37 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
                           mat_bs=np.asarray(mat_bs, dtype=float),
                           notes=[n for n in cal.undetermined if _is_caveat(n)] + rule,
                           source=os.fspath(bag), t_first=float(t[0]))
+
+
+#: largest angle (deg) between the vehicle's down axis of the bag's /tf_static mount and
+#: that of the level at rest for the tf to be taken (a road's slope at the standstill)
+TF_LEVEL_TOLERANCE = 10.0
+
+
+def _tf_mount(bag, imu_topic, convention, cal: Calibration, mat_bs, mount_missing):
+    """The bag's ``/tf_static`` mount (what a replay takes when the parameters give none)
+    in place of a mounting whose yaw the calibration did not determine, when its down axis
+    agrees with the level at rest: ``(mat_bs, mount_missing, notes)``."""
+    tf = static_mount(bag, imu_topic) if mount_missing else None
+    if tf is None:
+        return mat_bs, mount_missing, []
+    mat_tf = mount_matrix(tf[0], convention)
+    where = (f"the bag's /tf_static {tf[1]} -> {tf[2]} "
+             f"({_vec(np.degrees(tf[0]), fmt='{:.2f}')} deg)")
+    if cal.accel_mean is None:
+        return mat_tf, [], [f"imu.mount_rpy: {where}; no standstill for a level, and the "
+                            f"mounting yaw not determined here"]
+    # the vehicle's down axis in the IMU's axes (row 2 of M, v_vehicle = M v_imu)
+    angle = math.degrees(math.acos(float(np.clip(mat_bs[2] @ mat_tf[2], -1.0, 1.0))))
+    if angle > TF_LEVEL_TOLERANCE:
+        return mat_bs, mount_missing + [(
+            "imu.mount_rpy from /tf_static", f"{where} not used: its down axis is "
+            f"{angle:.1f} deg from the level at rest (a placeholder or a wrong transform?)")], []
+    level = mount_rpy(mat_bs, convention)
+    return mat_tf, [], [f"imu.mount_rpy: {where}, the mounting yaw not being determined here "
+                        f"(the level at rest gives roll, pitch {math.degrees(level[0]):.2f}, "
+                        f"{math.degrees(level[1]):.2f} deg, {angle:.1f} deg from the tf's down "
+                        f"axis)"]
 
 
 #: velocity epochs above ``init.heading_speed`` a bag needs for the auto initialization

@@ -1,5 +1,6 @@
 """Short bags cut from a longer one, for the tests that replay or batch a bag (test_batch,
-test_replay_smooth): :func:`cut_bag`."""
+test_replay_smooth): :func:`cut_bag`; a bag's copy with topics left out or renamed:
+:func:`copy_bag`."""
 from ins_gnss_fusion.data.bag_read import read_custom_data
 
 
@@ -24,3 +25,20 @@ def cut_bag(src, dst, t_from, t_to, custom=True):
                                                   stop=t0 + int(t_to * 1e9)):
             writer.write(conns[conn.id], log_ns, data)
         writer.close()
+
+
+def copy_bag(src, dst, keep=lambda topic: True, rename=None, empty=False):
+    """The connections of ``src`` whose topic ``keep`` accepts, each renamed by ``rename``
+    (topic -> new name), with their messages (none with ``empty``), as a new bag."""
+    from rosbags.rosbag2 import Reader, Writer
+
+    from ins_gnss_fusion.data.cdr import typestore
+    store = typestore()
+    with Reader(src) as r, Writer(dst, version=8) as w:
+        conns = {c.id: w.add_connection((rename or {}).get(c.topic, c.topic), c.msgtype,
+                                        typestore=store)
+                 for c in r.connections if keep(c.topic)}
+        if not empty:
+            for c, t_ns, raw in r.messages():
+                if c.id in conns:
+                    w.write(conns[c.id], t_ns, raw)

@@ -401,10 +401,8 @@ def bags(tmp_path_factory):
     carrying another type."""
     import shutil
 
-    from rosbags.rosbag2 import Reader, Writer
-
     from ins_gnss_fusion.data import bag_write
-    from ins_gnss_fusion.data.cdr import typestore
+    from short_bags import copy_bag
     root = tmp_path_factory.mktemp("bags")
     rng = np.random.default_rng(2)
     n = 400
@@ -419,17 +417,9 @@ def bags(tmp_path_factory):
     f = next((root / "truncated").glob("*.mcap"))
     data = f.read_bytes()
     f.write_bytes(data[: len(data) // 2])
-    store = typestore()
 
-    def copy(dst, keep=lambda topic: True, rename=None, empty=False):
-        with Reader(root / "ok") as r, Writer(root / dst, version=8) as w:
-            conns = {c.id: w.add_connection((rename or {}).get(c.topic, c.topic), c.msgtype,
-                                            typestore=store)
-                     for c in r.connections if keep(c.topic)}
-            if not empty:
-                for c, t_ns, raw in r.messages():
-                    if c.id in conns:
-                        w.write(conns[c.id], t_ns, raw)
+    def copy(dst, **how):
+        copy_bag(root / "ok", root / dst, **how)
     copy("no_imu", keep=lambda topic: topic != "/imu/data")
     copy("empty", empty=True)
     copy("wrong_type", keep=lambda topic: topic != "/imu/data",

@@ -426,3 +426,49 @@ def test_the_bags_tf_static_mount_is_kept_when_the_yaw_is_not_determined(tmp_pat
                         tf_rpy=np.radians([0.0, 0.0, 80.0]))
     cal = calibrate_bag(tmp_path / "bag2")
     assert rotation_angle_deg(mount_matrix(cal.values["imu.mount_rpy"], "flu"), mat) < 1.0
+
+
+
+def test_a_tf_mount_does_not_let_an_unfitted_time_offset_in(walk_bag, tmp_path, monkeypatch):
+    # the walk with a placeholder base_link -> imu_link (identity): the tf is taken for the
+    # mount (its down axis 1.7 deg from the level), but the heading-increment time offset,
+    # which needs the IMU to turn with the course (a fitted mounting yaw), stays out
+    import functools
+    from ins_gnss_fusion import recording
+    identity = StaticTransform("base_link", "imu_link", np.zeros(3), np.array([0, 0, 0, 1.0]))
+    monkeypatch.setattr(recording, "write_bag", functools.partial(
+        write_bag, static_transforms=[identity]))
+    import_recording(POS, CSV, NOTICE_MAP, tmp_path / "bag")
+    cal = calibrate_bag(tmp_path / "bag")
+    np.testing.assert_allclose(cal.values["imu.mount_rpy"], 0.0, atol=1e-12)
+    assert "imu.time_offset" not in cal.values
+    assert "not written" in dict(cal.not_determined)["imu.time_offset"]
+    assert any("/tf_static base_link -> imu_link" in n for n in cal.notes)
+
+
+def test_a_tf_that_disagrees_with_the_level_is_not_taken(tmp_path):
+    # an IMU pitched 88 deg with an identity tf (a placeholder URDF): the level stands
+    mount = np.radians([1.0, -88.0, 0.0])
+    mat = synthetic_bag(tmp_path / "bag", mount, np.zeros(3), late=0.0, drive=10.0,
+                        velocities=False, tf_rpy=np.zeros(3))
+    cal = calibrate_bag(tmp_path / "bag")
+    est = mount_matrix(cal.values["imu.mount_rpy"], "flu")
+    np.testing.assert_allclose(est[2], mat[2], atol=2e-3)          # gravity where it is
+    reason = dict(cal.not_determined)["imu.mount_rpy from /tf_static"]
+    assert "not used" in reason and "from the level at rest" in reason
+
+
+def test_the_ground_truth_is_not_taken_for_the_gnss_and_none_opts_out(walk_bag, tmp_path):
+    from short_bags import copy_bag
+    walk = walk_bag[0]
+    # its fixes only as a ground truth's topic: not the GNSS, so no refusal (and no latitude)
+    copy_bag(walk, tmp_path / "truth_fix", rename={"/gnss/fix_raw": "/ground_truth/fix"})
+    cal = calibrate_bag(tmp_path / "truth_fix")
+    assert "imu.gyro_bias" in cal.values and "latitude" in dict(cal.not_determined)
+    # a velocity-type topic that is not the GNSS's (/cmd_vel): named, with the way out
+    copy_bag(walk, tmp_path / "cmd_vel", rename={"/gnss/vel_raw": "/cmd_vel"})
+    with pytest.raises(BagError, match=r"its velocity topics: /cmd_vel \(--vel-topic none: "
+                                       r"calibrate without\)"):
+        calibrate_bag(tmp_path / "cmd_vel")
+    cal = calibrate_bag(tmp_path / "cmd_vel", vel_topic="none")
+    assert "no GNSS velocity" in dict(cal.not_determined)["imu.mount_rpy yaw"]

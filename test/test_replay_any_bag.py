@@ -78,6 +78,10 @@ def test_replay_refuses_init_truth_without_a_truth_topic(walk, tmp_path, capsys)
     (["nhc-frame", "{solution}", "--min-speed", "-1", "--out", "{out}"], "--min-speed"),
     (["batch", "{bag}", "--params", "{bad}", "--out", "{out}"], "must not be negative"),
     (["batch", "{bag}", "--imu-topic", "/imu", "--out", "{out}"], "its IMU topics: /imu/data"),
+    (["batch", "{bag}", "--imu-topic", "/gnss/fix_raw", "--out", "{out}"],
+     "/gnss/fix_raw is given as both the IMU and the fix topic"),
+    (["replay", "{bag}", "--init", "truth", "--params", "{good}", "--out", "{out}"],
+     "{bag}: --init truth"),
 ])
 def test_a_users_mistakes_give_one_line_and_status_2_and_write_nothing(walk, tmp_path,
                                                                         capsys, argv, words):
@@ -86,10 +90,11 @@ def test_a_users_mistakes_give_one_line_and_status_2_and_write_nothing(walk, tmp
     bad.write_text("ins_gnss_fusion:\n  ros__parameters:\n    imu:\n"
                    "      gyro_arw: [-1.0, 0.0, 0.0]\n")
     out = tmp_path / "out"
-    argv = [a.format(bag=bag, out=out, bad=bad, solution=replay / "solution.csv")
-            for a in argv]
+    argv = [a.format(bag=bag, out=out, bad=bad, solution=replay / "solution.csv",
+                     good=CONFIG / "walk_0827.yaml") for a in argv]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
+    words = words.format(bag=bag)
     assert len(err) == 1 and words in err[0], err
     assert not out.exists()
 

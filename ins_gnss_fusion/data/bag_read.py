@@ -235,6 +235,8 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
              ("truth odometry", truth_odom_topic), ("truth fix", truth_fix_topic))
     roles = {}
     for role, topic in given:
+        if topic is None:               # (a role not read: a calibration without the GNSS)
+            continue
         if topic in roles:
             raise BagError(f"{path}: {topic} is given as both the {roles[topic]} and the "
                            f"{role} topic")
