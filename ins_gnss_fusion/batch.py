@@ -610,13 +610,9 @@ def _check_topics(bags, topics):
     opened, or one without them among others that have them, fails alone as its pairs
     run."""
     from .data.bag_contract import BagError
-    from .data.bag_read import check_role, missing_topic, open_reader
+    from .data.bag_read import check_role, missing_topic, open_reader, topic_roles
     imu_topic, fix_topic, vel_topic = topics
-    for i, (role, topic) in enumerate(zip(("IMU", "fix", "velocity"), topics)):
-        if topic in topics[:i]:
-            raise ValueError(f"{topic} is given as both the "
-                             f"{('IMU', 'fix', 'velocity')[topics.index(topic)]} and the "
-                             f"{role} topic")
+    roles = topic_roles(zip(("IMU", "fix", "velocity"), topics))     # (BagError: ValueError)
     problem = ""
     for bag in bags:
         try:
@@ -628,7 +624,7 @@ def _check_topics(bags, topics):
         finally:
             reader.close()
         try:
-            for role, topic in zip(("IMU", "fix", "velocity"), topics):
+            for topic, role in roles.items():
                 if topic in inventory:
                     check_role(bag, role, topic, inventory[topic][0])
         except BagError as exc:         # (a topic of another type)

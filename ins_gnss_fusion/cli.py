@@ -610,7 +610,7 @@ def cmd_replay(args):
     from .data.bag_contract import BagError
     from .data.bag_read import read_bag_arrays
     from .data.bag_solution import odometry_bag_to_solution
-    from .replay import ReplayError, run_replay
+    from .replay import ReplayError, ReplayInputError, run_replay
     bag = Path(args.bag)
     if not bag.exists():
         raise UsageError(f"{bag}: no such bag")
@@ -652,15 +652,6 @@ def cmd_replay(args):
             print(f"warning: {problem}: the replay runs without it", file=sys.stderr)
     has_truth = bool(arrays["truth"])
     init = args.init or ("truth" if has_truth else "auto")
-    from .data.bag_read import static_mount
-    from .replay import replay_values
-    tf = static_mount(bag, topics[0])
-    try:                # the node's parameters, refused here before anything is made
-        replay_values(arrays, args.params, init, args.output_rate,
-                      None if tf is None else tf[0])
-    except ValueError as exc:
-        about = bag if str(exc).startswith("--init") or not args.params else args.params
-        raise UsageError(f"{about}: {exc}") from None
     from .replay import is_turin_bag
     # a Turin bag is scored against the dataset's reference: refused now if it is missing
     dataset = _load_dataset(args) if is_turin_bag(arrays) else None
@@ -671,6 +662,9 @@ def cmd_replay(args):
         rep = run_replay(bag, out, args.outages if len(schedule) else None, rate, args.params,
                          output_rate=args.output_rate, arrays=arrays, init=init,
                          topics=topics, log=lambda m: print(m, file=sys.stderr))
+    except ReplayInputError as exc:      # (refused before anything was made)
+        about = bag if str(exc).startswith("--init") or not args.params else args.params
+        raise UsageError(f"{about}: {exc}") from None
     except ReplayError as exc:
         print(f"ins-gnss-fusion replay: error: {exc}", file=sys.stderr)
         return 1

@@ -75,7 +75,7 @@ from .analysis.calibration import Calibration, calibrate, to_parameters
 from .core.earth import OMEGA_IE
 from .data.bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM,
                                  TOPIC_VEL, BagError)
-from .data.bag_read import ROLE_TYPES, missing_topic, read_bag_arrays, static_mount
+from .data.bag_read import missing_topic, read_bag_arrays, role_topics, static_mount
 from .data.bag_write import BagWriteResult, FixSeries, ImuSeries, VelocitySeries, write_bag
 from .data.imu_csv import ImuColumns, read_imu_csv
 from .data.rtklib import read_pos
@@ -441,11 +441,10 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     inventory = arrays["topics"]
     for role, topic, option in (("fix", fix_topic, "--fix-topic"),
                                 ("velocity", vel_topic, "--vel-topic")):
-        others = sorted(t for t, (msgtype, _) in inventory.items()
-                        if msgtype in ROLE_TYPES[role] and t not in TRUTH_TOPICS)
-        if topic is not None and topic not in inventory and others:
-            raise BagError(f"{bag}: no {role} topic {topic} ({option}); its {role} topics: "
-                           f"{', '.join(others)} ({option} none: calibrate without)")
+        if topic is not None and topic not in inventory and \
+                role_topics(inventory, role, TRUTH_TOPICS):
+            raise BagError(missing_topic(bag, inventory, role, topic, option, TRUTH_TOPICS)
+                           + f" ({option} none: calibrate without)")
     t = imu["t"]
     gyro, accel = _imu_view(imu, convention)
     lat, h = _first_fix(gnss)

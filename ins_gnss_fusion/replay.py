@@ -67,6 +67,10 @@ class ReplayError(RuntimeError):
     """A process of the graph failed or the replay did not complete."""
 
 
+class ReplayInputError(ReplayError):
+    """The replay's parameters or choices are refused (nothing was made or started)."""
+
+
 def ros_env(base=None):
     """Environment for every DDS process: localhost discovery, one domain for the graph,
     the replay's Fast DDS profile."""
@@ -402,7 +406,7 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         values = replay_values(arrays, params_file, init, output_rate,
                                None if tf is None else tf[0])
     except ValueError as exc:
-        raise ReplayError(str(exc)) from None
+        raise ReplayInputError(str(exc)) from None
     if tf is not None:
         log(f"replay: {tf[1]} -> {tf[2]} in the bag's /tf_static: imu.mount_rpy "
             f"{np.degrees(tf[0]).round(2).tolist()} deg (unless the parameters give it)")

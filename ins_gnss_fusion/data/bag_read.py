@@ -25,7 +25,7 @@ from .cdr import RawTopic, TopicFields
 
 __all__ = ["read_custom_data", "decode_custom_data", "open_reader", "read_topics", "iter_bag",
            "read_bag_arrays", "llh_from_fields", "rows_at_stamps", "static_mount",
-           "missing_topic"]
+           "missing_topic", "role_topics", "topic_roles"]
 
 
 def read_custom_data(path) -> dict:
@@ -94,16 +94,37 @@ ROLE_TYPES = {"IMU": ("sensor_msgs/msg/Imu",), "fix": ("sensor_msgs/msg/NavSatFi
               "truth fix": ("sensor_msgs/msg/NavSatFix",)}
 
 
-def missing_topic(path, inventory, role, topic, option):
+def role_topics(inventory, role, exclude=()):
+    """The topics of a bag (``inventory``: ``read_bag_arrays``' ``topics``) that carry a
+    type the ``role`` can use, sorted, those in ``exclude`` left out."""
+    return sorted(t for t, (msgtype, _) in inventory.items()
+                  if msgtype in ROLE_TYPES[role] and t not in exclude)
+
+
+def missing_topic(path, inventory, role, topic, option, exclude=()):
     """'' when ``topic`` is in the bag (``inventory``: ``read_bag_arrays``' ``topics``), else
-    the line that says so, with the bag's topics of the ``role``'s types (``option``: the
-    command-line option that names it)."""
+    the line that says so, with the bag's topics of the ``role``'s types (:func:`role_topics`;
+    ``option``: the command-line option that names it)."""
     if topic in inventory:
         return ""
-    others = sorted(t for t, (msgtype, _) in inventory.items() if msgtype in ROLE_TYPES[role])
+    others = role_topics(inventory, role, exclude)
     where = (f"its {role} topics: {', '.join(others)}" if others else
              f"it has no {role} topic; its topics: {', '.join(sorted(inventory)) or 'none'}")
     return f"{path}: no {role} topic {topic} ({option}); {where}"
+
+
+def topic_roles(given, path=None):
+    """``{topic: role}`` of ``(role, topic)`` pairs (a None topic: the role is not read);
+    BagError when one topic is given two roles (``path``: the bag, for the message)."""
+    roles = {}
+    for role, topic in given:
+        if topic is None:
+            continue
+        if topic in roles:
+            raise BagError(f"{path + ': ' if path else ''}{topic} is given as both the "
+                           f"{roles[topic]} and the {role} topic")
+        roles[topic] = role
+    return roles
 
 
 def check_role(path, role, topic, msgtype):
@@ -233,14 +254,7 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
     """
     given = (("IMU", imu_topic), ("fix", fix_topic), ("velocity", vel_topic),
              ("truth odometry", truth_odom_topic), ("truth fix", truth_fix_topic))
-    roles = {}
-    for role, topic in given:
-        if topic is None:               # (a role not read: a calibration without the GNSS)
-            continue
-        if topic in roles:
-            raise BagError(f"{path}: {topic} is given as both the {roles[topic]} and the "
-                           f"{role} topic")
-        roles[topic] = role
+    roles = topic_roles(given, str(path))      # (None: not read, a calibration without GNSS)
     raw = read_topics(path, set(roles))
     for topic, data in raw.items():
         check_role(path, roles[topic], topic, data.msgtype)
