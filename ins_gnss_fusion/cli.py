@@ -74,14 +74,14 @@ def _prepare_out_dir(path, force):
     return out
 
 
-def _load_dataset(args):
+def _load_dataset(directory, imu_file=None):
     from .data.turin import DatasetError, load_dataset
     try:
-        return load_dataset(args.dataset, getattr(args, "imu", None))
+        return load_dataset(directory, imu_file)
     except DatasetError as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:
-        raise UsageError(f"{args.dataset}: {exc.strerror or exc}") from None
+        raise UsageError(f"{directory}: {exc.strerror or exc}") from None
 
 
 def _load_schedule(value):
@@ -281,7 +281,7 @@ def cmd_run(args):
         raise UsageError("--output-rate must be positive (Hz)")
     out = _prepare_out_dir(args.out, args.force)
     t_start = time.perf_counter()
-    dataset = _load_dataset(args)
+    dataset = _load_dataset(args.dataset, args.imu)
     schedule = _load_schedule(args.outages)
     params = _load_params(args.params, dataset, error_free=args.imu_errors == "none",
                           ins_only=args.ins_only, aids=args.aids)
@@ -352,7 +352,7 @@ def cmd_evaluate(args):
     if args.bag:
         return _evaluate_on_bag(args, sol, out)
     meta = read_meta(sol_path.parent, missing_ok=True) or {}
-    dataset = _load_dataset(args)
+    dataset = _load_dataset(args.dataset, args.imu)
     if args.outages is not None:
         schedule = _load_schedule(args.outages)
     elif meta.get("outages"):
@@ -439,29 +439,39 @@ def _extras_without_cov(imu, synth, dataset):
 
 # ----------------------------------------------------------------------------- convert
 def cmd_convert(args):
-    from .data.bag_contract import BagError
-    from .data.bag_write import convert_dataset
     if args.pos or args.imu_csv:
         return _convert_recording(args)
-    if args.duration is not None and not args.duration > 0:
+    convert_turin(args.dataset, args.out, imu_file=args.imu, storage=args.storage,
+                  seed=args.seed, duration=args.duration, force=args.force)
+    return 0
+
+
+def convert_turin(dataset_dir, out, *, imu_file=None, storage="mcap", seed=0, duration=None,
+                  force=False):
+    """The Turin dataset at ``dataset_dir`` into the bag ``out`` (``convert`` and ``demo``).
+
+    ``imu_file``: a NaveGo-format IMU file, else the IMU is synthesized with ``seed``;
+    ``duration``: only the first seconds of the drive. Returns the BagWriteResult."""
+    from .data.bag_contract import BagError
+    from .data.bag_write import convert_dataset
+    if duration is not None and not duration > 0:
         raise UsageError("--duration must be positive (s)")
-    out = Path(args.out)
+    out = Path(out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()) and not args.force:
+    if out.is_dir() and any(out.iterdir()) and not force:
         raise UsageError(f"--out {out}: exists and is not empty (use --force to overwrite)")
-    dataset = _load_dataset(args)
-    imu, synth = _imu_source(dataset, "ekinox", args.seed)
+    dataset = _load_dataset(dataset_dir, imu_file)
+    imu, synth = _imu_source(dataset, "ekinox", seed)
     print(f"IMU: {imu.source}", file=sys.stderr)
     try:
         res = convert_dataset(dataset, imu, synth.truth if synth is not None else None, out,
-                              storage=args.storage, seed=args.seed if synth else None,
-                              duration=args.duration, progress=Progress("convert"),
-                              force=args.force)
+                              storage=storage, seed=seed if synth else None,
+                              duration=duration, progress=Progress("convert"), force=force)
     except BagError as exc:
         raise UsageError(str(exc)) from None
     _print_bag_written(res)
-    return 0
+    return res
 
 
 def _print_bag_written(res):
@@ -654,7 +664,7 @@ def cmd_replay(args):
     init = args.init or ("truth" if has_truth else "auto")
     from .replay import is_turin_bag
     # a Turin bag is scored against the dataset's reference: refused now if it is missing
-    dataset = _load_dataset(args) if is_turin_bag(arrays) else None
+    dataset = _load_dataset(args.dataset) if is_turin_bag(arrays) else None
     if args.force and out.is_dir():
         clear_outputs(out)
     t_start = time.perf_counter()
@@ -877,17 +887,12 @@ def cmd_demo(args):
     fresh = True
     if bag.is_dir() and any(bag.iterdir()) and not args.reconvert:
         try:
-            custom = read_custom_data(bag)
-            fresh = str(custom.get("ins_gnss_fusion.seed", "")) != str(args.seed)
+            fresh = not _demo_bag_matches(read_custom_data(bag), args.seed, args.duration)
         except Exception:   # noqa: BLE001 - an unreadable bag is simply made again
             fresh = True
     if fresh:
         print(f"== convert {args.dataset} -> {bag}", file=sys.stderr)
-        code = cmd_convert(argparse.Namespace(dataset=args.dataset, imu=None, force=True,
-                                              out=str(bag), storage="mcap", seed=args.seed,
-                                              duration=None))
-        if code:
-            return code
+        convert_turin(args.dataset, bag, seed=args.seed, duration=args.duration, force=True)
     else:
         print(f"== reusing {bag} (seed {args.seed}; --reconvert to make it again)",
               file=sys.stderr)
@@ -901,6 +906,14 @@ def cmd_demo(args):
     print(f"demo finished in {time.perf_counter() - t0:.0f} s: {args.out}/report.md",
           file=sys.stderr)
     return code
+
+
+def _demo_bag_matches(custom, seed, duration):
+    """Whether a bag's custom data say ``convert`` made it with ``seed`` and ``duration``."""
+    import json
+    span = json.loads(custom.get("ins_gnss_fusion.span") or "{}")
+    return (str(custom.get("ins_gnss_fusion.seed", "")) == str(seed)
+            and span.get("duration_limit_s") == (None if duration is None else float(duration)))
 
 
 # ----------------------------------------------------------------------------- parser
@@ -1022,6 +1035,9 @@ def build_parser():
     d.add_argument("--out", default="results/turin")
     d.add_argument("--force", action="store_true", help="overwrite existing results")
     d.add_argument("--reconvert", action="store_true", help="convert even if the bag exists")
+    d.add_argument("--duration", type=float, default=None,
+                   help="only the first S seconds of the drive (a quick look; the paper's "
+                   "outages need all of it)")
     d.add_argument("--smooth", action="store_true",
                    help="replay --smooth: also the smoothed solution (post-processing)")
     d.set_defaults(func=cmd_demo)
