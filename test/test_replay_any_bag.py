@@ -8,6 +8,9 @@ from pathlib import Path
 import pytest
 
 from ins_gnss_fusion import cli, config
+from tolerance import differences
+
+pytestmark = pytest.mark.graph
 
 WALK = Path(__file__).resolve().parent.parent / "bags" / "walk_0827"
 CONFIG = Path(__file__).resolve().parent.parent / "config"
@@ -35,7 +38,8 @@ def test_calibrate_writes_the_committed_walk_profile(walk):
     profile = config.load_params_file(CONFIG / "walk_0827.yaml")
     # the heading speed too: a walk never reaches the default 3 m/s (calibrate sets it)
     assert profile["init.heading_speed"] == written["init.heading_speed"] == 0.8
-    assert written == profile
+    # the figures to 1e-9 relative: another CPU's BLAS changes their last digits
+    assert not differences(written, profile)
     config.validate(written)
 
 

@@ -11,6 +11,7 @@ from ins_gnss_fusion import config
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.ros import conversions as cv
 from ins_gnss_fusion.ros import params as rosparams
+from tolerance import differences, text_close
 
 T = earth.NED_ENU
 
@@ -208,7 +209,7 @@ def test_twist_to_velocity():
 # ---------------------------------------------------------------------------------- params file
 def test_fusion_yaml_is_the_generated_one():
     committed = (rosparams.CONFIG_DIR / "fusion.yaml").read_text(encoding="utf-8")
-    assert committed == rosparams.fusion_yaml(), (
+    assert text_close(committed, rosparams.fusion_yaml()), (
         "config/fusion.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml fusion "
         "> config/fusion.yaml")
 
@@ -218,11 +219,11 @@ def test_turin_yamls_are_the_generated_ones_and_read_back_as_their_profiles(name
     from ins_gnss_fusion.data import turin
     profile = {"turin": turin.turin_parameters, "turin_aids": turin.turin_aids_parameters}[name]
     path = rosparams.CONFIG_DIR / f"{name}.yaml"
-    assert path.read_text(encoding="utf-8") == getattr(rosparams, f"{name}_yaml")(), (
+    assert text_close(path.read_text(encoding="utf-8"), getattr(rosparams, f"{name}_yaml")()), (
         f"config/{name}.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml {name} "
         f"> config/{name}.yaml")
     values = config.validate(config.load_params_file(path)).values
-    assert values == config.validate(profile()).values
+    assert not differences(values, config.validate(profile()).values)
     # the profiles are not the default one: nothing of the Ekinox leaks into defaults
     defaults = config.validate().values
     assert all(values[k] != defaults[k] for k in turin.turin_parameters()
