@@ -12,7 +12,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
 INSTALLED := $(VENV)/.installed
 
-.PHONY: all setup test demo bench clean distclean
+.PHONY: all setup test check demo bench clean distclean
 
 all: test
 
@@ -24,8 +24,17 @@ $(INSTALLED): setup.py setup.cfg package.xml
 	$(VENV)/bin/python -m pip install -e '.[ros,test]'
 	touch $@
 
+# make test: the whole suite (the one CI runs), spread over the machine's cores by
+# pytest-xdist (each worker on a DDS domain of its own, test/conftest.py). make check: the
+# fast tier for the edit loop, unit and engine tests without a ROS graph (marker graph) or a
+# whole-drive run (marker slow).
+PYTEST_WORKERS ?= auto
+
 test: $(INSTALLED)
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile
+
+check: $(INSTALLED)
+	$(VENV)/bin/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile -m "not graph and not slow"
 
 # The main job: convert the Turin dataset to a bag, replay it through the live ROS 2 graph
 # with the paper's seven GNSS outages and write results/turin/.

@@ -46,7 +46,7 @@ setup(
     ],
     extras_require={
         'ros': ROS_WHEELS,
-        'test': ['pytest'],
+        'test': ['pytest', 'pytest-xdist'],
     },
     zip_safe=False,            # the replay reads its Fast DDS profile from the package
     maintainer='ins_gnss_fusion maintainers',

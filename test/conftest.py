@@ -3,7 +3,12 @@
 DDS isolation comes first, before anything can import rclpy: discovery stays on this
 machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) and the run gets its own ROS_DOMAIN_ID
 unless the caller chose one (derived from the pid, in 1..100, so parallel runs on one
-machine rarely meet).
+machine rarely meet); each pytest-xdist worker of a run takes the next domain.
+
+Tiers (markers, setup.cfg): ``graph`` for a test that starts a ROS graph (nodes in this
+process or in others), ``slow`` for one that runs a whole drive or longer; ``make check``
+runs neither, ``make test`` everything. A test that asks for the ``ros`` fixture is marked
+``graph`` here.
 
 Fixtures
 --------
@@ -15,7 +20,24 @@ ros (session)
 import os
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+
+
+def _domain_id():
+    """This test process's ROS_DOMAIN_ID: the caller's (or one from the pid of the first
+    process, the one the caller started), plus the index of a pytest-xdist worker, so that
+    the workers of one run never share a domain (they inherit the first process's
+    environment: taken as it is, every worker's graph would see the others' messages)."""
+    base = os.environ.get("INS_GNSS_FUSION_TEST_DOMAIN")
+    if base is None:
+        base = os.environ.get("ROS_DOMAIN_ID") or str(1 + os.getpid() % 100)
+        os.environ["INS_GNSS_FUSION_TEST_DOMAIN"] = base
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    index = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
+    # Fast DDS on Linux takes domains 0..232; stay within 1..200
+    return str(1 + (int(base) - 1 + index) % 200)
+
+
+os.environ["ROS_DOMAIN_ID"] = _domain_id()
 
 import pytest  # noqa: E402
 
@@ -30,3 +52,9 @@ def ros():
         yield rclpy
     finally:
         rclpy.try_shutdown()
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "ros" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.graph)

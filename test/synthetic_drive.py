@@ -102,6 +102,28 @@ def make_drive(duration=60.0, rest=10.0, speed=12.0, heading0=math.radians(40.0)
                  move_t=float(t[move[0]]) if move.size else math.inf)
 
 
+def at_half_rate(drive):
+    """The same drive sampled at half the IMU rate: sample ``k`` of the new record is the
+    mean of samples ``2k - 1`` and ``2k`` of the old one (a sample is the mean over its
+    interval, so the pair's mean is exactly the sample over their joint interval); the
+    truth at the kept stamps, the GNSS epochs (all on even indices) kept."""
+    import dataclasses
+    if np.any(drive.gnss_idx % 2):
+        raise ValueError("a GNSS epoch on an odd IMU index")
+    keep = np.arange(0, drive.t.size, 2)
+    later = np.clip(keep - 1, 0, None)
+
+    def pair(x):
+        out = 0.5 * (x[later] + x[keep])
+        out[0] = x[0]
+        return out
+    truth = dataclasses.replace(drive.truth, **{f.name: getattr(drive.truth, f.name)[keep]
+                                                for f in dataclasses.fields(drive.truth)})
+    return dataclasses.replace(drive, t=drive.t[keep], gyro=pair(drive.gyro),
+                               accel=pair(drive.accel), truth=truth,
+                               gnss_idx=drive.gnss_idx // 2)
+
+
 # ---------------------------------------------------------------------------------- messages
 def imu_msg(t, gyro, accel, frame="imu_link"):
     from sensor_msgs.msg import Imu

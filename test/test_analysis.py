@@ -570,6 +570,7 @@ def synthetic_run():
     return ref, sol, gnss, schedule, t0, extras
 
 
+@pytest.mark.slow
 def test_evaluate_figures_and_report(tmp_path):
     ref, sol, gnss, schedule, t0, extras = synthetic_run()
     metrics = report.evaluate_solution(sol, ref, gnss, schedule, t0, extras)
@@ -615,6 +616,7 @@ def test_evaluate_figures_and_report(tmp_path):
     assert re.search(r"horizontal position RMS, m \| 0\.00 \|", text)
 
 
+@pytest.mark.slow
 def test_report_real_imu_and_no_outages(tmp_path):
     ref = make_reference(120.0)
     sol = solution_from_reference(ref)

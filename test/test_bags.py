@@ -374,6 +374,7 @@ def test_odometry_bag_to_solution_round_trip(tmp_path):
 
 
 # ---------------------------------------------------------------------------------- live graph
+@pytest.mark.graph
 def test_player_to_recorder_is_lossless_and_byte_identical(small_bag, tmp_path):
     src, result = small_bag
     out = tmp_path / "recorded"

@@ -20,6 +20,8 @@ from ins_gnss_fusion.data.bag_read import read_bag_arrays, static_mount
 from ins_gnss_fusion.data.outages import load_outages
 from short_bags import cut_bag
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "bags" / "turin_sample"
 WALK = ROOT / "bags" / "walk_0827"

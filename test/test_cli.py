@@ -8,6 +8,8 @@ from ins_gnss_fusion import cli
 from ins_gnss_fusion.analysis.metrics import PAPER_TABLE
 from ins_gnss_fusion.analysis.solution_io import COLUMNS, read_solution
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):

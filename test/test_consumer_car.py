@@ -16,6 +16,8 @@ from ins_gnss_fusion.data.vehicle_profile import (consumer_car, profile_paramete
                                                   write_profile_bag)
 from ins_gnss_fusion.replay import offline_solution
 
+pytestmark = pytest.mark.slow
+
 #: the first 420 s of the drive, one outage of 60 s from 300 s (as the paper's)
 DURATION, OUTAGE = 420.0, (300.0, 60.0)
 
@@ -77,6 +79,7 @@ def test_the_aids_reduce_the_outage_drift(car):
     assert drift[1] < 0.7 * drift[0], drift
 
 
+@pytest.mark.graph
 def test_replay_of_the_car_takes_its_mount_from_tf_and_scores_its_truth(tmp_path):
     """The graph end to end on 100 s of the car: the user's file gives the IMU noise and the
     0.25 s delay but no mount (the bag's /tf_static has it), the node initializes itself, and

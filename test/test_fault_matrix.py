@@ -17,8 +17,10 @@ import pytest
 
 from ins_gnss_fusion import cli
 from ins_gnss_fusion.core import earth
-from synthetic_drive import LEVER_ARM, make_drive, messages
+from synthetic_drive import LEVER_ARM, at_half_rate, make_drive, messages
 from test_fusion_node import Harness, _copy, _finite_outputs, _param_init, _stamp
+
+pytestmark = pytest.mark.graph
 
 #: the fault begins here (s after the first IMU sample): driving at 12 m/s into a 90 deg turn
 FAULT_T = 24.0
@@ -35,13 +37,13 @@ def moving():
     return d, imu, gnss
 
 
-def _errors(d, h):
+def _errors(d, h, rate=RATE):
     """(t relative to the start, horizontal error m) of each fix/filtered output."""
     t0 = d.t[0]
     out_t, err = [], []
     for m in h.out["fix"]:
         t = _stamp(m)
-        k = int(round((t - t0) * RATE))
+        k = int(round((t - t0) * rate))
         if not 0 <= k < d.t.size or abs(d.t[k] - t) > 1e-6:
             continue
         llh = np.radians([m.latitude, m.longitude, 0.0])
@@ -315,21 +317,23 @@ def test_a_10_minute_gnss_outage_is_bridged_and_reanchored(ros):
     the first fixes after it are accepted (the covariance grew with the drift) and the
     solution is back within seconds."""
     from diagnostic_msgs.msg import DiagnosticStatus
-    d = make_drive(duration=700.0, rest=8.0, seed=23)
+    # at 100 Hz (each sample the mean of two of the 200 Hz drive's): 70,000 messages
+    rate = RATE // 2
+    d = at_half_rate(make_drive(duration=700.0, rest=8.0, seed=23))
     imu, gnss = messages(d)
     start, end = 40.0, 640.0
     gnss2 = [g for g in gnss if not start <= d.t[g[0]] - d.t[0] < end]
     h = Harness(dict(_param_init(d), output_rate=5.0, diagnostics_rate=0.01))
     try:
-        h.feed(imu[: int(600 * RATE)], [g for g in gnss2 if g[0] < 600 * RATE], batch=1000)
+        cut = int(600 * rate)
+        h.feed(imu[:cut], [g for g in gnss2 if g[0] < cut], batch=1000)
         st, kv = h.diagnostics()
         assert st.level == DiagnosticStatus.WARN and "no GNSS update for" in st.message
-        h.feed(imu[int(600 * RATE):], [(k - int(600 * RATE), f, v) for k, f, v in gnss2
-                                       if k >= 600 * RATE], batch=1000)
+        h.feed(imu[cut:], [(k - cut, f, v) for k, f, v in gnss2 if k >= cut], batch=1000)
         h.settle()
         st, kv = h.diagnostics()
         assert int(kv["gnss_pos forced"]) == 0 and _finite_outputs(h)
-        t, err = _errors(d, h)
+        t, err = _errors(d, h, rate)
         drift = err[(t >= start) & (t < end)].max()
         back = _back_after(t, err, end)
         print(f"\n10 min GNSS outage: drift {drift:.1f} m at most, back below {BACK_M} m "

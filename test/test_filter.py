@@ -113,6 +113,7 @@ def sim600(ref):
     return sr, res, filt, P0, at200
 
 
+@pytest.mark.slow
 def test_nees_of_position_velocity_attitude_lies_in_the_chi_square_band(sim600):
     sr, res, _, _, _ = sim600
     tr = sr.truth
@@ -135,6 +136,7 @@ def _bias_sigma(P, rw, gm):
     return np.sqrt(np.diag(P[rw, rw]) + np.diag(P[gm, gm]) + 2 * np.diag(P[rw, gm]))
 
 
+@pytest.mark.slow
 def test_biases_end_within_three_sigma_and_converge_within_200_s(sim600):
     sr, res, filt, P0, at200 = sim600
     tg = sr.errors.total_gyro_bias()
@@ -224,6 +226,7 @@ def test_a_fix_between_samples_is_applied_at_its_own_stamp(ref):
     assert diff[7:10].max() > 1e-7
 
 
+@pytest.mark.slow
 def test_covariance_every_10_steps_gives_the_same_solution_as_every_step(ref):
     params, sr, fixes, nav, P0, n = _short(ref, seconds=120.0, seed=7)
     a, _ = _feed(params, sr, fixes, nav, P0, n, cov_steps=1)

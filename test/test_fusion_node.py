@@ -33,6 +33,8 @@ from ins_gnss_fusion.pipeline import run_filter
 from graph_helpers import NodeGraph
 from synthetic_drive import LEVER_ARM, make_drive, messages, offline_inputs
 
+pytestmark = pytest.mark.graph
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _ns = itertools.count()
 

@@ -296,6 +296,7 @@ def test_nis_summary_of_chi_square_samples():
     assert G.nis_summary(None) == {}
 
 
+@pytest.mark.slow
 def test_figures_report_and_metrics_json(tmp_path):
     start = T0 + 40.0
     sol, gnss = drifting_solution(start, 20.0, (0.3, 0.0, 0.4))

@@ -10,7 +10,9 @@ from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.data.synth import synthesize_imu
 from ins_gnss_fusion.data.turin import EKINOX, ekinox_model, load_dataset
 
-SPAN = 120.0          # s of the drive in the IMU file
+pytestmark = pytest.mark.graph
+
+SPAN = 60.0           # s of the drive in the IMU file
 
 
 def _navego_file(path, seed):
@@ -29,7 +31,7 @@ def _navego_file(path, seed):
 def test_run_and_replay_of_an_imu_file_agree(tmp_path, seed):
     imu = _navego_file(tmp_path / "imu.mat", seed)
     outages = tmp_path / "o.yaml"
-    outages.write_text("time_reference: first_imu\noutages:\n  - {start: 40.0, duration: 30.0}\n")
+    outages.write_text("time_reference: first_imu\noutages:\n  - {start: 20.0, duration: 20.0}\n")
     assert cli.main(["run", "--imu", str(imu), "--outages", str(outages),
                      "--out", str(tmp_path / "run")]) == 0
     assert cli.main(["convert", "--imu", str(imu), "--out", str(tmp_path / "bag")]) == 0

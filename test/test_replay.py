@@ -10,6 +10,8 @@ from ins_gnss_fusion import cli
 from ins_gnss_fusion.analysis.solution_io import read_solution
 from ins_gnss_fusion.data.bag_read import read_bag_arrays, read_custom_data
 
+pytestmark = pytest.mark.graph
+
 SAMPLE = "bags/turin_sample"
 
 

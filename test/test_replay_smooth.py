@@ -22,6 +22,8 @@ from ins_gnss_fusion.data.bag_read import read_bag_arrays
 from ins_gnss_fusion.data.outages import OutageSchedule, load_outages
 from short_bags import cut_bag
 
+pytestmark = pytest.mark.graph
+
 SAMPLE = Path(__file__).resolve().parent.parent / "bags" / "turin_sample"
 SPAN = 35.0
 #: the outage: start and duration, s after the first IMU sample

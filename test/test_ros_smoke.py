@@ -3,6 +3,10 @@ import os
 import time
 import uuid
 
+import pytest
+
+pytestmark = pytest.mark.graph
+
 
 def test_rmw_is_fast_dds(ros):
     assert ros.get_rmw_implementation_identifier() == "rmw_fastrtps_cpp"

@@ -174,6 +174,7 @@ def _check_chain(records):
                                    atol=1e-12 * np.abs(want).max())
 
 
+@pytest.mark.slow
 def test_the_record_is_the_same_when_fixes_come_late_and_rewind_the_filter(ref):
     params = _params(**{"filter.gate_probability": 0.0})
     sr = synthesize_imu(ref, seed=5)
@@ -280,6 +281,7 @@ def sim(ref):
                            sm=smoothing.smooth_run(fwd, records))
 
 
+@pytest.mark.slow
 def test_the_smoothed_sigmas_are_never_above_the_forward_ones(sim):
     forward = np.array([np.diag(r.p_post) for r in sim.records])
     smoothed = sim.sm.extras["smoothed"].var
@@ -305,6 +307,7 @@ def _errors(run, truth):
     return dr, pipeline.nees_series(dq, dr, dv, blocks)
 
 
+@pytest.mark.slow
 def test_in_an_outage_the_smoothed_error_is_far_below_the_forward_and_consistent(sim):
     t_rel = sim.fwd.solution["t"] - sim.t0
     dr_f, _ = _errors(sim.fwd, sim.truth)
@@ -344,6 +347,7 @@ def _navego_file(path, seed):
     return path
 
 
+@pytest.mark.slow
 def test_run_smooth_writes_the_smoothed_solution_beside_the_forward_one(tmp_path, capsys):
     imu = _navego_file(tmp_path / "imu.mat", 4)
     outages = tmp_path / "o.yaml"

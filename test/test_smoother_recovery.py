@@ -17,6 +17,8 @@ from ins_gnss_fusion.data.turin import load_reference
 
 from test_filter import LEVER, REF, _params, _start
 
+pytestmark = pytest.mark.slow
+
 SEED = 11
 DURATION = 340.0
 OUTAGE = (250.0, 60.0)           # s after the first IMU sample

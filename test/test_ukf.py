@@ -249,6 +249,7 @@ def sim600_ukf(ref):
     return sr, res, engine.filter
 
 
+@pytest.mark.slow
 def test_ukf_nees_of_position_velocity_attitude_lies_in_the_chi_square_band(sim600_ukf):
     sr, res, _ = sim600_ukf
     tr = sr.truth
@@ -264,6 +265,7 @@ def test_ukf_nees_of_position_velocity_attitude_lies_in_the_chi_square_band(sim6
     assert not chi2.ppf(0.025, 3 * len(x)) / len(x) <= x.mean()
 
 
+@pytest.mark.slow
 def test_ukf_biases_end_within_three_sigma(sim600_ukf):
     sr, _, filt = sim600_ukf
     k = np.searchsorted(sr.truth.t, filt.t)
@@ -275,6 +277,7 @@ def test_ukf_biases_end_within_three_sigma(sim600_ukf):
         assert np.all(np.abs(true - est) < 3 * sigma), (true - est, sigma)
 
 
+@pytest.mark.slow
 def test_covariance_over_the_interval_gives_the_solution_of_every_sample(ref):
     # the points carried with the interval's mean rate and force, or through every sample
     # (20 s: every sample is 4000 batched mechanizations)
@@ -289,6 +292,7 @@ def test_covariance_over_the_interval_gives_the_solution_of_every_sample(ref):
 
 
 # ---------------------------------------------------------------------------------- ordering, gate
+@pytest.mark.slow
 def test_a_late_fix_gives_the_ukf_the_same_state_as_one_in_time(ref):
     params, sr, fixes, nav, P0, n = _short(ref, seconds=10.0)
     params = config.validate({**params.values, **UKF})
@@ -328,6 +332,7 @@ def _jump_run(ref, filter_type):
     return [(tt - jump_t, r.status) for tt, r in out], filt
 
 
+@pytest.mark.slow
 def test_the_ukf_gate_refuses_a_gnss_jump_and_recovers_as_the_ekf_does(ref):
     out_u, ukf = _jump_run(ref, "ukf")
     out_e, ekf = _jump_run(ref, "ekf")
