@@ -386,17 +386,17 @@ def test_a_snapshot_keeps_its_state_through_the_updates_after_it():
     for k in range(1, 41):
         filt.push_imu(k * 0.005, *still)
     snap = est.snapshot()
-    memory = [dict(d) for d in snap[9]]
-    before = (_x(filt), est.covariance.copy())
+    memory = snap.gate.copy()
+    before = (_x(filt), est.covariance.copy(), est.t)
     assert filt.push(GnssPosition(est.t, _north(llh, 0.5), np.eye(3))).status == "applied"
     for k in range(41, 81):
         filt.push_imu(k * 0.005, *still)
     assert filt.push(GnssPosition(est.t, _north(llh, 300.0), np.eye(3))).status == "gated"
-    assert [dict(d) for d in snap[9]] == memory
+    assert snap.gate == memory and snap.t == before[2]
     est.restore(snap)
     np.testing.assert_array_equal(_x(filt), before[0])
     np.testing.assert_array_equal(est.covariance, before[1])
-    assert [est._last_applied, est._forced, est._residual, est._jumped, est._refused] == memory
+    assert est.gate_memory == memory
 
 
 def test_gauss_markov_decay_with_jittered_imu_intervals():

@@ -7,7 +7,8 @@ import pytest
 from ins_gnss_fusion import cli, config
 from ins_gnss_fusion.analysis.receiver_drift import receiver_drift
 from ins_gnss_fusion.core import earth, ekf
-from ins_gnss_fusion.core.error_state_ekf import EkfConfig, ErrorStateEkf
+from ins_gnss_fusion.core.error_state import FilterConfig
+from ins_gnss_fusion.core.error_state_ekf import ErrorStateEkf
 from ins_gnss_fusion.core.estimator import NavState
 from ins_gnss_fusion.core.state import N_NOISE, N_STATES, POS
 from ins_gnss_fusion.core.ukf import ErrorStateUkf
@@ -104,7 +105,7 @@ def test_pos_rw_is_white_noise_on_the_position_states():
     params = config.validate({"gnss.pos_rw": np.sqrt(q).tolist()})
     for estimator in (ErrorStateEkf, ErrorStateUkf):
         grown = []
-        for cfg in (EkfConfig(params.imu), params.filter.ekf):
+        for cfg in (FilterConfig(params.imu), params.filter.ekf):
             nav = NavState(np.array([0.0, 0.0, 0.0, 1.0]), LLH0.copy(), np.zeros(3),
                            np.zeros(3), np.zeros(3))
             est = estimator(cfg, 0.0, nav, np.eye(N_STATES) * 1e-6)

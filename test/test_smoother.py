@@ -15,7 +15,8 @@ from ins_gnss_fusion import cli, pipeline, smoothing
 from ins_gnss_fusion.analysis.solution_io import COLUMNS, STD_COLUMNS, read_solution
 from ins_gnss_fusion.core import earth, smoother
 from ins_gnss_fusion.core.attitude import quat_from_euler
-from ins_gnss_fusion.core.error_state_ekf import EkfConfig, ErrorStateEkf
+from ins_gnss_fusion.core.error_state import FilterConfig
+from ins_gnss_fusion.core.error_state_ekf import ErrorStateEkf
 from ins_gnss_fusion.core.estimator import NavState, StepRecord
 from ins_gnss_fusion.core.imu_model import ImuErrorModel
 from ins_gnss_fusion.core.measurements import GnssPosition
@@ -137,7 +138,7 @@ def test_the_injection_is_the_filters_own_correction():
                                            [1e-3] * 6]
     ekf_navs = []
     for dx in dxs:
-        ekf = ErrorStateEkf(EkfConfig(ImuErrorModel.error_free()), 0.0, nav, np.eye(21))
+        ekf = ErrorStateEkf(FilterConfig(ImuErrorModel.error_free()), 0.0, nav, np.eye(21))
         ekf._inject(dx)
         ekf_navs.append(ekf.nav)
     many = smoother.inject(nav, dxs)              # (5, 21) against one state: broadcast

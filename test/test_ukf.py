@@ -13,7 +13,8 @@ from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core import ekf as ekf_model
 from ins_gnss_fusion.core.aids import NonHolonomic
 from ins_gnss_fusion.core.attitude import dcm_from_quat, quat_conj, quat_from_euler, quat_mult
-from ins_gnss_fusion.core.error_state_ekf import EkfConfig, ErrorStateEkf
+from ins_gnss_fusion.core.error_state import FilterConfig
+from ins_gnss_fusion.core.error_state_ekf import ErrorStateEkf
 from ins_gnss_fusion.core.estimator import NavState, initial_covariance
 from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity, LinearizationPoints
 from ins_gnss_fusion.core.mechanization import step
@@ -37,12 +38,12 @@ def test_retract_and_local_errors_are_inverse_and_match_the_injection():
     # the same map as the EKF's closed-loop injection of a correction
     nav = NavState(np.array(x[0:4]), np.array(x[4:7]), np.array(x[7:10]), np.zeros(3),
                    np.zeros(3))
-    ekf = ErrorStateEkf(EkfConfig(_params().imu), 0.0, nav, np.eye(N_STATES))
+    ekf = ErrorStateEkf(FilterConfig(_params().imu), 0.0, nav, np.eye(N_STATES))
     dx = np.zeros(N_STATES)
     dx[0:9] = d[:, 3]
     ekf._inject(dx)
     got = states[:, 3]
-    np.testing.assert_allclose(got, np.array(ekf._x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got, np.array(ekf.nominal.x), rtol=0, atol=1e-12)
 
 
 def test_the_innovations_at_all_points_equal_each_points_model():
@@ -101,7 +102,7 @@ def _start_state(scale):
                    np.array(params["imu.accel_bias"]))
     P0 = scale * initial_covariance(euler, [0.01, 0.01, 0.03], [1.0, 1.0, 2.0], [0.1] * 3,
                                     params.imu)
-    return EkfConfig(params.imu, cov_interval=0.0, gate_probability=None), nav, P0
+    return FilterConfig(params.imu, cov_interval=0.0, gate_probability=None), nav, P0
 
 
 def _one_step(cls, scale, predict=True):
@@ -427,7 +428,7 @@ def test_the_jump_test_reads_the_receivers_own_velocity_of_the_same_stamp(cls):
                    np.zeros(3), np.zeros(3), np.zeros(3))
     P0 = initial_covariance([0.0, 0.0, 1.2], [0.01, 0.01, 0.03], [0.1] * 3, [0.1] * 3,
                             params.imu)
-    f = cls(EkfConfig(params.imu, cov_interval=0.0), 0.0, nav, P0)
+    f = cls(FilterConfig(params.imu, cov_interval=0.0), 0.0, nav, P0)
     zero = np.zeros(3)
     f.update([GnssPosition(0.0, nav.llh, 0.25 * np.eye(3), zero),
               GnssVelocity(0.0, zero, 0.01 * np.eye(3), zero)])
@@ -442,4 +443,4 @@ def test_the_jump_test_reads_the_receivers_own_velocity_of_the_same_stamp(cls):
     by_kind = {o.kind: o for o in f.update([pos, vel])}
     assert by_kind["gnss_vel"].status == "applied"
     assert by_kind["gnss_pos"].status == "gated"
-    assert by_kind["gnss_pos"].reason != "jump" and "gnss_pos" not in f._jumped
+    assert by_kind["gnss_pos"].reason != "jump" and "gnss_pos" not in f.gate_memory.jumped

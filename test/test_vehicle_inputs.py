@@ -411,15 +411,15 @@ def test_nhc_reduces_the_drift_of_an_outage_while_driving(drive):
 
 def _jacobian_check(m, nav, P_diag=1e-6):
     """H of ``m`` against finite differences of z through the filter's own injection."""
-    from ins_gnss_fusion.core.error_state_ekf import EkfConfig
+    from ins_gnss_fusion.core.error_state import FilterConfig
     params = config.validate()
     P0 = np.eye(21) * P_diag
-    ekf = ErrorStateEkf(EkfConfig(params.imu), 0.0, nav, P0)
+    ekf = ErrorStateEkf(FilterConfig(params.imu), 0.0, nav, P0)
     ekf._rate = (0.05, -0.02, 0.3)
     z0, H, _ = m.matrices(ekf.linearization())
     num = np.zeros_like(H)
     for i in range(21):
-        e = ErrorStateEkf(EkfConfig(params.imu), 0.0, nav, P0)
+        e = ErrorStateEkf(FilterConfig(params.imu), 0.0, nav, P0)
         dx = np.zeros(21)
         dx[i] = 1e-6
         e._inject(dx)

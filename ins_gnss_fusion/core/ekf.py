@@ -210,7 +210,7 @@ def discretize(F, G, q_psd, dt, q_pos=None):
 
     ``q_psd`` is the (18,) diagonal of the continuous noise PSD (see ``ImuErrorModel.noise_psd``);
     ``q_pos`` (3,) or None, a white-noise PSD on the position states (m^2/s, N, E, D: the
-    receiver's position error as a random walk, ``EkfConfig.pos_rw``), added to ``Q``.
+    receiver's position error as a random walk, ``FilterConfig.pos_rw``), added to ``Q``.
     """
     fdt = F * dt
     phi = _identity(F.shape[0]) + fdt + 0.5 * (fdt @ fdt)

@@ -122,12 +122,17 @@ class TimeOrderedFilter:
     config : OrderingConfig
     on_step : optional ``callable(t, dt)`` called after each IMU sample covering
         ``(t - dt, t]`` has been processed (not for samples re-processed by a rewind).
+    on_update : optional ``callable(t, measurements, outcomes)`` called after each update
+        of the estimator (the measurements of one stamp and their
+        :class:`~.estimator.KindOutcome`; again for those a rewind re-applies).
     """
 
-    def __init__(self, estimator, config: OrderingConfig = OrderingConfig(), on_step=None):
+    def __init__(self, estimator, config: OrderingConfig = OrderingConfig(), on_step=None,
+                 on_update=None):
         self.estimator = estimator
         self.config = config
         self.on_step = on_step
+        self.on_update = on_update
         self._history = float(config.history)
         self._hist = deque()       # (snapshot, sample) in time order
         self._pending = []         # measurements ahead of the IMU, by (t, order)
@@ -210,7 +215,7 @@ class TimeOrderedFilter:
             hist.popleft()
         # a rewind restores at the earliest the first kept snapshot: measurements at or
         # before it can no longer be re-applied
-        oldest = hist[0][0][0] if hist else self.estimator.t
+        oldest = hist[0][0].t if hist else self.estimator.t
         seen = self._seen
         while seen and seen[0][0][0].t <= oldest:
             seen.popleft()
@@ -220,7 +225,7 @@ class TimeOrderedFilter:
         hist = self._hist
         j = None
         for i in range(len(hist) - 1, -1, -1):
-            if hist[i][0][0] < m.t:
+            if hist[i][0].t < m.t:
                 j = i
                 break
         if j is None:
@@ -270,7 +275,10 @@ class TimeOrderedFilter:
         self._effects = []
         try:
             # groups leave the pending list in (t, order) order: the estimator's own order
-            results = [self._tally(m, o) for m, o in zip(group, self.estimator.update(group))]
+            outcomes = self.estimator.update(group)
+            if self.on_update is not None:
+                self.on_update(self.estimator.t, group, outcomes)
+            results = [self._tally(m, o) for m, o in zip(group, outcomes)]
         finally:
             effects, self._effects = self._effects, None
         self._seen.append((group, effects))

@@ -1,5 +1,5 @@
-"""The paper's next step: an error-state sigma-point (cubature) filter, as an
-:class:`~.estimator.Estimator` beside :class:`~.error_state_ekf.ErrorStateEkf`.
+"""The paper's next step: an error-state sigma-point (cubature) filter, the error-state
+filter of :mod:`~.error_state` with cubature parts, beside the EKF's Jacobian ones.
 
 Same 21 error states (:mod:`~ins_gnss_fusion.core.state`), same nominal state, same
 measurement kinds, same per-kind chi-square gate and gate recovery, same closed loop; what
@@ -11,14 +11,15 @@ The sigma points
     equal weights ``1 / 2n``. It is the unscented transform with ``alpha = 1, beta = 0,
     kappa = 0`` (no centre weight): positive weights, so every covariance it forms is
     positive semi-definite, and no tuning. An error point ``dx`` is a navigation state by
-    the closed loop's own injection (:meth:`ErrorStateEkf._inject`): ``q = [dq, sqrt(1 -
+    the closed loop's own injection (:meth:`~.error_state.ErrorStateFilter._inject`): ``q = [dq, sqrt(1 -
     |dq|^2)] (x) qhat``, latitude ``+ dr_N / (M + h)``, longitude ``+ dr_E / ((N + h) cos
     lat)``, height ``- dr_D``, velocity ``+ dv``, biases ``+ db``; the error of a state is
     the inverse map (:func:`local_errors`). Points farther than ``|dq| = 1`` (an attitude
     sigma above about 25 deg) are clipped to a half turn.
 Time propagation
-    The nominal state by :func:`mechanization.step` at the IMU rate: the EKF's own ``predict``
-    (bias compensation, Gauss-Markov decay of the estimates). The covariance every
+    The nominal state by :func:`mechanization.step` at the IMU rate: the filter's
+    ``predict``, the same as the EKF's (bias compensation, Gauss-Markov decay of the
+    estimates). The covariance every
     ``cov_interval`` (the EKF's rule, and always up to an update): the error points drawn at
     the start of the interval are carried over it by the same mechanization in its n-point form
     (:func:`mechanization.step_points`, one call for all the points), with the interval's mean
@@ -57,10 +58,10 @@ Measurement update
     regression ``G = Cov(z, y_s) P_ss^-1``; as the statistically linearized measurement
     ``H = G T_s`` with ``R' = S - H P H^T`` (``R`` plus the spread the regression leaves), the
     update is the EKF's :func:`ekf.correct` (Cholesky solve, Joseph form), algebraically the
-    UKF's ``K = P_xz S^-1``, ``P - K S K^T``. That is how it is done: the EKF's own update
-    (stacking, per-kind gate, jump and recovery rules, residuals, record) runs on the
-    measurements seen through :class:`SigmaPointView`, whose ``matrices`` is this statistical
-    linearization; the kinds of one stamp stack with their cross-covariances through
+    UKF's ``K = P_xz S^-1``, ``P - K S K^T``. That is how it is done: the filter's update
+    (stacking, per-kind gate, jump and recovery rules, residuals, record), the same as the
+    EKF's, takes each measurement's ``(z, H, R)`` from :class:`CubatureModel`, this
+    statistical linearization; the kinds of one stamp stack with their cross-covariances through
     ``H P H^T``, and a forced recovery applies the linearization with the inflated covariance,
     as the EKF applies its Jacobian. With a tiny covariance the regression is the Jacobian and
     the update the EKF's (``test/test_ukf.py``).
@@ -74,10 +75,9 @@ import math
 import numpy as np
 from scipy.linalg.lapack import dpotrf
 
-from . import earth, ekf
+from . import earth
 from .attitude import dcm_from_quat
-from .error_state_ekf import MAX_COV_STEP, ErrorStateEkf
-from .estimator import StepRecord
+from .error_state import MAX_COV_STEP, CovarianceStep, ErrorStateFilter, FilterConfig
 from .measurements import LinearizationPoints
 from .mechanization import step_points
 from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
@@ -172,109 +172,72 @@ def local_errors(states):
     return out
 
 
-# ---------------------------------------------------------------------------------- filter
-class ErrorStateUkf(ErrorStateEkf):
-    """Closed-loop INS/GNSS error-state cubature Kalman filter (module docstring).
+# ---------------------------------------------------------------------------------- parts
+class CubaturePropagation:
+    """The error points drawn at the interval's start carried over it by the mechanization
+    (module docstring, Time propagation), plus the EKF's additive process noise."""
 
-    The parameters are the EKF's (:class:`~.error_state_ekf.ErrorStateEkf`, with its
-    :class:`~.error_state_ekf.EkfConfig`). Inherited: ``predict`` (the nominal state, the
-    bias estimates and the sums of the interval's rate and force, ``_acc``), the update's
-    stacking, gates and recovery, the injection, snapshots (extended by the interval's start
-    state). Its own: the covariance propagation (``_propagate_cov``, which ``predict`` and
-    ``update`` call) and each kind's matrices (:class:`SigmaPointView`).
-    """
-
-    def __init__(self, config, t0, nav0, P0, record=False):
-        super().__init__(config, t0, nav0, P0, record)
-        # the nominal state at the start of the covariance interval (the EKF's ``predict``
-        # integrates the nominal and sums the interval's rate and force, and calls
-        # ``_propagate_cov`` when it is due)
-        self._start = self._x
-        self._gm_tau = np.concatenate([self._gyro_tau, self._accel_tau])
-        self._scale_inv = np.zeros((6, 6))
-        self._scale_inv[0:3, 0:3], self._scale_inv[3:6, 3:6] = self._sg_inv, self._sa_inv
-        self._points = None         # during an update: support -> its sigma points
-
-    # ------------------------------------------------------------------ state access
-    def snapshot(self):
-        # the EKF's tuple first (its first element is the time, which the sequencer reads)
-        return super().snapshot() + (self._start,)
-
-    def restore(self, snap):
-        super().restore(snap[:-1])
-        self._start = snap[-1]
-
-    # ------------------------------------------------------------------ prediction
-    def _propagate_cov(self):
-        T, sw0, sw1, sw2, sf0, sf1, sf2, _ = self._acc
-        if T <= 0.0:
-            return
-        w, f = np.array([sw0, sw1, sw2]) / T, np.array([sf0, sf1, sf2]) / T   # the means
+    def propagate(self, filt, interval, transition):
+        T = interval.time
+        rate, force = interval.means()
+        w, f = np.array(rate), np.array(force)
+        model = filt.model
         # the Gauss-Markov bias errors decay over the interval: their mean factor over it
         # and the factor at its end
-        gm_end = np.exp(-T / self._gm_tau)
-        gm_mean = (1.0 - gm_end) * self._gm_tau / T
-        D0, S = cubature_points(self._P)
-        D1 = self._propagate_points(self._start, D0, w, f, T, gm_mean, gm_end)
-        qd = self._process_noise(w, f, T)
+        gm_end = np.exp(-T / model.gm_tau)
+        gm_mean = (1.0 - gm_end) * model.gm_tau / T
+        D0, S = cubature_points(filt.covariance)
+        D1 = _propagate_points(model, filt.interval_start, D0, w, f, T, gm_mean, gm_end)
+        qd = model.process_noise(filt.nominal.x, w, f, T)
         P = D1 @ D1.T / D1.shape[1] + qd
         P = 0.5 * (P + P.T)
-        if self.record is not None:
-            half = D0.shape[1] // 2
-            slope = (D1[:, :half] - D1[:, half:]) / (2.0 * math.sqrt(half))
-            phi = np.linalg.lstsq(S.T, slope.T, rcond=None)[0].T   # slope S^-1
-            self.record.append(StepRecord(self.t, phi, qd, P, P, self.nav))
-        self._P = P
-        self._acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
-        self._start = self._x
+        if not transition:
+            return CovarianceStep(P, None, None)
+        half = D0.shape[1] // 2
+        slope = (D1[:, :half] - D1[:, half:]) / (2.0 * math.sqrt(half))
+        phi = np.linalg.lstsq(S.T, slope.T, rcond=None)[0].T   # slope S^-1
+        return CovarianceStep(P, phi, qd)
 
-    def _propagate_points(self, x0, D0, w, f, T, gm_mean, gm_end):
-        """The error points ``D0`` (21, m) drawn at ``x0`` carried over ``T`` by the
-        mechanization with the mean rate ``w`` and force ``f`` (in sub-steps of at most
-        MAX_COV_STEP), each point compensated by its own bias errors (their Gauss-Markov
-        parts with the factors ``gm_mean`` over the interval, ``gm_end`` at its end)."""
-        Dc = np.hstack([np.zeros((N_STATES, 1)), D0])           # the centre goes along
-        factor = np.ones(N_STATES)
-        factor[BG_GM], factor[BA_GM] = gm_mean[0:3], gm_mean[3:6]
-        bias = (_BIAS_SUM * factor) @ Dc                        # (6, m + 1) gyro, accel
-        if self._scaled:
-            bias = self._scale_inv @ bias
-        inputs = np.concatenate([w, f])[:, None] - bias
-        n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
-        states = retract(x0, Dc[ATT], Dc[POS], Dc[VEL])
-        for _ in range(n):
-            states = step_points(states, inputs[0:3], inputs[3:6], T / n)
-        factor[BG_GM], factor[BA_GM] = gm_end[0:3], gm_end[3:6]
-        D1 = D0 * factor[:, None]                  # the bias errors: their linear model
-        D1[0:9] = local_errors(states)[:, 1:]
-        return D1
 
-    def _process_noise(self, w, f, T):
-        """The EKF's ``Qd`` over ``T`` (F, G at the end state, the mean rate and force),
-        in sub-steps of at most MAX_COV_STEP."""
-        x = self._x
-        F, G = self._dynamics.matrices(dcm_from_quat(x[0:4]).T, x[4:7], x[7:10], w, f)
-        n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
-        phi, qd = ekf.discretize(F, G, self._q_psd, T / n, self._q_pos)
-        qd_all = qd
-        for _ in range(n - 1):
-            qd_all = phi @ qd_all @ phi.T + qd
-        return qd_all
+def _propagate_points(model, x0, D0, w, f, T, gm_mean, gm_end):
+    """The error points ``D0`` (21, m) drawn at ``x0`` carried over ``T`` by the
+    mechanization with the mean rate ``w`` and force ``f`` (in sub-steps of at most
+    MAX_COV_STEP), each point compensated by its own bias errors (their Gauss-Markov parts
+    with the factors ``gm_mean`` over the interval, ``gm_end`` at its end)."""
+    Dc = np.hstack([np.zeros((N_STATES, 1)), D0])           # the centre goes along
+    factor = np.ones(N_STATES)
+    factor[BG_GM], factor[BA_GM] = gm_mean[0:3], gm_mean[3:6]
+    bias = (_BIAS_SUM * factor) @ Dc                        # (6, m + 1) gyro, accel
+    if model.scaled:
+        scale_inv = np.zeros((6, 6))
+        scale_inv[0:3, 0:3], scale_inv[3:6, 3:6] = model.gyro_scale_inv, model.accel_scale_inv
+        bias = scale_inv @ bias
+    inputs = np.concatenate([w, f])[:, None] - bias
+    n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
+    states = retract(x0, Dc[ATT], Dc[POS], Dc[VEL])
+    for _ in range(n):
+        states = step_points(states, inputs[0:3], inputs[3:6], T / n)
+    factor[BG_GM], factor[BA_GM] = gm_end[0:3], gm_end[3:6]
+    D1 = D0 * factor[:, None]                  # the bias errors: their linear model
+    D1[0:9] = local_errors(states)[:, 1:]
+    return D1
 
-    # ------------------------------------------------------------------ update
-    def update(self, measurements):
-        """Apply measurements stamped at :attr:`t` in one stacked correction: the EKF's
-        update (gate, recovery, correction, injection) on each kind's statistical
-        linearization over the sigma points (module docstring)."""
-        self._propagate_cov()
+
+class CubatureModel:
+    """Each kind's statistical linearization over sigma points about the current state
+    (module docstring, Measurement update); the points of one update are shared by the
+    kinds with the same support."""
+
+    def __init__(self):
+        self._points = None         # during an update: support -> its sigma points
+
+    def begin(self, filt):
         self._points = {}
-        try:
-            return super().update([SigmaPointView(m, self) for m in measurements])
-        finally:
-            self._points = None
-            self._start = self._x           # the next interval starts after the correction
 
-    def statistical_matrices(self, m, lin):
+    def end(self, filt):
+        self._points = None
+
+    def matrices(self, filt, m, lin):
         """``(zbar, H, R')`` of measurement ``m`` from its sigma points about the current
         state (``lin`` its linearization; the points from the current covariance)."""
         z0, H0, R = m.matrices(lin)
@@ -285,11 +248,11 @@ class ErrorStateUkf(ErrorStateEkf):
         key = tuple(support)
         points = self._points if self._points is not None else {}
         if key not in points:
-            P_ss = (LIN_MAP @ self._P @ LIN_MAP.T)[np.ix_(support, support)]
+            P_ss = (LIN_MAP @ filt.covariance @ LIN_MAP.T)[np.ix_(support, support)]
             Y_s, _ = cubature_points(P_ss)
             Y = np.zeros((N_LIN, Y_s.shape[1]))
             Y[support] = Y_s
-            points[key] = (Y_s, P_ss, self._linearizations(Y))
+            points[key] = (Y_s, P_ss, linearization_points(filt, Y))
         Y_s, P_ss, lins = points[key]
         Z = m.innovations(lins)
         zbar = Z.mean(axis=1)
@@ -301,33 +264,27 @@ class ErrorStateUkf(ErrorStateEkf):
         R_eff = dZ @ dZ.T / n_pts - G @ P_ss @ G.T + R
         return zbar, G @ LIN_MAP[support], 0.5 * (R_eff + R_eff.T)
 
-    def _linearizations(self, Y):
-        """The nominal state moved by each point ``Y`` (12, m) of the linearization
-        coordinates, as :class:`LinearizationPoints`."""
-        states = retract(self._x, Y[0:3], Y[3:6], Y[6:9]).T
-        mat_nb = np.swapaxes(dcm_from_quat(states[:, 0:4]), 1, 2)
-        llh, vel = states[:, 4:7], states[:, 7:10]
-        dbg = Y[9:12]
-        omega = (np.array(self._rate)[:, None] - self._sg_inv @ dbg).T
-        bias = (np.array(self._bg)[:, None] + dbg).T
-        sg = self._sg_inv
-        return LinearizationPoints(mat_nb, llh, vel, omega, sg, bias)
+
+def linearization_points(filt, Y):
+    """The filter's nominal state moved by each point ``Y`` (12, m) of the linearization
+    coordinates, as :class:`LinearizationPoints`."""
+    nominal = filt.nominal
+    states = retract(nominal.x, Y[0:3], Y[3:6], Y[6:9]).T
+    mat_nb = np.swapaxes(dcm_from_quat(states[:, 0:4]), 1, 2)
+    llh, vel = states[:, 4:7], states[:, 7:10]
+    dbg = Y[9:12]
+    sg = filt.model.gyro_scale_inv
+    omega = (np.array(filt.rate)[:, None] - sg @ dbg).T
+    bias = (np.array(nominal.gyro_bias)[:, None] + dbg).T
+    return LinearizationPoints(mat_nb, llh, vel, omega, sg, bias)
 
 
-class SigmaPointView:
-    """A measurement as the sigma-point filter presents it to the EKF's update: the kind's
-    own attributes (``kind``, ``dof``, ``order``, ``states``, ...), and ``matrices(lin)``
-    giving its statistical linearization over the sigma points
-    (:meth:`ErrorStateUkf.statistical_matrices`) instead of the Jacobian at ``lin``."""
+# ---------------------------------------------------------------------------------- filter
+class ErrorStateUkf(ErrorStateFilter):
+    """Closed-loop INS/GNSS error-state cubature Kalman filter (module docstring): the
+    error-state filter with the cubature parts. The parameters are those of
+    :class:`~.error_state.ErrorStateFilter` without its parts."""
 
-    __slots__ = ("measurement", "_filter")
-
-    def __init__(self, measurement, ukf):
-        self.measurement = measurement
-        self._filter = ukf
-
-    def __getattr__(self, name):
-        return getattr(self.measurement, name)
-
-    def matrices(self, lin):
-        return self._filter.statistical_matrices(self.measurement, lin)
+    def __init__(self, config: FilterConfig, t0, nav0, P0, record=False):
+        super().__init__(config, t0, nav0, P0, CubaturePropagation(), CubatureModel(),
+                         record)
