@@ -5,7 +5,8 @@ A speed figure measured on another day is of another machine (this one swings by
 within the hour, and once ran the same commit 5x slower than the day before). This puts
 each commit's own code through the same loop, alternately, in separate processes: the
 whole Turin drive with the paper's seven outages, the synthesized Ekinox IMU of seed 0,
-``cli.run_offline`` (the loop only, as ``bench/core.py``'s last line).
+``app.turin_run.run_turin`` (``cli.run_offline`` in older commits; the loop only, as
+``bench/core.py``'s last line).
 
     .venv/bin/python bench/commits.py 8bb58ae [HEAD ...] [--repeat N] [--filter ukf]
 
@@ -30,11 +31,16 @@ os.chdir(root)
 import ins_gnss_fusion
 assert ins_gnss_fusion.__file__.startswith(root), ins_gnss_fusion.__file__
 from ins_gnss_fusion import config
-from ins_gnss_fusion.cli import _imu_source, run_offline
 from ins_gnss_fusion.data.outages import load_outages
-from ins_gnss_fusion.data.turin import load_dataset, turin_parameters
+from ins_gnss_fusion.data.turin import load_dataset
+try:                                 # the app floor (since the offline home)
+    from ins_gnss_fusion.app.turin_run import imu_source, run_turin as run_offline
+    from ins_gnss_fusion.profiles.turin import turin_parameters
+except ImportError:                  # older commits: the command line's own functions
+    from ins_gnss_fusion.cli import _imu_source as imu_source, run_offline
+    from ins_gnss_fusion.data.turin import turin_parameters
 ds = load_dataset("bags/turin")
-imu, synth = _imu_source(ds, "ekinox", 0)
+imu, synth = imu_source(ds, "ekinox", 0)
 params = turin_parameters()
 if kind != "ekf":                    # (older commits know no filter.type)
     params["filter.type"] = kind

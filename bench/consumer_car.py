@@ -1,4 +1,4 @@
-"""The Turin drive through the consumer-car profile (``data/vehicle_profile.py``: a 100 Hz
+"""The Turin drive through the consumer-car profile (``data/vehicle_sim.py``: a 100 Hz
 roof MEMS IMU mounted at (-0.5, -6.4, 5.6) deg, stamps 0.25 s late, 2 % repeated samples, a
 30 Hz engine line, 4 Hz RTK fixes of 1-2 cm with the velocity stamped 0.125 s early), with the
 paper's seven 60 s outages: auto-initialized, with the aids off and on, scored against the
@@ -22,9 +22,10 @@ from ins_gnss_fusion.analysis.truth_scores import truth_scores     # noqa: E402
 from ins_gnss_fusion.data.bag_read import read_bag_arrays           # noqa: E402
 from ins_gnss_fusion.data.outages import load_outages               # noqa: E402
 from ins_gnss_fusion.data.turin import load_dataset                 # noqa: E402
-from ins_gnss_fusion.data.vehicle_profile import (consumer_car, profile_parameters,  # noqa: E402
-                                                  write_profile_bag)
-from ins_gnss_fusion.replay import offline_solution                 # noqa: E402
+from ins_gnss_fusion.data.vehicle_bag import write_profile_bag        # noqa: E402
+from ins_gnss_fusion.data.vehicle_sim import consumer_car            # noqa: E402
+from ins_gnss_fusion.profiles.consumer_car import profile_parameters  # noqa: E402
+from ins_gnss_fusion.app.bag_run import rebuild                     # noqa: E402
 
 CONFIGS = {
     "aids off": {"aids.zupt": False, "aids.zaru": False, "aids.nhc": False},
@@ -44,7 +45,7 @@ def run(seed, dataset, schedule_file, log=print):
     base = dict(profile_parameters(rec), **{"initial_state.mode": "auto"})
     for name, aids in CONFIGS.items():
         start = time.perf_counter()
-        sol = offline_solution(arrays, {**base, **aids}, schedule, t_first, 10.0)
+        sol = rebuild(arrays, {**base, **aids}, schedule, t_first, 10.0).solution
         wall = time.perf_counter() - start
         # the solution is in the corrected (GNSS) time base; the truth too
         out[name] = dict(truth_scores(sol, arrays["truth"], schedule, t_first), wall=wall,

@@ -30,11 +30,13 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     os.chdir(ROOT)
-    from ins_gnss_fusion import config, pipeline
-    from ins_gnss_fusion.cli import _imu_source, run_offline
+    from ins_gnss_fusion import config
+    from ins_gnss_fusion.app.offline import OfflineInputs, run_offline
+    from ins_gnss_fusion.app.turin_run import imu_source, initial_state, run_turin
     from ins_gnss_fusion.core import mechanization
     from ins_gnss_fusion.data.outages import load_outages
-    from ins_gnss_fusion.data.turin import load_dataset, turin_parameters
+    from ins_gnss_fusion.data.turin import load_dataset
+    from ins_gnss_fusion.profiles.turin import turin_parameters
 
     exe = os.path.join(os.path.dirname(sys.executable), "ins-gnss-fusion")
     walls = []
@@ -53,12 +55,12 @@ def main():
           f" (process start, loading, synthesis, filter, CSV, report, 7 figures)")
     print(f"  real-time factor {duration / best:.0f}x (target >= 100x, i.e. < {duration / 100:.1f} s)")
 
-    imu, synth = _imu_source(ds, "ekinox", 0)
+    imu, synth = imu_source(ds, "ekinox", 0)
     params = config.validate(turin_parameters())
     sched = load_outages("config/outages_paper.yaml")
     n = len(imu.t) - 1
     t = time.perf_counter()
-    res = run_offline(ds, imu, synth, sched, params, 10.0)
+    res = run_turin(ds, imu, synth, sched, params, 10.0)
     full = time.perf_counter() - t
     # Python floats, as the filter's own state (numpy float64 scalars would make the
     # scalar mechanization two to four times slower than it is in the filter)
@@ -68,10 +70,10 @@ def main():
     for k in range(1, len(tl)):
         state, _ = mechanization.step(state, g[k], a[k], tl[k] - tl[k - 1])
     mech = time.perf_counter() - t
-    nav, P0 = pipeline.initial_state(ds.ref, imu.t[0], params)
+    nav, P0 = initial_state(ds.ref, imu.t[0], params)
     t = time.perf_counter()
-    pipeline.run_filter(params, imu.t[0], nav, P0, imu.t[1:], imu.gyro[1:], imu.accel[1:], [],
-                        10.0)
+    run_offline(OfflineInputs(params, imu.t[1:], imu.gyro[1:], imu.accel[1:], [],
+                              (imu.t[0], nav, P0)), 10.0)
     ins = time.perf_counter() - t
     print(f"per IMU step ({n} steps):")
     print(f"  mechanization alone          {mech / n * 1e6:6.1f} us")
@@ -90,11 +92,11 @@ def main():
 
 
 def _loop_without_numerics(ds, imu, synth, sched, params, updates):
-    """The loop time of ``run_offline`` with an EKF whose ``predict`` only moves its clock
+    """The loop time of the Turin run with an EKF whose ``predict`` only moves its clock
     (and, without ``updates``, whose updates apply nothing): the cost of everything but the
     filter's numerics."""
-    from ins_gnss_fusion import fusion
-    from ins_gnss_fusion.cli import run_offline
+    from ins_gnss_fusion.app.offline import run_offline
+    from ins_gnss_fusion.app.turin_run import turin_inputs
     from ins_gnss_fusion.core.error_state_ekf import ErrorStateEkf
     from ins_gnss_fusion.core.estimator import KindOutcome
 
@@ -107,11 +109,8 @@ def _loop_without_numerics(ds, imu, synth, sched, params, updates):
             def update(self, measurements):
                 return [KindOutcome(m.kind, "applied", 0.0) for m in measurements]
 
-    fusion.ErrorStateEkf = ClockOnly
-    try:
-        return run_offline(ds, imu, synth, sched, params, 10.0).wall_time
-    finally:
-        fusion.ErrorStateEkf = ErrorStateEkf
+    inputs = turin_inputs(ds, imu, synth, sched, params)
+    return run_offline(inputs, 10.0, estimator=ClockOnly).wall_time
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-# (run_replay gives the graph's processes ros_env(): localhost discovery, one domain)
+# (run_graph gives the graph's processes ros_env(): localhost discovery, one domain)
 
 PLAYER_DONE = re.compile(r"done: (\d+) messages in ([\d.]+) s .* all acknowledged (NOT )?"
                          r"after ([\d.]+) s")
@@ -65,7 +65,8 @@ def main():
     from ins_gnss_fusion.data.bag_read import read_bag_arrays
     from ins_gnss_fusion.data.bag_solution import odometry_bag_to_solution
     from ins_gnss_fusion.data.outages import load_outages
-    from ins_gnss_fusion.replay import compare_solutions, offline_solution, run_replay
+    from ins_gnss_fusion.app.bag_run import compare_solutions, rebuild, replay_values
+    from ins_gnss_fusion.ros.graph import run_graph
 
     bag = _bag(args)
     schedule_file = ROOT / "config" / "outages_paper.yaml"
@@ -77,10 +78,10 @@ def main():
     rtfs = []
     for run in range(args.repeat):
         with tempfile.TemporaryDirectory() as tmp:
-            rep = run_replay(bag, Path(tmp) / "out", str(schedule_file), "max", None,
-                             arrays=arrays,
-                             log=lambda m: None if m.startswith("replay: ") and "%" in m
-                             else print("  " + m))
+            values = replay_values(arrays, None, "truth" if arrays["truth"] else "auto", 10.0)
+            rep = run_graph(bag, Path(tmp) / "out", values, arrays, str(schedule_file), "max",
+                            log=lambda m: None if m.startswith("replay: ") and "%" in m
+                            else print("  " + m))
             log = (Path(tmp) / "out" / "logs" / "player.log").read_text(errors="replace")
             m = PLAYER_DONE.search(log)
             c = rep["counts"]
@@ -110,8 +111,8 @@ def main():
             if args.compare:
                 sol = odometry_bag_to_solution(rep["output_bag"])
                 t_first = rep["t_first_imu"]
-                off = offline_solution(arrays, rep["node_params"], load_outages(schedule_file),
-                                       t_first, rep["node_params"]["output_rate"])
+                off = rebuild(arrays, values, load_outages(schedule_file), t_first,
+                              values["output_rate"]).solution
                 d = compare_solutions(sol, off)
                 print(f"  replay vs offline: {d['rows_compared']} rows, position "
                       f"{d['max_position_diff_m']:.2e} m, attitude "

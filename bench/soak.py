@@ -578,7 +578,8 @@ def run_soak(args, out):
 
     from ins_gnss_fusion import config
     from ins_gnss_fusion.data.bag_read import read_bag_arrays
-    from ins_gnss_fusion.replay import PACE_INITIAL_RATE, Graph, replay_values, ros_env
+    from ins_gnss_fusion.app.bag_run import replay_values
+    from ins_gnss_fusion.ros.graph import PACE_INITIAL_RATE, Graph, ros_env
 
     bag = turin_bag(args.bag)
     t_read = time.perf_counter()

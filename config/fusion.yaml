@@ -1,6 +1,6 @@
 # Parameters of the ins_gnss_fusion node (executable fusion_node): every key, its meaning,
 # unit and default. Generated from ins_gnss_fusion/config.py (PARAMETERS) by
-#   python -m ins_gnss_fusion.ros.params --yaml fusion > config/fusion.yaml
+#   python -m ins_gnss_fusion.app.param_files --yaml fusion > config/fusion.yaml
 # do not edit by hand (test/test_ros_conversions.py checks it is up to date).
 # Use: ros2 run ins_gnss_fusion fusion_node --ros-args --params-file config/fusion.yaml
 #      ins-gnss-fusion run --params config/fusion.yaml   (the offline run reads the same file)

@@ -1,8 +1,8 @@
 # The fusion node's parameters for the paper's experiment (the Turin drive): the Ekinox IMU's
 # noise figures, calibrated biases and alignment error (bags/turin/NOTICE.md) and the Turin
 # antenna lever arm; every other key at its default. Generated from
-# ins_gnss_fusion/data/turin.py (turin_parameters) by
-#   python -m ins_gnss_fusion.ros.params --yaml turin > config/turin.yaml
+# ins_gnss_fusion/profiles/turin.py (turin_parameters) by
+#   python -m ins_gnss_fusion.app.param_files --yaml turin > config/turin.yaml
 # do not edit by hand. run, replay and demo apply these values for the Turin data themselves;
 # the file is for the node started by hand (ros2 run / ros2 launch) on a Turin bag.
 # For your own IMU start from config/fusion.yaml (generic consumer-MEMS defaults).

@@ -1,8 +1,8 @@
 # The fusion node's parameters for the Turin drive with the land-vehicle aids (run --aids):
 # config/turin.yaml with ZUPT, ZARU and the NHC on, the NHC at the rear axle in the Ekinox's
-# measured misalignment (ins_gnss_fusion/data/turin.py, TURIN_NHC_*). Generated from
+# measured misalignment (ins_gnss_fusion/profiles/turin.py, TURIN_NHC_*). Generated from
 # turin_aids_parameters by
-#   python -m ins_gnss_fusion.ros.params --yaml turin_aids > config/turin_aids.yaml
+#   python -m ins_gnss_fusion.app.param_files --yaml turin_aids > config/turin_aids.yaml
 # do not edit by hand. Give it to replay or demo (--params) or to the node by hand.
 ins_gnss_fusion:
   ros__parameters:

@@ -12,18 +12,20 @@ The sensor defaults are a generic consumer-grade MEMS IMU (:data:`GENERIC_MEMS`)
 to be on the pessimistic side for that class so that an unconfigured filter is not
 over-confident; no calibration (zero biases, zero lever arm) is assumed. Give your IMU's own
 figures (``ins-gnss-fusion calibrate`` or its datasheet). The paper's experiment names its
-profile explicitly: :func:`ins_gnss_fusion.data.turin.turin_parameters` (the Ekinox figures
+profile explicitly: :func:`ins_gnss_fusion.profiles.turin.turin_parameters` (the Ekinox figures
 and the Turin lever arm), which the Turin commands apply.
 """
 import math
+import textwrap
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import yaml
 
 from .core.aids import AidsConfig
 from .core.attitude import mount_matrix
-from .core.error_state_ekf import EkfConfig
+from .core.error_state import FilterConfig
 from .core.imu_model import ImuErrorModel
 from .core.initialization import InitConfig
 from .core.sequencer import OrderingConfig
@@ -44,7 +46,7 @@ GENERIC_MEMS = {
 }
 
 
-def _g(name):
+def _generic3(name):
     return [GENERIC_MEMS[name]] * 3
 
 
@@ -150,29 +152,29 @@ PARAMETERS = (
           "gap; 0: not stated", "float", "nonneg"),
     Param("imu.accel_range", 0.0, "m/s^2", "the accelerometers' full scale (16 g = 156.9), "
           "as imu.gyro_range; 0: not stated", "float", "nonneg"),
-    Param("imu.gyro_arw", _g("gyro_arw"), "rad/s/sqrt(Hz)", "gyro angle random walk (W_arw)",
+    Param("imu.gyro_arw", _generic3("gyro_arw"), "rad/s/sqrt(Hz)", "gyro angle random walk (W_arw)",
           "vec3", "nonneg"),
-    Param("imu.accel_vrw", _g("accel_vrw"), "m/s^2/sqrt(Hz)", "accelerometer velocity random "
+    Param("imu.accel_vrw", _generic3("accel_vrw"), "m/s^2/sqrt(Hz)", "accelerometer velocity random "
           "walk (W_vrw)", "vec3", "nonneg"),
-    Param("imu.gyro_rrw", _g("gyro_rrw"), "rad/s/sqrt(s)", "gyro bias random walk (W_rrw)",
+    Param("imu.gyro_rrw", _generic3("gyro_rrw"), "rad/s/sqrt(s)", "gyro bias random walk (W_rrw)",
           "vec3", "nonneg"),
-    Param("imu.accel_rrw", _g("accel_rrw"), "m/s^2/sqrt(s)", "accelerometer bias random "
+    Param("imu.accel_rrw", _generic3("accel_rrw"), "m/s^2/sqrt(s)", "accelerometer bias random "
           "walk (W_accrw)", "vec3", "nonneg"),
-    Param("imu.gyro_gm_std", _g("gyro_gm_std"), "rad/s", "gyro Gauss-Markov bias "
+    Param("imu.gyro_gm_std", _generic3("gyro_gm_std"), "rad/s", "gyro Gauss-Markov bias "
           "stationary sigma (bias instability)", "vec3", "nonneg"),
-    Param("imu.gyro_gm_tau", _g("gyro_gm_tau"), "s", "gyro Gauss-Markov correlation time",
+    Param("imu.gyro_gm_tau", _generic3("gyro_gm_tau"), "s", "gyro Gauss-Markov correlation time",
           "vec3", "pos"),
-    Param("imu.accel_gm_std", _g("accel_gm_std"), "m/s^2", "accelerometer Gauss-Markov bias "
+    Param("imu.accel_gm_std", _generic3("accel_gm_std"), "m/s^2", "accelerometer Gauss-Markov bias "
           "stationary sigma", "vec3", "nonneg"),
-    Param("imu.accel_gm_tau", _g("accel_gm_tau"), "s", "accelerometer Gauss-Markov "
+    Param("imu.accel_gm_tau", _generic3("accel_gm_tau"), "s", "accelerometer Gauss-Markov "
           "correlation time", "vec3", "pos"),
     Param("imu.gyro_bias", [0.0] * 3, "rad/s", "calibrated static gyro bias: prior "
           "mean of the estimate (FRD)", "vec3"),
     Param("imu.accel_bias", [0.0] * 3, "m/s^2", "calibrated static accelerometer "
           "bias: prior mean of the estimate (FRD)", "vec3"),
-    Param("imu.gyro_turn_on_std", _g("gyro_turn_on_std"), "rad/s", "one-sigma of the "
+    Param("imu.gyro_turn_on_std", _generic3("gyro_turn_on_std"), "rad/s", "one-sigma of the "
           "constant gyro bias about its calibration", "vec3", "nonneg"),
-    Param("imu.accel_turn_on_std", _g("accel_turn_on_std"), "m/s^2", "one-sigma of the "
+    Param("imu.accel_turn_on_std", _generic3("accel_turn_on_std"), "m/s^2", "one-sigma of the "
           "constant accelerometer bias about its calibration", "vec3", "nonneg"),
     Param("imu.gyro_scale", [0.0] * 9, "-", "calibrated S_g = K_g + G_g, row-major 3x3",
           "vec9"),
@@ -254,7 +256,7 @@ class GnssConfig:
 class FilterSection:
     """The ``filter.*`` section: the estimator's settings and the time ordering's."""
 
-    ekf: EkfConfig
+    estimator: FilterConfig
     ordering: OrderingConfig
 
 
@@ -339,15 +341,16 @@ class FusionParams:
     def filter(self) -> FilterSection:
         v = self.values
         gate = v["filter.gate_probability"]
-        ekf = EkfConfig(imu=self.imu, cov_interval=v["filter.cov_interval"],
-                        gate_probability=None if gate == 0.0 else gate,
-                        gate_reset_time=v["filter.gate_reset_time"],
-                        jump_time=v["filter.jump_time"], jump_min=v["filter.jump_min"],
-                        gap_time=v["filter.max_imu_gap"],
-                        gap_accel_std=v["filter.gap_accel_std"],
-                        gap_rate_std=v["filter.gap_rate_std"],
-                        pos_rw=tuple(v["gnss.pos_rw"]))
-        return FilterSection(ekf, OrderingConfig(v["filter.history"], v["filter.max_imu_gap"]))
+        estimator = FilterConfig(imu=self.imu, cov_interval=v["filter.cov_interval"],
+                                 gate_probability=None if gate == 0.0 else gate,
+                                 gate_reset_time=v["filter.gate_reset_time"],
+                                 jump_time=v["filter.jump_time"], jump_min=v["filter.jump_min"],
+                                 gap_time=v["filter.max_imu_gap"],
+                                 gap_accel_std=v["filter.gap_accel_std"],
+                                 gap_rate_std=v["filter.gap_rate_std"],
+                                 pos_rw=tuple(v["gnss.pos_rw"]))
+        return FilterSection(estimator, OrderingConfig(v["filter.history"],
+                                                       v["filter.max_imu_gap"]))
 
     @property
     def init(self) -> InitConfig:
@@ -493,3 +496,93 @@ def load_params_file(path) -> dict:
             doc = doc[node_key].get("ros__parameters", doc[node_key])
             break
     return _flatten(doc)
+
+
+# ---------------------------------------------------------------------------------- files
+#: the fusion node's name: the key of its section in a parameters file
+NODE_NAME = "ins_gnss_fusion"
+_YAML_WORDS = {"y", "n", "yes", "no", "on", "off", "true", "false", "null", "nan", "inf"}
+
+
+def _yaml_float(x):
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"cannot write {x!r} to a parameters file")
+    s = repr(x)
+    if "e" in s and "." not in s.split("e")[0]:
+        mant, exp = s.split("e")
+        s = f"{mant}.0e{exp}"
+    if "e" in s:
+        mant, exp = s.split("e")
+        if exp[0] not in "+-":
+            exp = "+" + exp
+        s = f"{mant}e{exp}"
+    return s
+
+
+def yaml_value(v):
+    """One value as YAML text that rcl and :func:`load_params_file` read back the same
+    (floats to their last digit, strings quoted where YAML would read another type)."""
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return _yaml_float(v)
+    if isinstance(v, str):
+        plain = (v.replace("_", "").replace("/", "").isalnum() and not v[0].isdigit()
+                 and v.lower() not in _YAML_WORDS)
+        return v if plain else "'" + v.replace("'", "''") + "'"
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(yaml_value(float(x)) for x in v) + "]"
+    raise TypeError(f"no YAML form for {v!r}")
+
+
+def params_yaml(values, header=(), node_name=NODE_NAME, table=None):
+    """The text of a ROS parameters file for ``node_name`` (the one writer of the package).
+
+    Without ``table``: the ``values`` given (dotted names nested: ``imu.gyro_arw`` ->
+    ``imu: gyro_arw: [...]``) under the comment lines ``header``. With ``table`` (a tuple
+    of :class:`Param`): every parameter of it, each with its meaning, unit and default as
+    a comment, ``values`` overriding the defaults written."""
+    lines = [f"# {line}".rstrip() if not line.startswith("#") else line for line in header]
+    lines += [f"{node_name}:", "  ros__parameters:"]
+    if table is None:
+        entries = [(name, None, value) for name, value in values.items()]
+    else:
+        entries = [(p.name, p, values.get(p.name, p.default)) for p in table]
+    groups, order = {}, []
+    for name, p, value in entries:
+        parts = name.split(".")
+        if len(parts) > 2:
+            raise ValueError(f"{name}: only one level of nesting is supported")
+        group, key = (parts[0], parts[1]) if len(parts) == 2 else (None, name)
+        if not order or order[-1] != group:
+            if group in groups and table is not None:
+                raise ValueError(f"{name}: the parameters of '{group}' are not contiguous")
+            order.append(group)
+        groups.setdefault(group, []).append((key, p, value))
+    for group in dict.fromkeys(order):
+        items = groups[group]
+        if group is not None:
+            lines.append(f"    {group}:")
+        indent = "      " if group else "    "
+        for key, p, value in items:
+            if p is not None:
+                unit = "" if p.unit == "-" else f" [{p.unit}]"
+                lines += textwrap.wrap(f"{p.doc}{unit}; default {yaml_value(p.default)}",
+                                       width=99, initial_indent=indent + "# ",
+                                       subsequent_indent=indent + "#   ",
+                                       break_long_words=False, break_on_hyphens=False)
+            lines.append(f"{indent}{key}: {yaml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def write_params_file(path, values, header=()):
+    """A fusion-node parameters file of ``values`` (validated first: nothing is written when
+    they fail) under the comment lines ``header``; returns the Path."""
+    validate(values)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(params_yaml(values, header), encoding="utf-8")
+    return path

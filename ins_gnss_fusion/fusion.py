@@ -78,13 +78,19 @@ class FusionEngine:
     on_initialized : ``callable(t0, status)`` called when the auto-initializer is ready.
     output_rate : Hz of the outputs (default: the ``output_rate`` parameter).
     record : let the estimator keep its step record (for a smoother).
+    on_update : ``callable(t, measurements, outcomes)`` called after every update of every
+        filter this engine runs (:class:`~ins_gnss_fusion.core.sequencer.TimeOrderedFilter`).
+    estimator : ``callable(config, t0, nav, P0, record)`` that makes the estimator (default:
+        the class of ``filter.type``, :func:`estimator_class`).
     """
 
     def __init__(self, params: FusionParams, on_output=None, output_rate=None, record=False,
-                 on_restart=None, on_initialized=None):
+                 on_restart=None, on_initialized=None, on_update=None, estimator=None):
         self.on_output = on_output
         self.on_restart = on_restart
         self.on_initialized = on_initialized
+        self.on_update = on_update
+        self.estimator = estimator
         self._stamp = None
         self.record = record
         self.counts = {}
@@ -138,7 +144,8 @@ class FusionEngine:
 
     def start(self, t0, nav, P0):
         """Start the filter at ``t0`` from ``nav`` (NavState) and ``P0`` (21 x 21)."""
-        self.filter = new_filter(self.params, t0, nav, P0, self.record, self._on_step)
+        self.filter = new_filter(self.params, t0, nav, P0, self.record, self._on_step,
+                                 self.on_update, self.estimator)
         aids = self.params.aids
         self.aids = LandVehicleAids(aids, nav.gyro_bias) if aids.any else None
         self.initializer = None
@@ -483,13 +490,19 @@ def _floored(m, floor_var):
     return dataclasses.replace(m, cov_ned=cov + np.diag(raise_by))
 
 
-def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None):
-    """The estimator of ``filter.type`` (the paper's EKF, or the sigma-point filter) at
-    ``t0`` (NavState ``nav``, covariance ``P0``), in stamp order."""
+def estimator_class(params: FusionParams):
+    """The estimator of ``filter.type``: the paper's EKF, or the sigma-point filter."""
+    return ErrorStateUkf if params["filter.type"] == "ukf" else ErrorStateEkf
+
+
+def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None, on_update=None,
+               estimator=None):
+    """The estimator (``estimator``, default :func:`estimator_class`) at ``t0`` (NavState
+    ``nav``, covariance ``P0``), in stamp order."""
     f = params.filter
-    estimator = ErrorStateUkf if params["filter.type"] == "ukf" else ErrorStateEkf
-    return TimeOrderedFilter(estimator(f.ekf, t0, nav, P0, record=record), f.ordering,
-                             on_step=on_step)
+    make = estimator or estimator_class(params)
+    return TimeOrderedFilter(make(f.estimator, t0, nav, P0, record=record), f.ordering,
+                             on_step=on_step, on_update=on_update)
 
 
 def solution_row(filt, gnss_on):

@@ -23,7 +23,7 @@ from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import dcm_from_quat, quat_from_euler
 from ins_gnss_fusion.core.imu_model import ImuErrorModel
 from ins_gnss_fusion.data import bag_contract as contract
-from ins_gnss_fusion.data import bag_read, bag_solution, bag_write
+from ins_gnss_fusion.data import bag_read, bag_solution, bag_write, turin_bag
 from ins_gnss_fusion.data.synth import synthesize_imu
 from ins_gnss_fusion.data.turin import load_dataset
 
@@ -47,7 +47,7 @@ def small_bag(turin, tmp_path_factory):
     """The first 20 s of Turin (synthesized IMU, seed 0), MCAP."""
     ds, synth = turin
     out = tmp_path_factory.mktemp("bags") / "turin20"
-    result = bag_write.convert_dataset(ds, synth.imu, synth.truth, out, seed=0, duration=SLICE_S)
+    result = turin_bag.convert_dataset(ds, synth.imu, synth.truth, out, seed=0, duration=SLICE_S)
     return out, result
 
 
@@ -215,7 +215,7 @@ def test_mcap_file_opens_with_the_mcap_reader_and_rosbags(small_bag):
 def test_sqlite3_storage_reads_back_the_same(turin, small_bag, tmp_path):
     ds, synth = turin
     out = tmp_path / "sq"
-    res = bag_write.convert_dataset(ds, synth.imu, synth.truth, out, storage="sqlite3", seed=0,
+    res = turin_bag.convert_dataset(ds, synth.imu, synth.truth, out, storage="sqlite3", seed=0,
                                duration=5.0)
     assert list(out.glob("*.db3")) and not list(out.glob("*.mcap"))
     a = bag_read.read_bag_arrays(out)
@@ -230,27 +230,27 @@ def test_sqlite3_storage_reads_back_the_same(turin, small_bag, tmp_path):
 def test_existing_bag_is_not_overwritten_without_force(turin, tmp_path):
     ds, synth = turin
     out = tmp_path / "b"
-    bag_write.convert_dataset(ds, synth.imu, synth.truth, out, duration=1.0)
+    turin_bag.convert_dataset(ds, synth.imu, synth.truth, out, duration=1.0)
     (out / "README.md").write_text("kept")
     before = sorted(p.name for p in out.iterdir())
     with pytest.raises(contract.BagError, match="refusing to overwrite"):
-        bag_write.convert_dataset(ds, synth.imu, synth.truth, out, duration=2.0)
+        turin_bag.convert_dataset(ds, synth.imu, synth.truth, out, duration=2.0)
     assert sorted(p.name for p in out.iterdir()) == before
     assert bag_read.read_bag_arrays(out)["imu"]["t"].size == 200
-    res = bag_write.convert_dataset(ds, synth.imu, synth.truth, out, duration=2.0, force=True)
+    res = turin_bag.convert_dataset(ds, synth.imu, synth.truth, out, duration=2.0, force=True)
     assert res.counts[contract.TOPIC_IMU] == 400
     assert (out / "README.md").read_text() == "kept"
     assert bag_read.read_bag_arrays(out)["imu"]["t"].size == 400
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no leftovers
     with pytest.raises(contract.BagError, match="storage"):
-        bag_write.convert_dataset(ds, synth.imu, None, tmp_path / "c", storage="rosbag")
+        turin_bag.convert_dataset(ds, synth.imu, None, tmp_path / "c", storage="rosbag")
 
 
 def test_reference_truth_and_progress(turin, tmp_path):
     """Without a synthesized truth the ground truth is the 1 Hz reference."""
     ds, synth = turin
     seen = []
-    res = bag_write.convert_dataset(ds, synth.imu, None, tmp_path / "r", duration=10.0,
+    res = turin_bag.convert_dataset(ds, synth.imu, None, tmp_path / "r", duration=10.0,
                                progress=seen.append)
     assert res.counts[contract.TOPIC_TRUTH_ODOM] == 10
     assert seen == sorted(seen) and seen[-1] == 1.0 and 15 <= len(seen) <= 21
@@ -669,7 +669,7 @@ def test_a_real_imu_file_is_named_with_its_checksum(turin, tmp_path):
     imu = ImuData(t=synth.imu.t[:n], gyro=synth.imu.gyro[:n], accel=synth.imu.accel[:n],
                   freq=200.0, synthesized=False, source="/data/ekinox_imu.mat",
                   sha256="ab" * 32, original=False)
-    bag_write.convert_dataset(ds, imu, None, tmp_path / "real", duration=2.0)
+    turin_bag.convert_dataset(ds, imu, None, tmp_path / "real", duration=2.0)
     custom = bag_read.read_custom_data(tmp_path / "real")
     assert custom["ins_gnss_fusion.imu_synthesized"] == "false"
     assert custom["ins_gnss_fusion.imu_source"] == f"file /data/ekinox_imu.mat (sha256 {'ab' * 32})"
@@ -681,7 +681,7 @@ def test_a_real_imu_file_is_named_with_its_checksum(turin, tmp_path):
 def test_conversion_is_deterministic(turin, tmp_path):
     ds, synth = turin
     for name in ("a", "b"):      # same bag name (the MCAP embeds its metadata.yaml)
-        bag_write.convert_dataset(ds, synth.imu, synth.truth, tmp_path / name / "bag", seed=0,
+        turin_bag.convert_dataset(ds, synth.imu, synth.truth, tmp_path / name / "bag", seed=0,
                              duration=3.0)
     assert ((tmp_path / "a" / "bag" / "bag.mcap").read_bytes()
             == (tmp_path / "b" / "bag" / "bag.mcap").read_bytes())

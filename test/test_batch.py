@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ins_gnss_fusion import batch, cli, config, replay
-from ins_gnss_fusion.analysis.gnss_evaluation import evaluate_against_gnss
+from ins_gnss_fusion import cli, config
+from ins_gnss_fusion.app import bag_run, batch, batch_summary
+from ins_gnss_fusion.analysis.gnss_metrics import evaluate_against_gnss
 from ins_gnss_fusion.analysis.solution_io import read_solution
 from ins_gnss_fusion.analysis.truth_scores import truth_scores
 from ins_gnss_fusion.data.bag_read import read_bag_arrays, static_mount
@@ -120,11 +121,10 @@ def _by_hand(bag, arrays, params_file, schedule):
     """The replay's offline solution of the pair (GNSS off inside the outages, as in run)
     and the node's parameters."""
     tf = static_mount(bag)
-    values = replay.replay_values(arrays, params_file, "truth" if arrays["truth"] else "auto",
-                                  10.0, None if tf is None else tf[0])
+    values = bag_run.replay_values(arrays, params_file, "truth" if arrays["truth"] else "auto",
+                                   10.0, None if tf is None else tf[0])
     t_first = float(arrays["imu"]["t"][0])
-    sol = replay.offline_solution(arrays, values, schedule, t_first, 10.0)
-    sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t_first), 0.0, sol["gnss_on"])
+    sol = bag_run.rebuild(arrays, values, schedule, t_first, 10.0).solution
     return sol, values, t_first
 
 
@@ -225,7 +225,7 @@ def test_force_runs_the_done_pairs_again_on_a_local_cluster_of_its_own(first_run
     for p, stamp in before.items():
         assert (out / p / "done.json").stat().st_mtime_ns > stamp
         assert again[p]["reused"] == ""
-        for c in batch.COLUMNS[3:-2]:       # the same numbers (run and CPU time aside)
+        for c in batch_summary.COLUMNS[3:-2]:       # the same numbers (run and CPU time aside)
             assert again[p][c] == rows[p][c], (p, c)
 
 

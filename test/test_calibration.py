@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from ins_gnss_fusion.analysis.calibration import (calibrate, estimate_mounting,
-                                                  estimate_nhc_frame, estimate_time_offset,
-                                                  fit_allan, gravity_axis,
-                                                  level_from_specific_force, to_parameters)
+                                                  estimate_time_offset, fit_allan,
+                                                  gravity_axis, level_from_specific_force,
+                                                  to_parameters)
+from ins_gnss_fusion.analysis.nhc_frame import estimate_nhc_frame
 from ins_gnss_fusion.analysis.solution_io import COLUMNS
 from ins_gnss_fusion.config import BY_NAME
 from ins_gnss_fusion.core.attitude import (dcm_from_euler, euler_from_quat, mount_matrix,

@@ -1,10 +1,14 @@
 """The ``ins-gnss-fusion`` command end to end on the bundled Turin data (no ROS)."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import ins_gnss_fusion
 from ins_gnss_fusion import cli
+from ins_gnss_fusion.app.replay import last_initializing
+from ins_gnss_fusion.cli.common import default_dataset
 from ins_gnss_fusion.analysis.metrics import PAPER_TABLE
 from ins_gnss_fusion.analysis.solution_io import COLUMNS, read_solution
 
@@ -130,13 +134,13 @@ def test_the_nodes_last_initializing_line_is_the_reason(tmp_path):
                    "first fix\n"
                    "[WARN] [3.0] [ins_gnss_fusion]: diagnostics: initializing: waiting for "
                    "speed > 3 m/s for heading (now 1.3 m/s)\n[INFO] [4.0] [x]: done\n")
-    assert cli._last_initializing(log) == "waiting for speed > 3 m/s for heading (now 1.3 m/s)"
-    assert cli._last_initializing(tmp_path / "missing.log") == ""
+    assert last_initializing(log) == "waiting for speed > 3 m/s for heading (now 1.3 m/s)"
+    assert last_initializing(tmp_path / "missing.log") == ""
 
 
 def test_the_dataset_default_is_found_outside_the_repository(tmp_path, monkeypatch):
-    repo_dataset = (cli.Path(cli.__file__).resolve().parents[1] / "bags" / "turin")
+    repo_dataset = (Path(ins_gnss_fusion.__file__).resolve().parents[1] / "bags" / "turin")
     monkeypatch.chdir(tmp_path)                      # no bags/turin here
-    assert cli._default_dataset() == str(repo_dataset)
+    assert default_dataset() == str(repo_dataset)
     (tmp_path / "bags" / "turin").mkdir(parents=True)
-    assert cli._default_dataset() == "bags/turin"    # the working directory's comes first
+    assert default_dataset() == "bags/turin"    # the working directory's comes first

@@ -1,4 +1,4 @@
-"""The Turin trajectory through the consumer-car profile (``data/vehicle_profile.py``), as
+"""The Turin trajectory through the consumer-car profile (``data/vehicle_sim.py``), as
 a user with that car would run it: the bag written with the profile, the parameters a user
 would give (``profile_parameters``: mount, 0.25 s IMU delay, datasheet noise), the node's
 engine initialized from the bag itself, scored against the bag's truth. ``bench/
@@ -12,9 +12,10 @@ from ins_gnss_fusion.analysis.metrics import solution_errors
 from ins_gnss_fusion.data.bag_read import read_bag_arrays
 from ins_gnss_fusion.data.outages import OutageSchedule
 from ins_gnss_fusion.data.turin import load_dataset
-from ins_gnss_fusion.data.vehicle_profile import (consumer_car, profile_parameters,
-                                                  write_profile_bag)
-from ins_gnss_fusion.replay import offline_solution
+from ins_gnss_fusion.data.vehicle_bag import write_profile_bag
+from ins_gnss_fusion.data.vehicle_sim import consumer_car
+from ins_gnss_fusion.profiles.consumer_car import profile_parameters
+from ins_gnss_fusion.app.bag_run import rebuild
 
 pytestmark = pytest.mark.slow
 
@@ -37,7 +38,7 @@ def car(tmp_path_factory):
                           pitch=tr["euler"][:, 1], yaw=tr["euler"][:, 2])
 
     def run(aids):
-        sol = offline_solution(arrays, {**base, **aids}, schedule, t_first, 10.0)
+        sol = rebuild(arrays, {**base, **aids}, schedule, t_first, 10.0).solution
         return solution_errors(sol, ref)
     off = run({"aids.zupt": False, "aids.zaru": False, "aids.nhc": False})
     on = run({"aids.zupt": True, "aids.zaru": True, "aids.nhc": True})
@@ -46,7 +47,7 @@ def car(tmp_path_factory):
 
 def test_the_mount_is_taken_from_the_bags_tf_static(car, tmp_path):
     from ins_gnss_fusion.data.bag_read import static_mount
-    from ins_gnss_fusion.replay import replay_values
+    from ins_gnss_fusion.app.bag_run import replay_values
     rec, bag = car[0], car[4]
     rpy, parent, child = static_mount(bag)
     assert (parent, child) == ("base_link", "imu_link")

@@ -6,6 +6,7 @@ import json
 import pytest
 
 from ins_gnss_fusion import cli
+from ins_gnss_fusion.app.demo import demo_bag_matches
 from ins_gnss_fusion.data.bag_read import read_custom_data
 
 pytestmark = pytest.mark.graph
@@ -21,7 +22,7 @@ def test_demo_converts_when_no_bag_is_there_then_replays_and_reports(tmp_path, c
                      "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 0, err
-    assert f"== convert" in err and "reusing" not in err
+    assert "== convert" in err and "reusing" not in err
     custom = read_custom_data(bag)
     assert json.loads(custom["ins_gnss_fusion.span"])["duration_limit_s"] == 40.0
     assert custom["ins_gnss_fusion.seed"] == "0"
@@ -35,8 +36,8 @@ def test_demo_converts_when_no_bag_is_there_then_replays_and_reports(tmp_path, c
 def test_the_demo_reuses_a_bag_only_of_its_own_seed_and_duration():
     span = json.dumps({"t_start": 0.0, "t_end": 60.0, "duration_limit_s": 60.0})
     custom = {"ins_gnss_fusion.seed": "0", "ins_gnss_fusion.span": span}
-    assert cli._demo_bag_matches(custom, 0, 60.0)
-    assert not cli._demo_bag_matches(custom, 1, 60.0)
-    assert not cli._demo_bag_matches(custom, 0, None)
+    assert demo_bag_matches(custom, 0, 60.0)
+    assert not demo_bag_matches(custom, 1, 60.0)
+    assert not demo_bag_matches(custom, 0, None)
     whole = dict(custom, **{"ins_gnss_fusion.span": json.dumps({"duration_limit_s": None})})
-    assert cli._demo_bag_matches(whole, 0, None) and not cli._demo_bag_matches(whole, 0, 60.0)
+    assert demo_bag_matches(whole, 0, None) and not demo_bag_matches(whole, 0, 60.0)

@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ins_gnss_fusion import config, pipeline
-from ins_gnss_fusion.data.turin import turin_parameters
+from ins_gnss_fusion import config
+from ins_gnss_fusion.app.measurements import gnss_measurements, turin_gnss
+from ins_gnss_fusion.app.offline import drive
+from ins_gnss_fusion.app.turin_run import nees_series, state_errors
+from ins_gnss_fusion.profiles.turin import turin_parameters
 from ins_gnss_fusion.fusion import FusionEngine, new_filter
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import quat_mult
@@ -97,15 +100,15 @@ def sim600(ref):
     params = _params(**{"filter.gate_probability": 0.0})
     sr, gnss, nav, P0 = _simulate(ref, 1, 600.0, params)
     n200, n = int(200 * 200) + 1, int(600 * 200) + 1
-    fixes = pipeline.gnss_measurements(gnss, params)
+    fixes = gnss_measurements(turin_gnss(gnss), params)
     engine = FusionEngine(params, output_rate=10.0)
     engine.start(sr.imu.t[0], nav, P0)
     filt = engine.filter
-    first = pipeline.run_engine(engine, sr.imu.t[1:n200], sr.imu.gyro[1:n200],
+    first = drive(engine, sr.imu.t[1:n200], sr.imu.gyro[1:n200],
                                 sr.imu.accel[1:n200], [f for f in fixes if f.t <= filt.t + 200])
     nav200 = filt.nav
     at200 = (filt.t, (nav200.gyro_bias, nav200.accel_bias), filt.P)
-    rest = pipeline.run_engine(engine, sr.imu.t[n200:n], sr.imu.gyro[n200:n],
+    rest = drive(engine, sr.imu.t[n200:n], sr.imu.gyro[n200:n],
                                sr.imu.accel[n200:n], [f for f in fixes if f.t > at200[0]])
     sol = {c: np.concatenate([first.solution[c], rest.solution[c]]) for c in first.solution}
     res = dataclasses.replace(rest, solution=sol,
@@ -117,10 +120,10 @@ def sim600(ref):
 def test_nees_of_position_velocity_attitude_lies_in_the_chi_square_band(sim600):
     sr, res, _, _, _ = sim600
     tr = sr.truth
-    ok, dq, dr, dv, blocks = pipeline.state_errors(res.solution, res.cov_blocks, tr.t, tr.llh,
+    ok, dq, dr, dv, blocks = state_errors(res.solution, res.cov_blocks, tr.t, tr.llh,
                                                    tr.vel_n, tr.quat)
     assert ok.all()
-    series = pipeline.nees_series(dq, dr, dv, blocks)
+    series = nees_series(dq, dr, dv, blocks)
     # one sample every 5 s: the errors decorrelate over seconds, so these are close to
     # independent and the 95 % band of their mean is chi2(3N)/N
     for name, values in series.items():
@@ -161,7 +164,7 @@ def _short(ref, seconds=30.0, seed=5):
     params = _params(**{"filter.gate_probability": 0.0})
     sr, gnss, nav, P0 = _simulate(ref, seed, seconds, params)
     n = int(seconds * 200) + 1
-    return params, sr, _epochs(pipeline.gnss_measurements(gnss, params)), nav, P0, n
+    return params, sr, _epochs(gnss_measurements(turin_gnss(gnss), params)), nav, P0, n
 
 
 def _feed(params, sr, fixes, nav, P0, n, lag=0, cov_steps=None):
@@ -267,7 +270,7 @@ def test_bad_input_is_refused_counted_and_loses_nothing(ref):
     assert r.status == "rejected" and "history" in r.reason
     assert np.array_equal(_x(filt), before)
     # the good samples still go through afterwards
-    assert filt.push_imu(t[100], g[100], a[100]) is True
+    assert filt.push_imu(t[100], g[100], a[100]) == ""
     assert filt.stats.imu_rejected == {"non-finite value": 2, "duplicate stamp": 1,
                                        "stamp went backwards": 1}
 
@@ -278,7 +281,7 @@ def _gnss_jump_run(ref, **values):
     epoch's ``(stamp, result)`` and the filter."""
     params = _params(**{"filter.gate_reset_time": 2.0, **values})
     sr, gnss, nav, P0 = _simulate(ref, 9, 40.0, params)
-    fixes = _epochs(pipeline.gnss_measurements(gnss, params))
+    fixes = _epochs(gnss_measurements(turin_gnss(gnss), params))
     filt = new_filter(params, sr.imu.t[0], nav, P0)
     jump_t = sr.imu.t[0] + 20.0
     t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()

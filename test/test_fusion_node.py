@@ -2,7 +2,7 @@
 
 * The node is the core: a seeded synthetic drive published message by message (mode
   parameters, sort_window > 0, every batch consumed before the next) gives the offline
-  ``pipeline.run_filter`` solution on the same stamps: position to 1e-6 m, attitude to 1e-9
+  ``app.offline.run_offline`` solution on the same stamps: position to 1e-6 m, attitude to 1e-9
   rad; frames, stamps, covariances (against the offline P) and the bias topics.
 * Auto-initialization through the node on the rest-then-drive run: nothing published
   before, WARN diagnostics with the initializer's status, heading within 1 deg 30 s after
@@ -28,8 +28,8 @@ from ins_gnss_fusion import config, frames
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import euler_from_quat, wrap_angle
 from ins_gnss_fusion.core.initialization import from_parameters
-from ins_gnss_fusion.data.turin import turin_parameters
-from ins_gnss_fusion.pipeline import run_filter
+from ins_gnss_fusion.profiles.turin import turin_parameters
+from ins_gnss_fusion.app.offline import OfflineInputs, run_offline
 from graph_helpers import NodeGraph
 from synthetic_drive import LEVER_ARM, make_drive, messages, offline_inputs
 
@@ -186,7 +186,7 @@ def same_input(ros, drive):
         h.close()
     t, gyro, accel, fixes = offline_inputs(imu, gnss, params)
     _, nav0, P0 = from_parameters(params.init, params.imu)
-    res = run_filter(params, t[0], nav0, P0, t, gyro, accel, fixes, output_rate=50.0)
+    res = run_offline(OfflineInputs(params, t, gyro, accel, fixes, (t[0], nav0, P0)), 50.0)
     print(f"\nnode: {len(imu)} IMU + {len(gnss)} GNSS epochs in {wall:.2f} s wall; "
           f"{len(out['odom'])} outputs")
     return dict(out=out, res=res, diag=(st, kv), diag_again=kv_again, counts=node_counts,
@@ -374,7 +374,7 @@ def test_frd_imu_twist_stamped_and_datum_parameter(ros, short_drive):
     t, gyro, accel, fixes = offline_inputs(imu, twist, params)
     assert np.array_equal(gyro, offline_inputs(imu_flu, gnss, config.validate())[1])
     _, nav0, P0 = from_parameters(params.init, params.imu)
-    res = run_filter(params, t[0], nav0, P0, t, gyro, accel, fixes, output_rate=10.0)
+    res = run_offline(OfflineInputs(params, t, gyro, accel, fixes, (t[0], nav0, P0)), 10.0)
     sol = res.solution
     assert res.stats.applied["gnss_pos"] == len(gnss)
     llh_off = np.column_stack([sol["lat"], sol["lon"], sol["h"]])

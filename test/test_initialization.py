@@ -16,7 +16,7 @@ from ins_gnss_fusion.core.initialization import (LEVEL_ASSUMED_STD, GnssEpoch,
                                                  from_parameters)
 from ins_gnss_fusion.core.initialization import auto_initializer as _auto_initializer
 from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity, antenna_llh
-from ins_gnss_fusion.data.turin import turin_parameters
+from ins_gnss_fusion.profiles.turin import turin_parameters
 from ins_gnss_fusion.fusion import new_filter
 from ins_gnss_fusion.core.state import ATT, POS, VEL
 from synthetic_drive import LEVER_ARM, POS_STD, VEL_STD, make_drive

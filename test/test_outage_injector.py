@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from graph_helpers import NodeGraph
+from ins_gnss_fusion.app import param_files
 from ins_gnss_fusion.data.outages import load_outages
-from ins_gnss_fusion.ros import params as rosparams
 from tolerance import text_close
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -301,11 +301,12 @@ def test_invalid_schedule_at_start_up_exits_with_one_clear_line(args, words):
 
 
 def test_injector_yaml_is_the_generated_one():
-    path = rosparams.CONFIG_DIR / "outage_injector.yaml"
-    assert text_close(path.read_text(encoding="utf-8"), rosparams.injector_yaml()), (
-        "config/outage_injector.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml "
+    path = param_files.CONFIG_DIR / "outage_injector.yaml"
+    assert text_close(path.read_text(encoding="utf-8"), param_files.injector_yaml()), (
+        "config/outage_injector.yaml is stale: python -m ins_gnss_fusion.app.param_files --yaml "
         "outage_injector > config/outage_injector.yaml")
-    from ins_gnss_fusion.ros.outage_injector import PARAMETERS, validate
+    from ins_gnss_fusion.data.outages import INJECTOR_PARAMETERS as PARAMETERS
+    from ins_gnss_fusion.data.outages import validate_injector as validate
     doc = yaml.safe_load(path.read_text(encoding="utf-8"))["outage_injector"]["ros__parameters"]
     assert set(doc) == {p.name for p in PARAMETERS}
     sched = validate(doc)["schedule"]

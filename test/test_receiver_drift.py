@@ -105,7 +105,7 @@ def test_pos_rw_is_white_noise_on_the_position_states():
     params = config.validate({"gnss.pos_rw": np.sqrt(q).tolist()})
     for estimator in (ErrorStateEkf, ErrorStateUkf):
         grown = []
-        for cfg in (FilterConfig(params.imu), params.filter.ekf):
+        for cfg in (FilterConfig(params.imu), params.filter.estimator):
             nav = NavState(np.array([0.0, 0.0, 0.0, 1.0]), LLH0.copy(), np.zeros(3),
                            np.zeros(3), np.zeros(3))
             est = estimator(cfg, 0.0, nav, np.eye(N_STATES) * 1e-6)

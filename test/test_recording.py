@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ins_gnss_fusion import config
+from ins_gnss_fusion.app.calibrate import calibrate_bag, calibration_report, write_params_yaml
 from ins_gnss_fusion.core.earth import OMEGA_IE
 from ins_gnss_fusion.data.bag_contract import TOPIC_IMU, BagError
 from ins_gnss_fusion.data.bag_read import iter_bag, read_bag_arrays
@@ -13,10 +14,9 @@ from ins_gnss_fusion.data.bag_write import (FixSeries, ImuSeries, StaticTransfor
                                              VelocitySeries, write_bag)
 from ins_gnss_fusion.data.cdr import typestore
 from ins_gnss_fusion.data.imu_csv import read_imu_csv
+from ins_gnss_fusion.data.recording import import_recording, load_columns
 from ins_gnss_fusion.data.rtklib import read_pos
 from ins_gnss_fusion.frames import FLU_FRD, mount_matrix
-from ins_gnss_fusion.recording import (calibrate_bag, calibration_report, import_recording,
-                                       load_columns, write_params_yaml)
 from ins_gnss_fusion.stamps import stamps_from_seconds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -428,13 +428,12 @@ def test_the_bags_tf_static_mount_is_kept_when_the_yaw_is_not_determined(tmp_pat
     assert rotation_angle_deg(mount_matrix(cal.values["imu.mount_rpy"], "flu"), mat) < 1.0
 
 
-
 def test_a_tf_mount_does_not_let_an_unfitted_time_offset_in(walk_bag, tmp_path, monkeypatch):
     # the walk with a placeholder base_link -> imu_link (identity): the tf is taken for the
     # mount (its down axis 1.7 deg from the level), but the heading-increment time offset,
     # which needs the IMU to turn with the course (a fitted mounting yaw), stays out
     import functools
-    from ins_gnss_fusion import recording
+    from ins_gnss_fusion.data import recording
     identity = StaticTransform("base_link", "imu_link", np.zeros(3), np.array([0, 0, 0, 1.0]))
     monkeypatch.setattr(recording, "write_bag", functools.partial(
         write_bag, static_transforms=[identity]))

@@ -74,7 +74,7 @@ def test_convert_writes_a_bag_that_reads_back(tmp_path):
 
 
 def test_ros_env_keeps_dds_local_and_brings_the_fast_dds_profile():
-    from ins_gnss_fusion.replay import FASTDDS_PROFILE, PROFILE_VARIABLES, ros_env
+    from ins_gnss_fusion.ros.graph import FASTDDS_PROFILE, PROFILE_VARIABLES, ros_env
     assert FASTDDS_PROFILE.is_file()
     env = ros_env({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_DOMAIN_ID": "7"})
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "7"

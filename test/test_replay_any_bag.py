@@ -120,13 +120,12 @@ def test_an_outage_outside_the_bag_is_a_warning_not_a_crash(walk, tmp_path, caps
 def test_an_engine_that_never_initializes_says_what_it_waits_for(walk):
     from ins_gnss_fusion.data.bag_read import read_bag_arrays
     from ins_gnss_fusion.data.outages import OutageSchedule
-    from ins_gnss_fusion.replay import offline_run, replay_values
+    from ins_gnss_fusion.app.bag_run import rebuild, replay_values
     _, bag, params, _ = walk
     arrays = read_bag_arrays(bag)
     values = replay_values(arrays, params, "auto", 10.0)
     values["init.heading_speed"] = 3.0          # the default, which a walk never reaches
-    result = offline_run(arrays, values, OutageSchedule.none(), float(arrays["imu"]["t"][0]),
-                         10.0)
+    result = rebuild(arrays, values, OutageSchedule.none(), float(arrays["imu"]["t"][0]), 10.0)
     assert len(result.solution["t"]) == 0
     assert result.extras["engine_state"].startswith("initializing: waiting for speed > 3 m/s")
 

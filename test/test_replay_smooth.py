@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 import yaml
 
-from ins_gnss_fusion import cli, replay, smoothing
+from ins_gnss_fusion import cli
+from ins_gnss_fusion.app import bag_run, smoothing
+from ins_gnss_fusion.app.run import smooth_result
 from ins_gnss_fusion.analysis.solution_io import COLUMNS, read_solution
 from ins_gnss_fusion.data.bag_read import read_bag_arrays
 from ins_gnss_fusion.data.outages import OutageSchedule, load_outages
@@ -45,15 +47,15 @@ def inputs(tmp_path_factory):
 
 def test_the_smoothed_rebuild_has_the_forward_rows_and_never_larger_sigmas(inputs):
     arrays = read_bag_arrays(inputs / "bag")
-    assert not replay.is_turin_bag(arrays) and arrays["truth"]
-    values = replay.replay_values(arrays, None, "truth", 10.0)
+    assert not bag_run.is_turin_bag(arrays) and arrays["truth"]
+    values = bag_run.replay_values(arrays, None, "truth", 10.0)
     schedule = load_outages(inputs / "outages.yaml")
     t_first = float(arrays["imu"]["t"][0])
-    fwd = replay.offline_run(arrays, values, schedule, t_first, 10.0, record=True)
+    fwd = bag_run.rebuild(arrays, values, schedule, t_first, 10.0, record=True)
     records = fwd.extras.pop("record")
     assert len(records) > 600                 # a step every 0.05 s, and one at each update
     # recording changes nothing: the solution is still the one the replay must give
-    plain = replay.offline_solution(arrays, values, schedule, t_first, 10.0)
+    plain = bag_run.rebuild(arrays, values, schedule, t_first, 10.0).solution
     for c in COLUMNS:
         np.testing.assert_array_equal(fwd.solution[c], plain[c], err_msg=c)
     sm = smoothing.smooth_run(fwd, records).solution
@@ -72,11 +74,11 @@ def test_the_smoothed_rebuild_has_the_forward_rows_and_never_larger_sigmas(input
 def test_smoothing_a_rebuild_without_a_filter_is_one_warning_line(inputs, capsys):
     # no GNSS: the auto-initialization never starts the filter, nothing is recorded
     arrays = dict(read_bag_arrays(inputs / "bag"), gnss={})
-    values = replay.replay_values(arrays, None, "auto", 10.0)
-    result = replay.offline_run(arrays, values, OutageSchedule.none(),
-                                float(arrays["imu"]["t"][0]), 10.0, record=True)
+    values = bag_run.replay_values(arrays, None, "auto", 10.0)
+    result = bag_run.rebuild(arrays, values, OutageSchedule.none(),
+                             float(arrays["imu"]["t"][0]), 10.0, record=True)
     assert result.extras["record"] == [] and not len(result.solution["t"])
-    assert cli._smooth(result, "replay") is None
+    assert smooth_result(result, "replay") is None
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "warning: --smooth" in err[0] and "no step record" in err[0]
 

@@ -10,7 +10,7 @@ import pytest
 from ins_gnss_fusion import config
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.ros import conversions as cv
-from ins_gnss_fusion.ros import params as rosparams
+from ins_gnss_fusion.app import param_files
 from tolerance import differences, text_close
 
 T = earth.NED_ENU
@@ -162,10 +162,10 @@ def test_status_unknown_is_a_fix_and_is_flagged():
 
 def test_the_offline_reading_of_a_bag_keeps_the_fixes_the_node_keeps():
     """One rule for a fix's status on every path: the node's edge (navsatfix_to_fix), the
-    offline rebuild of a replay (replay.bag_measurements) and the GNSS evaluation."""
+    offline rebuild of a replay (app.measurements.gnss_measurements) and the GNSS evaluation."""
     from ins_gnss_fusion import frames
     from ins_gnss_fusion.data.outages import OutageSchedule
-    from ins_gnss_fusion.replay import bag_measurements
+    from ins_gnss_fusion.app.measurements import gnss_measurements
     statuses = np.array([-3, -2, -1, 0, 1, 2, -5])
     node = [cv.navsatfix_to_fix(_fix(status=int(s)), DEFAULT_POS)[0] is not None
             for s in statuses]
@@ -175,8 +175,8 @@ def test_the_offline_reading_of_a_bag_keeps_the_fixes_the_node_keeps():
     gnss = {"t": 100.0 + np.arange(m), "llh": np.tile(np.radians([45.0, 7.6, 0.0]), (m, 1)),
             "pos_cov_ned": np.tile(np.eye(3), (m, 1, 1)), "status": statuses}
     gnss["llh"][:, 2] = 250.0
-    ms = bag_measurements(gnss, config.validate({"gnss.use_velocity": False}),
-                          OutageSchedule.none(), 100.0)
+    ms = gnss_measurements(gnss, config.validate({"gnss.use_velocity": False}),
+                           OutageSchedule.none(), 100.0)
     assert [m.t - 100.0 for m in ms] == [float(i) for i in np.flatnonzero(node)]
 
 
@@ -208,19 +208,19 @@ def test_twist_to_velocity():
 
 # ---------------------------------------------------------------------------------- params file
 def test_fusion_yaml_is_the_generated_one():
-    committed = (rosparams.CONFIG_DIR / "fusion.yaml").read_text(encoding="utf-8")
-    assert text_close(committed, rosparams.fusion_yaml()), (
-        "config/fusion.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml fusion "
+    committed = (param_files.CONFIG_DIR / "fusion.yaml").read_text(encoding="utf-8")
+    assert text_close(committed, param_files.fusion_yaml()), (
+        "config/fusion.yaml is stale: python -m ins_gnss_fusion.app.param_files --yaml fusion "
         "> config/fusion.yaml")
 
 
 @pytest.mark.parametrize("name", ["turin", "turin_aids"])
 def test_turin_yamls_are_the_generated_ones_and_read_back_as_their_profiles(name):
-    from ins_gnss_fusion.data import turin
+    from ins_gnss_fusion.profiles import turin
     profile = {"turin": turin.turin_parameters, "turin_aids": turin.turin_aids_parameters}[name]
-    path = rosparams.CONFIG_DIR / f"{name}.yaml"
-    assert text_close(path.read_text(encoding="utf-8"), getattr(rosparams, f"{name}_yaml")()), (
-        f"config/{name}.yaml is stale: python -m ins_gnss_fusion.ros.params --yaml {name} "
+    path = param_files.CONFIG_DIR / f"{name}.yaml"
+    assert text_close(path.read_text(encoding="utf-8"), getattr(param_files, f"{name}_yaml")()), (
+        f"config/{name}.yaml is stale: python -m ins_gnss_fusion.app.param_files --yaml {name} "
         f"> config/{name}.yaml")
     values = config.validate(config.load_params_file(path)).values
     assert not differences(values, config.validate(profile()).values)
@@ -234,7 +234,7 @@ def test_turin_yamls_are_the_generated_ones_and_read_back_as_their_profiles(name
 
 
 def test_fusion_yaml_has_every_key_and_reads_back_as_the_defaults():
-    path = rosparams.CONFIG_DIR / "fusion.yaml"
+    path = param_files.CONFIG_DIR / "fusion.yaml"
     values = config.load_params_file(path)
     assert set(values) == {p.name for p in config.PARAMETERS}
     assert config.validate(values).values == config.validate().values
@@ -261,7 +261,7 @@ def test_fusion_yaml_has_every_key_and_reads_back_as_the_defaults():
             comment.insert(0, lines[i].strip().lstrip("#").strip())
         text = " ".join(comment)
         assert text.startswith(p.doc.split()[0]), p.name
-        assert f"default {rosparams._yaml_value(p.default)}" in text, p.name
+        assert f"default {config.yaml_value(p.default)}" in text, p.name
         assert p.unit == "-" or f"[{p.unit}]" in text, p.name
 
 

@@ -11,7 +11,11 @@ import pytest
 import scipy.io
 from scipy.stats import chi2
 
-from ins_gnss_fusion import cli, pipeline, smoothing
+from ins_gnss_fusion import cli
+from ins_gnss_fusion.app import smoothing
+from ins_gnss_fusion.app.measurements import gnss_measurements, turin_gnss
+from ins_gnss_fusion.app.offline import OfflineInputs, run_offline
+from ins_gnss_fusion.app.turin_run import nees_series, state_errors
 from ins_gnss_fusion.analysis.solution_io import COLUMNS, STD_COLUMNS, read_solution
 from ins_gnss_fusion.core import earth, smoother
 from ins_gnss_fusion.core.attitude import quat_from_euler
@@ -183,7 +187,7 @@ def test_the_record_is_the_same_when_fixes_come_late_and_rewind_the_filter(ref):
                          duration=20.0)
     t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
     # (the late run gets every fix before its last IMU sample too)
-    fixes = [f for f in _epochs(pipeline.gnss_measurements(gnss, params))
+    fixes = [f for f in _epochs(gnss_measurements(turin_gnss(gnss), params))
              if f[0].t < t[20 * 200 - 1] - 0.5]
     nav, P0 = _start(params, sr.truth, 6)
     runs = []
@@ -223,7 +227,7 @@ def test_a_gate_recovery_is_recorded_as_process_noise_and_the_smoother_stays_bel
     sr = synthesize_imu(ref, seed=9)
     gnss = simulate_gnss(sr.truth, sr.gyro_true, [1.0, 1.0, 3.0], [0.05] * 3, LEVER, seed=9,
                          duration=40.0)
-    fixes = _epochs(pipeline.gnss_measurements(gnss, params))
+    fixes = _epochs(gnss_measurements(turin_gnss(gnss), params))
     nav, P0 = _start(params, sr.truth, 10)
     filt = new_filter(params, sr.imu.t[0], nav, P0, record=True)
     jump_t = sr.imu.t[0] + 20.0
@@ -272,11 +276,11 @@ def sim(ref):
     gnss = simulate_gnss(sr.truth, sr.gyro_true, [1.0, 1.0, 3.0], [0.05] * 3, LEVER,
                          seed=SEED, duration=DURATION)
     t0 = float(sr.imu.t[0])
-    fixes = pipeline.gnss_measurements(gnss, params, ~_in_outage(gnss.t - t0))
+    fixes = gnss_measurements(turin_gnss(gnss, ~_in_outage(gnss.t - t0)), params)
     nav, P0 = _start(params, sr.truth, SEED + 1000)
     n = int(DURATION * 200) + 1
-    fwd = pipeline.run_filter(params, t0, nav, P0, sr.imu.t[:n], sr.imu.gyro[:n],
-                              sr.imu.accel[:n], fixes, 10.0, record=True)
+    fwd = run_offline(OfflineInputs(params, sr.imu.t[:n], sr.imu.gyro[:n], sr.imu.accel[:n],
+                                    fixes, (t0, nav, P0)), 10.0, record=True)
     records = fwd.extras.pop("record")
     return SimpleNamespace(truth=sr.truth, t0=t0, fwd=fwd, records=records,
                            sm=smoothing.smooth_run(fwd, records))
@@ -302,10 +306,10 @@ def test_the_smoothed_sigmas_are_never_above_the_forward_ones(sim):
 
 
 def _errors(run, truth):
-    ok, dq, dr, dv, blocks = pipeline.state_errors(run.solution, run.cov_blocks, truth.t,
+    ok, dq, dr, dv, blocks = state_errors(run.solution, run.cov_blocks, truth.t,
                                                    truth.llh, truth.vel_n, truth.quat)
     assert ok.all()
-    return dr, pipeline.nees_series(dq, dr, dv, blocks)
+    return dr, nees_series(dq, dr, dv, blocks)
 
 
 @pytest.mark.slow

@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ins_gnss_fusion import pipeline, smoothing
+from ins_gnss_fusion.app import smoothing
+from ins_gnss_fusion.app.measurements import gnss_measurements, turin_gnss
+from ins_gnss_fusion.app.offline import OfflineInputs, run_offline
+from ins_gnss_fusion.app.turin_run import state_errors
 from ins_gnss_fusion.core import smoother
 from ins_gnss_fusion.core.state import POS, VEL
 from ins_gnss_fusion.data.gnss_sim import simulate_gnss
@@ -40,10 +43,10 @@ def drift():
     n = int(DURATION * 200) + 1
     accel = np.array(sr.imu.accel[:n])
     accel[_in_outage(sr.imu.t[:n] - t0), 0] += BIAS
-    fixes = pipeline.gnss_measurements(gnss, params, ~_in_outage(gnss.t - t0))
+    fixes = gnss_measurements(turin_gnss(gnss, ~_in_outage(gnss.t - t0)), params)
     nav, P0 = _start(params, sr.truth, SEED)
-    fwd = pipeline.run_filter(params, t0, nav, P0, sr.imu.t[:n], sr.imu.gyro[:n], accel,
-                              fixes, 10.0, record=True)
+    fwd = run_offline(OfflineInputs(params, sr.imu.t[:n], sr.imu.gyro[:n], accel, fixes,
+                                    (t0, nav, P0)), 10.0, record=True)
     records = fwd.extras.pop("record")
     return SimpleNamespace(truth=sr.truth, t0=t0, fwd=fwd, records=records,
                            spread=smoother.spread_recoveries(records))
@@ -115,7 +118,7 @@ def test_a_rerun_without_a_change_gives_the_record_back(drift):
 
 
 def _outage_error(run, truth, t0):
-    ok, _, dr, _, blocks = pipeline.state_errors(run.solution, run.cov_blocks, truth.t,
+    ok, _, dr, _, blocks = state_errors(run.solution, run.cov_blocks, truth.t,
                                                   truth.llh, truth.vel_n, truth.quat)
     t_rel = run.solution["t"][ok] - t0
     m = _in_outage(t_rel)

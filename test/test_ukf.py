@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ins_gnss_fusion import config, pipeline
+from ins_gnss_fusion import config
+from ins_gnss_fusion.app.measurements import gnss_measurements, turin_gnss
+from ins_gnss_fusion.app.offline import drive
+from ins_gnss_fusion.app.turin_run import nees_series, state_errors
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core import ekf as ekf_model
 from ins_gnss_fusion.core.aids import NonHolonomic
@@ -245,8 +248,8 @@ def sim600_ukf(ref):
     engine = FusionEngine(params, output_rate=10.0)
     engine.start(sr.imu.t[0], nav, P0)
     assert isinstance(engine.filter.estimator, ErrorStateUkf)
-    res = pipeline.run_engine(engine, sr.imu.t[1:n], sr.imu.gyro[1:n], sr.imu.accel[1:n],
-                              pipeline.gnss_measurements(gnss, params))
+    res = drive(engine, sr.imu.t[1:n], sr.imu.gyro[1:n], sr.imu.accel[1:n],
+                              gnss_measurements(turin_gnss(gnss), params))
     return sr, res, engine.filter
 
 
@@ -254,10 +257,10 @@ def sim600_ukf(ref):
 def test_ukf_nees_of_position_velocity_attitude_lies_in_the_chi_square_band(sim600_ukf):
     sr, res, _ = sim600_ukf
     tr = sr.truth
-    ok, dq, dr, dv, blocks = pipeline.state_errors(res.solution, res.cov_blocks, tr.t, tr.llh,
+    ok, dq, dr, dv, blocks = state_errors(res.solution, res.cov_blocks, tr.t, tr.llh,
                                                    tr.vel_n, tr.quat)
     assert ok.all()
-    series = pipeline.nees_series(dq, dr, dv, blocks)
+    series = nees_series(dq, dr, dv, blocks)
     for name, values in series.items():      # one sample every 5 s, as for the EKF
         x = values[::50]
         lo, hi = chi2.ppf([0.025, 0.975], 3 * len(x)) / len(x)
@@ -308,7 +311,7 @@ def test_a_late_fix_gives_the_ukf_the_same_state_as_one_in_time(ref):
 
 def test_snapshot_and_restore_in_the_middle_of_a_covariance_interval(ref):
     params, sr, fixes, nav, P0, n = _short(ref, seconds=2.0)
-    filt = ErrorStateUkf(config.validate(params.values).filter.ekf, sr.imu.t[0], nav, P0)
+    filt = ErrorStateUkf(config.validate(params.values).filter.estimator, sr.imu.t[0], nav, P0)
     t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
     for k in range(1, 24):          # 23 samples: two propagations and 3 samples into a third
         filt.predict(t[k], g[k], a[k])
@@ -366,14 +369,16 @@ def test_filter_type_parameter_selects_the_estimator():
 
 def test_run_filter_option_maps_to_the_parameter(monkeypatch, tmp_path):
     from ins_gnss_fusion import cli
+    from ins_gnss_fusion.app import run as app_run
     seen = {}
 
-    def fake_run_offline(dataset, imu, synth, schedule, params, *args, **kwargs):
+    def fake_run_turin(dataset, imu, synth, schedule, params, *args, **kwargs):
         seen["type"] = params["filter.type"]
         raise SystemExit(0)
 
-    monkeypatch.setattr(cli, "run_offline", fake_run_offline)
-    monkeypatch.setattr(cli, "_imu_source", lambda *a: (types.SimpleNamespace(source="-"), None))
+    monkeypatch.setattr(app_run, "run_turin", fake_run_turin)
+    monkeypatch.setattr(app_run, "imu_source",
+                        lambda *a: (types.SimpleNamespace(source="-"), None))
     params_file = tmp_path / "p.yaml"
     params_file.write_text("filter:\n  type: ukf\n")
     for flag, want in ((["--filter", "ukf"], "ukf"), ([], "ekf"),
@@ -390,8 +395,8 @@ def test_the_node_runs_the_ukf_and_equals_the_offline_run(ros):
     from test_fusion_node import Harness, _param_init
 
     from ins_gnss_fusion.core.initialization import from_parameters
-    from ins_gnss_fusion.data.turin import turin_parameters
-    from ins_gnss_fusion.pipeline import run_filter
+    from ins_gnss_fusion.profiles.turin import turin_parameters
+    from ins_gnss_fusion.app.offline import OfflineInputs, run_offline
     from ins_gnss_fusion.ros import conversions as cv
     d = make_drive(duration=12.0, rest=4.0, seed=13)
     imu, gnss = messages(d)
@@ -409,7 +414,7 @@ def test_the_node_runs_the_ukf_and_equals_the_offline_run(ros):
     assert isinstance(estimator, ErrorStateUkf)
     t, gyro, accel, fixes = offline_inputs(imu, gnss, params)
     _, nav0, P0 = from_parameters(params.init, params.imu)
-    res = run_filter(params, t[0], nav0, P0, t, gyro, accel, fixes, output_rate=10.0)
+    res = run_offline(OfflineInputs(params, t, gyro, accel, fixes, (t[0], nav0, P0)), 10.0)
     sol = res.solution
     assert res.stats.applied["gnss_pos"] == len(gnss) and len(out) == len(sol["t"])
     llh = np.array([cv.llh_from_degrees(m.latitude, m.longitude, m.altitude) for m in out])

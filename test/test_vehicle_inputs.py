@@ -16,7 +16,7 @@ from ins_gnss_fusion.core.error_state_ekf import ErrorStateEkf
 from ins_gnss_fusion.core.estimator import NavState, initial_covariance
 from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
 from ins_gnss_fusion.fusion import FusionEngine
-from ins_gnss_fusion.pipeline import run_engine
+from ins_gnss_fusion.app.offline import drive as drive_engine
 
 from synthetic_drive import LEVER_ARM, POS_STD, VEL_STD, make_drive
 
@@ -72,7 +72,7 @@ def _run(d, values, t=None, gyro=None, accel=None, ms=None, start=True, **kw):
         nav, P0 = _start(d, params, **kw)
         eng.start(float(t[0]), nav, P0)
         t, gyro, accel = t[1:], gyro[1:], accel[1:]
-    res = run_engine(eng, t, gyro, accel, _gnss(d) if ms is None else ms)
+    res = drive_engine(eng, t, gyro, accel, _gnss(d) if ms is None else ms)
     return res, eng
 
 
@@ -118,13 +118,13 @@ def test_imu_stamps_late_are_undone_by_the_time_offset(drive):
     eng = FusionEngine(params, output_rate=10.0)
     nav, P0 = _start(d, params)
     eng.start(float(d.t[0]), nav, P0)
-    res = run_engine(eng, late[1:], d.gyro[1:], d.accel[1:], _gnss(d))
+    res = drive_engine(eng, late[1:], d.gyro[1:], d.accel[1:], _gnss(d))
     assert _same(ref.solution, res.solution) < 1e-6
     # uncorrected, the 0.25 s shows: metres at 12 m/s
     eng = FusionEngine(config.validate(BASE), output_rate=10.0)
     nav, P0 = _start(d, config.validate(BASE))
     eng.start(float(late[0]), nav, P0)
-    bad = run_engine(eng, late[1:], d.gyro[1:], d.accel[1:], _gnss(d))
+    bad = drive_engine(eng, late[1:], d.gyro[1:], d.accel[1:], _gnss(d))
     assert np.max(_horizontal_error(d, bad.solution)) > 1.0
     # the GNSS offset shifts the measurements the same way (a receiver stamping 0.5 s early)
     shifted = [dataclasses.replace(m, t=m.t - 0.5) for m in _gnss(d)]
@@ -159,7 +159,7 @@ def test_100_and_400_hz_inputs_track_and_propagate_in_seconds(drive, factor):
     eng = FusionEngine(params, output_rate=10.0, record=True)
     nav, P0 = _start(d, params)
     eng.start(float(t[0]), nav, P0)
-    res = run_engine(eng, t[1:], g[1:], a[1:], _gnss(d))
+    res = drive_engine(eng, t[1:], g[1:], a[1:], _gnss(d))
     err = _horizontal_error(d, res.solution)
     assert np.sqrt(np.mean(err ** 2)) < 0.5 and err.max() < 1.5
     # covariance steps every 0.05 s (filter.cov_interval) whatever the rate: about 20 per
@@ -324,7 +324,7 @@ def test_a_stop_whose_zupts_the_gate_refuses_is_brought_to_rest(drive):
             return r
 
         eng.filter.push = watch
-        res = run_engine(eng, d.t[1:], d.gyro[1:], d.accel[1:], _gnss(d, keep=keep))
+        res = drive_engine(eng, d.t[1:], d.gyro[1:], d.accel[1:], _gnss(d, keep=keep))
         return res, eng, forced
 
     res, eng, outcomes = run()
@@ -339,7 +339,7 @@ def test_a_stop_whose_zupts_the_gate_refuses_is_brought_to_rest(drive):
     assert "ZUPT forced in" in degraded(kv, {})
     first_refused = outcomes[0][0]
     first_forced = next(t for t, status in outcomes if status == "forced")
-    gate = config.validate({**BASE, **values}).filter.ekf.gate_reset_time
+    gate = config.validate({**BASE, **values}).filter.estimator.gate_reset_time
     # a run of refusals forces it, not the first refusal of the stop
     assert first_forced >= first_refused + gate - 0.25, outcomes[:3]
     t_rel = res.solution["t"] - d.t[0]

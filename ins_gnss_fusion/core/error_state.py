@@ -184,6 +184,16 @@ class FilterSnapshot(NamedTuple):
     n_record: int | None
 
 
+class Linearized(NamedTuple):
+    """A measurement with its innovation ``z``, Jacobian ``H`` and covariance ``R`` at the
+    filter's state (as its :class:`MeasurementModel` gives them)."""
+
+    m: object
+    z: np.ndarray
+    H: np.ndarray
+    R: np.ndarray
+
+
 class CovarianceStep(NamedTuple):
     """A propagation's result: the prior covariance at the step's end and, for the record,
     the transition ``phi`` and noise ``qd`` that took the posterior there (None when not
@@ -420,12 +430,12 @@ class ErrorStateFilter:
         model = self.measurement_model
         model.begin(self)
         try:
-            parts = [(m, *model.matrices(self, m, lin)) for m in ms]
+            parts = [Linearized(m, *model.matrices(self, m, lin)) for m in ms]
         finally:
             model.end(self)
         P = self._P
-        H_all = np.concatenate([p[2] for p in parts])
-        R_all = _block_diag([p[3] for p in parts])
+        H_all = np.concatenate([p.H for p in parts])
+        R_all = _block_diag([p.R for p in parts])
         PHt = P @ H_all.T
         S_all = H_all @ PHt + R_all
         nis, blocks, row = [], [], 0
@@ -456,9 +466,9 @@ class ErrorStateFilter:
         if not kept:
             return outcomes
         if PHt is None:             # some were gated: the gain of what is kept (or forced)
-            H_all = np.concatenate([p[2] for p in kept])
-            R_all = _block_diag([p[3] for p in kept])
-        z = np.concatenate([p[1] for p in kept])
+            H_all = np.concatenate([p.H for p in kept])
+            R_all = _block_diag([p.R for p in kept])
+        z = np.concatenate([p.z for p in kept])
         dx, P_new, _, _ = ekf.correct(P, z, H_all, R_all, PHt, S_all)
         if not (np.isfinite(dx).all() and np.isfinite(P_new).all()):
             for o, g in zip(outcomes, gated):

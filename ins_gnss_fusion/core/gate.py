@@ -98,7 +98,7 @@ class InnovationGate:
         """Whether a refused GNSS position is a jump of the receiver (held off) rather
         than a drift of the INS (re-anchored); sets ``memory.jumped``.
 
-        ``parts``: ``(m, z, H, R)`` of the stamp's measurements, ``gated`` their flags,
+        ``parts``: the stamp's measurements with ``(z, H, R)`` (``Linearized``), ``gated`` their flags,
         ``blocks`` their innovation covariances. With the kind's ``rate_witness`` (a GNSS
         velocity, of this stamp or within 1 s): the receiver against itself, no INS
         involved -- the fix moved from the previous fix by more than the velocity times

@@ -155,8 +155,10 @@ class TimeOrderedFilter:
 
     # ------------------------------------------------------------------ inputs
     def push_imu(self, t, gyro, accel):
-        """One raw IMU sample (rad/s, m/s^2, body FRD) covering ``(t_prev, t]``; ``gyro`` and
-        ``accel`` are kept as given (pass tuples or lists). Returns True, or the reason."""
+        """One raw IMU sample (rad/s, m/s^2, body FRD) covering ``(t_prev, t]``.
+
+        ``gyro`` and ``accel`` are kept as given (pass tuples or lists). Returns '' when the
+        sample is taken, else the reason it is refused (counted)."""
         t = float(t)
         est = self.estimator
         reason = imu_sample_problem(t, gyro, accel)
@@ -178,7 +180,7 @@ class TimeOrderedFilter:
         self.stats.imu_accepted += 1
         if self.on_step is not None:
             self.on_step(t, dt)
-        return True
+        return ""
 
     def take_pending(self):
         """The measurements waiting for the IMU to reach them, taken out (for a new filter

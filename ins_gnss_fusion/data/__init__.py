@@ -11,7 +11,13 @@ synth, gnss_sim, outages
 bag_contract
     The topics, frames and error (``BagError``) of the bags written and read here.
 bag_write
-    ``write_bag`` (a bag of the contract from plain arrays) and ``convert_dataset``.
+    ``write_bag``: a bag of the contract from plain arrays.
+turin_bag
+    ``convert_dataset``: the Turin dataset as a bag.
+recording
+    ``import_recording``: an RTKLIB ``.pos`` file and an IMU CSV as a bag.
+vehicle_sim, vehicle_bag
+    A consumer car simulated along the Turin drive, and its bag.
 bag_read
     ``read_bag_arrays``, ``read_custom_data``, ``iter_bag``, ``open_reader``.
 bag_solution

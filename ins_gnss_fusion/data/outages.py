@@ -32,6 +32,8 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
+from ..config import Param, coerce
+
 __all__ = ["OutageError", "OutageSchedule", "TIME_REFERENCES", "load_outages"]
 
 #: The accepted values of ``time_reference``.
@@ -292,3 +294,50 @@ def _float_vector(value: Any, what: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise OutageError(f"{what} must be finite, got {arr.tolist()}")
     return arr
+
+
+# ---------------------------------------------------------------------------------- the node
+#: the outage_injector node's name and parameters (ins_gnss_fusion.ros.outage_injector)
+INJECTOR_NODE_NAME = "outage_injector"
+
+INJECTOR_PARAMETERS = (
+    Param("outage_starts", [], "s", "outage starts, in the time_reference", "floats"),
+    Param("outage_durations", [], "s", "outage durations, one per start", "floats"),
+    Param("time_reference", "first_imu", "-",
+          "what the starts count from: 'first_imu' (the first stamp on imu/data, or the "
+          "first GNSS stamp if GNSS comes first) or 'absolute' (the message stamps' "
+          "time base)", "str", "first_imu|absolute"),
+    Param("outage_file", "", "-",
+          "outage schedule YAML (as for `ins-gnss-fusion run --outages`); set it or "
+          "the three parameters above, not both", "str"),
+    Param("gnss_vel_type", "twist_with_covariance", "-",
+          "message type of gnss/vel_raw and gnss/vel: 'twist_with_covariance' or "
+          "'twist' (TwistStamped)", "str", "twist_with_covariance|twist"),
+    Param("queue_size", 200, "messages", "depth of the input and output queues", "int",
+          "pos"),
+    Param("reliable_inputs", False, "-", "subscribe the inputs RELIABLE instead of best "
+          "effort (for lossless replays)", "bool"),
+)
+
+
+def validate_injector(values):
+    """Checked injector parameters: a dict with the values and ``'schedule'``."""
+    out = {}
+    by_name = {p.name: p for p in INJECTOR_PARAMETERS}
+    unknown = sorted(set(values) - set(by_name))
+    if unknown:
+        raise ValueError(f"unknown parameter(s): {', '.join(unknown)}")
+    for p in INJECTOR_PARAMETERS:
+        out[p.name] = coerce(p, values.get(p.name, p.default))
+    if out["outage_file"]:
+        if out["outage_starts"] or out["outage_durations"]:
+            raise ValueError("outage_file: set either outage_file or outage_starts and "
+                             "outage_durations, not both")
+        out["schedule"] = load_outages(out["outage_file"])
+    else:
+        try:
+            out["schedule"] = OutageSchedule.from_params(
+                out["outage_starts"], out["outage_durations"], out["time_reference"])
+        except ValueError as exc:
+            raise ValueError(f"outage_starts/outage_durations: {exc}") from None
+    return out

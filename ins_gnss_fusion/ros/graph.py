@@ -1,4 +1,4 @@
-"""``ins-gnss-fusion replay``: a bag through the live ROS 2 graph, then the evaluation.
+"""The live graph of ``ins-gnss-fusion replay``: four processes and a monitor.
 
 The graph is four processes, each started with its own parameters and the same
 ``ROS_DOMAIN_ID`` (the caller's, or one derived from this process id) with discovery kept
@@ -8,25 +8,14 @@ on this machine::
                --/gnss/fix_raw, /gnss/vel_raw--> outage_injector --/gnss/fix, /gnss/vel-->
 
 Any rosbag2 with an IMU, a NavSatFix and optionally a twist topic plays, under the names the
-user gives (the player remaps them onto the graph's). The fusion node either initializes
-itself from the bag (``init="auto"``: levelling at a standstill, heading from the GNSS
-course; the default when the bag has no ground truth) or starts from the bag's first
-ground-truth state (``init="truth"``, as the paper does: initial alignment is not treated).
-A bag converted from the Turin dataset gets the paper's profile
-(:func:`ins_gnss_fusion.data.turin.turin_parameters`) under the user's parameters; any other
-bag only the user's. The node runs with ``sort_window`` so that it processes the messages in
-stamp order, and the solution rate of the offline run; so a lossless replay gives the
-offline numbers (:func:`offline_solution`). The recorder writes ``DIR/output_bag`` (MCAP); the solution rebuilt from it is
-``DIR/solution.csv``, evaluated like ``run``'s; with ``--smooth`` the offline run, recorded,
-is also smoothed (post-processing: :mod:`ins_gnss_fusion.smoothing`).
-
-The player starts once every subscription is seen in the graph; when it has published the
-bag and every reader has acknowledged it, the replay sets the node's ``sort_window`` to 0
-(it processes what it holds at once) and stops the graph 2 s later. The processes run with
-a Fast DDS profile of 20 ms heartbeats (``ros/fastdds_replay.xml``): a sample lost on the
-way is repaired within milliseconds instead of the default 3 s, which at the replay's speed
-would be minutes of bag time. A fix that still reaches the node after the IMU has passed
-it is counted in its diagnostics ('late fixes'), and ``replay`` warns about it.
+user gives (the player remaps them onto the graph's). The player starts once every
+subscription is seen in the graph; when it has published the bag and every reader has
+acknowledged it, the node's ``sort_window`` is set to 0 (it processes what it holds at
+once) and the graph is stopped 2 s later. The processes run with a Fast DDS profile of
+20 ms heartbeats (``fastdds_replay.xml``): a sample lost on the way is repaired within
+milliseconds instead of the default 3 s, which at the replay's speed would be minutes of
+bag time. A fix that still reaches the node after the IMU has passed it is counted in its
+diagnostics ('late fixes').
 """
 import os
 import signal
@@ -36,9 +25,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from .frames import fix_status_usable
+from ..config import write_params_file
 
 #: topics the player sends (the ground truth stays in the bag: the evaluation reads it)
 PLAYED = ("/imu/data", "/gnss/fix_raw", "/gnss/vel_raw")
@@ -59,16 +47,12 @@ HISTORY = 10.0
 
 
 #: the Fast DDS profile of the graph's processes (20 ms heartbeats: see the file)
-FASTDDS_PROFILE = Path(__file__).resolve().parent / "ros" / "fastdds_replay.xml"
+FASTDDS_PROFILE = Path(__file__).resolve().parent / "fastdds_replay.xml"
 PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
 class ReplayError(RuntimeError):
     """A process of the graph failed or the replay did not complete."""
-
-
-class ReplayInputError(ReplayError):
-    """The replay's parameters or choices are refused (nothing was made or started)."""
 
 
 def ros_env(base=None):
@@ -93,54 +77,6 @@ def _exe(name):
     """The console script beside this interpreter (the venv's), else on PATH."""
     cand = Path(sys.executable).with_name(name)
     return str(cand) if cand.exists() else name
-
-
-def node_parameters(truth0, t_first_imu, user_values, output_rate):
-    """The fusion node's parameters for a replay: the user's, plus the initial state
-    (``truth0`` = (llh, vel_n, quat) at ``t_first_imu``; None: ``initial_state.mode: auto``)."""
-    values = replay_settings(user_values, output_rate)
-    if truth0 is None:
-        values["initial_state.mode"] = "auto"
-        return values
-    from .core.attitude import euler_from_quat
-    llh, vel, quat = truth0
-    euler = euler_from_quat(np.asarray(quat, dtype=float))
-    values.update({
-        "initial_state.mode": "parameters",
-        "initial_state.t": float(t_first_imu),
-        "initial_state.lat": float(np.degrees(llh[0])),
-        "initial_state.lon": float(np.degrees(llh[1])),
-        "initial_state.h": float(llh[2]),
-        "initial_state.vel_ned": [float(v) for v in vel],
-        "initial_state.rpy": [float(v) for v in euler],
-        "datum": [float(np.degrees(llh[0])), float(np.degrees(llh[1])), float(llh[2])],
-    })
-    return values
-
-
-def replay_settings(user_values, output_rate):
-    """The user's values with what a lossless replay needs of the node (rate, window,
-    queues, history, reliable inputs)."""
-    values = dict(user_values)
-    values.update({
-        "output_rate": float(output_rate),
-        # long enough that a fix relayed by the injector reaches the node before the IMU
-        # has passed it, even while the graph is still connecting
-        "sort_window": max(float(values.get("sort_window", 0.0)), SORT_WINDOW),
-        # the player may lead by sort_window + 0.5 s: the input queues must hold that much
-        # so that nothing is dropped
-        "queue_time": max(float(values.get("queue_time", 0.0)), QUEUE_TIME),
-        "filter.history": max(float(values.get("filter.history", 0.0)), HISTORY),
-        "reliable_inputs": True,
-    })
-    return values
-
-
-def _params_file(path, node, values):
-    from .config import nest
-    with open(path, "w", encoding="utf-8") as fh:
-        yaml.safe_dump({node: {"ros__parameters": nest(values)}}, fh, sort_keys=False)
-    return path
 
 
 class Graph:
@@ -322,98 +258,24 @@ def _forward_progress(path, seen, log):
     return len(lines)
 
 
-#: the graph's names of the played topics, in the order of PLAYED
-GRAPH_TOPICS = PLAYED
+def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=PLAYED,
+              timeout=3600.0, log=print):
+    """Play ``bag`` through the graph into ``out`` with the fusion node's parameters
+    ``values`` (validated, :func:`ins_gnss_fusion.app.bag_run.replay_values`); returns a
+    dict with the run's figures.
 
-
-def is_turin_bag(arrays):
-    """Whether the bag is the Turin dataset converted by ``convert`` (its custom data says so:
-    written by ``convert_dataset``; a vehicle profile along the Turin trajectory is not)."""
-    custom = arrays.get("custom") or {}
-    return "ins_gnss_fusion.dataset" in custom and \
-        str(custom.get("ins_gnss_fusion.created_by", "")).endswith("convert_dataset")
-
-
-def truth_state_at(truth, t, sampled=True):
-    """(llh, vel_n, quat) of the bag's truth at ``t``: with ``sampled``, the truth's own sample
-    when it has one at ``t`` (the trajectory a synthesized IMU was made from); else the state
-    ``run`` starts from, the cubic spline of
-    :func:`ins_gnss_fusion.pipeline.reference_state` through the truth's epochs (a 1 Hz
-    reference, whose own velocity ``run`` does not use): so ``replay --init truth`` starts
-    where ``run`` does."""
-    from types import SimpleNamespace
-    from .core.attitude import quat_from_euler
-    from .pipeline import reference_state
-    k = int(np.argmin(np.abs(truth["t"] - t)))
-    if sampled and abs(truth["t"][k] - t) < 1e-9:
-        return truth["llh"][k], truth["vel_n"][k], truth["quat"][k]
-    e = truth["euler"]
-    ref = SimpleNamespace(t=truth["t"], lat=truth["llh"][:, 0], lon=truth["llh"][:, 1],
-                          h=truth["llh"][:, 2], roll=e[:, 0], pitch=e[:, 1], yaw=e[:, 2])
-    llh, vel, euler = reference_state(ref, t)
-    return llh, vel, quat_from_euler(euler)
-
-
-def replay_values(arrays, params_file, init, output_rate, mount=None):
-    """The node's parameters for a replay of ``arrays`` (read_bag_arrays) with ``init``
-    'truth' or 'auto': the Turin profile for a Turin bag, the user's file, the replay's
-    settings and, for 'truth', the initial state; ``mount`` (rad, the bag's ``/tf_static``,
-    :func:`~ins_gnss_fusion.data.bag_read.static_mount`) is ``imu.mount_rpy`` unless the
-    user's file gives it. ValueError for a bad choice or value."""
-    from . import config
-    from .data.turin import turin_parameters
-    user = dict(turin_parameters()) if is_turin_bag(arrays) else {}
-    user.update(config.load_params_file(params_file) if params_file else {})
-    t_first = float(arrays["imu"]["t"][0])
-    truth0 = None
-    if init == "truth":
-        truth = arrays.get("truth") or {}
-        if not len(truth.get("t", ())) or not np.all(np.isfinite(truth["llh"][0])):
-            raise ValueError("--init truth: the bag has no usable ground-truth topic "
-                             "(/ground_truth/odometry with /ground_truth/fix); use --init auto")
-        # a Turin bag of an IMU file carries the 1 Hz reference as its truth: run starts from
-        # its spline; one of a synthesized IMU carries the trajectory itself
-        custom = arrays.get("custom") or {}
-        sampled = not is_turin_bag(arrays) or \
-            str(custom.get("ins_gnss_fusion.imu_synthesized", "")).lower() == "true"
-        truth0 = truth_state_at(truth, t_first, sampled)
-    elif init != "auto":
-        raise ValueError(f"--init {init}: expected auto or truth")
-    if mount is not None and "imu.mount_rpy" not in user:
-        user["imu.mount_rpy"] = [float(v) for v in mount]
-    values = node_parameters(truth0, t_first, user, output_rate)
-    config.validate(values)     # refuse bad parameters before starting anything
-    return values
-
-
-def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, output_rate=10.0,
-               timeout=3600.0, log=print, arrays=None, init="truth", topics=PLAYED):
-    """Replay ``bag`` through the graph into ``out``; returns a dict with the run's figures.
-
-    ``schedule_file``: outage YAML or None for no outage; ``rate``: 'max' (lossless, as fast
-    as the graph keeps up) or a factor of real time; ``init``: 'truth' or 'auto'
-    (:func:`replay_values`); ``topics``: the bag's IMU, fix and velocity topics (played
-    under the graph's names /imu/data, /gnss/fix_raw, /gnss/vel_raw).
+    ``arrays``: the bag's (``read_bag_arrays``); ``schedule_file``: outage YAML or None for
+    no outage; ``rate``: 'max' (lossless, as fast as the graph keeps up) or a factor of real
+    time; ``topics``: the bag's IMU, fix and velocity topics (played under the graph's
+    names /imu/data, /gnss/fix_raw, /gnss/vel_raw).
     """
-    from .data.bag_read import read_bag_arrays, static_mount
     out = Path(out)
-    if arrays is None:
-        arrays = read_bag_arrays(bag, imu_topic=topics[0], fix_topic=topics[1],
-                                 vel_topic=topics[2])
     t_first = float(arrays["imu"]["t"][0])
-    tf = static_mount(bag, topics[0])
-    try:
-        values = replay_values(arrays, params_file, init, output_rate,
-                               None if tf is None else tf[0])
-    except ValueError as exc:
-        raise ReplayInputError(str(exc)) from None
-    if tf is not None:
-        log(f"replay: {tf[1]} -> {tf[2]} in the bag's /tf_static: imu.mount_rpy "
-            f"{np.degrees(tf[0]).round(2).tolist()} deg (unless the parameters give it)")
-    out.mkdir(parents=True, exist_ok=True)     # (after the checks: nothing made for bad input)
-    present = [(b, name) for b, name in zip(topics, GRAPH_TOPICS) if b in arrays["topics"]]
+    out.mkdir(parents=True, exist_ok=True)
+    present = [(b, name) for b, name in zip(topics, PLAYED) if b in arrays["topics"]]
     env = ros_env()
-    node_yaml = _params_file(out / "fusion_node.params.yaml", "ins_gnss_fusion", values)
+    node_yaml = out / "fusion_node.params.yaml"
+    write_params_file(node_yaml, values, ["the fusion node's parameters in this replay"])
     out_bag = out / "output_bag"
     player_rate = 0.0 if rate == "max" else float(rate)
     with Graph(out, env) as g, Monitor(env) as monitor:
@@ -427,7 +289,7 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         inj = [_exe("outage_injector"), "--ros-args", "-p", "time_reference:=absolute",
                "-p", "reliable_inputs:=true", "-p", f"queue_size:={QUEUE_SIZE}"]
         if schedule_file:
-            from .data.outages import load_outages
+            from ..data.outages import load_outages
             starts, ends = load_outages(schedule_file).absolute(t_first)
             inj += ["-p", f"outage_starts:={_float_list(starts)}",
                     "-p", f"outage_durations:={_float_list(ends - starts)}"]
@@ -478,7 +340,7 @@ def run_replay(bag, out, schedule_file=None, rate="max", params_file=None, outpu
         # relays must reach the node too. Then the node processes its sort window at once,
         # flushes the held fixes once idle for IDLE_FLUSH s and publishes its diagnostics
         # (also at 1 Hz): give it that long, then stop the graph
-        from .ros.fusion_node import IDLE_FLUSH
+        from .fusion_node import IDLE_FLUSH
         relayed = _fixes_let_through(arrays, schedule_file, t_first)
         if not monitor.wait_for_fixes(g, relayed):
             log(f"replay: the fusion node did not report the {relayed} fixes the injector "
@@ -506,15 +368,15 @@ def _fixes_let_through(arrays, schedule_file, t_first):
     t = np.asarray(arrays["gnss"]["t"], dtype=float)
     if not schedule_file:
         return int(len(t))
-    from .data.outages import load_outages
+    from ..data.outages import load_outages
     return int(np.count_nonzero(~load_outages(schedule_file).in_outage(t, t_first)))
 
 
 def _counts(out_bag, arrays):
     """Messages in (the bag) and out (the recorded graph), and what the node says it took
     (its last diagnostics)."""
-    from .data.bag_read import iter_bag
-    from .data.cdr import typestore
+    from ..data.bag_read import iter_bag
+    from ..data.cdr import typestore
     n_odom = n_relayed = 0
     last_diag = None
     for topic, msgtype, _, data in iter_bag(out_bag, topics=["/odometry/filtered",
@@ -534,109 +396,3 @@ def _counts(out_bag, arrays):
             "imu_node": int(kv.get("imu received", -1)),
             "fix_relayed": n_relayed, "fix_node": int(kv.get("gnss fixes received", -1)),
             "odometry_out": n_odom, "node_diagnostics": kv}
-
-
-def offline_solution(arrays, values, schedule, t_first, output_rate):
-    """The solution of :func:`offline_run`: what the replay must reproduce."""
-    return offline_run(arrays, values, schedule, t_first, output_rate).solution
-
-
-def offline_run(arrays, values, schedule, t_first, output_rate, record=False,
-                engine_factory=None):
-    """The offline run on the bag's own arrays with the node's parameters, as the pipeline's
-    :class:`~ins_gnss_fusion.pipeline.RunResult`. With ``initial_state.mode: parameters`` it
-    starts at ``t_first`` from the stated state; with ``auto`` the engine initializes itself
-    from the same samples as the node. A fix the node would refuse (STATUS_NO_FIX, or a
-    status below STATUS_UNKNOWN: :func:`ins_gnss_fusion.frames.fix_status_problem`) is left
-    out here too, and a fix or velocity without covariance gets the configured one, as at
-    the node's edge.
-
-    ``record``: ``extras['record']`` holds the step record of the filter running at the end
-    (as :func:`ins_gnss_fusion.pipeline.run_filter`); ``engine_factory(params)`` builds the
-    :class:`~ins_gnss_fusion.fusion.FusionEngine` (default: one at ``output_rate`` that
-    records when ``record``; a factory's must record for ``record`` to give one)."""
-    from . import config, pipeline
-    from .core.initialization import from_parameters
-    from .fusion import FusionEngine
-    params = config.validate(values)
-    imu = arrays["imu"]
-    ms = bag_measurements(arrays["gnss"], params, schedule, t_first)
-    engine = FusionEngine(params, output_rate=output_rate, record=record) \
-        if engine_factory is None else engine_factory(params)
-    if params.init.mode == "parameters":
-        _, nav, P0 = from_parameters(params.init, params.imu)
-        engine.start(t_first, nav, P0)
-    result = pipeline.run_engine(engine, imu["t"], imu["gyro"], imu["accel"], ms)
-    if record:
-        result.extras["record"] = pipeline.step_record(engine)
-    return result
-
-
-def outages_not_aided(sol, schedule, t_first):
-    """``sol`` with ``gnss_on`` 0 inside the scheduled outages, as in ``run``: not GNSS-aided
-    even in the second after the outage's last fix (in place; returns ``sol``)."""
-    if len(schedule) and len(sol["t"]):
-        sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t_first), 0.0, sol["gnss_on"])
-    return sol
-
-
-def bag_measurements(gnss, params, schedule, t_first):
-    """The bag's GNSS as measurements (position and velocity, each at its own stamp, outside
-    the outages), in (stamp, kind) order."""
-    from .core.measurements import GnssPosition, GnssVelocity
-    lever = params.gnss.lever_arm_b
-    ms = []
-    for key, tk, cls, std, use in (("llh", "t", GnssPosition, params.gnss.pos_std, True),
-                                   ("vel_n", "vel_t", GnssVelocity, params.gnss.vel_std,
-                                    params.gnss.use_velocity)):
-        if not use or key not in gnss:
-            continue
-        t = np.asarray(gnss[tk], dtype=float)
-        keep = ~schedule.in_outage(t, t_first) if len(schedule) else np.ones(len(t), bool)
-        if key == "llh":
-            keep &= fix_status_usable(gnss["status"])       # the node's rule
-        covs = gnss["pos_cov_ned" if key == "llh" else "vel_cov_ned"]
-        default = np.diag(np.square(std))
-        for i in np.flatnonzero(keep):
-            cov = covs[i] if np.any(covs[i]) else default
-            ms.append(cls(float(t[i]), gnss[key][i], cov, lever))
-    ms.sort(key=lambda m: (m.t, m.order))
-    return ms
-
-
-def compare_solutions(replayed, offline):
-    """Largest differences on the common stamps: position (m), attitude (rad)."""
-    from .core import earth
-    from .core.attitude import quat_conj, quat_from_euler, quat_mult, rotvec_from_quat
-    ta, tb = np.round(replayed["t"], 6), np.round(offline["t"], 6)
-    common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
-    if not len(common):
-        return {"rows_compared": 0, "rows_replay": int(len(ta)), "rows_offline": int(len(tb))}
-
-    def llh(s, i):
-        return np.column_stack([s["lat"][i], s["lon"][i], s["h"][i]])
-
-    def quat(s, i):
-        return quat_from_euler(np.column_stack([s["roll"][i], s["pitch"][i], s["yaw"][i]]))
-    dpos = np.linalg.norm(earth.llh_delta_to_ned(llh(replayed, ia), llh(offline, ib)), axis=1)
-    datt = np.linalg.norm(rotvec_from_quat(quat_mult(quat(replayed, ia),
-                                                     quat_conj(quat(offline, ib)))), axis=1)
-    return {"rows_compared": int(len(common)), "rows_replay": int(len(ta)),
-            "rows_offline": int(len(tb)), "max_position_diff_m": float(dpos.max()),
-            "max_attitude_diff_rad": float(datt.max())}
-
-
-def recorded_stamps(bag, topic):
-    """Header stamps (s, sorted) of the messages of ``topic`` in a bag, read straight from
-    the CDR bytes (:func:`ins_gnss_fusion.data.cdr.header_stamp`; deserialized when not
-    plain CDR)."""
-    from .data.bag_read import iter_bag
-    from .data.cdr import header_stamp, typestore
-    out = []
-    for _, msgtype, _, data in iter_bag(bag, topics=[topic]):
-        stamp = header_stamp(data)
-        if stamp is None:
-            header = typestore().deserialize_cdr(data, msgtype).header
-            stamp = (header.stamp.sec, header.stamp.nanosec)
-        out.append(stamp[0] + stamp[1] * 1e-9)
-    return np.sort(np.array(out, dtype=float))

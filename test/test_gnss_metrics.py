@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from ins_gnss_fusion.analysis import gnss_evaluation as G
+from ins_gnss_fusion.analysis import gnss_figures, gnss_report
+from ins_gnss_fusion.analysis import gnss_metrics as G
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import dcm_from_euler
 from ins_gnss_fusion.data.outages import OutageSchedule
@@ -305,10 +306,10 @@ def test_figures_report_and_metrics_json(tmp_path):
     m = G.evaluate_against_gnss(sol, gnss, ([start], [start + 20.0]), lever_arm_b=LEVER,
                                 nis=nis)
     json.dumps(m, allow_nan=False)                          # strictly JSON-serializable
-    figs = G.gnss_figures(tmp_path / "out", sol, gnss, m, nis=nis)
-    assert {p.name for p in figs} == set(G.FIGURE_FILES.values())
+    figs = gnss_figures.gnss_figures(tmp_path / "out", sol, gnss, m, nis=nis)
+    assert {p.name for p in figs} == set(gnss_figures.FIGURE_FILES.values())
     assert all(p.is_file() and p.stat().st_size > 1000 for p in figs)
-    path = G.write_gnss_report(tmp_path / "out", m, figs, {"bag": "my_bag", "command": "x"})
+    path = gnss_report.write_gnss_report(tmp_path / "out", m, figs, {"bag": "my_bag", "command": "x"})
     text = path.read_text(encoding="utf-8")
     assert "receiver's own solution" in text and "## Drift in the outages" in text
     assert "| RMS / stated sigma |" in text and "![" in text and "`my_bag`" in text
@@ -316,7 +317,7 @@ def test_figures_report_and_metrics_json(tmp_path):
     doc = json.loads((tmp_path / "out" / "metrics.json").read_text(encoding="utf-8"))
     assert doc["schema"] == G.SCHEMA and doc["meta"]["bag"] == "my_bag"
     assert doc["figures"]["gnss_outage_drift"] == "gnss_outage_drift.png"
-    lines = G.gnss_report_section(m)
+    lines = gnss_report.gnss_report_section(m)
     assert lines[0].startswith("## ") and any(line.startswith("| gnss_pos | 3 |")
                                               for line in lines)
 
@@ -326,8 +327,8 @@ def test_figures_of_a_velocity_only_source(tmp_path):
     full = gnss_from(sol, yaw_rate)
     gnss = {k: full[k] for k in ("vel_t", "vel_n", "std_vel_ned")}
     m = G.evaluate_against_gnss(sol, gnss, lever_arm_b=LEVER)
-    figs = G.gnss_figures(tmp_path, sol, gnss, m)
+    figs = gnss_figures.gnss_figures(tmp_path, sol, gnss, m)
     assert sorted(p.name for p in figs) == ["gnss_biases.png", "gnss_sigmas.png",
                                             "gnss_velocity_residuals.png"]
-    path = G.write_gnss_report(tmp_path, m, figs, None)
+    path = gnss_report.write_gnss_report(tmp_path, m, figs, None)
     assert "No GNSS positions in the data." in path.read_text(encoding="utf-8")

@@ -1,9 +1,9 @@
 """Post-processing of an offline run: the RTS-smoothed solution beside the forward one.
 
 :func:`smooth_run` runs :func:`ins_gnss_fusion.core.smoother.rts` backwards over the record
-of a forward run (:func:`ins_gnss_fusion.pipeline.run_filter` with ``record=True``) and
+of a forward run (:func:`ins_gnss_fusion.app.offline.run_offline` with ``record=True``) and
 gives the smoothed solution at the forward solution's rows, same columns, as a
-:class:`~ins_gnss_fusion.pipeline.RunResult`; :func:`write_outputs` writes it as
+:class:`~ins_gnss_fusion.app.offline.RunResult`; :func:`write_outputs` writes it as
 ``solution_smoothed.csv`` and puts its outage table beside the forward one in ``report.md``
 and ``metrics.json`` (``run --smooth``, ``replay --smooth`` of a Turin bag);
 :func:`write_bag_outputs` does the same with the figures of a user's bag, scored against its
@@ -30,13 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .analysis.report import cell
-from .core import smoother
-from .core.attitude import euler_from_quat, euler_rate_matrix, quat_from_euler
-from .core.estimator import NavState
-from .core.state import ATT, POS, VEL
-from .pipeline import RunResult
-from .solution import SOLUTION_COLUMNS
+from ..analysis.report import cell, evaluate_solution
+from ..analysis.solution_io import to_jsonable, write_solution
+from ..core import smoother
+from ..core.attitude import euler_from_quat, euler_rate_matrix, quat_from_euler
+from ..core.estimator import NavState
+from ..core.state import ATT, POS, VEL
+from ..solution import SOLUTION_COLUMNS
+from .offline import RunResult
 
 #: the smoothed solution, beside ``solution.csv``
 SMOOTHED_FILE = "solution_smoothed.csv"
@@ -107,8 +108,6 @@ def write_outputs(out, smoothed: RunResult, forward_metrics, dataset, schedule, 
     ``report.md`` and under ``smoothed`` in ``metrics.json`` (written before by the forward
     run's report); ``extras`` as for the forward report (its NEES series of the smoothed
     solution, the data duration). Returns the smoothed solution's metrics."""
-    from .analysis.report import evaluate_solution
-    from .analysis.solution_io import write_solution
     out = Path(out)
     write_solution(out / SMOOTHED_FILE, smoothed.solution)
     extras = dict(extras, run_time_s=smoothed.wall_time)
@@ -120,7 +119,7 @@ def write_outputs(out, smoothed: RunResult, forward_metrics, dataset, schedule, 
     _add_to_metrics(out / "metrics.json", smoothed, {
         k: metrics.get(k) for k in ("outages", "accuracy", "nees", "final_bias", "run")})
     if not quiet:
-        _print_summary(forward_metrics, metrics, out)
+        print_summary(forward_metrics, metrics, out)
     return metrics
 
 
@@ -129,9 +128,8 @@ def write_bag_outputs(out, smoothed: RunResult, forward_metrics, metrics, quiet=
     the forward ones in ``report.md`` and under ``smoothed`` in ``metrics.json`` (written
     before by the forward run's report). ``forward_metrics`` and ``metrics`` are the forward
     and the smoothed solution scored against the bag's GNSS
-    (:func:`~ins_gnss_fusion.analysis.gnss_evaluation.evaluate_against_gnss`), with
+    (:func:`~ins_gnss_fusion.analysis.gnss_metrics.evaluate_against_gnss`), with
     ``truth`` when the bag has a ground truth."""
-    from .analysis.solution_io import write_solution
     out = Path(out)
     write_solution(out / SMOOTHED_FILE, smoothed.solution)
     _insert_section(out / "report.md", _bag_section(forward_metrics, metrics, smoothed))
@@ -140,12 +138,11 @@ def write_bag_outputs(out, smoothed: RunResult, forward_metrics, metrics, quiet=
                                      "outage_drift", "sigmas", "final_bias", "truth")},
         smoother_time_s=smoothed.wall_time))
     if not quiet:
-        _print_bag_summary(forward_metrics, metrics, out)
+        print_bag_summary(forward_metrics, metrics, out)
 
 
 def _add_to_metrics(path, smoothed, figures):
     """``smoothed`` in the metrics file at ``path``: what it is, its file and ``figures``."""
-    from .analysis.solution_io import to_jsonable
     doc = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
     doc["smoothed"] = to_jsonable({
         "what": f"{POST}: RTS smoother over the forward pass", "file": SMOOTHED_FILE,
@@ -220,7 +217,7 @@ def _rms_line(label, fwd, sm):
 
 def _drift_rows(fwd, sm):
     """The horizontal distance from the withheld fixes in each outage, forward and smoothed
-    (:func:`~ins_gnss_fusion.analysis.gnss_evaluation.outage_drift`)."""
+    (:func:`~ins_gnss_fusion.analysis.gnss_metrics.outage_drift`)."""
     if not fwd or not sm:
         return [f"No outages: no drift table ({POST}).", ""]
     # the times since the start that some outage lasts
@@ -284,7 +281,7 @@ def _finite(x):
     return x is not None and bool(np.isfinite(float(x)))
 
 
-def _print_bag_summary(fwd, sm, out):
+def print_bag_summary(fwd, sm, out):
     print(f"wrote {out}/{SMOOTHED_FILE} ({POST}: RTS smoother)")
     d_f, d_s = fwd.get("outage_drift"), sm.get("outage_drift")
     if d_f and d_s:
@@ -295,7 +292,7 @@ def _print_bag_summary(fwd, sm, out):
               f"m: {cells}")
 
 
-def _print_summary(fwd, sm, out):
+def print_summary(fwd, sm, out):
     print(f"wrote {out}/{SMOOTHED_FILE} ({POST}: RTS smoother)")
     o_f, o_s = fwd.get("outages"), sm.get("outages")
     if o_f and o_s:

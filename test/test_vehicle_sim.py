@@ -1,4 +1,4 @@
-"""The consumer-car profile (data/vehicle_profile.py): a seeded 60 s of the Turin drive has
+"""The consumer-car profile (data/vehicle_sim.py): a seeded 60 s of the Turin drive has
 the statistics of its profile, and its bag round-trips with the mounting on /tf_static."""
 import math
 from pathlib import Path
@@ -12,9 +12,10 @@ from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.core.attitude import dcm_from_quat
 from ins_gnss_fusion.core.measurements import antenna_llh, antenna_velocity
 from ins_gnss_fusion.data import bag_read
-from ins_gnss_fusion.data import vehicle_profile as vp
+from ins_gnss_fusion.data import vehicle_bag, vehicle_sim
 from ins_gnss_fusion.data.cdr import typestore
 from ins_gnss_fusion.data.turin import TURIN_LEVER_ARM, load_dataset
+from ins_gnss_fusion.profiles.consumer_car import profile_parameters
 
 DATASET = Path(__file__).resolve().parents[1] / "bags" / "turin"
 SPAN = 60.0
@@ -28,13 +29,13 @@ def dataset():
 
 @pytest.fixture(scope="module")
 def rec(dataset):
-    return vp.consumer_car(dataset, seed=3, duration=SPAN)
+    return vehicle_sim.consumer_car(dataset, seed=3, duration=SPAN)
 
 
 @pytest.fixture(scope="module")
 def bag(rec, tmp_path_factory):
     out = tmp_path_factory.mktemp("profile") / "bag"
-    result = vp.write_profile_bag(rec, out)
+    result = vehicle_bag.write_profile_bag(rec, out, parameters=profile_parameters(rec))
     return out, result
 
 
@@ -55,7 +56,7 @@ def _remove_line(x, t, freq):
 
 # ---------------------------------------------------------------------------- the profile
 def test_the_profile_states_the_figures_with_units():
-    p = vp.CONSUMER_CAR
+    p = vehicle_sim.CONSUMER_CAR
     assert p.imu_rate_hz == 100.0 and p.gnss_rate_hz == 4.0
     assert p.gyro_arw_dps_rthz == (0.04, 0.04, 0.007)
     assert all(300.0 <= v <= 750.0 for v in p.accel_vrw_ug_rthz)
@@ -73,15 +74,15 @@ def test_the_profile_states_the_figures_with_units():
 
 
 def test_seeded_and_reproducible(dataset, rec):
-    again = vp.consumer_car(dataset, seed=3, duration=SPAN)
+    again = vehicle_sim.consumer_car(dataset, seed=3, duration=SPAN)
     for name in ("t", "gyro", "accel", "fix_llh", "vel_ned", "repeated", "gyro_bias"):
         assert np.array_equal(getattr(rec, name), getattr(again, name)), name
-    other = vp.consumer_car(dataset, seed=4, duration=SPAN)
+    other = vehicle_sim.consumer_car(dataset, seed=4, duration=SPAN)
     assert not np.array_equal(rec.gyro, other.gyro)
     assert not np.array_equal(rec.fix_llh, other.fix_llh)
     # the truth does not depend on the seed or on the span
     assert np.array_equal(rec.truth.llh, other.truth.llh)
-    later = vp.consumer_car(dataset, seed=3, start=10.0, duration=5.0)
+    later = vehicle_sim.consumer_car(dataset, seed=3, start=10.0, duration=5.0)
     k = int(round((later.t_true[0] - rec.t_true[0]) * 100))
     np.testing.assert_array_equal(later.truth.llh, rec.truth.llh[k:k + len(later)])
     np.testing.assert_allclose(later.gyro_true_base, rec.gyro_true_base[k:k + len(later)],
@@ -237,7 +238,7 @@ def test_gnss_fixes_and_velocities(rec):
 
 def test_gnss_errors_over_the_whole_drive_match_the_stated_sigma(dataset):
     # 1259 s: 63 correlation times of the 20 s Gauss-Markov part
-    full = vp.consumer_car(dataset, seed=5)
+    full = vehicle_sim.consumer_car(dataset, seed=5)
     assert len(full.fix_t) > 5000
     rms = np.sqrt(np.mean(full.fix_error_ned ** 2, axis=0))
     np.testing.assert_allclose(rms, full.fix_std_ned, rtol=0.25)
@@ -250,11 +251,11 @@ def test_gnss_errors_over_the_whole_drive_match_the_stated_sigma(dataset):
 
 # ---------------------------------------------------------------------------- parameters
 def test_profile_parameters(rec):
-    params = vp.profile_parameters(rec)
+    params = profile_parameters(rec)
     assert params["imu.time_offset"] == -0.25
     np.testing.assert_allclose(params["imu.mount_rpy"], np.radians([-0.5, -6.4, 5.6]))
     np.testing.assert_allclose(params["gnss.lever_arm"], TURIN_LEVER_ARM)
-    sensor = vp.profile_parameters(rec, axes="sensor")
+    sensor = profile_parameters(rec, axes="sensor")
     np.testing.assert_allclose(sensor["imu.gyro_arw"], np.radians([0.04, 0.04, 0.007]))
     np.testing.assert_allclose(sensor["imu.gyro_turn_on_std"],
                                np.radians([0.17] * 3) / math.sqrt(3))
@@ -291,11 +292,11 @@ def test_the_bag_round_trips(rec, bag):
     custom = back["custom"]
     assert custom["ins_gnss_fusion.imu_time_offset"] == "-0.25"
     assert custom["ins_gnss_fusion.vehicle_profile"]["mount_rpy_deg"] == [-0.5, -6.4, 5.6]
-    params = vp.profile_parameters(rec)
+    params = profile_parameters(rec)
     assert set(custom["ins_gnss_fusion.parameters"]) == set(params)
     for key, value in custom["ins_gnss_fusion.parameters"].items():
         assert value == params[key], key
-    assert set(custom) >= set(vp.PROFILE_KEYS)
+    assert set(custom) >= set(vehicle_bag.PROFILE_KEYS)
     # the IMU's frame and the mount on /tf_static
     store = typestore()
     first = {}
@@ -321,14 +322,14 @@ def test_the_bag_round_trips(rec, bag):
 
 
 def test_the_bag_without_tf_static(dataset, tmp_path):
-    short = vp.consumer_car(dataset, seed=1, start=100.0, duration=3.0)
+    short = vehicle_sim.consumer_car(dataset, seed=1, start=100.0, duration=3.0)
     out = tmp_path / "bag"
-    result = vp.write_profile_bag(short, out, storage="sqlite3", tf_static=False,
-                                  truth_rate=10.0)
+    result = vehicle_bag.write_profile_bag(short, out, storage="sqlite3", tf_static=False,
+                                           truth_rate=10.0)
     back = bag_read.read_bag_arrays(out)
     assert "/tf_static" not in back["topics"] and "/tf_static" not in result.counts
     assert result.counts["/ground_truth/odometry"] == 31
     np.testing.assert_array_equal(back["imu"]["gyro"], short.gyro)
     with pytest.raises(Exception, match="refusing to overwrite"):
-        vp.write_profile_bag(short, out)
-    vp.write_profile_bag(short, out, force=True)
+        vehicle_bag.write_profile_bag(short, out)
+    vehicle_bag.write_profile_bag(short, out, force=True)

@@ -1,0 +1,53 @@
+"""The GNSS of a source as the filter's measurements: one builder for every offline path.
+
+A source's GNSS is a dict of arrays, the form :func:`ins_gnss_fusion.data.bag_read.
+read_bag_arrays` gives (``t``, ``llh``, ``pos_cov_ned``, ``status``; ``vel_t``, ``vel_n``,
+``vel_cov_ned``); :func:`turin_gnss` makes the Turin dataset's fixes into it.
+"""
+import numpy as np
+
+from ..core.measurements import GnssPosition, GnssVelocity
+from ..frames import fix_status_usable
+
+
+def turin_gnss(gnss, keep=None):
+    """The Turin dataset's fixes (:class:`~ins_gnss_fusion.data.turin.GnssData`; ``keep``: a
+    mask of the fixes to take) as a source's GNSS arrays: every fix usable, the dataset's
+    stated sigmas as covariances, the velocity at the stamp of its fix."""
+    rows = np.arange(len(gnss.t)) if keep is None else np.flatnonzero(keep)
+    cov_p = np.diag(np.square(gnss.std_pos_ned))
+    cov_v = np.diag(np.square(gnss.std_vel_ned))
+    t = np.asarray(gnss.t, dtype=float)[rows]
+    return {"t": t, "llh": np.column_stack([gnss.lat, gnss.lon, gnss.h])[rows],
+            "pos_cov_ned": np.broadcast_to(cov_p, (len(rows), 3, 3)),
+            "vel_t": t, "vel_n": np.asarray(gnss.vel_n)[rows],
+            "vel_cov_ned": np.broadcast_to(cov_v, (len(rows), 3, 3))}
+
+
+def gnss_measurements(gnss, params, schedule=None, t_first=None):
+    """The GNSS arrays ``gnss`` as position and (with ``gnss.use_velocity``) velocity
+    measurements of the antenna, each at its own stamp, outside the ``schedule``'s outages
+    (counted from ``t_first``), in (stamp, kind) order. A fix the node would refuse
+    (:func:`~ins_gnss_fusion.frames.fix_status_usable`) is left out as the node leaves it;
+    a covariance of zeros (none given) is replaced by ``gnss.pos_std``, ``gnss.vel_std``."""
+    lever = params.gnss.lever_arm_b
+    out = []
+    for key, t_key, kind, std, use in (
+            ("llh", "t", GnssPosition, params.gnss.pos_std, True),
+            ("vel_n", "vel_t", GnssVelocity, params.gnss.vel_std, params.gnss.use_velocity)):
+        if not use or key not in gnss:
+            continue
+        t = np.asarray(gnss[t_key], dtype=float)
+        keep = np.ones(len(t), bool)
+        if schedule is not None and len(schedule):
+            keep &= ~schedule.in_outage(t, t_first)
+        if key == "llh" and "status" in gnss:
+            keep &= fix_status_usable(gnss["status"])
+        covs = gnss["pos_cov_ned" if key == "llh" else "vel_cov_ned"]
+        default = np.diag(np.square(std))
+        values = gnss[key]
+        for i in np.flatnonzero(keep):
+            cov = covs[i] if np.any(covs[i]) else default
+            out.append(kind(float(t[i]), values[i], cov, lever))
+    out.sort(key=lambda m: (m.t, m.order))
+    return out

@@ -1,0 +1,145 @@
+"""The offline run: the fusion engine driven from arrays, exactly as the node drives it.
+
+Every offline path comes here: a source becomes :class:`OfflineInputs` (the IMU record,
+the measurements in stamp order, the parameters, the initial state when the caller has
+one), :func:`run_offline` feeds them to a :class:`~ins_gnss_fusion.fusion.FusionEngine` in
+time order (a measurement before the IMU sample of its stamp, as the node's sort window
+releases them) and collects the solution at its output rate. The ROS node drives the same
+engine, so a lossless replay through the graph gives the same numbers.
+"""
+import gc
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..fusion import FusionEngine, solution_row
+from ..solution import SOLUTION_COLUMNS
+
+
+@dataclass
+class OfflineInputs:
+    """What an offline run is made of.
+
+    ``imu_t`` (n,) s, ``imu_gyro`` and ``imu_accel`` (n, 3) raw samples (rad/s, m/s^2, the
+    IMU's axes as the node reads them); ``measurements``: in (stamp, kind) order; ``start``:
+    ``(t0, nav, P0)`` to start the filter from, or None for the engine to initialize itself
+    (``initial_state.mode``: auto from the data, or the stated state at the first sample).
+    """
+
+    params: object
+    imu_t: np.ndarray
+    imu_gyro: np.ndarray
+    imu_accel: np.ndarray
+    measurements: list
+    start: tuple | None = None
+
+
+@dataclass
+class RunResult:
+    """A solution and what made it: ``cov_blocks`` (n, 9, 9) covariance of [dq, dr, dv] at
+    the rows, the filter statistics, the loop's wall time, the IMU samples fed; ``extras``:
+    ``engine_state`` ('running' or what an engine still initializing waits for) and, with
+    ``record``, the step record (``record``)."""
+
+    solution: dict
+    cov_blocks: np.ndarray
+    stats: object
+    wall_time: float
+    imu_steps: int
+    extras: dict = field(default_factory=dict)
+
+
+def run_offline(inputs: OfflineInputs, output_rate=10.0, *, record=False, progress=None,
+                on_update=None, estimator=None) -> RunResult:
+    """The solution of ``inputs`` at ``output_rate`` (Hz).
+
+    ``record``: ``extras['record']`` holds the step record of the filter running at the end
+    (for :func:`ins_gnss_fusion.app.smoothing.smooth_run`; a restart begins a new one,
+    empty when none runs); ``progress(fraction)`` about every 5 % of the record;
+    ``on_update`` and ``estimator``: :class:`~ins_gnss_fusion.fusion.FusionEngine`'s."""
+    engine = FusionEngine(inputs.params, output_rate=output_rate, record=record,
+                          on_update=on_update, estimator=estimator)
+    if inputs.start is not None:
+        engine.start(*inputs.start)
+    result = drive(engine, inputs.imu_t, inputs.imu_gyro, inputs.imu_accel,
+                   inputs.measurements, progress)
+    if record:
+        result.extras["record"] = [] if engine.filter is None else engine.filter.estimator.record
+    return result
+
+
+def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progress=None):
+    """Feed ``engine`` the IMU record and the measurements in time order; returns a
+    :class:`RunResult` of the rows it emitted meanwhile."""
+    start = time.perf_counter()
+    rows, blocks = [], []
+
+    def on_output(t, _stamp):
+        rows.append(solution_row(engine.filter, engine.gnss_on(t)))
+        blocks.append(engine.filter.P[0:9, 0:9].copy())
+
+    engine.on_output = on_output
+    # the loop makes millions of short-lived tuples and no reference cycles: the cyclic
+    # garbage collector would only rescan the kept history over and over
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress)
+        engine.flush()
+    finally:
+        engine.on_output = None
+        if gc_was_enabled:
+            gc.enable()
+    wall = time.perf_counter() - start
+    arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
+    sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
+    return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t),
+                     {"engine_state": engine.state})
+
+
+def _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress):
+    times = np.asarray(imu_t, dtype=float).tolist()
+    gyros = np.asarray(imu_gyro, dtype=float).tolist()
+    accels = np.asarray(imu_accel, dtype=float).tolist()
+    next_m, n_m = 0, len(measurements)
+    n = len(times)
+    every = max(1, n // 20)
+    push_imu, push = engine.push_imu, engine.push
+    for k in range(n):
+        t = times[k]
+        while next_m < n_m and measurements[next_m].t <= t:
+            push(measurements[next_m])
+            next_m += 1
+        push_imu(t, gyros[k], accels[k])
+        if progress is not None and k % every == 0:
+            progress(k / n)
+    if progress is not None:
+        progress(1.0)
+
+
+class InnovationLog:
+    """The NIS of every update, per measurement kind, for an engine's ``on_update``. A
+    measurement re-applied by a rewind keeps its last value (one per kind and stamp)."""
+
+    def __init__(self):
+        self._nis = {}          # (kind, t) -> nis
+        self._dof = {}          # kind -> dof
+
+    def __call__(self, t, measurements, outcomes):
+        dof = {m.kind: m.dof for m in measurements}
+        for o in outcomes:
+            if math.isfinite(o.nis):
+                self._nis[(o.kind, t)] = o.nis
+                self._dof[o.kind] = dof[o.kind]
+
+    def series(self):
+        """kind -> {'t', 'values', 'dof'} in stamp order (the input of
+        :func:`ins_gnss_fusion.analysis.gnss_metrics.nis_summary`)."""
+        out = {}
+        for kind, dof in self._dof.items():
+            items = sorted((t, v) for (k, t), v in self._nis.items() if k == kind)
+            out[kind] = {"t": np.array([t for t, _ in items]),
+                         "values": np.array([v for _, v in items]), "dof": dof}
+        return out

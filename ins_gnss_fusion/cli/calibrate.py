@@ -1,0 +1,30 @@
+"""``ins-gnss-fusion calibrate``: a parameters file from a bag's standstills and motion."""
+from ..app.calibrate import calibrate_to_file, calibration_report
+
+
+def register(sub):
+    k = sub.add_parser("calibrate", help="a parameters file from a standstill in a bag")
+    k.add_argument("bag")
+    k.add_argument("--out", required=True, help="parameters YAML to write")
+    k.add_argument("--imu-topic", default="/imu/data", help="the bag's sensor_msgs/Imu topic")
+    k.add_argument("--fix-topic", default="/gnss/fix_raw",
+                   help="its NavSatFix topic (latitude, local gravity; none: without)")
+    k.add_argument("--vel-topic", default="/gnss/vel_raw",
+                   help="its GNSS velocity topic (speed witness, mounting, time offset; "
+                   "none: without)")
+    k.add_argument("--convention", choices=("flu", "frd"), default="flu",
+                   help="the IMU message axes (imu_convention)")
+    k.add_argument("--min-standstill", type=float, default=2.0,
+                   help="shortest standstill used (s)")
+    k.add_argument("--force", action="store_true", help="overwrite --out")
+    k.set_defaults(func=cmd_calibrate)
+
+
+def cmd_calibrate(args):
+    cal = calibrate_to_file(args.bag, args.out, imu_topic=args.imu_topic,
+                            fix_topic=args.fix_topic, vel_topic=args.vel_topic,
+                            convention=args.convention, min_standstill=args.min_standstill,
+                            force=args.force)
+    print(calibration_report(cal))
+    print(f"wrote {args.out}: give it to replay (--params) or the node (--params-file)")
+    return 0
