@@ -1,9 +1,10 @@
-"""Frames of the core and of ROS, and the maths between them: numpy only, no ROS imports.
+"""Frames of the core and of ROS, and the maths between them (numpy only, no ROS).
 
 The core works in NED / FRD (``ins_gnss_fusion.core``); the ROS graph and the bags use
 REP-103 (ENU world, FLU body) and REP-105 (``map`` / ``base_link``). The node
 (``ros.conversions``) and the bag code (``data.bag_write``, ``data.bag_read``,
-``data.bag_solution``) convert with these functions only.
+``data.bag_solution``) convert with these functions only. The derivations of the orientation
+and covariance rules below are in docs/notes/frames.md.
 
 Frames and matrices
 -------------------
@@ -21,31 +22,25 @@ Frames and matrices
 
 Orientation
 -----------
-The filter's quaternion ``q`` (scalar last, Shuster/Crassidis) has ``A(q) = C_n^b``. A
-Shuster quaternion with ``A(q) = M`` has the same four components as the Hamilton
-quaternion ``(x, y, z, w)`` of the rotation ``M^T``; so ``q`` read as a Hamilton quaternion
-*is* the rotation ``C_b^n``. The ROS orientation of ``base_link`` (FLU) in ``map`` (ENU) is
-the Hamilton quaternion of ``R = A C_b^n D`` (``v_map = R v_flu``), computed as the product
-``h(A) (x) q (x) h(D)`` of Hamilton quaternions, ``h(D) = (1, 0, 0, 0)``,
-``h(T) = (1/sqrt 2, 1/sqrt 2, 0, 0)``. One point at a time (the node, per message):
-:func:`map_rotation`, :func:`map_orientation`, :func:`quat_from_map_orientation`; n points
-as arrays (the bags): :func:`map_rotation_matrices`, :func:`enu_flu_quaternion`,
-:func:`quat_nb_from_enu_flu`. The two forms agree to rounding (a test checks it).
+The filter's quaternion ``q`` (scalar last, Shuster/Crassidis) has ``A(q) = C_n^b``; read as
+a Hamilton quaternion it is the rotation ``C_b^n``. The ROS orientation of ``base_link``
+(FLU) in ``map`` (ENU) is the Hamilton quaternion of ``R = A C_b^n D`` (``v_map = R v_flu``).
+One point at a time (the node, per message): :func:`map_rotation`, :func:`map_orientation`,
+:func:`quat_from_map_orientation`; n points as arrays (the bags):
+:func:`map_rotation_matrices`, :func:`enu_flu_quaternion`, :func:`quat_nb_from_enu_flu`.
+The two forms agree to rounding.
 
 Covariances of the outputs (from the filter's 21 x 21 ``P``, error state in
 ``ins_gnss_fusion.core.state``)
 -------------------------------------------------------------------------------------------
 pose (``Odometry.pose.covariance``, 6 x 6 row-major, ``[x y z rotX rotY rotZ]``, map axes)
-    position error ``A dr``; orientation error as a small rotation about the map axes: the
-    filter's ``C_n^b = (I - 2 [dq x]) Chat_n^b`` gives ``C_b^n = (I + [eps_n x]) Chat_b^n``
-    with ``eps_n = Chat_b^n (2 dq)``, so ``eps_map = A C_b^n 2 dq``. With
-    ``J = [[0, A], [2 A C_b^n, 0]]`` on ``[dq, dr]``: ``cov = J P[0:6, 0:6] J^T`` (position,
-    orientation and their cross terms). Left out: a position error also turns the local level
-    frame, by 1/R = 1.6e-7 rad per metre. :func:`euler_covariance_from_map_rotation` reads
-    the orientation block back as Euler-angle covariances.
+    position error ``A dr``; orientation error as a small rotation about the map axes,
+    ``eps_map = A C_b^n 2 dq``. With ``J = [[0, A], [2 A C_b^n, 0]]`` on ``[dq, dr]``:
+    ``cov = J P[0:6, 0:6] J^T`` (position, orientation and their cross terms), to first
+    order. :func:`euler_covariance_from_map_rotation` reads the orientation block back as
+    Euler-angle covariances.
 twist (``Odometry.twist.covariance``, in ``base_link``)
-    linear: ``v_b = C_n^b v_n`` has the error ``C_n^b dv + 2 [v_b x] dq`` (the attitude term
-    matters at speed: 0.15 m/s sideways at 15 m/s and 0.01 rad of heading sigma), mapped FRD ->
+    linear: ``v_b = C_n^b v_n`` has the error ``C_n^b dv + 2 [v_b x] dq``, mapped FRD ->
     FLU; angular: the published rate is the mean compensated rate over the output period
     ``T_out`` minus the Earth rate (rate of base_link w.r.t. the Earth-fixed map); its error
     is ``-(db_rrw + db_gd) - mean(W_arw)``: the gyro bias covariance plus the white noise
@@ -141,7 +136,10 @@ def cov_flu_frd(cov):
 
 # ---------------------------------------------------------------------------------- quaternions
 def hamilton_mult(a, b):
-    """Hamilton product ``a (x) b`` of quaternions ``(x, y, z, w)``: ``R(a b) = R(a) R(b)``."""
+    """Hamilton product ``a (x) b`` of quaternions ``(x, y, z, w)``.
+
+    ``R(a b) = R(a) R(b)``.
+    """
     ax, ay, az, aw = a
     bx, by, bz, bw = b
     return (aw * bx + ax * bw + ay * bz - az * by,
@@ -156,7 +154,10 @@ def hamilton_conj(q):
 
 
 def hamilton_matrix(q):
-    """Rotation matrix ``R`` (``v' = R v``) of the unit Hamilton quaternion ``(x, y, z, w)``."""
+    """Rotation matrix ``R`` of the unit Hamilton quaternion ``(x, y, z, w)``.
+
+    ``v' = R v``.
+    """
     x, y, z, w = q
     return np.array([
         [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
@@ -165,7 +166,10 @@ def hamilton_matrix(q):
 
 
 def _h_ned_to_ecef(lat, lon):
-    """Hamilton quaternion of C_n^e = Rz(lon) Ry(-lat - pi/2) (NED at lat, lon to ECEF)."""
+    """Hamilton quaternion of C_n^e (NED at lat, lon to ECEF).
+
+    ``C_n^e = Rz(lon) Ry(-lat - pi/2)``.
+    """
     a = 0.5 * lon
     b = 0.5 * (-lat - 0.5 * math.pi)
     sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
@@ -186,16 +190,20 @@ def datum_rotation(llh, datum):
 
 
 def map_rotation(llh, datum):
-    """Hamilton quaternion and matrix of ``A = T N`` (local NED at ``llh`` -> map ENU axes)."""
+    """Hamilton quaternion and matrix of ``A = T N``.
+
+    ``A`` takes the local NED axes at ``llh`` to the map's ENU axes.
+    """
     h = hamilton_mult(H_NED_ENU, datum_rotation(llh, datum))
     return h, hamilton_matrix(h)
 
 
 def map_orientation(quat_nb, h_map=H_NED_ENU):
-    """ROS orientation ``(x, y, z, w)`` of base_link (FLU) in map (ENU) from the filter's ``q``.
+    """ROS orientation of base_link (FLU) in map (ENU) from the filter's ``q``.
 
-    ``quat_nb``: the filter's Shuster quaternion of C_n^b (scalar last); ``h_map``: Hamilton
-    quaternion of ``A`` from :func:`map_rotation` (default ``T``: map axes = the local ENU).
+    The orientation is a Hamilton quaternion ``(x, y, z, w)``. ``quat_nb``: the filter's
+    Shuster quaternion of C_n^b (scalar last); ``h_map``: Hamilton quaternion of ``A`` from
+    :func:`map_rotation` (default ``T``: map axes = the local ENU).
     Returns ``h(A) (x) q (x) h(D)`` with a non-negative ``w``.
     """
     q = hamilton_mult(hamilton_mult(h_map, (quat_nb[0], quat_nb[1], quat_nb[2], quat_nb[3])),
@@ -204,7 +212,10 @@ def map_orientation(quat_nb, h_map=H_NED_ENU):
 
 
 def quat_from_map_orientation(q_ros, h_map=H_NED_ENU):
-    """Inverse of :func:`map_orientation`: the filter's quaternion of C_n^b (scalar >= 0)."""
+    """Inverse of :func:`map_orientation`: the filter's quaternion of C_n^b.
+
+    The quaternion is scalar last, with the scalar >= 0.
+    """
     q = hamilton_mult(hamilton_mult(hamilton_conj(h_map), tuple(q_ros)),
                       hamilton_conj(H_FLU_FRD))
     q = np.array(q)
@@ -261,9 +272,10 @@ def enu_flu_quaternion(quat_nb, llh=None, datum=None):
 
 
 def quat_nb_from_enu_flu(quat_ros, llh=None, datum=None):
-    """Inverse of :func:`enu_flu_quaternion`: the core's quaternion of C_n^b (scalar last).
+    """Inverse of :func:`enu_flu_quaternion`: the core's quaternion of C_n^b.
 
-    ``C_n^b = D R^T A`` with ``R`` the rotation of ``quat_ros`` (n, 4) or (4,).
+    The quaternion is scalar last. ``C_n^b = D R^T A`` with ``R`` the rotation of
+    ``quat_ros`` (n, 4) or (4,).
     """
     quat_ros = np.asarray(quat_ros, dtype=float)
     single = quat_ros.ndim == 1
@@ -310,10 +322,11 @@ def rate_wrt_map(t, mat_nb, mat_map):
 
 # ---------------------------------------------------------------------------------- covariances
 def pose_covariance(P, quat_nb, mat_map, mat_nb=None):
-    """6 x 6 pose covariance ``[x y z rotX rotY rotZ]`` on the map axes (module docstring).
+    """6 x 6 pose covariance ``[x y z rotX rotY rotZ]`` on the map axes.
 
-    ``mat_map`` is ``A`` from :func:`map_rotation`; ``mat_nb`` (C_n^b of ``quat_nb``) may be
-    passed when already at hand.
+    ``cov = J P[0:6, 0:6] J^T`` as in the module docstring (the derivation: see
+    docs/notes/frames.md, "Covariance of the pose"). ``mat_map`` is ``A`` from
+    :func:`map_rotation`; ``mat_nb`` (C_n^b of ``quat_nb``) may be passed when already at hand.
     """
     if mat_nb is None:
         mat_nb = dcm_from_quat(np.asarray(quat_nb, dtype=float))
@@ -363,11 +376,13 @@ STATUS_UNKNOWN = -2
 
 
 def fix_status_problem(status):
-    """'' when a NavSatFix of this ``status`` is a fix to use, else why not. Only
-    STATUS_NO_FIX (-1) says there is no fix (as robot_localization reads it);
-    STATUS_UNKNOWN (-2), left by a driver that never sets the field, is used (the node
-    counts it); below -2 is no status at all. The node's edge and the offline reading of a
-    bag both decide by this rule."""
+    """Why a NavSatFix of this ``status`` is not a fix to use; '' when it is.
+
+    Only STATUS_NO_FIX (-1) says there is no fix (as robot_localization reads it);
+    STATUS_UNKNOWN (-2), left by a driver that never sets the field, is used (the node counts
+    it); below -2 is no status at all. The node's edge and the offline reading of a bag both
+    decide by this rule.
+    """
     if status == STATUS_NO_FIX:
         return "no fix (STATUS_NO_FIX)"
     if status < STATUS_UNKNOWN:
@@ -388,7 +403,7 @@ def navsat_covariance(P):
 
 
 def euler_covariance_from_map_rotation(cov_map, mat_nb, mat_map, euler):
-    """Covariance of the Euler angles from that of a small rotation about the map's axes.
+    """Euler-angle covariance from that of a small rotation about the map's axes.
 
     The orientation block of a pose covariance (what :func:`pose_covariance` publishes)
     is mapped to the local NED axes, ``A^T C A``, then to roll, pitch, yaw to first order:

@@ -1,4 +1,4 @@
-"""The solution format shared by every path: its columns and the clock that picks its rows.
+"""The solution format shared by every path: its columns and its output clock.
 
 A solution is a mapping of the names in :data:`SOLUTION_COLUMNS` to (n,) arrays (one row
 per output epoch). The offline run, the node and the bag rebuilder all emit rows on the IMU
@@ -18,8 +18,11 @@ GNSS_ON_WINDOW = 1.0
 
 
 class OutputClock:
-    """Decides at which IMU stamps a solution is emitted: the first stamp at or after each
-    multiple of ``1 / rate`` (so any two runs over the same stamps emit the same rows)."""
+    """Decides at which IMU stamps a solution is emitted.
+
+    It picks the first stamp at or after each multiple of ``1 / rate``, so any two runs over
+    the same stamps emit the same rows.
+    """
 
     def __init__(self, rate):
         self.period = 1.0 / float(rate)

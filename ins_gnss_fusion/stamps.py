@@ -1,4 +1,4 @@
-"""Float seconds and ``(sec, nanosec)`` stamps: the one rounding rule of the package.
+"""Float seconds and ``(sec, nanosec)`` stamps: the package's one rounding rule.
 
 numpy only. ``sec = floor(t)``, ``nanosec = round((t - sec) * 1e9)`` (nearest nanosecond,
 ties to even) with the carry into ``sec``, so ``0 <= nanosec < 1e9``; back,
@@ -46,8 +46,11 @@ def stamps_from_seconds(t):
 
 
 def sec_to_sec_nsec(t):
-    """One time (s) to ``(sec, nanosec)`` Python ints: :func:`stamps_from_seconds` for a
-    scalar, in plain Python (the node stamps every output with it)."""
+    """One time (s) to ``(sec, nanosec)`` Python ints.
+
+    :func:`stamps_from_seconds` for a scalar, in plain Python (the node stamps every output
+    with it).
+    """
     t = float(t)
     if not math.isfinite(t):
         raise ValueError(f"cannot convert a non-finite time {t!r} to a stamp")
@@ -65,7 +68,9 @@ def seconds_from_stamps(sec, nanosec):
 
 
 def seconds_from_ns(stamp_ns):
-    """Integer nanoseconds (a stamp's ``sec * 1e9 + nanosec``) to float seconds, exactly as
-    :func:`seconds_from_stamps` of its two parts."""
+    """Integer nanoseconds (a stamp's ``sec * 1e9 + nanosec``) to float seconds.
+
+    The result is exactly :func:`seconds_from_stamps` of its two parts.
+    """
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
     return seconds_from_stamps(stamp_ns // NS_PER_S, stamp_ns % NS_PER_S)

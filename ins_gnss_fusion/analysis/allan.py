@@ -1,4 +1,4 @@
-"""Overlapping Allan deviation of inertial sensor records, and its degrees of freedom.
+"""Overlapping Allan deviation of IMU rate records and its degrees of freedom.
 
 For a rate record ``y`` (gyro rad/s or accelerometer m/s^2) sampled every ``dt``, each sample
 the mean over its interval, the angle (or velocity) is ``theta_j = dt * sum_{i<j} y_i``,
@@ -7,17 +7,10 @@ the mean over its interval, the angle (or velocity) is ``theta_j = dt * sum_{i<j
     AVAR(tau) = 1 / (2 tau^2 (N - 2m))
                 * sum_{j=0}^{N-2m-1} (theta_{j+2m} - 2 theta_{j+m} + theta_j)^2
 
-(IEEE Std 952, NIST SP 1065). Computed from one cumulative sum, O(n) per
-``tau``, no Python loop over samples.
-
-Reading an IMU Allan deviation (continuous densities as in :mod:`ins_gnss_fusion.core.imu_model`):
-
-* white rate noise of density ``N`` (angle / velocity random walk): ``ADEV = N / sqrt(tau)``
-  (slope -1/2, ``N`` read at ``tau = 1 s``);
-* rate random walk of density ``K``: ``ADEV = K sqrt(tau / 3)`` (slope +1/2, ``K`` read at
-  ``tau = 3 s``);
-* first-order Gauss-Markov of standard deviation ``sigma`` and correlation time ``T``: a bump
-  peaking near ``tau = 1.89 T`` at about ``0.62 sigma``.
+(IEEE Std 952, NIST SP 1065). Computed from one cumulative sum, O(n) per ``tau``, no Python
+loop over samples. How the white noise, rate random walk and Gauss-Markov terms of
+:mod:`ins_gnss_fusion.core.imu_model` show in the deviation: see docs/notes/analysis.md,
+"ins_gnss_fusion.analysis.allan".
 """
 import numpy as np
 
@@ -25,7 +18,10 @@ __all__ = ["allan_deviation", "octave_factors", "edf_overlapping", "adev_relativ
 
 
 def octave_factors(n, max_fraction=0.5):
-    """Averaging factors ``m = 1, 2, 4, ...`` up to ``max_fraction * n`` (at least ``[1]``)."""
+    """Averaging factors ``m = 1, 2, 4, ...`` up to ``max_fraction * n``.
+
+    The result holds at least ``[1]``.
+    """
     top = max(1, int(np.floor(max_fraction * n)))
     return 2 ** np.arange(int(np.floor(np.log2(top))) + 1)
 

@@ -1,4 +1,4 @@
-"""IMU calibration from a recording: standstills, biases, level, noise, timing and mounting.
+"""IMU calibration from a recording: biases, level, noise, timing and mounting.
 
 Everything is estimated from arrays (an IMU record in its own sensor axes, SI, and optionally
 GNSS velocities); nothing is assumed from a datasheet or a vendor's configuration.
@@ -13,19 +13,16 @@ GNSS velocities); nothing is assumed from a datasheet or a vendor's configuratio
   axes taken as an FRD body, ``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, hypot(f_y,
   f_z))``. At one attitude an accelerometer bias cannot be told from a tilt: only the norm
   error ``|f| - g`` along the vertical is observable.
-* **Noise**: the overlapping Allan deviation of :mod:`ins_gnss_fusion.analysis.allan` (our own
-  code, kept: it is exact, vectorized and its edf is tested; ``allantools`` would add a
-  dependency for the same figures), pooled over the standstills after resampling each on a
-  uniform grid through the integrated angle (the recordings' stamps need not be uniform). The
-  white density (ARW, VRW) and the flicker floor (bias instability ``B``, ``ADEV = 0.664 B``)
-  come from a non-negative least-squares fit, relative residuals, of
-  ``AVAR = N^2 / tau + 0.441 B^2 + K^2 tau / 3`` for ``tau >= tau_min``, each tau weighted
-  by its equivalent degrees of freedom. A vibration line
-  of amplitude ``A`` at ``f`` adds ``3 A^2 / (8 (pi f tau)^2)`` on average and outweighs
-  white noise up to ``tau ~ (A / (pi f N))^2`` (1.7 s for 0.6 m/s^2 at 30 Hz and
-  500 ug/sqrt(Hz)): narrow spectral lines are first scaled down to the spectrum's running
-  median above 2 Hz (:func:`_remove_lines`). ``B`` counts as
-  determined only when the deviation has turned (its minimum lies before the longest tau).
+* **Noise**: the overlapping Allan deviation of :mod:`ins_gnss_fusion.analysis.allan`, pooled
+  over the standstills after resampling each on a uniform grid through the integrated angle
+  (the recordings' stamps need not be uniform). The white density (ARW, VRW) and the flicker
+  floor (bias instability ``B``, ``ADEV = 0.664 B``) come from a non-negative least-squares
+  fit, relative residuals, of ``AVAR = N^2 / tau + 0.441 B^2 + K^2 tau / 3`` for
+  ``tau >= tau_min``, each tau weighted by its equivalent degrees of freedom. A vibration line
+  outweighs white noise up to long ``tau``, so narrow spectral lines are first scaled down to
+  the spectrum's running median above 2 Hz (:func:`_remove_lines`; how far a line reaches: see
+  docs/notes/analysis.md, "ins_gnss_fusion.analysis.calibration"). ``B`` counts as determined
+  only when the deviation has turned (its minimum lies before the longest tau).
 * **Time offset** (:func:`estimate_time_offset`): heading increments of the gyro about the
   vertical against the GNSS course increments while moving.
 * **Mounting** (:func:`estimate_mounting`): the level from the mean specific force while
@@ -205,7 +202,10 @@ def gravity_axis(accel_mean):
 
 
 def level_from_specific_force(accel_mean):
-    """Roll and pitch (rad) of the sensor axes, taken as an FRD body, from ``f`` at rest (3,)."""
+    """Roll and pitch (rad) of the sensor axes, taken as an FRD body, at rest.
+
+    From ``accel_mean``, the mean specific force ``f`` at rest, (3,).
+    """
     fx, fy, fz = np.asarray(accel_mean, dtype=float)
     return float(np.arctan2(-fy, -fz)), float(np.arctan2(fx, np.hypot(fy, fz)))
 
@@ -215,7 +215,10 @@ def _segment_masks(t, segments):
 
 
 def _uniform(t, y, dt):
-    """Resample rates ``y`` (n, 3) onto a uniform grid through their integral (rectangles)."""
+    """Resample rates ``y`` (n, 3) onto a uniform grid through their integral.
+
+    The integral is a sum of rectangles.
+    """
     angle = np.concatenate([[np.zeros(3)], np.cumsum(y[1:] * np.diff(t)[:, None], axis=0)])
     grid = np.arange(t[0], t[-1], dt)
     if grid.size < 3:
@@ -225,11 +228,12 @@ def _uniform(t, y, dt):
 
 
 def _remove_lines(y, dt, factor=20.0, half_width=16, f_min=2.0):
-    """Scale periodogram bins above ``f_min`` (Hz) and above ``factor`` times their running
-    median down to it (white noise exceeds 20 times its median in one bin in a million).
+    """Scale the periodogram's narrow lines above ``f_min`` down to the running median.
 
-    A vibration line (a narrow peak of the spectrum) outweighs white noise in the Allan
-    deviation up to long ``tau``; removing it here costs the white noise a few bins.
+    Bins above ``f_min`` (Hz) and above ``factor`` times their running median are scaled down to it
+    (white noise exceeds 20 times its median in one bin in a million). A vibration line (a narrow
+    peak of the spectrum) outweighs white noise in the Allan deviation up to long ``tau``; removing
+    it here costs the white noise a few bins.
 
     Parameters
     ----------
@@ -246,7 +250,10 @@ def _remove_lines(y, dt, factor=20.0, half_width=16, f_min=2.0):
 
 
 def _pooled_adev(pieces, dt, tau_max):
-    """Allan deviation pooled over uniform pieces, on log-spaced factors up to ``tau_max``."""
+    """Allan deviation pooled over uniform pieces.
+
+    The averaging factors are log-spaced up to ``tau_max``.
+    """
     longest = max(p.shape[0] for p in pieces)
     top = int(min(tau_max / dt, longest // 2))
     if top < 2:
@@ -324,7 +331,10 @@ def _lowpass(t, y, width):
 
 
 def _heading(t, gyro, accel):
-    """Integrated rate about the instantaneous down axis (from the 1 s mean ``f``), rad, (n,)."""
+    """Integrated rate about the instantaneous down axis, rad, (n,).
+
+    The down axis is that of the 1 s mean specific force ``f``.
+    """
     down = -_lowpass(t, accel, 1.0)
     down /= np.linalg.norm(down, axis=-1, keepdims=True)
     rate = np.einsum("ij,ij->i", gyro, down)
@@ -332,7 +342,10 @@ def _heading(t, gyro, accel):
 
 
 def _course_pairs(gnss_t, vel_ned, span, min_speed):
-    """Index pairs ``span`` apart with both ends moving, and the course increment (rad)."""
+    """Index pairs ``span`` apart with both ends moving, and their course increment.
+
+    The increment is in rad.
+    """
     speed = np.hypot(vel_ned[:, 0], vel_ned[:, 1])
     course = np.arctan2(vel_ned[:, 1], vel_ned[:, 0])
     dt = np.median(np.diff(gnss_t))
@@ -401,8 +414,11 @@ def estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=1.0, step=0
 
 
 def _gnss_accelerations(gnss_t, vel_ned, half, min_speed):
-    """Along-track and centripetal acceleration (m/s^2) at epochs moving, by centred differences
-    over ``+-half`` seconds; returns the epoch indices and the two arrays."""
+    """Along-track and centripetal acceleration (m/s^2) at the moving epochs.
+
+    By centred differences over ``+-half`` seconds; returns the epoch indices and the two
+    arrays.
+    """
     dt = np.median(np.diff(gnss_t))
     h = max(1, int(round(half / dt)))
     k = np.arange(h, gnss_t.size - h)
@@ -418,15 +434,15 @@ def _gnss_accelerations(gnss_t, vel_ned, half, min_speed):
 
 
 def estimate_mounting(t, gyro, accel, gnss_t, vel_ned, moving=None, half=0.5, min_speed=0.5):
-    """Roll, pitch and yaw of the IMU w.r.t. the FRD body (a vehicle moving along body x).
+    """Roll, pitch and yaw of the IMU w.r.t. the FRD body.
 
-    Level: the roll and pitch of the mean specific force over the moving samples (velocity
-    changes average out over a drive; a mean centripetal force would tilt it). Yaw: in the
-    levelled sensor frame the horizontal specific force, averaged over ``+-half`` s about
-    each GNSS epoch, is fitted as ``e^{i yaw'} (a_along + i a_lateral) + c`` (complex plane,
-    ``c`` absorbing a constant tilt residual), with GNSS along-track and centripetal
-    accelerations over the same interval. The gyro is not used; the IMU stamps must already
-    be on the GNSS time (apply :func:`estimate_time_offset` first).
+    The vehicle is taken to move along body x. Level: the roll and pitch of the mean specific force
+    over the moving samples (velocity changes average out over a drive; a mean centripetal force
+    would tilt it). Yaw: in the levelled sensor frame the horizontal specific force, averaged over
+    ``+-half`` s about each GNSS epoch, is fitted as ``e^{i yaw'} (a_along + i a_lateral) + c``
+    (complex plane, ``c`` absorbing a constant tilt residual), with GNSS along-track and
+    centripetal accelerations over the same interval. The gyro is not used; the IMU stamps must
+    already be on the GNSS time (apply :func:`estimate_time_offset` first).
 
     Parameters
     ----------
@@ -593,7 +609,9 @@ def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset):
 
 
 def to_parameters(cal, mat_bs=None):
-    """The calibration as the package's parameters (``ins_gnss_fusion.config`` names, FRD body).
+    """The calibration as the package's parameters.
+
+    The names are those of ``ins_gnss_fusion.config``, the axes the FRD body.
 
     Parameters
     ----------
@@ -625,7 +643,7 @@ def to_parameters(cal, mat_bs=None):
         white = np.sqrt((mat_bs ** 2) @ fit.white ** 2)
         out["imu.gyro_arw" if name == "gyro" else "imu.accel_vrw"] = white.tolist()
         if fit.bi_determined.all():
-            # a Gauss-Markov bias peaks at 0.62 std near tau = 1.89 T (analysis.allan)
+            # a Gauss-Markov bias peaks at 0.62 std near tau = 1.89 T (docs/notes/analysis.md)
             out[f"imu.{name}_gm_std"] = np.sqrt((mat_bs ** 2) @ (0.664 * fit.bias_instability
                                                                 / 0.62) ** 2).tolist()
             out[f"imu.{name}_gm_tau"] = (np.abs(mat_bs) @ (fit.bi_tau / 1.89)).tolist()

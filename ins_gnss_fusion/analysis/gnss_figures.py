@@ -1,5 +1,8 @@
-"""The figures of a solution against a bag's own GNSS (:mod:`.gnss_metrics`): trajectory,
-residuals, outage drift, sigmas, biases and NIS, as PNG."""
+"""The figures of a solution against a bag's own GNSS, as PNG.
+
+The metrics are those of :mod:`.gnss_metrics`; the figures show the trajectory, the
+residuals, the outage drift, the sigmas, the biases and the NIS.
+"""
 from __future__ import annotations
 
 import os
@@ -105,7 +108,10 @@ def _fig_residuals(path: Path, res: Mapping[str, np.ndarray], t0: float,
 
 
 def _fig_drift(path: Path, drift: Mapping[str, Any]) -> Path:
-    """Horizontal and 3-D drift against the withheld fixes vs time since the outage start."""
+    """Horizontal and 3-D drift against the withheld fixes.
+
+    Drawn against the time since the outage start.
+    """
     fig = Figure(figsize=(11, 7), constrained_layout=True)
     axes = fig.subplots(2, 1, sharex=True)
     rows = drift["outages"]
@@ -228,7 +234,7 @@ def gnss_figures(out_dir: str | os.PathLike, sol: Mapping[str, Any],
     ----------
     out_dir : path-like
     sol, gnss : mappings
-        The inputs of :func:`evaluate_against_gnss`.
+        The inputs of :func:`ins_gnss_fusion.analysis.gnss_metrics.evaluate_against_gnss`.
     metrics : mapping
         Its result (lever arm, outage windows, time origin, drift curves).
     nis : mapping kind -> (t, nis, dof), optional

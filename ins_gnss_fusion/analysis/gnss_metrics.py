@@ -1,4 +1,4 @@
-"""A solution against the GNSS itself: the metrics of a bag that has no ground truth.
+"""A solution against the GNSS itself: the metrics of a bag without ground truth.
 
 A user's bag (IMU + GNSS, no truth topic) can still show two things: how closely the
 solution follows the fixes it was given, and how far it drifts from the fixes it was
@@ -274,12 +274,12 @@ def position_residuals(sol: Mapping[str, Any], gnss: Mapping[str, Any] | None,
 def velocity_residuals(sol: Mapping[str, Any], gnss: Mapping[str, Any] | None,
                        lever_arm_b: Sequence[float] = (0.0, 0.0, 0.0),
                        windows: tuple[Any, Any] = ((), ())) -> dict[str, np.ndarray] | None:
-    """Solution antenna velocity minus the GNSS velocity, NED (m/s), at every velocity stamp.
+    """Solution antenna velocity minus the GNSS velocity, NED (m/s).
 
-    The antenna moves at ``v + C_b^n (w_nb^b x l_b)``. Returns None when ``gnss`` has no
-    velocities; else the keys of :func:`position_residuals` (``ned`` in m/s, ``std`` and
-    ``sol_std`` in m/s, no ``llh``); ``ok`` is finite velocity (the velocity message has no
-    status).
+    The residual is taken at every velocity stamp. The antenna moves at
+    ``v + C_b^n (w_nb^b x l_b)``. Returns None when ``gnss`` has no velocities; else the keys of
+    :func:`position_residuals` (``ned`` in m/s, ``std`` and ``sol_std`` in m/s, no ``llh``);
+    ``ok`` is finite velocity (the velocity message has no status).
     """
     if not _has(gnss, "vel_t", "vel_n"):
         return None
@@ -367,8 +367,11 @@ def residual_stats(res: Mapping[str, np.ndarray] | None, unit: str = "m") -> dic
 # --------------------------------------------------------------------------------------
 
 def _vector_at(tau: np.ndarray, vec: np.ndarray, x: float) -> np.ndarray | None:
-    """``vec`` (n, 3) at ``tau == x``: the sample there, else linear between the two around
-    it (no further apart than :data:`MAX_INTERP_GAP_S`); None outside."""
+    """``vec`` (n, 3) at ``tau == x``: the sample there, else linear between two.
+
+    The two samples around ``x`` are no further apart than :data:`MAX_INTERP_GAP_S`; None
+    outside.
+    """
     j = int(np.searchsorted(tau, x - _EPS_T))
     if j < tau.size and abs(tau[j] - x) <= _EPS_T:
         return vec[j]
@@ -493,7 +496,10 @@ def nis_summary(nis: Mapping[str, Any] | None, alpha: float = 0.05) -> dict[str,
 
 
 def _sigma_block(sol: Mapping[str, Any]) -> dict[str, Any]:
-    """Final, median-with-GNSS-on and largest one-sigma values, in the solution's units."""
+    """Final, median-with-GNSS-on and largest one-sigma values.
+
+    The values are in the solution's units.
+    """
     cols = [c for c in POS_STD_COLUMNS + VEL_STD_COLUMNS + ATT_STD_COLUMNS if c in sol]
     if not cols:
         return {}

@@ -1,5 +1,8 @@
-"""The report of a solution against a bag's own GNSS: ``report.md`` and ``metrics.json``
-from the metrics of :mod:`.gnss_metrics` and the figures of :mod:`.gnss_figures`."""
+"""The report of a solution against a bag's own GNSS: report.md and metrics.json.
+
+Both are made from the metrics of :mod:`.gnss_metrics` and the figures of
+:mod:`.gnss_figures`.
+"""
 from __future__ import annotations
 
 import json
@@ -127,9 +130,12 @@ def _nis_section(nis: Mapping[str, Any] | None) -> list[str]:
 
 
 def gnss_report_section(metrics: Mapping[str, Any]) -> list[str]:
-    """Markdown lines (level-2 sections with tables) of :func:`evaluate_against_gnss`'s
-    metrics: the GNSS-on residuals (position, velocity), the outage drift, the sigmas and
-    biases, the NIS. Sections without data are left out (a line says so for residuals)."""
+    """Markdown lines (level-2 sections with tables) of the GNSS evaluation's metrics.
+
+    The metrics are those of :func:`ins_gnss_fusion.analysis.gnss_metrics.evaluate_against_gnss`:
+    the GNSS-on residuals (position, velocity), the outage drift, the sigmas and biases, the NIS.
+    Sections without data are left out (a line says so for residuals).
+    """
     m = json.loads(json.dumps(to_jsonable(metrics)))
     lines = ["## Solution against the GNSS (GNSS on)", "",
              "At every fix outside the outages where the solution was GNSS-aided: the "
@@ -200,10 +206,10 @@ def write_gnss_report(out_dir: str | os.PathLike, metrics: Mapping[str, Any],
         Created if needed; an existing ``report.md`` / ``metrics.json`` is replaced (the
         caller decides about ``--force``).
     metrics : mapping
-        From :func:`evaluate_against_gnss`.
+        From :func:`ins_gnss_fusion.analysis.gnss_metrics.evaluate_against_gnss`.
     figures : sequence of paths, or mapping key -> path
-        From :func:`gnss_figures`; embedded with links relative to ``out_dir``, captioned
-        by file name (:data:`FIGURE_FILES`).
+        From :func:`ins_gnss_fusion.analysis.gnss_figures.gnss_figures`; embedded with links
+        relative to ``out_dir``, captioned by file name (:data:`FIGURE_FILES`).
     meta : mapping, optional
         The run's metadata (``bag``, ``dataset``, ``mode``, ``filter``, ``params``,
         ``run_time_s``, ``command``, ``created``; all optional), stored under ``meta``.

@@ -1,4 +1,4 @@
-"""Accuracy metrics of a navigation solution against the reference: the paper's outage table.
+"""Accuracy metrics of a solution against the reference: the paper's outage table.
 
 Everything here is numpy (plus :mod:`ins_gnss_fusion.core`); only :func:`nees_summary`
 imports ``scipy.stats`` for the chi-square quantiles.
@@ -212,14 +212,15 @@ def _rms(x: np.ndarray) -> float:
 def outage_table(errors: Mapping[str, np.ndarray], starts_abs: Sequence[float],
                  t_offs: Sequence[float] = PAPER_T_OFFS,
                  params: Sequence[str] = PARAMS) -> dict[str, Any]:
-    """The paper's table: RMSE of each parameter over the first T_OFF seconds of each outage.
+    """The paper's table: RMSE of each parameter over the first T_OFF s of each outage.
 
     Parameters
     ----------
     errors : mapping
         From :func:`solution_errors` (keys ``t`` and those of :data:`PARAM_ERROR_KEY`).
     starts_abs : sequence of float, shape (n,)
-        Outage starts in the data's time base, s (:meth:`OutageSchedule.absolute`).
+        Outage starts in the data's time base, s
+        (:meth:`ins_gnss_fusion.data.outages.OutageSchedule.absolute`).
     t_offs : sequence of float, shape (k,)
         The T_OFF columns, s.
     params : sequence of str
@@ -324,12 +325,12 @@ def gnss_on_stats(errors: Mapping[str, np.ndarray]) -> dict[str, dict[str, float
 
 
 def gnss_errors(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, Any]:
-    """The GNSS receiver's own error against the reference (the floor of the position rows).
+    """The GNSS receiver's own error against the reference.
 
-    The fixes are linearly interpolated to the reference epochs that have a fix on both
-    sides no more than 1.5 fix periods apart. With ``lever_arm``, the antenna offset
-    ``C_b^n lever_arm_b`` (from the reference attitude) is removed from the GNSS position,
-    so that both refer to the IMU; velocities are compared as they are (the lever-arm
+    It is the floor of the position rows. The fixes are linearly interpolated to the reference
+    epochs that have a fix on both sides no more than 1.5 fix periods apart. With ``lever_arm``,
+    the antenna offset ``C_b^n lever_arm_b`` (from the reference attitude) is removed from the GNSS
+    position, so that both refer to the IMU; velocities are compared as they are (the lever-arm
     velocity, below a few cm/s for a 0.2 m arm, is neglected).
 
     Parameters
@@ -376,8 +377,9 @@ def gnss_errors(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, Any]:
 
 
 def gnss_error_series(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, Any]:
-    """The receiver's error (GNSS minus reference) at each reference epoch that
-    :func:`gnss_errors` scores, with its rules.
+    """The receiver's error (GNSS minus reference) at each scored reference epoch.
+
+    The epochs are those that :func:`gnss_errors` scores, with its rules.
 
     Returns
     -------
@@ -434,11 +436,12 @@ def gnss_error_series(gnss: Any, ref: Any, lever_arm: bool = True) -> dict[str, 
 def receiver_bridge(gnss: Any, ref: Any, starts_abs: Sequence[float],
                     durations: Sequence[float], t_offs: Sequence[float] = PAPER_T_OFFS,
                     window: float = 3.0) -> dict[str, Any]:
-    """E_XYZ a(T_OFF) of the receiver's own error carried across each outage: the mean of
-    its NED error over the ``window`` s before the outage, going linearly to the mean over
-    the ``window`` s after it. That is what an estimate scores that holds the receiver at
-    both ends of each outage and is exact in between: a smoother that follows the receiver
-    where it is on cannot be expected below it (the floor of its outage table).
+    """E_XYZ a(T_OFF) of the receiver's own error carried across each outage.
+
+    The error carried is the mean of its NED error over the ``window`` s before the outage, going
+    linearly to the mean over the ``window`` s after it. That is what an estimate scores that holds
+    the receiver at both ends of each outage and is exact in between: a smoother that follows the
+    receiver where it is on cannot be expected below it (the floor of its outage table).
 
     Returns
     -------
@@ -475,7 +478,10 @@ def receiver_bridge(gnss: Any, ref: Any, starts_abs: Sequence[float],
 # --------------------------------------------------------------------------------------
 
 def _positive_definite(cov: np.ndarray) -> np.ndarray:
-    """(n,) True where the (n, k, k) matrices are symmetric positive definite (all finite)."""
+    """(n,) True where the (n, k, k) matrices are symmetric positive definite.
+
+    The matrices must all be finite.
+    """
     sym = 0.5 * (cov + np.swapaxes(cov, -1, -2))
     scale = np.max(np.abs(cov), axis=(1, 2))
     asym = np.max(np.abs(cov - sym), axis=(1, 2))
@@ -582,10 +588,10 @@ def nees_summary(values: Any, dof: int, alpha: float = 0.05) -> dict[str, Any]:
 def solution_nees(errors: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     """NEES series of the solution's own sigmas against the reference.
 
-    Uses the diagonal one-sigma columns (correlations between axes are not in the file).
-    Against the Turin ``ref`` (not the truth, and about 2 m from the real GNSS) these are a
-    check of the reported sigmas versus the error the user sees, not a strict consistency
-    test.
+    Uses the diagonal one-sigma columns (correlations between axes are not in the file). Against
+    the Turin ``ref`` (not the truth, and offset from the real GNSS: see docs/notes/analysis.md,
+    "ins_gnss_fusion.analysis.metrics") these are a check of the reported sigmas versus the error
+    the user sees, not a strict consistency test.
 
     Returns
     -------

@@ -1,14 +1,17 @@
-"""The frame of the non-holonomic constraint from a GNSS-aided solution of a drive: the
-IMU's residual misalignment to the direction of motion and the point that does not slide
-(``ins-gnss-fusion nhc-frame``)."""
+"""The frame of the non-holonomic constraint from a GNSS-aided solution of a drive.
+
+The frame is the IMU's residual misalignment to the direction of motion and the point that
+does not slide (``ins-gnss-fusion nhc-frame``).
+"""
 from dataclasses import dataclass
 
 import numpy as np
 
 @dataclass(frozen=True)
 class NhcFrame:
-    """The frame of the non-holonomic constraint, from a GNSS-aided drive
-    (:func:`estimate_nhc_frame`).
+    """The frame of the non-holonomic constraint, from a GNSS-aided drive.
+
+    Made by :func:`estimate_nhc_frame`.
 
     Attributes
     ----------
@@ -32,15 +35,15 @@ class NhcFrame:
 
 
 def estimate_nhc_frame(sol, min_speed=2.0, straight_rate=0.02, max_rate=0.5):
-    """The NHC's frame and lever from a GNSS-aided solution of a drive (no truth needed).
+    """The NHC's frame and lever from a GNSS-aided solution of a drive.
 
-    The body velocity ``v_b = C_n^b v_n`` of the GNSS-aided rows faster than ``min_speed``
-    gives the direction the vehicle moves in: its component-wise median over the straight
-    stretches (``|omega_z| < straight_rate``) is the constraint frame's x axis, whence the
+    No truth is needed. The body velocity ``v_b = C_n^b v_n`` of the GNSS-aided rows faster than
+    ``min_speed`` gives the direction the vehicle moves in: its component-wise median over the
+    straight stretches (``|omega_z| < straight_rate``) is the constraint frame's x axis, whence the
     pitch and yaw of ``rpy``. In that frame the lateral velocity of the IMU in a turn is
-    ``-l_x omega_z`` (the point ``l`` does not slide): a least-squares line through the
-    rows turning slower than ``max_rate`` gives ``l_x``. The body rates are the solution's
-    own, from the time derivative of its Euler angles.
+    ``-l_x omega_z`` (the point ``l`` does not slide): a least-squares line through the rows
+    turning slower than ``max_rate`` gives ``l_x``. The body rates are the solution's own, from the
+    time derivative of its Euler angles.
 
     Parameters
     ----------

@@ -1,9 +1,10 @@
-"""Figures of a run: the equivalents of the paper's Fig. 4 to 8, NEES and the outage table.
+"""Figures of a run: the paper's Fig. 4 to 8, NEES and the outage table.
 
-Every function draws one figure, writes it as a PNG to ``path`` and returns the path.
-Figures are made with matplotlib's object API on the Agg canvas (no pyplot, no global
-backend switch, safe without a display). Long series are thinned to a few thousand points
-(block means for the 200 Hz specific force) so plotting stays fast.
+Fig. 4 to 8 are drawn as equivalents of the paper's figures. Every function draws one figure,
+writes it as a PNG to ``path`` and returns the path. Figures are made with matplotlib's object API
+on the Agg canvas (no pyplot, no global backend switch, safe without a display). Long series are
+thinned to a few thousand points (block means for the 200 Hz specific force) so plotting stays
+fast.
 
 Time axes are in seconds since ``t0`` (the first IMU sample when known), as in the paper.
 """
@@ -99,7 +100,7 @@ def _windows(starts_abs: Any, ends_abs: Any) -> list[tuple[float, float]]:
 def plot_biases(path: str | os.PathLike, sol: Mapping[str, Any],
                 truth: Mapping[str, Any] | None = None, t0: float | None = None,
                 truth_label: str = "truth") -> Path:
-    """Fig. 4: estimated gyro (deg/h) and accelerometer (mg) constant drifts vs the truth.
+    """Fig. 4: estimated gyro (deg/h) and accelerometer (mg) constant drifts vs truth.
 
     Parameters
     ----------

@@ -1,21 +1,19 @@
-"""How fast a receiver's position error wanders, from its own fixes and velocities: the
-``gnss.pos_rw`` parameter, measured without a reference.
+"""How fast a receiver's position error wanders, from its own fixes and velocities.
 
-A receiver's velocity (Doppler) does not share the slow error of its position (multipath,
-atmosphere, a float solution). Between two fixes the position moves by the integral of the
-velocity plus the change of that error; so the running sum of ``d = (p_(k+1) - p_k) -
-(v_k + v_(k+1)) / 2 (t_(k+1) - t_k)`` (NED metres, each step on the tangent plane of its
-first fix) is the position error up to a constant, plus the white noise of the fixes and
-the integrated noise of the velocities. For a random walk of PSD ``q`` (m^2/s) the variance
-of its change over a lag ``L`` grows as ``q L``; white fix noise of sigma ``s`` adds a
-constant ``2 s^2``, the velocity noise ``sigma_v^2 dt L`` (0.0005 m^2/s for 5 cm/s at 5 Hz,
-below what matters). So ``var(L) = 2 s^2 + q L``: :func:`receiver_drift` fits that line to the
-variances at the lags of :data:`LAGS_S` (tens of seconds) per axis, and ``sqrt(q)`` of its
-slope is the ``gnss.pos_rw`` that states it (m/sqrt(s)); the intercept is the white part.
+The figure is the ``gnss.pos_rw`` parameter, measured without a reference. A receiver's velocity
+(Doppler) does not share the slow error of its position (multipath, atmosphere, a float solution),
+so the running sum of the steps ``d = (p_(k+1) - p_k) - (v_k + v_(k+1)) / 2 (t_(k+1) - t_k)`` (NED
+metres, each step on the tangent plane of its first fix) is the position error up to a constant,
+plus the white noise of the fixes and the integrated noise of the velocities. The variance of its
+change over a lag ``L`` is ``var(L) = 2 s^2 + q L`` for a random walk of PSD ``q`` (m^2/s) and
+white fix noise of sigma ``s``: :func:`receiver_drift` fits that line to the variances at the lags
+of :data:`LAGS_S` (tens of seconds) per axis, and ``sqrt(q)`` of its slope is the ``gnss.pos_rw``
+that states it (m/sqrt(s)); the intercept is the white part. The derivation, and why the velocity
+noise is left out: see docs/notes/analysis.md, "ins_gnss_fusion.analysis.receiver_drift".
 
-A lag table whose ``var / L`` is about flat says the wander is a random walk on those
-scales; one falling with ``L`` says a bounded (Gauss-Markov) error or white noise (slope
-near zero: nothing to state).
+A lag table whose ``var / L`` is about flat says the wander is a random walk on those scales;
+one falling with ``L`` says a bounded (Gauss-Markov) error or white noise (slope near zero:
+nothing to state).
 """
 from __future__ import annotations
 
@@ -54,7 +52,7 @@ def _velocity_at(gnss: Mapping[str, Any], t: np.ndarray) -> np.ndarray:
 
 
 def receiver_drift(gnss: Mapping[str, Any], lags: Sequence[float] = LAGS_S) -> dict:
-    """The random walk of the receiver's position error (module docstring).
+    """The random walk of the receiver's position error (see the module docstring).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Evaluate a solution against the reference, draw the figures and write the report.
+"""Evaluate a solution against the reference, draw its figures, write the report.
 
 Three calls, in this order, make ``report.md``, ``metrics.json`` and the PNG figures::
 
@@ -255,7 +255,10 @@ def make_figures(out_dir: str | os.PathLike, sol: Mapping[str, Any], ref: Any,
 # --------------------------------------------------------------------------------------
 
 def cell(x: Any, unit: str) -> str:
-    """A figure as the reports print it: by its unit, ``n/a`` when missing or not finite."""
+    """A figure as the reports print it: by its unit.
+
+    ``n/a`` when missing or not finite.
+    """
     if x is None or not math.isfinite(float(x)):
         return "n/a"
     x = float(x)

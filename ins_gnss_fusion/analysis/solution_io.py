@@ -1,8 +1,8 @@
-"""The navigation solution file ``solution.csv`` and its sidecar ``solution.meta.json``.
+"""The solution file ``solution.csv`` and its sidecar ``solution.meta.json``.
 
-``solution.csv`` is the one output format of the package (see docs/interfaces.md): a header
-row, comma separated, SI units, radians, one row per output epoch, ``t`` strictly increasing.
-Its columns are :data:`COLUMNS`:
+``solution.csv``, the navigation solution, is the one output format of the package (see
+docs/interfaces.md): a header row, comma separated, SI units, radians, one row per output epoch,
+``t`` strictly increasing. Its columns are :data:`COLUMNS`:
 
 - ``t``: s, the dataset's own time base (GPS time of week for Turin);
 - ``lat, lon, h``: rad, rad, m (ellipsoidal);
@@ -30,8 +30,8 @@ all optional:
     (``'ekinox'`` or ``'none'``), ``freq`` (Hz), ``source`` (e.g. ``'ref.mat'``); for a file
     ``path``, ``sha256``, ``original`` (bool: the SHA-256 is NaveGo's published one).
 ``outages``
-    :meth:`OutageSchedule.to_dict` of the schedule applied (``time_reference``, ``starts``,
-    ``durations``), or None.
+    :meth:`ins_gnss_fusion.data.outages.OutageSchedule.to_dict` of the schedule applied
+    (``time_reference``, ``starts``, ``durations``), or None.
 ``t_first_imu``
     s, the time of the first IMU sample (what ``first_imu`` schedules count from).
 ``filter``
@@ -95,7 +95,10 @@ class SolutionError(ValueError):
 
 def _validate(sol: Mapping[str, Any], where: str,
               line_numbers: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Check a solution; ``line_numbers`` (file line of each row) words errors for files."""
+    """Check a solution; ``line_numbers`` words the errors for files.
+
+    ``line_numbers`` holds the file line of each row.
+    """
 
     def row(i: int) -> str:
         return f"line {int(line_numbers[i])}" if line_numbers is not None else f"row {i}"
@@ -347,7 +350,10 @@ OUTPUT_DIRS = ("output_bag", "logs")
 
 
 def clear_outputs(out: Path) -> None:
-    """Remove the tool's own outputs (OUTPUT_FILES, OUTPUT_DIRS) from the folder ``out``."""
+    """Remove the tool's own outputs from the folder ``out``.
+
+    The outputs are those of OUTPUT_FILES and OUTPUT_DIRS.
+    """
     for pattern in OUTPUT_FILES:
         for p in out.glob(pattern):
             p.unlink()

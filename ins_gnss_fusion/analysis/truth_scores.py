@@ -1,12 +1,16 @@
-"""Scores of a solution against a bag's own ground truth (``replay``, ``evaluate --bag``,
-``batch``): the GNSS-on accuracy and, with outages, the outage table a(T_OFF), and their
-section of ``report.md``."""
+"""Scores of a solution against a bag's own ground truth, and their report section.
+
+Used by ``replay``, ``evaluate --bag`` and ``batch``: the GNSS-on accuracy and, with outages,
+the outage table a(T_OFF), and their section of ``report.md``.
+"""
 from pathlib import Path
 
 
 def truth_scores(sol, truth, schedule, t_first):
-    """Errors against the bag's own ground truth: GNSS-on accuracy and, with outages, the
-    outage table a(T_OFF)."""
+    """Errors against the bag's own ground truth.
+
+    The GNSS-on accuracy and, with outages, the outage table a(T_OFF).
+    """
     from types import SimpleNamespace
     from .metrics import PARAMS, accuracy_stats, outage_table, solution_errors
     ref = SimpleNamespace(t=truth["t"], lat=truth["llh"][:, 0], lon=truth["llh"][:, 1],

@@ -1,4 +1,7 @@
-"""``ins-gnss-fusion calibrate``: a parameters file from a bag's standstills and motion."""
+"""``ins-gnss-fusion calibrate``: a parameters file from a bag.
+
+The parameters come from the bag's standstills and motion.
+"""
 from ..app.calibrate import calibrate_to_file, calibration_report
 
 

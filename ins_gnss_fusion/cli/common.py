@@ -6,9 +6,11 @@ import numpy as np
 
 
 def default_dataset():
-    """``bags/turin`` of the working directory, else of the source tree the package runs
-    from (a command started outside the repository), else ``bags/turin`` (refused then,
-    with its name)."""
+    """``bags/turin`` of the working directory, else of the package's source tree.
+
+    The source tree is the one the package runs from (a command started outside the
+    repository); else ``bags/turin`` (refused then, with its name).
+    """
     here = Path("bags/turin")
     tree = Path(__file__).resolve().parents[2] / "bags" / "turin"
     return str(tree) if not here.is_dir() and tree.is_dir() else str(here)
@@ -50,7 +52,7 @@ def print_bag_written(res):
 
 
 def print_summary(metrics, out):
-    """The figures of a solution of the Turin drive: files, GNSS-on error, outage table."""
+    """The figures of a Turin drive solution: files, GNSS-on error, outage table."""
     acc = (metrics.get("accuracy") or {}).get("gnss_on") or {}
     print(f"wrote {out}/solution.csv, report.md, metrics.json and "
           f"{len(list(Path(out).glob('*.png')))} figures")
@@ -75,8 +77,10 @@ def print_summary(metrics, out):
 
 
 def print_gnss_summary(metrics, out, solution=True):
-    """The figures of a solution against a bag's GNSS, after the files written
-    (``solution``: a solution.csv among them)."""
+    """The figures of a solution against a bag's GNSS, after the files written.
+
+    ``solution``: a solution.csv among them.
+    """
     files = "solution.csv, report.md" if solution else "report.md"
     print(f"wrote {out}/{files}, metrics.json and "
           f"{len(list(Path(out).glob('*.png')))} figures")
@@ -113,8 +117,10 @@ def _print_drift(drift):
 
 
 def print_graph_summary(rep, duration):
-    """What the graph of a replay did: messages in and out, CPU, late fixes, the check
-    against the offline run."""
+    """What the graph of a replay did.
+
+    Messages in and out, CPU, late fixes, the check against the offline run.
+    """
     from ..analysis.resources import cpu_shares
     c = rep["counts"]
     print(f"graph: {c['imu_in']} IMU and {c['fix_in']} fixes in the bag; the injector let "

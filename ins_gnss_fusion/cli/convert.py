@@ -1,4 +1,7 @@
-"""``ins-gnss-fusion convert``: the Turin dataset, or a user's recording, into a rosbag2."""
+"""``ins-gnss-fusion convert``: the Turin dataset or a user's recording as a bag.
+
+Either is written into a rosbag2.
+"""
 from ..app.convert import convert_recording, convert_turin
 from ..app.errors import UsageError
 from .common import default_dataset, print_bag_written

@@ -1,5 +1,7 @@
-"""``ins-gnss-fusion demo`` (``make demo``): convert Turin, replay it with the paper's
-outages through the graph, evaluate."""
+"""``ins-gnss-fusion demo`` (``make demo``): the paper's outages through the graph.
+
+Convert Turin, replay it with the paper's outages through the graph, evaluate.
+"""
 import sys
 import time
 

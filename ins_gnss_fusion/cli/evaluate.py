@@ -1,4 +1,4 @@
-"""``ins-gnss-fusion evaluate``: report.md, metrics.json and the figures of a solution."""
+"""``ins-gnss-fusion evaluate``: report.md, metrics.json and figures of a solution."""
 from ..app.evaluate import evaluate_bag, evaluate_dataset
 from .common import command_line, default_dataset, print_gnss_summary, print_summary
 

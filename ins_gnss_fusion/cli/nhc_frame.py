@@ -1,4 +1,4 @@
-"""``ins-gnss-fusion nhc-frame``: the NHC's frame and lever from a GNSS-aided solution."""
+"""``ins-gnss-fusion nhc-frame``: NHC frame and lever from a GNSS-aided solution."""
 from ..app.measure import nhc_frame
 
 

@@ -1,4 +1,4 @@
-"""``ins-gnss-fusion replay``: a bag through the live ROS 2 graph, then the evaluation."""
+"""``ins-gnss-fusion replay``: a bag through the live ROS 2 graph, then evaluated."""
 import sys
 
 from ..app import smoothing

@@ -1,4 +1,4 @@
-"""The bag contract: topics, frames and error of the bags this package writes and reads.
+"""The bag contract: topics, frames and error of the bags written and read here.
 
 No ROS imports. The topics of a converted bag (docs/interfaces.md), as
 :func:`ins_gnss_fusion.data.bag_write.write_bag` writes them:
@@ -24,12 +24,12 @@ No ROS imports. The topics of a converted bag (docs/interfaces.md), as
     row-major: the ENU velocity covariance in the linear block, :data:`UNMEASURED_VARIANCE`
     on the angular diagonal (not measured).
 ``/ground_truth/odometry`` (nav_msgs/Odometry, ``map`` -> ``base_link``)
-    Pose of base_link in ``map``: the ENU tangent plane at the **datum** (for the dataset the
-    first reference point, in the custom data), position from :func:`earth.llh_to_enu`, the
-    orientation of the FLU body resolved on the map's axes (the ENU axes *at the datum*:
-    ``R = T N C_b^n D`` with ``N = C_n^n0``, as the fusion node publishes it;
-    :mod:`ins_gnss_fusion.frames`). Twist in base_link (FLU): the velocity ``C_n^b v_n`` and
-    the rate of base_link w.r.t. the map (finite differences of the orientation).
+    Pose of base_link in ``map``: the ENU tangent plane at the **datum** (for the dataset the first
+    reference point, in the custom data), position from
+    :func:`ins_gnss_fusion.core.earth.llh_to_enu`, the orientation of the FLU body resolved on the
+    map's axes (the ENU axes *at the datum*: ``R = T N C_b^n D`` with ``N = C_n^n0``, as the fusion
+    node publishes it; :mod:`ins_gnss_fusion.frames`). Twist in base_link (FLU): the velocity
+    ``C_n^b v_n`` and the rate of base_link w.r.t. the map (finite differences of the orientation).
     Covariances zero (truth).
 ``/ground_truth/fix`` (sensor_msgs/NavSatFix, frame ``base_link``)
     The true position of base_link; covariance type ``UNKNOWN`` (zeros).

@@ -1,4 +1,4 @@
-"""Reading rosbag2 files with ``rosbags``: a converted bag back to the core's arrays.
+"""Reading rosbag2 files with rosbags: a converted bag back to the core's arrays.
 
 No rclpy. :func:`read_bag_arrays` reads a bag of the contract
 (:mod:`ins_gnss_fusion.data.bag_contract`) into arrays in the core's conventions (NED, FRD,
@@ -52,7 +52,10 @@ def decode_custom_data(custom) -> dict:
 
 
 def open_reader(path):
-    """An open rosbags ``Reader`` of the bag at ``path``; :class:`BagError` if it cannot be."""
+    """An open rosbags ``Reader`` of the bag at ``path``.
+
+    :class:`BagError` if it cannot be opened.
+    """
     from rosbags.rosbag2 import Reader
     p = Path(path)
     if not p.exists():
@@ -95,16 +98,21 @@ ROLE_TYPES = {"IMU": ("sensor_msgs/msg/Imu",), "fix": ("sensor_msgs/msg/NavSatFi
 
 
 def role_topics(inventory, role, exclude=()):
-    """The topics of a bag (``inventory``: ``read_bag_arrays``' ``topics``) that carry a
-    type the ``role`` can use, sorted, those in ``exclude`` left out."""
+    """The topics of a bag that carry a type the ``role`` can use, sorted.
+
+    ``inventory`` is ``read_bag_arrays``' ``topics``; those in ``exclude`` are left out.
+    """
     return sorted(t for t, (msgtype, _) in inventory.items()
                   if msgtype in ROLE_TYPES[role] and t not in exclude)
 
 
 def missing_topic(path, inventory, role, topic, option, exclude=()):
-    """'' when ``topic`` is in the bag (``inventory``: ``read_bag_arrays``' ``topics``), else
-    the line that says so, with the bag's topics of the ``role``'s types (:func:`role_topics`;
-    ``option``: the command-line option that names it)."""
+    """'' when ``topic`` is in the bag, else the line that says so.
+
+    ``inventory`` is ``read_bag_arrays``' ``topics``. The line names the bag's topics of the
+    ``role``'s types (:func:`role_topics`); ``option`` is the command-line option that names
+    the topic.
+    """
     if topic in inventory:
         return ""
     others = role_topics(inventory, role, exclude)
@@ -114,8 +122,11 @@ def missing_topic(path, inventory, role, topic, option, exclude=()):
 
 
 def topic_roles(given, path=None):
-    """``{topic: role}`` of ``(role, topic)`` pairs (a None topic: the role is not read);
-    BagError when one topic is given two roles (``path``: the bag, for the message)."""
+    """``{topic: role}`` of ``(role, topic)`` pairs.
+
+    A None topic: the role is not read. BagError when one topic is given two roles (``path``:
+    the bag, for the message).
+    """
     roles = {}
     for role, topic in given:
         if topic is None:
@@ -154,7 +165,7 @@ def llh_from_fields(fix: TopicFields):
 
 
 def rows_at_stamps(keys, values, wanted, width):
-    """Rows of ``values`` whose stamp (``keys``) equals each of ``wanted``; NaN if none.
+    """The rows of ``values`` stamped (``keys``) at each of ``wanted``; NaN if none.
 
     Parameters
     ----------
@@ -280,10 +291,13 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
 
 
 def static_mount(path, imu_topic=TOPIC_IMU, base_frame="base_link"):
-    """The IMU's mounting from the bag's ``/tf_static``: ``(mount_rpy, parent, child)`` with
-    ``mount_rpy`` (rad, REP-103, the ``imu.mount_rpy`` of the flu convention) of the
-    transform ``base_frame -> <frame_id of the IMU messages>``; None when the bag has no
-    such transform (or no IMU message, or the IMU's frame is ``base_frame`` itself)."""
+    """The IMU's mounting from the bag's ``/tf_static``.
+
+    Returns ``(mount_rpy, parent, child)`` with ``mount_rpy`` (rad, REP-103, the
+    ``imu.mount_rpy`` of the flu convention) of the transform
+    ``base_frame -> <frame_id of the IMU messages>``; None when the bag has no such transform
+    (or no IMU message, or the IMU's frame is ``base_frame`` itself).
+    """
     from scipy.spatial.transform import Rotation
     from .cdr import typestore
     store = typestore()

@@ -1,7 +1,7 @@
-"""A recorded output bag of the fusion node back to a solution (``solution.csv`` columns).
+"""A recorded output bag of the fusion node back to a solution.
 
-No rclpy: the bag is read with ``rosbags`` (:mod:`ins_gnss_fusion.data.bag_read`), the
-frames undone with :mod:`ins_gnss_fusion.frames`.
+The solution has the ``solution.csv`` columns. No rclpy: the bag is read with ``rosbags``
+(:mod:`ins_gnss_fusion.data.bag_read`), the frames undone with :mod:`ins_gnss_fusion.frames`.
 """
 from __future__ import annotations
 
@@ -21,7 +21,9 @@ __all__ = ["odometry_bag_to_solution", "estimate_datum"]
 
 
 def estimate_datum(llh, pos_enu):
-    """The datum ``d`` with ``llh_to_enu(llh, d) = pos_enu`` (fixed-point, a few steps).
+    """The datum ``d`` with ``llh_to_enu(llh, d) = pos_enu``.
+
+    Solved by fixed-point iteration, a few steps.
 
     Parameters
     ----------
@@ -91,7 +93,10 @@ def _navigation_columns(sol, odom, fix, k_odom, k_fix, datum):
 
 
 def _gnss_on(outage: RawTopic | None, row_log_ns):
-    """1 / 0 per row from the last outage Bool logged at or before the row (1 when none)."""
+    """1 / 0 per row from the last outage Bool logged at or before the row.
+
+    1 when there is none.
+    """
     gnss_on = np.ones(len(row_log_ns))
     if outage is None or not len(outage):
         return gnss_on
@@ -109,10 +114,11 @@ def odometry_bag_to_solution(path, *, odometry_topic="/odometry/filtered",
                              fix_topic="/fix/filtered", gyro_bias_topic="/imu/bias/gyro",
                              accel_bias_topic="/imu/bias/accel", outage_topic="/gnss/outage",
                              imu_convention="flu", datum=None) -> dict:
-    """The solution (``solution.SOLUTION_COLUMNS`` -> (n,) arrays) of a recorded output bag.
+    """The solution of a recorded output bag.
 
-    Rows are the stamps present on both ``odometry_topic`` and ``fix_topic`` (matched by the
-    exact header stamp), in increasing order (duplicates dropped, the first kept).
+    The solution maps ``solution.SOLUTION_COLUMNS`` to (n,) arrays. Rows are the stamps present on
+    both ``odometry_topic`` and ``fix_topic`` (matched by the exact header stamp), in increasing
+    order (duplicates dropped, the first kept).
 
     - ``t``: the header stamp, s.
     - ``lat, lon, h``: from the NavSatFix (exact; not from the ENU pose).

@@ -106,9 +106,12 @@ class ImuSeries:
 
 @dataclass
 class FixSeries:
-    """GNSS fixes for ``/gnss/fix_raw``: stamps ``t`` (m,) s; antenna ``llh`` (m, 3) rad,
-    rad, m; position covariance ``cov_ned`` (m, 3, 3) or one (3, 3) for all, NED m^2;
-    ``status`` (m,) ``NavSatStatus`` values (-1 no fix, 0 fix, 1 SBAS, 2 GBAS), None: 0."""
+    """GNSS fixes for ``/gnss/fix_raw``.
+
+    Stamps ``t`` (m,) s; antenna ``llh`` (m, 3) rad, rad, m; position covariance ``cov_ned``
+    (m, 3, 3) or one (3, 3) for all, NED m^2; ``status`` (m,) ``NavSatStatus`` values (-1 no
+    fix, 0 fix, 1 SBAS, 2 GBAS), None: 0.
+    """
 
     t: np.ndarray
     llh: np.ndarray
@@ -118,8 +121,11 @@ class FixSeries:
 
 @dataclass
 class VelocitySeries:
-    """GNSS velocities for ``/gnss/vel_raw``: stamps ``t`` (k,) s; ``vel_ned`` (k, 3) m/s
-    w.r.t. the Earth; its covariance ``cov_ned`` (k, 3, 3) or one (3, 3), NED (m/s)^2."""
+    """GNSS velocities for ``/gnss/vel_raw``.
+
+    Stamps ``t`` (k,) s; ``vel_ned`` (k, 3) m/s w.r.t. the Earth; its covariance ``cov_ned``
+    (k, 3, 3) or one (3, 3), NED (m/s)^2.
+    """
 
     t: np.ndarray
     vel_ned: np.ndarray
@@ -170,8 +176,11 @@ class StaticTransform:
 
 
 def tf_static_qos():
-    """The QoS a tf2 static broadcaster offers, as a rosbags ``Qos``: reliable, transient
-    local, keep last 1 (durations infinite, as ``ros2 bag record`` writes them)."""
+    """The QoS a tf2 static broadcaster offers, as a rosbags ``Qos``.
+
+    Reliable, transient local, keep last 1 (durations infinite, as ``ros2 bag record`` writes
+    them).
+    """
     from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                     QosReliability, QosTime)
     infinite = QosTime(sec=9223372036, nsec=854775807)
@@ -222,7 +231,10 @@ class BagWriteResult:
 # --------------------------------------------------------------------------------------
 
 def _no_negative_zero(values):
-    """``values + 0.0``: a -0.0 from a sign flip becomes 0.0 (the same bytes as before)."""
+    """``values + 0.0``: a -0.0 from a sign flip becomes 0.0.
+
+    The bytes are then the same as before.
+    """
     return np.asarray(values, dtype=float) + 0.0
 
 
@@ -370,9 +382,11 @@ def _truth_messages(build, truth, datum):
 
 
 def _streams(imu, fixes, velocities, truth, datum, static_transforms=None, t_first=None):
-    """``{topic: (msgtype, stamps s, message generator)}`` in the order of the bag's
-    connections, which is also the order at equal stamps (``/tf_static``, when written, is
-    stamped ``t_first`` and comes first)."""
+    """``{topic: (msgtype, stamps s, message generator)}``, in connection order.
+
+    The order is that of the bag's connections, which is also the order at equal stamps
+    (``/tf_static``, when written, is stamped ``t_first`` and comes first).
+    """
     build = _MessageBuilder()
     out = {}
     if static_transforms:
@@ -447,8 +461,10 @@ def _install(tmp_bag: Path, out: Path):
 
 
 def _write_messages(bag_dir, storage, custom_data, streams, progress):
-    """Write ``streams`` (:func:`_streams`) merged by log time into a new bag at
-    ``bag_dir``; returns the number of messages written."""
+    """Write ``streams`` merged by log time into a new bag at ``bag_dir``.
+
+    ``streams`` is that of :func:`_streams`; returns the number of messages written.
+    """
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, Writer
     total = sum(len(sec) for _, sec, _, _ in streams.values())
     every = max(1, total // 20)
@@ -486,7 +502,9 @@ def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
               progress: Callable[[float], Any] | None = None,
               force: bool = False,
               static_transforms: list[StaticTransform] | None = None) -> BagWriteResult:
-    """Write a bag of the contract (:mod:`ins_gnss_fusion.data.bag_contract`) from arrays.
+    """Write a bag of the contract from arrays.
+
+    The contract is that of :mod:`ins_gnss_fusion.data.bag_contract`.
 
     Parameters
     ----------

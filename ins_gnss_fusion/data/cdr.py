@@ -1,4 +1,4 @@
-"""Serialized ROS 2 messages (CDR bytes): the bag typestore, header stamps, field arrays.
+"""Serialized ROS 2 messages (CDR): the bag typestore, header stamps, field arrays.
 
 No rclpy: the ``rosbags`` typestore (``ROS2_JAZZY``) serializes and deserializes, and the
 messages of the bag contract (:mod:`ins_gnss_fusion.data.bag_contract`) are read as arrays
@@ -60,8 +60,10 @@ def header_stamp(data) -> tuple[int, int] | None:
 
 
 def padded(data) -> bytes:
-    """CDR bytes padded with zeros to a multiple of 4, as the rmw hands them over (so a
-    message played and recorded again is byte-identical; rosbags reads both forms)."""
+    """CDR bytes padded with zeros to a multiple of 4, as the rmw hands them over.
+
+    So a message played and recorded again is byte-identical; rosbags reads both forms.
+    """
     data = bytes(data)
     return data + b"\0" * (-len(data) % 4)
 
@@ -128,8 +130,10 @@ def _align(pos, size):
 
 
 def _same_length_rows(topic: RawTopic):
-    """The messages as an (n, length) uint8 array when all are little-endian plain CDR of
-    one length, else None."""
+    """The messages as an (n, length) uint8 array, or None.
+
+    The array is made when all are little-endian plain CDR of one length.
+    """
     length = topic.lengths[0]
     if any(k != length for k in topic.lengths):
         return None
@@ -140,8 +144,10 @@ def _same_length_rows(topic: RawTopic):
 
 
 def _fixed_layout_fields(topic: RawTopic):
-    """The fields of a topic as arrays ``{name: (n, count)}``, plus ``sec``, ``nanosec``;
-    None when the messages do not share one layout (then deserialize them one by one)."""
+    """A topic's fields as arrays ``{name: (n, count)}``, plus ``sec``, ``nanosec``.
+
+    None when the messages do not share one layout (then deserialize them one by one).
+    """
     layout = LAYOUTS.get(topic.msgtype)
     if layout is None or len(topic) == 0:
         return None

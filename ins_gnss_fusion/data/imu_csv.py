@@ -1,6 +1,7 @@
-"""Reader of IMU samples from a delimited text file, with a column map and units from the user.
+"""Reader of IMU text files with a column map and units from the user.
 
-The map is a small dict (from YAML or the command line), for example the walk_0827 file::
+The file is delimited text. The map is a small dict (from YAML or the command line), for example
+the walk_0827 file::
 
     {"time": {"column": 0, "unit": "s", "offset": 0.0},
      "gyro": {"columns": [4, 5, 6], "unit": "rad/s"},
@@ -87,7 +88,7 @@ class ImuColumns:
                    delimiter=spec.get("delimiter", ","))
 
     def to_dict(self):
-        """The dict form (inverse of :meth:`from_dict`)."""
+        """The dict form (inverse of :meth:`ImuColumns.from_dict`)."""
         return {"time": {"column": self.time, "unit": self.time_unit, "offset": self.time_offset},
                 "gyro": {"columns": list(self.gyro), "unit": self.gyro_unit},
                 "accel": {"columns": list(self.accel), "unit": self.accel_unit},
@@ -138,8 +139,10 @@ class SampleReport:
 
 @dataclass(frozen=True)
 class ImuRecord:
-    """IMU samples in SI, sensor axes: ``t`` (n,) s, ``gyro`` (n, 3) rad/s, ``accel`` (n, 3)
-    m/s^2 (specific force), and their :class:`SampleReport`."""
+    """IMU samples in SI, sensor axes, and their :class:`SampleReport`.
+
+    ``t`` (n,) s, ``gyro`` (n, 3) rad/s, ``accel`` (n, 3) m/s^2 (specific force).
+    """
 
     t: np.ndarray
     gyro: np.ndarray
@@ -223,7 +226,10 @@ def _delimiter(columns):
 
 
 def _parse_slowly(path, columns, use):
-    """Line-by-line parse of the used columns, shape (rows, 7); raises at the first bad field."""
+    """Line-by-line parse of the used columns, shape (rows, 7).
+
+    Raises at the first bad field.
+    """
     names = ["time", "gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z"]
     rows = []
     with Path(path).open("r", encoding="utf-8", errors="replace") as f:

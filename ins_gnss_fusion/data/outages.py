@@ -1,7 +1,7 @@
-"""GNSS outage schedules: the simulated outages of the paper's experiment (Fig. 7, 8, table).
+"""GNSS outage schedules: the simulated outages of the paper's experiment.
 
-A schedule is a list of outages, each a start and a duration in seconds, and a time
-reference saying what the starts count from:
+The paper's outages are those of its Fig. 7, 8 and table. A schedule is a list of outages, each a
+start and a duration in seconds, and a time reference saying what the starts count from:
 
 ``first_imu``
     seconds after the first IMU sample (the paper's "200 s after the start");

@@ -81,7 +81,10 @@ def load_columns(path_or_dict) -> ImuColumns:
 
 
 def _read_mapping_file(path: Path):
-    """The document of a YAML or JSON file; ValueError (one line) when it cannot be read."""
+    """The document of a YAML or JSON file.
+
+    ValueError (one line) when it cannot be read.
+    """
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
@@ -178,8 +181,10 @@ def import_recording(pos_path, imu_csv_path, columns, out, *, storage="mcap",
 
 
 def _check_overlap(imu_t, gnss_t, imu_file, pos_file):
-    """ValueError when the IMU and the GNSS stamps share no second (the column map's time
-    base or offset given wrong: a bag of both would never fuse)."""
+    """ValueError when the IMU and the GNSS stamps share no second.
+
+    That is the column map's time base or offset given wrong: a bag of both would never fuse.
+    """
     if len(imu_t) and len(gnss_t) and (imu_t[-1] < gnss_t[0] or gnss_t[-1] < imu_t[0]):
         raise ValueError(f"{imu_file} ({imu_t[0]:.3f}-{imu_t[-1]:.3f} s) and {pos_file} "
                          f"({gnss_t[0]:.3f}-{gnss_t[-1]:.3f} s) do not overlap in time: check "

@@ -1,4 +1,6 @@
-"""Reader of RTKLIB ``.pos`` solution files (rnx2rtkp, rtkpost, rtknavi, the demo5 fork).
+"""Reader of RTKLIB ``.pos`` solution files.
+
+The files are those of rnx2rtkp, rtkpost, rtknavi and the demo5 fork.
 
 Format
 ------
@@ -100,7 +102,7 @@ class PosSolution:
 
 
 def cov_from_signed_sqrt(sd, cross, pairs):
-    """Covariance matrices from RTKLIB's standard deviations and signed-sqrt cross terms.
+    """Covariances from RTKLIB's standard deviations and signed-sqrt cross terms.
 
     Parameters
     ----------
@@ -182,7 +184,10 @@ def parse_pos(lines, source="<pos>"):
 
 
 def _expand_header(words, source, lineno):
-    """Header words to ``[time_system, 'time_a', 'time_b', col, ...]``, one name a field."""
+    """Header words to ``[time_system, 'time_a', 'time_b', col, ...]``.
+
+    One name a field.
+    """
     names = [words[0].upper(), "time_a", "time_b"]
     for w in words[1:]:
         key = w.split("(")[0].lower()
@@ -246,7 +251,10 @@ def _parse_time(first, second, source, lineno):
 
 
 def _dms_to_deg(row, fields, names):
-    """Replace the d, m, s fields of latitude and longitude (in place) by degrees in ``_d``."""
+    """Replace the d, m, s fields of latitude and longitude by degrees in ``_d``.
+
+    The table is changed in place.
+    """
     for key in ("latitude", "longitude"):
         k = names.index(key + "_d") - 1
         sign = -1.0 if fields[k].startswith("-") else 1.0
@@ -254,7 +262,10 @@ def _dms_to_deg(row, fields, names):
 
 
 def _solution_from_table(table, time_system, where):
-    """The parsed columns to a :class:`PosSolution` (llh or xyz); ``where``: the header."""
+    """The parsed columns to a :class:`PosSolution` (llh or xyz).
+
+    ``where``: the header.
+    """
     zeros = np.zeros(table["t"].size)
     xyz = "x-ecef" in table
     need = ["q", "ns"] + (["sdx", "sdy", "sdz"] if xyz else ["sdn", "sde", "sdu"])

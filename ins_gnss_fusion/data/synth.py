@@ -8,18 +8,19 @@ from the reference, in two steps:
    not-a-knot ends), so the positions pass through the reference epochs exactly. The
    velocity is the splines' derivative mapped to NED, ``vn = (M + h) dlat/dt``,
    ``ve = (N + h) cos(lat) dlon/dt``, ``vd = -dh/dt``: it is consistent with the position,
-   which ``ref.vel`` is not (NOTICE.md; about 0.1 m/s RMS apart). Roll, pitch and the
-   unwrapped yaw go through cubic splines too and become quaternions with
-   :func:`ins_gnss_fusion.core.attitude.quat_from_euler`.
+   which ``ref.vel`` is not (NOTICE.md; by how much: see docs/notes/data.md,
+   "ins_gnss_fusion.data.synth"). Roll, pitch and the unwrapped yaw go through cubic splines
+   too and become quaternions with :func:`ins_gnss_fusion.core.attitude.quat_from_euler`.
 2. :func:`synthesize_imu` obtains the error-free rates and specific forces from
    :func:`ins_gnss_fusion.core.mechanization.inverse_steps` (the exact inverse of the
    forward step: integrating them with :func:`~ins_gnss_fusion.core.mechanization.integrate`
    reproduces the truth) and corrupts them with
    :meth:`ins_gnss_fusion.core.imu_model.ImuErrorModel.simulate` (default: the Ekinox
-   model, :meth:`~ins_gnss_fusion.core.imu_model.ImuErrorModel.ekinox`).
+   model, :func:`ins_gnss_fusion.data.turin.ekinox_model`).
 
-The result says what it is: :attr:`ImuData.synthesized` is True and :attr:`ImuData.source`
-reads e.g. "synthesized from ref.mat at 200 Hz with the Ekinox error model, seed 0".
+The result says what it is: :attr:`ins_gnss_fusion.data.turin.ImuData.synthesized` is True and
+:attr:`ins_gnss_fusion.data.turin.ImuData.source` reads e.g. "synthesized from ref.mat at 200 Hz
+with the Ekinox error model, seed 0".
 """
 from __future__ import annotations
 
@@ -35,7 +36,8 @@ from ins_gnss_fusion.data.turin import ImuData, Reference, ekinox_model
 
 __all__ = ["Truth", "SynthResult", "EKINOX_ERRORS", "truth_from_reference", "synthesize_imu"]
 
-#: The default error model: :meth:`ImuErrorModel.ekinox` with the dataset's parameters.
+#: The default error model: :func:`ins_gnss_fusion.data.turin.ekinox_model` with the
+#: dataset's parameters.
 EKINOX_ERRORS = ekinox_model()
 
 
@@ -70,7 +72,10 @@ class Truth:
     euler: np.ndarray
 
     def state(self, k: int = 0) -> np.ndarray:
-        """The mechanization state ``(q1, q2, q3, q4, lat, lon, h, vn, ve, vd)`` at sample k."""
+        """The mechanization state at sample k.
+
+        ``(q1, q2, q3, q4, lat, lon, h, vn, ve, vd)``.
+        """
         return np.concatenate([self.quat[k], self.llh[k], self.vel_n[k]])
 
     def __len__(self) -> int:

@@ -1,6 +1,7 @@
-"""Loader of the Turin dataset (SBG Ekinox drive) in NaveGo's MATLAB ``.mat`` format.
+"""Loader of the Turin dataset (SBG Ekinox drive) in NaveGo's ``.mat`` format.
 
-The dataset (``bags/turin/``, see its ``NOTICE.md``) holds two files, and a third may be given:
+The dataset (``bags/turin/``, see its ``NOTICE.md``) holds two MATLAB files, and a third may be
+given:
 
 ``ekinox_gnss.mat``
     struct ``ekinox_gnss``: the real 5 Hz GNSS fixes (:class:`GnssData`).
@@ -218,7 +219,9 @@ _POSITIVE_PARAMS = ("ab_corr", "gb_corr")
 
 @dataclass(frozen=True, eq=False)
 class EkinoxParams:
-    """Sensor parameters of the Ekinox IMU as NaveGo stores them, each shape (3,) for x, y, z.
+    """Sensor parameters of the Ekinox IMU as NaveGo stores them.
+
+    Each has shape (3,), for x, y, z.
 
     Attributes
     ----------

@@ -1,5 +1,8 @@
-"""The Turin dataset as a bag of the contract: :func:`convert_dataset` (``ins-gnss-fusion
-convert``), with the dataset's custom data (:data:`~.bag_write.CUSTOM_KEYS`)."""
+"""The Turin dataset as a bag of the contract: :func:`convert_dataset`.
+
+:func:`convert_dataset` is ``ins-gnss-fusion convert``; it writes the dataset's custom data
+(:data:`~.bag_write.CUSTOM_KEYS`).
+"""
 from __future__ import annotations
 
 import json
@@ -26,8 +29,10 @@ IMU_SPAN_MARGIN = 1.0
 
 
 def _span_selector(t0, duration, t_end=np.inf):
-    """Indices of the stamps before ``t0 + duration`` (no bound when None) and at most
-    ``t_end``."""
+    """Indices of the stamps before ``t0 + duration`` and at most ``t_end``.
+
+    A ``duration`` of None sets no bound.
+    """
     t_stop = np.inf if duration is None else t0 + duration - 1e-9
     if t_stop == np.inf and t_end == np.inf:
         return lambda t: np.arange(len(t))
@@ -160,8 +165,11 @@ def _span_text(stamps, duration):
 
 
 def _custom_data(dataset, imu, imu_model, seed, datum, truth_text, duration, stamps):
-    """The custom data of :data:`CUSTOM_KEYS`, in that order; ``stamps``: the written
-    IMU, GNSS and truth stamps."""
+    """The custom data of ``CUSTOM_KEYS``, in that order.
+
+    The keys are :data:`ins_gnss_fusion.data.bag_write.CUSTOM_KEYS`; ``stamps``: the written
+    IMU, GNSS and truth stamps.
+    """
     try:
         from ins_gnss_fusion import __version__ as version
     except ImportError:          # pragma: no cover

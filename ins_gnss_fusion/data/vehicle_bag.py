@@ -39,8 +39,11 @@ PROFILE_KEYS = {
 
 
 def mount_transform(recording: VehicleRecording) -> StaticTransform:
-    """``base_link -> imu_link``: zero translation, the rotation ``R`` (``v_base = R v_imu``,
-    REP-103) of ``imu.mount_rpy``, as a Hamilton quaternion ``(x, y, z, w)``."""
+    """The mounting as the static transform ``base_link -> imu_link``.
+
+    Zero translation, the rotation ``R`` (``v_base = R v_imu``, REP-103) of ``imu.mount_rpy``,
+    as a Hamilton quaternion ``(x, y, z, w)``.
+    """
     mat_r = dcm_from_euler(np.asarray(recording.mount_rpy)).T
     quat = Rotation.from_matrix(mat_r).as_quat()
     quat = quat if quat[3] >= 0 else -quat

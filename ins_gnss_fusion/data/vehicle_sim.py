@@ -1,4 +1,4 @@
-"""A consumer car simulated along the Turin drive: roof MEMS IMU, mounted askew, and RTK GNSS.
+"""A consumer car simulated along the Turin drive: askew roof MEMS IMU, RTK GNSS.
 
 :func:`consumer_car` makes, from the Turin reference trajectory (``ref.mat``), what a
 consumer MEMS IMU on a car roof and an RTK receiver would have recorded, as described by a
@@ -96,9 +96,10 @@ def _vec3(value) -> tuple:
 
 @dataclass(frozen=True)
 class VehicleProfile:
-    """The figures of a simulated vehicle (units in the names; module docstring for the model).
+    """The figures of a simulated vehicle, with their units in their names.
 
-    Per-axis figures are (x, y, z) of the IMU's own FRD axes; GNSS figures are N, E, D.
+    The model is described in the module docstring. Per-axis figures are (x, y, z) of the IMU's own
+    FRD axes; GNSS figures are N, E, D.
     """
 
     name: str = "consumer_car"
@@ -179,8 +180,10 @@ class VehicleProfile:
         return self.vibration_gyro_dps * _DEG
 
     def error_model(self, gyro_bias=0.0, accel_bias=0.0) -> ImuErrorModel:
-        """The sensor-axes :class:`ImuErrorModel` with the given constant biases (SI) and no
-        turn-on draw of its own (the profile draws it uniformly)."""
+        """The sensor-axes :class:`ImuErrorModel` with the given constant biases (SI).
+
+        It has no turn-on draw of its own (the profile draws it uniformly).
+        """
         return ImuErrorModel(
             gyro_bias=gyro_bias, accel_bias=accel_bias, arw=self.gyro_arw, vrw=self.accel_vrw,
             gyro_rrw=np.array(self.gyro_rrw_dps_rts) * _DEG,
@@ -231,7 +234,7 @@ class VehicleRecording:
     vibration_phase : (6,) rad, gyro x, y, z then accel x, y, z (of ``sin(2 pi f t + phase)``,
         ``t`` counted from ``t_true[0]``).
     mount_rpy : (3,) rad; mount : (3, 3) ``M`` (sensor FRD -> base_link FRD).
-    imu_delay : s, stamp - true time; :attr:`imu_time_offset` = -imu_delay.
+    imu_delay : s, stamp - true time; :attr:`VehicleRecording.imu_time_offset` = -imu_delay.
     fix_error_ned, vel_error_ned : the errors added to the fixes (m) and velocities (m/s).
     lever_arm_b : (3,) antenna in base_link FRD, m. profile, seed.
     """
@@ -303,8 +306,11 @@ def _slice_truth(truth: Truth, lo: int, hi: int) -> Truth:
 
 
 def _vibration(tau, dt, amplitude, omega, phase, sampling):
-    """(n, 3) the vibration line of each sample: the mean of ``A sin(omega t + phase)`` over
-    ``(tau - dt, tau]`` ('mean') or its value at ``tau`` ('point')."""
+    """(n, 3) the vibration line of each sample.
+
+    The mean of ``A sin(omega t + phase)`` over ``(tau - dt, tau]`` ('mean') or its value at
+    ``tau`` ('point').
+    """
     arg = omega * tau[:, None] + phase[None, :]
     if sampling == "point":
         return amplitude * np.sin(arg)
@@ -326,7 +332,10 @@ def _gauss_markov(gen, std, tau, dt, m):
 
 
 def _ned_to_dllh(d_ned, llh):
-    """First-order change of (lat, lon, h) of the NED offsets ``d_ned`` at ``llh`` (n, 3)."""
+    """First-order change of (lat, lon, h) of the NED offsets ``d_ned`` at ``llh``.
+
+    Both are (n, 3).
+    """
     m, n = earth.radii(llh[:, 0])
     return np.column_stack([d_ned[:, 0] / (m + llh[:, 2]),
                             d_ned[:, 1] / ((n + llh[:, 2]) * np.cos(llh[:, 0])),

@@ -1,5 +1,8 @@
-"""The fusion parameters a user would give for a simulated car (:mod:`ins_gnss_fusion.data.
-vehicle_sim`): its datasheet figures, mounting, delay and lever arm."""
+"""The fusion parameters a user would give for a simulated car.
+
+The car is that of :mod:`ins_gnss_fusion.data.vehicle_sim`; the parameters are its datasheet
+figures, mounting, delay and lever arm.
+"""
 import math
 
 import numpy as np
@@ -13,20 +16,20 @@ def _rotate_density(mat, density):
 
 
 def profile_parameters(recording: VehicleRecording, axes: str = "base_link") -> dict:
-    """The fusion parameters a user would give for this car (``ins_gnss_fusion.config`` names).
+    """The fusion parameters a user would give for this car.
 
-    The IMU figures are the profile's datasheet values (not the draws of this recording):
-    white-noise densities, Gauss-Markov and random-walk figures, no calibrated bias
-    (``imu.gyro_bias = imu.accel_bias = 0``) and turn-on sigmas of the uniform draw, limit /
-    sqrt(3). ``axes='base_link'`` (default) states the per-axis figures on the FRD axes of
-    base_link, where the filter works once ``imu.mount_rpy`` has rotated the data (variances
-    rotated: ``sqrt(M^2 @ sigma^2)``, as ``analysis.calibration.to_parameters`` does);
+    The names are those of ``ins_gnss_fusion.config``. The IMU figures are the profile's datasheet
+    values (not the draws of this recording): white-noise densities, Gauss-Markov and random-walk
+    figures, no calibrated bias (``imu.gyro_bias = imu.accel_bias = 0``) and turn-on sigmas of the
+    uniform draw, limit / sqrt(3). ``axes='base_link'`` (default) states the per-axis figures on
+    the FRD axes of base_link, where the filter works once ``imu.mount_rpy`` has rotated the data
+    (variances rotated: ``sqrt(M^2 @ sigma^2)``, as ``analysis.calibration.to_parameters`` does);
     ``axes='sensor'`` gives them on the IMU's own axes. The vibration line is left out of the
-    white-noise figures: it averages out in the integrated attitude and velocity.
-    Also ``imu_convention`` ('flu', the bag's), ``imu.mount_rpy`` (rad, REP-103),
-    ``imu.time_offset`` (s, -0.25: added to the IMU stamps), ``gnss.lever_arm`` (m, base_link
-    FRD) and ``gnss.pos_std`` / ``gnss.vel_std`` (the stated sigmas, for messages without a
-    covariance). Values are lists of floats (or a float / str).
+    white-noise figures: it averages out in the integrated attitude and velocity. Also
+    ``imu_convention`` ('flu', the bag's), ``imu.mount_rpy`` (rad, REP-103), ``imu.time_offset``
+    (s, -0.25: added to the IMU stamps), ``gnss.lever_arm`` (m, base_link FRD) and ``gnss.pos_std``
+    / ``gnss.vel_std`` (the stated sigmas, for messages without a covariance). Values are lists of
+    floats (or a float / str).
     """
     if axes not in ("base_link", "sensor"):
         raise ValueError(f"axes must be 'base_link' or 'sensor', got {axes!r}")
