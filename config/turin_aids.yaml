@@ -112,8 +112,16 @@ ins_gnss_fusion:
       #   imu_convention; with flu as in /tf_static): the IMU data are rotated into the vehicle
       #   frame [rad]; default [0.0, 0.0, 0.0]
       mount_rpy: [0.0, 0.0, 0.0]
-      # added to every IMU stamp (IMU stamps 0.25 s late: -0.25) [s]; default 0.0
+      # added to every IMU stamp (IMU stamps 0.25 s late: -0.25), at imu.time_epoch [s]; default
+      #   0.0
       time_offset: 0.0
+      # rate of the IMU clock against GNSS time: a stamp t is corrected by imu.time_offset +
+      #   imu.time_drift x (t - imu.time_epoch) (a logger's clock 250 ppm fast: -2.5e-4) [s/s];
+      #   default 0.0
+      time_drift: 0.0
+      # the stamp at which imu.time_offset holds (0: the first IMU stamp the filter sees) [s];
+      #   default 0.0
+      time_epoch: 0.0
       # the gyros' full scale (datasheet; 2000 deg/s = 34.9): a sample with an axis at it is
       #   saturated, refused and bridged as an IMU gap; 0: not stated [rad/s]; default 0.0
       gyro_range: 0.0
@@ -167,6 +175,10 @@ ins_gnss_fusion:
       use_velocity: true
       # added to every GNSS stamp [s]; default 0.0
       time_offset: 0.0
+      # added to the GNSS velocities' stamps besides gnss.time_offset: where the receiver's
+      #   velocity is valid against its position (a velocity from the backward difference of 4 Hz
+      #   positions: -0.125) [s]; default 0.0
+      vel_time_offset: 0.0
       # floor of the N, E, D one-sigma of a fix: a receiver's stated sigma is raised to it (RTK
       #   receivers state 1 cm; time-correlated errors, lever arm and timing are not in that
       #   figure) [m]; default [0.05, 0.05, 0.1]
@@ -216,3 +228,28 @@ ins_gnss_fusion:
       # a step of the GNSS position smaller than this is never a jump (it is a drift, or a noise
       #   figure stated too small) [m]; default 1.0
       jump_min: 1.0
+      # time constant of each GNSS kind's running mean of its normalized innovation (NIS per degree
+      #   of freedom, with the stated covariance); the kind's covariance is scaled by that mean
+      #   where it exceeds 1 (covariance matching: a receiver that states 1 cm and is off by 10 cm
+      #   is weighted as a 10 cm one, not refused); 0: off [s]; default 20.0
+      adaptive_window: 0.0
+      # largest factor the adaptive noise puts on a measurement covariance (10x its sigma); default
+      #   100.0
+      adaptive_max: 100.0
+      # a GNSS fix the gate refuses whose step from the receiver's previous fix agrees with the
+      #   receiver's own velocity (the INS drifted, not the receiver) is applied at once, its
+      #   position states inflated by the innovation; false: only after gate_reset_time of
+      #   refusals; default true
+      gate_believes_receiver: false
+      # estimate the IMU clock's time offset against GNSS time and its drift as two more filter
+      #   states (beyond the paper): what is left after imu.time_offset and imu.time_drift, e.g. a
+      #   driver's latency; default true
+      clock_states: false
+      # prior one-sigma of that offset [s]; default 0.1
+      clock_offset_std: 0.1
+      # prior one-sigma of its drift (300 ppm) [s/s]; default 0.0003
+      clock_drift_std: 0.0003
+      # random walk of the offset (a latency that wanders) [s/sqrt(s)]; default 0.0002
+      clock_offset_rw: 0.0002
+      # random walk of its drift [s/s/sqrt(s)]; default 1.0e-07
+      clock_drift_rw: 1.0e-07

@@ -25,7 +25,7 @@ import yaml
 
 from .core.aids import AidsConfig
 from .core.attitude import mount_matrix
-from .core.error_state import FilterConfig
+from .core.error_state import ClockStates, FilterConfig
 from .core.imu_model import ImuErrorModel
 from .core.initialization import InitConfig
 from .core.sequencer import OrderingConfig
@@ -146,7 +146,12 @@ PARAMETERS = (
           "(roll, pitch, yaw, REP-103, in the convention of imu_convention; with flu as in "
           "/tf_static): the IMU data are rotated into the vehicle frame", "vec3"),
     Param("imu.time_offset", 0.0, "s", "added to every IMU stamp (IMU stamps 0.25 s late: "
-          "-0.25)", "float"),
+          "-0.25), at imu.time_epoch", "float"),
+    Param("imu.time_drift", 0.0, "s/s", "rate of the IMU clock against GNSS time: a stamp t is "
+          "corrected by imu.time_offset + imu.time_drift x (t - imu.time_epoch) (a logger's "
+          "clock 250 ppm fast: -2.5e-4)", "float"),
+    Param("imu.time_epoch", 0.0, "s", "the stamp at which imu.time_offset holds (0: the first "
+          "IMU stamp the filter sees)", "float"),
     Param("imu.gyro_range", 0.0, "rad/s", "the gyros' full scale (datasheet; 2000 deg/s = "
           "34.9): a sample with an axis at it is saturated, refused and bridged as an IMU "
           "gap; 0: not stated", "float", "nonneg"),
@@ -190,6 +195,9 @@ PARAMETERS = (
     Param("gnss.use_velocity", True, "-", "apply the GNSS velocities (each at its own stamp)",
           "bool"),
     Param("gnss.time_offset", 0.0, "s", "added to every GNSS stamp", "float"),
+    Param("gnss.vel_time_offset", 0.0, "s", "added to the GNSS velocities' stamps besides "
+          "gnss.time_offset: where the receiver's velocity is valid against its position (a "
+          "velocity from the backward difference of 4 Hz positions: -0.125)", "float"),
     Param("gnss.pos_std_min", [0.05, 0.05, 0.1], "m", "floor of the N, E, D one-sigma of a fix: "
           "a receiver's stated sigma is raised to it (RTK receivers state 1 cm; time-"
           "correlated errors, lever arm and timing are not in that figure)", "vec3", "nonneg"),
@@ -233,6 +241,28 @@ PARAMETERS = (
     Param("filter.jump_min", 1.0, "m", "a step of the GNSS position smaller than this is "
           "never a jump (it is a drift, or a noise figure stated too small)", "float",
           "nonneg"),
+    Param("filter.adaptive_window", 20.0, "s", "time constant of each GNSS kind's running mean "
+          "of its normalized innovation (NIS per degree of freedom, with the stated "
+          "covariance); the kind's covariance is scaled by that mean where it exceeds 1 "
+          "(covariance matching: a receiver that states 1 cm and is off by 10 cm is weighted "
+          "as a 10 cm one, not refused); 0: off", "float", "nonneg"),
+    Param("filter.adaptive_max", 100.0, "-", "largest factor the adaptive noise puts on a "
+          "measurement covariance (10x its sigma)", "float", "pos"),
+    Param("filter.gate_believes_receiver", True, "-", "a GNSS fix the gate refuses whose step "
+          "from the receiver's previous fix agrees with the receiver's own velocity (the INS "
+          "drifted, not the receiver) is applied at once, its position states inflated by "
+          "the innovation; false: only after gate_reset_time of refusals", "bool"),
+    Param("filter.clock_states", True, "-", "estimate the IMU clock's time offset against "
+          "GNSS time and its drift as two more filter states (beyond the paper): what is left "
+          "after imu.time_offset and imu.time_drift, e.g. a driver's latency", "bool"),
+    Param("filter.clock_offset_std", 0.1, "s", "prior one-sigma of that offset", "float",
+          "pos"),
+    Param("filter.clock_drift_std", 3e-4, "s/s", "prior one-sigma of its drift (300 ppm)",
+          "float", "pos"),
+    Param("filter.clock_offset_rw", 2e-4, "s/sqrt(s)", "random walk of the offset (a "
+          "latency that wanders)", "float", "nonneg"),
+    Param("filter.clock_drift_rw", 1e-7, "s/s/sqrt(s)", "random walk of its drift", "float",
+          "nonneg"),
 )
 
 BY_NAME = {p.name: p for p in PARAMETERS}
@@ -250,6 +280,7 @@ class GnssConfig:
     time_offset: float = 0.0
     pos_std_min: np.ndarray = None
     vel_std_min: np.ndarray = None
+    vel_time_offset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -309,7 +340,7 @@ class FusionParams:
         return GnssConfig(np.array(v["gnss.lever_arm"]), np.array(v["gnss.pos_std"]),
                           np.array(v["gnss.vel_std"]), v["gnss.use_velocity"],
                           v["gnss.time_offset"], np.array(v["gnss.pos_std_min"]),
-                          np.array(v["gnss.vel_std_min"]))
+                          np.array(v["gnss.vel_std_min"]), v["gnss.vel_time_offset"])
 
     @property
     def mount(self):
@@ -348,9 +379,23 @@ class FusionParams:
                                  gap_time=v["filter.max_imu_gap"],
                                  gap_accel_std=v["filter.gap_accel_std"],
                                  gap_rate_std=v["filter.gap_rate_std"],
-                                 pos_rw=tuple(v["gnss.pos_rw"]))
+                                 pos_rw=tuple(v["gnss.pos_rw"]), clock=self.clock,
+                                 adaptive_window=v["filter.adaptive_window"],
+                                 adaptive_max=max(v["filter.adaptive_max"], 1.0),
+                                 believe_receiver=v["filter.gate_believes_receiver"])
         return FilterSection(estimator, OrderingConfig(v["filter.history"],
                                                        v["filter.max_imu_gap"]))
+
+    @property
+    def clock(self) -> ClockStates | None:
+        """The clock states' settings, or None when ``filter.clock_states`` is off."""
+        v = self.values
+        if not v["filter.clock_states"]:
+            return None
+        return ClockStates(offset_std=v["filter.clock_offset_std"],
+                           drift_std=v["filter.clock_drift_std"],
+                           offset_rw=v["filter.clock_offset_rw"],
+                           drift_rw=v["filter.clock_drift_rw"])
 
     @property
     def init(self) -> InitConfig:

@@ -107,6 +107,8 @@ class FusionEngine:
         self.params = params
         self._gnss = params.gnss
         self._imu_offset = float(params["imu.time_offset"])
+        self._imu_drift = float(params["imu.time_drift"])
+        self._imu_epoch = float(params["imu.time_epoch"]) or None
         self._reinit_gap = float(params["filter.reinit_gap"])
         w_max, f_max = float(params["imu.gyro_range"]), float(params["imu.accel_range"])
         self._ranges = None if not (w_max or f_max) else (w_max or math.inf, f_max or math.inf)
@@ -117,8 +119,8 @@ class FusionEngine:
         self._floors = {GnssPosition: np.square(self._gnss.pos_std_min),
                         GnssVelocity: np.square(self._gnss.vel_std_min)}
         rate = float(output_rate or params.node.output_rate)
-        if getattr(self, "_clock", None) is not None and rate != self._output_rate:
-            self._clock = OutputClock(rate)
+        if getattr(self, "_output_clock", None) is not None and rate != self._output_rate:
+            self._output_clock = OutputClock(rate)
         self._output_rate = rate
         if params.node.sort_window != self._window.window:
             self._window.resize(params.node.sort_window)
@@ -129,7 +131,7 @@ class FusionEngine:
         if getattr(self, "filter", None) is not None:
             self._folded = self._folded.merged(self.filter.stats)
         self.filter = None
-        self._clock = None
+        self._output_clock = None
         self.aids = None
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
         init = self.params.init
@@ -149,7 +151,7 @@ class FusionEngine:
         aids = self.params.aids
         self.aids = LandVehicleAids(aids, nav.gyro_bias) if aids.any else None
         self.initializer = None
-        self._clock = OutputClock(self._output_rate)
+        self._output_clock = OutputClock(self._output_rate)
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
 
     # ------------------------------------------------------------------ inputs
@@ -157,8 +159,8 @@ class FusionEngine:
         """One raw sample (rad/s, m/s^2, FRD), ``gyro`` and ``accel`` as tuples or lists;
         ``stamp`` (any value, e.g. the message's own (sec, nanosec)) is handed back with the
         output at this sample (None is given back when ``imu.time_offset`` moves the stamp)."""
-        if self._imu_offset:
-            t += self._imu_offset
+        if self._imu_offset or self._imu_drift:
+            t = self._corrected_imu_stamp(t)
             stamp = None
         if not math.isfinite(t):
             # never a timeline's newest stamp, nor the end of a gap (+inf would make every
@@ -212,6 +214,15 @@ class FusionEngine:
         for item in release:
             self._accept_imu(*item)
 
+    def _corrected_imu_stamp(self, t):
+        """An IMU stamp on GNSS time: plus ``imu.time_offset`` and the clock's drift since
+        ``imu.time_epoch`` (the first stamp seen when 0)."""
+        if not self._imu_drift:
+            return t + self._imu_offset
+        if self._epoch is None and math.isfinite(t):
+            self._epoch = self._imu_epoch if self._imu_epoch is not None else t
+        return t + self._imu_offset + self._imu_drift * (t - (self._epoch or 0.0))
+
     def _release_held_back(self):
         """The measurements held while a restart was undecided, into the sort window: on
         the new timeline after a restart; else refused there as too old, and counted."""
@@ -231,8 +242,11 @@ class FusionEngine:
         more than the IMU history ahead of the newest IMU sample (a clock from the future)
         is refused at once: held, it would take the stamp of the good one that comes then."""
         if isinstance(m, (GnssPosition, GnssVelocity)):
-            if self._gnss.time_offset:
-                m = dataclasses.replace(m, t=m.t + self._gnss.time_offset)
+            shift = self._gnss.time_offset
+            if isinstance(m, GnssVelocity):
+                shift += self._gnss.vel_time_offset
+            if shift:
+                m = dataclasses.replace(m, t=m.t + shift)
             m = _floored(m, self._floors[type(m)])
         restarts = self._restarts
         newest = restarts.newest
@@ -280,6 +294,8 @@ class FusionEngine:
         self._last_sample = None        # the previous raw sample, for repeated ones
         self._sample = None             # the sample being processed, for the aids
         self._missing = MissingSamples(lambda n: self._count(MISSING_KEY, n))
+        self._epoch = None              # the first IMU stamp, for imu.time_drift
+        self._last_output = -math.inf   # the time of the last output
 
     @property
     def held(self):
@@ -351,12 +367,22 @@ class FusionEngine:
             if self.initializer.result() is not None:
                 self._start_from_initializer()
             return
-        self.filter.push(m)
+        arrived_late = None
         if isinstance(m, (GnssPosition, GnssVelocity)):
-            stamps = self._gnss_stamps
+            stamps = self._gnss_stamps          # on GNSS time, as the outputs
             bisect.insort(stamps, m.t)
             if len(stamps) > 64:
                 del stamps[:32]
+            # onto the filter's (IMU) time with the clock offset estimated now: when it is
+            # released in stamp order, so that the node and the offline run agree
+            offset = self.filter.estimator.time_offset
+            if offset:
+                arrived_late = m.t < self.filter.t
+                m = dataclasses.replace(m, t=m.t - offset)
+        if arrived_late is None:
+            self.filter.push(m)
+        else:
+            self.filter.push(m, arrived_late=arrived_late)
 
     def _start_from_initializer(self):
         init = self.initializer
@@ -389,8 +415,14 @@ class FusionEngine:
         self._output_if_due(t)
 
     def _output_if_due(self, t):
-        if self._clock.due(t) and self.filter.t == t and self.on_output is not None:
-            self.on_output(t, self._stamp)
+        if self._output_clock.due(t) and self.filter.t == t and self.on_output is not None:
+            offset = self.filter.estimator.time_offset
+            t_out = t + offset
+            if t_out <= self._last_output:     # the offset estimate stepped back past a row
+                self._count("outputs skipped: clock offset estimate stepped back")
+                return
+            self._last_output = t_out
+            self.on_output(t_out, self._stamp if offset == 0.0 else None)
 
     # ------------------------------------------------------------------ results
     def mean_rate(self):
@@ -402,7 +434,8 @@ class FusionEngine:
         return np.array(self.filter.estimator.rate), 0.0
 
     def gnss_on(self, t):
-        """Whether a measurement stamped within GNSS_ON_WINDOW before ``t`` was used."""
+        """Whether a GNSS measurement stamped within GNSS_ON_WINDOW before ``t`` (GNSS time,
+        an output's) was given to the filter."""
         stamps = self._gnss_stamps
         i = bisect.bisect_right(stamps, t)       # (a measurement may be ahead of the IMU)
         return i > 0 and t - stamps[i - 1] <= GNSS_ON_WINDOW
@@ -505,12 +538,13 @@ def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None, on
                              on_step=on_step, on_update=on_update)
 
 
-def solution_row(filt, gnss_on):
-    """One solution.csv row (tuple in SOLUTION_COLUMNS order) of ``filt``'s current state."""
+def solution_row(filt, gnss_on, t=None):
+    """One solution.csv row (tuple in SOLUTION_COLUMNS order) of ``filt``'s current state, at
+    time ``t`` (default the filter's; the output time when the clock offset is estimated)."""
     nav = filt.nav
     P = filt.P
     d = P.diagonal()
     euler = euler_from_quat(nav.quat)
     std = np.sqrt(np.concatenate([d[POS], d[VEL], np.diag(euler_covariance(nav.quat, P, euler))]))
     values = np.concatenate([nav.llh, nav.vel_n, euler, nav.gyro_bias, nav.accel_bias, std])
-    return (filt.t, *values.tolist(), 1.0 if gnss_on else 0.0)
+    return (filt.t if t is None else t, *values.tolist(), 1.0 if gnss_on else 0.0)

@@ -425,9 +425,8 @@ def test_the_node_runs_the_ukf_and_equals_the_offline_run(ros):
 @pytest.mark.parametrize("cls", [ErrorStateEkf, ErrorStateUkf])
 def test_the_jump_test_reads_the_receivers_own_velocity_of_the_same_stamp(cls):
     """A refused fix that moved as the same stamp's GNSS velocity says is not a jump of the
-    receiver, in both filters (the sigma-point filter hands the update views of the
-    measurements, which the test must find by kind). With the previous epoch's velocity
-    (0 m/s) the same fix would be a jump."""
+    receiver, in both filters: the receiver agrees with itself, so the fix is believed.
+    With the previous epoch's velocity (0 m/s) the same fix would be a jump."""
     params = _params()
     nav = NavState(quat_from_euler([0.0, 0.0, 1.2]), np.array([0.7877, 0.1334, 250.0]),
                    np.zeros(3), np.zeros(3), np.zeros(3))
@@ -441,11 +440,13 @@ def test_the_jump_test_reads_the_receivers_own_velocity_of_the_same_stamp(cls):
     for k in range(1, 201):                                    # 1 s at rest
         f.predict(0.005 * k, (0.0, 0.0, 0.0), (0.0, 0.0, -g))
     # the receiver moved 5 m north in the second and says 5 m/s (with a wide covariance,
-    # so the velocity is applied); the INS did not move, so the fix is refused
+    # so the velocity is applied); the INS did not move, so the fix contradicts the INS but
+    # not the receiver's own history: it is believed (forced in at once), not a jump
     pos = GnssPosition(f.t, earth.ned_to_llh(np.array([5.0, 0.0, 0.0]), nav.llh),
                        0.25 * np.eye(3), zero)
     vel = GnssVelocity(f.t, np.array([5.0, 0.0, 0.0]), 4.0 * np.eye(3), zero)
     by_kind = {o.kind: o for o in f.update([pos, vel])}
     assert by_kind["gnss_vel"].status == "applied"
-    assert by_kind["gnss_pos"].status == "gated"
+    assert by_kind["gnss_pos"].status == "forced"
     assert by_kind["gnss_pos"].reason != "jump" and "gnss_pos" not in f.gate_memory.jumped
+    assert np.linalg.norm(earth.llh_delta_to_ned(f.nav.llh, nav.llh)) > 4.0

@@ -21,8 +21,11 @@ from ins_gnss_fusion.app.offline import drive as drive_engine
 from synthetic_drive import LEVER_ARM, POS_STD, VEL_STD, make_drive
 
 #: an IMU somewhat worse than the drive's (so that the aids have something to do)
+#: the drive's IMU and GNSS share one clock: no clock states here, so that two runs compare row
+#: by row on the IMU stamps (test_clock_states.py estimates a clock that lags)
 BASE = {"gnss.lever_arm": LEVER_ARM.tolist(), "aids.zupt": False, "aids.zaru": False,
-        "gnss.pos_std_min": [0.0, 0.0, 0.0], "gnss.vel_std_min": [0.0, 0.0, 0.0]}
+        "gnss.pos_std_min": [0.0, 0.0, 0.0], "gnss.vel_std_min": [0.0, 0.0, 0.0],
+        "filter.clock_states": False}
 
 
 @pytest.fixture(scope="module")
@@ -104,9 +107,10 @@ def test_a_rotated_imu_with_its_mount_gives_the_aligned_solution(drive):
         res, _ = _run(d, {"imu.mount_rpy": rpy, "imu_convention": conv},
                       gyro=d.gyro @ M, accel=d.accel @ M)
         assert _same(ref.solution, res.solution) < 1e-6
-    # without the mount the same data go wrong
+    # without the mount the same data go wrong (metres, though the gate keeps believing
+    # the fixes, which agree with each other)
     res, _ = _run(d, {}, gyro=d.gyro @ M, accel=d.accel @ M)
-    assert _same(ref.solution, res.solution) > 10.0
+    assert _same(ref.solution, res.solution) > 1.0
 
 
 def test_imu_stamps_late_are_undone_by_the_time_offset(drive):
@@ -262,17 +266,36 @@ def test_a_gnss_that_stays_moved_is_followed_after_jump_time(drive):
     assert moved.max() < 1.5                          # then on the moved GNSS
 
 
-def test_a_drifted_state_is_brought_back(drive):
+def test_a_drifted_state_is_brought_back_by_fixes_that_agree_with_each_other(drive):
     d = drive
-    # an over-confident state 50 m off (a drifted INS): the gate refuses the fixes, and
-    # after gate_reset_time s of refusals it re-anchors; the velocity updates, applied
-    # meanwhile, do not end the position's streak
+    # an over-confident state 50 m off (a drifted INS): the first fix is refused, the next
+    # ones moved as the receiver's own velocity says (they contradict the INS, not the
+    # receiver's history), so they are believed at once and the state re-anchors
     res, eng = _run(d, {}, llh_error=(50.0, 0.0, 0.0), pos_std=[0.05, 0.05, 0.05])
     assert eng.stats.forced.get("gnss_pos", 0) >= 1
     err = _horizontal_error(d, res.solution)
     t_rel = res.solution["t"] - d.t[0]
-    assert err[t_rel < 4.0].min() > 40.0           # refused at first
-    assert err[t_rel > 10.0].max() < 1.5            # back on the GNSS for the rest
+    assert err[t_rel < 0.15].min() > 40.0          # the first fix has no history: refused
+    assert err[t_rel > 2.0].max() < 1.5             # back on the GNSS within two seconds
+
+
+def test_a_drifted_state_waits_for_the_gate_reset_when_the_fixes_jump(drive):
+    # the same state 50 m off, but for 4 s each fix 3 m from the last against its own
+    # velocity: the receiver contradicts itself, a jump, held off for jump_time (10 s) from
+    # its step, then re-anchored
+    d = drive
+    ms = []
+    for i, m in enumerate(_gnss(d)):
+        if isinstance(m, GnssPosition) and d.t[0] + 0.0 <= m.t < d.t[0] + 4.0:
+            north = 3.0 * (i // 2 % 2)
+            m = dataclasses.replace(m, llh=earth.ned_to_llh(np.array([north, 0.0, 0.0]),
+                                                            m.llh))
+        ms.append(m)
+    res, eng = _run(d, {}, ms=ms, llh_error=(50.0, 0.0, 0.0), pos_std=[0.05, 0.05, 0.05])
+    err = _horizontal_error(d, res.solution)
+    t_rel = res.solution["t"] - d.t[0]
+    assert err[t_rel < 9.5].min() > 40.0
+    assert err[t_rel > 11.0].max() < 1.5
 
 
 def _aided(d, values, outage):
@@ -308,22 +331,19 @@ def test_a_stop_whose_zupts_the_gate_refuses_is_brought_to_rest(drive):
 
     def run():
         params = config.validate({**BASE, **values})
-        eng = FusionEngine(params, output_rate=10.0)
+        forced = []
+
+        def watch(t, measurements, outcomes):
+            for o in outcomes:
+                if o.kind == "zupt" and o.status in ("gated", "forced"):
+                    forced.append((t - d.t[0], o.status))
+
+        eng = FusionEngine(params, output_rate=10.0, on_update=watch)
         nav, _ = _start(d, params)
         nav = dataclasses.replace(nav, vel_n=nav.vel_n + np.array([0.5, 0.0, 0.0]))
         P0 = initial_covariance(d.truth.euler[0], np.full(3, 1e-3), POS_STD, [0.005] * 3,
                                 params.imu)
         eng.start(float(d.t[0]), nav, P0)
-        forced = []
-        push = eng.filter.push
-
-        def watch(m):
-            r = push(m)
-            if m.kind == "zupt" and r.status in ("gated", "forced"):
-                forced.append((m.t - d.t[0], r.status))
-            return r
-
-        eng.filter.push = watch
         res = drive_engine(eng, d.t[1:], d.gyro[1:], d.accel[1:], _gnss(d, keep=keep))
         return res, eng, forced
 

@@ -142,10 +142,15 @@ def bag_inputs(arrays, values, schedule, t_first):
 
 def rebuild(arrays, values, schedule, t_first, output_rate, *, record=False, on_update=None):
     """The offline run of a bag (:func:`bag_inputs`), the one a replay must reproduce:
-    its :class:`~.offline.RunResult`, ``gnss_on`` off inside the scheduled outages."""
+    its :class:`~.offline.RunResult`, ``gnss_on`` as the replay's rows have it
+    (:func:`gnss_on_rows` of the bag's fixes outside the outages)."""
     result = run_offline(bag_inputs(arrays, values, schedule, t_first), output_rate,
                          record=record, on_update=on_update)
-    outages_not_aided(result.solution, schedule, t_first)
+    sol = result.solution
+    fix_t = np.asarray(arrays["gnss"].get("t", ()), dtype=float)
+    if len(schedule) and len(fix_t):
+        fix_t = fix_t[~schedule.in_outage(fix_t, t_first)]
+    sol["gnss_on"] = gnss_on_rows(sol["t"], fix_t, schedule, t_first)
     return result
 
 
@@ -192,17 +197,26 @@ def recorded_stamps(bag, topic):
 
 
 def graph_gnss_on(sol, output_bag, schedule, t_first):
-    """``gnss_on`` of the graph's rows, as in run: GNSS-aided when a fix (as the injector
-    let it through) is stamped within GNSS_ON_WINDOW before the row, and never inside a
-    scheduled outage."""
-    fix_t = recorded_stamps(output_bag, "/gnss/fix")
-    i = np.searchsorted(fix_t, sol["t"], side="right") - 1
-    last = np.where(i >= 0, fix_t[np.clip(i, 0, None)], -np.inf) if len(fix_t) else \
-        np.full(len(sol["t"]), -np.inf)
-    on = (sol["t"] - last <= GNSS_ON_WINDOW)
+    """``gnss_on`` of the graph's rows (:func:`gnss_on_rows` of the fixes the injector let
+    through, as recorded)."""
+    sol["gnss_on"] = gnss_on_rows(sol["t"], recorded_stamps(output_bag, "/gnss/fix"),
+                                  schedule, t_first)
+
+
+def gnss_on_rows(row_t, fix_t, schedule, t_first):
+    """1 for a row GNSS-aided, as in run: a fix stamped within GNSS_ON_WINDOW before it,
+    and the row not inside a scheduled outage; 0 else. ``fix_t`` sorted, GNSS time (the
+    rows' time)."""
+    row_t = np.asarray(row_t, dtype=float)
+    fix_t = np.asarray(fix_t, dtype=float)
+    if not len(fix_t):
+        return np.zeros(len(row_t))
+    i = np.searchsorted(fix_t, row_t, side="right") - 1
+    last = np.where(i >= 0, fix_t[np.clip(i, 0, None)], -np.inf)
+    on = row_t - last <= GNSS_ON_WINDOW
     if len(schedule):
-        on &= ~schedule.in_outage(sol["t"], t_first)
-    sol["gnss_on"] = on.astype(float)
+        on &= ~schedule.in_outage(row_t, t_first)
+    return on.astype(float)
 
 
 def bag_metrics(sol, arrays, schedule, t_first, lever_arm_b, nis=None):

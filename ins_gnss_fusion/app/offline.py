@@ -40,8 +40,9 @@ class OfflineInputs:
 class RunResult:
     """A solution and what made it: ``cov_blocks`` (n, 9, 9) covariance of [dq, dr, dv] at
     the rows, the filter statistics, the loop's wall time, the IMU samples fed; ``extras``:
-    ``engine_state`` ('running' or what an engine still initializing waits for) and, with
-    ``record``, the step record (``record``)."""
+    ``engine_state`` ('running' or what an engine still initializing waits for),
+    ``filter_t`` the filter's time of each row (the row's ``t`` less the estimated clock
+    lag) and, with ``record``, the step record (``record``)."""
 
     solution: dict
     cov_blocks: np.ndarray
@@ -74,11 +75,13 @@ def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progre
     """Feed ``engine`` the IMU record and the measurements in time order; returns a
     :class:`RunResult` of the rows it emitted meanwhile."""
     start = time.perf_counter()
-    rows, blocks = [], []
+    rows, blocks, filter_t = [], [], []
 
     def on_output(t, _stamp):
-        rows.append(solution_row(engine.filter, engine.gnss_on(t)))
-        blocks.append(engine.filter.P[0:9, 0:9].copy())
+        filt = engine.filter
+        rows.append(solution_row(filt, engine.gnss_on(t), t))
+        blocks.append(filt.P[0:9, 0:9].copy())
+        filter_t.append(filt.t)
 
     engine.on_output = on_output
     # the loop makes millions of short-lived tuples and no reference cycles: the cyclic
@@ -96,7 +99,7 @@ def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progre
     arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
     sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
     return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t),
-                     {"engine_state": engine.state})
+                     {"engine_state": engine.state, "filter_t": np.array(filter_t)})
 
 
 def _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress):

@@ -100,6 +100,14 @@ def rate_en_n(lat, h, vel_n):
     return out
 
 
+def kinematic_acceleration(f_n, llh, vel_n):
+    """The NED acceleration ``dv/dt`` (m/s^2) of a point at ``llh`` moving at ``vel_n`` whose
+    specific force is ``f_n`` (NED): ``f + g - (2 omega_ie + omega_en) x v``, eq. (1)."""
+    lat, h = float(llh[0]), float(llh[2])
+    coriolis = 2.0 * rate_ie_n(lat) + rate_en_n(lat, h, vel_n)
+    return np.asarray(f_n, dtype=float) + gravity_n(lat, h) - np.cross(coriolis, vel_n)
+
+
 def llh_to_ecef(llh):
     """Geodetic ``[lat, lon, h]`` (rad, rad, m), ``(3,)`` or ``(n, 3)``, to ECEF (m)."""
     llh = np.asarray(llh, dtype=float)

@@ -34,16 +34,52 @@ from .gate import GateMemory, InnovationGate
 from .imu_model import ImuErrorModel
 from .measurements import Linearization
 from .mechanization import step as mech_step
-from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
+from .state import (ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, TIME_DRIFT, TIME_OFFSET,
+                    VEL, StateLayout)
 
 #: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
 MAX_COV_STEP = 0.1
 #: IMU intervals whose Gauss-Markov decay factors are kept (a steady rate has a few, the
 #: stamps' rounding: at 200 Hz on GPS time of week, 0.005 s give or take 3e-11 s)
 _DECAY_CACHE = 8
-#: the correction of a record without an update (shared, read-only: records add to it)
-_NO_CORRECTION = np.zeros(N_STATES)
-_NO_CORRECTION.flags.writeable = False
+
+
+@dataclass(frozen=True)
+class ClockStates:
+    """The IMU clock's residual time offset against GNSS time and its drift, as two more
+    error states.
+
+    The offset is what is left to add to the IMU stamps (after ``imu.time_offset``) to put
+    them on GNSS time: the true time of an IMU sample is its stamp plus both; the drift is
+    the offset's rate (s/s). A GNSS measurement of GNSS time ``t`` is applied at the filter
+    (IMU) time ``t - offset`` (the engine moves it there with the current estimate), and an
+    output of filter time ``T`` is of GNSS time ``T + offset``. A residual offset error
+    ``e`` makes a position innovation of ``-v e`` and a velocity innovation of ``-a e``.
+
+    Attributes
+    ----------
+    offset_std : prior one-sigma of the offset (s) about ``offset``.
+    drift_std : prior one-sigma of the drift (s/s) about ``drift``.
+    offset_rw : random walk of the offset (s/sqrt(s)): a latency that wanders.
+    drift_rw : random walk of the drift (s/s/sqrt(s)).
+    offset, drift : the prior means (s, s/s).
+    """
+
+    offset_std: float = 0.1
+    drift_std: float = 3e-4
+    offset_rw: float = 2e-4
+    drift_rw: float = 1e-7
+    offset: float = 0.0
+    drift: float = 0.0
+
+    def __post_init__(self):
+        for name in ("offset_std", "drift_std"):
+            if not (getattr(self, name) > 0.0 and math.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} must be a positive number")
+        for name in ("offset_rw", "drift_rw", "offset", "drift"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or (name.endswith("_rw") and value < 0.0):
+                raise ValueError(f"{name} must be a finite number (>= 0 for a random walk)")
 
 
 @dataclass(frozen=True)
@@ -67,6 +103,12 @@ class FilterConfig:
         ``(a dt)^2``, position ``(a dt^2 / 2)^2``, attitude half-angle ``(w dt / 2)^2``).
     pos_rw : (3,) random walk of the receiver's position error, N, E, D (m/sqrt(s)): white
         noise of PSD ``pos_rw^2`` on the position states (``ekf.discretize``'s ``q_pos``).
+    clock : ClockStates or None, the IMU clock's offset and drift as states.
+    adaptive_window : s, the time constant of each kind's running mean of its normalized
+        innovation (NIS per degree of freedom); 0 turns the adaptive noise off.
+    adaptive_max : the largest factor the adaptive noise puts on a measurement covariance.
+    believe_receiver : a refused GNSS fix whose step agrees with the receiver's own history
+        is forced in at once (:mod:`~.gate`); False: only after ``gate_reset_time``.
     """
 
     imu: ImuErrorModel
@@ -79,6 +121,15 @@ class FilterConfig:
     gap_accel_std: float = 2.0
     gap_rate_std: float = 0.2
     pos_rw: tuple = (0.0, 0.0, 0.0)
+    clock: ClockStates | None = None
+    adaptive_window: float = 0.0
+    adaptive_max: float = 100.0
+    believe_receiver: bool = True
+
+    @property
+    def layout(self) -> StateLayout:
+        """The error state: the paper's 21, and the clock's two with ``clock``."""
+        return StateLayout((TIME_OFFSET, TIME_DRIFT) if self.clock is not None else ())
 
     def __post_init__(self):
         if not (self.cov_interval >= 0.0 and math.isfinite(self.cov_interval)):
@@ -89,6 +140,10 @@ class FilterConfig:
             raise ValueError("gate_reset_time must be positive (s)")
         if not self.jump_time > 0.0:
             raise ValueError("jump_time must be positive (s)")
+        if not (self.adaptive_window >= 0.0 and math.isfinite(self.adaptive_window)):
+            raise ValueError("adaptive_window must be a finite number of seconds >= 0")
+        if not self.adaptive_max >= 1.0:
+            raise ValueError("adaptive_max must be at least 1")
         if len(self.pos_rw) != 3 or not all(math.isfinite(v) and v >= 0.0
                                             for v in self.pos_rw):
             raise ValueError("pos_rw must be three finite numbers >= 0 (m/sqrt(s))")
@@ -114,13 +169,36 @@ class FilterModel:
                            and np.allclose(imu.accel_scale, 0.0))
         self.dynamics = ekf.ErrorDynamics(self.gyro_tau, self.accel_tau, self.gyro_scale_inv,
                                           self.accel_scale_inv)
+        self.layout = config.layout
+        self.size = self.layout.size
+        clock = config.clock
+        if clock is not None:
+            # the offset integrates the drift; both are driven by their random walks
+            self.q_psd = np.concatenate([self.q_psd, [clock.offset_rw ** 2,
+                                                      clock.drift_rw ** 2]])
+
+    def matrices(self, x, mean_rate, mean_force):
+        """``F`` (n x n) and ``G`` (n x noises) at the nominal state ``x`` with the mean
+        compensated rate and specific force: the paper's blocks, and the clock's."""
+        F, G = self.dynamics.matrices(dcm_from_quat(x[0:4]).T, x[4:7], x[7:10], mean_rate,
+                                      mean_force)
+        if self.size == N_STATES:
+            return F, G
+        n, k = self.size, G.shape[1]
+        F_all = np.zeros((n, n))
+        F_all[:N_STATES, :N_STATES] = F
+        G_all = np.zeros((n, k + 2))
+        G_all[:N_STATES, :k] = G
+        offset, drift = self.layout.index(TIME_OFFSET), self.layout.index(TIME_DRIFT)
+        F_all[offset, drift] = 1.0
+        G_all[offset, k] = G_all[drift, k + 1] = 1.0
+        return F_all, G_all
 
     def discrete_step(self, x, mean_rate, mean_force, T):
         """``(phi, qd, n)``: the transition and noise of one of ``n`` sub-steps (at most
         MAX_COV_STEP each) over ``T``, with F and G at the nominal state ``x`` and the
         interval's mean compensated rate and specific force."""
-        F, G = self.dynamics.matrices(dcm_from_quat(x[0:4]).T, x[4:7], x[7:10], mean_rate,
-                                      mean_force)
+        F, G = self.matrices(x, mean_rate, mean_force)
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
         phi, qd = ekf.discretize(F, G, self.q_psd, T / n, self.q_pos)
         return phi, qd, n
@@ -161,13 +239,15 @@ NO_INTERVAL = IntervalSums(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
 class NominalState(NamedTuple):
     """The nominal state as the filter keeps it (Python floats, immutable): ``x`` = (q1,
     q2, q3, q4, lat, lon, h, vn, ve, vd), the total gyro and accelerometer bias estimates and
-    their Gauss-Markov parts (3-tuples)."""
+    their Gauss-Markov parts (3-tuples), and the clock: ``(offset at t_ref, drift, t_ref)``
+    (the offset at ``t`` is ``offset + drift (t - t_ref)``; zeros without clock states)."""
 
     x: tuple
     gyro_bias: tuple
     accel_bias: tuple
     gyro_gm: tuple
     accel_gm: tuple
+    clock: tuple = (0.0, 0.0, 0.0)
 
 
 class FilterSnapshot(NamedTuple):
@@ -234,7 +314,8 @@ class ErrorStateFilter:
     config : FilterConfig
     t0 : float, time of the initial state (s).
     nav0 : NavState, the initial navigation state and prior bias means.
-    P0 : (21, 21) initial error covariance, positive definite.
+    P0 : (21, 21) initial error covariance of the paper's states, positive definite (or the
+        whole layout's, n x n); the clock states start from their prior sigmas.
     propagation : Propagation, measurement_model : MeasurementModel.
     record : keep a :class:`~.estimator.StepRecord` of every covariance step (for a smoother,
         :mod:`~.smoother`): the first is the initial state (``phi = I``, ``qd = 0``), so that
@@ -254,9 +335,12 @@ class ErrorStateFilter:
         self._scaled = self.model.scaled
         self._gm_taus = tuple(self.model.gm_tau.tolist())
         self._cov_interval = float(config.cov_interval)
-        P0 = np.array(P0, dtype=float)
-        if P0.shape != (N_STATES, N_STATES) or not np.all(np.isfinite(P0)):
-            raise ValueError("P0 must be a finite 21 x 21 matrix")
+        self.layout = self.model.layout
+        n = self.layout.size
+        P0 = _with_clock_prior(np.array(P0, dtype=float), config.clock, n)
+        if P0.shape != (n, n) or not np.all(np.isfinite(P0)):
+            raise ValueError(f"P0 must be a finite {N_STATES} x {N_STATES} (or {n} x {n}) "
+                             f"matrix")
         try:
             np.linalg.cholesky(0.5 * (P0 + P0.T))
         except np.linalg.LinAlgError:
@@ -270,6 +354,12 @@ class ErrorStateFilter:
         # the Gauss-Markov parts of the bias estimates (included in _bg, _ba)
         self._bg_gm = (0.0, 0.0, 0.0)
         self._ba_gm = (0.0, 0.0, 0.0)
+        clock = config.clock
+        self._clock = (0.0, 0.0, self.t) if clock is None else \
+            (float(clock.offset), float(clock.drift), self.t)
+        self._no_correction = np.zeros(n)
+        self._no_correction.flags.writeable = False
+        self._force = (0.0, 0.0, 0.0)       # mean compensated specific force of the interval
         self._decay = {}                    # IMU interval -> the six exp(-dt / tau)
         self._P = 0.5 * (P0 + P0.T)
         self._interval = NO_INTERVAL
@@ -279,8 +369,8 @@ class ErrorStateFilter:
         self._memory = GateMemory()
         self.record = None
         if record:
-            self.record = [StepRecord(self.t, np.eye(N_STATES), np.zeros((N_STATES, N_STATES)),
-                                      self._P, self._P, self.nav, _NO_CORRECTION)]
+            self.record = [StepRecord(self.t, np.eye(n), np.zeros((n, n)), self._P, self._P,
+                                      self.nav, self._no_correction)]
 
     # ------------------------------------------------------------------ state access
     @property
@@ -307,7 +397,20 @@ class ErrorStateFilter:
     @property
     def nominal(self) -> NominalState:
         """The nominal state and bias estimates as the filter keeps them."""
-        return NominalState(self._x, self._bg, self._ba, self._bg_gm, self._ba_gm)
+        return NominalState(self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._clock)
+
+    @property
+    def time_offset(self):
+        """The estimated residual IMU time offset at :attr:`t` (s; 0 without clock states):
+        a GNSS measurement of time ``t_g`` belongs at filter time ``t_g - time_offset``, the
+        state at filter time ``T`` is of GNSS time ``T + time_offset``."""
+        offset, drift, t_ref = self._clock
+        return offset + drift * (self.t - t_ref)
+
+    @property
+    def clock_drift(self):
+        """The estimated drift of that offset (s/s)."""
+        return self._clock[1]
 
     @property
     def interval_start(self):
@@ -322,13 +425,13 @@ class ErrorStateFilter:
         # taken at every IMU sample (the sequencer's history): references only
         n_rec = None if self.record is None else len(self.record)
         return FilterSnapshot(self.t, NominalState(self._x, self._bg, self._ba, self._bg_gm,
-                                                   self._ba_gm),
+                                                   self._ba_gm, self._clock),
                               self._P, self._interval, self._rate, self._interval_start,
                               self._memory, n_rec)
 
     def restore(self, snap: FilterSnapshot):
         self.t = snap.t
-        self._x, self._bg, self._ba, self._bg_gm, self._ba_gm = snap.nominal
+        self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._clock = snap.nominal
         self._P = snap.P
         self._interval = snap.interval
         self._rate = snap.rate
@@ -372,10 +475,11 @@ class ErrorStateFilter:
         interval = self._interval
         if interval.time <= 0.0:
             return
+        self._force = interval.means()[1]
         step = self.propagation.propagate(self, interval, self.record is not None)
         if self.record is not None:
             self.record.append(StepRecord(self.t, step.phi, step.qd, step.P, step.P,
-                                          self.nav, _NO_CORRECTION))
+                                          self.nav, self._no_correction))
         self._P = step.P
         self._interval = NO_INTERVAL
         self._interval_start = self._x
@@ -385,7 +489,7 @@ class ErrorStateFilter:
         as process noise of the step that ends here (recorded as such)."""
         self.propagate_covariance()
         a, w = self.config.gap_accel_std, self.config.gap_rate_std
-        q = np.zeros(N_STATES)
+        q = np.zeros(self.layout.size)
         q[ATT] = (0.5 * w * dt) ** 2
         q[VEL] = (a * dt) ** 2
         q[POS] = (0.5 * a * dt * dt) ** 2
@@ -416,9 +520,11 @@ class ErrorStateFilter:
     def linearization(self) -> Linearization:
         """The nominal state as the measurement models see it."""
         x = self._x
-        return Linearization(dcm_from_quat(x[0:4]).T, np.array(x[4:7]),
-                             np.array(x[7:10]), np.array(self._rate),
-                             self.model.gyro_scale_inv, np.array(self._bg))
+        mat_nb = dcm_from_quat(x[0:4]).T
+        llh, vel = np.array(x[4:7]), np.array(x[7:10])
+        return Linearization(mat_nb, llh, vel, np.array(self._rate), self.model.gyro_scale_inv,
+                             np.array(self._bg),
+                             earth.kinematic_acceleration(mat_nb @ self._force, llh, vel))
 
     def update(self, measurements):
         """Apply measurements stamped at :attr:`t` in one stacked correction; one
@@ -430,9 +536,15 @@ class ErrorStateFilter:
         model = self.measurement_model
         model.begin(self)
         try:
-            parts = [Linearized(m, *model.matrices(self, m, lin)) for m in ms]
+            parts = [self._linearized(m, model.matrices(self, m, lin), lin) for m in ms]
         finally:
             model.end(self)
+        gate = self.gate
+        scales = [gate.noise_scale(memory, p.m.kind) for p in parts]
+        raw_S = [None] * len(parts)
+        if any(k != 1.0 for k in scales):
+            raw_S = [p.H @ self._P @ p.H.T + p.R for p in parts]
+            parts = [p._replace(R=p.R * k) for p, k in zip(parts, scales)]
         P = self._P
         H_all = np.concatenate([p.H for p in parts])
         R_all = _block_diag([p.R for p in parts])
@@ -444,16 +556,17 @@ class ErrorStateFilter:
             blocks.append(S_all[blk, blk])
             nis.append(ekf.nis(blocks[-1], z))
             row += m.dof
-        gate = self.gate
         gated = [nis[i] > gate.threshold(m.dof) for i, m in enumerate(ms)]
-        outcomes = [KindOutcome(m.kind, "gated" if g else "applied", nis[i])
-                    for i, (m, g) in enumerate(zip(ms, gated))]
+        outcomes = [KindOutcome(m.kind, "gated" if g else "applied", nis[i], "", k)
+                    for i, (m, g, k) in enumerate(zip(ms, gated, scales))]
         if self.record is not None:
             last = self.record[-1]
             last.seen = last.seen + tuple(m.kind for m in ms)
         grown = ()
         if any(gated):
             gate.classify_jumps(memory, self.t, parts, gated, blocks)
+        gate.learn(memory, self.t, parts, nis, raw_S, scales)
+        if any(gated):
             P, gated, grown = gate.recover(memory, self.t, P, parts, gated, outcomes)
             PHt = S_all = None
         for (m, z, _, R), g in zip(parts, gated):
@@ -484,6 +597,21 @@ class ErrorStateFilter:
         if self.record is not None:
             self._record_update(P, P_new, dx, H_all, R_all, grown)
         return outcomes
+
+    def _linearized(self, m, matrices, lin):
+        """``(z, H, R)`` of ``m`` with ``H`` over the whole layout: the kind's columns of the
+        optional states (:meth:`~.measurements.Measurement.extra_columns`) after the 21."""
+        z, H, R = matrices
+        n = self.layout.size
+        if H.shape[1] < n:
+            full = np.zeros((H.shape[0], n))
+            full[:, :H.shape[1]] = H
+            for name, column in m.extra_columns(lin).items():
+                i = self.layout.index(name)
+                if i is not None:
+                    full[:, i] = column
+            H = full
+        return Linearized(m, z, H, R)
 
     def _record_update(self, p_used, p_new, dx, H, R, grown):
         """The update at :attr:`t` into the last record, which is at :attr:`t` (the update
@@ -523,6 +651,23 @@ class ErrorStateFilter:
         self._ba = tuple(b + (rw + gm) for b, rw, gm in zip(self._ba, dx[BA_RW], dx[BA_GM]))
         self._bg_gm = tuple(b + gm for b, gm in zip(self._bg_gm, dx[BG_GM]))
         self._ba_gm = tuple(b + gm for b, gm in zip(self._ba_gm, dx[BA_GM]))
+        offset_i = self.layout.index(TIME_OFFSET)
+        if offset_i is not None:
+            drift_i = self.layout.index(TIME_DRIFT)
+            self._clock = (self.time_offset + dx[offset_i], self._clock[1] + dx[drift_i],
+                           self.t)
+
+
+def _with_clock_prior(P0, clock, n):
+    """``P0`` of the paper's 21 states with the clock states' prior variances after them
+    (uncorrelated); a covariance of the whole layout as it is."""
+    if clock is None or P0.shape != (N_STATES, N_STATES):
+        return P0
+    out = np.zeros((n, n))
+    out[:N_STATES, :N_STATES] = P0
+    out[N_STATES, N_STATES] = clock.offset_std ** 2
+    out[N_STATES + 1, N_STATES + 1] = clock.drift_std ** 2
+    return out
 
 
 def _block_diag(mats):

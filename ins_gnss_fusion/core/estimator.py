@@ -61,6 +61,8 @@ class KindOutcome:
     status: str                 # 'applied', 'gated', 'forced', 'rejected'
     nis: float = float("nan")
     reason: str = ""
+    #: the factor the adaptive gate applied to the kind's measurement covariance (>= 1)
+    noise_scale: float = 1.0
 
 
 @dataclass
@@ -111,6 +113,10 @@ class Estimator(Protocol):
     @property
     def rate(self) -> tuple:
         """The compensated angular rate of the last IMU interval (rad/s, body)."""
+
+    @property
+    def time_offset(self) -> float:
+        """The estimated lag of the IMU's clock behind GNSS time (s; 0 when not estimated)."""
 
     @property
     def vel_n(self) -> Sequence[float]:

@@ -8,7 +8,21 @@ tau)^2`` over the time ``tau`` without an update): the filter re-anchors on the 
 instead of drifting away from it for good. A recovery so begun lasts ``gate_reset_time`` s,
 during which each refused measurement of the kind is forced in the same way. A refused GNSS
 position whose innovation *stepped* (the receiver jumped, :meth:`InnovationGate.classify_jumps`)
-is refused for up to ``jump_time`` s instead of being forced in.
+is refused for up to ``jump_time`` s instead of being forced in; a refused one whose step
+agrees with the receiver's own history (the INS drifted, not the receiver) is forced in at
+once, its position states inflated by the innovation: a fix is refused only when it
+contradicts both the INS and the receiver's own fixes.
+
+Adaptive noise: each kind that ``adapts`` (the GNSS kinds) keeps a running mean of its
+normalized innovation squared per degree of freedom, computed with its stated covariance,
+over ``adaptive_window`` s of its updates while the filter tracks it (not in the
+``gate_reset_time`` after an outage or a recovery, nor in a jump); its covariance is scaled
+by that mean when it exceeds 1 (at most ``adaptive_max``). This is covariance matching of
+the innovations (Mehra 1972; Mohamed and Schwarz 1999): one bounded factor per kind, never
+below the stated noise, so a receiver that states 1 cm and is off by 10 cm is weighted as a
+10 cm one instead of being refused fix after fix. (Sage-Husa's estimate of the whole ``R``
+can lose its positive definiteness on a few outliers, and variational Bayes iterates each
+update; neither is needed for a factor the diagnostics can show.)
 
 :class:`GateMemory` is what the gate remembers of each kind; it is part of a filter's
 snapshot, shared by reference, and copied before an update changes it.
@@ -19,12 +33,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import earth
+from . import earth, ekf
 
 #: a kind that does not re-anchor (``Measurement.reanchor``, a ZUPT) is forced in only by a
 #: run of refusals ``gate_reset_time`` long, once (the refusals after it start a new run);
 #: a pause longer than this (s) between two refusals starts a new run (a new standstill)
 STREAK_GAP = 1.0
+#: one innovation's NIS per degree of freedom counts at most this much in the running mean
+NIS_CLIP = 100.0
 
 
 class ChiSquareGate:
@@ -51,7 +67,9 @@ class GateMemory:
     ``last_applied``: stamp of its last applied update; ``forced``: stamp of the force that
     began a recovery; ``residual``: ``(z, R, measurement)`` of its last refused or post-fit
     residual; ``jumped``: stamp of the step that began a GNSS jump; ``refused``: ``(first,
-    last)`` stamps of its run of refusals.
+    last)`` stamps of its run of refusals; ``nis_mean``: ``(running mean of the NIS per
+    dof, stamp of its last sample, number of samples)``; ``consistent``: the kinds of the current stamp whose
+    refused step agrees with the receiver's own history.
     """
 
     last_applied: dict = field(default_factory=dict)
@@ -59,11 +77,13 @@ class GateMemory:
     residual: dict = field(default_factory=dict)
     jumped: dict = field(default_factory=dict)
     refused: dict = field(default_factory=dict)
+    nis_mean: dict = field(default_factory=dict)
+    consistent: set = field(default_factory=set)
 
     def copy(self):
         """A copy whose dicts can be changed without touching this one's."""
         return GateMemory(dict(self.last_applied), dict(self.forced), dict(self.residual),
-                          dict(self.jumped), dict(self.refused))
+                          dict(self.jumped), dict(self.refused), dict(self.nis_mean), set())
 
 
 class Recovery(NamedTuple):
@@ -94,6 +114,33 @@ class InnovationGate:
     def threshold(self, dof):
         return self.chi2.threshold(dof)
 
+    def noise_scale(self, memory: GateMemory, kind):
+        """The factor on the covariance of ``kind`` (1 when it does not adapt)."""
+        if self.config.adaptive_window <= 0.0 or kind not in memory.nis_mean:
+            return 1.0
+        return min(max(memory.nis_mean[kind][0], 1.0), self.config.adaptive_max)
+
+    def learn(self, memory: GateMemory, t, parts, nis, raw_S, scales):
+        """Each adapting kind's running mean of its NIS per dof with its stated covariance
+        (``raw_S``: the innovation covariances without the scale, None where it is 1)."""
+        tau = self.config.adaptive_window
+        if tau <= 0.0:
+            return
+        reset = self.config.gate_reset_time
+        for p, value, S in zip(parts, nis, raw_S):
+            m = p.m
+            last = memory.last_applied.get(m.kind)
+            if (not m.adapts or m.kind in memory.jumped or last is None or t - last > reset
+                    or t - memory.forced.get(m.kind, -math.inf) < reset):
+                continue        # not tracking the sensor: what it shows is the INS's drift
+            if S is not None:
+                value = ekf.nis(S, p.z)
+            sample = min(value / m.dof, NIS_CLIP)
+            mean, t_prev, count = memory.nis_mean.get(m.kind, (1.0, t, 0))
+            # a running mean of the samples until the window has filled, then exponential
+            w = max(1.0 - math.exp(-max(t - t_prev, 0.0) / tau), 1.0 / (count + 1))
+            memory.nis_mean[m.kind] = (mean + w * (sample - mean), t, count + 1)
+
     def classify_jumps(self, memory: GateMemory, t, parts, gated, blocks):
         """Whether a refused GNSS position is a jump of the receiver (held off) rather
         than a drift of the INS (re-anchored); sets ``memory.jumped``.
@@ -108,9 +155,12 @@ class InnovationGate:
         (position and velocity both off say the INS moved). A step under ``jump_min`` is
         never a jump, nor is the first refusal after ``gate_reset_time`` without an applied
         update of the kind (after an outage the INS has drifted: re-anchor on it)."""
+        memory.consistent = set()
         if sum(1 for (m, *_), g in zip(parts, gated) if g and m.recover) > 1:
             for m, *_ in parts:
                 memory.jumped.pop(m.kind, None)      # it was the INS after all
+                if m.can_jump and m.kind in memory.residual:
+                    memory.consistent.add(m.kind)
             return
         reset = self.config.gate_reset_time
         for (m, z, _, R), g, S in zip(parts, gated, blocks):
@@ -123,6 +173,8 @@ class InnovationGate:
             if float(step @ step) > self.config.jump_min ** 2 and \
                     float(step @ np.linalg.solve(cov, step)) > self.threshold(m.dof):
                 memory.jumped[m.kind] = t
+            else:
+                memory.consistent.add(m.kind)        # the receiver agrees with itself
 
     @staticmethod
     def _step(memory, m, z, S, parts):
@@ -170,16 +222,17 @@ class InnovationGate:
                     continue
                 del memory.jumped[m.kind]
                 held_off = True                 # refused long enough: re-anchor now
-            if t - since < reset and not (recovering or held_off):
+            believed = self.config.believe_receiver and m.kind in memory.consistent
+            if t - since < reset and not (recovering or held_off or believed):
                 continue
-            if not recovering:
+            if not (recovering or believed):
                 memory.forced[m.kind] = t
             if inflated is None:
                 inflated = P.copy()
             e = np.zeros(n)
             if m.states is not None:
                 e[m.states] += z * z
-            if m.rate_states is not None:
+            if m.rate_states is not None and not (believed and t - since < reset):
                 # the error grew over the time without an update: its rate is unknown too
                 tau = max(t - since, 1e-3)
                 e[m.rate_states] += (z / tau) ** 2

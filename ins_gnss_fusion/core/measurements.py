@@ -23,7 +23,7 @@ from scipy.linalg.lapack import dpotrf
 
 from . import earth
 from .attitude import cross3, skew
-from .state import ATT, BG_GM, BG_RW, N_STATES, POS, VEL
+from .state import ATT, BG_GM, BG_RW, N_STATES, POS, TIME_OFFSET, VEL
 
 #: heights beyond this are refused as implausible (m)
 MAX_HEIGHT = 1e5
@@ -83,7 +83,8 @@ class Linearization:
 
     ``mat_nb`` C_b^n, ``llh`` (rad, rad, m), ``vel_n`` NED m/s, ``omega_ib_b`` the compensated
     rate of the last IMU interval (rad/s), ``gyro_scale_inv`` ``(I + S_g)^-1``, ``gyro_bias``
-    the total gyro bias estimate (rad/s, FRD).
+    the total gyro bias estimate (rad/s, FRD), ``accel_n`` the NED acceleration of the last
+    covariance interval (m/s^2).
     """
 
     mat_nb: np.ndarray
@@ -92,6 +93,7 @@ class Linearization:
     omega_ib_b: np.ndarray
     gyro_scale_inv: np.ndarray
     gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,9 @@ class Measurement:
     #: GNSS position), with ``vel_n`` (m/s NED) and ``cov_ned``, against which the jump test
     #: holds the step between two of its fixes (the receiver against itself), or None
     rate_witness: ClassVar[str | None] = None
+    #: whether the gate scales the kind's covariance by its running NIS (a sensor whose
+    #: stated noise may be too small: the GNSS kinds), :mod:`~.gate`
+    adapts: ClassVar[bool] = False
     t: float
 
     def validate(self) -> str:
@@ -168,6 +173,11 @@ class Measurement:
     def matrices(self, lin: Linearization):
         """``(z, H, R)`` at ``lin``: (dof,), (dof, 21), (dof, dof)."""
         raise NotImplementedError
+
+    def extra_columns(self, lin: Linearization) -> dict:
+        """The columns of ``H`` of the optional states the kind depends on (name -> (dof,)
+        array; :mod:`~.state`), at ``lin``. None by default."""
+        return {}
 
     def innovations(self, points: LinearizationPoints):
         """``z`` at each of the n points, (dof, n): the first element of :meth:`matrices`
@@ -209,6 +219,7 @@ class GnssPosition(Measurement):
 
     kind: ClassVar[str] = "gnss_pos"
     dof: ClassVar[int] = 3
+    adapts: ClassVar[bool] = True
     states: ClassVar[slice] = POS
     rate_states: ClassVar[slice] = VEL
     can_jump: ClassVar[bool] = True
@@ -232,6 +243,11 @@ class GnssPosition(Measurement):
     def matrices(self, lin):
         return gnss_position(self.llh, lin.llh, lin.mat_nb, self.lever_arm_b, self.cov_ned)
 
+    def extra_columns(self, lin):
+        # a fix of GNSS time t_g applied at filter time t_g - offset: an offset error e
+        # leaves the state e later than the fix, the antenna -v e from it
+        return {TIME_OFFSET: -_antenna_velocity_at(lin, self.lever_arm_b)}
+
     def innovations(self, points):
         antenna = antenna_llh(points.llh, points.mat_nb, self.lever_arm_b)
         return earth.llh_delta_to_ned(np.asarray(self.llh, dtype=float)[None, :], antenna).T
@@ -244,6 +260,7 @@ class GnssVelocity(Measurement):
 
     kind: ClassVar[str] = "gnss_vel"
     dof: ClassVar[int] = 3
+    adapts: ClassVar[bool] = True
     states: ClassVar[slice] = VEL
     t: float
     vel_n: np.ndarray
@@ -262,6 +279,9 @@ class GnssVelocity(Measurement):
         return gnss_velocity(self.vel_n, vel, lin.mat_nb, omega_nb, self.lever_arm_b,
                              self.cov_ned, lin.gyro_scale_inv, w_in_b)
 
+    def extra_columns(self, lin):
+        return {TIME_OFFSET: -np.asarray(lin.accel_n, dtype=float)}
+
     def innovations(self, points):
         llh, vel, c = points.llh, points.vel_n, points.mat_nb
         w_in = earth.rate_ie_n(llh[:, 0]) + earth.rate_en_n(llh[:, 0], llh[:, 2], vel)
@@ -270,3 +290,11 @@ class GnssVelocity(Measurement):
                               np.asarray(self.lever_arm_b, dtype=float))
         antenna = vel + np.einsum("nij,nj->ni", c, lever_rate)
         return (np.asarray(self.vel_n, dtype=float)[None, :] - antenna).T
+
+
+def _antenna_velocity_at(lin, lever_arm_b):
+    """The NED velocity of the antenna at ``lever_arm_b`` at the state ``lin``."""
+    llh, vel = lin.llh, lin.vel_n
+    w_in = earth.rate_ie_n(llh[0]) + earth.rate_en_n(llh[0], llh[2], vel)
+    omega_nb = lin.omega_ib_b - lin.mat_nb.T @ w_in
+    return antenna_velocity(vel, lin.mat_nb, omega_nb, lever_arm_b)

@@ -188,8 +188,12 @@ class TimeOrderedFilter:
         out, self._pending = self._pending, []
         return out
 
-    def push(self, m) -> UpdateResult:
-        """One measurement: applied now, held until the IMU reaches it, or refused."""
+    def push(self, m, arrived_late=None) -> UpdateResult:
+        """One measurement: applied now, held until the IMU reaches it, or refused.
+
+        ``arrived_late``: whether it counts as late when it is older than the estimator
+        (default: when it is; the caller that moved it back in time says whether it came
+        late before it was moved)."""
         reason = m.validate()
         if reason:
             return self._reject(m, reason)
@@ -206,7 +210,7 @@ class TimeOrderedFilter:
             return self._reject(m, "duplicate stamp")
         if m.t == est_t and not (self._seen and self._seen[-1][0][0].t == est_t):
             return self._apply_recorded([m])[0]
-        return self._rewind(m)
+        return self._rewind(m, m.t < est_t if arrived_late is None else arrived_late)
 
     # ------------------------------------------------------------------ internals
     def _trim(self, horizon):
@@ -222,8 +226,9 @@ class TimeOrderedFilter:
         while seen and seen[0][0][0].t <= oldest:
             seen.popleft()
 
-    def _rewind(self, m):
-        """A late measurement: back to the interval (t_prev, t_k] that contains it."""
+    def _rewind(self, m, late=True):
+        """A late measurement: back to the interval (t_prev, t_k] that contains it
+        (counted as late when ``late``)."""
         hist = self._hist
         j = None
         for i in range(len(hist) - 1, -1, -1):
@@ -232,7 +237,7 @@ class TimeOrderedFilter:
                 break
         if j is None:
             return self._reject(m, "older than the kept IMU history")
-        if m.t < self.estimator.t:     # (at the current stamp it joins that stamp's update)
+        if late:                       # (at the current stamp it joins that stamp's update)
             self.stats.count("late", m.kind)
         replay = list(hist)[j:]
         for _ in range(len(hist) - j):

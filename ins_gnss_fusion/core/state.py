@@ -52,3 +52,46 @@ STATE_NAMES = tuple(
                         ("bg_gm", "xyz"), ("ba_rw", "xyz"), ("ba_gm", "xyz"))
     for axis in axes
 )
+
+
+# ---------------------------------------------------------------------------------- beyond
+#: Optional states after the paper's 21, by name, in this order when present:
+#: ``time_offset`` (s), the error of the estimated lag of the IMU's clock behind the GNSS
+#: time (the true time of an IMU sample is its stamp plus ``imu.time_offset`` plus this
+#: lag), and ``time_drift`` (s/s), the error of that lag's rate (the IMU clock's drift).
+TIME_OFFSET = "time_offset"
+TIME_DRIFT = "time_drift"
+EXTRA_STATES = (TIME_OFFSET, TIME_DRIFT)
+
+
+class StateLayout:
+    """The error state of one filter: the paper's 21 states, then the optional ones named
+    in ``extras`` (a subsequence of :data:`EXTRA_STATES`)."""
+
+    def __init__(self, extras=()):
+        extras = tuple(extras)
+        order = [EXTRA_STATES.index(e) for e in extras if e in EXTRA_STATES]
+        if len(order) != len(extras) or order != sorted(set(order)):
+            raise ValueError(f"extra states {extras} must be distinct names of "
+                             f"{EXTRA_STATES}, in that order")
+        self.extras = extras
+        self.size = N_STATES + len(extras)
+        self._index = {name: N_STATES + i for i, name in enumerate(extras)}
+        self.names = STATE_NAMES + extras
+
+    def index(self, name):
+        """The index of the optional state ``name``, or None when this layout has none."""
+        return self._index.get(name)
+
+    def __eq__(self, other):
+        return isinstance(other, StateLayout) and other.extras == self.extras
+
+    def __hash__(self):
+        return hash(self.extras)
+
+    def __repr__(self):
+        return f"StateLayout({self.extras!r})"
+
+
+#: the paper's layout: the 21 states, nothing else
+PAPER_LAYOUT = StateLayout()

@@ -80,7 +80,7 @@ from .attitude import dcm_from_quat
 from .error_state import MAX_COV_STEP, CovarianceStep, ErrorStateFilter, FilterConfig
 from .measurements import LinearizationPoints
 from .mechanization import step_points
-from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
+from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, TIME_DRIFT, TIME_OFFSET, VEL
 
 #: number of linearization coordinates: dq, dr, dv and the total gyro bias error
 N_LIN = 12
@@ -200,14 +200,15 @@ class CubaturePropagation:
 
 
 def _propagate_points(model, x0, D0, w, f, T, gm_mean, gm_end):
-    """The error points ``D0`` (21, m) drawn at ``x0`` carried over ``T`` by the
+    """The error points ``D0`` (n, m) drawn at ``x0`` carried over ``T`` by the
     mechanization with the mean rate ``w`` and force ``f`` (in sub-steps of at most
     MAX_COV_STEP), each point compensated by its own bias errors (their Gauss-Markov parts
-    with the factors ``gm_mean`` over the interval, ``gm_end`` at its end)."""
-    Dc = np.hstack([np.zeros((N_STATES, 1)), D0])           # the centre goes along
+    with the factors ``gm_mean`` over the interval, ``gm_end`` at its end); the clock
+    states, linear, by their own model (the offset integrates the drift)."""
+    Dc = np.hstack([np.zeros((D0.shape[0], 1)), D0])        # the centre goes along
     factor = np.ones(N_STATES)
     factor[BG_GM], factor[BA_GM] = gm_mean[0:3], gm_mean[3:6]
-    bias = (_BIAS_SUM * factor) @ Dc                        # (6, m + 1) gyro, accel
+    bias = (_BIAS_SUM * factor) @ Dc[:N_STATES]             # (6, m + 1) gyro, accel
     if model.scaled:
         scale_inv = np.zeros((6, 6))
         scale_inv[0:3, 0:3], scale_inv[3:6, 3:6] = model.gyro_scale_inv, model.accel_scale_inv
@@ -218,8 +219,12 @@ def _propagate_points(model, x0, D0, w, f, T, gm_mean, gm_end):
     for _ in range(n):
         states = step_points(states, inputs[0:3], inputs[3:6], T / n)
     factor[BG_GM], factor[BA_GM] = gm_end[0:3], gm_end[3:6]
-    D1 = D0 * factor[:, None]                  # the bias errors: their linear model
+    D1 = D0.copy()
+    D1[:N_STATES] *= factor[:, None]           # the bias errors: their linear model
     D1[0:9] = local_errors(states)[:, 1:]
+    offset, drift = model.layout.index(TIME_OFFSET), model.layout.index(TIME_DRIFT)
+    if offset is not None:
+        D1[offset] = D0[offset] + T * D0[drift]
     return D1
 
 
@@ -248,7 +253,8 @@ class CubatureModel:
         key = tuple(support)
         points = self._points if self._points is not None else {}
         if key not in points:
-            P_ss = (LIN_MAP @ filt.covariance @ LIN_MAP.T)[np.ix_(support, support)]
+            P21 = filt.covariance[:N_STATES, :N_STATES]
+            P_ss = (LIN_MAP @ P21 @ LIN_MAP.T)[np.ix_(support, support)]
             Y_s, _ = cubature_points(P_ss)
             Y = np.zeros((N_LIN, Y_s.shape[1]))
             Y[support] = Y_s
