@@ -1,5 +1,6 @@
-"""The application floor: what the commands do, below the command line and above the ROS
-edge, the data and the analysis.
+"""The application floor: what the commands do, below the command line.
+
+It lies below the command line and above the ROS edge, the data and the analysis.
 
 One home for the offline run (:mod:`.offline`): a source (the Turin dataset, a bag) becomes
 the inputs of the fusion engine (:mod:`.turin_run`, :mod:`.bag_run`, the GNSS measurements

@@ -1,5 +1,7 @@
-"""A bag's offline run and its scores: the node's parameters of a replay, the offline
-rebuild the graph must reproduce, and the report against the bag's own GNSS and truth.
+"""A bag's offline run and its scores.
+
+The node's parameters of a replay, the offline rebuild the graph must reproduce, and the
+report against the bag's own GNSS and truth.
 
 ``replay``, ``evaluate --bag`` and ``batch`` share these: the node's parameters for a bag
 (:func:`replay_values`: the Turin profile for a Turin bag, the user's files, the replay's
@@ -28,8 +30,10 @@ from .turin_run import reference_state
 
 
 def node_parameters(truth0, t_first_imu, user_values, output_rate):
-    """The fusion node's parameters for a replay: the user's, plus the initial state
-    (``truth0`` = (llh, vel_n, quat) at ``t_first_imu``; None: ``initial_state.mode: auto``)."""
+    """The fusion node's parameters for a replay: the user's, plus the initial state.
+
+    ``truth0`` = (llh, vel_n, quat) at ``t_first_imu``; None: ``initial_state.mode: auto``.
+    """
     values = replay_settings(user_values, output_rate)
     if truth0 is None:
         values["initial_state.mode"] = "auto"
@@ -50,8 +54,10 @@ def node_parameters(truth0, t_first_imu, user_values, output_rate):
 
 
 def replay_settings(user_values, output_rate):
-    """The user's values with what a lossless replay needs of the node (rate, window,
-    queues, history, reliable inputs)."""
+    """The user's values with what a lossless replay needs of the node.
+
+    That is the rate, window, queues, history, reliable inputs.
+    """
     values = dict(user_values)
     values.update({
         "output_rate": float(output_rate),
@@ -68,20 +74,25 @@ def replay_settings(user_values, output_rate):
 
 
 def is_turin_bag(arrays):
-    """Whether the bag is the Turin dataset converted by ``convert`` (its custom data says so:
-    written by ``convert_dataset``; a vehicle profile along the Turin trajectory is not)."""
+    """Whether the bag is the Turin dataset converted by ``convert``.
+
+    Its custom data says so: written by ``convert_dataset``; a vehicle profile along the Turin
+    trajectory is not.
+    """
     custom = arrays.get("custom") or {}
     return "ins_gnss_fusion.dataset" in custom and \
         str(custom.get("ins_gnss_fusion.created_by", "")).endswith("convert_dataset")
 
 
 def truth_state_at(truth, t, sampled=True):
-    """(llh, vel_n, quat) of the bag's truth at ``t``: with ``sampled``, the truth's own sample
-    when it has one at ``t`` (the trajectory a synthesized IMU was made from); else the state
-    ``run`` starts from, the cubic spline of
+    """(llh, vel_n, quat) of the bag's truth at ``t``.
+
+    With ``sampled``, the truth's own sample when it has one at ``t`` (the trajectory a
+    synthesized IMU was made from); else the state ``run`` starts from, the cubic spline of
     :func:`ins_gnss_fusion.app.turin_run.reference_state` through the truth's epochs (a 1 Hz
     reference, whose own velocity ``run`` does not use): so ``replay --init truth`` starts
-    where ``run`` does."""
+    where ``run`` does.
+    """
     from types import SimpleNamespace
     k = int(np.argmin(np.abs(truth["t"] - t)))
     if sampled and abs(truth["t"][k] - t) < 1e-9:
@@ -94,11 +105,13 @@ def truth_state_at(truth, t, sampled=True):
 
 
 def replay_values(arrays, params_file, init, output_rate, mount=None):
-    """The node's parameters for a replay of ``arrays`` (read_bag_arrays) with ``init``
-    'truth' or 'auto': the Turin profile for a Turin bag, the user's file, the replay's
-    settings and, for 'truth', the initial state; ``mount`` (rad, the bag's ``/tf_static``,
-    :func:`~ins_gnss_fusion.data.bag_read.static_mount`) is ``imu.mount_rpy`` unless the
-    user's file gives it. ValueError for a bad choice or value."""
+    """The node's parameters for a replay of ``arrays``, ``init`` 'truth' or 'auto'.
+
+    ``arrays`` as read_bag_arrays gives them. The Turin profile for a Turin bag, the user's
+    file, the replay's settings and, for 'truth', the initial state; ``mount`` (rad, the bag's
+    ``/tf_static``, :func:`~ins_gnss_fusion.data.bag_read.static_mount`) is ``imu.mount_rpy``
+    unless the user's file gives it. ValueError for a bad choice or value.
+    """
     user = dict(turin_parameters()) if is_turin_bag(arrays) else {}
     user.update(load_layered(params_file) if params_file else {})
     t_first = float(arrays["imu"]["t"][0])
@@ -124,12 +137,13 @@ def replay_values(arrays, params_file, init, output_rate, mount=None):
 
 
 def bag_inputs(arrays, values, schedule, t_first):
-    """The offline inputs of a bag's ``arrays`` with the node's parameter ``values``: with
-    ``initial_state.mode: parameters`` the filter starts at ``t_first`` from the stated
-    state; with ``auto`` the engine initializes itself from the same samples as the node.
-    A fix the node would refuse is left out here too, and a fix or velocity without
-    covariance gets the configured one, as at the node's edge
-    (:func:`~.measurements.gnss_measurements`)."""
+    """The offline inputs of a bag's ``arrays`` with the node's parameter ``values``.
+
+    With ``initial_state.mode: parameters`` the filter starts at ``t_first`` from the stated
+    state; with ``auto`` the engine initializes itself from the same samples as the node. A
+    fix the node would refuse is left out here too, and a fix or velocity without covariance
+    gets the configured one, as at the node's edge (:func:`~.measurements.gnss_measurements`).
+    """
     params = config.validate(values)
     imu = arrays["imu"]
     start = None
@@ -141,9 +155,11 @@ def bag_inputs(arrays, values, schedule, t_first):
 
 
 def rebuild(arrays, values, schedule, t_first, output_rate, *, record=False, on_update=None):
-    """The offline run of a bag (:func:`bag_inputs`), the one a replay must reproduce:
-    its :class:`~.offline.RunResult`, ``gnss_on`` as the replay's rows have it
-    (:func:`gnss_on_rows` of the bag's fixes outside the outages)."""
+    """The offline run of a bag (:func:`bag_inputs`), the one a replay must reproduce.
+
+    Returns its :class:`~.offline.RunResult`, ``gnss_on`` as the replay's rows have it
+    (:func:`gnss_on_rows` of the bag's fixes outside the outages).
+    """
     result = run_offline(bag_inputs(arrays, values, schedule, t_first), output_rate,
                          record=record, on_update=on_update)
     sol = result.solution
@@ -155,8 +171,11 @@ def rebuild(arrays, values, schedule, t_first, output_rate, *, record=False, on_
 
 
 def outages_not_aided(sol, schedule, t_first):
-    """``sol`` with ``gnss_on`` 0 inside the scheduled outages, as in ``run``: not GNSS-aided
-    even in the second after the outage's last fix (in place; returns ``sol``)."""
+    """``sol`` with ``gnss_on`` 0 inside the scheduled outages, as in ``run``.
+
+    Not GNSS-aided even in the second after the outage's last fix (in place; returns
+    ``sol``).
+    """
     if len(schedule) and len(sol["t"]):
         sol["gnss_on"] = np.where(schedule.in_outage(sol["t"], t_first), 0.0, sol["gnss_on"])
     return sol
@@ -183,9 +202,11 @@ def compare_solutions(replayed, offline):
 
 
 def recorded_stamps(bag, topic):
-    """Header stamps (s, sorted) of the messages of ``topic`` in a bag, read straight from
-    the CDR bytes (:func:`ins_gnss_fusion.data.cdr.header_stamp`; deserialized when not
-    plain CDR)."""
+    """Header stamps (s, sorted) of the messages of ``topic`` in a bag.
+
+    Read straight from the CDR bytes (:func:`ins_gnss_fusion.data.cdr.header_stamp`;
+    deserialized when not plain CDR).
+    """
     out = []
     for _, msgtype, _, data in iter_bag(bag, topics=[topic]):
         stamp = header_stamp(data)
@@ -197,16 +218,20 @@ def recorded_stamps(bag, topic):
 
 
 def graph_gnss_on(sol, output_bag, schedule, t_first):
-    """``gnss_on`` of the graph's rows (:func:`gnss_on_rows` of the fixes the injector let
-    through, as recorded)."""
+    """``gnss_on`` of the graph's rows.
+
+    :func:`gnss_on_rows` of the fixes the injector let through, as recorded.
+    """
     sol["gnss_on"] = gnss_on_rows(sol["t"], recorded_stamps(output_bag, "/gnss/fix"),
                                   schedule, t_first)
 
 
 def gnss_on_rows(row_t, fix_t, schedule, t_first):
-    """1 for a row GNSS-aided, as in run: a fix stamped within GNSS_ON_WINDOW before it,
-    and the row not inside a scheduled outage; 0 else. ``fix_t`` sorted, GNSS time (the
-    rows' time)."""
+    """1 for a row GNSS-aided, as in run; 0 else.
+
+    GNSS-aided: a fix stamped within GNSS_ON_WINDOW before it, and the row not inside a
+    scheduled outage. ``fix_t`` sorted, GNSS time (the rows' time).
+    """
     row_t = np.asarray(row_t, dtype=float)
     fix_t = np.asarray(fix_t, dtype=float)
     if not len(fix_t):
@@ -220,9 +245,11 @@ def gnss_on_rows(row_t, fix_t, schedule, t_first):
 
 
 def bag_metrics(sol, arrays, schedule, t_first, lever_arm_b, nis=None):
-    """The metrics of ``sol`` against a bag's own GNSS (with the ``nis`` series of the
-    updates, :class:`~.offline.InnovationLog`), and under ``truth`` against its truth when
-    it has one."""
+    """The metrics of ``sol`` against a bag's own GNSS, and against its truth.
+
+    With the ``nis`` series of the updates (:class:`~.offline.InnovationLog`); under
+    ``truth`` the scores against its truth when it has one.
+    """
     metrics = evaluate_against_gnss(sol, arrays["gnss"], schedule if len(schedule) else None,
                                     t_first, lever_arm_b, nis)
     if arrays["truth"]:
@@ -232,9 +259,11 @@ def bag_metrics(sol, arrays, schedule, t_first, lever_arm_b, nis=None):
 
 def bag_report(out, sol, arrays, schedule, t_first, lever_arm_b, meta, nis=None,
                figures=True):
-    """report.md, metrics.json and (with ``figures``) the figures of ``sol`` against a bag's
-    own GNSS, and against its truth when it has one (replay, evaluate --bag, batch).
-    Returns the metrics."""
+    """report.md, metrics.json and figures of ``sol`` against a bag's GNSS and truth.
+
+    The figures with ``figures``; against its own GNSS, and against its truth when it has
+    one (replay, evaluate --bag, batch). Returns the metrics.
+    """
     from ..analysis.gnss_figures import gnss_figures
     from ..analysis.gnss_report import write_gnss_report
     metrics = bag_metrics(sol, arrays, schedule, t_first, lever_arm_b, nis)

@@ -1,14 +1,15 @@
-"""``ins-gnss-fusion batch``: every (bag, parameter set) pair offline, on Dask distributed.
+"""``ins-gnss-fusion batch``: every (bag, parameter set) pair offline, on Dask.
 
-Each pair is the replay's offline run of the bag (no ROS graph): the node's parameters of
-:func:`ins_gnss_fusion.replay.replay_values` (the Turin profile for a Turin bag, the user's
-file, the initial state from the bag's truth or ``auto``, the mount of its ``/tf_static``),
-the bag's GNSS as measurements (:func:`ins_gnss_fusion.replay.bag_measurements`) and the
-one driver of the package (:func:`ins_gnss_fusion.pipeline.run_engine`), through the
-replay's own :func:`ins_gnss_fusion.replay.offline_run`; so its solution is the one
-:func:`ins_gnss_fusion.replay.offline_solution` gives, with the innovation of every update
-kept for the NIS. It is scored like ``replay`` and ``evaluate --bag`` score a user's
-bag: against the bag's own GNSS, and against its truth when it has one. Each pair writes
+The pairs run on Dask distributed. Each pair is the replay's offline run of the bag (no ROS
+graph): the node's parameters of :func:`ins_gnss_fusion.app.bag_run.replay_values` (the Turin
+profile for a Turin bag, the user's file, the initial state from the bag's truth or ``auto``,
+the mount of its ``/tf_static``), the bag's GNSS as measurements
+(:func:`ins_gnss_fusion.app.measurements.gnss_measurements`) and the one driver of the
+package (:func:`ins_gnss_fusion.app.offline.run_offline`), through the replay's own offline
+rebuild :func:`ins_gnss_fusion.app.bag_run.rebuild`; so its solution is the one the replay's
+rebuild gives, with the innovation of every update kept for the NIS. It is scored like
+``replay`` and ``evaluate --bag`` score a user's bag: against the bag's own GNSS, and against
+its truth when it has one. Each pair writes
 ``DIR/<bag>__<params>/``: ``solution.csv``, ``solution.meta.json``, ``report.md``,
 ``metrics.json`` (and the figures with ``--figures``), then ``done.json`` last: the marker
 that a rerun skips (unless ``--force``, or the bag, the parameters, the outages or the
@@ -99,8 +100,10 @@ def _read_bag(pair):
 
 
 def solve_pair(pair, out):
-    """Run one pair into ``out`` (solution, report, metrics); returns metrics.json's
-    content."""
+    """Run one pair into ``out`` (solution, report, metrics).
+
+    Returns metrics.json's content.
+    """
     t_start = time.perf_counter()
     arrays = _read_bag(pair)
     init = pair.init or ("truth" if arrays["truth"] else "auto")
@@ -142,11 +145,13 @@ def _mean(values):
 
 
 def summary_row(doc):
-    """The summary's figures of one pair from its metrics.json content ``doc``: GNSS-on
-    residual RMS against the fixes, drift from the withheld fixes at each outage's end
-    (mean over the outages), GNSS-on error RMS and E_XYZ a(T_OFF) against the truth (when
-    the bag has one), NIS per GNSS kind (mean over dof, fraction in the per-update 95 %
-    band), GNSS updates refused by the gate. None where a figure does not apply."""
+    """The summary's figures of one pair from its metrics.json content ``doc``.
+
+    GNSS-on residual RMS against the fixes, drift from the withheld fixes at each outage's end
+    (mean over the outages), GNSS-on error RMS and E_XYZ a(T_OFF) against the truth (when the
+    bag has one), NIS per GNSS kind (mean over dof, fraction in the per-update 95 % band),
+    GNSS updates refused by the gate. None where a figure does not apply.
+    """
     res = doc.get("position_residuals") or {}
     drift = doc.get("outage_drift") or {}
     truth = doc.get("truth") or {}
@@ -182,8 +187,11 @@ def _clear_pair(out):
 
 
 def run_pair(pair):
-    """The task of one pair (on a worker): run it into its folder and return its summary
-    row, ``status`` 'ok' or 'error' (with ``error``, the traceback in ``error.txt``)."""
+    """The task of one pair (on a worker): run it into its folder, return its row.
+
+    The row's ``status`` is 'ok' or 'error' (with ``error``, the traceback in
+    ``error.txt``).
+    """
     out = Path(pair.out)
     t0, c0 = time.perf_counter(), time.process_time()
     head = {"bag": pair.bag_name, "params": pair.params_name, "pair": pair.name}
@@ -223,9 +231,11 @@ def done_row(pair):
 
 # ----------------------------------------------------------------------------- the pairs
 def find_bags(specs):
-    """Bag directories (absolute, in the order given, each once) of the command line: a
-    bag (a directory with metadata.yaml), a directory holding bags (found at any depth), or
-    a glob of either. ValueError naming what matches no bag."""
+    """Bag directories (absolute, in the order given, each once) of the command line.
+
+    Each spec is a bag (a directory with metadata.yaml), a directory holding bags (found at
+    any depth), or a glob of either. ValueError naming what matches no bag.
+    """
     bags = []
     for spec in specs:
         is_glob = any(ch in spec for ch in "*?[")
@@ -261,9 +271,11 @@ def _digest(*parts):
 
 def make_pairs(bags, params_specs, outages, out, init=None, topics=TOPICS, output_rate=10.0,
                figures=False):
-    """Every (bag, parameter set) pair, bags first; a parameter set (a file, or layered
-    files, :func:`~.parameters.params_paths`) is named by the stem of its last file
-    (``default``: no file, the bag's own profile)."""
+    """Every (bag, parameter set) pair, bags first.
+
+    A parameter set (a file, or layered files, :func:`~.parameters.params_paths`) is named by
+    the stem of its last file (``default``: no file, the bag's own profile).
+    """
     sets = [[str(Path(f).resolve()) for f in params_paths(spec)] for spec in params_specs]
     sets = sets or [[]]
     pnames = _unique_names([Path(files[-1]).stem if files else DEFAULT_PARAMS
@@ -305,8 +317,10 @@ class ProgressLine:
 
 
 def local_cluster(workers):
-    """A LocalCluster of ``workers`` processes of one thread each, listening on 127.0.0.1
-    only, without a dashboard."""
+    """A LocalCluster of ``workers`` processes of one thread each.
+
+    It listens on 127.0.0.1 only, without a dashboard.
+    """
     import warnings
     from dask.distributed import LocalCluster
     with warnings.catch_warnings():
@@ -318,14 +332,18 @@ def local_cluster(workers):
 
 
 def _import_on_worker():
-    """Import what a pair needs (numpy, scipy, matplotlib, rosbags: seconds) before the first
-    task, so that its run time is its own."""
+    """Import what a pair needs before the first task, so that its run time is its own.
+
+    That is numpy, scipy, matplotlib, rosbags: seconds.
+    """
     from ..analysis import gnss_figures, gnss_report  # noqa: F401 (imported to warm up)
 
 
 def run_on(client, pairs, progress=None):
-    """Run ``pairs`` on the Dask ``client``; returns their rows in the order of ``pairs``.
-    A task that fails (its worker died, the cluster lost it) is a row with its error."""
+    """Run ``pairs`` on the Dask ``client``; their rows in the order of ``pairs``.
+
+    A task that fails (its worker died, the cluster lost it) is a row with its error.
+    """
     from dask.distributed import as_completed
     # (a task on each worker, not client.run: that would block the worker's event loop)
     client.gather([client.submit(_import_on_worker, workers=[w], allow_other_workers=False,
@@ -349,11 +367,13 @@ def run_on(client, pairs, progress=None):
 
 
 def check_topics(bags, topics):
-    """ValueError when one topic is given two roles, or when no bag that can be opened has
-    the IMU topic and one of the GNSS topics, of their types (a topic named wrong for the
-    whole batch; the bags' metadata only, before any pair starts). A bag that cannot be
-    opened, or one without them among others that have them, fails alone as its pairs
-    run."""
+    """ValueError for a topic of two roles, or one no bag that can be opened has.
+
+    That is, when one topic is given two roles, or when no bag that can be opened has the IMU
+    topic and one of the GNSS topics, of their types (a topic named wrong for the whole batch;
+    the bags' metadata only, before any pair starts). A bag that cannot be opened, or one
+    without them among others that have them, fails alone as its pairs run.
+    """
     imu_topic, fix_topic, vel_topic = topics
     roles = topic_roles(zip(("IMU", "fix", "velocity"), topics))     # (BagError: ValueError)
     problem = ""
@@ -384,9 +404,11 @@ def check_topics(bags, topics):
 
 
 class DaskClient:
-    """The Dask client of a batch: at ``scheduler`` (an address), else on a LocalCluster of
-    ``workers`` processes that lives as long as the client. ConnectionError when the
-    scheduler cannot be reached."""
+    """The Dask client of a batch, at a scheduler or on a LocalCluster.
+
+    At ``scheduler`` (an address), else on a LocalCluster of ``workers`` processes that lives
+    as long as the client. ConnectionError when the scheduler cannot be reached.
+    """
 
     def __init__(self, scheduler=None, workers=2, log=print):
         self.scheduler, self.workers, self.log = scheduler, workers, log
@@ -416,10 +438,12 @@ class DaskClient:
 
 def batch_pairs(bag_specs, params_specs, outages, out, init=None, topics=TOPICS,
                 output_rate=10.0, figures=False):
-    """The pairs of a batch, after checking what can be checked before any runs (the
-    parameter files, the schedule, the topics of the bags); ValueError names the problem.
-    ``params_specs``: parameter sets, each a file or a comma-separated list of layered files
-    (:func:`~.parameters.load_layered`), named by the stem of its last file."""
+    """The pairs of a batch, after checking what can be checked before any runs.
+
+    That is the parameter files, the schedule, the topics of the bags; ValueError names the
+    problem. ``params_specs``: parameter sets, each a file or a comma-separated list of layered
+    files (:func:`~.parameters.load_layered`), named by the stem of its last file.
+    """
     if not output_rate > 0:
         raise ValueError("--output-rate must be positive (Hz)")
     out = Path(out)
@@ -440,9 +464,10 @@ def batch_pairs(bag_specs, params_specs, outages, out, init=None, topics=TOPICS,
 
 
 def run_batch(pairs, out, force=False, scheduler=None, workers=2, log=print):
-    """Every pair not done before (all with ``force``) on Dask, then the summary files;
-    returns ``(rows, written paths)``. ConnectionError when the scheduler cannot be
-    reached."""
+    """Every pair not done before (all with ``force``) on Dask, then the summary files.
+
+    Returns ``(rows, written paths)``. ConnectionError when the scheduler cannot be reached.
+    """
     from .batch_summary import write_summary
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,5 +1,7 @@
-"""The summary of a batch: ``summary.csv`` (full precision), ``summary.md`` and
-``summary.png`` (the parameter sets compared, bag by bag)."""
+"""The summary of a batch: ``summary.csv``, ``summary.md`` and ``summary.png``.
+
+``summary.csv`` in full precision; the parameter sets compared, bag by bag.
+"""
 import csv
 import math
 from pathlib import Path
@@ -57,8 +59,10 @@ _MD_COLUMNS = (("bag", "bag"), ("params", "parameters"), ("gnss_h_rms_m", "GNSS-
 
 
 def summary_markdown(rows, cols):
-    """The summary as a Markdown table (E_XYZ a(T_OFF) vs truth in its own columns), and
-    the failed pairs with their errors."""
+    """The summary as a Markdown table, and the failed pairs with their errors.
+
+    E_XYZ a(T_OFF) vs truth is in its own columns.
+    """
     drift_cols = [c for c in cols if c.startswith("exyz_a")]
     head = [label for _, label in _MD_COLUMNS[:-2]] + \
         [f"E_XYZ a({c[6:-3]} s) (m)" for c in drift_cols] + [label for _, label in
@@ -85,9 +89,12 @@ def summary_markdown(rows, cols):
 
 
 def plot_summary(path, rows):
-    """One figure: per bag, a bar per parameter set for the GNSS-on residual RMS, the
-    outage drift (E_XYZ a at the longest T_OFF vs truth where the bag has one, else the
-    drift from the withheld fixes) and the position NIS over its dof."""
+    """One figure: per bag, a bar per parameter set for three figures of the pair.
+
+    The figures are the GNSS-on residual RMS, the outage drift (E_XYZ a at the longest T_OFF
+    vs truth where the bag has one, else the drift from the withheld fixes) and the position
+    NIS over its dof.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     ok = [r for r in rows if r["status"] == "ok"]

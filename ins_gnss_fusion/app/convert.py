@@ -1,4 +1,4 @@
-"""``convert``: the Turin dataset, or a user's recording, into a bag of the contract."""
+"""``convert``: the Turin dataset or a user's recording into a bag of the contract."""
 import sys
 from pathlib import Path
 
@@ -21,10 +21,12 @@ def _check_out(out, force):
 
 def convert_turin(dataset_dir, out, *, imu_file=None, storage="mcap", seed=0, duration=None,
                   force=False):
-    """The Turin dataset at ``dataset_dir`` into the bag ``out`` (``convert`` and ``demo``).
+    """The Turin dataset at ``dataset_dir`` into the bag ``out``.
 
-    ``imu_file``: a NaveGo-format IMU file, else the IMU is synthesized with ``seed``;
-    ``duration``: only the first seconds of the drive. Returns the BagWriteResult."""
+    For ``convert`` and ``demo``. ``imu_file``: a NaveGo-format IMU file, else the IMU is
+    synthesized with ``seed``; ``duration``: only the first seconds of the drive. Returns the
+    BagWriteResult.
+    """
     if duration is not None and not duration > 0:
         raise UsageError("--duration must be positive (s)")
     out = _check_out(out, force)
@@ -40,8 +42,10 @@ def convert_turin(dataset_dir, out, *, imu_file=None, storage="mcap", seed=0, du
 
 
 def convert_recording(pos_file, imu_csv, columns, out, *, storage="mcap", force=False):
-    """An RTKLIB ``.pos`` file and an IMU CSV (its column map ``columns``, a file) into the
-    bag ``out``. Returns the BagWriteResult."""
+    """An RTKLIB ``.pos`` file and an IMU CSV into the bag ``out``.
+
+    ``columns`` is the CSV's column map, a file. Returns the BagWriteResult.
+    """
     if not (pos_file and imu_csv and columns):
         raise UsageError("importing a recording needs --pos, --imu-csv and --imu-columns")
     try:

@@ -1,6 +1,8 @@
-"""``demo`` (``make demo``): the Turin dataset converted to a bag (unless the bag is there
-and was made from the same data), then replayed through the live graph with the paper's
-outages and evaluated."""
+"""``demo`` (``make demo``): the Turin dataset as a bag replayed through the graph.
+
+The Turin dataset converted to a bag (unless the bag is there and was made from the same
+data), then replayed through the live graph with the paper's outages and evaluated.
+"""
 import json
 import sys
 from pathlib import Path
@@ -11,7 +13,10 @@ from .replay import ReplayOptions, replay_bag
 
 
 def demo_bag_matches(custom, seed, duration):
-    """Whether a bag's custom data say ``convert`` made it with ``seed`` and ``duration``."""
+    """Whether a bag's custom data say that ``convert`` made it with these settings.
+
+    The settings are ``seed`` and ``duration``.
+    """
     span = json.loads(custom.get("ins_gnss_fusion.span") or "{}")
     return (str(custom.get("ins_gnss_fusion.seed", "")) == str(seed)
             and span.get("duration_limit_s") == (None if duration is None else float(duration)))
@@ -19,8 +24,11 @@ def demo_bag_matches(custom, seed, duration):
 
 def ensure_bag(dataset, bag, seed=0, duration=None, reconvert=False,
                log=lambda m: print(m, file=sys.stderr)):
-    """The converted Turin bag at ``bag``: made (again) unless it is there with the same
-    seed and duration (``reconvert``: always made)."""
+    """The converted Turin bag at ``bag``, made unless it is there from the same data.
+
+    Made (again) unless it is there with the same seed and duration (``reconvert``: always
+    made).
+    """
     bag = Path(bag)
     fresh = True
     if bag.is_dir() and any(bag.iterdir()) and not reconvert:
@@ -37,8 +45,10 @@ def ensure_bag(dataset, bag, seed=0, duration=None, reconvert=False,
 
 def run_demo(replay: ReplayOptions, seed=0, duration=None, reconvert=False,
              log=lambda m: print(m, file=sys.stderr)):
-    """Convert (:func:`ensure_bag`), then replay (:func:`~.replay.replay_bag`); returns
-    ``(the BagWriteResult or None when reused, the ReplayOutcome)``."""
+    """Convert (:func:`ensure_bag`), then replay (:func:`~.replay.replay_bag`).
+
+    Returns ``(the BagWriteResult or None when reused, the ReplayOutcome)``.
+    """
     written = ensure_bag(replay.dataset, replay.bag, seed, duration, reconvert, log)
     log(f"== replay {replay.bag} with {replay.outages} -> {replay.out}")
     return written, replay_bag(replay, log, command="ins-gnss-fusion demo")

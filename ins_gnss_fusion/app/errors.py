@@ -2,4 +2,7 @@
 
 
 class UsageError(Exception):
-    """A problem with the user's arguments or input files (exit status 2; nothing written)."""
+    """A problem with the user's arguments or input files.
+
+    Exit status 2; nothing written.
+    """

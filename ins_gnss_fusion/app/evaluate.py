@@ -1,4 +1,4 @@
-"""``evaluate``: a solution against the Turin reference, or against a bag's own GNSS."""
+"""``evaluate``: a solution against the Turin reference, or a bag's own GNSS."""
 from pathlib import Path
 
 from .. import config
@@ -54,8 +54,10 @@ def evaluate_dataset(solution, dataset_dir, out, imu_file=None, outages=None, fo
 
 def evaluate_bag(solution, bag, out, params=None, outages=None, topics=None, force=False,
                  command="ins-gnss-fusion evaluate"):
-    """``evaluate --bag``: a solution against a user's bag (its GNSS; its truth if any);
-    returns the metrics."""
+    """``evaluate --bag``: a solution against a user's bag; returns the metrics.
+
+    Against its GNSS; against its truth if any.
+    """
     sol = read_solution_file(solution)
     out = prepare_out_dir(out, force)
     imu_topic, fix_topic, vel_topic = topics

@@ -1,5 +1,7 @@
-"""``nhc-frame`` and ``gnss-drift``: a setting measured from a solution or a recording, as a
-parameters file."""
+"""``nhc-frame`` and ``gnss-drift``: a measured setting as a parameters file.
+
+The setting is measured from a solution or a recording.
+"""
 from dataclasses import dataclass
 
 from .. import config
@@ -20,8 +22,11 @@ def _about(path, exc):
 
 @dataclass
 class Measured:
-    """A measured setting: its parameter ``values``, the comment ``lines`` of its file and
-    what it was measured with (``figures``)."""
+    """A measured setting: its parameter values, its file's comments, its figures.
+
+    Its parameter ``values``, the comment ``lines`` of its file and what it was measured with
+    (``figures``).
+    """
 
     values: dict
     lines: list
@@ -29,8 +34,10 @@ class Measured:
 
 
 def nhc_frame(solution, out=None, min_speed=2.0, force=False):
-    """The NHC's frame and lever (``aids.nhc_mount_rpy``, ``aids.nhc_lever``) from a
-    GNSS-aided solution, written to ``out`` when given."""
+    """The NHC's frame and lever from a GNSS-aided solution.
+
+    That is ``aids.nhc_mount_rpy`` and ``aids.nhc_lever``, written to ``out`` when given.
+    """
     if not min_speed >= 0:
         raise UsageError("--min-speed must be 0 or more (m/s)")
     path = new_output(out, force) if out else None
@@ -55,8 +62,11 @@ def nhc_frame(solution, out=None, min_speed=2.0, force=False):
 
 def gnss_drift(bag=None, dataset=None, out=None, fix_topic="/gnss/fix_raw",
                vel_topic="/gnss/vel_raw", force=False):
-    """The receiver's position-error random walk (``gnss.pos_rw``) from its own fixes and
-    velocities (a bag's, or the Turin dataset's), written to ``out`` when given."""
+    """The receiver's position-error random walk from its own fixes and velocities.
+
+    That is ``gnss.pos_rw``, from a bag's fixes and velocities or the Turin dataset's, written
+    to ``out`` when given.
+    """
     if (bag is None) == (dataset is None):
         raise UsageError("give a bag or --dataset DIR (one of them)")
     path = new_output(out, force) if out else None

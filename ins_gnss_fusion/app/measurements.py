@@ -1,8 +1,9 @@
-"""The GNSS of a source as the filter's measurements: one builder for every offline path.
+"""The GNSS of a source as the filter's measurements: one builder for every path.
 
-A source's GNSS is a dict of arrays, the form :func:`ins_gnss_fusion.data.bag_read.
-read_bag_arrays` gives (``t``, ``llh``, ``pos_cov_ned``, ``status``; ``vel_t``, ``vel_n``,
-``vel_cov_ned``); :func:`turin_gnss` makes the Turin dataset's fixes into it.
+It is the one builder for every offline path. A source's GNSS is a dict of arrays, the form
+:func:`ins_gnss_fusion.data.bag_read.read_bag_arrays` gives (``t``, ``llh``, ``pos_cov_ned``,
+``status``; ``vel_t``, ``vel_n``, ``vel_cov_ned``); :func:`turin_gnss` makes the Turin
+dataset's fixes into it.
 """
 import numpy as np
 
@@ -11,9 +12,12 @@ from ..frames import fix_status_usable
 
 
 def turin_gnss(gnss, keep=None):
-    """The Turin dataset's fixes (:class:`~ins_gnss_fusion.data.turin.GnssData`; ``keep``: a
-    mask of the fixes to take) as a source's GNSS arrays: every fix usable, the dataset's
-    stated sigmas as covariances, the velocity at the stamp of its fix."""
+    """The Turin dataset's fixes as a source's GNSS arrays.
+
+    The fixes are a :class:`~ins_gnss_fusion.data.turin.GnssData`; ``keep``: a mask of the
+    fixes to take. Every fix is usable, the dataset's stated sigmas are the covariances, the
+    velocity is at the stamp of its fix.
+    """
     rows = np.arange(len(gnss.t)) if keep is None else np.flatnonzero(keep)
     cov_p = np.diag(np.square(gnss.std_pos_ned))
     cov_v = np.diag(np.square(gnss.std_vel_ned))
@@ -25,11 +29,14 @@ def turin_gnss(gnss, keep=None):
 
 
 def gnss_measurements(gnss, params, schedule=None, t_first=None):
-    """The GNSS arrays ``gnss`` as position and (with ``gnss.use_velocity``) velocity
-    measurements of the antenna, each at its own stamp, outside the ``schedule``'s outages
-    (counted from ``t_first``), in (stamp, kind) order. A fix the node would refuse
-    (:func:`~ins_gnss_fusion.frames.fix_status_usable`) is left out as the node leaves it;
-    a covariance of zeros (none given) is replaced by ``gnss.pos_std``, ``gnss.vel_std``."""
+    """The GNSS arrays ``gnss`` as position and velocity measurements of the antenna.
+
+    The velocity with ``gnss.use_velocity``; each at its own stamp, outside the
+    ``schedule``'s outages (counted from ``t_first``), in (stamp, kind) order. A fix the node
+    would refuse (:func:`~ins_gnss_fusion.frames.fix_status_usable`) is left out as the node
+    leaves it; a covariance of zeros (none given) is replaced by ``gnss.pos_std``,
+    ``gnss.vel_std``.
+    """
     lever = params.gnss.lever_arm_b
     out = []
     for key, t_key, kind, std, use in (

@@ -1,10 +1,10 @@
-"""The documented parameters files of ``config/``, generated from the parameter tables.
+"""The documented parameters files of ``config/``, made from the parameter tables.
 
 ``python -m ins_gnss_fusion.app.param_files --yaml NAME > config/NAME.yaml`` prints one:
 ``fusion`` (every key of the fusion node with its meaning, unit and default), ``turin`` and
 ``turin_aids`` (the paper's experiment, :mod:`ins_gnss_fusion.profiles.turin`),
-``outage_injector`` (the injector's keys with the paper's schedule). The tests check that
-the committed files are the generated ones.
+``outage_injector`` (the injector's keys with the paper's schedule). The committed files are
+the generated ones (see docs/notes/app.md, "ins_gnss_fusion.app.param_files").
 """
 import argparse
 import sys

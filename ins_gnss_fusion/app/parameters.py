@@ -21,7 +21,7 @@ COVARIANCE_ONLY = ("initial_state.att_std",)
 
 
 def params_paths(spec):
-    """The files of a ``--params`` value: a path, a comma-separated list, or a sequence."""
+    """The files of a ``--params`` value: a path, a comma-separated list or a sequence."""
     if spec is None:
         return []
     if isinstance(spec, os.PathLike):
@@ -34,8 +34,11 @@ def params_paths(spec):
 
 
 def load_layered(spec) -> dict:
-    """The values of the files of ``spec`` (:func:`params_paths`), each over the ones
-    before it; not yet validated. ValueError names the file at fault."""
+    """The values of the files of ``spec``, each over the ones before it.
+
+    The files as :func:`params_paths` gives them; not yet validated. ValueError names the file
+    at fault.
+    """
     values = {}
     for path in params_paths(spec):
         values.update(config.load_params_file(path))
@@ -44,14 +47,17 @@ def load_layered(spec) -> dict:
 
 def run_parameters(spec=None, dataset=None, *, error_free=False, ins_only=False, aids=False,
                    overrides=None):
-    """The validated parameters of a run: the Turin profile when the run is on the Turin
-    dataset (the Ekinox figures of its IMU file when one is given), the user's files of
-    ``spec`` over them, then ``overrides``. ``aids``: ZUPT, ZARU and NHC on (on Turin its
-    aids profile). UsageError for a file or value that cannot be used.
+    """The validated parameters of a run: profile, the user's files, then overrides.
+
+    The Turin profile when the run is on the Turin dataset (the Ekinox figures of its IMU file
+    when one is given), the user's files of ``spec`` over them, then ``overrides``. ``aids``:
+    ZUPT, ZARU and NHC on (on Turin its aids profile). UsageError for a file or value that
+    cannot be used.
 
     A figure of the IMU file the filter cannot use is refused in one line naming the file's
     field; with ``ins_only`` (no GNSS: the covariance only gives the sigma columns) an
-    unusable initial attitude sigma is replaced by the default."""
+    unusable initial attitude sigma is replaced by the default.
+    """
     values = {}
     if dataset is not None:
         profile = turin_aids_parameters if aids else turin_parameters

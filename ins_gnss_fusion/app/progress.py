@@ -1,11 +1,13 @@
-"""Progress of long work: a one-line bar on a terminal, a periodic log line elsewhere."""
+"""Progress of long work: a one-line bar on a terminal, periodic lines elsewhere."""
 import sys
 import time
 
 
 class Progress:
-    """``progress(fraction)`` prints a bar on stderr (a line every 10 % when it is not a
-    tty)."""
+    """``progress(fraction)`` prints a bar on stderr.
+
+    A line every 10 % when it is not a tty.
+    """
 
     def __init__(self, label, stream=sys.stderr):
         self.label = label

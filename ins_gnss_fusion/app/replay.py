@@ -1,4 +1,4 @@
-"""``replay``: a bag through the live ROS 2 graph, its offline rebuild, the evaluation.
+"""``replay``: a bag through the live ROS 2 graph, its offline rebuild, evaluation.
 
 The graph (:func:`ins_gnss_fusion.ros.graph.run_graph`) runs with the node's parameters of
 :func:`~.bag_run.replay_values`; the solution rebuilt from the recorded output bag is
@@ -47,10 +47,12 @@ class ReplayOptions:
 
 @dataclass
 class ReplayOutcome:
-    """What a replay did: ``graph`` (run_graph's figures, with ``replay_vs_offline``), the
-    forward ``metrics``, the smoothed ones (or None), whether it was scored against the
-    Turin reference (``turin``) or the bag's GNSS, and ``error`` (a line) when the graph
-    gave nothing to evaluate."""
+    """What a replay did: the graph's figures, the metrics and how they were scored.
+
+    ``graph`` (run_graph's figures, with ``replay_vs_offline``), the forward ``metrics``, the
+    smoothed ones (or None), whether it was scored against the Turin reference (``turin``) or
+    the bag's GNSS, and ``error`` (a line) when the graph gave nothing to evaluate.
+    """
 
     graph: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
@@ -73,8 +75,11 @@ def _rate(value):
 
 
 def read_replay_bag(bag, topics, log):
-    """The bag's arrays, with the refusals and warnings of a replay: no IMU topic (or no
-    messages on it), no GNSS topic at all; a missing fix or velocity topic is said."""
+    """The bag's arrays, with the refusals and warnings of a replay.
+
+    Refused: no IMU topic (or no messages on it), no GNSS topic at all; a missing fix or
+    velocity topic is said.
+    """
     try:
         arrays = read_bag_arrays(bag, imu_topic=topics[0], fix_topic=topics[1],
                                  vel_topic=topics[2])
@@ -100,8 +105,11 @@ def read_replay_bag(bag, topics, log):
 
 
 def node_values(opt, arrays, init, log):
-    """The fusion node's parameters of this replay (the bag's /tf_static mount unless the
-    parameters give one); UsageError for a bad value or choice."""
+    """The fusion node's parameters of this replay.
+
+    The mount is the bag's /tf_static one unless the parameters give one; UsageError for a bad
+    value or choice.
+    """
     tf = static_mount(opt.bag, opt.topics[0])
     try:
         values = replay_values(arrays, opt.params, init, opt.output_rate,
@@ -117,8 +125,10 @@ def node_values(opt, arrays, init, log):
 
 def replay_bag(opt: ReplayOptions, log=lambda m: print(m, file=sys.stderr),
                command="ins-gnss-fusion replay") -> ReplayOutcome:
-    """The ``replay`` command (module docstring). UsageError for what is refused before
-    anything is made; ReplayError when the graph fails."""
+    """The ``replay`` command (module docstring).
+
+    UsageError for what is refused before anything is made; ReplayError when the graph fails.
+    """
     bag = Path(opt.bag)
     if not bag.exists():
         raise UsageError(f"{bag}: no such bag")
@@ -186,9 +196,12 @@ def _report_turin(outcome, opt, out, sol, arrays, dataset, schedule, meta, rep, 
 
 
 def _report_bag(outcome, opt, out, sol, arrays, values, schedule, meta, smoothed):
-    """A user's bag: the solution against the bag's GNSS (GNSS-on residuals, outage drift
-    against the withheld fixes, sigmas, biases) and, when the bag has a ground truth, the
-    error figures against it; the same of the smoothed rebuild beside them."""
+    """A user's bag: the solution against the bag's GNSS and its truth, if any.
+
+    Against the bag's GNSS: GNSS-on residuals, outage drift against the withheld fixes,
+    sigmas, biases; when the bag has a ground truth, the error figures against it; the same of
+    the smoothed rebuild beside them.
+    """
     params = config.validate(values)
     t_first = meta["t_first_imu"]
     meta["topics"] = list(opt.topics)
@@ -213,7 +226,10 @@ def _nothing_to_evaluate(out, sol, init):
 
 
 def last_initializing(log_file):
-    """What the node's last 'initializing: ...' diagnostics line says it waits for, or ''."""
+    """What the node's last 'initializing: ...' diagnostics line says it waits for.
+
+    '' when there is none.
+    """
     try:
         lines = Path(log_file).read_text(encoding="utf-8", errors="replace").splitlines()
     except OSError:

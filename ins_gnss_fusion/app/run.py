@@ -1,5 +1,7 @@
-"""``run`` on the Turin dataset: the offline run of the drive, written and evaluated
-against the reference, with the smoothed solution beside it on request."""
+"""``run`` on the Turin dataset: the drive's offline run, written and evaluated.
+
+It is evaluated against the reference, with the smoothed solution beside it on request.
+"""
 import sys
 import time
 from dataclasses import dataclass
@@ -26,8 +28,10 @@ def load_schedule(value):
 
 
 def prepare_out_dir(path, force):
-    """``--out`` as a Path: refused when it is a file, or a folder with files and no
-    ``force``."""
+    """``--out`` as a Path.
+
+    Refused when it is a file, or a folder with files and no ``force``.
+    """
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
@@ -38,8 +42,11 @@ def prepare_out_dir(path, force):
 
 @dataclass
 class RunOptions:
-    """What ``run`` is asked: the IMU (file or synthesized: errors, seed), the outages, the
-    parameters (files, filter type, aids), the output, the smoother."""
+    """What ``run`` is asked: the IMU, outages, parameters, output and smoother.
+
+    The IMU (file or synthesized: errors, seed), the outages, the parameters (files, filter
+    type, aids), the output, the smoother.
+    """
 
     dataset: str
     out: str
@@ -99,9 +106,11 @@ def run_dataset(opt: RunOptions, command="ins-gnss-fusion run"):
 
 
 def smooth_result(result, command):
-    """The RTS-smoothed solution (post-processing) of a forward run made with ``record``
-    (its rows, ``gnss_on`` included); None, with a one-line warning, when the run left no
-    step record (no filter running at its end)."""
+    """The RTS-smoothed solution of a forward run made with ``record``.
+
+    Post-processing: its rows, ``gnss_on`` included; None, with a one-line warning, when the
+    run left no step record (no filter running at its end).
+    """
     records = result.extras.pop("record")
     if not records:
         print(f"ins-gnss-fusion {command}: warning: --smooth: the offline run left no step "

@@ -1,4 +1,4 @@
-"""Post-processing of an offline run: the RTS-smoothed solution beside the forward one.
+"""Post-processing of an offline run: the RTS-smoothed solution beside the forward.
 
 :func:`smooth_run` runs :func:`ins_gnss_fusion.core.smoother.rts` backwards over the record
 of a forward run (:func:`ins_gnss_fusion.app.offline.run_offline` with ``record=True``) and
@@ -46,10 +46,12 @@ POST = "post-processing"
 
 
 def smooth_run(result: RunResult, records) -> RunResult:
-    """The smoothed solution of the forward run ``result`` whose step record is
-    ``records``: same rows and columns, ``cov_blocks`` the smoothed [dq, dr, dv]
-    covariances, ``wall_time`` the smoother's own time (backward pass and rows), and
-    ``extras['smoothed']`` the :class:`~ins_gnss_fusion.core.smoother.Smoothed` pass."""
+    """The smoothed solution of the forward run ``result`` and its step ``records``.
+
+    Same rows and columns, ``cov_blocks`` the smoothed [dq, dr, dv] covariances,
+    ``wall_time`` the smoother's own time (backward pass and rows), and
+    ``extras['smoothed']`` the :class:`~ins_gnss_fusion.core.smoother.Smoothed` pass.
+    """
     start = time.perf_counter()
     sm = smoother.rts(records)
     sol, blocks = smoothed_solution(result.solution, result.cov_blocks, records, sm)
@@ -59,8 +61,10 @@ def smooth_run(result: RunResult, records) -> RunResult:
 
 
 def smoothed_solution(sol, cov_blocks, records, sm):
-    """The solution dict and (n, 9, 9) covariance blocks of ``sm`` at the rows of the
-    forward solution ``sol`` (module docstring, Rows)."""
+    """The solution dict and (n, 9, 9) covariance blocks of ``sm`` at the forward rows.
+
+    The rows are those of the forward solution ``sol`` (module docstring, Rows).
+    """
     t = np.asarray(sol["t"], dtype=float)
     at = smoother.at_times(sm, t)
     rows = NavState(quat_from_euler(_cols(sol, "roll", "pitch", "yaw")),
@@ -104,10 +108,13 @@ def _select(sm, idx):
 # ----------------------------------------------------------------------------- outputs
 def write_outputs(out, smoothed: RunResult, forward_metrics, dataset, schedule, t_first_imu,
                   extras, quiet=False):
-    """``solution_smoothed.csv`` in ``out``, the smoothed figures beside the forward ones in
-    ``report.md`` and under ``smoothed`` in ``metrics.json`` (written before by the forward
-    run's report); ``extras`` as for the forward report (its NEES series of the smoothed
-    solution, the data duration). Returns the smoothed solution's metrics."""
+    """``solution_smoothed.csv`` in ``out``, and the smoothed figures in the reports.
+
+    The smoothed figures go beside the forward ones in ``report.md`` and under ``smoothed``
+    in ``metrics.json`` (written before by the forward run's report); ``extras`` as for the
+    forward report (its NEES series of the smoothed solution, the data duration). Returns the
+    smoothed solution's metrics.
+    """
     out = Path(out)
     write_solution(out / SMOOTHED_FILE, smoothed.solution)
     extras = dict(extras, run_time_s=smoothed.wall_time)
@@ -124,12 +131,14 @@ def write_outputs(out, smoothed: RunResult, forward_metrics, dataset, schedule, 
 
 
 def write_bag_outputs(out, smoothed: RunResult, forward_metrics, metrics, quiet=False):
-    """``solution_smoothed.csv`` in ``out``, and the smoothed figures of a user's bag beside
-    the forward ones in ``report.md`` and under ``smoothed`` in ``metrics.json`` (written
-    before by the forward run's report). ``forward_metrics`` and ``metrics`` are the forward
-    and the smoothed solution scored against the bag's GNSS
-    (:func:`~ins_gnss_fusion.analysis.gnss_metrics.evaluate_against_gnss`), with
-    ``truth`` when the bag has a ground truth."""
+    """``solution_smoothed.csv`` in ``out``, and the smoothed figures of a user's bag.
+
+    The figures go beside the forward ones in ``report.md`` and under ``smoothed`` in
+    ``metrics.json`` (written before by the forward run's report). ``forward_metrics`` and
+    ``metrics`` are the forward and the smoothed solution scored against the bag's GNSS
+    (:func:`~ins_gnss_fusion.analysis.gnss_metrics.evaluate_against_gnss`), with ``truth``
+    when the bag has a ground truth.
+    """
     out = Path(out)
     write_solution(out / SMOOTHED_FILE, smoothed.solution)
     _insert_section(out / "report.md", _bag_section(forward_metrics, metrics, smoothed))
@@ -142,7 +151,10 @@ def write_bag_outputs(out, smoothed: RunResult, forward_metrics, metrics, quiet=
 
 
 def _add_to_metrics(path, smoothed, figures):
-    """``smoothed`` in the metrics file at ``path``: what it is, its file and ``figures``."""
+    """``smoothed`` in the metrics file at ``path``: what it is, its file, its figures.
+
+    The figures are ``figures``.
+    """
     doc = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
     doc["smoothed"] = to_jsonable({
         "what": f"{POST}: RTS smoother over the forward pass", "file": SMOOTHED_FILE,
@@ -151,8 +163,11 @@ def _add_to_metrics(path, smoothed, figures):
 
 
 def _insert_section(report, lines):
-    """The section goes after the forward outage table (before the accuracy section), or
-    at the end of a report without one."""
+    """The section goes after the forward outage table, or at the end of the report.
+
+    After the forward outage table (before the accuracy section), or at the end of a report
+    without one.
+    """
     text = report.read_text(encoding="utf-8") if report.exists() else ""
     block = "\n".join(lines) + "\n"
     anchor = "\n## Accuracy against"
@@ -172,8 +187,11 @@ def _section(fwd, sm, smoothed, has_truth):
 
 
 def _bag_section(fwd, sm, smoothed):
-    """The section of a user's bag: GNSS-on residuals, drift from the withheld fixes and,
-    with a ground truth, the errors against it, forward and smoothed."""
+    """The section of a user's bag: its figures, forward and smoothed.
+
+    GNSS-on residuals, drift from the withheld fixes and, with a ground truth, the errors
+    against it, forward and smoothed.
+    """
     lines = _heading(smoothed, "figures are the sections above")
     lines += _rms_line("GNSS-on residuals (solution - fix)", fwd.get("position_residuals"),
                        sm.get("position_residuals"))
@@ -189,8 +207,10 @@ def _bag_section(fwd, sm, smoothed):
 
 
 def _heading(smoothed, forward_where):
-    """The section's title and what the smoothed solution is; the forward figures are
-    where ``forward_where`` says."""
+    """The section's title and what the smoothed solution is.
+
+    The forward figures are where ``forward_where`` says.
+    """
     return [f"## Smoothed solution ({POST}) beside the forward filter", "",
             f"`{SMOOTHED_FILE}` is **{POST}**, not what the filter gives in real time: a "
             f"Rauch-Tung-Striebel smoother ran backwards over the forward pass (its "
@@ -216,8 +236,10 @@ def _rms_line(label, fwd, sm):
 
 
 def _drift_rows(fwd, sm):
-    """The horizontal distance from the withheld fixes in each outage, forward and smoothed
-    (:func:`~ins_gnss_fusion.analysis.gnss_metrics.outage_drift`)."""
+    """The horizontal distance from the withheld fixes in each outage, both solutions.
+
+    Forward and smoothed (:func:`~ins_gnss_fusion.analysis.gnss_metrics.outage_drift`).
+    """
     if not fwd or not sm:
         return [f"No outages: no drift table ({POST}).", ""]
     # the times since the start that some outage lasts

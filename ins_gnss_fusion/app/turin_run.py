@@ -1,5 +1,7 @@
-"""The Turin dataset's offline run: its inputs, the paper's initialization from the
-reference, and the report against the reference (``run``, ``evaluate``, the Turin replay).
+"""The Turin dataset's offline run: its inputs, initialization and report.
+
+Its inputs, the paper's initialization from the reference, and the report against the
+reference (``run``, ``evaluate``, the Turin replay).
 """
 import math
 
@@ -21,8 +23,10 @@ PURE_INERTIAL_VARIANCE = 1e-12
 
 
 def load_turin(directory, imu_file=None):
-    """The Turin dataset (:func:`~ins_gnss_fusion.data.turin.load_dataset`); UsageError
-    when it cannot be read."""
+    """The Turin dataset (:func:`~ins_gnss_fusion.data.turin.load_dataset`).
+
+    UsageError when it cannot be read.
+    """
     try:
         return load_dataset(directory, imu_file)
     except DatasetError as exc:
@@ -32,9 +36,11 @@ def load_turin(directory, imu_file=None):
 
 
 def imu_source(dataset, imu_errors="ekinox", seed=0):
-    """The IMU record: the dataset's IMU file, or synthesized from ref.mat with the Ekinox
-    errors (``imu_errors`` 'ekinox') or none ('none'). Returns ``(imu, synth)``, ``synth``
-    None for a file."""
+    """The IMU record: the dataset's IMU file, or synthesized from ref.mat.
+
+    Synthesized with the Ekinox errors (``imu_errors`` 'ekinox') or none ('none'). Returns
+    ``(imu, synth)``, ``synth`` None for a file.
+    """
     if dataset.imu is not None:
         return dataset.imu, None
     from ..data.synth import synthesize_imu
@@ -53,7 +59,10 @@ def imu_meta(imu, synth, seed, imu_errors):
 
 
 def reference_state(ref, t):
-    """Position, velocity (from the position spline, see NOTICE.md) and attitude at ``t``."""
+    """Position, velocity and attitude at ``t``.
+
+    The velocity is from the position spline (see NOTICE.md).
+    """
     from scipy.interpolate import CubicSpline
     i = int(np.clip(np.searchsorted(ref.t, t), 0, len(ref.t) - 1))
     lo, hi = max(0, i - 4), min(len(ref.t), i + 5)
@@ -71,11 +80,14 @@ def reference_state(ref, t):
 
 
 def initial_state(ref, t0, params, truth=None):
-    """The paper's initialization: state from the reference at ``t0``; covariance from
-    ``ini_align_err``, the GNSS accuracy and the bias statistics; biases from calibration.
+    """The paper's initialization: state, covariance and biases at ``t0``.
+
+    State from the reference at ``t0``; covariance from ``ini_align_err``, the GNSS accuracy
+    and the bias statistics; biases from calibration.
 
     With a synthesized IMU, ``truth`` (its 200 Hz trajectory, which starts at ``t0``) gives
-    the state instead, so that the mechanization starts exactly where the IMU was made."""
+    the state instead, so that the mechanization starts exactly where the IMU was made.
+    """
     if truth is not None and abs(truth.t[0] - t0) < 1e-9:
         llh, vel, euler = truth.llh[0], truth.vel_n[0], truth.euler[0]
     else:
@@ -90,11 +102,14 @@ def initial_state(ref, t0, params, truth=None):
 
 
 def turin_inputs(dataset, imu, synth, schedule, params, ins_only=False):
-    """The offline inputs of the Turin drive: the IMU record, the fixes outside the
-    outages, and the paper's initial state at the first IMU sample (which fixes its time and
-    its output row, as in the node: the same rows as a replay of the same data). With
-    ``ins_only`` no measurement, and the states an error-free IMU leaves without variance
-    get PURE_INERTIAL_VARIANCE (the covariance only gives the sigma columns)."""
+    """The offline inputs of the Turin drive: IMU, fixes and initial state.
+
+    The IMU record, the fixes outside the outages, and the paper's initial state at the first
+    IMU sample (which fixes its time and its output row, as in the node: the same rows as a
+    replay of the same data). With ``ins_only`` no measurement, and the states an error-free
+    IMU leaves without variance get PURE_INERTIAL_VARIANCE (the covariance only gives the
+    sigma columns).
+    """
     t0 = float(imu.t[0])
     measurements = [] if ins_only else gnss_measurements(turin_gnss(dataset.gnss), params,
                                                          schedule, t0)
@@ -107,9 +122,11 @@ def turin_inputs(dataset, imu, synth, schedule, params, ins_only=False):
 
 def run_turin(dataset, imu, synth, schedule, params, output_rate=10.0, ins_only=False,
               progress=None, record=False):
-    """The offline run of the Turin drive (:func:`turin_inputs`): its RunResult, with the
-    step record in ``extras['record']`` when ``record`` (for the smoother); inside an
-    outage GNSS is off even in the second after its last fix."""
+    """The offline run of the Turin drive (:func:`turin_inputs`): its RunResult.
+
+    With the step record in ``extras['record']`` when ``record`` (for the smoother); inside
+    an outage GNSS is off even in the second after its last fix.
+    """
     result = run_offline(turin_inputs(dataset, imu, synth, schedule, params, ins_only),
                          output_rate, record=record, progress=progress)
     if not ins_only and len(schedule) and len(result.solution["t"]):
@@ -120,8 +137,10 @@ def run_turin(dataset, imu, synth, schedule, params, output_rate=10.0, ins_only=
 
 
 def state_errors(sol, cov_blocks, truth_t, truth_llh, truth_vel, truth_quat):
-    """Errors (true minus estimated) in the filter's own error coordinates at the output
-    rows, for NEES: attitude ``dq`` (half-angle, body), position (m NED), velocity."""
+    """Errors (true minus estimated) in the filter's error coordinates, for NEES.
+
+    At the output rows: attitude ``dq`` (half-angle, body), position (m NED), velocity.
+    """
     t = sol["t"]
     idx = np.clip(np.searchsorted(truth_t, t), 0, len(truth_t) - 1)
     ok = np.abs(truth_t[idx] - t) < 1e-6
@@ -142,9 +161,11 @@ def nees_series(dq, dr, dv, blocks):
 
 
 def report_extras(solution, cov_blocks, imu, synth, dataset):
-    """What the Turin report adds to the metrics of a solution: the IMU's specific force,
-    the true (or reference) biases and, with a synthesized IMU and ``cov_blocks``, the NEES
-    against the synthesized truth."""
+    """What the Turin report adds to the metrics of a solution.
+
+    The IMU's specific force, the true (or reference) biases and, with a synthesized IMU and
+    ``cov_blocks``, the NEES against the synthesized truth.
+    """
     extras = {"imu_t": imu.t, "imu_accel": imu.accel}
     if synth is None:
         extras["true_bias"] = {"gyro": np.asarray(dataset.params.gb_sta),
@@ -165,7 +186,10 @@ def report_extras(solution, cov_blocks, imu, synth, dataset):
 
 
 def true_bias(synth):
-    """The biases a synthesized IMU was made with (its total constant + RW + GM series)."""
+    """The biases a synthesized IMU was made with.
+
+    Its total constant + RW + GM series.
+    """
     if synth.errors is None:
         return {"gyro": np.zeros(3), "accel": np.zeros(3), "label": "error-free IMU (zero)"}
     return {"t": synth.errors.t, "gyro": synth.errors.total_gyro_bias(),
@@ -174,8 +198,10 @@ def true_bias(synth):
 
 
 def write_turin_outputs(out, sol, dataset, schedule, t_first_imu, extras, meta):
-    """solution.csv, its meta, metrics.json, the figures and report.md of a solution of the
-    Turin drive against its reference; returns the metrics."""
+    """solution.csv, its meta, metrics.json, figures and report.md of a Turin solution.
+
+    The solution of the Turin drive, against its reference; returns the metrics.
+    """
     from ..analysis.report import evaluate_solution, make_figures, write_report
     from ..analysis.solution_io import write_meta, write_solution
     out.mkdir(parents=True, exist_ok=True)

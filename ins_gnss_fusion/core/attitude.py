@@ -8,8 +8,8 @@ docstring): ``q = [q1, q2, q3, q4]`` with the scalar last, representing C_n^b, a
 All functions take one ``(4,)``/``(3,)``/``(3, 3)`` value or stacks ``(n, 4)``/``(n, 3)``/
 ``(n, 3, 3)`` alike. The matrices are written once, as nested row tuples of their entries
 (``_*_entries``, for floats and arrays alike); one value takes them in Python floats and
-makes one array: the filter works on one state at a time, where numpy's per-call cost is
-ten times the arithmetic.
+makes one array: the filter works on one state at a time, where numpy's per-call cost
+outweighs the arithmetic (see docs/notes/core.md, "One value in Python floats").
 """
 import numpy as np
 
@@ -61,15 +61,20 @@ def quat_conj(q):
 
 
 def quat_normalize(q):
-    """Unit quaternion with a non-negative scalar part (the sign is the double-cover choice)."""
+    """Unit quaternion with a non-negative scalar part.
+
+    The sign is the double-cover choice.
+    """
     q = np.asarray(q, dtype=float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., 3:4] < 0.0, -q, q)
 
 
 def _dcm_entries(x, y, z, w):
-    """The nine entries of ``A(q)``, row by row, from the components of ``q`` (floats or
-    arrays alike)."""
+    """The nine entries of ``A(q)``, row by row, from the components of ``q``.
+
+    The components may be floats or arrays alike.
+    """
     return ((w * w + x * x - y * y - z * z, 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
             (2.0 * (x * y - w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z + w * x)),
             (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z))
@@ -84,7 +89,10 @@ def dcm_from_quat(q):
 
 
 def quat_from_dcm(mat):
-    """Unit quaternion (scalar part >= 0) whose attitude matrix is ``mat`` (Shepperd's method)."""
+    """Unit quaternion (scalar part >= 0) whose attitude matrix is ``mat``.
+
+    By Shepperd's method.
+    """
     mat = np.asarray(mat, dtype=float)
     tr = np.trace(mat, axis1=-2, axis2=-1)
     d = np.stack([mat[..., 0, 0], mat[..., 1, 1], mat[..., 2, 2], tr], axis=-1)
@@ -172,7 +180,10 @@ def quat_from_rotvec(rv):
 
 
 def rotvec_from_quat(q):
-    """Rotation vector of the unit quaternion ``q`` (the inverse of :func:`quat_from_rotvec`)."""
+    """Rotation vector of the unit quaternion ``q``.
+
+    The inverse of :func:`quat_from_rotvec`.
+    """
     q = quat_normalize(q)
     s = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
     a = 2.0 * np.arctan2(s, q[..., 3:4])
@@ -206,15 +217,19 @@ def wrap_angle(a):
 
 
 def _euler_rate_entries(r, p):
-    """The rows of :func:`euler_rate_matrix` at roll ``r``, pitch ``p`` (floats or arrays)."""
+    """The rows of :func:`euler_rate_matrix` at roll ``r``, pitch ``p``.
+
+    ``r`` and ``p`` may be floats or arrays.
+    """
     sr, cr, tp, cp = np.sin(r), np.cos(r), np.tan(p), np.cos(p)
     return ((1.0, sr * tp, cr * tp), (0.0, cr, -sr), (0.0, sr / cp, cr / cp))
 
 
 def euler_rate_matrix(euler):
-    """``E`` with ``d[roll, pitch, yaw] = E dphi`` for a small body-frame rotation ``dphi``.
+    """``E`` with ``d[roll, pitch, yaw] = E dphi`` for a small body-frame rotation.
 
-    One ``(3,)`` Euler triple gives ``(3, 3)``; ``(n, 3)`` gives ``(n, 3, 3)``.
+    ``dphi`` is the small rotation. One ``(3,)`` Euler triple gives ``(3, 3)``; ``(n, 3)``
+    gives ``(n, 3, 3)``.
     """
     euler = np.asarray(euler, dtype=float)
     if euler.ndim == 1:

@@ -1,4 +1,4 @@
-"""WGS-84 Earth model: radii, normal gravity, Earth and transport rates, coordinates.
+"""WGS-84 Earth model: radii, normal gravity, Earth/transport rates, coordinates.
 
 All functions take one point or n points alike (latitude arrays of shape ``(n,)``, vectors
 ``(n, 3)``); see the package docstring for frames and units.
@@ -41,7 +41,10 @@ G_A5 = 7.21e-13
 
 
 def radii(lat):
-    """Meridian (M) and prime-vertical (N) radii of curvature (m) at latitude ``lat`` (rad)."""
+    """Meridian (M) and prime-vertical (N) radii of curvature (m) at latitude ``lat``.
+
+    ``lat`` in rad.
+    """
     s2 = np.sin(lat) ** 2
     w = 1.0 - E2 * s2
     sw = np.sqrt(w)
@@ -51,16 +54,19 @@ def radii(lat):
 
 
 def gravity(lat, h):
-    """Normal gravity magnitude (m/s^2, positive down) at latitude ``lat`` (rad), height ``h`` (m).
+    """Normal gravity magnitude (m/s^2, positive down) at ``lat``, height ``h``.
 
-    Includes the centrifugal term (see the module docstring).
+    Latitude ``lat`` in rad, ``h`` in m. Includes the centrifugal term (see the module docstring).
     """
     s2 = np.sin(lat) ** 2
     return G0 * (1.0 + G_A1 * s2 + G_A2 * s2 * s2) + h * (G_A3 + G_A4 * s2) + G_A5 * h * h
 
 
 def gravity_n(lat, h):
-    """Normal gravity vector in NED (m/s^2): ``[0, 0, gravity(lat, h)]``, shape ``(3,)`` or ``(n, 3)``."""
+    """Normal gravity vector in NED (m/s^2): ``[0, 0, gravity(lat, h)]``.
+
+    Shape ``(3,)`` or ``(n, 3)``.
+    """
     g = np.asarray(gravity(lat, h), dtype=float)
     out = np.zeros(g.shape + (3,))
     out[..., 2] = g
@@ -88,7 +94,10 @@ def _transport_rate(lat, h, vn, ve):
 
 
 def rate_en_n(lat, h, vel_n):
-    """Transport rate omega_en^n in NED (rad/s) of a point at ``lat``, ``h`` moving at ``vel_n``."""
+    """Transport rate omega_en^n in NED (rad/s) of a point moving at ``vel_n``.
+
+    The point is at ``lat``, ``h``.
+    """
     lat = np.asarray(lat, dtype=float)
     vel_n = np.asarray(vel_n, dtype=float)
     if lat.ndim == 0 and vel_n.ndim == 1 and np.ndim(h) == 0:
@@ -101,8 +110,10 @@ def rate_en_n(lat, h, vel_n):
 
 
 def kinematic_acceleration(f_n, llh, vel_n):
-    """The NED acceleration ``dv/dt`` (m/s^2) of a point at ``llh`` moving at ``vel_n`` whose
-    specific force is ``f_n`` (NED): ``f + g - (2 omega_ie + omega_en) x v``, eq. (1)."""
+    """NED acceleration ``dv/dt`` (m/s^2) of a point at ``llh`` moving at ``vel_n``.
+
+    Its specific force is ``f_n`` (NED): ``f + g - (2 omega_ie + omega_en) x v``, eq. (1).
+    """
     lat, h = float(llh[0]), float(llh[2])
     coriolis = 2.0 * rate_ie_n(lat) + rate_en_n(lat, h, vel_n)
     return np.asarray(f_n, dtype=float) + gravity_n(lat, h) - np.cross(coriolis, vel_n)
@@ -149,7 +160,10 @@ def ecef_to_llh(r_e):
 
 
 def mat_ne(lat, lon):
-    """C_e^n: projects ECEF vectors onto NED at ``lat``, ``lon``; ``(3, 3)`` or ``(n, 3, 3)``."""
+    """C_e^n: projects ECEF vectors onto NED at ``lat``, ``lon``.
+
+    Shape ``(3, 3)`` or ``(n, 3, 3)``.
+    """
     lat = np.asarray(lat, dtype=float)
     lon = np.asarray(lon, dtype=float)
     sl, cl = np.sin(lat), np.cos(lat)
@@ -162,7 +176,10 @@ def mat_ne(lat, lon):
 
 
 def llh_to_ned(llh, llh0):
-    """Local NED coordinates (m) of ``llh`` on the tangent plane at the datum ``llh0`` ``(3,)``."""
+    """Local NED coordinates (m) of ``llh`` on the tangent plane at the datum ``llh0``.
+
+    ``llh0`` is one point, ``(3,)``.
+    """
     llh0 = np.asarray(llh0, dtype=float)
     d = llh_to_ecef(llh) - llh_to_ecef(llh0)
     return d @ mat_ne(llh0[0], llh0[1]).T
@@ -190,8 +207,10 @@ def enu_to_llh(r_enu, llh0):
 
 
 def _ned_of_delta(d_lat, d_lon, d_h, lat_ref, h_ref):
-    """``[(M+h) dlat, (N+h) cos(lat) dlon, -dh]`` at ``lat_ref``, ``h_ref``, the longitude
-    difference wrapped (floats or arrays alike)."""
+    """``[(M+h) dlat, (N+h) cos(lat) dlon, -dh]`` at ``lat_ref``, ``h_ref``.
+
+    The longitude difference is wrapped (floats or arrays alike).
+    """
     m, n = radii(lat_ref)
     d_lon = (d_lon + np.pi) % (2.0 * np.pi) - np.pi
     return d_lat * (m + h_ref), d_lon * (n + h_ref) * np.cos(lat_ref), -d_h

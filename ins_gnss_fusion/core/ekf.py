@@ -1,25 +1,14 @@
 """The paper's error-state EKF: linearized error dynamics and the Kalman steps.
 
-Error dynamics (continuous time, ``ddx/dt = F dx + G w``), derived from eqs. (1)-(3) and the
-bias models (8)-(13) with the error definitions of :mod:`ins_gnss_fusion.core.state`
-(true minus estimated; ``C = Chat_b^n``, ``omega = omegahat_ib^b``, ``f = fhat^b``,
-``S^-1 = (I + S)^-1`` the calibrated scale-factor compensation):
-
-``ddq/dt = -[omega x] dq - 1/2 S_g^-1 (b_rrw + b_gd) - 1/2 C^T domega_in^n - 1/2 S_g^-1 W_arw``
-``ddr/dt = F_rr dr + dv``
-``ddv/dt = -2 C [f x] dq + F_vr dr + F_vv dv - C S_a^-1 (b_accrw + b_ad) - C S_a^-1 W_vrw``
-``db_rrw/dt = W_rrw``, ``db_gd/dt = -b_gd / tau_g + W_gd`` and the same for the accelerometers.
-
-``domega_in^n = D_r dr + D_v dv`` comes from the dependence of the Earth and transport rates
-on latitude, height and velocity; ``F_vr`` holds the gravity gradient (the vertical-channel
-instability) and the Coriolis/transport terms. All partial derivatives are exact, including
-those of the radii of curvature; ``test/test_ekf.py`` checks F against finite differences of
-the nonlinear model.
-
-Discretization over a covariance step of length ``T`` (several 200 Hz IMU steps, see
-:class:`ins_gnss_fusion.core.error_state_ekf.ErrorStateEkf`): ``Phi = I + F T + (F T)^2 / 2`` and
-``Qd = Q T + (F Q + Q F^T) T^2 / 2 + F Q F^T T^3 / 3`` with ``Q = G Qc G^T`` (the
-series of the exact integral, exact for the position-velocity double integrator).
+The continuous-time error dynamics ``ddx/dt = F dx + G w`` (:class:`ErrorDynamics`), from
+eqs. (1)-(3) and the bias models (8)-(13) with the error definitions of
+:mod:`ins_gnss_fusion.core.state` (true minus estimated); ``F_vr`` holds the gravity gradient
+(the vertical-channel instability) and the Coriolis/transport terms. All partial derivatives
+are exact, including those of the radii of curvature. Then their discretization over a
+covariance step of several IMU steps (:func:`discretize`, for
+:class:`ins_gnss_fusion.core.error_state_ekf.ErrorStateEkf`), the covariance prediction, the
+NIS of the gates and the closed-loop correction. The equations and their derivation: see
+docs/notes/core.md, "The error dynamics" and "Discretization".
 """
 import functools
 import math
@@ -43,7 +32,7 @@ def _identity(n):
 
 
 def rate_jacobians(lat, h, vel_n):
-    """Partial derivatives of omega_ie^n, omega_en^n and gravity w.r.t. lat, h and velocity.
+    """Derivatives of omega_ie^n, omega_en^n and gravity w.r.t. lat, h and velocity.
 
     Returns ``(d_wie_dlat, d_wen_dlat, d_wen_dh, d_wen_dv, dg_dlat, dg_dh)``: three
     3-tuples, a 3 x 3 (row tuples; only its first two columns are non-zero) and two floats.
@@ -136,19 +125,20 @@ def error_dynamics(mat_nb, llh, vel_n, omega_ib_b, f_b, gyro_tau, accel_tau,
 
 
 def _navigation_block(c, llh, vel_n, omega_ib_b, f_b):
-    """Rows and columns ``[dq, dr, dv]`` of F, the 81 entries row by row (``c``: C_b^n as
-    row lists).
+    """Rows and columns ``[dq, dr, dv]`` of F: the 81 entries, row by row.
 
-    ``F_qq = -[omega x]``, ``F_qr = -1/2 C^T D_r``, ``F_qv = -1/2 C^T D_v``; ``F_rr``,
-    ``F_rv = I``; ``F_vq = -2 C [f x]``, ``F_vr = [v x] D_cor`` plus the gravity gradient,
-    ``F_vv = -[(2 omega_ie + omega_en) x] + [v x] D_v``. ``D_r`` (``d omega_in / d dr``)
-    and ``D_cor`` (``d (2 omega_ie + omega_en) / d dr``) have only N and D columns (the
-    error in latitude is dr_N / (M + h), the error in height -dr_D), ``D_v`` (``d omega_en
-    / d dv``) only N and E columns.
+    ``c`` is C_b^n as row lists. ``F_qq = -[omega x]``, ``F_qr = -1/2 C^T D_r``,
+    ``F_qv = -1/2 C^T D_v``; ``F_rr``, ``F_rv = I``; ``F_vq = -2 C [f x]``,
+    ``F_vr = [v x] D_cor`` plus the gravity gradient,
+    ``F_vv = -[(2 omega_ie + omega_en) x] + [v x] D_v``. ``D_r`` (``d omega_in / d dr``) and
+    ``D_cor`` (``d (2 omega_ie + omega_en) / d dr``) have only N and D columns (the error in
+    latitude is dr_N / (M + h), the error in height -dr_D), ``D_v`` (``d omega_en / d dv``)
+    only N and E columns.
 
-    Worked out entry by entry in Python floats: built from 3 x 3 numpy products, as the
-    formulas read, F costs several times more, and the filter makes it at the covariance
-    rate (``test/test_ekf.py`` pins these entries to the matrix products)."""
+    Worked out entry by entry in Python floats, which is cheaper than building F from 3 x 3
+    numpy products as the formulas read; the filter makes F at the covariance rate (see
+    docs/notes/core.md, "The navigation block written out").
+    """
     lat, _, h = llh
     sl, cl = math.sin(lat), math.cos(lat)
     w = 1.0 - earth.E2 * sl * sl
@@ -206,11 +196,16 @@ def _navigation_block(c, llh, vel_n, omega_ib_b, f_b):
 
 
 def discretize(F, G, q_psd, dt, q_pos=None):
-    """Transition matrix and process noise covariance over ``dt`` (see the module docstring).
+    """Transition matrix and process noise covariance over ``dt``.
 
-    ``q_psd`` is the (18,) diagonal of the continuous noise PSD (see ``ImuErrorModel.noise_psd``);
-    ``q_pos`` (3,) or None, a white-noise PSD on the position states (m^2/s, N, E, D: the
-    receiver's position error as a random walk, ``FilterConfig.pos_rw``), added to ``Q``.
+    ``Phi = I + F dt + (F dt)^2 / 2`` and
+    ``Qd = Q dt + (F Q + Q F^T) dt^2 / 2 + F Q F^T dt^3 / 3`` with ``Q = G Qc G^T``: the series
+    of the exact integral (see docs/notes/core.md, "Discretization").
+
+    ``q_psd`` is the (18,) diagonal of the continuous noise PSD (see
+    ``ImuErrorModel.noise_psd``); ``q_pos`` (3,) or None, a white-noise PSD on the position
+    states (m^2/s, N, E, D: the receiver's position error as a random walk,
+    ``FilterConfig.pos_rw``), added to ``Q``.
     """
     fdt = F * dt
     phi = _identity(F.shape[0]) + fdt + 0.5 * (fdt @ fdt)
@@ -229,11 +224,12 @@ def predict(P, phi, qd):
 
 
 def nis(S, z):
-    """Normalized innovation squared ``z^T S^-1 z`` (each kind's gate, at every update).
+    """Normalized innovation squared ``z^T S^-1 z``: each kind's gate, at every update.
 
-    LAPACK's dgesv called directly: it is the solve of ``np.linalg.solve``, whose checks
-    and error state cost three times the solve of a 3 x 3. Raises ``LinAlgError`` for a
-    singular ``S``, as ``np.linalg.solve`` does."""
+    LAPACK's dgesv called directly: it is the solve of ``np.linalg.solve`` without its checks
+    and error state, which cost more than the solve of a 3 x 3 (see docs/notes/core.md, "The
+    NIS solve"). Raises ``LinAlgError`` for a singular ``S``, as ``np.linalg.solve`` does.
+    """
     _, _, x, info = dgesv(S, z)
     if info > 0:
         raise np.linalg.LinAlgError("Singular matrix")

@@ -1,10 +1,13 @@
-"""The closed-loop error-state filter, with its covariance propagation and measurement
-linearization as pluggable parts: the paper's EKF and the sigma-point filter are this one
-filter with other parts (:mod:`~.error_state_ekf`, :mod:`~.ukf`).
+"""The closed-loop error-state filter with pluggable propagation and linearization.
+
+Its covariance propagation and measurement linearization are parts: the paper's EKF and the
+sigma-point filter are this one filter with other parts (:mod:`~.error_state_ekf`, :mod:`~.ukf`).
+Each measurement's ``(z, H, R)`` comes from the :class:`Linearization` part: its Jacobian at
+the nominal state (EKF), or a statistical linearization over sigma points (UKF).
 
 :class:`ErrorStateFilter` owns
 
-* the nominal navigation state, integrated by :func:`mechanization.step` at the IMU rate
+* the nominal navigation state, integrated by :func:`~.mechanization.step` at the IMU rate
   from the raw samples compensated with the total bias estimates and the calibrated scale
   factors;
 * the total bias estimates (the calibrated static biases as prior mean, plus the closed-loop
@@ -17,9 +20,6 @@ filter with other parts (:mod:`~.error_state_ekf`, :mod:`~.ukf`).
 * the innovation gate of each kind (:mod:`~.gate`);
 * the closed loop: the corrections are injected into the nominal state after every update
   (error reset), as the paper's closed loop does.
-
-Each measurement's ``(z, H, R)`` comes from the :class:`Linearization` part: its Jacobian
-at the nominal state (EKF), or a statistical linearization over sigma points (UKF).
 """
 import math
 from dataclasses import dataclass
@@ -39,22 +39,20 @@ from .state import (ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, TIME_DRIFT, 
 
 #: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
 MAX_COV_STEP = 0.1
-#: IMU intervals whose Gauss-Markov decay factors are kept (a steady rate has a few, the
-#: stamps' rounding: at 200 Hz on GPS time of week, 0.005 s give or take 3e-11 s)
+#: IMU intervals whose Gauss-Markov decay factors are kept (a steady rate has a few, by rounding)
 _DECAY_CACHE = 8
 
 
 @dataclass(frozen=True)
 class ClockStates:
-    """The IMU clock's residual time offset against GNSS time and its drift, as two more
-    error states.
+    """The IMU clock's offset to GNSS time and its drift, as two more error states.
 
-    The offset is what is left to add to the IMU stamps (after ``imu.time_offset``) to put
-    them on GNSS time: the true time of an IMU sample is its stamp plus both; the drift is
-    the offset's rate (s/s). A GNSS measurement of GNSS time ``t`` is applied at the filter
+    The residual offset is what is left to add to the IMU stamps (after ``imu.time_offset``)
+    to put them on GNSS time: the true time of an IMU sample is its stamp plus both; the drift
+    is the offset's rate (s/s). A GNSS measurement of GNSS time ``t`` is applied at the filter
     (IMU) time ``t - offset`` (the engine moves it there with the current estimate), and an
-    output of filter time ``T`` is of GNSS time ``T + offset``. A residual offset error
-    ``e`` makes a position innovation of ``-v e`` and a velocity innovation of ``-a e``.
+    output of filter time ``T`` is of GNSS time ``T + offset`` (the innovations an offset error
+    makes: see docs/notes/core.md, "The clock states").
 
     Attributes
     ----------
@@ -150,8 +148,10 @@ class FilterConfig:
 
 
 class FilterModel:
-    """What a filter's parts need of its configuration, worked out once: noise PSDs, the
-    Gauss-Markov correlation times, the scale-factor compensations, the error dynamics."""
+    """What a filter's parts need of its configuration, worked out once.
+
+    The noise PSDs, Gauss-Markov correlation times, scale-factor compensations, error dynamics.
+    """
 
     def __init__(self, config: FilterConfig):
         imu = config.imu
@@ -178,8 +178,10 @@ class FilterModel:
                                                       clock.drift_rw ** 2]])
 
     def matrices(self, x, mean_rate, mean_force):
-        """``F`` (n x n) and ``G`` (n x noises) at the nominal state ``x`` with the mean
-        compensated rate and specific force: the paper's blocks, and the clock's."""
+        """``F`` (n x n) and ``G`` (n x noises) at the nominal state ``x``.
+
+        With the mean compensated rate and specific force: the paper's blocks, and the clock's.
+        """
         F, G = self.dynamics.matrices(dcm_from_quat(x[0:4]).T, x[4:7], x[7:10], mean_rate,
                                       mean_force)
         if self.size == N_STATES:
@@ -195,17 +197,18 @@ class FilterModel:
         return F_all, G_all
 
     def discrete_step(self, x, mean_rate, mean_force, T):
-        """``(phi, qd, n)``: the transition and noise of one of ``n`` sub-steps (at most
-        MAX_COV_STEP each) over ``T``, with F and G at the nominal state ``x`` and the
-        interval's mean compensated rate and specific force."""
+        """``(phi, qd, n)``: the transition and noise of one of ``n`` sub-steps over ``T``.
+
+        The sub-steps are at most MAX_COV_STEP each, with F and G at the nominal state ``x``
+        and the interval's mean compensated rate and specific force.
+        """
         F, G = self.matrices(x, mean_rate, mean_force)
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
         phi, qd = ekf.discretize(F, G, self.q_psd, T / n, self.q_pos)
         return phi, qd, n
 
     def process_noise(self, x, mean_rate, mean_force, T):
-        """The discrete process noise over ``T`` (:meth:`discrete_step`, its sub-steps
-        compounded)."""
+        """The process noise over ``T``: :meth:`discrete_step`'s sub-steps compounded."""
         phi, qd, n = self.discrete_step(x, mean_rate, mean_force, T)
         qd_all = qd
         for _ in range(n - 1):
@@ -214,8 +217,10 @@ class FilterModel:
 
 
 class IntervalSums(NamedTuple):
-    """What the IMU samples since the last covariance propagation add up to: their time,
-    the sums of compensated rate x dt and specific force x dt (body), their number."""
+    """What the IMU samples since the last covariance propagation add up to.
+
+    Their time, the sums of compensated rate x dt and specific force x dt (body), their number.
+    """
 
     time: float
     rate_x: float
@@ -237,10 +242,12 @@ NO_INTERVAL = IntervalSums(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
 
 
 class NominalState(NamedTuple):
-    """The nominal state as the filter keeps it (Python floats, immutable): ``x`` = (q1,
-    q2, q3, q4, lat, lon, h, vn, ve, vd), the total gyro and accelerometer bias estimates and
-    their Gauss-Markov parts (3-tuples), and the clock: ``(offset at t_ref, drift, t_ref)``
-    (the offset at ``t`` is ``offset + drift (t - t_ref)``; zeros without clock states)."""
+    """The nominal state as the filter keeps it (Python floats, immutable).
+
+    ``x`` = (q1, q2, q3, q4, lat, lon, h, vn, ve, vd), the total gyro and accelerometer bias
+    estimates and their Gauss-Markov parts (3-tuples), and the clock: ``(offset at t_ref, drift,
+    t_ref)`` (the offset at ``t`` is ``offset + drift (t - t_ref)``; zeros without clock states).
+    """
 
     x: tuple
     gyro_bias: tuple
@@ -251,8 +258,7 @@ class NominalState(NamedTuple):
 
 
 class FilterSnapshot(NamedTuple):
-    """Everything :meth:`ErrorStateFilter.restore` needs (references: nothing here is ever
-    changed in place), with the time first."""
+    """What :meth:`ErrorStateFilter.restore` needs, time first; unchanging references."""
 
     t: float
     nominal: NominalState
@@ -265,8 +271,7 @@ class FilterSnapshot(NamedTuple):
 
 
 class Linearized(NamedTuple):
-    """A measurement with its innovation ``z``, Jacobian ``H`` and covariance ``R`` at the
-    filter's state (as its :class:`MeasurementModel` gives them)."""
+    """A measurement with its ``(z, H, R)`` at the filter's state, from its model."""
 
     m: object
     z: np.ndarray
@@ -275,9 +280,10 @@ class Linearized(NamedTuple):
 
 
 class CovarianceStep(NamedTuple):
-    """A propagation's result: the prior covariance at the step's end and, for the record,
-    the transition ``phi`` and noise ``qd`` that took the posterior there (None when not
-    asked for)."""
+    """A propagation's result: the prior covariance at the step's end, phi and qd.
+
+    For the record, the transition and noise that took the posterior there (None unless asked).
+    """
 
     P: np.ndarray
     phi: np.ndarray | None
@@ -289,8 +295,10 @@ class Propagation(Protocol):
 
     def propagate(self, filt: "ErrorStateFilter", interval: IntervalSums,
                   transition: bool) -> CovarianceStep:
-        """The covariance at ``filt.t`` from ``filt.covariance`` at the interval's start
-        (``filt.interval_start``: the nominal state there); ``transition``: give phi, qd."""
+        """The covariance at ``filt.t`` from ``filt.covariance`` at the interval's start.
+
+        ``filt.interval_start`` is the nominal state there; ``transition``: give phi, qd.
+        """
 
 
 class MeasurementModel(Protocol):
@@ -390,8 +398,10 @@ class ErrorStateFilter:
 
     @property
     def vel_n(self):
-        """The current NED velocity (m/s), three floats: ``nav.vel_n`` without building the
-        whole NavState (the land-vehicle aids read it at every aid epoch)."""
+        """The NED velocity (m/s), three floats: ``nav.vel_n`` without building a NavState.
+
+        The land-vehicle aids read the current velocity at every aid epoch.
+        """
         return self._x[7:10]
 
     @property
@@ -401,9 +411,7 @@ class ErrorStateFilter:
 
     @property
     def time_offset(self):
-        """The estimated residual IMU time offset at :attr:`t` (s; 0 without clock states):
-        a GNSS measurement of time ``t_g`` belongs at filter time ``t_g - time_offset``, the
-        state at filter time ``T`` is of GNSS time ``T + time_offset``."""
+        """The estimated residual IMU time offset at :attr:`t` (s; 0 without clock states)."""
         offset, drift, t_ref = self._clock
         return offset + drift * (self.t - t_ref)
 
@@ -485,8 +493,10 @@ class ErrorStateFilter:
         self._interval_start = self._x
 
     def _widen(self, dt):
-        """The covariance after an IMU gap of ``dt`` s (FilterConfig): the unmeasured motion
-        as process noise of the step that ends here (recorded as such)."""
+        """The covariance after an IMU gap of ``dt`` s (FilterConfig).
+
+        The unmeasured motion is process noise of the step that ends here, recorded as such.
+        """
         self.propagate_covariance()
         a, w = self.config.gap_accel_std, self.config.gap_rate_std
         q = np.zeros(self.layout.size)
@@ -527,8 +537,10 @@ class ErrorStateFilter:
                              earth.kinematic_acceleration(mat_nb @ self._force, llh, vel))
 
     def update(self, measurements):
-        """Apply measurements stamped at :attr:`t` in one stacked correction; one
-        :class:`~.estimator.KindOutcome` each, in the kinds' stacking order."""
+        """Apply measurements stamped at :attr:`t` in one stacked correction.
+
+        Returns one :class:`~.estimator.KindOutcome` each, in the kinds' stacking order.
+        """
         self.propagate_covariance()
         self._memory = memory = self._memory.copy()
         ms = sorted(measurements, key=lambda m: m.order)
@@ -599,8 +611,10 @@ class ErrorStateFilter:
         return outcomes
 
     def _linearized(self, m, matrices, lin):
-        """``(z, H, R)`` of ``m`` with ``H`` over the whole layout: the kind's columns of the
-        optional states (:meth:`~.measurements.Measurement.extra_columns`) after the 21."""
+        """``(z, H, R)`` of ``m`` with ``H`` over the whole layout.
+
+        The optional states' columns (:meth:`~.measurements.Measurement.extra_columns`) go last.
+        """
         z, H, R = matrices
         n = self.layout.size
         if H.shape[1] < n:
@@ -614,10 +628,12 @@ class ErrorStateFilter:
         return Linearized(m, z, H, R)
 
     def _record_update(self, p_used, p_new, dx, H, R, grown):
-        """The update at :attr:`t` into the last record, which is at :attr:`t` (the update
-        propagated the covariance to it first; record 0 is the initial state). A covariance
-        inflated by a gate recovery (``p_used`` is not the posterior so far) is process noise
-        of that step; ``grown`` says by how much for each kind forced in."""
+        """The update at :attr:`t` into the last record, which is at :attr:`t`.
+
+        The update propagated the covariance to it first; record 0 is the initial state. A
+        covariance inflated by a gate recovery (``p_used`` is not the posterior so far) is
+        process noise of that step; ``grown`` says by how much for each kind forced in.
+        """
         last = self.record[-1]
         extra = None if p_used is last.p_post else p_used - last.p_post
         if extra is not None and np.any(extra):
@@ -659,8 +675,10 @@ class ErrorStateFilter:
 
 
 def _with_clock_prior(P0, clock, n):
-    """``P0`` of the paper's 21 states with the clock states' prior variances after them
-    (uncorrelated); a covariance of the whole layout as it is."""
+    """``P0`` of the paper's 21 states, with the clock states' prior variances after.
+
+    The clock states are uncorrelated; a covariance of the whole layout is kept as it is.
+    """
     if clock is None or P0.shape != (N_STATES, N_STATES):
         return P0
     out = np.zeros((n, n))

@@ -1,5 +1,6 @@
-"""The paper's closed-loop 21-state error-state EKF: the error-state filter with the
-Jacobian parts.
+"""The paper's 21-state error-state EKF: the error-state filter, Jacobian parts.
+
+It is the closed-loop error-state filter of :mod:`~.error_state` with the Jacobian parts.
 
 * :class:`JacobianPropagation`: ``Phi`` and ``Qd`` from the error dynamics ``F``, ``G``
   (:mod:`~.ekf`) at the nominal state at the interval's end with the interval's mean
@@ -43,8 +44,10 @@ class JacobianModel:
 
 
 class ErrorStateEkf(ErrorStateFilter):
-    """The paper's EKF (module docstring); the parameters are those of
-    :class:`~.error_state.ErrorStateFilter` without its parts."""
+    """The paper's EKF (module docstring).
+
+    The parameters are those of :class:`~.error_state.ErrorStateFilter` without its parts.
+    """
 
     def __init__(self, config: FilterConfig, t0, nav0, P0, record=False):
         super().__init__(config, t0, nav0, P0, JacobianPropagation(), JacobianModel(),

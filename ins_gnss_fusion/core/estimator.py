@@ -1,5 +1,7 @@
-"""What every estimator of the package offers: the interface, the navigation state, and the
-record of each step that a smoother can run backwards over.
+"""What every estimator offers: its interface, navigation state and step record.
+
+The interface, the navigation state, and the record of each step that a smoother can run
+backwards over.
 
 An estimator owns the nominal navigation state, the bias estimates and the 21 x 21 error
 covariance (:mod:`ins_gnss_fusion.core.state`). It does the filter maths only:
@@ -27,7 +29,10 @@ from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, VEL
 
 @dataclass(frozen=True)
 class NavState:
-    """Navigation solution: attitude quaternion (C_n^b), llh, NED velocity, total biases."""
+    """Navigation solution: attitude quaternion, llh, NED velocity, total biases.
+
+    The quaternion is that of C_n^b.
+    """
 
     quat: np.ndarray
     llh: np.ndarray
@@ -156,8 +161,10 @@ def initial_covariance(euler, att_std, pos_std_ned, vel_std_ned, imu: ImuErrorMo
 
 
 def euler_covariance(quat, P, euler=None):
-    """3 x 3 covariance of roll, pitch, yaw (rad^2) from the ``dq`` block of ``P``
-    (``euler``: the roll, pitch, yaw of ``quat``, when the caller has them already)."""
+    """3 x 3 covariance of roll, pitch, yaw (rad^2) from the ``dq`` block of ``P``.
+
+    ``euler``: the roll, pitch, yaw of ``quat``, when the caller has them already.
+    """
     if euler is None:
         euler = euler_from_quat(np.asarray(quat, dtype=float))
     e = euler_rate_matrix(euler)

@@ -1,4 +1,4 @@
-"""The innovation gate of the error-state filters: thresholds, GNSS jumps and recoveries.
+"""The error-state filters' innovation gate: thresholds, GNSS jumps and recoveries.
 
 Each kind of measurement is gated by the chi-square quantile of its own degrees of freedom.
 A refused measurement of a kind that has had no applied update for ``gate_reset_time`` s
@@ -44,7 +44,10 @@ NIS_CLIP = 100.0
 
 
 class ChiSquareGate:
-    """Chi-square thresholds by degrees of freedom, for one probability (None: no gate)."""
+    """Chi-square thresholds by degrees of freedom, for one probability.
+
+    A probability of None: no gate.
+    """
 
     def __init__(self, probability):
         self.probability = probability
@@ -67,9 +70,9 @@ class GateMemory:
     ``last_applied``: stamp of its last applied update; ``forced``: stamp of the force that
     began a recovery; ``residual``: ``(z, R, measurement)`` of its last refused or post-fit
     residual; ``jumped``: stamp of the step that began a GNSS jump; ``refused``: ``(first,
-    last)`` stamps of its run of refusals; ``nis_mean``: ``(running mean of the NIS per
-    dof, stamp of its last sample, number of samples)``; ``consistent``: the kinds of the current stamp whose
-    refused step agrees with the receiver's own history.
+    last)`` stamps of its run of refusals; ``nis_mean``: ``(running mean of the NIS per dof,
+    stamp of its last sample, number of samples)``; ``consistent``: the kinds of the current
+    stamp whose refused step agrees with the receiver's own history.
     """
 
     last_applied: dict = field(default_factory=dict)
@@ -87,8 +90,11 @@ class GateMemory:
 
 
 class Recovery(NamedTuple):
-    """A kind the gate forced in: ``e`` the (n,) diagonal added to the covariance, the
-    kind's ``states`` and ``rate_states`` slices."""
+    """A kind the gate forced in, with what was added to the covariance.
+
+    ``e`` is the (n,) diagonal added to the covariance, then come the kind's ``states`` and
+    ``rate_states`` slices.
+    """
 
     kind: str
     e: np.ndarray
@@ -121,8 +127,10 @@ class InnovationGate:
         return min(max(memory.nis_mean[kind][0], 1.0), self.config.adaptive_max)
 
     def learn(self, memory: GateMemory, t, parts, nis, raw_S, scales):
-        """Each adapting kind's running mean of its NIS per dof with its stated covariance
-        (``raw_S``: the innovation covariances without the scale, None where it is 1)."""
+        """Each adapting kind's running mean of its NIS per dof with its stated covariance.
+
+        ``raw_S``: the innovation covariances without the scale, None where it is 1.
+        """
         tau = self.config.adaptive_window
         if tau <= 0.0:
             return
@@ -142,19 +150,21 @@ class InnovationGate:
             memory.nis_mean[m.kind] = (mean + w * (sample - mean), t, count + 1)
 
     def classify_jumps(self, memory: GateMemory, t, parts, gated, blocks):
-        """Whether a refused GNSS position is a jump of the receiver (held off) rather
-        than a drift of the INS (re-anchored); sets ``memory.jumped``.
+        """Whether a refused GNSS position is a jump of the receiver or a drift of the INS.
 
-        ``parts``: the stamp's measurements with ``(z, H, R)`` (``Linearized``), ``gated`` their flags,
-        ``blocks`` their innovation covariances. With the kind's ``rate_witness`` (a GNSS
-        velocity, of this stamp or within 1 s): the receiver against itself, no INS
-        involved -- the fix moved from the previous fix by more than the velocity times
-        the interval allows (both fixes' and the velocity's covariances). Without one: the
+        A jump is held off, a drift re-anchored; sets ``memory.jumped``.
+
+        ``parts``: the stamp's measurements with ``(z, H, R)`` (``Linearized``), ``gated``
+        their flags, ``blocks`` their innovation covariances. With the kind's ``rate_witness``
+        (a GNSS velocity, of this stamp or within 1 s): the receiver against itself, no INS
+        involved -- the fix moved from the previous fix by more than the velocity times the
+        interval allows (both fixes' and the velocity's covariances). Without one: the
         innovation stepped from the previous residual by more than the state's uncertainty
         allows. Either way not when the GNSS velocity is refused at the same stamp too
-        (position and velocity both off say the INS moved). A step under ``jump_min`` is
-        never a jump, nor is the first refusal after ``gate_reset_time`` without an applied
-        update of the kind (after an outage the INS has drifted: re-anchor on it)."""
+        (position and velocity both off say the INS moved). A step under ``jump_min`` is never
+        a jump, nor is the first refusal after ``gate_reset_time`` without an applied update of
+        the kind (after an outage the INS has drifted: re-anchor on it).
+        """
         memory.consistent = set()
         if sum(1 for (m, *_), g in zip(parts, gated) if g and m.recover) > 1:
             for m, *_ in parts:
@@ -195,7 +205,8 @@ class InnovationGate:
 
         Returns the covariance to use, the flags of what stays gated and a
         :class:`Recovery` of each kind forced in; sets the outcomes of those to 'forced'
-        and of a held-off jump to reason 'jump'."""
+        and of a held-off jump to reason 'jump'.
+        """
         still = list(gated)
         inflated = None
         grown = []

@@ -1,4 +1,4 @@
-"""The paper's inertial sensor error model, eqs. (4)-(13): simulation and compensation.
+"""The paper's inertial sensor error model, eqs. (4)-(13): simulate and compensate.
 
 Model
 -----
@@ -43,16 +43,14 @@ The filter's continuous process noise (:meth:`ImuErrorModel.noise_psd`) is ``arw
 
 Ekinox parameters (NaveGo's ``ekinox_imu`` fields, see ``bags/turin/NOTICE.md``)
 -------------------------------------------------------------------------------
-:meth:`ImuErrorModel.ekinox` maps them as follows:
+:meth:`ImuErrorModel.from_navego` maps them as follows:
 
 * ``gyro_bias = gb_sta``, ``accel_bias = ab_sta`` (the calibrated constant biases);
 * ``arw``, ``vrw`` as given (rad/s/sqrt(Hz), m/s^2/sqrt(Hz));
 * ``*_gm_std = gb_dyn / ab_dyn`` (bias instability) and ``*_gm_tau = gb_corr / ab_corr``;
   the Gauss-Markov PSD is *derived* as ``2 dyn^2 / corr``. The dataset's ``gb_psd`` /
-  ``ab_psd`` fields are not used: they equal ``10 dyn sqrt(corr)`` rather than
-  ``sqrt(2 dyn^2 / corr)`` and would contradict ``dyn`` and ``corr`` (a Gauss-Markov process
-  of correlation time ``corr`` driven by them would have the standard deviation
-  ``10 dyn corr / sqrt(2)``, 71 ``gb_dyn`` for the gyros' 10 s);
+  ``ab_psd`` fields are not used: they would contradict ``dyn`` and ``corr`` (see
+  docs/notes/core.md, "The dataset's Gauss-Markov PSD");
 * scale factors and non-orthogonality: the dataset gives none, so ``S_g = S_a = 0``; the
   model supports them (set ``gyro_scale`` / ``accel_scale``);
 * rate random walk: not given. Our choice: ``gyro_rrw = gb_dyn / sqrt(3600 s)``,
@@ -116,7 +114,9 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class ImuErrors:
-    """The true error components of one simulated record (n samples), for tests and plots.
+    """The true error components of one simulated record (n samples).
+
+    For tests and plots.
 
     Attributes
     ----------
@@ -152,11 +152,17 @@ class ImuErrors:
     accel_scale: np.ndarray
 
     def total_gyro_bias(self) -> np.ndarray:
-        """``b_gS + b_rrw + b_gd`` per sample, shape (n, 3), rad/s (white noise excluded)."""
+        """``b_gS + b_rrw + b_gd`` per sample, shape (n, 3), rad/s.
+
+        White noise excluded.
+        """
         return self.gyro_const + self.gyro_rw + self.gyro_gm
 
     def total_accel_bias(self) -> np.ndarray:
-        """``b_aS + b_accrw + b_ad`` per sample, shape (n, 3), m/s^2 (white noise excluded)."""
+        """``b_aS + b_accrw + b_ad`` per sample, shape (n, 3), m/s^2.
+
+        White noise excluded.
+        """
         return self.accel_const + self.accel_rw + self.accel_gm
 
     def __len__(self) -> int:
@@ -274,7 +280,10 @@ class ImuErrorModel:
 
     @classmethod
     def error_free(cls) -> ImuErrorModel:
-        """A perfect IMU: every bias, scale and noise zero (``simulate`` returns the truth)."""
+        """A perfect IMU: every bias, scale and noise zero.
+
+        ``simulate`` returns the truth.
+        """
         return cls()
 
     def with_(self, **changes: Any) -> ImuErrorModel:
@@ -295,7 +304,10 @@ class ImuErrorModel:
 
     @property
     def gyro_gm_psd(self) -> np.ndarray:
-        """Intensity of the Gauss-Markov driving noise ``W_gd``: ``2 std^2 / tau``, (rad/s)^2/s."""
+        """Intensity of the Gauss-Markov driving noise ``W_gd``: ``2 std^2 / tau``.
+
+        In (rad/s)^2/s.
+        """
         return 2.0 * self.gyro_gm_std ** 2 / self.gyro_gm_tau
 
     @property
@@ -424,7 +436,10 @@ def _spawn(seed, rng, count):
 
 
 def _white(gen, density, dt_k):
-    """Interval means of white noise of the given density: ``sigma = density / sqrt(dt)``."""
+    """Interval means of white noise of the given density.
+
+    ``sigma = density / sqrt(dt)``.
+    """
     n = dt_k.shape[0]
     if not np.any(density):
         return np.zeros((n, 3))

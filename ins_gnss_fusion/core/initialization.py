@@ -79,7 +79,7 @@ MOTION_MARGIN = 2.0
 
 @dataclass(frozen=True)
 class GnssEpoch:
-    """One GNSS epoch as the initializer uses it: antenna position (and velocity, optional)."""
+    """One GNSS epoch as the initializer uses it: antenna position, optional velocity."""
 
     t: float
     llh: np.ndarray
@@ -270,8 +270,10 @@ class AutoInitializer:
 
     # ------------------------------------------------------------------ internals
     def _close_window(self, t_cut):
-        """End the open still run (at its last sample, or its last sample <= ``t_cut``) and
-        commit it as the level if it lasted ``still_time``."""
+        """End the open still run; commit it as the level if it lasted ``still_time``.
+
+        The run ends at its last sample, or at its last sample <= ``t_cut``.
+        """
         hist = self._win_hist
         snap = None
         for item in reversed(hist):
@@ -339,7 +341,10 @@ class AutoInitializer:
 
     @property
     def status(self):
-        """What the initializer waits for, e.g. 'levelling: 0.4/1.0 s still' (human-readable)."""
+        """What the initializer waits for, in words.
+
+        Human-readable, e.g. 'levelling: 0.4/1.0 s still'.
+        """
         if self._result is not None:
             extra = " (level assumed: never still before moving)" if self.level_assumed else ""
             return "ready" + extra
@@ -364,15 +369,20 @@ def _sym(c):
 
 
 def auto_initializer(init: InitConfig, imu: ImuErrorModel, lever_arm_b, keep=2.0):
-    """An :class:`AutoInitializer` from the typed ``init`` section, the IMU model (its biases
-    are the prior means) and the antenna lever arm."""
+    """An :class:`AutoInitializer` from the ``init`` section, IMU model and lever arm.
+
+    From the typed ``init`` section, the IMU model (its biases are the prior means) and the
+    antenna lever arm.
+    """
     return AutoInitializer(init.still_time, init.standstill, init.heading_speed,
                            init.heading_std, imu, imu.gyro_bias, imu.accel_bias, lever_arm_b,
                            keep=keep)
 
 
 def from_parameters(init: InitConfig, imu: ImuErrorModel):
-    """Initial state of ``initial_state.mode: parameters``: ``(t0 or None, NavState, P0)``.
+    """Initial state of ``initial_state.mode: parameters``.
+
+    Returns ``(t0 or None, NavState, P0)``.
 
     The state is ``init.llh`` (rad, m), ``init.vel_ned`` (m/s), ``init.rpy`` (rad, FRD w.r.t.
     NED, ZYX); the covariance is :func:`~ins_gnss_fusion.core.estimator.initial_covariance`

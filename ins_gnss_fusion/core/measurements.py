@@ -1,12 +1,13 @@
-"""Measurements as objects: each kind knows its name, its degrees of freedom, how to
-validate itself and how to give ``(z, H, R)`` at a navigation state.
+"""Measurements as objects: each kind gives ``(z, H, R)`` at a navigation state.
 
-``z`` is the innovation (measured minus predicted; the paper's ``dZ`` of eq. (15)), ``H`` its
-21-column Jacobian w.r.t. the error state and ``R`` its covariance. An estimator stacks the
-measurements of one stamp in the order of :data:`KINDS` and gates each kind by its own
-degrees of freedom. Adding a kind is one class with ``kind``, ``dof``, ``validate`` and
-``matrices`` plus ``@register`` (``test/test_measurements.py`` adds one); ``innovations``
-(``z`` at many states at once, for the sigma-point filter) is optional.
+Each kind knows its name, its degrees of freedom, how to validate itself and how to give
+``(z, H, R)`` at a navigation state. ``z`` is the innovation (measured minus predicted; the
+paper's ``dZ`` of eq. (15)), ``H`` its 21-column Jacobian w.r.t. the error state and ``R`` its
+covariance. An estimator stacks the measurements of one stamp in the order of :data:`KINDS`
+and gates each kind by its own degrees of freedom. Adding a kind is one class with ``kind``,
+``dof``, ``validate`` and ``matrices`` plus ``@register`` (see docs/notes/core.md, "Adding a
+kind"); ``innovations`` (``z`` at many states at once, for the sigma-point filter) is
+optional.
 
 GNSS models, with the lever arm. Antenna position: ``r_ant = r + C_b^n l_b``; with
 ``C_b^n = Chat_b^n (I + 2 [dq x])``, ``d(C_b^n l_b) = -2 Chat_b^n [l_b x] dq``.
@@ -32,8 +33,11 @@ _I3.flags.writeable = False
 
 
 def antenna_llh(llh, mat_nb, lever_arm_b):
-    """Geodetic position of the antenna at ``lever_arm_b`` (body, m) from the IMU at ``llh``:
-    ``llh`` (3,) with ``mat_nb`` (3, 3), or n points, (n, 3) with (n, 3, 3)."""
+    """Geodetic position of the antenna at ``lever_arm_b`` (body, m) from the IMU's.
+
+    The IMU is at ``llh``: ``llh`` (3,) with ``mat_nb`` (3, 3), or n points, (n, 3) with
+    (n, 3, 3).
+    """
     llh = np.asarray(llh, dtype=float)
     d = mat_nb @ np.asarray(lever_arm_b, dtype=float)
     lat, h = llh[..., 0], llh[..., 2]
@@ -98,10 +102,12 @@ class Linearization:
 
 @dataclass(frozen=True)
 class LinearizationPoints:
-    """Navigation states at n points, as :class:`Linearization` with a first axis of n on
-    each field but ``gyro_scale_inv`` (shared): ``mat_nb`` (n, 3, 3), ``llh``, ``vel_n``,
-    ``omega_ib_b``, ``gyro_bias`` (n, 3). The sigma-point filter evaluates every
-    measurement's innovation at such a set (:meth:`Measurement.innovations`)."""
+    """Navigation states at n points, as :class:`Linearization` with a first axis of n.
+
+    The first axis is on each field but ``gyro_scale_inv`` (shared): ``mat_nb`` (n, 3, 3),
+    ``llh``, ``vel_n``, ``omega_ib_b``, ``gyro_bias`` (n, 3). The sigma-point filter evaluates
+    every measurement's innovation at such a set (:meth:`Measurement.innovations`).
+    """
 
     mat_nb: np.ndarray
     llh: np.ndarray
@@ -175,14 +181,18 @@ class Measurement:
         raise NotImplementedError
 
     def extra_columns(self, lin: Linearization) -> dict:
-        """The columns of ``H`` of the optional states the kind depends on (name -> (dof,)
-        array; :mod:`~.state`), at ``lin``. None by default."""
+        """The columns of ``H`` of the optional states the kind depends on, at ``lin``.
+
+        A dict name -> (dof,) array (:mod:`~.state`). None by default.
+        """
         return {}
 
     def innovations(self, points: LinearizationPoints):
-        """``z`` at each of the n points, (dof, n): the first element of :meth:`matrices`
-        at each. A kind may give it without its Jacobian and for all points at once (the
-        GNSS kinds do; the sigma-point filter asks for it at up to 36 points per update)."""
+        """``z`` at each of the n points, (dof, n): the first element of :meth:`matrices`.
+
+        A kind may give it without its Jacobian and for all points at once (the GNSS kinds
+        do; the sigma-point filter asks for it at up to 36 points per update).
+        """
         return np.column_stack([self.matrices(points.point(i))[0]
                                 for i in range(len(points))])
 

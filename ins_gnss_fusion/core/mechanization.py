@@ -20,10 +20,10 @@ The state is ``(q1, q2, q3, q4, lat, lon, h, vn, ve, vd)``. :func:`step` takes i
 Python floats and runs on scalars with the ``math`` module, because at 200 Hz the cost of one
 step is Python overhead, not arithmetic (it is the filter's hot path); :func:`step_points`
 takes ten rows of n values and runs the same terms on numpy arrays, equal to :func:`step`
-point by point to rounding (``test/test_mechanization.py``; its docstring names the two
-places where it may differ by more, both far below the differences between points).
-:func:`inverse_steps` inverts steps 2 and 3 for whole arrays (used to synthesize an
-IMU from a known trajectory).
+point by point to rounding but for two places where it may differ by more, both far below the
+differences between points (see :func:`step_points`, and docs/notes/core.md,
+"ins_gnss_fusion.core.mechanization"). :func:`inverse_steps` inverts steps 2 and 3 for whole
+arrays (used to synthesize an IMU from a known trajectory).
 """
 import math
 
@@ -44,8 +44,10 @@ def _gravity(s2, h):
 
 
 def _rotation_quat(x, y, z, small):
-    """The quaternion of the rotation vector ``(x, y, z)`` (rad); below ``small`` (its
-    squared norm) the series of sin and cos, exact to rounding there."""
+    """The quaternion of the rotation vector ``(x, y, z)`` (rad).
+
+    Below ``small`` (its squared norm) the series of sin and cos, exact to rounding there.
+    """
     a2 = x * x + y * y + z * z
     if a2 > small:
         a = math.sqrt(a2)
@@ -58,8 +60,9 @@ def _rotation_quat(x, y, z, small):
 
 
 def step(state, gyro, accel, dt):
-    """Advance the navigation state over one IMU interval (see the module docstring;
-    :func:`step_points` is the same step for n states).
+    """Advance the navigation state over one IMU interval.
+
+    See the module docstring; :func:`step_points` is the same step for n states.
 
     Parameters
     ----------
@@ -194,8 +197,11 @@ def step_points(states, gyro, accel, dt):
 
 
 def _rotate_points(q, angle, s):
-    """``r (x) q (x) s`` normalized, for arrays: ``r`` the quaternion of the body rotation
-    vectors ``angle`` (3, n), ``s = [s_v, 1]`` the navigation frame's (vector parts ``s``)."""
+    """``r (x) q (x) s`` normalized, for arrays.
+
+    ``r`` is the quaternion of the body rotation vectors ``angle`` (3, n), ``s = [s_v, 1]``
+    the navigation frame's (vector parts ``s``).
+    """
     q1, q2, q3, q4 = q
     gx, gy, gz = angle
     a = np.sqrt(gx * gx + gy * gy + gz * gz)
@@ -215,8 +221,10 @@ def _rotate_points(q, angle, s):
 
 
 def _mean_force(q, n, accel):
-    """``0.5 (A(q)^T + A(n)^T) f``: the specific force (3, n) in NED with the mean C_b^n of
-    the step's two ends (A as in :mod:`~ins_gnss_fusion.core.attitude`)."""
+    """``0.5 (A(q)^T + A(n)^T) f``: the specific force (3, n) in NED.
+
+    With the mean C_b^n of the step's two ends (A as in :mod:`~ins_gnss_fusion.core.attitude`).
+    """
     q1, q2, q3, q4 = q
     n1, n2, n3, n4 = n
     fx, fy, fz = accel
@@ -228,7 +236,7 @@ def _mean_force(q, n, accel):
             (xz - wy) * fx + (yz + wx) * fy + (0.5 * (ww - xx - yy + zz)) * fz)
 
 def integrate(state0, t, gyro, accel):
-    """Run :func:`step` over a whole record; returns the states ``(n, 10)`` at every ``t``.
+    """Run :func:`step` over a whole record; the states ``(n, 10)`` at every ``t``.
 
     ``gyro[k]``, ``accel[k]`` cover ``(t[k-1], t[k]]``; the first sample only fixes the time.
     """

@@ -1,5 +1,6 @@
-"""Time ordering for any estimator: the kept history, late measurements, statistics, and
-the sort window.
+"""Time ordering for any estimator: late measurements, statistics, the sort window.
+
+The kept history, late measurements, statistics, and the sort window.
 
 :class:`TimeOrderedFilter` drives an :class:`~.estimator.Estimator` with IMU samples and
 measurements in any arrival order and gives the result of processing them in stamp order:
@@ -36,8 +37,11 @@ MAX_SPECIFIC_FORCE = 500.0
 
 @dataclass(frozen=True)
 class OrderingConfig:
-    """``history``: seconds of IMU samples kept to apply late measurements; an IMU interval
-    longer than ``max_imu_gap`` (s) is counted as a gap."""
+    """The ordering's settings: the kept history and the IMU gap threshold.
+
+    ``history``: seconds of IMU samples kept to apply late measurements; an IMU interval
+    longer than ``max_imu_gap`` (s) is counted as a gap.
+    """
 
     history: float = 2.0
     max_imu_gap: float = 0.1
@@ -51,8 +55,10 @@ class OrderingConfig:
 
 @dataclass
 class UpdateResult:
-    """What happened to one measurement: 'applied', 'forced', 'gated', 'pending' or
-    'rejected' (with the reason), and its normalized innovation squared."""
+    """What happened to one measurement, and its normalized innovation squared.
+
+    The status is 'applied', 'forced', 'gated', 'pending' or 'rejected' (with the reason).
+    """
 
     status: str
     reason: str = ""
@@ -158,7 +164,8 @@ class TimeOrderedFilter:
         """One raw IMU sample (rad/s, m/s^2, body FRD) covering ``(t_prev, t]``.
 
         ``gyro`` and ``accel`` are kept as given (pass tuples or lists). Returns '' when the
-        sample is taken, else the reason it is refused (counted)."""
+        sample is taken, else the reason it is refused (counted).
+        """
         t = float(t)
         est = self.estimator
         reason = imu_sample_problem(t, gyro, accel)
@@ -183,8 +190,10 @@ class TimeOrderedFilter:
         return ""
 
     def take_pending(self):
-        """The measurements waiting for the IMU to reach them, taken out (for a new filter
-        after a re-initialization)."""
+        """The measurements waiting for the IMU to reach them, taken out.
+
+        For a new filter after a re-initialization.
+        """
         out, self._pending = self._pending, []
         return out
 
@@ -193,7 +202,8 @@ class TimeOrderedFilter:
 
         ``arrived_late``: whether it counts as late when it is older than the estimator
         (default: when it is; the caller that moved it back in time says whether it came
-        late before it was moved)."""
+        late before it was moved).
+        """
         reason = m.validate()
         if reason:
             return self._reject(m, reason)
@@ -227,8 +237,10 @@ class TimeOrderedFilter:
             seen.popleft()
 
     def _rewind(self, m, late=True):
-        """A late measurement: back to the interval (t_prev, t_k] that contains it
-        (counted as late when ``late``)."""
+        """A late measurement: back to the interval (t_prev, t_k] that contains it.
+
+        It is counted as late when ``late``.
+        """
         hist = self._hist
         j = None
         for i in range(len(hist) - 1, -1, -1):
@@ -277,8 +289,11 @@ class TimeOrderedFilter:
         return result
 
     def _apply_recorded(self, group):
-        """Apply the measurements of one stamp; remember them, with their effect on the
-        counts, for rewinds. Returns one UpdateResult per measurement, in order."""
+        """Apply the measurements of one stamp; remember them for rewinds.
+
+        They are remembered with their effect on the counts. Returns one UpdateResult per
+        measurement, in order.
+        """
         self._effects = []
         try:
             # groups leave the pending list in (t, order) order: the estimator's own order
@@ -349,11 +364,12 @@ RESTART_CONFIRM = 5
 
 
 class RestartDetector:
-    """Tells a source's restart (a bag played again, a driver restarted: the stamps go back
-    more than ``backwards`` s and go on from there) from a stray old stamp (one message of
-    another time, a zero stamp): a restart is taken once ``confirm`` samples in a row
-    continue the new timeline; until then they are held. If the old timeline goes on first,
-    the held ones were strays.
+    """Tells a source's restart from a stray old stamp.
+
+    A restart: a bag played again, a driver restarted; the stamps go back more than
+    ``backwards`` s and go on from there. A stray: one message of another time, a zero stamp.
+    A restart is taken once ``confirm`` samples in a row continue the new timeline; until then
+    they are held. If the old timeline goes on first, the held ones were strays.
 
     :meth:`push` returns ``(restarted, release, strays)``: the items to process now (after a
     restart: the held ones, the new loop's first samples) and the items refused as strays.
@@ -376,18 +392,23 @@ class RestartDetector:
         return len(self._held)
 
     def behind(self, t):
-        """Whether a stamp ``t`` is of another timeline than this one (a restart's, or a
-        stray): more than ``backwards`` s older than the newest stamp (or not a number)."""
+        """Whether a stamp ``t`` is of another timeline than this one.
+
+        Of a restart, or a stray: more than ``backwards`` s older than the newest stamp (or
+        not a number).
+        """
         newest = self.newest
         return newest is not None and not t >= newest - self.backwards
 
     def step(self, t):
-        """:meth:`push` of the common case, cheap: a timeline is under way, nothing is held
-        and ``t`` is not :meth:`behind` (the test written out here: this runs for every
-        sample). Then ``t`` is taken as :meth:`push` would take it (the newest stamp when
-        ahead) and its step from the newest stamp before is returned: > 0 ahead, <= 0 a
-        repeat or a small step back (for the filter to refuse). Else None: :meth:`push`
-        decides."""
+        """:meth:`push` of the common case, cheap.
+
+        The common case: a timeline is under way, nothing is held and ``t`` is not
+        :meth:`behind` (the test written out here: this runs for every sample). Then ``t`` is
+        taken as :meth:`push` would take it (the newest stamp when ahead) and its step from
+        the newest stamp before is returned: > 0 ahead, <= 0 a repeat or a small step back
+        (for the filter to refuse). Else None: :meth:`push` decides.
+        """
         newest = self.newest
         if newest is None or self._held or not t >= newest - self.backwards:
             return None
@@ -396,8 +417,10 @@ class RestartDetector:
         return t - newest
 
     def push(self, t, item):
-        """The sample stamped ``t`` (``item``: what to hand back for it); see the class
-        docstring."""
+        """The sample stamped ``t``; see the class docstring.
+
+        ``item`` is what to hand back for it.
+        """
         if self.step(t) is not None:
             return False, [item], []
         if self.newest is None:
@@ -423,9 +446,12 @@ class RestartDetector:
 
 
 class SortWindow:
-    """Holds inputs for ``window`` seconds of stamps and hands them to ``sink(prio, item)``
-    in stamp order (at equal stamps measurements first, in kind order). The window follows the IMU stamps (one measurement with a wild stamp
-    cannot push it ahead); ``window = 0`` passes everything through at once."""
+    """Holds inputs for ``window`` seconds of stamps and hands them on in stamp order.
+
+    They go to ``sink(prio, item)``, at equal stamps measurements first, in kind order. The
+    window follows the IMU stamps (one measurement with a wild stamp cannot push it ahead);
+    ``window = 0`` passes everything through at once.
+    """
 
     def __init__(self, window, sink):
         self.window = float(window)
@@ -451,8 +477,10 @@ class SortWindow:
         self.drain()
 
     def drain(self, limit=None):
-        """Release what is stamped before ``limit`` (default: the newest IMU stamp minus
-        the window; ``math.inf``: everything), in stamp order."""
+        """Release what is stamped before ``limit``, in stamp order.
+
+        Default: the newest IMU stamp minus the window; ``math.inf``: everything.
+        """
         if limit is None:
             limit = self._newest - self.window
         heap = self._heap

@@ -1,62 +1,43 @@
-"""Rauch-Tung-Striebel smoothing over the record of a closed-loop error-state filter.
+"""Rauch-Tung-Striebel smoothing over a closed-loop error-state filter's record.
 
-The forward pass keeps one :class:`~.estimator.StepRecord` per covariance step ``k = 0 .. n-1``
-(:class:`~.error_state_ekf.ErrorStateEkf` with ``record=True``; record 0 is the initial
-state): the transition ``Phi_k`` and the prior ``P-_k`` propagated from the posterior of
-step ``k-1``, the posterior ``P+_k`` after the updates at ``t_k``, the correction ``dx_k``
-those updates injected and the nominal state ``nav_k`` after it.
+The forward pass keeps one :class:`~.estimator.StepRecord` per covariance step
+``k = 0 .. n-1`` (:class:`~.error_state_ekf.ErrorStateEkf` with ``record=True``; record 0 is
+the initial state): the transition ``Phi_k`` and the prior ``P-_k`` propagated from the
+posterior of step ``k-1``, the posterior ``P+_k`` after the updates at ``t_k``, the correction
+``dx_k`` those updates injected and the nominal state ``nav_k`` after it. The algebra of the
+passes below, and why they are so: see docs/notes/core.md, "ins_gnss_fusion.core.smoother".
 
 The backward pass
 -----------------
-Errors are true minus nominal (:mod:`.state`). Let ``e+_k`` be the error of ``nav_k`` and
-``e-_k`` the error of the nominal just before the updates at ``t_k``. To first order
-
-    e-_{k+1} = Phi_{k+1} e+_k + w_k,    w_k ~ N(0, Qd_{k+1})
-    e+_k     = e-_k - dx_k               (nav_k = that nominal with dx_k injected)
-
-The injection adds ``dx`` to the nominal (position in metres north, east, down; the
-attitude by ``q <- dqbar(dx) (x) q``: :func:`inject`, the filter's own correction), so the
-error left is the error before it minus ``dx`` (exactly for the additive states, to first
-order for the attitude). The closed loop resets the error mean: given the data ``Z_k`` up
-to ``t_k``, ``e+_k`` has mean 0 and covariance ``P+_k``, and ``e-_{k+1}`` mean 0 and
-covariance ``P-_{k+1}``, with cross-covariance ``P+_k Phi_{k+1}^T``. Conditioning this
-Gaussian pair on all the data ``Z_n`` (the RTS step):
+Errors are true minus nominal (:mod:`.state`); the closed loop resets the error mean, so the
+RTS step over the records is
 
     A_k   = P+_k Phi_{k+1}^T (P-_{k+1})^-1
-    dxs_k = E[e+_k | Z_n] = A_k (E[e-_{k+1} | Z_n] - 0) = A_k (dxs_{k+1} + dx_{k+1})
+    dxs_k = A_k (dxs_{k+1} + dx_{k+1})
     Ps_k  = P+_k + A_k (Ps_{k+1} - P-_{k+1}) A_k^T
 
-since ``e-_{k+1} = e+_{k+1} + dx_{k+1}`` and ``dx_{k+1}`` is known given ``Z_n``:
-``E[e-_{k+1} | Z_n] = dxs_{k+1} + dx_{k+1}`` and its covariance is ``Ps_{k+1}``. The last
-step starts it: ``dxs_{n-1} = 0``, ``Ps_{n-1} = P+_{n-1}``. The smoothed state is
-``nav_k`` with ``dxs_k`` injected, its covariance ``Ps_k``. With ``Ps_{k+1} <= P+_{k+1} <=
-P-_{k+1}`` the subtracted term is positive semi-definite: the smoother never reports a
-larger variance than the filter.
+started by ``dxs_{n-1} = 0``, ``Ps_{n-1} = P+_{n-1}``. The smoothed state is ``nav_k`` with
+``dxs_k`` injected (:func:`inject`, the filter's own correction), its covariance ``Ps_k``; the
+smoother never reports a larger variance than the filter.
 
 ``A_k^T = (P-_{k+1})^-1 Phi_{k+1} P+_k`` is a linear solve (no inverse) with the prior
-equilibrated to unit diagonal first, ``P- = D C D``: the 21 variances span some 14
-decades (attitude half-angles about 1e-9, gyro biases 1e-13, positions 1 to 100 m^2), the
+equilibrated to unit diagonal first, ``P- = D C D``: the variances span many decades, the
 correlation matrix ``C`` does not. The gains depend on the forward pass only, so they are
 solved in batches of :data:`CHUNK` steps; the recursion itself is two 21 x 21 products per
 step.
 
 A gate recovery
 ---------------
-A measurement the gate forces in after a time without one (:mod:`.error_state_ekf`, the
-first fix after an outage the INS drifted through further than its covariance says) was
+A measurement the gate forces in after a time without one (:mod:`.error_state_ekf`) was
 computed with the prior inflated by ``e`` (the innovation squared, on the kind's states and
-their rates): the record keeps it as process noise of the step that ends at the update. As
-such it says the whole error arose in that last step, and the backward gain into the outage
-``A_k = P+_k Phi^T (P-_{k+1})^-1`` is nearly zero: the fixes after the outage would not
-reach back into it. :func:`spread_recoveries` (called by :func:`rts`) spreads it instead
-over the time ``tau`` since the kind was last presented to the filter, when that is longer
-than :data:`ABSENCE` (an outage), as white noise:
+their rates): the record keeps it as process noise of the step that ends at the update, so
+the fixes after an outage would not reach back into it. :func:`spread_recoveries` (called by
+:func:`rts`) spreads it instead over the time ``tau`` since the kind was last presented to
+the filter, when that is longer than :data:`ABSENCE` (an outage), as white noise:
 
 * a kind with rate states (a position, whose rate is the velocity): white noise on the
   rates of PSD ``3 e_pos / tau^3``, the integrated random walk that reaches the inflation
-  ``e_pos`` of the position at the end, as a drift from unmodelled force or attitude errors
-  does (with both ends held, mid-span it leaves a variance of ``e_pos / 64``, where white
-  noise on the position would leave ``e_pos / 4``);
+  ``e_pos`` of the position at the end;
 * any other kind: white noise on its states of PSD ``e / tau``;
 
 then re-runs the covariance over that span and after it with each record's own
@@ -65,8 +46,7 @@ and smooths that. Refused measurements count as presented: a recovery after refu
 receiver jump held off for a while) is still one step's inflation, as before.
 
 Where a recovery was spread, the smoothed variances stay below those of the re-run forward
-pass, not always below what the filter reported over that span: the recovery showed that the
-filter's covariance there was too small, and the smoother says so.
+pass, not always below what the filter reported over that span.
 
 Between two records the nominal runs on without injection, so the smoothed correction is
 continuous: ``dxs_k`` at ``t_k`` (after the update) and ``dxs_{k+1} + dx_{k+1}`` just
@@ -169,8 +149,10 @@ def rts(records, block_states=NAV_BLOCK, chunk=CHUNK, spread=True) -> Smoothed:
 
 
 def spread_recoveries(records) -> list:
-    """The records with each gate recovery's inflation spread over the time since its kind
-    was last presented (module docstring, A gate recovery).
+    """The records with each gate recovery's inflation spread over its kind's absence.
+
+    The absence is the time since the kind was last presented (module docstring, A gate
+    recovery).
 
     A recovery of kind ``K`` at record ``k`` with inflation ``e``: ``j`` is the last record
     before it where ``K`` was presented (the first record when there is none) and
@@ -204,9 +186,11 @@ def spread_recoveries(records) -> list:
 
 
 def _rerun(out, spans):
-    """:func:`spread_recoveries`' pass, in place on ``out``: for each span ``(j, k, e, q)``
-    the inflation ``e`` out of step ``k`` and the white noise of PSD ``q`` into the steps
-    ``j + 1 .. k``."""
+    """:func:`spread_recoveries`' pass, in place on ``out``.
+
+    For each span ``(j, k, e, q)`` the inflation ``e`` goes out of step ``k`` and the white
+    noise of PSD ``q`` into the steps ``j + 1 .. k``.
+    """
     dim = out[0].p_post.shape[0]
     starts = sorted(j for j, *_ in spans)
     dP = None
@@ -245,8 +229,10 @@ def _rerun(out, spans):
 
 
 def _gains(records, lo, hi):
-    """``A_k`` for ``k = lo .. hi-1``, shape (hi - lo, 21, 21): one batched solve of the
-    equilibrated priors of the steps ``k + 1``."""
+    """``A_k`` for ``k = lo .. hi-1``, shape (hi - lo, 21, 21).
+
+    One batched solve of the equilibrated priors of the steps ``k + 1``.
+    """
     post = np.array([records[k].p_post for k in range(lo, hi)])
     phi = np.array([records[k].phi for k in range(lo + 1, hi + 1)])
     prior = np.array([records[k].p_prior for k in range(lo + 1, hi + 1)])
@@ -265,7 +251,7 @@ def _gains(records, lo, hi):
 
 
 def inject(nav: NavState, dx) -> NavState:
-    """``nav`` corrected by the error estimate ``dx``, as the filter corrects its nominal.
+    """``nav`` corrected by the error estimate ``dx``, as the filter does its nominal.
 
     One state (``(4,)`` quaternion, ``(21,)`` ``dx``) or n states (``(n, 4)``, ``(n, 21)``)
     alike: attitude ``q <- dqbar (x) q`` with ``dqbar = [dq, sqrt(1 - |dq|^2)]``; latitude,
@@ -290,8 +276,10 @@ def inject(nav: NavState, dx) -> NavState:
 
 
 def smoothed_states(records, smoothed: Smoothed) -> NavState:
-    """The smoothed states at the record times: each record's ``nav`` with its ``dxs``
-    injected; a NavState of (n, .) arrays."""
+    """The smoothed states at the record times, a NavState of (n, .) arrays.
+
+    Each record's ``nav`` with its ``dxs`` injected.
+    """
     navs = NavState(*(np.array([getattr(r.nav, f) for r in records])
                       for f in ("quat", "llh", "vel_n", "gyro_bias", "accel_bias")))
     return inject(navs, smoothed.dx)

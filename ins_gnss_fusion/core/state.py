@@ -1,4 +1,4 @@
-"""Named slices of the paper's 21-state error vector and 18-element process noise vector.
+"""Named slices of the paper's 21-state error and 18-element process noise vectors.
 
 Error state ``dx = [dq, dr, dv, b_rrw, b_gd, b_accrw, b_ad]`` (the paper's eq. (14)):
 
@@ -65,8 +65,10 @@ EXTRA_STATES = (TIME_OFFSET, TIME_DRIFT)
 
 
 class StateLayout:
-    """The error state of one filter: the paper's 21 states, then the optional ones named
-    in ``extras`` (a subsequence of :data:`EXTRA_STATES`)."""
+    """The error state of one filter: the paper's 21 states, then the optional ones.
+
+    The optional ones are named in ``extras`` (a subsequence of :data:`EXTRA_STATES`).
+    """
 
     def __init__(self, extras=()):
         extras = tuple(extras)

@@ -1,70 +1,34 @@
-"""The paper's next step: an error-state sigma-point (cubature) filter, the error-state
-filter of :mod:`~.error_state` with cubature parts, beside the EKF's Jacobian ones.
+"""The error-state sigma-point (cubature) filter: the filter with cubature parts.
 
-Same 21 error states (:mod:`~ins_gnss_fusion.core.state`), same nominal state, same
-measurement kinds, same per-kind chi-square gate and gate recovery, same closed loop; what
-differs is how the error covariance goes through the nonlinear models.
+The paper's next step: the error-state filter of :mod:`~.error_state` with cubature parts,
+beside the EKF's Jacobian ones. Same 21 error states (:mod:`~ins_gnss_fusion.core.state`),
+same nominal state, same measurement kinds, same per-kind chi-square gate and gate recovery,
+same closed loop; what differs is how the error covariance goes through the nonlinear models.
+The treatment in full, and why it is so: see docs/notes/core.md, "ins_gnss_fusion.core.ukf".
 
 The sigma points
     The spherical-radial cubature rule (Arasaratnam and Haykin 2009): ``2 n`` points
     ``+-sqrt(n) s_j``, ``s_j`` the columns of a square root of the covariance (Cholesky),
-    equal weights ``1 / 2n``. It is the unscented transform with ``alpha = 1, beta = 0,
-    kappa = 0`` (no centre weight): positive weights, so every covariance it forms is
-    positive semi-definite, and no tuning. An error point ``dx`` is a navigation state by
-    the closed loop's own injection (:meth:`~.error_state.ErrorStateFilter._inject`): ``q = [dq, sqrt(1 -
-    |dq|^2)] (x) qhat``, latitude ``+ dr_N / (M + h)``, longitude ``+ dr_E / ((N + h) cos
-    lat)``, height ``- dr_D``, velocity ``+ dv``, biases ``+ db``; the error of a state is
-    the inverse map (:func:`local_errors`). Points farther than ``|dq| = 1`` (an attitude
-    sigma above about 25 deg) are clipped to a half turn.
+    equal weights ``1 / 2n`` (:func:`cubature_points`). An error point ``dx`` is a navigation
+    state by the closed loop's own injection (:func:`retract`); the error of a state is the
+    inverse map (:func:`local_errors`). Points farther than ``|dq| = 1`` (an attitude sigma
+    above about 25 deg) are clipped to a half turn.
 Time propagation
-    The nominal state by :func:`mechanization.step` at the IMU rate: the filter's
-    ``predict``, the same as the EKF's (bias compensation, Gauss-Markov decay of the
-    estimates). The covariance every
-    ``cov_interval`` (the EKF's rule, and always up to an update): the error points drawn at
-    the start of the interval are carried over it by the same mechanization in its n-point form
-    (:func:`mechanization.step_points`, one call for all the points), with the interval's mean
-    compensated rate and specific force (the inputs the EKF's ``F`` takes), each point
-    compensated by its own bias errors (whose Gauss-Markov parts decay as the model says); the
-    centre point goes along, and the errors are taken against it. With ``cov_interval = 0`` the
-    points go through every IMU sample. (A batched call per IMU sample within the interval
-    would cost ten of them, 0.3 to 0.6 ms each on the 2-core machine, too slow for 20x real
-    time; ``test/test_ukf.py`` shows the interval's mean gives the solution of every sample, as
-    for the EKF.) The new covariance is the second moment of the propagated errors about the
-    nominal (the points' mean offset, second order in the covariance, is kept in the covariance
-    rather than moved into the nominal, which stays the mechanization's) plus the process
-    noise.
+    The nominal state by :func:`~.mechanization.step` at the IMU rate, as the EKF's. The
+    covariance every ``cov_interval`` (the EKF's rule, and always up to an update): the error
+    points drawn at the start of the interval are carried over it by
+    :func:`~.mechanization.step_points` with the interval's mean compensated rate and specific
+    force (:class:`CubaturePropagation`); with ``cov_interval = 0`` the points go through every
+    IMU sample. The new covariance is the second moment of the propagated errors about the
+    nominal plus the process noise.
 Process noise
-    Additive: the EKF's own ``Qd`` (:func:`ekf.discretize` of ``F``, ``G`` at the mean rate
-    and specific force of the interval, sub-stepped as the EKF does). The noises enter the
-    mechanization linearly (added to the rate and the specific force; the bias models are
-    linear), so augmenting the points with the 18 noise states would only add the product
-    of an attitude error and a noise, negligible; and a noise point held over the interval
-    would miss the within-interval random walk (``q T^3 / 4`` instead of ``q T^3 / 3`` in
-    position) that the series of ``discretize`` has. Both filters thus have one ``Q``, and
-    a comparison of the two is a comparison of their treatment of the state nonlinearity.
+    Additive: the EKF's own ``Qd`` (:func:`~.ekf.discretize`), so that both filters have one
+    ``Q`` and a comparison of the two is a comparison of their treatment of the state
+    nonlinearity.
 Measurement update
-    Each kind's own model is evaluated at sigma points, i.e. at the nominal state moved by each
-    error point: its innovation ``z_i`` (measured minus predicted there, the first element of
-    ``Measurement.matrices``; ``Measurement.innovations`` gives it at all the points in one
-    call, vectorized for the GNSS kinds). A kind sees the state through the
-    :class:`Linearization` only, which holds attitude, position, velocity and the *total* gyro
-    bias: the points are drawn in those 12 coordinates ``y = T dx`` (:data:`LIN_MAP`), and
-    within them over the coordinates the kind's Jacobian at the nominal touches (its support:
-    position and attitude for a GNSS fix, at most 12 points; velocity, attitude and gyro bias
-    for a GNSS velocity with a lever arm, at most 18; fewer when the lever arm lies along a
-    body axis, whose rotation does not move the antenna). The other states enter through their
-    correlation with those, ``Cov(dx, z) = P T_s^T P_ss^-1 Cov(y_s, z)``, exact for a Gaussian
-    prior. From the points: the mean innovation ``zbar``, its covariance ``S`` and the
-    regression ``G = Cov(z, y_s) P_ss^-1``; as the statistically linearized measurement
-    ``H = G T_s`` with ``R' = S - H P H^T`` (``R`` plus the spread the regression leaves), the
-    update is the EKF's :func:`ekf.correct` (Cholesky solve, Joseph form), algebraically the
-    UKF's ``K = P_xz S^-1``, ``P - K S K^T``. That is how it is done: the filter's update
-    (stacking, per-kind gate, jump and recovery rules, residuals, record), the same as the
-    EKF's, takes each measurement's ``(z, H, R)`` from :class:`CubatureModel`, this
-    statistical linearization; the kinds of one stamp stack with their cross-covariances through
-    ``H P H^T``, and a forced recovery applies the linearization with the inflated covariance,
-    as the EKF applies its Jacobian. With a tiny covariance the regression is the Jacobian and
-    the update the EKF's (``test/test_ukf.py``).
+    Each kind's own model is evaluated at sigma points drawn over the coordinates its
+    Jacobian at the nominal touches (:class:`CubatureModel`); the statistically linearized
+    ``(z, H, R')`` goes through the filter's update as the EKF's Jacobian does.
 Record
     With ``record`` a :class:`~.estimator.StepRecord` per covariance step as the EKF's, with
     ``phi`` the statistical linearization of the propagation (the regression of the
@@ -97,9 +61,11 @@ _BIAS_SUM[3:6, BA_RW] = _BIAS_SUM[3:6, BA_GM] = np.eye(3)
 
 # ---------------------------------------------------------------------------------- points
 def square_root(P):
-    """A square root ``S`` (``S S^T = P``) of a symmetric positive semi-definite matrix:
-    the lower Cholesky factor, or from the eigen-decomposition (negative eigenvalues of
-    rounding set to zero) when that fails."""
+    """A square root ``S`` (``S S^T = P``) of a symmetric positive semi-definite P.
+
+    The lower Cholesky factor, or from the eigen-decomposition (negative eigenvalues of
+    rounding set to zero) when that fails.
+    """
     L, info = dpotrf(P, lower=1, clean=1)
     if info == 0:
         return L
@@ -108,8 +74,11 @@ def square_root(P):
 
 
 def cubature_points(P):
-    """The ``2 n`` cubature points of ``N(0, P)``: ``(n, 2n)`` columns ``+-sqrt(n) s_j``,
-    and the square root ``S`` they come from (each point has weight ``1 / 2n``)."""
+    """The ``2 n`` cubature points of ``N(0, P)`` and the square root they come from.
+
+    Returns the ``(n, 2n)`` columns ``+-sqrt(n) s_j`` and the square root ``S`` (each point
+    has weight ``1 / 2n``).
+    """
     S = square_root(P)
     n = P.shape[0]
     D = math.sqrt(n) * S
@@ -124,14 +93,17 @@ def _right_product(q):
 
 
 def _llh_scale(lat, h):
-    """``[1 / (M + h), 1 / ((N + h) cos lat), -1]``: metres north, east, down to the
-    latitude, longitude (rad) and height differences (the closed loop's convention)."""
+    """``[1 / (M + h), 1 / ((N + h) cos lat), -1]``: NED metres to llh differences.
+
+    From metres north, east, down to the latitude, longitude (rad) and height differences
+    (the closed loop's convention).
+    """
     m, n = earth.radii(lat)
     return np.array([1.0 / (m + h), 1.0 / ((n + h) * math.cos(lat)), -1.0])
 
 
 def retract(x, dq, dr, dv):
-    """States ``x (+) dx`` of the error points: the closed loop's injection, vectorized.
+    """States ``x (+) dx`` of error points: the closed loop's injection, vectorized.
 
     Parameters
     ----------
@@ -156,10 +128,12 @@ def retract(x, dq, dr, dv):
 
 
 def local_errors(states):
-    """The errors (9, n) ``[dq, dr, dv]`` of states (10, n) against the first one (the
-    inverse of :func:`retract` there): ``dq`` the vector part of ``q_i (x) q_0^-1`` with a
+    """The errors (9, n) ``[dq, dr, dv]`` of states (10, n) against the first one.
+
+    The inverse of :func:`retract` there: ``dq`` the vector part of ``q_i (x) q_0^-1`` with a
     non-negative scalar part, ``dr`` the curvilinear difference in metres with the radii of
-    the first state (:func:`earth.llh_delta_to_ned`), ``dv`` the velocity difference."""
+    the first state (:func:`~.earth.llh_delta_to_ned`), ``dv`` the velocity difference.
+    """
     ref = states[:, 0].tolist()
     q_ref = ref[0:4]
     err = _right_product((-q_ref[0], -q_ref[1], -q_ref[2], q_ref[3])) @ states[0:4]
@@ -174,8 +148,11 @@ def local_errors(states):
 
 # ---------------------------------------------------------------------------------- parts
 class CubaturePropagation:
-    """The error points drawn at the interval's start carried over it by the mechanization
-    (module docstring, Time propagation), plus the EKF's additive process noise."""
+    """The error points of the interval's start carried over it by the mechanization.
+
+    Plus the EKF's additive process noise (module docstring, Time propagation; see
+    docs/notes/core.md, "Time propagation").
+    """
 
     def propagate(self, filt, interval, transition):
         T = interval.time
@@ -200,11 +177,13 @@ class CubaturePropagation:
 
 
 def _propagate_points(model, x0, D0, w, f, T, gm_mean, gm_end):
-    """The error points ``D0`` (n, m) drawn at ``x0`` carried over ``T`` by the
-    mechanization with the mean rate ``w`` and force ``f`` (in sub-steps of at most
+    """The error points ``D0`` (n, m) drawn at ``x0`` carried over ``T``.
+
+    By the mechanization with the mean rate ``w`` and force ``f`` (in sub-steps of at most
     MAX_COV_STEP), each point compensated by its own bias errors (their Gauss-Markov parts
-    with the factors ``gm_mean`` over the interval, ``gm_end`` at its end); the clock
-    states, linear, by their own model (the offset integrates the drift)."""
+    with the factors ``gm_mean`` over the interval, ``gm_end`` at its end); the clock states,
+    linear, by their own model (the offset integrates the drift).
+    """
     Dc = np.hstack([np.zeros((D0.shape[0], 1)), D0])        # the centre goes along
     factor = np.ones(N_STATES)
     factor[BG_GM], factor[BA_GM] = gm_mean[0:3], gm_mean[3:6]
@@ -229,9 +208,11 @@ def _propagate_points(model, x0, D0, w, f, T, gm_mean, gm_end):
 
 
 class CubatureModel:
-    """Each kind's statistical linearization over sigma points about the current state
-    (module docstring, Measurement update); the points of one update are shared by the
-    kinds with the same support."""
+    """Each kind's statistical linearization over sigma points about the current state.
+
+    See the module docstring, Measurement update, and docs/notes/core.md, "Measurement
+    update". The points of one update are shared by the kinds with the same support.
+    """
 
     def __init__(self):
         self._points = None         # during an update: support -> its sigma points
@@ -243,8 +224,11 @@ class CubatureModel:
         self._points = None
 
     def matrices(self, filt, m, lin):
-        """``(zbar, H, R')`` of measurement ``m`` from its sigma points about the current
-        state (``lin`` its linearization; the points from the current covariance)."""
+        """``(zbar, H, R')`` of measurement ``m`` from its sigma points.
+
+        About the current state (``lin`` its linearization; the points from the current
+        covariance).
+        """
         z0, H0, R = m.matrices(lin)
         # the coordinates the kind's Jacobian touches (a gyro bias column: the total bias)
         support = np.flatnonzero(np.any(np.abs(H0) @ LIN_MAP.T != 0.0, axis=0))
@@ -272,8 +256,11 @@ class CubatureModel:
 
 
 def linearization_points(filt, Y):
-    """The filter's nominal state moved by each point ``Y`` (12, m) of the linearization
-    coordinates, as :class:`LinearizationPoints`."""
+    """The filter's nominal state moved by each point ``Y`` (12, m).
+
+    ``Y`` holds points of the linearization coordinates; the result is a
+    :class:`~.measurements.LinearizationPoints`.
+    """
     nominal = filt.nominal
     states = retract(nominal.x, Y[0:3], Y[3:6], Y[6:9]).T
     mat_nb = np.swapaxes(dcm_from_quat(states[:, 0:4]), 1, 2)
@@ -287,9 +274,11 @@ def linearization_points(filt, Y):
 
 # ---------------------------------------------------------------------------------- filter
 class ErrorStateUkf(ErrorStateFilter):
-    """Closed-loop INS/GNSS error-state cubature Kalman filter (module docstring): the
-    error-state filter with the cubature parts. The parameters are those of
-    :class:`~.error_state.ErrorStateFilter` without its parts."""
+    """Closed-loop INS/GNSS error-state cubature Kalman filter (module docstring).
+
+    The error-state filter with the cubature parts. The parameters are those of
+    :class:`~.error_state.ErrorStateFilter` without its parts.
+    """
 
     def __init__(self, config: FilterConfig, t0, nav0, P0, record=False):
         super().__init__(config, t0, nav0, P0, CubaturePropagation(), CubatureModel(),

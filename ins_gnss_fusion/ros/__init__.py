@@ -1,4 +1,6 @@
-"""The ROS 2 edge of ins_gnss_fusion: the only package that imports rclpy and the ``*_msgs``.
+"""The ROS 2 edge of ins_gnss_fusion: the only package that imports rclpy.
+
+It is the only one that imports rclpy and the ``*_msgs`` packages.
 
 Modules
 -------

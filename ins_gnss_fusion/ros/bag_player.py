@@ -1,4 +1,6 @@
-"""``bag_player``: replays a rosbag2 (MCAP or sqlite3) into the live graph, with rosbags.
+"""``bag_player``: replays a rosbag2 (MCAP or sqlite3) into the live graph.
+
+It reads the bag with rosbags.
 
 The messages are published as the CDR bytes stored in the bag (never deserialized), on
 publishers of their recorded types (the message class is imported from the type name,
@@ -29,8 +31,7 @@ Parameters (``--ros-args -p name:=value``)
     status 1), not a silent start. The settle time is needed: DDS matches the two ends of
     a topic separately, the publisher's count only says that *its* end has matched, and a
     VOLATILE reader whose end matches later treats what was sent before as not meant for
-    it (measured: with no settle time, a recorder subscribing at the same moment missed
-    the first 75 of 100 fixes). On localhost both ends match within milliseconds.
+    it (see docs/notes/ros.md, "Why the player waits to settle").
 ``pace_topic`` (string, default off), ``pace_type`` (string, default: from the graph),
 ``pace_max_lead`` (s, 0.5), ``pace_timeout`` (s, 5.0), ``pace_initial_rate`` (0 = off)
     Progress pacing: a stamped topic the consumer publishes as it goes (the fusion node's
@@ -71,10 +72,8 @@ flow control, with two layers:
    by DDS. For it, ``pace_topic`` bounds what is in flight to ``pace_max_lead`` of bag time
    ahead of the consumer's last output (at 200 Hz IMU, 0.5 s = 100 messages: d must exceed
    that, less the consumer's own reordering window and output period). At start the player
-   warns about every best-effort subscriber of a played topic when no ``pace_topic`` is set.
-   Measured with the fusion node (best effort, depth 200, sort_window 0.2 s, 10 Hz output)
-   on the 90 s sample: paced on ``/odometry/filtered`` it received all 18000 IMU messages
-   (19x real time, the node's speed); unpaced it received 646.
+   warns about every best-effort subscriber of a played topic when no ``pace_topic`` is set
+   (what pacing is worth: see docs/notes/ros.md, "Pacing a best-effort consumer").
 
 The publishing loop never sleeps on the wall clock in this mode (unless ``max_rate_hz``).
 """
@@ -154,8 +153,10 @@ def lossless_qos():
 
 
 def header_stamp_ns(data) -> int | None:
-    """Stamp (ns) of a serialized message whose first field is a std_msgs/Header, from
-    its bytes (:func:`ins_gnss_fusion.data.cdr.header_stamp`); None if not plain CDR."""
+    """Stamp (ns) of a serialized message whose first field is a std_msgs/Header.
+
+    From its bytes (:func:`ins_gnss_fusion.data.cdr.header_stamp`); None if not plain CDR.
+    """
     stamp = header_stamp(data)
     return None if stamp is None else stamp[0] * _NS + stamp[1]
 
@@ -466,9 +467,11 @@ class BagPlayer(Node):
         return self._finish(executor, stats)
 
     def _wait_for_consumer(self, executor, stamp, pace_base, lead, stats):
-        """Hold the message stamped ``stamp`` until the pace topic's consumer is within
-        ``lead`` ns of it; after ``pace_timeout`` s without progress let ``lead`` more go.
-        Returns the (possibly advanced) pacing base."""
+        """Hold the message stamped ``stamp`` until the pace topic's consumer is near it.
+
+        Near: within ``lead`` ns of it; after ``pace_timeout`` s without progress let
+        ``lead`` more go. Returns the (possibly advanced) pacing base.
+        """
         cfg = self.cfg
         initial = cfg["pace_initial_rate"]
         while initial > 0.0 and self._pace_stamp is None:

@@ -1,4 +1,6 @@
-"""Every frame, unit and time conversion between ROS messages and the core, in one place.
+"""Every frame, unit and time conversion between ROS messages and the core.
+
+All of them, in one place.
 
 The core works in NED / FRD, radians and float seconds (``ins_gnss_fusion.core``); the ROS
 graph uses REP-103 (ENU world, FLU body), REP-105 (``map`` / ``base_link``), REP-145 (IMU
@@ -73,7 +75,10 @@ def sec_to_stamp(t, out=None):
 
 # ---------------------------------------------------------------------------------- units
 def llh_from_degrees(lat_deg, lon_deg, h):
-    """``NavSatFix`` latitude/longitude (deg) and altitude (m) to the core's llh (rad, rad, m)."""
+    """``NavSatFix`` latitude/longitude (deg) and altitude (m) to the core's llh.
+
+    The core's llh is in rad, rad, m.
+    """
     return np.array([math.radians(lat_deg), math.radians(lon_deg), float(h)])
 
 
@@ -104,8 +109,10 @@ STATUS_UNKNOWN = frames.STATUS_UNKNOWN
 
 
 class FixInput(NamedTuple):
-    """A valid NavSatFix: stamp (s and ints), antenna llh (rad), NED covariance (m^2);
-    ``status_unknown``: the driver left ``status`` at STATUS_UNKNOWN (-2, Jazzy's default)."""
+    """A valid NavSatFix: stamp (s and ints), antenna llh (rad), NED covariance (m^2).
+
+    ``status_unknown``: the driver left ``status`` at STATUS_UNKNOWN (-2, Jazzy's default).
+    """
 
     t: float
     llh: np.ndarray
@@ -151,7 +158,9 @@ def imu_sample(msg, flu=True):
 
 
 def navsatfix_to_fix(msg: NavSatFix, default_cov_ned):
-    """``sensor_msgs/NavSatFix`` to ``(FixInput or None, reason)``; see the module docstring.
+    """``sensor_msgs/NavSatFix`` to ``(FixInput or None, reason)``.
+
+    See the module docstring.
 
     ``default_cov_ned``: the configured 3 x 3 NED covariance (``gnss.pos_std``).
     """

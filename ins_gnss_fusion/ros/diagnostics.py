@@ -1,15 +1,17 @@
-"""The fusion node's diagnostics: the engine's statistics and the node's own counts as
-``(key, value)`` pairs, a level and a message.
+"""The fusion node's diagnostics: its counts as pairs, a level and a message.
+
+The engine's statistics and the node's own counts as ``(key, value)`` pairs, a level and a
+message.
 
 Keys: ``state``, the input rates (from stamps), ``imu received/accepted/rejected``,
 ``imu rejected: <reason>``, ``imu gaps``, ``gnss fixes received``, ``gnss velocities
 received``; for each measurement kind (``gnss_pos``, ``gnss_vel``, ...) ``<kind> applied``,
 ``<kind> rejected``, ``<kind> rejected: <reason>``, ``<kind> late``, ``<kind> gated``,
-``<kind> gated as a jump``, ``<kind> forced``, ``<kind> last nis``; the engine's and the node's counts by name
-(``source restarts``, ``bad covariance replaced``, ``outputs published``, ...); with the
-aids on, the standstill detector's ``standstills``, ``standstill s`` and ``standstills
-vetoed by the filter speed`` (of the filter running); the time since the last GNSS update,
-the position sigmas and the sort buffer's length.
+``<kind> gated as a jump``, ``<kind> forced``, ``<kind> last nis``; the engine's and the
+node's counts by name (``source restarts``, ``bad covariance replaced``, ``outputs
+published``, ...); with the aids on, the standstill detector's ``standstills``,
+``standstill s`` and ``standstills vetoed by the filter speed`` (of the filter running); the
+time since the last GNSS update, the position sigmas and the sort buffer's length.
 """
 import math
 
@@ -58,9 +60,11 @@ def _kind_values(stats, kinds_rej):
 
 
 def diagnostics_values(engine, received, rates, counts, held):
-    """``(kv, malformed)``: the pairs of the module docstring and the number of malformed
-    inputs so far. ``received``: messages per input; ``rates``: Hz per input; ``counts``:
-    the node's own counts (merged with the engine's)."""
+    """``(kv, malformed)``: the module docstring's pairs and the malformed input count.
+
+    ``malformed`` is the number of malformed inputs so far. ``received``: messages per input;
+    ``rates``: Hz per input; ``counts``: the node's own counts (merged with the engine's).
+    """
     stats = engine.stats
     all_counts = dict(engine.counts)
     for k, n in counts.items():
@@ -111,8 +115,10 @@ DEGRADED = (("gnss_pos forced", "forced GNSS position"), ("gnss_vel forced",
 
 
 def degraded(kv, previous):
-    """What grew since the ``previous`` report's values (a dict): '' or e.g. '2 IMU gap, 1
-    forced GNSS position'."""
+    """What grew since the ``previous`` report's values (a dict), in words.
+
+    '' or e.g. '2 IMU gap, 1 forced GNSS position'.
+    """
     values = dict(kv)
     parts = []
     def grown(key):
@@ -130,8 +136,10 @@ def degraded(kv, previous):
 
 
 def level_and_message(kv, new_malformed, previous=None):
-    """The DiagnosticStatus level and message of a report (``previous``: the values of the
-    report before, for what grew since)."""
+    """The DiagnosticStatus level and message of a report.
+
+    ``previous``: the values of the report before, for what grew since.
+    """
     values = dict(kv)
     since = values["time since last gnss update [s]"]
     if new_malformed >= BAD_INPUT_ERROR:

@@ -24,7 +24,8 @@ exception in a callback is counted and logged once per kind, and the filter re-i
 The IMU callback also takes up to DRAIN_BATCH samples already waiting in its queue (one
 executor wake per batch, see ``_guarded``). The datum of ``map`` is the ``datum`` parameter
 (deg, deg, m), else the first published position; it is kept across re-initializations (a
-``datum`` parameter set at run time takes effect at the next restart). The sort buffer is flushed on shutdown while the context is still up.
+``datum`` parameter set at run time takes effect at the next restart). The sort buffer is
+flushed on shutdown while the context is still up.
 """
 import math
 import sys
@@ -148,10 +149,13 @@ class FusionNode(Node):
                 callback.subscription = sub
 
     def _qos_reporter(self, topic, peer):
-        """The incompatible-QoS event handler of ``topic``: a ``peer`` (publisher of an
-        input, subscriber of an output) that the QoS policies keep from matching, so no
-        message flows between them; counted as 'incompatible qos: <topic> (<policy>)' (the
-        diagnostics WARN when it grows) and logged."""
+        """The incompatible-QoS event handler of ``topic``.
+
+        The event: a ``peer`` (publisher of an input, subscriber of an output) that the QoS
+        policies keep from matching, so no message flows between them; counted as
+        'incompatible qos: <topic> (<policy>)' (the diagnostics WARN when it grows) and
+        logged.
+        """
         def report(info):
             try:
                 policy = QoSPolicyKind(info.last_policy_kind).name
@@ -171,9 +175,11 @@ class FusionNode(Node):
         return "RELIABLE, VOLATILE"
 
     def _subscribe_tf_static(self):
-        """``/tf_static`` (where tf2_msgs is installed: a ROS install, not the pip wheels):
-        the transform base_frame -> the IMU's frame_id gives ``imu.mount_rpy`` unless the
-        parameters state a mount of their own."""
+        """``/tf_static``: the transform base_frame -> the IMU's frame_id, for the mount.
+
+        Where tf2_msgs is installed (a ROS install, not the pip wheels); the transform gives
+        ``imu.mount_rpy`` unless the parameters state a mount of their own.
+        """
         try:
             from tf2_msgs.msg import TFMessage
         except ImportError:
@@ -313,21 +319,24 @@ class FusionNode(Node):
         self._last_stamp[which] = t
 
     def _guarded(self, handler):
-        """The subscription callback around ``handler``: notes the arrival (for the idle
-        flush), turns an unexpected exception into a counted re-initialization and, once
-        ``callback.subscription`` is set (the IMU's), takes up to DRAIN_BATCH more messages
-        waiting in that subscription's queue.
+        """The subscription callback around ``handler``, with its guard and IMU batch.
 
-        The executor builds and waits on its whole wait set (inputs, the QoS events of
-        every publisher and subscription, timers, parameter services) for each message it
-        hands out: about 0.2 ms here, against 20 us of filter work per IMU sample. Taking
-        the waiting IMU samples in one go spends that once per batch; the queue keeps its
-        order. The GNSS inputs (10 messages/s) are served one message per wake, and a batch
-        puts the IMU at most DRAIN_BATCH samples (50 ms at 200 Hz) ahead of them. A sort
-        window longer than that absorbs it; without one, a measurement the batch has
-        passed is applied by the filter's exact late replay (counted as late). A queue holds
-        more than one message only when the node has fallen behind its input. Written for
-        the SingleThreadedExecutor that ``runner.run_node`` uses (one callback at a time)."""
+        It notes the arrival (for the idle flush), turns an unexpected exception into a
+        counted re-initialization and, once ``callback.subscription`` is set (the IMU's),
+        takes up to DRAIN_BATCH more messages waiting in that subscription's queue.
+
+        The executor builds and waits on its whole wait set (inputs, the QoS events of every
+        publisher and subscription, timers, parameter services) for each message it hands
+        out, which costs far more than the filter's work per IMU sample (see
+        docs/notes/ros.md, "Why the IMU callback takes a batch"). Taking the waiting IMU
+        samples in one go spends that once per batch; the queue keeps its order. The GNSS
+        inputs (10 messages/s) are served one message per wake, and a batch puts the IMU at
+        most DRAIN_BATCH samples (50 ms at 200 Hz) ahead of them. A sort window longer than
+        that absorbs it; without one, a measurement the batch has passed is applied by the
+        filter's exact late replay (counted as late). A queue holds more than one message
+        only when the node has fallen behind its input. Written for the
+        SingleThreadedExecutor that ``runner.run_node`` uses (one callback at a time).
+        """
         def callback(msg):
             self._last_arrival = time.monotonic()
             self._idle_reported = False
@@ -350,8 +359,11 @@ class FusionNode(Node):
         return callback
 
     def _guarded_call(self, fn):
-        """``fn()`` with the callbacks' guard: an unexpected exception is counted, logged
-        once per kind, and the filter starts afresh rather than the node dying."""
+        """``fn()`` with the callbacks' guard.
+
+        An unexpected exception is counted, logged once per kind, and the filter starts
+        afresh rather than the node dying.
+        """
         try:
             fn()
         except Exception as exc:  # noqa: BLE001 - keep the node alive, report it
@@ -415,8 +427,11 @@ class FusionNode(Node):
         return kv, level, message
 
     def _rate(self, which, count):
-        """Message rate from the stamps since the previous report (Hz): 0 when nothing came
-        since then, nan when it cannot be told (no messages yet, stamps not advancing)."""
+        """Message rate from the stamps since the previous report (Hz).
+
+        0 when nothing came since then, nan when it cannot be told (no messages yet, stamps
+        not advancing).
+        """
         mark = self._rate_marks[which]
         t1 = self._last_stamp[which]
         if mark is None or t1 is None:
@@ -449,7 +464,10 @@ class FusionNode(Node):
 
 
 def main(args=None):
-    """Entry point of ``fusion_node``; returns the exit status (1 on invalid parameters)."""
+    """Entry point of ``fusion_node``; returns the exit status.
+
+    1 on invalid parameters.
+    """
     return run_node(FusionNode, NODE_NAME, args)
 
 

@@ -56,8 +56,10 @@ class ReplayError(RuntimeError):
 
 
 def ros_env(base=None):
-    """Environment for every DDS process: localhost discovery, one domain for the graph,
-    the replay's Fast DDS profile."""
+    """Environment for every DDS process: localhost discovery, one domain, the profile.
+
+    One domain for the graph, the replay's Fast DDS profile.
+    """
     env = dict(os.environ if base is None else base)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
@@ -147,9 +149,12 @@ def _float_list(values):
 
 
 class Monitor:
-    """A node of the replay's own in the graph's domain: it sees the graph (who subscribed)
-    and asks the fusion node to finish when the bag is done. Its DDS participant lives from
-    ``__enter__`` to ``__exit__``; the caller's environment is left as it was."""
+    """A node of the replay's own in the graph's domain.
+
+    It sees the graph (who subscribed) and asks the fusion node to finish when the bag is
+    done. Its DDS participant lives from ``__enter__`` to ``__exit__``; the caller's
+    environment is left as it was.
+    """
 
     def __init__(self, env):
         self.env = env
@@ -200,9 +205,12 @@ class Monitor:
         rclpy.try_shutdown(context=self.ctx)
 
     def wait_for_fixes(self, graph, expected, timeout=10.0):
-        """Block until the fusion node reports (in its 1 Hz diagnostics) that it received
-        ``expected`` fixes: the player's readers have acknowledged everything, but the
-        injector's relay to the node is one more hop. Returns whether it did."""
+        """Block until the fusion node reports that it received ``expected`` fixes.
+
+        It reports in its 1 Hz diagnostics: the player's readers have acknowledged
+        everything, but the injector's relay to the node is one more hop. Returns whether it
+        did.
+        """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             graph.check_alive()
@@ -213,9 +221,11 @@ class Monitor:
         return False
 
     def wait_for_graph(self, graph, timeout=60.0):
-        """Block until the node, the injector and the recorder have all subscribed (seen
-        from the ROS graph), so that the first messages of the bag are not lost to
-        discovery."""
+        """Block until the node, the injector and the recorder have all subscribed.
+
+        Seen from the ROS graph, so that the first messages of the bag are not lost to
+        discovery.
+        """
         deadline = time.monotonic() + timeout
         while True:
             missing = [t for t, n in READY if self.node.count_subscribers(t) < n]
@@ -228,10 +238,12 @@ class Monitor:
             time.sleep(0.1)
 
     def finish_node(self, timeout=10.0):
-        """Set the fusion node's ``sort_window`` to 0: it processes all it holds at once
-        (and the fixes still waiting for a velocity at its idle flush, IDLE_FLUSH s later)
-        instead of waiting for its input to be idle for twice the window. Returns whether
-        the node accepted."""
+        """Set the fusion node's ``sort_window`` to 0, so that it processes all it holds.
+
+        It processes all it holds at once (and the fixes still waiting for a velocity at its
+        idle flush, IDLE_FLUSH s later) instead of waiting for its input to be idle for twice
+        the window. Returns whether the node accepted.
+        """
         import rclpy
         from rclpy.parameter import Parameter
         from rclpy.parameter_client import AsyncParameterClient
@@ -260,9 +272,10 @@ def _forward_progress(path, seen, log):
 
 def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=PLAYED,
               timeout=3600.0, log=print):
-    """Play ``bag`` through the graph into ``out`` with the fusion node's parameters
-    ``values`` (validated, :func:`ins_gnss_fusion.app.bag_run.replay_values`); returns a
-    dict with the run's figures.
+    """Play ``bag`` through the graph into ``out``; a dict with the run's figures.
+
+    The fusion node runs with the parameters ``values`` (validated,
+    :func:`ins_gnss_fusion.app.bag_run.replay_values`).
 
     ``arrays``: the bag's (``read_bag_arrays``); ``schedule_file``: outage YAML or None for
     no outage; ``rate``: 'max' (lossless, as fast as the graph keeps up) or a factor of real
@@ -373,8 +386,10 @@ def _fixes_let_through(arrays, schedule_file, t_first):
 
 
 def _counts(out_bag, arrays):
-    """Messages in (the bag) and out (the recorded graph), and what the node says it took
-    (its last diagnostics)."""
+    """Messages in (the bag) and out (the recorded graph), and what the node took.
+
+    What the node says it took, in its last diagnostics.
+    """
     from ..data.bag_read import iter_bag
     from ..data.cdr import typestore
     n_odom = n_relayed = 0

@@ -205,7 +205,10 @@ class OutageInjector(Node):
 
 
 def main(args=None):
-    """Entry point of ``outage_injector``; returns the exit status (1 on invalid parameters)."""
+    """Entry point of ``outage_injector``; returns the exit status.
+
+    1 on invalid parameters.
+    """
     return run_node(OutageInjector, NODE_NAME, args)
 
 

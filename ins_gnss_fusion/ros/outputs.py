@@ -1,5 +1,7 @@
-"""The fusion node's outputs: one solution epoch as Odometry, NavSatFix, the bias vectors and
-the map -> base_link transform.
+"""The fusion node's outputs: one solution epoch as messages and a transform.
+
+One solution epoch as Odometry, NavSatFix, the bias vectors and the map -> base_link
+transform.
 
 Frames and covariances follow :mod:`ins_gnss_fusion.frames` (REP-103/105): the pose is
 ``base_link`` in the ENU tangent plane of the datum (``map``), the twist in ``base_link``
@@ -51,10 +53,13 @@ class SolutionPublisher:
         self._va = Vector3Stamped()
 
     def publish(self, stamp, nav, P, rate, datum, frames_cfg):
-        """Publish one epoch. ``stamp`` (sec, nanosec); ``nav`` NavState; ``P`` 21 x 21;
-        ``rate`` (w_ib_b FRD rad/s, averaging period s); ``datum`` llh of map;
-        ``frames_cfg`` the node section (frames, convention, tf). Returns False (nothing
-        published) when an output is not finite."""
+        """Publish one epoch.
+
+        ``stamp`` (sec, nanosec); ``nav`` NavState; ``P`` 21 x 21; ``rate`` (w_ib_b FRD
+        rad/s, averaging period s); ``datum`` llh of map; ``frames_cfg`` the node section
+        (frames, convention, tf). Returns False (nothing published) when an output is not
+        finite.
+        """
         odom = self._odometry(nav, P, rate, datum, frames_cfg)
         if odom is None:
             return False

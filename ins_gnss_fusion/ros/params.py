@@ -1,4 +1,6 @@
-"""The node's parameters, declared in one place from :data:`ins_gnss_fusion.config.PARAMETERS`.
+"""The node's parameters, declared in one place from the parameter table.
+
+The table is :data:`ins_gnss_fusion.config.PARAMETERS`.
 
 * :func:`declare` declares every parameter of a table (``config.PARAMETERS`` for the fusion
   node) with a ``ParameterDescriptor`` whose description gives the meaning, the unit, the
@@ -52,8 +54,10 @@ def values(node, table=config.PARAMETERS):
 
 
 def _as_python(p, v):
-    """A ROS parameter's value as the table's kind wants it (arrays as lists, an unset list
-    as [])."""
+    """A ROS parameter's value as the table's kind wants it.
+
+    Arrays as lists, an unset list as [].
+    """
     if v is None and p.kind in ("floats", "vec3", "vec9"):
         return [] if p.kind == "floats" else v
     if isinstance(v, (list, tuple)) or hasattr(v, "tolist"):
@@ -66,8 +70,11 @@ ROS_OWN = ("use_sim_time", "start_type_description_service")
 
 
 def unknown_overrides(node, table):
-    """Names given to ``node`` (a parameters file, ``-p``) that ``table`` does not have: a
-    misspelt key would otherwise be dropped without a word and its default used."""
+    """Names given to ``node`` that ``table`` does not have.
+
+    Given in a parameters file or with ``-p``. A misspelt key would otherwise be dropped
+    without a word and its default used.
+    """
     known = {p.name for p in table}
     given = getattr(node, "_parameter_overrides", {}) or {}
     return sorted(n for n in given if n not in known and n not in ROS_OWN
@@ -75,8 +82,10 @@ def unknown_overrides(node, table):
 
 
 def read(node, table=config.PARAMETERS, validator=config.validate):
-    """Validated parameters of ``node``; raises :class:`ParameterError` on a bad value or
-    a parameter the node does not have."""
+    """Validated parameters of ``node``.
+
+    Raises :class:`ParameterError` on a bad value or a parameter the node does not have.
+    """
     unknown = unknown_overrides(node, table)
     if unknown:
         raise ParameterError(f"unknown parameter(s): {', '.join(unknown)} (not parameters "
@@ -89,7 +98,10 @@ def read(node, table=config.PARAMETERS, validator=config.validate):
 
 def install_validation(node, table=config.PARAMETERS, validator=config.validate,
                        on_change=None):
-    """Refuse invalid parameter changes; call ``on_change(validated)`` after a valid one."""
+    """Refuse invalid parameter changes; call ``on_change`` after a valid one.
+
+    ``on_change(validated)`` gets the validated parameters.
+    """
     from rcl_interfaces.msg import SetParametersResult
 
     by_name = {p.name: p for p in table}

@@ -1,4 +1,4 @@
-"""How the nodes of this package run: one executor, the Jazzy shutdown form, exit codes."""
+"""How the package's nodes run: one executor, the Jazzy shutdown form, exit codes."""
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
@@ -6,10 +6,12 @@ from . import params as rosparams
 
 
 def make_executor(context=None, events=True):
-    """The rclpy EventsExecutor when available and asked for (about ten times the message
-    throughput of the SingleThreadedExecutor for small callbacks), else a
-    SingleThreadedExecutor. The EventsExecutor is experimental in Jazzy: it serves the
-    recorder (subscriptions only); the nodes with timers and services use the other."""
+    """The EventsExecutor when available and asked for, else a SingleThreadedExecutor.
+
+    Both are rclpy's. The EventsExecutor has the higher message throughput for small callbacks (see
+    docs/notes/ros.md, "ins_gnss_fusion.ros.runner"). It is experimental in Jazzy: it serves
+    the recorder (subscriptions only); the nodes with timers and services use the other.
+    """
     if not events:
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor(context=context)
