@@ -30,7 +30,10 @@ PROFILE_KEYS = {
     "ins_gnss_fusion.vehicle_profile": "JSON: the VehicleProfile figures, with their units",
     "ins_gnss_fusion.imu_mount": "JSON: imu_link in base_link (rpy rad and deg, quaternion, "
                                  "convention), as on /tf_static",
-    "ins_gnss_fusion.imu_time_offset": "s to add to the /imu/data stamps to get the true time",
+    "ins_gnss_fusion.imu_time_offset": "s to add to the /imu/data stamps to get the true time "
+                                       "(at the first stamp)",
+    "ins_gnss_fusion.imu_time_drift": "s/s: the imu.time_drift of the IMU clock's rate error",
+    "ins_gnss_fusion.gnss_vel_valid": "when the velocities are true against their stamps",
     "ins_gnss_fusion.true_imu_biases": "JSON: the turn-on constant biases drawn (sensor axes, "
                                        "FRD, rad/s and m/s^2)",
     "ins_gnss_fusion.parameters": "JSON: the fusion parameters a user would give for this car "
@@ -60,6 +63,15 @@ def _truth_series(recording, truth_rate):
         keep = keep[::max(1, int(round(recording.rate / truth_rate)))]
     return TruthSeries(t=np.asarray(tr.t)[keep], llh=np.asarray(tr.llh)[keep],
                        vel_ned=np.asarray(tr.vel_n)[keep], quat_nb=np.asarray(tr.quat)[keep])
+
+
+def _time_base(recording) -> str:
+    text = (f"GPS time of week, s; /imu/data stamps are {recording.imu_delay:g} s late "
+            f"(imu.time_offset {recording.imu_time_offset:g})")
+    if recording.imu_time_drift:
+        text += (f" at the first, on a clock {recording.profile.imu_clock_drift_ppm:g} ppm "
+                 f"fast (imu.time_drift {recording.imu_time_drift:.6g})")
+    return text
 
 
 def _profile_custom_data(recording, stamps, tf_static, parameters):
@@ -113,9 +125,7 @@ def _profile_custom_data(recording, stamps, tf_static, parameters):
             "axes": f"{IMU_LINK} (sensor), FRD order x, y, z"}),
         "ins_gnss_fusion.seed": seed_text,
         "ins_gnss_fusion.frames": json.dumps(frames),
-        "ins_gnss_fusion.time_base": f"GPS time of week, s; /imu/data stamps are "
-                                     f"{recording.imu_delay:g} s late (imu.time_offset "
-                                     f"{recording.imu_time_offset:g})",
+        "ins_gnss_fusion.time_base": _time_base(recording),
         "ins_gnss_fusion.datum": json.dumps({"lat_deg": math.degrees(datum[0]),
                                              "lon_deg": math.degrees(datum[1]),
                                              "h_m": float(datum[2]),
@@ -144,6 +154,10 @@ def _profile_custom_data(recording, stamps, tf_static, parameters):
             "quaternion_xyzw": list(tf.rotation),
             "what": "v_base = R v_imu, R = Rz(yaw) Ry(pitch) Rx(roll) (REP-103)"}),
         "ins_gnss_fusion.imu_time_offset": repr(recording.imu_time_offset),
+        "ins_gnss_fusion.imu_time_drift": repr(recording.imu_time_drift),
+        "ins_gnss_fusion.gnss_vel_valid": (
+            "at their stamps" if p.gnss_vel_model == "true" else
+            "half an epoch before their stamps: the backward difference of the fixes"),
         "ins_gnss_fusion.true_imu_biases": json.dumps({
             "gyro_rad_s": recording.gyro_bias.tolist(),
             "accel_m_s2": recording.accel_bias.tolist(),

@@ -40,12 +40,19 @@ The IMU (sensor frame ``imu_link``)
   (amplitude ``A``). 30 Hz is below the 50 Hz Nyquist frequency of 100 Hz sampling, so the
   line appears at 30 Hz in the record (it does not alias; a 70 Hz line would fold to 30 Hz).
   The vibration is a sensor disturbance, not motion: the truth does not contain it.
-* **Stamps**: ``stamp = true time + imu_delay_s`` (0.25 s late; ``imu.time_offset = -0.25``
-  corrects it).
+* **Scale factor**: ``gyro_scale_error`` (a fraction per sensor axis, 0 by default) scales
+  the true rate before the errors are added.
+* **Stamps**: ``stamp = true time + imu_delay_s + imu_clock_drift_ppm * 1e-6 * (true time
+  - first true time)`` (0.25 s late, no drift by default; ``imu.time_offset = -0.25``
+  corrects it; with a drift, :attr:`VehicleRecording.imu_time_drift` and ``imu_time_epoch``
+  are the ``imu.time_drift`` and ``imu.time_epoch`` that correct it).
 * **Repeated samples**: a fraction ``repeat_fraction`` (2 %) of the samples, chosen from the
   seed (never the first), carry the previous recorded sample's values with their own new
   stamp (a logger's sample-and-hold: the true sample of that instant is lost; runs of
   repeats hold the last fresh value).
+* **Low-pass**: with ``lowpass_hz`` > 0 the recorded rate and specific force (repeats
+  included) go through a second-order Butterworth low-pass forwards and backwards (zero
+  phase, as loggers' converters apply; off by default).
 
 The GNSS (RTK)
 --------------
@@ -55,9 +62,21 @@ covariance. The actual error per axis is a first-order Gauss-Markov process (sta
 correlation time ``gnss_pos_gm_tau_s`` = 20 s, standard deviation ``gnss_pos_gm_share`` = 0.8
 of the stated sigma) plus white noise (the rest: 0.6 of it), so that the total standard
 deviation is the stated sigma: consistent on average, correlated in time as RTK is. The
-velocity (antenna, NED, including the lever-arm term ``C_b^n (omega_nb x l)``) has white
-errors of ``gnss_vel_std_ms`` (3, 3, 5 cm/s), its covariance says so, and it is stamped
-``gnss_vel_lead_s`` = 0.125 s **before** its position epoch, true at its own stamp.
+velocity depends on ``gnss_vel_model``:
+
+* ``'true'`` (the default): the antenna's velocity (NED, including the lever-arm term
+  ``C_b^n (omega_nb x l)``) with white errors of ``gnss_vel_std_ms`` (3, 3, 5 cm/s), its
+  covariance says so, stamped ``gnss_vel_lead_s`` = 0.125 s **before** its position epoch
+  and true at its own stamp;
+* ``'difference'``: as RTKLIB makes it from a receiver's positions, the backward difference
+  of two consecutive recorded fixes (their errors included) stamped at the later fix: valid
+  half an epoch **before** its stamp (``gnss.vel_time_offset = -0.125`` at 4 Hz), with the
+  stated sigma ``gnss_vel_std_ms``.
+
+:data:`REALISTIC_CAR` is the consumer car as a real one records it (the drive of issue 24):
+IMU stamps 0.2 s late on a clock 250 ppm fast, 1 % gyro scale error, a 10 Hz zero-phase
+low-pass, 2 % repeats, 30 Hz vibration, and the receiver's velocity the backward difference
+of its positions.
 
 Units: :class:`VehicleProfile` holds the datasheet figures in the units of their names
 (deg, deg/s, ug, mg, ...); its properties give SI (rad, rad/s, m/s^2) for the code.
@@ -70,7 +89,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
+from scipy.signal import butter, filtfilt, lfilter
 
 from ..core import earth, mechanization
 from ..core.attitude import dcm_from_quat
@@ -121,7 +140,10 @@ class VehicleProfile:
     vibration_sampling: str = "mean"                      # 'mean' over each sample, 'point'
     mount_rpy_deg: tuple = (-0.5, -6.4, 5.6)              # deg, imu_link in base_link (FLU)
     imu_delay_s: float = 0.25                             # s, stamp - true time
+    imu_clock_drift_ppm: float = 0.0                      # ppm, the stamps' clock rate error
+    gyro_scale_error: tuple = (0.0, 0.0, 0.0)             # -, fraction per sensor axis
     repeat_fraction: float = 0.02                         # share of sample-and-hold repeats
+    lowpass_hz: float = 0.0                               # Hz, zero-phase low-pass (0: off)
     # --- GNSS
     gnss_rate_hz: float = 4.0                             # Hz
     gnss_pos_std_m: tuple = (0.01, 0.01, 0.02)            # m, stated one-sigma N, E, D
@@ -129,6 +151,7 @@ class VehicleProfile:
     gnss_pos_gm_tau_s: float = 20.0                       # s
     gnss_vel_std_ms: tuple = (0.03, 0.03, 0.05)           # m/s, one-sigma N, E, D
     gnss_vel_lead_s: float = 0.125                        # s, velocity stamp before its fix
+    gnss_vel_model: str = "true"                          # 'true' or 'difference'
     lever_arm_m: tuple = tuple(TURIN_LEVER_ARM)           # m, antenna in base_link FRD
 
     def __post_init__(self):
@@ -143,6 +166,12 @@ class VehicleProfile:
             raise ValueError("VehicleProfile.repeat_fraction must lie in [0, 1)")
         if not 0.0 <= self.gnss_pos_gm_share <= 1.0:
             raise ValueError("VehicleProfile.gnss_pos_gm_share must lie in [0, 1]")
+        if self.gnss_vel_model not in ("true", "difference"):
+            raise ValueError("VehicleProfile.gnss_vel_model must be 'true' or 'difference'")
+        if not 0.0 <= self.lowpass_hz < self.imu_rate_hz / 2.0:
+            raise ValueError("VehicleProfile.lowpass_hz must lie in [0, imu_rate_hz / 2)")
+        if not abs(self.imu_clock_drift_ppm) < 1e4:
+            raise ValueError("VehicleProfile.imu_clock_drift_ppm must be below 1e4 in size")
         if self.vibration_sampling not in ("mean", "point"):
             raise ValueError("VehicleProfile.vibration_sampling must be 'mean' or 'point'")
         if not 0.0 <= self.gnss_vel_lead_s < 1.0 / self.gnss_rate_hz + 1e-12:
@@ -204,6 +233,14 @@ class VehicleProfile:
 #: The consumer car: MEMS IMU on the roof, mounted askew, RTK receiver (module docstring).
 CONSUMER_CAR = VehicleProfile()
 
+#: The consumer car as a real one records it (module docstring): late, drifting stamps, a
+#: gyro scale error, a logger's low-pass and the receiver's velocity made from its positions
+#: (its stated sigma that of the difference of two 1 cm fixes' white parts).
+REALISTIC_CAR = CONSUMER_CAR.replace(
+    name="realistic_car", imu_delay_s=0.2, imu_clock_drift_ppm=250.0,
+    gyro_scale_error=(0.01, -0.008, 0.01), lowpass_hz=10.0, repeat_fraction=0.02,
+    gnss_vel_model="difference", gnss_vel_std_ms=(0.035, 0.035, 0.07))
+
 
 @dataclass(frozen=True, eq=False)
 class VehicleRecording:
@@ -211,13 +248,15 @@ class VehicleRecording:
 
     The recorded data
     -----------------
-    t : (n,) IMU stamps, s (true time + ``imu_delay``).
+    t : (n,) IMU stamps, s (true time + ``imu_delay`` + the clock's drift).
     gyro, accel : (n, 3) the IMU's record as stamped: rad/s, m/s^2, **sensor axes** (FRD of
         ``imu_link``), errors, vibration and repeats included.
     fix_t : (m,) fix stamps, s (true). fix_llh : (m, 3) antenna lat, lon (rad), h (m).
     fix_std_ned : (3,) stated one-sigma, m.
-    vel_t : (k,) velocity stamps (``fix_t - gnss_vel_lead_s``). vel_ned : (k, 3) antenna
-        NED velocity, m/s. vel_std_ned : (3,) stated one-sigma, m/s.
+    vel_t : (k,) velocity stamps (``fix_t - gnss_vel_lead_s``; for 'difference' the fixes'
+        stamps but the first). vel_ned : (k, 3) antenna NED velocity, m/s. vel_std_ned :
+        (3,) stated one-sigma, m/s. vel_valid_t : (k,) when each velocity is true
+        (``vel_t``; half an epoch earlier for 'difference').
 
     The truth and the true values
     -----------------------------
@@ -235,7 +274,8 @@ class VehicleRecording:
         ``t`` counted from ``t_true[0]``).
     mount_rpy : (3,) rad; mount : (3, 3) ``M`` (sensor FRD -> base_link FRD).
     imu_delay : s, stamp - true time; :attr:`VehicleRecording.imu_time_offset` = -imu_delay.
-    fix_error_ned, vel_error_ned : the errors added to the fixes (m) and velocities (m/s).
+    fix_error_ned, vel_error_ned : the errors added to the fixes (m) and velocities (m/s;
+        for 'difference', the difference of the two fixes' errors over the epoch).
     lever_arm_b : (3,) antenna in base_link FRD, m. profile, seed.
     """
 
@@ -250,6 +290,7 @@ class VehicleRecording:
     vel_t: np.ndarray
     vel_ned: np.ndarray
     vel_std_ned: np.ndarray
+    vel_valid_t: np.ndarray
     truth: Truth
     gyro_true_base: np.ndarray
     accel_true_base: np.ndarray
@@ -277,8 +318,21 @@ class VehicleRecording:
 
     @property
     def imu_time_offset(self) -> float:
-        """s to add to the IMU stamps to get the true time (the ``imu.time_offset``)."""
+        """s to add to the IMU stamps to get the true time at the first stamp (the
+        ``imu.time_offset`` at ``imu.time_epoch`` = :attr:`imu_time_epoch`)."""
         return -float(self.imu_delay)
+
+    @property
+    def imu_time_drift(self) -> float:
+        """s/s: the ``imu.time_drift`` that, with :attr:`imu_time_offset`, gives the true
+        time of every stamp (``-r / (1 + r)`` of the clock's rate error ``r``)."""
+        r = float(self.profile.imu_clock_drift_ppm) * 1e-6
+        return -r / (1.0 + r)
+
+    @property
+    def imu_time_epoch(self) -> float:
+        """s: the first stamp (where :attr:`imu_time_offset` holds)."""
+        return float(self.t[0])
 
     @property
     def rate(self) -> float:
@@ -358,6 +412,23 @@ def _antenna(truth: Truth, gyro_true_base, lever):
     return ant_llh, ant_vel
 
 
+def _llh_difference(llh):
+    """(m - 1, 3) NED offsets of each position from the one before it (first order)."""
+    llh = np.asarray(llh, dtype=float)
+    mid = 0.5 * (llh[1:] + llh[:-1])
+    d = np.diff(llh, axis=0)
+    d[:, 1] = (d[:, 1] + math.pi) % (2.0 * math.pi) - math.pi
+    m, n = earth.radii(mid[:, 0])
+    return np.column_stack([d[:, 0] * (m + mid[:, 2]),
+                            d[:, 1] * (n + mid[:, 2]) * np.cos(mid[:, 0]), -d[:, 2]])
+
+
+def _zero_phase(gyro, accel, cutoff_hz, rate):
+    """The record through a second-order Butterworth low-pass, forwards and backwards."""
+    b, a = butter(2, cutoff_hz / (0.5 * rate))
+    return filtfilt(b, a, gyro, axis=0), filtfilt(b, a, accel, axis=0)
+
+
 def _interp_rows(t_new, t, values):
     return np.column_stack([np.interp(t_new, t, values[:, j]) for j in range(values.shape[1])])
 
@@ -417,7 +488,8 @@ def consumer_car(dataset, seed=0, profile: VehicleProfile = CONSUMER_CAR, *,
     gyro_bias = draws[:3] * profile.gyro_bias_max
     accel_bias = draws[3:] * profile.accel_bias_max
     model = profile.error_model(gyro_bias, accel_bias)
-    gyro_m, accel_m, errors = model.simulate(t_true, gyro_s, accel_s,
+    gyro_scaled = gyro_s * (1.0 + np.array(profile.gyro_scale_error))
+    gyro_m, accel_m, errors = model.simulate(t_true, gyro_scaled, accel_s,
                                              seed=children["imu_errors"])
 
     # --- the engine's vibration line
@@ -440,7 +512,10 @@ def consumer_car(dataset, seed=0, profile: VehicleProfile = CONSUMER_CAR, *,
     source = np.where(repeated, 0, np.arange(n))
     source = np.maximum.accumulate(source)
     gyro_rec, accel_rec = gyro_m[source], accel_m[source]
-    stamps = t_true + profile.imu_delay_s
+    if profile.lowpass_hz > 0.0:
+        gyro_rec, accel_rec = _zero_phase(gyro_rec, accel_rec, profile.lowpass_hz, rate)
+    stamps = (t_true + profile.imu_delay_s
+              + profile.imu_clock_drift_ppm * 1e-6 * (t_true - t_true[0]))
 
     # --- GNSS: 4 Hz fixes on the quarter seconds, velocities lead_s before them
     lever = np.array(profile.lever_arm_m, dtype=float)
@@ -462,13 +537,21 @@ def consumer_car(dataset, seed=0, profile: VehicleProfile = CONSUMER_CAR, *,
                * (math.sqrt(max(0.0, 1.0 - share * share)) * std_p))
     vel_err = gen["gnss_vel"].standard_normal((m, 3)) * std_v
     fix_llh = fix_true + _ned_to_dllh(pos_err, fix_true)
+    vel_ned, vel_valid = vel_true + vel_err, vel_t
+    if profile.gnss_vel_model == "difference":
+        step = np.diff(fix_t)[:, None]
+        vel_ned = _llh_difference(fix_llh) / step
+        vel_err = vel_ned - _llh_difference(fix_true) / step
+        vel_t = fix_t[1:]
+        vel_valid = vel_t - 0.5 * step[:, 0]
     fix_llh[:, 1] = (fix_llh[:, 1] + math.pi) % (2.0 * math.pi) - math.pi
 
     ro = _readonly
     return VehicleRecording(
         profile=profile, seed=seed, t=ro(stamps), gyro=ro(gyro_rec), accel=ro(accel_rec),
         fix_t=ro(fix_t), fix_llh=ro(fix_llh), fix_std_ned=ro(std_p.copy()), vel_t=ro(vel_t),
-        vel_ned=ro(vel_true + vel_err), vel_std_ned=ro(std_v.copy()), truth=truth,
+        vel_ned=ro(vel_ned), vel_std_ned=ro(std_v.copy()), vel_valid_t=ro(vel_valid),
+        truth=truth,
         gyro_true_base=ro(gyro_b), accel_true_base=ro(accel_b), gyro_true_imu=ro(gyro_s),
         accel_true_imu=ro(accel_s), repeated=ro(repeated), source=ro(source),
         imu_errors=errors, gyro_bias=ro(gyro_bias), accel_bias=ro(accel_bias),
