@@ -196,15 +196,20 @@ def test_walk_calibration_noise_offset_and_what_is_missing(walk_cal):
     np.testing.assert_allclose(np.degrees(v["imu.gyro_arw"]), [0.014, 0.018, 0.0043], rtol=0.1)
     np.testing.assert_allclose(np.asarray(v["imu.accel_vrw"]) / G * 1e6, [190, 270, 260],
                                rtol=0.1)
-    # the heading-vs-course estimate (-0.35 s) is not written: the handheld device's yaw
-    # does not follow the course (mounting yaw undetermined); a replay tracks best near 0
+    # the heading-vs-course estimate (-0.14 s against the positions' course) is not written:
+    # the handheld device's yaw does not follow the course (mounting yaw undetermined)
     assert "imu.time_offset" not in v
     reason = dict(walk_cal.not_determined)["imu.time_offset"]
-    assert "-0.3" in reason and "not written" in reason
+    assert "-0.1" in reason and "not written" in reason
+    # the receiver's velocity is valid about half an epoch (0.125 s) before its stamp:
+    # measured against its own positions and written
+    assert -0.15 < v["gnss.vel_time_offset"] < -0.11
+    assert "gnss.vel_time_offset" in walk_cal.determined
     assert v["imu_convention"] == "flu"
     assert abs(np.degrees(v["imu.mount_rpy"][0])) < 3.0           # z up is FLU's own up
     missing = dict(walk_cal.not_determined)
-    assert "imu.mount_rpy yaw" in missing and "weak fit" in missing["imu.mount_rpy yaw"]
+    assert "imu.mount_rpy yaw" in missing and "not move with the course" in \
+        missing["imu.mount_rpy yaw"]
     assert "imu.gyro_gm_std" not in v and "imu.gyro_gm_std, imu.gyro_gm_tau" in missing
     assert {"imu.gyro_bias", "imu.mount_rpy"} <= set(walk_cal.determined)
     assert "imu.time_offset" not in walk_cal.determined
@@ -249,7 +254,7 @@ def test_walk_params_file_loads_and_validates(walk_cal, tmp_path):
 def test_walk_report(walk_cal):
     text = calibration_report(walk_cal)
     assert "deg/s" in text and "ug/sqrt(Hz)" in text and "not determined" in text
-    assert "imu.time_offset: estimate -0.3" in text and "imu.mount_rpy yaw" in text
+    assert "imu.time_offset: estimate -0.1" in text and "imu.mount_rpy yaw" in text
     assert "+z axis" in text                                       # gravity in message axes
     assert len(text.splitlines()) < 30
 
@@ -272,12 +277,13 @@ def _drive(t, still):
 
 
 def synthetic_bag(path, mount_flu, gyro_bias_u, late, seed=0, still=20.0, drive=100.0,
-                  velocities=True, speed_scale=1.0, tf_rpy=None):
+                  velocities=True, speed_scale=1.0, tf_rpy=None, fix_sigma=0.02):
     """A bag of a car with an IMU mounted ``mount_flu`` (imu.mount_rpy, flu, rad) whose IMU
     FRD axes read ``gyro_bias_u`` (rad/s) too much and whose stamps are ``late`` s late
     (without a GNSS velocity topic unless ``velocities``; the speed times ``speed_scale``;
     with ``tf_rpy`` (rad), the IMU in ``imu_link`` and ``base_link -> imu_link`` of that
-    rotation in ``/tf_static``)."""
+    rotation in ``/tf_static``; the fixes exact, stated ``fix_sigma`` m: above 0.1 m they
+    are too coarse for a course of their own, and without velocities there is none)."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, still + drive, 0.01)
     speed, heading, rate = _drive(t, still)
@@ -305,7 +311,7 @@ def synthetic_bag(path, mount_flu, gyro_bias_u, late, seed=0, still=20.0, drive=
         tfs = [StaticTransform("base_link", "imu_link", np.zeros(3), q)]
     write_bag(path, ImuSeries(t=t0 + t + late, gyro=gyro_u, accel=accel_u,
                               gyro_cov=np.zeros((3, 3)), accel_cov=np.zeros((3, 3)), **frame),
-              FixSeries(t=t0 + t[k], llh=llh, cov_ned=np.eye(3) * 0.02 ** 2),
+              FixSeries(t=t0 + t[k], llh=llh, cov_ned=np.eye(3) * fix_sigma ** 2),
               VelocitySeries(t=t0 + t[k], vel_ned=vel[k] + rng.normal(0, 0.02, (k.size, 3)),
                              cov_ned=np.eye(3) * 0.02 ** 2) if velocities else None,
               static_transforms=tfs)
@@ -334,12 +340,25 @@ def test_synthetic_bias_mount_and_delay_recovered(tmp_path, mount_deg):
     assert params["imu.time_offset"] == v["imu.time_offset"]
 
 
+def test_precise_fixes_without_velocities_give_the_course_mount_and_delay(tmp_path):
+    """An RTK source of positions only (no velocity topic): calibrate makes the course of
+    the fixes themselves, so the mount's yaw and the IMU delay are found as with one."""
+    mount = np.radians([2.0, -3.0, 50.0])
+    mat = synthetic_bag(tmp_path / "bag", mount, np.array([0.004, -0.006, 0.005]), late=0.2,
+                        velocities=False)
+    cal = calibrate_bag(tmp_path / "bag")
+    assert cal.timing.course_source == "positions" and cal.timing.velocity is None
+    assert rotation_angle_deg(mount_matrix(cal.values["imu.mount_rpy"], "flu"), mat) < 1.0
+    assert cal.values["imu.time_offset"] == pytest.approx(-0.2, abs=0.02)
+    assert "gnss.vel_time_offset" not in cal.values
+
+
 @pytest.mark.parametrize("mount_deg", [(3.0, -2.0, 70.0), (92.0, 1.0, 30.0), (1.0, -88.0, 0.0)])
 def test_synthetic_without_gnss_velocity_levels_only(tmp_path, mount_deg):
     # gravity on the IMU's z, y and x axes in turn
     mount = np.radians(mount_deg)
     mat = synthetic_bag(tmp_path / "bag", mount, np.array([0.004, -0.006, 0.005]), late=0.0,
-                        drive=10.0, velocities=False)
+                        drive=10.0, velocities=False, fix_sigma=1.0)
     cal = calibrate_bag(tmp_path / "bag")
     missing = dict(cal.not_determined)
     assert "imu.time_offset" not in cal.values and "imu.time_offset" in missing
@@ -373,7 +392,7 @@ def test_a_gnss_topic_named_wrong_is_refused_with_the_bags_own(tmp_path):
 
 def test_no_standstill_writes_nothing_and_says_so(tmp_path):
     synthetic_bag(tmp_path / "bag", np.radians([0.0, 0.0, 30.0]), np.zeros(3), late=0.0,
-                  still=5.0, drive=10.0, velocities=False)
+                  still=5.0, drive=10.0, velocities=False, fix_sigma=1.0)
     with pytest.raises(ValueError, match="nothing to calibrate: no standstill of 30 s"):
         calibrate_bag(tmp_path / "bag", min_standstill=30.0)
     with pytest.raises(ValueError, match="min_standstill must be a positive"):
@@ -413,7 +432,8 @@ def test_the_bags_tf_static_mount_is_kept_when_the_yaw_is_not_determined(tmp_pat
     # states the whole mount, which a replay would take: calibrate keeps it, not yaw 0
     mount = np.radians([2.0, -3.0, 90.0])
     mat = synthetic_bag(tmp_path / "bag", mount, np.array([0.004, -0.006, 0.005]), late=0.0,
-                        drive=10.0, velocities=False, tf_rpy=mount)
+                        drive=10.0, velocities=False, tf_rpy=mount,
+                        fix_sigma=1.0)
     cal = calibrate_bag(tmp_path / "bag")
     np.testing.assert_allclose(cal.values["imu.mount_rpy"], mount, atol=1e-9)
     assert "imu.mount_rpy yaw" not in dict(cal.not_determined)
@@ -449,7 +469,8 @@ def test_a_tf_that_disagrees_with_the_level_is_not_taken(tmp_path):
     # an IMU pitched 88 deg with an identity tf (a placeholder URDF): the level stands
     mount = np.radians([1.0, -88.0, 0.0])
     mat = synthetic_bag(tmp_path / "bag", mount, np.zeros(3), late=0.0, drive=10.0,
-                        velocities=False, tf_rpy=np.zeros(3))
+                        velocities=False, tf_rpy=np.zeros(3),
+                        fix_sigma=1.0)
     cal = calibrate_bag(tmp_path / "bag")
     est = mount_matrix(cal.values["imu.mount_rpy"], "flu")
     np.testing.assert_allclose(est[2], mat[2], atol=2e-3)          # gravity where it is
@@ -470,4 +491,7 @@ def test_the_ground_truth_is_not_taken_for_the_gnss_and_none_opts_out(walk_bag, 
                                        r"calibrate without\)"):
         calibrate_bag(tmp_path / "cmd_vel")
     cal = calibrate_bag(tmp_path / "cmd_vel", vel_topic="none")
-    assert "no GNSS velocity" in dict(cal.not_determined)["imu.mount_rpy yaw"]
+    # without the velocity the course is the fixes' own: the handheld yaw still refused
+    assert "imu.mount_rpy yaw" in dict(cal.not_determined)
+    assert cal.timing.course_source == "positions" and cal.timing.velocity is None
+    assert "gnss.vel_time_offset" not in cal.values and "imu.time_offset" not in cal.values

@@ -23,13 +23,13 @@ GNSS velocities); nothing is assumed from a datasheet or a vendor's configuratio
   the spectrum's running median above 2 Hz (:func:`_remove_lines`; how far a line reaches: see
   docs/notes/analysis.md, "ins_gnss_fusion.analysis.calibration"). ``B`` counts as determined
   only when the deviation has turned (its minimum lies before the longest tau).
-* **Time offset** (:func:`estimate_time_offset`): heading increments of the gyro about the
+* **Time offset** (:func:`~.timing.estimate_time_offset`): heading increments of the gyro about the
   vertical against the GNSS course increments while moving.
 * **Mounting** (:func:`estimate_mounting`): the level from the mean specific force while
   moving, the yaw from the horizontal specific force against the GNSS along-track and
   centripetal accelerations (body x forward, y right, z down: a vehicle moves along x).
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import List, Optional
 
 import numpy as np
@@ -40,6 +40,8 @@ from ins_gnss_fusion.analysis.allan import allan_deviation, edf_overlapping
 from ins_gnss_fusion.core.attitude import dcm_from_euler, euler_from_dcm, wrap_angle
 from ins_gnss_fusion.core.earth import OMEGA_IE, gravity
 from ins_gnss_fusion.core.standstill import StandstillConfig, standstill_mask
+
+from .timing import TimeOffset, estimate_time_offset
 
 __all__ = ["NoiseFit", "TimeOffset", "Mounting", "Calibration", "find_standstills",
            "gravity_axis", "level_from_specific_force", "fit_allan", "estimate_time_offset",
@@ -74,33 +76,6 @@ class NoiseFit:
     bi_determined: np.ndarray
     tau: np.ndarray
     adev: np.ndarray
-
-
-@dataclass(frozen=True)
-class TimeOffset:
-    """IMU-to-GNSS time offset.
-
-    Attributes
-    ----------
-    offset : float
-        Seconds to *add* to the IMU stamps to put them on the GNSS time (negative: the IMU
-        stamps are late, the samples were taken before their stamps).
-    correlation : float
-        Correlation coefficient of the heading and course increments at ``offset``.
-    gain : float
-        Slope of the course increments on the heading increments (about 1 for a vehicle).
-    pairs : int
-        Increment pairs used.
-    lags, curve : ndarray, shape (k,)
-        The correlation against the trial offset, s.
-    """
-
-    offset: float
-    correlation: float
-    gain: float
-    pairs: int
-    lags: np.ndarray = field(repr=False)
-    curve: np.ndarray = field(repr=False)
 
 
 @dataclass(frozen=True)
@@ -322,97 +297,6 @@ def fit_allan(t, y, segments, tau_min=0.1):
                     bi_determined=determined, tau=tau, adev=adev)
 
 
-def _lowpass(t, y, width):
-    """Centred moving mean of ``y`` (n, k) over ``width`` seconds (cumulative sums)."""
-    c = np.concatenate([np.zeros((1, y.shape[1])), np.cumsum(y, axis=0)])
-    lo = np.searchsorted(t, t - width / 2.0)
-    hi = np.searchsorted(t, t + width / 2.0, side="right")
-    return (c[hi] - c[lo]) / (hi - lo)[:, None]
-
-
-def _heading(t, gyro, accel):
-    """Integrated rate about the instantaneous down axis, rad, (n,).
-
-    The down axis is that of the 1 s mean specific force ``f``.
-    """
-    down = -_lowpass(t, accel, 1.0)
-    down /= np.linalg.norm(down, axis=-1, keepdims=True)
-    rate = np.einsum("ij,ij->i", gyro, down)
-    return np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
-
-
-def _course_pairs(gnss_t, vel_ned, span, min_speed):
-    """Index pairs ``span`` apart with both ends moving, and their course increment.
-
-    The increment is in rad.
-    """
-    speed = np.hypot(vel_ned[:, 0], vel_ned[:, 1])
-    course = np.arctan2(vel_ned[:, 1], vel_ned[:, 0])
-    dt = np.median(np.diff(gnss_t))
-    step = max(1, int(round(span / dt)))
-    i = np.arange(gnss_t.size - step)
-    j = i + step
-    ok = (speed[i] >= min_speed) & (speed[j] >= min_speed) \
-        & (np.abs(gnss_t[j] - gnss_t[i] - step * dt) < 0.5 * dt)
-    return i[ok], j[ok], wrap_angle(course[j[ok]] - course[i[ok]])
-
-
-def estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=1.0, step=0.002,
-                         span=0.5, min_speed=0.5):
-    """IMU-to-GNSS time offset from heading increments against course increments.
-
-    The gyro rate about the vertical (from the 1 s mean specific force) is integrated to a
-    heading; for GNSS epoch pairs ``span`` apart, both moving faster than ``min_speed``, the
-    course increment is compared with the heading increment over the same interval of the
-    IMU shifted by a trial offset. The offset maximizing their correlation is refined by a
-    parabola through the best three trial offsets.
-
-    Parameters
-    ----------
-    t : array_like, shape (n,)
-        IMU stamps, s.
-    gyro, accel : array_like, shape (n, 3)
-        Rate (rad/s), specific force (m/s^2), sensor axes.
-    gnss_t : array_like, shape (k,)
-        GNSS stamps, s, same time base.
-    vel_ned : array_like, shape (k, 3)
-        GNSS velocity, NED, m/s.
-    max_offset, step, span : float
-        Trial offsets ``-max_offset .. max_offset`` every ``step``, increment span, s.
-    min_speed : float
-        Speed, m/s, above which the course is used.
-
-    Returns
-    -------
-    TimeOffset or None
-        None with fewer than 20 usable pairs.
-    """
-    t = np.asarray(t, dtype=float)
-    gnss_t = np.asarray(gnss_t, dtype=float)
-    heading = _heading(t, np.asarray(gyro, dtype=float), np.asarray(accel, dtype=float))
-    i, j, d_course = _course_pairs(gnss_t, np.asarray(vel_ned, dtype=float), span, min_speed)
-    inside = (gnss_t[i] - max_offset >= t[0]) & (gnss_t[j] + max_offset <= t[-1])
-    i, j, d_course = i[inside], j[inside], d_course[inside]
-    if i.size < 20:
-        return None
-    lags = np.arange(-max_offset, max_offset + step / 2.0, step)
-    # a sample stamped s was taken at s + offset: the IMU heading at GNSS time T is h(T - offset)
-    d_head = (np.interp(gnss_t[j][None, :] - lags[:, None], t, heading)
-              - np.interp(gnss_t[i][None, :] - lags[:, None], t, heading))
-    dc = d_course - d_course.mean()
-    dh = d_head - d_head.mean(axis=1, keepdims=True)
-    curve = (dh @ dc) / np.sqrt(np.sum(dh * dh, axis=1) * np.dot(dc, dc))
-    k = int(np.argmax(curve))
-    offset = lags[k]
-    if 0 < k < lags.size - 1:
-        a, b, c = curve[k - 1], curve[k], curve[k + 1]
-        if a - 2 * b + c < 0:
-            offset += 0.5 * step * (a - c) / (a - 2 * b + c)
-    gain = float(np.dot(dh[k], dc) / np.dot(dh[k], dh[k]))
-    return TimeOffset(offset=float(offset), correlation=float(curve[k]), gain=gain,
-                      pairs=int(i.size), lags=lags, curve=curve)
-
-
 def _gnss_accelerations(gnss_t, vel_ned, half, min_speed):
     """Along-track and centripetal acceleration (m/s^2) at the moving epochs.
 
@@ -528,7 +412,7 @@ def _noise_notes(name, fit):
 
 
 def calibrate(t, gyro, accel, gnss_t=None, gnss_vel_ned=None, lat=None, h=None,
-              config=None, min_duration=2.0, tau_min=0.1, max_offset=1.0):
+              config=None, min_duration=2.0, tau_min=0.1, max_offset=1.0, sideslip=False):
     """Calibration figures of a recording (module docstring).
 
     Parameters
@@ -545,6 +429,8 @@ def calibrate(t, gyro, accel, gnss_t=None, gnss_vel_ned=None, lat=None, h=None,
         Default: the defaults with the gravity at ``lat``, ``h``.
     min_duration, tau_min, max_offset : float
         Shortest standstill (s), shortest Allan tau in the fit (s), largest time offset (s).
+    sideslip : bool
+        Fit the course's lead in turns with the time offset (:func:`estimate_time_offset`).
 
     Returns
     -------
@@ -582,15 +468,21 @@ def calibrate(t, gyro, accel, gnss_t=None, gnss_vel_ned=None, lat=None, h=None,
     offset = mounting = None
     if has_gnss:
         offset, mounting, more = _timing_and_mount(t, gyro, accel, gnss_t, gnss_vel_ned,
-                                                   segments, max_offset)
+                                                   segments, max_offset, sideslip)
         notes += more
     return Calibration(standstills=segments, time_offset=offset, mounting=mounting,
                        undetermined=notes, **static)
 
 
-def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset):
+#: the range of the mounting fit's scale (specific force against GNSS acceleration) that a
+#: body carrying the IMU rigidly shows (a car: 1.06; the handheld walk: 0.53)
+MOUNT_SCALE = (0.7, 1.4)
+
+
+def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset, sideslip):
     notes = []
-    offset = estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=max_offset)
+    offset = estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=max_offset,
+                                  sideslip=sideslip)
     if offset is None:
         notes.append("time offset: fewer than 20 moving GNSS epoch pairs")
         return None, None, notes
@@ -604,6 +496,13 @@ def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset):
         notes.append("mounting: fewer than 20 moving GNSS epochs")
     elif mounting.yaw_fit < 0.5:
         notes.append(f"mounting yaw: weak fit ({mounting.yaw_fit:.2f}), not used")
+        mounting = None
+    elif not MOUNT_SCALE[0] <= mounting.scale <= MOUNT_SCALE[1]:
+        # a body that carries the IMU feels its GNSS accelerations one for one; a hand
+        # or a pocket that turns against the course does not
+        notes.append(f"mounting yaw: the specific force follows the GNSS accelerations "
+                     f"{mounting.scale:.2f} for one (fit {mounting.yaw_fit:.2f}): the IMU does "
+                     f"not move with the course, not used")
         mounting = None
     return offset, mounting, notes
 
