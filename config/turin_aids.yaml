@@ -94,6 +94,12 @@ ins_gnss_fusion:
       #   still at a steady speed); well above what the INS drifts to in an outage, or a real stop
       #   is refused [m/s]; default 2.0
       ins_speed_max: 2.0
+      # the filter's horizontal acceleration (the standstill window's mean specific force rotated
+      #   by its attitude) above which a standstill the IMU detects is vetoed: steady braking keeps
+      #   the specific force constant and looks still to the IMU (three times what a consumer IMU's
+      #   turn-on bias and a tilt error of half a degree make at rest); 0 disables it [m/s^2];
+      #   default 0.8
+      ins_accel_max: 0.8
       # NHC only above this speed [m/s]; default 2.0
       nhc_min_speed: 2.0
       # NHC only below this yaw rate [rad/s]; default 0.3
@@ -179,10 +185,10 @@ ins_gnss_fusion:
       #   velocity is valid against its position (a velocity from the backward difference of 4 Hz
       #   positions: -0.125) [s]; default 0.0
       vel_time_offset: 0.0
-      # floor of the N, E, D one-sigma of a fix: a receiver's stated sigma is raised to it (RTK
-      #   receivers state 1 cm; time-correlated errors, lever arm and timing are not in that
-      #   figure) [m]; default [0.05, 0.05, 0.1]
-      pos_std_min: [0.05, 0.05, 0.1]
+      # floor of the N, E, D one-sigma of a fix: a receiver's stated sigma is raised to it (an RTK
+      #   receiver's millimetres are not its accuracy); a sigma stated too small is the adaptive
+      #   noise's to raise (filter.adaptive_window) [m]; default [0.005, 0.005, 0.01]
+      pos_std_min: [0.005, 0.005, 0.01]
       # floor of the N, E, D one-sigma of a GNSS velocity [m/s]; default [0.02, 0.02, 0.02]
       vel_std_min: [0.02, 0.02, 0.02]
       # random walk of the receiver's own position error, N, E, D (its slow wander: multipath,

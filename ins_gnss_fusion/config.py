@@ -132,6 +132,12 @@ PARAMETERS = (
           "standstill the IMU detects is vetoed (the witness in a GNSS outage, when the GNSS "
           "speed is gone: an IMU without vibration looks still at a steady speed); well above "
           "what the INS drifts to in an outage, or a real stop is refused", "float", "pos"),
+    Param("aids.ins_accel_max", 0.8, "m/s^2", "the filter's horizontal acceleration (the "
+          "standstill window's mean specific force rotated by its attitude) above which a "
+          "standstill the IMU detects is vetoed: steady braking keeps the specific force "
+          "constant and looks still to the IMU (three times what a consumer IMU's turn-on "
+          "bias and a tilt error of half a degree make at rest); 0 disables it",
+          "float", "nonneg"),
     Param("aids.nhc_min_speed", 2.0, "m/s", "NHC only above this speed", "float", "nonneg"),
     Param("aids.nhc_max_rate", 0.3, "rad/s", "NHC only below this yaw rate", "float", "pos"),
     Param("aids.nhc_mount_rpy", [0.0, 0.0, 0.0], "rad", "the IMU's roll, pitch, yaw (FRD) in "
@@ -198,9 +204,10 @@ PARAMETERS = (
     Param("gnss.vel_time_offset", 0.0, "s", "added to the GNSS velocities' stamps besides "
           "gnss.time_offset: where the receiver's velocity is valid against its position (a "
           "velocity from the backward difference of 4 Hz positions: -0.125)", "float"),
-    Param("gnss.pos_std_min", [0.05, 0.05, 0.1], "m", "floor of the N, E, D one-sigma of a fix: "
-          "a receiver's stated sigma is raised to it (RTK receivers state 1 cm; time-"
-          "correlated errors, lever arm and timing are not in that figure)", "vec3", "nonneg"),
+    Param("gnss.pos_std_min", [0.005, 0.005, 0.01], "m", "floor of the N, E, D one-sigma of a "
+          "fix: a receiver's stated sigma is raised to it (an RTK receiver's millimetres are "
+          "not its accuracy); a sigma stated too small is the adaptive noise's to raise "
+          "(filter.adaptive_window)", "vec3", "nonneg"),
     Param("gnss.vel_std_min", [0.02, 0.02, 0.02], "m/s", "floor of the N, E, D one-sigma of a "
           "GNSS velocity", "vec3", "nonneg"),
     Param("gnss.pos_rw", [0.0, 0.0, 0.0], "m/sqrt(s)", "random walk of the receiver's own "
@@ -366,6 +373,7 @@ class FusionParams:
                           nhc_mount_rpy=tuple(v["aids.nhc_mount_rpy"]),
                           nhc_lever=tuple(v["aids.nhc_lever"]),
                           ins_speed_max=v["aids.ins_speed_max"],
+                          ins_accel_max=v["aids.ins_accel_max"] or None,
                           standstill=self.standstill)
 
     @property

@@ -23,9 +23,8 @@ core wants them) in arrival order and does everything between them and a solutio
   floor is raised to it); repeated IMU samples (every value equal to the previous sample's:
   a logger's sample-and-hold) are counted and used as they are (a zero-order hold); samples
   at the stated full scale (``imu.gyro_range``, ``imu.accel_range``) are saturated, refused
-  and so bridged as a gap; samples
-  missing in stamp gaps (dropped by a queue or a driver) are counted against the measured
-  interval (:class:`MissingSamples`);
+  and so bridged as a gap; samples missing in stamp gaps (dropped by a queue or a driver) are
+  counted against the measured interval (:class:`MissingSamples`);
 * land-vehicle aids (:mod:`ins_gnss_fusion.core.aids`, ``aids.*``): ZUPT, ZARU and NHC
   measurements generated from the IMU stream (and the GNSS speed as the standstill witness),
   applied at their stamps like any measurement;
@@ -102,8 +101,10 @@ class FusionEngine:
 
     # ------------------------------------------------------------------ set-up
     def configure(self, params: FusionParams, output_rate=None):
-        """New parameters: the window and the output rate at once, the rest at the next
-        (re-)initialization."""
+        """New parameters: the window and the output rate at once, the rest later.
+
+        The rest at the next (re-)initialization.
+        """
         self.params = params
         self._gnss = params.gnss
         self._imu_offset = float(params["imu.time_offset"])
@@ -126,8 +127,10 @@ class FusionEngine:
             self._window.resize(params.node.sort_window)
 
     def reset(self, auto=None):
-        """Forget the filter; the next inputs initialize it again (as at start-up; ``auto``
-        True: by auto-initialization whatever the mode)."""
+        """Forget the filter; the next inputs initialize it again.
+
+        As at start-up; ``auto`` True: by auto-initialization whatever the mode.
+        """
         if getattr(self, "filter", None) is not None:
             self._folded = self._folded.merged(self.filter.stats)
         self.filter = None
@@ -156,9 +159,11 @@ class FusionEngine:
 
     # ------------------------------------------------------------------ inputs
     def push_imu(self, t, gyro, accel, stamp=None):
-        """One raw sample (rad/s, m/s^2, FRD), ``gyro`` and ``accel`` as tuples or lists;
+        """One raw sample (rad/s, m/s^2, FRD), ``gyro`` and ``accel`` as tuples or lists.
+
         ``stamp`` (any value, e.g. the message's own (sec, nanosec)) is handed back with the
-        output at this sample (None is given back when ``imu.time_offset`` moves the stamp)."""
+        output at this sample (None is given back when ``imu.time_offset`` moves the stamp).
+        """
         if self._imu_offset or self._imu_drift:
             t = self._corrected_imu_stamp(t)
             stamp = None
@@ -215,8 +220,11 @@ class FusionEngine:
             self._accept_imu(*item)
 
     def _corrected_imu_stamp(self, t):
-        """An IMU stamp on GNSS time: plus ``imu.time_offset`` and the clock's drift since
-        ``imu.time_epoch`` (the first stamp seen when 0)."""
+        """An IMU stamp on GNSS time.
+
+        Plus ``imu.time_offset`` and the clock's drift since ``imu.time_epoch`` (the first
+        stamp seen when 0).
+        """
         if not self._imu_drift:
             return t + self._imu_offset
         if self._epoch is None and math.isfinite(t):
@@ -224,8 +232,10 @@ class FusionEngine:
         return t + self._imu_offset + self._imu_drift * (t - (self._epoch or 0.0))
 
     def _release_held_back(self):
-        """The measurements held while a restart was undecided, into the sort window: on
-        the new timeline after a restart; else refused there as too old, and counted."""
+        """The measurements held while a restart was undecided, into the sort window.
+
+        On the new timeline after a restart; else refused there as too old, and counted.
+        """
         held, self._held_back = self._held_back, []
         for m in held:
             self._window.push(m.t, MEASUREMENT, m)
@@ -238,9 +248,12 @@ class FusionEngine:
             window.push(t, IMU, (t, gyro, accel, stamp))
 
     def push(self, m):
-        """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`). One stamped
-        more than the IMU history ahead of the newest IMU sample (a clock from the future)
-        is refused at once: held, it would take the stamp of the good one that comes then."""
+        """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`).
+
+        One stamped more than the IMU history ahead of the newest IMU sample (a clock from the
+        future) is refused at once: held, it would take the stamp of the good one that comes
+        then.
+        """
         if isinstance(m, (GnssPosition, GnssVelocity)):
             shift = self._gnss.time_offset
             if isinstance(m, GnssVelocity):
@@ -261,7 +274,10 @@ class FusionEngine:
         self._window.push(m.t, MEASUREMENT, m)
 
     def gnss_position(self, t, llh, cov_ned):
-        """A GNSS position measurement of this vehicle's antenna (llh rad, m; cov m^2 NED)."""
+        """A GNSS position measurement of this vehicle's antenna.
+
+        llh in rad, m; cov in m^2, NED.
+        """
         return GnssPosition(t, llh, cov_ned, self._gnss.lever_arm_b)
 
     def gnss_velocity(self, t, vel_n, cov_ned):
@@ -269,8 +285,10 @@ class FusionEngine:
         return GnssVelocity(t, vel_n, cov_ned, self._gnss.lever_arm_b)
 
     def flush(self):
-        """Process everything the sort window holds (and count the missing samples of
-        gaps that might yet have been a new rate)."""
+        """Process everything the sort window holds.
+
+        And count the missing samples of gaps that might yet have been a new rate.
+        """
         self._missing.settle()
         if self._held_back:
             self._release_held_back()
@@ -287,7 +305,10 @@ class FusionEngine:
         self.reset()
 
     def _forget_inputs(self):
-        """What the engine knows of the input streams (at start-up and after a restart)."""
+        """What the engine knows of the input streams.
+
+        At start-up and after a restart.
+        """
         self._restarts = RestartDetector()
         self._held_back = []            # measurements older than the IMU timeline, undecided
         self._gnss_stamps = []          # stamps of the latest GNSS measurements pushed, sorted
@@ -338,10 +359,13 @@ class FusionEngine:
         filt.push_imu(t, gyro, accel)
 
     def _reinitialize(self, t, why):
-        """The INS cannot bridge an IMU gap this long (up to the sample at ``t``): a new
-        filter, auto-initialized from the GNSS that follows. The measurements the old one
-        held for the IMU, stamped inside the gap, have no IMU to go with: refused, counted;
-        any stamped from ``t`` on go to the initializer."""
+        """A new filter after an IMU gap too long for the INS to bridge.
+
+        The gap runs up to the sample at ``t``; the new filter is auto-initialized from the
+        GNSS that follows. The measurements the old one held for the IMU, stamped inside the
+        gap, have no IMU to go with: refused, counted; any stamped from ``t`` on go to the
+        initializer.
+        """
         pending = self.filter.take_pending()
         self._count("re-initialized after an IMU gap")
         if self.on_restart is not None:
@@ -403,7 +427,7 @@ class FusionEngine:
         est = self.filter.estimator
         if aids is not None:
             g, a = self._sample
-            aids.push_imu(t, g, a, est.vel_n)
+            aids.push_imu(t, g, a, est.vel_n, est)
             for m in aids.due(t, est):
                 self.filter.push(m)
         w = est.rate
@@ -434,8 +458,10 @@ class FusionEngine:
         return np.array(self.filter.estimator.rate), 0.0
 
     def gnss_on(self, t):
-        """Whether a GNSS measurement stamped within GNSS_ON_WINDOW before ``t`` (GNSS time,
-        an output's) was given to the filter."""
+        """Whether the filter was given a GNSS measurement stamped just before ``t``.
+
+        Stamped within GNSS_ON_WINDOW before ``t`` (GNSS time, an output's).
+        """
         stamps = self._gnss_stamps
         i = bisect.bisect_right(stamps, t)       # (a measurement may be ahead of the IMU)
         return i > 0 and t - stamps[i - 1] <= GNSS_ON_WINDOW
@@ -512,7 +538,7 @@ class MissingSamples:
 
 
 def _floored(m, floor_var):
-    """``m`` with the diagonal of its covariance raised to ``floor_var`` where below it."""
+    """``m`` with its covariance's diagonal raised to ``floor_var`` where below it."""
     cov = np.asarray(m.cov_ned, dtype=float)
     d = np.diagonal(cov) if cov.shape == (3, 3) else None
     if d is None or not (d < floor_var).any():
@@ -530,8 +556,11 @@ def estimator_class(params: FusionParams):
 
 def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None, on_update=None,
                estimator=None):
-    """The estimator (``estimator``, default :func:`estimator_class`) at ``t0`` (NavState
-    ``nav``, covariance ``P0``), in stamp order."""
+    """The estimator at ``t0``, in stamp order.
+
+    Made by ``estimator`` (default :func:`estimator_class`) from the NavState ``nav`` and
+    the covariance ``P0``.
+    """
     f = params.filter
     make = estimator or estimator_class(params)
     return TimeOrderedFilter(make(f.estimator, t0, nav, P0, record=record), f.ordering,
@@ -539,8 +568,11 @@ def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None, on
 
 
 def solution_row(filt, gnss_on, t=None):
-    """One solution.csv row (tuple in SOLUTION_COLUMNS order) of ``filt``'s current state, at
-    time ``t`` (default the filter's; the output time when the clock offset is estimated)."""
+    """One solution.csv row of ``filt``'s current state, at time ``t``.
+
+    A tuple in SOLUTION_COLUMNS order; ``t`` defaults to the filter's (the output time when
+    the clock offset is estimated).
+    """
     nav = filt.nav
     P = filt.P
     d = P.diagonal()

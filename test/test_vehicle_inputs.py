@@ -418,6 +418,38 @@ def test_the_filter_speed_vetoes_a_standstill_the_imu_sees():
                     for k in range(1, 601)])
 
 
+def test_the_filter_acceleration_vetoes_steady_braking():
+    """Constant braking keeps the specific force constant: the IMU detector takes it for
+    rest (and a ZUPT there stops the INS metres short). The window's mean specific force,
+    rotated by the filter's attitude, shows 1.3 m/s^2 of horizontal acceleration: above
+    aids.ins_accel_max the standstill is vetoed; a level vehicle at rest whose accelerometer
+    reads 0.3 m/s^2 of bias and tilt is not, and without the estimator the IMU alone
+    says still."""
+    from ins_gnss_fusion.core.aids import AidsConfig, LandVehicleAids
+    from ins_gnss_fusion.core.error_state import FilterConfig
+    params = config.validate()
+    nav = NavState(np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.7, 0.1, 100.0]),
+                   np.zeros(3), np.zeros(3), np.zeros(3))
+    ekf = ErrorStateEkf(FilterConfig(params.imu), 0.0, nav, np.eye(21) * 1e-6)
+    cfg = AidsConfig(zupt=True, zaru=False, nhc=False, ins_accel_max=0.8)
+    for force, still in (((-1.3, 0.0, -9.79), False), ((0.3, 0.0, -9.80), True)):
+        aids = LandVehicleAids(cfg)
+        states = [aids.push_imu(k * 0.005, (1e-4, -2e-4, 1e-4), force, (0.5, 0.0, 0.0), ekf)
+                  for k in range(1, 601)]
+        assert any(states) is still
+        assert aids.counts["standstills vetoed by the filter acceleration"] == (not still)
+        alone = LandVehicleAids(cfg)
+        assert any([alone.push_imu(k * 0.005, (1e-4, -2e-4, 1e-4), force, (0.5, 0.0, 0.0))
+                    for k in range(1, 601)])
+    # the attitude matters: the same braking read by an IMU yawed 90 deg is still braking
+    yawed = NavState(np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]),
+                     np.array([0.7, 0.1, 100.0]), np.zeros(3), np.zeros(3), np.zeros(3))
+    ekf = ErrorStateEkf(FilterConfig(params.imu), 0.0, yawed, np.eye(21) * 1e-6)
+    aids = LandVehicleAids(cfg)
+    assert not any(aids.push_imu(k * 0.005, (1e-4, -2e-4, 1e-4), (0.0, -1.3, -9.79),
+                                 (0.5, 0.0, 0.0), ekf) for k in range(1, 601))
+
+
 def test_nhc_reduces_the_drift_of_an_outage_while_driving(drive):
     noisy = {"imu.gyro_turn_on_std": [0.002] * 3, "imu.accel_turn_on_std": [0.05] * 3}
     off, _ = _aided(drive, noisy, (30.0, 50.0))

@@ -1,6 +1,7 @@
-"""Land-vehicle aids: zero velocity (ZUPT), zero angular rate (ZARU) and the non-holonomic
-constraint (NHC), as measurement kinds, and :class:`LandVehicleAids`, which decides when
-each applies.
+"""Land-vehicle aids (ZUPT, ZARU, NHC) as measurement kinds, and when each applies.
+
+Zero velocity (ZUPT), zero angular rate (ZARU) and the non-holonomic constraint (NHC), as
+measurement kinds, and :class:`LandVehicleAids`, which decides when each applies.
 
 Kinds (``z`` measured minus predicted, ``H`` w.r.t. the error state of
 :mod:`ins_gnss_fusion.core.state`; ``C = Chat_b^n``, the filter's error convention
@@ -30,9 +31,13 @@ Kinds (``z`` measured minus predicted, ``H`` w.r.t. the error state of
 
 When (:class:`LandVehicleAids`): the standstill is detected from the IMU
 (:class:`~ins_gnss_fusion.core.standstill.StandstillDetector`: block means, robust to engine
-vibration) with two witnesses that can only veto: the GNSS speed (``standstill.speed_max``,
-while fixes come) and the filter's own horizontal speed (``ins_speed_max``, always, so also
-in an outage; well above what the INS drifts to there, so that a real stop is not refused).
+vibration) with three witnesses that can only veto: the GNSS speed (``standstill.speed_max``,
+while fixes come), the filter's own horizontal speed (``ins_speed_max``, always, so also
+in an outage; well above what the INS drifts to there, so that a real stop is not refused)
+and the filter's horizontal acceleration (``ins_accel_max``: the window's mean specific
+force, less the accelerometer bias estimate, rotated by the filter's attitude; steady
+braking keeps the specific force constant, so the IMU alone takes it for rest, and a ZUPT
+there stops the INS metres short of the car).
 ZUPT and NHC are applied at ``rate`` Hz.
 
 Aids are gated like any kind. The ZARU and the NHC are never forced in by the gate's
@@ -50,7 +55,7 @@ from typing import ClassVar
 import numpy as np
 
 from . import earth
-from .attitude import mount_matrix, skew
+from .attitude import dcm_from_quat, mount_matrix, skew
 from .measurements import Measurement, register
 from .standstill import StandstillConfig, StandstillDetector
 from .state import ATT, BG_GM, BG_RW, N_STATES, VEL
@@ -78,6 +83,9 @@ class AidsConfig:
     #: vetoed: the witness that is always there, GNSS outages included (an IMU without
     #: vibration looks still at a steady speed on a straight road)
     ins_speed_max: float = 2.0
+    #: the filter's horizontal kinematic acceleration (m/s^2) above which a standstill the
+    #: IMU detects is vetoed (None: no such witness)
+    ins_accel_max: float | None = 0.8
     standstill: StandstillConfig = field(default_factory=StandstillConfig)
 
     @property
@@ -143,9 +151,11 @@ class ZeroRate(Measurement):
 @register
 @dataclass(frozen=True)
 class NonHolonomic(Measurement):
-    """NHC at ``t``: no lateral and no vertical velocity in the vehicle frame (module
-    docstring); ``mat_vb`` takes body FRD vectors to that frame (identity: the body's),
-    ``lever`` is ``nhc_lever`` in that frame (m)."""
+    """NHC at ``t``: no lateral and no vertical velocity in the vehicle frame.
+
+    See the module docstring. ``mat_vb`` takes body FRD vectors to that frame (identity: the
+    body's), ``lever`` is ``nhc_lever`` in that frame (m).
+    """
 
     kind: ClassVar[str] = "nhc"
     dof: ClassVar[int] = 2
@@ -186,7 +196,8 @@ class LandVehicleAids:
     :meth:`push_speed`; :meth:`due` returns the aid measurements stamped ``t``.
     ``counts`` holds 'standstills' (periods detected) and 'standstill s' (their time), and
     'standstills vetoed by the filter speed' (periods the IMU saw as still while the filter
-    moved faster than ``ins_speed_max``: not standstills, counted apart).
+    moved faster than ``ins_speed_max``: not standstills, counted apart) and 'standstills
+    vetoed by the filter acceleration' (``ins_accel_max``).
     """
 
     def __init__(self, config: AidsConfig, gyro_bias=(0.0, 0.0, 0.0)):
@@ -202,17 +213,24 @@ class LandVehicleAids:
         self._nhc_lever = np.asarray(config.nhc_lever, dtype=float)
         self._ins_speed2 = config.ins_speed_max ** 2
         self._vetoed = False
+        self._accel_decision = (-1, False)      # (detector decision, vetoed)
         self.counts = {"standstills": 0, "standstill s": 0.0,
-                       "standstills vetoed by the filter speed": 0}
+                       "standstills vetoed by the filter speed": 0,
+                       "standstills vetoed by the filter acceleration": 0}
 
     def push_speed(self, t, speed):
         """A GNSS horizontal speed (m/s) stamped ``t``: the standstill witness."""
         self.detector.update_speed(t, speed)
 
-    def push_imu(self, t, gyro, accel, vel_n=None):
-        """One raw sample, with the filter's NED velocity after it (``vel_n``, the second
-        witness; None: none); returns whether the vehicle is at rest."""
+    def push_imu(self, t, gyro, accel, vel_n=None, estimator=None):
+        """One raw sample, with the filter's NED velocity after it; whether at rest.
+
+        ``vel_n`` is the second witness (None: none), ``estimator`` (its nominal attitude and
+        accelerometer bias) the third; returns whether the vehicle is at rest.
+        """
         still = self.detector.update(t, gyro, accel)
+        if still and estimator is not None and self.config.ins_accel_max is not None:
+            still = not self._accelerating(estimator)
         if still and vel_n is not None and \
                 vel_n[0] * vel_n[0] + vel_n[1] * vel_n[1] > self._ins_speed2:
             still = False
@@ -238,13 +256,32 @@ class LandVehicleAids:
             s[3] += 1
         return still
 
+    def _accelerating(self, estimator):
+        """Whether the filter's horizontal acceleration exceeds ``ins_accel_max``.
+
+        Over the detector's last still window; decided once per detector decision.
+        """
+        decision = self.detector.decisions
+        if decision != self._accel_decision[0]:
+            nominal = estimator.nominal
+            f = np.asarray(self.detector.window_force) - np.asarray(nominal.accel_bias)
+            f_n = dcm_from_quat(np.asarray(nominal.x[0:4])).T @ f
+            vetoed = math.hypot(f_n[0], f_n[1]) > self.config.ins_accel_max
+            if vetoed and not self._accel_decision[1]:
+                self.counts["standstills vetoed by the filter acceleration"] += 1
+            self._accel_decision = (decision, vetoed)
+        return self._accel_decision[1]
+
     @property
     def still(self):
         return self._still
 
     def due(self, t, estimator):
-        """The aids stamped ``t`` (a list, often empty); ``estimator`` (its velocity
-        ``vel_n`` and compensated ``rate``) decides the NHC conditions."""
+        """The aids stamped ``t`` (a list, often empty).
+
+        ``estimator`` (its velocity ``vel_n`` and compensated ``rate``) decides the NHC
+        conditions.
+        """
         cfg = self.config
         out = []
         if self._still and cfg.zaru and t - self._zaru_from >= cfg.standstill.window:

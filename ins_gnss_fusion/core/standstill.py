@@ -1,4 +1,6 @@
-"""Standstill detection from the IMU, robust to engine vibration, with a GNSS-speed witness.
+"""Standstill detection: from the IMU, robust to vibration, with a GNSS witness.
+
+The IMU test is robust to engine vibration; the witness is the GNSS speed.
 
 Method
 ------
@@ -41,10 +43,8 @@ __all__ = ["StandstillConfig", "StandstillDetector", "WindowStatistics", "window
 class StandstillConfig:
     """Thresholds in physical units (module docstring).
 
-    The defaults keep a seeded consumer-car IMU at rest still (gyro white noise 0.04
-    deg/s/sqrt(Hz), accelerometer 750 ug/sqrt(Hz), turn-on bias 0.17 deg/s, a 30 Hz line
-    of 0.7 deg/s and 0.6 m/s^2: block-mean rate at most 0.01 rad/s, deviation at most
-    0.11 m/s^2 at 50-1000 Hz), and catch a walk (0.3-1.6 m/s^2).
+    The defaults keep a consumer-car IMU at rest still and catch a walk (see
+    docs/notes/core.md, "ins_gnss_fusion.core.standstill").
 
     Attributes
     ----------
@@ -111,6 +111,8 @@ class StandstillDetector:
     def reset(self):
         """Forget all samples (after a long gap or a restart)."""
         self._blocks.clear()
+        self.decisions = 0
+        self.window_force = (0.0, 0.0, 0.0)
         self._origin = None
         self._block_index = None
         self._sums = [0.0] * 6
@@ -152,6 +154,10 @@ class StandstillDetector:
         """The IMU's own verdict at the last block boundary (without the witness)."""
         return self._imu_still
 
+    #: ``decisions`` counts the block boundaries decided since the last reset, and
+    #: ``window_force`` holds the mean specific force (3 floats) of the last window
+    #: decided still: a caller can test that window against its own attitude once
+
     def _close_block(self, empty):
         """Push the finished block's means and ``empty`` empty blocks; decide the window."""
         n = self._count
@@ -161,6 +167,7 @@ class StandstillDetector:
         self._sums = [0.0] * 6
         self._count = 0
         self._imu_still = self._window_still()
+        self.decisions += 1
 
     def _window_still(self):
         blocks = self._blocks
@@ -174,6 +181,7 @@ class StandstillDetector:
             dev = math.sqrt((b[3] - mean[0]) ** 2 + (b[4] - mean[1]) ** 2 + (b[5] - mean[2]) ** 2)
             if rate > cfg.gyro_rate_max or dev > cfg.accel_dev_max:
                 return False
+        self.window_force = tuple(mean)
         if cfg.accel_norm_max is not None:
             norm = math.sqrt(mean[0] ** 2 + mean[1] ** 2 + mean[2] ** 2)
             return abs(norm - cfg.gravity) <= cfg.accel_norm_max
@@ -189,7 +197,9 @@ class StandstillDetector:
 
 @dataclass(frozen=True)
 class WindowStatistics:
-    """Per window, ``m`` windows, the window ending at block ``j`` (all arrays shape (m,)).
+    """Per window, ``m`` windows, the window ending at block ``j``.
+
+    All arrays have the shape (m,).
 
     Attributes
     ----------
