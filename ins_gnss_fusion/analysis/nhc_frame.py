@@ -25,6 +25,10 @@ class NhcFrame:
         what is left for ``aids.nhc_std``.
     samples : int
         Solution rows used.
+    vertical_rms : float
+        RMS vertical velocity in that frame over the same rows (m/s).
+    median_speed : float
+        Median speed of those rows (m/s).
     """
 
     rpy: np.ndarray
@@ -32,6 +36,8 @@ class NhcFrame:
     lateral_rms: float
     lateral_rms_lever: float
     samples: int
+    vertical_rms: float = float("nan")
+    median_speed: float = float("nan")
 
 
 def estimate_nhc_frame(sol, min_speed=2.0, straight_rate=0.02, max_rate=0.5):
@@ -91,11 +97,14 @@ def estimate_nhc_frame(sol, min_speed=2.0, straight_rate=0.02, max_rate=0.5):
     rpy = best[1]
     m = mount_matrix(rpy, "frd")
     turn = use & (np.abs(rate[:, 2]) < max_rate)
-    lateral = (v_b[turn] @ m.T)[:, 1]
+    v_frame = v_b[turn] @ m.T
+    lateral = v_frame[:, 1]
     w_z = (rate[turn] @ m.T)[:, 2]
     design = np.column_stack([np.ones_like(w_z), w_z])
     (_, slope), *_ = np.linalg.lstsq(design, lateral, rcond=None)
     rms = float(np.sqrt(np.mean(lateral ** 2)))
     rms_lever = float(np.sqrt(np.mean((lateral - slope * w_z) ** 2)))
     return NhcFrame(rpy=rpy, lever=np.array([-slope, 0.0, 0.0]), lateral_rms=rms,
-                    lateral_rms_lever=rms_lever, samples=int(turn.sum()))
+                    lateral_rms_lever=rms_lever, samples=int(turn.sum()),
+                    vertical_rms=float(np.sqrt(np.mean(v_frame[:, 2] ** 2))),
+                    median_speed=float(np.median(speed[turn])))

@@ -34,6 +34,7 @@ of its diagonal are written.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -44,11 +45,13 @@ import numpy as np
 
 from .. import config
 from ..analysis.calibration import Calibration, calibrate, to_parameters
+from ..analysis.timing import measure_timing
 from ..core.earth import OMEGA_IE
 from ..data.bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM,
                                  TOPIC_VEL, BagError)
 from ..data.bag_read import missing_topic, read_bag_arrays, role_topics, static_mount
 from ..frames import FLU_FRD, mount_matrix, mount_rpy
+from .ground_vehicle import ground_vehicle
 
 #: the ground truth's topics, never taken for the GNSS
 TRUTH_TOPICS = (TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM)
@@ -82,6 +85,11 @@ class BagCalibration:
         The bag.
     t_first : float
         First IMU stamp, s (the report's times count from it).
+    timing : RecordingTiming or None
+        The recording's timing (:func:`ins_gnss_fusion.analysis.timing.measure_timing`).
+    vehicle : GroundVehicle or None
+        Whether the vehicle is wheeled, and its constraints
+        (:func:`~.ground_vehicle.ground_vehicle`; None when not looked at).
     """
 
     values: dict
@@ -92,6 +100,8 @@ class BagCalibration:
     notes: List[str] = field(default_factory=list)
     source: str = ""
     t_first: float = 0.0
+    timing: object = None
+    vehicle: object = None
 
 
 # ------------------------------------------------------------------------------ calibration
@@ -156,7 +166,8 @@ def _notes(cal: Calibration, prefixes) -> str:
 
 
 def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TOPIC_VEL,
-                  convention="flu", min_standstill=2.0) -> BagCalibration:
+                  convention="flu", min_standstill=2.0, look_at_vehicle=True,
+                  log=lambda m: None) -> BagCalibration:
     """Calibrate the IMU of a bag and express the figures as the node's parameters.
 
     Parameters
@@ -170,6 +181,11 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
         How the node reads the IMU messages (``imu_convention``, written too).
     min_standstill : float
         Shortest standstill used, s.
+    look_at_vehicle : bool
+        Run the filter over the recording to see whether the vehicle is wheeled, and give
+        it the NHC (:func:`~.ground_vehicle.ground_vehicle`).
+    log : callable
+        Progress lines.
 
     Returns
     -------
@@ -208,10 +224,11 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     t = imu["t"]
     gyro, accel = _imu_view(imu, convention)
     lat, h = _first_fix(gnss)
-    vel_t, vel = gnss.get("vel_t"), gnss.get("vel_n")
-    if vel_t is None or len(vel_t) < 2:
-        vel_t = vel = None
-    cal = calibrate(t, gyro, accel, vel_t, vel, lat=lat, h=h, min_duration=min_standstill)
+    timing = measure_timing(t, gyro, accel, gnss)
+    course = (timing.course_t, timing.course_vel) if timing.course_source else (None, None)
+    cal = calibrate(t, gyro, accel, *course, lat=lat, h=h, min_duration=min_standstill,
+                    sideslip=True)
+    cal = _with_clock(cal, timing)
     mat_bs, mount_missing = _mounting(cal)
     yaw_fitted = cal.mounting is not None
     mat_bs, mount_missing, tf_note = _tf_mount(bag, imu_topic, convention, cal, mat_bs,
@@ -223,7 +240,9 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     # when the IMU turns with the course, which a determined mounting yaw shows; a handheld
     # device (the walk: -0.35 s, where a replay tracks best near 0 to +0.1 s) does not
     if cal.time_offset is not None and yaw_fitted:
-        values["imu.time_offset"] = float(cal.time_offset.offset)
+        values.update(_clock_values(cal, timing))
+    if timing.velocity is not None and timing.velocity.determined:
+        values["gnss.vel_time_offset"] = round(float(timing.velocity.offset), 4)
     turn_on, rule = _turn_on_stds(cal, t, accel, mat_bs, lat)
     values.update(turn_on)
     determined, missing = _bookkeeping(cal, values, lat)
@@ -241,11 +260,82 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
             "imu.time_offset", f"estimate {cal.time_offset.offset:+.3f} s (heading increments "
             f"against the GNSS course) not written: it assumes the IMU turns with the course, "
             f"and the mounting yaw was not determined; check it with a replay")]
+    determined += [k for k in ("gnss.vel_time_offset", "imu.time_drift") if k in values]
+    missing += _timing_missing(timing, values)
+    vehicle = None
+    if look_at_vehicle and gnss:
+        vehicle = ground_vehicle(arrays, values, log)
+        values.update(vehicle.values)
+        determined += list(vehicle.values)
+        rule = rule + [vehicle.note]
     return BagCalibration(values=values, determined=determined,
                           not_determined=mount_missing + missing, calibration=cal,
                           mat_bs=np.asarray(mat_bs, dtype=float),
-                          notes=[n for n in cal.undetermined if _is_caveat(n)] + rule,
-                          source=os.fspath(bag), t_first=float(t[0]))
+                          notes=[n for n in cal.undetermined if _is_caveat(n)] + rule
+                          + _timing_notes(timing, values),
+                          source=os.fspath(bag), t_first=float(t[0]), timing=timing,
+                          vehicle=vehicle)
+
+
+def _with_clock(cal: Calibration, timing):
+    """The calibration with the IMU time offset of the positions' course (the whole
+    record's, or the clock line's at the first stamp when its drift is determined)."""
+    clock = timing.clock
+    if clock is None or cal.time_offset is None:
+        return cal
+    return dataclasses.replace(cal, time_offset=dataclasses.replace(
+        cal.time_offset, offset=float(clock.offset)))
+
+
+def _clock_values(cal: Calibration, timing):
+    """``imu.time_offset`` and, with a determined drift, ``imu.time_drift`` and
+    ``imu.time_epoch``."""
+    out = {"imu.time_offset": round(float(cal.time_offset.offset), 4)}
+    clock = timing.clock
+    if clock is not None and clock.drift_determined:
+        out["imu.time_drift"] = float(f"{clock.drift:.4g}")
+        out["imu.time_epoch"] = float(clock.epoch)
+    return out
+
+
+def _timing_missing(timing, values):
+    """The (name, reason) entries of the timing figures not written."""
+    out = []
+    clock = timing.clock
+    if "imu.time_offset" in values and "imu.time_drift" not in values and clock is not None:
+        out.append(("imu.time_drift", f"not determined ({clock.drift * 1e6:+.0f} +- "
+                                      f"{clock.drift_std * 1e6:.0f} ppm over "
+                                      f"{len(clock.windows)} windows); the filter's clock "
+                                      f"states estimate it"))
+    if "gnss.vel_time_offset" not in values:
+        why = next((n for n in timing.notes if n.startswith("gnss.vel_time_offset")), "")
+        out.append(("gnss.vel_time_offset", why.split(": ", 1)[-1] if why else
+                    "no GNSS positions and velocities to compare"))
+    return out
+
+
+def _timing_notes(timing, values):
+    """What the timing rests on, for the file's comments and the report."""
+    notes = []
+    vel = timing.velocity
+    if vel is not None and "gnss.vel_time_offset" in values:
+        notes.append(f"gnss.vel_time_offset {vel.offset:+.3f} s: the receiver's velocity "
+                     f"against its positions' differences, RMS {vel.rms_at_zero:.3f} m/s at "
+                     f"its stamp, {vel.rms_best:.3f} m/s {-vel.offset:.3f} s earlier "
+                     f"({vel.epochs} moving epochs)")
+    clock = timing.clock
+    if clock is not None and "imu.time_offset" in values:
+        what = (f"drift {clock.drift * 1e6:+.0f} +- {clock.drift_std * 1e6:.0f} ppm"
+                if clock.drift_determined else "no drift determined")
+        notes.append(f"imu.time_offset {values['imu.time_offset']:+.3f} s at the first stamp: "
+                     f"gyro heading increments against the positions' course (the course's "
+                     f"lead in turns fitted), {len(clock.windows)} windows of 60 s, {what}, "
+                     f"windows' RMS about the line {clock.residual:.3f} s; a car's sideslip "
+                     f"leaves about 0.05 s: the filter's clock states refine it")
+    elif timing.course_source == "velocity" and "imu.time_offset" in values:
+        notes.append("imu.time_offset: gyro heading increments against the receiver's "
+                     "velocity course (on its validity time)")
+    return notes
 
 
 #: largest angle (deg) between the vehicle's down axis of the bag's /tf_static mount and
@@ -534,7 +624,8 @@ def new_output(path, force):
 
 
 def calibrate_to_file(bag, out, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX,
-                      vel_topic=TOPIC_VEL, convention="flu", min_standstill=2.0, force=False):
+                      vel_topic=TOPIC_VEL, convention="flu", min_standstill=2.0, force=False,
+                      look_at_vehicle=True, log=lambda m: None):
     """The ``calibrate`` command: the bag's calibration written to ``out``; returns the
     :class:`BagCalibration`. UsageError for what cannot be used."""
     from .errors import UsageError
@@ -544,7 +635,8 @@ def calibrate_to_file(bag, out, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX,
     try:
         cal = calibrate_bag(bag, imu_topic=imu_topic, fix_topic=fix_topic,
                             vel_topic=vel_topic, convention=convention,
-                            min_standstill=min_standstill)
+                            min_standstill=min_standstill, look_at_vehicle=look_at_vehicle,
+                            log=log)
     except (BagError, ValueError, OSError) as exc:
         text = str(exc)
         raise UsageError(text if text.startswith(str(bag)) else f"{bag}: {text}") from None

@@ -2,6 +2,8 @@
 
 The parameters come from the bag's standstills and motion.
 """
+import sys
+
 from ..app.calibrate import calibrate_to_file, calibration_report
 
 
@@ -19,6 +21,8 @@ def register(sub):
                    help="the IMU message axes (imu_convention)")
     k.add_argument("--min-standstill", type=float, default=2.0,
                    help="shortest standstill used (s)")
+    k.add_argument("--no-vehicle", action="store_true",
+                   help="do not run the filter to see whether the vehicle is wheeled (no NHC)")
     k.add_argument("--force", action="store_true", help="overwrite --out")
     k.set_defaults(func=cmd_calibrate)
 
@@ -27,7 +31,8 @@ def cmd_calibrate(args):
     cal = calibrate_to_file(args.bag, args.out, imu_topic=args.imu_topic,
                             fix_topic=args.fix_topic, vel_topic=args.vel_topic,
                             convention=args.convention, min_standstill=args.min_standstill,
-                            force=args.force)
+                            force=args.force, look_at_vehicle=not args.no_vehicle,
+                            log=lambda m: print(m, file=sys.stderr))
     print(calibration_report(cal))
     print(f"wrote {args.out}: give it to replay (--params) or the node (--params-file)")
     return 0
