@@ -236,10 +236,13 @@ def test_outage_drift_reads_a_known_linear_drift(as_schedule):
     h, d3 = row["horizontal_at_m"], row["d3_at_m"]
     assert h[:3] == pytest.approx([1.5, 3.0, 4.5], abs=1e-5)
     assert d3[:3] == pytest.approx([2.5, 5.0, 7.5], abs=1e-5)
-    assert h[3:] == [None] * 4 and d3[3:] == [None] * 4    # 20 s and on: not inside [s, e)
+    # 20 s is the outage's end: its last withheld fix (19 s); past its length, nothing
+    assert h[3] == pytest.approx(0.3 * 19.0, abs=1e-5)
+    assert d3[3] == pytest.approx(0.5 * 19.0, abs=1e-5)
+    assert h[4:] == [None] * 3 and d3[4:] == [None] * 3
     assert d["mean_horizontal_m"][:3] == pytest.approx([1.5, 3.0, 4.5], abs=1e-5)
     assert d["max_3d_m"][:3] == pytest.approx([2.5, 5.0, 7.5], abs=1e-5)
-    assert d["n_outages"] == [1, 1, 1, 0, 0, 0, 0]
+    assert d["n_outages"] == [1, 1, 1, 1, 0, 0, 0]
     assert row["max_horizontal_m"] == pytest.approx(0.3 * 19.0, abs=1e-5)
     assert row["tau_s"] == pytest.approx(list(np.arange(20.0)))
     # the withheld fixes are out of the GNSS-on residuals, which stay at zero
@@ -259,7 +262,40 @@ def test_drift_between_fixes_is_interpolated_and_summarized_over_outages():
     assert d["outages"][1]["horizontal_at_m"][3] == pytest.approx(0.0, abs=1e-6)  # 20 s < 25 s
     assert d["mean_horizontal_m"][1] == pytest.approx(1.5, abs=1e-5)
     assert d["max_horizontal_m"][1] == pytest.approx(3.0, abs=1e-5)
-    assert d["n_outages"][:4] == [2, 2, 2, 1]
+    # the 20 s outage's end (its last fix, 19 s) stands in its 20 s column; the 25 s one has
+    # no 30 s column
+    assert d["mean_horizontal_m"][3] == pytest.approx(0.5 * 0.3 * 19.0, abs=1e-5)
+    assert d["n_outages"][:5] == [2, 2, 2, 2, 0]
+
+
+def test_a_30_s_outage_of_4_hz_fixes_reaches_its_30_s_column():
+    """Its last withheld fix is at 29.75 s: the table's 30 s reads it, not NaN."""
+    sol, gnss = drifting_solution(T0 + 10.0, 30.0, (0.2, 0.0, 0.0))
+    four_hz = {k: np.asarray(v) for k, v in gnss.items()}
+    t = np.arange(four_hz["t"][0], four_hz["t"][-1] + 1e-9, 0.25)
+    dense = {"t": t, "status": np.zeros(t.size, dtype=int)}
+    for k in ("llh", "pos_cov_ned", "std_pos_ned"):
+        if k in four_hz:
+            src = four_hz[k].reshape(len(four_hz["t"]), -1)
+            dense[k] = np.column_stack([np.interp(t, four_hz["t"], c) for c in src.T]
+                                       ).reshape((t.size,) + four_hz[k].shape[1:])
+    d = G.evaluate_against_gnss(sol, dense, ([T0 + 10.0], [T0 + 40.0]),
+                                lever_arm_b=LEVER)["outage_drift"]
+    row = d["outages"][0]
+    assert row["last_tau_s"] == pytest.approx(29.75)
+    at = dict(zip(d["drift_times_s"], row["horizontal_at_m"]))
+    assert at[30.0] == pytest.approx(row["last_horizontal_m"], abs=1e-9)
+    assert at[30.0] > at[20.0] > 0.0
+    assert at[45.0] is None
+
+
+def test_sigma_coverage_counts_outage_ends_inside_each_region():
+    # chi-square(2) radii squared of 1, 2, 3 sigma: 2.30, 6.18, 11.83
+    rows = [{"end_horizontal_nees": x} for x in (0.5, 2.0, 3.0, 7.0, 20.0, float("nan"))]
+    c = G.sigma_coverage(rows)
+    assert c["n"] == 5 and c["levels"] == [1, 2, 3]
+    assert c["share"] == pytest.approx([0.4, 0.6, 0.8])
+    assert c["expected"] == pytest.approx([0.6827, 0.9545, 0.9973], abs=1e-4)
 
 
 # --------------------------------------------------------------------------------------
@@ -309,11 +345,12 @@ def test_figures_report_and_metrics_json(tmp_path):
     figs = gnss_figures.gnss_figures(tmp_path / "out", sol, gnss, m, nis=nis)
     assert {p.name for p in figs} == set(gnss_figures.FIGURE_FILES.values())
     assert all(p.is_file() and p.stat().st_size > 1000 for p in figs)
-    path = gnss_report.write_gnss_report(tmp_path / "out", m, figs, {"bag": "my_bag", "command": "x"})
+    path = gnss_report.write_gnss_report(tmp_path / "out", m, figs,
+                                         {"bag": "my_bag", "command": "x"})
     text = path.read_text(encoding="utf-8")
     assert "receiver's own solution" in text and "## Drift in the outages" in text
     assert "| RMS / stated sigma |" in text and "![" in text and "`my_bag`" in text
-    assert "| **mean** |  |  |  | 1.50 | 3.00 | 4.50 | n/a |" in text
+    assert "| **mean** |  |  |  | 1.50 | 3.00 | 4.50 | 5.70 | n/a |" in text
     doc = json.loads((tmp_path / "out" / "metrics.json").read_text(encoding="utf-8"))
     assert doc["schema"] == G.SCHEMA and doc["meta"]["bag"] == "my_bag"
     assert doc["figures"]["gnss_outage_drift"] == "gnss_outage_drift.png"

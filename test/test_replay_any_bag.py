@@ -50,9 +50,24 @@ def test_replay_without_truth_is_scored_against_the_gnss(walk):
     assert meta["init"] == "auto"
     assert meta["replay_vs_offline"]["max_position_diff_m"] < 1e-6
     res = m["position_residuals"]
-    assert res["n_used"] > 350 and res["horizontal_rms_m"] < 0.15     # 0.062 m measured
+    # 0.027 m measured; 0.054 m before calibrate found the velocity's validity time
+    assert res["n_used"] > 350 and res["horizontal_rms_m"] < 0.04
     drift = m["outage_drift"]["outages"][0]
     assert drift["n_fixes"] == 60 and 0.2 < drift["last_horizontal_m"] < 10.0
+    # the 15 s outage's table reaches its 15 s column: its last withheld fix (14.75 s)
+    at = dict(zip(m["outage_drift"]["drift_times_s"], drift["horizontal_at_m"]))
+    assert at[15.0] == pytest.approx(drift["last_horizontal_m"])
+    # the timing it used (the walk's velocity valid 0.13 s early) and the clock's estimate
+    timing = meta["timing"]
+    assert -0.15 < timing["gnss_vel_time_offset"] < -0.11 and timing["clock_states"]
+    assert abs(timing["estimated"]["offset_last_s"]) < 0.5
+    text = (out / "report.md").read_text()
+    assert "timing used: imu.time_offset" in text and "estimated by the clock states" in text
+    # the innovations of the offline run that the replay reproduces, with the gate's share
+    nis = m["nis"]
+    assert nis["gnss_pos"]["refused_share"] < 0.01 and nis["gnss_vel"]["refused_share"] < 0.01
+    assert 0.2 < nis["gnss_pos"]["mean_over_dof"] < 3.0
+    assert "refused by the gate" in text
     assert int(meta["counts"]["node_diagnostics"]["gnss_pos gated"]) == 0
     assert (out / "report.md").is_file() and len(list(out.glob("*.png"))) >= 5
     kv = meta["counts"]["node_diagnostics"]

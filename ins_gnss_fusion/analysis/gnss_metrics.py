@@ -388,11 +388,21 @@ def _one_outage(res: Mapping[str, np.ndarray], k: int, start: float, end: float,
     ned = res["ned"][sel]
     horiz, d3 = np.hypot(ned[:, 0], ned[:, 1]), np.linalg.norm(ned, axis=1)
     at_h, at_3 = [], []
+    last = float(tau[-1]) if tau.size else float("nan")
     for x in drift_times:
-        v = _vector_at(tau, ned, float(x)) if x < end - start - _EPS_T else None
+        v = None
+        if x < end - start - _EPS_T and x <= last + _EPS_T:
+            v = _vector_at(tau, ned, float(x))
+        elif last < x <= end - start + _EPS_T:
+            v = ned[-1]                     # the outage's end: its last withheld fix
         at_h.append(float("nan") if v is None else float(np.hypot(v[0], v[1])))
         at_3.append(float("nan") if v is None else float(np.linalg.norm(v)))
     sol_std, std = res["sol_std"][sel], res["std"][sel]
+    end_nees = float("nan")
+    if tau.size:
+        var = sol_std[-1, :2] ** 2 + np.nan_to_num(std[-1, :2]) ** 2
+        if np.all(var > 0):
+            end_nees = float(np.sum(ned[-1, :2] ** 2 / var))
     return {
         "index": k + 1, "start_abs": float(start), "end_abs": float(end),
         "duration_s": float(end - start), "n_fixes": int(sel.sum()),
@@ -404,7 +414,31 @@ def _one_outage(res: Mapping[str, np.ndarray], k: int, start: float, end: float,
         "sol_sigma_horizontal_last_m": (float(np.hypot(*sol_std[-1, :2])) if tau.size
                                         else float("nan")),
         "stated_horizontal_sigma_median_m": _median_positive(np.hypot(std[:, 0], std[:, 1])),
+        "end_horizontal_nees": end_nees,
     }
+
+
+#: two-sided probabilities of 1, 2 and 3 sigma, and the chi-square (2 dof) radii squared
+#: of those regions in the plane: -2 ln(1 - P)
+SIGMA_LEVELS = (1, 2, 3)
+_SIGMA_P = (0.682689492, 0.954499736, 0.997300204)
+
+
+def sigma_coverage(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """How often the forward sigma at an outage's end covers the real drift there.
+
+    Per outage the horizontal error at its last withheld fix, normalized by the solution's
+    horizontal variances plus the fix's stated ones (``end_horizontal_nees``, chi-square
+    with 2 dof for a consistent filter), against the regions holding 68.3, 95.4 and 99.7 %
+    of a Gaussian (1, 2, 3 sigma): the share of outages inside each (``share``), beside the
+    share a consistent filter has (``expected``), over ``n`` outages.
+    """
+    nees = np.array([r["end_horizontal_nees"] for r in rows], dtype=float)
+    nees = nees[np.isfinite(nees)]
+    radii = [-2.0 * np.log(1.0 - p) for p in _SIGMA_P]
+    share = [float(np.mean(nees <= r2)) if nees.size else float("nan") for r2 in radii]
+    return {"levels": list(SIGMA_LEVELS), "share": share, "expected": list(_SIGMA_P),
+            "n": int(nees.size)}
 
 
 def _over_outages(rows: list[dict[str, Any]], key: str, k: int) -> tuple[list, list, list]:
@@ -426,7 +460,9 @@ def outage_drift(res: Mapping[str, np.ndarray] | None, windows: tuple[Any, Any],
     residual of :func:`position_residuals` as it is (horizontal and 3-D), against the time
     since the start. The table reads it at each of ``drift_times`` strictly inside the
     window: the fix at that time, else linear between the fixes around it (as NED vectors);
-    NaN where the window holds no fix there.
+    a time past the window's last withheld fix but within its length reads that last fix
+    (the outage's end: a 30 s outage of 4 Hz fixes ends at 29.75 s); NaN where the window
+    holds no fix there.
 
     Returns
     -------
@@ -437,8 +473,10 @@ def outage_drift(res: Mapping[str, np.ndarray] | None, windows: tuple[Any, Any],
         ``horizontal_at_m``, ``d3_at_m`` [k], ``max_horizontal_m``, ``max_3d_m``,
         ``last_tau_s``, ``last_horizontal_m``, ``sol_sigma_horizontal_last_m`` (the
         solution's own horizontal sigma at the last fix), ``stated_horizontal_sigma_median_m``
-        (the receiver's, inside the window); over the outages ``mean_horizontal_m``,
-        ``max_horizontal_m``, ``mean_3d_m``, ``max_3d_m``, ``n_outages`` [k].
+        (the receiver's, inside the window), ``end_horizontal_nees`` (the error at the last
+        fix normalized by the sigmas, :func:`sigma_coverage`); over the outages
+        ``mean_horizontal_m``, ``max_horizontal_m``, ``mean_3d_m``, ``max_3d_m``,
+        ``n_outages`` [k]; ``coverage`` (:func:`sigma_coverage`).
     """
     starts, ends = (np.asarray(w, dtype=float).reshape(-1) for w in windows)
     if res is None or starts.size == 0:
@@ -449,7 +487,8 @@ def outage_drift(res: Mapping[str, np.ndarray] | None, windows: tuple[Any, Any],
     mean_3, max_3, _ = _over_outages(rows, "d3_at_m", k)
     return {"drift_times_s": [float(x) for x in drift_times], "outages": rows,
             "mean_horizontal_m": mean_h, "max_horizontal_m": max_h,
-            "mean_3d_m": mean_3, "max_3d_m": max_3, "n_outages": count}
+            "mean_3d_m": mean_3, "max_3d_m": max_3, "n_outages": count,
+            "coverage": sigma_coverage(rows)}
 
 
 # --------------------------------------------------------------------------------------
@@ -482,13 +521,21 @@ def nis_summary(nis: Mapping[str, Any] | None, alpha: float = 0.05) -> dict[str,
     dict kind -> dict
         :func:`ins_gnss_fusion.analysis.metrics.nees_summary` (``n`` the count, ``mean``,
         ``sample_band_low``/``high``, ``fraction_in_sample_band``, ...) plus
-        ``mean_over_dof`` (1 for a consistent filter), ``t_start`` and ``t_end`` (s).
+        ``mean_over_dof`` (1 for a consistent filter), ``t_start`` and ``t_end`` (s); with
+        the entry's ``outcomes`` ({status: count}, :class:`~ins_gnss_fusion.app.offline.
+        InnovationLog`) also those and ``refused_share``, the share of the kind's
+        measurements the gate refused ('gated' or 'rejected').
     """
     out = {}
     for kind, entry in (nis or {}).items():
         t, values, dof = nis_entry(entry)
         s = M.nees_summary(values, dof, alpha)
         s["mean_over_dof"] = s["mean"] / dof
+        counts = entry.get("outcomes") if isinstance(entry, Mapping) else None
+        if counts:
+            total = sum(counts.values())
+            s["outcomes"] = {str(k): int(v) for k, v in counts.items()}
+            s["refused_share"] = (counts.get("gated", 0) + counts.get("rejected", 0)) / total
         s["t_start"] = float(t[0]) if t.size else float("nan")
         s["t_end"] = float(t[-1]) if t.size else float("nan")
         out[str(kind)] = s

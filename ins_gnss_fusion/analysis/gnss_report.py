@@ -69,8 +69,9 @@ def _drift_section(d: Mapping[str, Any] | None) -> list[str]:
     lines = ["## Drift in the outages against the withheld fixes", "",
              "Distance of the solution (antenna) from the fixes inside each outage window "
              "[start, end), which the filter did not use, at each time since the outage "
-             "start (the fix at that time, else linear between the fixes around it; n/a "
-             "past the window or the last fix). The fixes carry the receiver's own error "
+             "start (the fix at that time, else linear between the fixes around it; a time "
+             "past the last withheld fix but within the window reads that fix, the outage's "
+             "end; n/a past the window). The fixes carry the receiver's own error "
              "(stated horizontal sigma in the last column of the per-outage table below); "
              "nothing is subtracted.", "", "### Horizontal, m", ""]
     lines += _drift_table(d, "horizontal", "horizontal")
@@ -78,12 +79,27 @@ def _drift_section(d: Mapping[str, Any] | None) -> list[str]:
     lines += _drift_table(d, "d3", "3-D")
     lines += ["### Per outage: at the last withheld fix", "",
               "| outage | time since start, s | horizontal, m | solution's horizontal sigma, "
-              "m | receiver's stated horizontal sigma, m |", "|---|---|---|---|---|"]
+              "m | receiver's stated horizontal sigma, m | error / sigma (NEES, 2 dof) |",
+              "|---|---|---|---|---|---|"]
     for r in d["outages"]:
         lines.append(f"| {r['index']} | {_cell(r['last_tau_s'], '.1f')} | "
-                     f"{_cell(r['last_horizontal_m'])} | {_cell(r['sol_sigma_horizontal_last_m'])} "
-                     f"| {_cell(r['stated_horizontal_sigma_median_m'])} |")
+                     f"{_cell(r['last_horizontal_m'])} | "
+                     f"{_cell(r['sol_sigma_horizontal_last_m'])} | "
+                     f"{_cell(r['stated_horizontal_sigma_median_m'])} | "
+                     f"{_cell(r.get('end_horizontal_nees'), '.2f')} |")
     lines.append("")
+    cov = d.get("coverage")
+    if cov and cov.get("n"):
+        lines += ["### Does the forward sigma cover the drift?", "",
+                  "Share of the outages whose horizontal error at the last withheld fix lies "
+                  "inside the region of the solution's covariance (plus the fix's stated one) "
+                  "that holds 68.3, 95.4 and 99.7 % of a Gaussian; a consistent filter has "
+                  "those shares.", "", "| region | outages inside | a consistent filter |",
+                  "|---|---|---|"]
+        for k, a, e in zip(cov["levels"], cov["share"], cov["expected"]):
+            lines.append(f"| {k} sigma | {_cell(100.0 * a, '.0f')} % of {cov['n']} | "
+                         f"{100.0 * e:.1f} % |")
+        lines.append("")
     return lines
 
 
@@ -119,12 +135,15 @@ def _nis_section(nis: Mapping[str, Any] | None) -> list[str]:
     lines = ["## Innovations (NIS)", "",
              "NIS = nu^T S^-1 nu per update; for a consistent filter its mean is the dof and "
              "95 % of the updates fall inside the two-sided 95 % chi-square band.", "",
-             "| kind | dof | updates | mean NIS / dof | fraction inside the 95% band |",
-             "|---|---|---|---|---|"]
+             "| kind | dof | updates | mean NIS / dof | fraction inside the 95% band | "
+             "refused by the gate |",
+             "|---|---|---|---|---|---|"]
     for kind, s in nis.items():
+        refused = s.get("refused_share")
         lines.append(f"| {kind} | {s.get('dof')} | {s.get('n')} | "
                      f"{_cell(s.get('mean_over_dof'), '.3g')} | "
-                     f"{_cell(s.get('fraction_in_sample_band'), '.3f')} |")
+                     f"{_cell(s.get('fraction_in_sample_band'), '.3f')} | "
+                     f"{'n/a' if refused is None else f'{100.0 * refused:.2f} %'} |")
     lines.append("")
     return lines
 
@@ -178,11 +197,33 @@ def _run_lines(meta: Mapping[str, Any], m: Mapping[str, Any]) -> list[str]:
                  f"velocities; lever arm {m.get('lever_arm_b')} m (body FRD)")
     if meta.get("run_time_s") is not None:
         lines.append(f"- processing time: {_cell(meta['run_time_s'], '.1f')} s")
+    lines += _timing_lines(meta.get("timing"))
     for key in ("command", "created"):
         if meta.get(key):
             lines.append(f"- {key}: `{meta[key]}`" if key == "command"
                          else f"- {key}: {meta[key]}")
     return lines + [""]
+
+
+def _timing_lines(timing: Mapping[str, Any] | None) -> list[str]:
+    """The timing the run used and what its clock states estimated (meta ``timing``)."""
+    if not timing:
+        return []
+    epoch = timing["imu_time_epoch"]
+    lines = [f"- timing used: imu.time_offset {timing['imu_time_offset']:+.4f} s at "
+             + (f"imu.time_epoch {epoch:.3f} s" if epoch else "the first IMU stamp")
+             + ", imu.time_drift "
+             f"{timing['imu_time_drift'] * 1e6:+.1f} ppm, gnss.vel_time_offset "
+             f"{timing['gnss_vel_time_offset']:+.4f} s"]
+    est = timing.get("estimated")
+    if est:
+        lines.append(f"- estimated by the clock states (on top of those): IMU offset "
+                     f"{est['offset_first_s'] * 1e3:+.1f} ms at the start, "
+                     f"{est['offset_last_s'] * 1e3:+.1f} ms at the end (drift "
+                     f"{est['drift_ppm']:+.1f} ppm over the run)")
+    else:
+        lines.append("- clock states off (filter.clock_states): the timing is as given")
+    return lines
 
 
 def _jsonable_meta(meta: Mapping[str, Any]) -> dict[str, Any]:

@@ -170,6 +170,28 @@ def rebuild(arrays, values, schedule, t_first, output_rate, *, record=False, on_
     return result
 
 
+def timing_summary(values, result):
+    """The timing a run used (its parameters) and, with the clock states on, what they
+    estimated on top of it: the residual IMU offset at the first and last rows (s, the
+    rows' ``t`` less the filter's own time) and its rate over the run (ppm)."""
+    params = config.validate(values)
+    out = {"imu_time_offset": float(params["imu.time_offset"]),
+           "imu_time_drift": float(params["imu.time_drift"]),
+           "imu_time_epoch": float(params["imu.time_epoch"]),
+           "gnss_vel_time_offset": float(params["gnss.vel_time_offset"]),
+           "clock_states": bool(params["filter.clock_states"]), "estimated": None}
+    sol = result.solution
+    t = np.asarray(sol["t"], dtype=float)
+    filter_t = result.extras.get("filter_t")
+    if out["clock_states"] and filter_t is not None and t.size >= 2:
+        lag = t - np.asarray(filter_t, dtype=float)
+        span = float(t[-1] - t[0])
+        out["estimated"] = {"offset_first_s": float(lag[0]), "offset_last_s": float(lag[-1]),
+                            "drift_ppm": float((lag[-1] - lag[0]) / span * 1e6) if span > 0
+                            else 0.0}
+    return out
+
+
 def outages_not_aided(sol, schedule, t_first):
     """``sol`` with ``gnss_on`` 0 inside the scheduled outages, as in ``run``.
 

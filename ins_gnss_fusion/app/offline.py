@@ -1,4 +1,4 @@
-"""The offline run: the fusion engine driven from arrays, exactly as the node drives it.
+"""The offline run: the fusion engine driven from arrays exactly as the node does.
 
 Every offline path comes here: a source becomes :class:`OfflineInputs` (the IMU record,
 the measurements in stamp order, the parameters, the initial state when the caller has
@@ -38,11 +38,14 @@ class OfflineInputs:
 
 @dataclass
 class RunResult:
-    """A solution and what made it: ``cov_blocks`` (n, 9, 9) covariance of [dq, dr, dv] at
-    the rows, the filter statistics, the loop's wall time, the IMU samples fed; ``extras``:
-    ``engine_state`` ('running' or what an engine still initializing waits for),
-    ``filter_t`` the filter's time of each row (the row's ``t`` less the estimated clock
-    lag) and, with ``record``, the step record (``record``)."""
+    """A solution and what made it.
+
+    ``cov_blocks`` (n, 9, 9) covariance of [dq, dr, dv] at the rows, the filter statistics,
+    the loop's wall time, the IMU samples fed; ``extras``: ``engine_state`` ('running' or what
+    an engine still initializing waits for), ``filter_t`` the filter's time of each row (the
+    row's ``t`` less the estimated clock lag) and, with ``record``, the step record
+    (``record``).
+    """
 
     solution: dict
     cov_blocks: np.ndarray
@@ -59,7 +62,8 @@ def run_offline(inputs: OfflineInputs, output_rate=10.0, *, record=False, progre
     ``record``: ``extras['record']`` holds the step record of the filter running at the end
     (for :func:`ins_gnss_fusion.app.smoothing.smooth_run`; a restart begins a new one,
     empty when none runs); ``progress(fraction)`` about every 5 % of the record;
-    ``on_update`` and ``estimator``: :class:`~ins_gnss_fusion.fusion.FusionEngine`'s."""
+    ``on_update`` and ``estimator``: :class:`~ins_gnss_fusion.fusion.FusionEngine`'s.
+    """
     engine = FusionEngine(inputs.params, output_rate=output_rate, record=record,
                           on_update=on_update, estimator=estimator)
     if inputs.start is not None:
@@ -72,8 +76,10 @@ def run_offline(inputs: OfflineInputs, output_rate=10.0, *, record=False, progre
 
 
 def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progress=None):
-    """Feed ``engine`` the IMU record and the measurements in time order; returns a
-    :class:`RunResult` of the rows it emitted meanwhile."""
+    """Feed ``engine`` the IMU record and the measurements in time order.
+
+    Returns a :class:`RunResult` of the rows it emitted meanwhile.
+    """
     start = time.perf_counter()
     rows, blocks, filter_t = [], [], []
 
@@ -123,26 +129,46 @@ def _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress):
 
 
 class InnovationLog:
-    """The NIS of every update, per measurement kind, for an engine's ``on_update``. A
-    measurement re-applied by a rewind keeps its last value (one per kind and stamp)."""
+    """The NIS of every update, per measurement kind, for an engine's ``on_update``.
+
+    A measurement re-applied by a rewind keeps its last value (one per kind and stamp).
+    """
 
     def __init__(self):
         self._nis = {}          # (kind, t) -> nis
         self._dof = {}          # kind -> dof
+        self._status = {}       # (kind, t) -> 'applied', 'gated', 'forced', 'rejected'
 
     def __call__(self, t, measurements, outcomes):
         dof = {m.kind: m.dof for m in measurements}
         for o in outcomes:
+            self._status[(o.kind, t)] = o.status
             if math.isfinite(o.nis):
                 self._nis[(o.kind, t)] = o.nis
                 self._dof[o.kind] = dof[o.kind]
 
+    def outcomes(self):
+        """kind -> {status: count} of the measurements presented.
+
+        A rewind's re-applied measurement is counted once, with its last status.
+        """
+        out = {}
+        for (kind, _), status in self._status.items():
+            counts = out.setdefault(kind, {})
+            counts[status] = counts.get(status, 0) + 1
+        return out
+
     def series(self):
-        """kind -> {'t', 'values', 'dof'} in stamp order (the input of
-        :func:`ins_gnss_fusion.analysis.gnss_metrics.nis_summary`)."""
+        """kind -> {'t', 'values', 'dof'} in stamp order.
+
+        The input of :func:`ins_gnss_fusion.analysis.gnss_metrics.nis_summary`.
+        """
         out = {}
         for kind, dof in self._dof.items():
             items = sorted((t, v) for (k, t), v in self._nis.items() if k == kind)
             out[kind] = {"t": np.array([t for t, _ in items]),
                          "values": np.array([v for _, v in items]), "dof": dof}
+        for kind, counts in self.outcomes().items():
+            if kind in out:
+                out[kind]["outcomes"] = counts
         return out

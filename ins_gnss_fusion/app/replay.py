@@ -22,8 +22,9 @@ from ..data.bag_solution import odometry_bag_to_solution
 from ..ros.graph import PLAYED, ReplayError, run_graph
 from . import smoothing
 from .bag_run import (bag_imu_meta, bag_metrics, bag_report, compare_solutions,
-                      graph_gnss_on, is_turin_bag, rebuild, replay_values)
+                      graph_gnss_on, is_turin_bag, rebuild, replay_values, timing_summary)
 from .errors import UsageError
+from .offline import InnovationLog
 from .run import load_schedule, prepare_out_dir, smooth_result
 from .turin_run import imu_source, load_turin, true_bias, write_turin_outputs
 
@@ -156,7 +157,9 @@ def replay_bag(opt: ReplayOptions, log=lambda m: print(m, file=sys.stderr),
     t_first = rep["t_first_imu"]
     graph_gnss_on(sol, rep["output_bag"], schedule, t_first)
     wall = time.perf_counter() - t_start
-    offline = rebuild(arrays, values, schedule, t_first, opt.output_rate, record=opt.smooth)
+    innovations = InnovationLog()
+    offline = rebuild(arrays, values, schedule, t_first, opt.output_rate, record=opt.smooth,
+                      on_update=innovations)
     smoothed = smooth_result(offline, "replay") if opt.smooth else None
     rep["replay_vs_offline"] = compare_solutions(sol, offline.solution)
     meta = {"mode": "replay through the ROS 2 graph",
@@ -165,9 +168,11 @@ def replay_bag(opt: ReplayOptions, log=lambda m: print(m, file=sys.stderr),
             "graph_time_s": rep["wall_time_s"], "data_duration_s": outcome.duration,
             "command": command, "rate": str(opt.rate), "counts": rep["counts"],
             "params_file": opt.params, "graph_cpu_s": rep["cpu_s"],
-            "replay_vs_offline": rep["replay_vs_offline"]}
+            "replay_vs_offline": rep["replay_vs_offline"],
+            "timing": timing_summary(values, offline)}
     if dataset is None:
-        _report_bag(outcome, opt, out, sol, arrays, values, schedule, meta, smoothed)
+        _report_bag(outcome, opt, out, sol, arrays, values, schedule, meta, smoothed,
+                    innovations.series())
     else:
         _report_turin(outcome, opt, out, sol, arrays, dataset, schedule, meta, rep, smoothed)
     return outcome
@@ -195,7 +200,7 @@ def _report_turin(outcome, opt, out, sol, arrays, dataset, schedule, meta, rep, 
                                                    schedule, t_first, extras, quiet=True)
 
 
-def _report_bag(outcome, opt, out, sol, arrays, values, schedule, meta, smoothed):
+def _report_bag(outcome, opt, out, sol, arrays, values, schedule, meta, smoothed, nis):
     """A user's bag: the solution against the bag's GNSS and its truth, if any.
 
     Against the bag's GNSS: GNSS-on residuals, outage drift against the withheld fixes,
@@ -208,7 +213,7 @@ def _report_bag(outcome, opt, out, sol, arrays, values, schedule, meta, smoothed
     write_solution(out / "solution.csv", sol)
     write_meta(out, meta)
     lever = params.gnss.lever_arm_b
-    outcome.metrics = bag_report(out, sol, arrays, schedule, t_first, lever, meta)
+    outcome.metrics = bag_report(out, sol, arrays, schedule, t_first, lever, meta, nis)
     if smoothed is not None:
         outcome.smoothed = bag_metrics(smoothed.solution, arrays, schedule, t_first, lever)
         smoothing.write_bag_outputs(out, smoothed, outcome.metrics, outcome.smoothed,
