@@ -1,0 +1,112 @@
+"""The realistic consumer car end to end through the product's own path, as a user's drive:
+its bag (data/vehicle_sim.REALISTIC_CAR: IMU stamps 0.2 s late on a clock 250 ppm fast, 1 %
+gyro scale error, a 10 Hz zero-phase low-pass, 2 % repeats, the receiver's velocity the
+backward difference of its 4 Hz RTK fixes), ``calibrate`` on it (timing, a car's
+constraints), and the offline run a ``replay`` reproduces, with three 30 s outages, scored
+against the bag's own fixes. ``bench/realistic_car.py`` runs the whole 1260 s drive with five
+outages."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ins_gnss_fusion import config
+from ins_gnss_fusion.app.bag_run import bag_metrics, rebuild, replay_values, timing_summary
+from ins_gnss_fusion.app.calibrate import calibrate_bag, write_params_yaml
+from ins_gnss_fusion.app.offline import InnovationLog
+from ins_gnss_fusion.data.bag_read import read_bag_arrays, static_mount
+from ins_gnss_fusion.data.outages import OutageSchedule
+from ins_gnss_fusion.data.turin import load_dataset
+from ins_gnss_fusion.data.vehicle_bag import write_profile_bag
+from ins_gnss_fusion.data.vehicle_sim import REALISTIC_CAR, consumer_car
+
+pytestmark = pytest.mark.slow
+
+DATASET = Path(__file__).resolve().parents[1] / "bags" / "turin"
+DURATION = 600.0
+OUTAGES = ([150.0, 300.0, 450.0], [30.0, 30.0, 30.0])
+
+
+@pytest.fixture(scope="module")
+def car(tmp_path_factory):
+    rec = consumer_car(load_dataset(DATASET), seed=0, profile=REALISTIC_CAR,
+                       duration=DURATION)
+    d = tmp_path_factory.mktemp("realistic")
+    bag = d / "bag"
+    write_profile_bag(rec, bag)
+    arrays = read_bag_arrays(bag)
+    cal = calibrate_bag(bag)
+    params = d / "car.yaml"
+    write_params_yaml(cal, params)
+    values = replay_values(arrays, params, "auto", 10.0, static_mount(bag)[0])
+    schedule = OutageSchedule.from_params(*OUTAGES, "first_imu")
+    t_first = float(arrays["imu"]["t"][0])
+    log = InnovationLog()
+    result = rebuild(arrays, values, schedule, t_first, 10.0, on_update=log)
+    lever = config.validate(values).gnss.lever_arm_b
+    metrics = bag_metrics(result.solution, arrays, schedule, t_first, lever, log.series())
+    return rec, cal, values, result, metrics
+
+
+def test_calibrate_finds_the_timing_each_on_its_own(car):
+    rec, cal, values, _, _ = car
+    # the velocity half an epoch before its stamp, against the positions
+    assert values["gnss.vel_time_offset"] == pytest.approx(-0.125, abs=0.01)
+    # the IMU's offset against the positions' course: the sideslip of a car leaves ~0.05 s
+    assert values["imu.time_offset"] == pytest.approx(rec.imu_time_offset, abs=0.08)
+    assert {"gnss.vel_time_offset", "imu.time_offset"} <= set(cal.determined)
+    text = " ".join(cal.notes)
+    assert "gnss.vel_time_offset -0.12" in text and "positions' course" in text
+
+
+def test_calibrate_recognizes_a_car_and_turns_its_constraints_on(car):
+    _, cal, values, _, _ = car
+    assert cal.vehicle.wheeled and values["aids.nhc"] is True
+    assert values["aids.zupt"] and values["aids.zaru"]
+    frame = cal.vehicle.frame
+    assert frame.lateral_rms_lever < 0.25 and frame.vertical_rms < 0.25
+    assert values["aids.nhc_std"][0] >= 0.1 and values["aids.nhc_std"][0] < 0.5
+    # the reference car's lateral velocity grows 0.35-0.6 m per rad/s of yaw rate: a point
+    # that does not slide behind the IMU
+    assert -0.8 < values["aids.nhc_lever"][0] < -0.1
+    config.validate(values)
+
+
+def test_the_fixes_are_followed_and_believed(car):
+    _, _, _, _, m = car
+    # 1 cm RTK fixes: followed to the centimetre (0.20 m before the timing was measured)
+    assert m["position_residuals"]["horizontal_rms_m"] < 0.03
+    for kind in ("gnss_pos", "gnss_vel"):
+        assert m["nis"][kind]["refused_share"] < 0.01, (kind, m["nis"][kind])
+    # position NIS per dof: the simulated fix error is 80 % a 20 s Gauss-Markov process,
+    # which a filter that takes it for white follows: (1 - 0.8^2) = 0.36 of the stated
+    # variance is left in the innovations
+    assert 0.25 < m["nis"]["gnss_pos"]["mean_over_dof"] < 2.0
+    assert 0.5 < m["nis"]["gnss_vel"]["mean_over_dof"] < 2.0
+    assert m["truth"]["gnss_on"]["horizontal_rms_m"] < 0.05
+
+
+def test_the_clock_states_end_on_the_true_clock(car):
+    rec, _, values, result, _ = car
+    timing = timing_summary(values, result)
+    assert timing["clock_states"] and timing["estimated"] is not None
+    t_last = float(result.solution["t"][-1])
+    # the total offset of the last row's IMU stamp: parameters plus what the states added
+    stamp = t_last - (values["imu.time_offset"] + values.get("imu.time_drift", 0.0)
+                      * (t_last - values.get("imu.time_epoch", rec.t[0])))
+    given = values["imu.time_offset"] + values.get("imu.time_drift", 0.0) * (
+        stamp - values.get("imu.time_epoch", rec.t[0]))
+    total = given + timing["estimated"]["offset_last_s"]
+    truth = rec.imu_time_offset + rec.imu_time_drift * (stamp - rec.imu_time_epoch)
+    assert abs(total - truth) < 0.02, (total, truth)
+
+
+def test_the_outages_drift_within_the_targets_and_reach_their_end(car):
+    _, _, _, _, m = car
+    d = m["outage_drift"]
+    mean = dict(zip(d["drift_times_s"], d["mean_horizontal_m"]))
+    # issue 24's forward targets on the held-out drive: 2 / 5 / 10 m at 10 / 20 / 30 s
+    assert mean[10.0] < 2.0 and mean[20.0] < 5.0 and mean[30.0] < 10.0
+    assert d["n_outages"][d["drift_times_s"].index(30.0)] == 3
+    assert all(np.isfinite(r["end_horizontal_nees"]) for r in d["outages"])
+    assert d["coverage"]["n"] == 3
