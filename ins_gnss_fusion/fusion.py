@@ -29,7 +29,9 @@ core wants them) in arrival order and does everything between them and a solutio
   measurements generated from the IMU stream (and the GNSS speed as the standstill witness),
   applied at their stamps like any measurement;
 * outputs: ``on_output(t)`` at the IMU stamps :class:`~ins_gnss_fusion.solution.OutputClock`
-  chooses, when the filter state is at that stamp; :func:`solution_row` makes the row.
+  chooses, when the filter state is at that stamp; :func:`solution_row` makes the row;
+* consistency: :attr:`FusionEngine.health` (:class:`~ins_gnss_fusion.health.Consistency`)
+  sees every update of the filter running and judges the last 20 s (new at each start).
 
 Statistics survive resets (:attr:`FusionEngine.stats` folds the filters' counts;
 :attr:`FusionEngine.counts` holds the engine's own). No ROS here.
@@ -51,6 +53,7 @@ from .core.sequencer import (IMU, MEASUREMENT, FilterStats, RestartDetector, Sor
                              TimeOrderedFilter)
 from .core.state import POS, VEL
 from .core.ukf import ErrorStateUkf
+from .health import Consistency
 from .solution import GNSS_ON_WINDOW, OutputClock
 
 #: An IMU interval above MISSING_FACTOR measured intervals has samples missing (dropped by
@@ -134,6 +137,7 @@ class FusionEngine:
         if getattr(self, "filter", None) is not None:
             self._folded = self._folded.merged(self.filter.stats)
         self.filter = None
+        self.health = Consistency()
         self._output_clock = None
         self.aids = None
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
@@ -149,13 +153,19 @@ class FusionEngine:
 
     def start(self, t0, nav, P0):
         """Start the filter at ``t0`` from ``nav`` (NavState) and ``P0`` (21 x 21)."""
+        self.health = Consistency()
         self.filter = new_filter(self.params, t0, nav, P0, self.record, self._on_step,
-                                 self.on_update, self.estimator)
+                                 self._on_update, self.estimator)
         aids = self.params.aids
         self.aids = LandVehicleAids(aids, nav.gyro_bias) if aids.any else None
         self.initializer = None
         self._output_clock = OutputClock(self._output_rate)
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
+
+    def _on_update(self, t, measurements, outcomes):
+        self.health(t, measurements, outcomes)
+        if self.on_update is not None:
+            self.on_update(t, measurements, outcomes)
 
     # ------------------------------------------------------------------ inputs
     def push_imu(self, t, gyro, accel, stamp=None):

@@ -204,7 +204,11 @@ CASES = {
                                         "source restarts": 0}, "OK", 0.0, 100),
     "imu_saturated": (saturated, {"imu rejected: saturated (at imu.*_range)": 40}, "OK",
                       1.0, 100),
-    "imu_saturated_range_not_stated": (saturated, {"imu rejected": 0}, "OK", 30.0, 100),
+    # unrefused, the clipped 2000 deg/s turn the heading 400 deg: forced back at 30 s, the
+    # filter diverges again (26 m at 47 s) and is forced back once more; the health says so
+    "imu_saturated_range_not_stated": (saturated, {"imu rejected": 0,
+                                                   "gnss_pos recoveries in 60 s": 2},
+                                       "ERROR", 30.0, 100),
     "imu_jump_1s": (jump_forward(1.0), {"imu gaps": 1, "re-initialized after an IMU gap": 0},
                     "OK", 1.0, 100),
     "imu_burst_1000": (lambda i, g: (i, g, FAULT_T), {"imu rejected": 0}, "OK", 0.0, 1000),
@@ -263,7 +267,8 @@ def test_fault_while_driving(ros, moving, case):
             assert float(kv["imu rate [Hz]"]) < 200.0
         assert _finite_outputs(h)
         assert abs(_stamp(h.out["odom"][-1]) - _stamp(imu2[-1])) < 0.06
-        want = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN}[level]
+        want = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
+                "ERROR": DiagnosticStatus.ERROR}[level]
         assert st.level == want, (st.message, kv)
         t, err = _errors(d, h)
         back = _back_after(t, err, t_end)

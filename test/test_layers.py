@@ -9,22 +9,24 @@ import pytest
 PKG = pathlib.Path(__file__).resolve().parent.parent / "ins_gnss_fusion"
 
 #: what each layer may import of the package (besides itself), lowest first; the neutral
-#: modules solution, stamps and frames sit just above core
+#: modules solution, stamps, health and frames sit just above core
 ALLOWED = {
     "core": set(),
     "solution": set(),
     "stamps": set(),
+    "health": set(),
     "frames": {"core"},
     "config": {"core"},
-    "fusion": {"core", "config", "solution"},
+    "fusion": {"core", "config", "solution", "health"},
     "analysis": {"core", "solution", "stamps", "frames"},
     "data": {"core", "solution", "stamps", "frames", "config"},
     "profiles": {"core", "config", "data", "frames"},
-    "ros": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis"},
+    "ros": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
+            "health"},
     "app": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
-            "profiles", "ros"},
+            "profiles", "ros", "health"},
     "cli": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
-            "profiles", "ros", "app"},
+            "profiles", "ros", "app", "health"},
 }
 
 

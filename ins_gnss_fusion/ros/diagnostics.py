@@ -18,6 +18,7 @@ import math
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 
+from .. import health as health_levels
 from ..core.measurements import KINDS
 from ..core.sequencer import GATE, GATE_JUMP
 
@@ -81,6 +82,7 @@ def diagnostics_values(engine, received, rates, counts, held):
     if engine.aids is not None:
         kv += list(engine.aids.counts.items())
     kv += _filter_values(engine)
+    kv += engine.health.values()
     kv.append(("sort buffer", held))
     malformed = sum(n for table in [imu_rej, *kinds_rej.values()] for r, n in table.items()
                     if any(m in r for m in MALFORMED))
@@ -104,10 +106,11 @@ def _filter_values(engine):
 
 
 #: counters whose growth since the previous report makes it WARN: the solution is degraded
-#: (re-anchored on a sensor the gate refused, sensor refused by the gate, input missing)
-DEGRADED = (("gnss_pos forced", "forced GNSS position"), ("gnss_vel forced",
-            "forced GNSS velocity"), ("gnss_pos gated", "GNSS position refused by the gate"),
-            ("gnss_vel gated", "GNSS velocity refused by the gate"),
+#: (a receiver's jump refused, a stop's velocity forced in, input missing). A fix refused
+#: or forced in now and then is not here: their rates, and the recoveries that end a
+#: divergence, are judged by the engine's health (:mod:`ins_gnss_fusion.health`)
+DEGRADED = (("gnss_pos gated as a jump", "GNSS position jump refused by the gate"),
+            ("gnss_vel gated as a jump", "GNSS velocity jump refused by the gate"),
             ("zupt forced", "ZUPT forced in (the INS velocity drifted at a stop)"),
             ("imu gaps", "IMU gap"),
             ("imu missing samples (stamp gaps)", "IMU samples missing"),
@@ -117,7 +120,7 @@ DEGRADED = (("gnss_pos forced", "forced GNSS position"), ("gnss_vel forced",
 def degraded(kv, previous):
     """What grew since the ``previous`` report's values (a dict), in words.
 
-    '' or e.g. '2 IMU gap, 1 forced GNSS position'.
+    '' or e.g. '2 IMU gap, 1 GNSS position jump refused by the gate'.
     """
     values = dict(kv)
     parts = []
@@ -127,23 +130,26 @@ def degraded(kv, previous):
     for key, what in DEGRADED:
         n = grown(key)
         if n > 0:
-            jumps = grown(key + " as a jump") if key.endswith(" gated") else 0
-            parts.append(f"{n} {what}" + (f" ({jumps} as a jump)" if jumps > 0 else ""))
+            parts.append(f"{n} {what}")
     for key in sorted(values):
         if key.startswith("incompatible qos: ") and grown(key) > 0:
             parts.append(key)
     return ", ".join(parts)
 
 
-def level_and_message(kv, new_malformed, previous=None):
+def level_and_message(kv, new_malformed, previous=None, health=(health_levels.OK, "")):
     """The DiagnosticStatus level and message of a report.
 
-    ``previous``: the values of the report before, for what grew since.
+    ``previous``: the values of the report before, for what grew since; ``health``: the
+    engine's consistency verdict (:meth:`ins_gnss_fusion.health.Consistency.verdict`).
     """
     values = dict(kv)
     since = values["time since last gnss update [s]"]
     if new_malformed >= BAD_INPUT_ERROR:
         return DiagnosticStatus.ERROR, f"{new_malformed} malformed inputs since last report"
+    judged, why = health
+    if judged == health_levels.ERROR:
+        return DiagnosticStatus.ERROR, f"inconsistent: {why}"
     grew = degraded(kv, previous or {})
     if values["state"] != "running":
         return DiagnosticStatus.WARN, values["state"] + (f"; {grew}" if grew else "")
@@ -152,6 +158,8 @@ def level_and_message(kv, new_malformed, previous=None):
                                        else f"no GNSS update for {since:.1f} s")
     if grew:
         return DiagnosticStatus.WARN, f"degraded since last report: {grew}"
+    if judged == health_levels.WARN:
+        return DiagnosticStatus.WARN, f"degraded: {why}"
     return DiagnosticStatus.OK, "running"
 
 

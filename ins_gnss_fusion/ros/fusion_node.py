@@ -414,7 +414,8 @@ class FusionNode(Node):
                                                 self.counts, self.engine.held)
         new = malformed - self._malformed_at_report
         self._malformed_at_report = malformed
-        level, message = diag.level_and_message(kv, new, self._kv_at_report)
+        level, message = diag.level_and_message(kv, new, self._kv_at_report,
+                                                self.engine.health.verdict())
         self._kv_at_report = dict(kv)
         if (level, message) != self._reported:
             # a line in the log when the state of the solution changes (at most one a
@@ -422,6 +423,8 @@ class FusionNode(Node):
             self._reported = (level, message)
             if level == DiagnosticStatus.OK:     # (rclpy: one severity per call site)
                 self.get_logger().info(f"diagnostics: {message}")
+            elif level == DiagnosticStatus.ERROR:
+                self.get_logger().error(f"diagnostics: {message}")
             else:
                 self.get_logger().warning(f"diagnostics: {message}")
         return kv, level, message
