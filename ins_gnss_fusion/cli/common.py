@@ -131,6 +131,15 @@ def print_graph_summary(rep, duration):
     if rep["cpu_s"]:
         print("CPU while playing (share of one core): "
               + cpu_shares(rep["cpu_s"], rep["wall_time_s"]))
+    levels = c.get("diagnostics_levels") or {}
+    if levels:
+        total = sum(levels.values())
+        top = next(iter(c.get("diagnostics_messages") or {}), None)
+        print("diagnostics: " + ", ".join(f"{n / total:.0%} {name}" for name, n in
+                                          sorted(levels.items()))
+              + f" of the {total} reports while running"
+              + f" ({c.get('diagnostics_initializing', 0)} before, initializing)"
+              + (f"; most often: {top}" if top else ""))
     kv = c.get("node_diagnostics") or {}
     late = sum(int(kv.get(f"{k} late", 0)) + int(kv.get(
         f"{k} rejected: older than the kept IMU history", 0)) for k in ("gnss_pos", "gnss_vel"))

@@ -35,6 +35,9 @@ RECORDED = ("/odometry/filtered", "/fix/filtered", "/imu/bias/gyro", "/imu/bias/
             "/diagnostics", "/gnss/outage", "/gnss/fix")
 
 
+#: DiagnosticStatus levels by name
+LEVEL_NAMES = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+
 #: the fusion node's sort window in a replay (s: the injector may fall seconds behind when
 #: the two cores are busy), the injector's queue depth (messages), the node's input queue
 #: (s) and the IMU history it keeps for fixes that still come late (s)
@@ -394,6 +397,7 @@ def _counts(out_bag, arrays):
     from ..data.cdr import typestore
     n_odom = n_relayed = 0
     last_diag = None
+    levels, messages, waiting = {}, {}, 0
     for topic, msgtype, _, data in iter_bag(out_bag, topics=["/odometry/filtered",
                                                                "/diagnostics", "/gnss/fix"]):
         if topic == "/odometry/filtered":
@@ -401,13 +405,23 @@ def _counts(out_bag, arrays):
         elif topic == "/gnss/fix":
             n_relayed += 1
         else:
-            last_diag = (msgtype, data)
-    if last_diag is not None:
-        last_diag = typestore().deserialize_cdr(last_diag[1], last_diag[0])
+            msg = typestore().deserialize_cdr(data, msgtype)
+            for st in msg.status:
+                if st.name.endswith(": filter"):      # the fusion node's
+                    last_diag = st
+                    if {v.key: v.value for v in st.values}.get("state") != "running":
+                        waiting += 1
+                        continue
+                    name = LEVEL_NAMES.get(int(st.level), "?")
+                    levels[name] = levels.get(name, 0) + 1
+                    if name != "OK":
+                        messages[st.message] = messages.get(st.message, 0) + 1
     kv = {}
-    if last_diag is not None and last_diag.status:
-        kv = {v.key: v.value for v in last_diag.status[0].values}
+    if last_diag is not None:
+        kv = {v.key: v.value for v in last_diag.values}
     return {"imu_in": int(len(arrays["imu"]["t"])), "fix_in": int(len(arrays["gnss"]["t"])),
             "imu_node": int(kv.get("imu received", -1)),
             "fix_relayed": n_relayed, "fix_node": int(kv.get("gnss fixes received", -1)),
-            "odometry_out": n_odom, "node_diagnostics": kv}
+            "odometry_out": n_odom, "node_diagnostics": kv, "diagnostics_levels": levels,
+            "diagnostics_initializing": waiting,
+            "diagnostics_messages": dict(sorted(messages.items(), key=lambda m: -m[1])[:10])}
