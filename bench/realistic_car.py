@@ -43,6 +43,8 @@ def run(seed, dataset, extra=None, log=print, profile=REALISTIC_CAR):
         start = time.perf_counter()
         cal = calibrate_bag(bag)
         log(f"seed {seed}: calibrate {time.perf_counter() - start:.1f} s")
+        if cal.vehicle is not None:
+            log(f"  vehicle: {cal.vehicle.note}")
         params = Path(tmp) / "car.yaml"
         write_params_yaml(cal, params)
         files = str(params) + ("," + extra if extra else "")

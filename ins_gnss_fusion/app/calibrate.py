@@ -571,10 +571,10 @@ def calibration_report(calibration: BagCalibration) -> str:
     lines.append(f"imu.mount_rpy: {_vec(rpy, fmt='{:.2f}')} deg (roll, pitch, yaw of the IMU "
                  f"in base_link)" + ("" if c.mounting is None else
                                     f", yaw fit {c.mounting.yaw_fit:.2f}"))
-    if c.time_offset is not None and "imu.time_offset" in v:
-        off = c.time_offset
-        lines.append(f"imu.time_offset: {off.offset:+.3f} s (added to the IMU stamps; "
-                     f"correlation {off.correlation:.3f}, {off.pairs} pairs)")
+    lines += [f"timing: {_one_line(n)}" for n in calibration.notes
+              if n.startswith(("imu.time_", "gnss.vel_time_offset"))]
+    if calibration.vehicle is not None:
+        lines.append(f"vehicle: {_one_line(calibration.vehicle.note)}")
     lines.append("not determined:")
     lines += [f"  - {name}: {_one_line(reason)}" for name, reason in calibration.not_determined]
     return "\n".join(lines) + "\n"
