@@ -64,6 +64,11 @@ ins_gnss_fusion:
       heading_speed: 3.0
       # auto mode: one-sigma given to the course heading [rad]; default 0.1
       heading_std: 0.1
+      # auto mode: where the heading comes from: 'course' (the GNSS course: the IMU's x axis points
+      #   along the direction of travel), 'motion' (the specific force against the GNSS velocity
+      #   changes: any mount, needs accelerations), 'auto' (the course where the motion agrees, the
+      #   motion's where it does not; waits up to 30 s for it); default auto
+      heading_source: auto
     standstill:
       # decision window of the standstill detector [s]; default 1.0
       window: 1.0

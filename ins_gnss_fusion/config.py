@@ -108,6 +108,11 @@ PARAMETERS = (
           "gives the heading", "float", "pos"),
     Param("init.heading_std", 0.1, "rad", "auto mode: one-sigma given to the course heading",
           "float", "pos"),
+    Param("init.heading_source", "auto", "-", "auto mode: where the heading comes from: "
+          "'course' (the GNSS course: the IMU's x axis points along the direction of "
+          "travel), 'motion' (the specific force against the GNSS velocity changes: any "
+          "mount, needs accelerations), 'auto' (the course where the motion agrees, the "
+          "motion's where it does not; waits up to 30 s for it)", "str", "auto|course|motion"),
     # --- standstill detection (levelling, ZUPT, ZARU): block means, robust to vibration
     Param("standstill.window", 1.0, "s", "decision window of the standstill detector",
           "float", "pos"),
@@ -412,7 +417,8 @@ class FusionParams:
         return InitConfig(
             mode=v["initial_state.mode"], still_time=v["init.still_time"],
             standstill=self.standstill, heading_speed=v["init.heading_speed"],
-            heading_std=v["init.heading_std"], t0=None if t0 == 0.0 else float(t0),
+            heading_std=v["init.heading_std"], heading_source=v["init.heading_source"],
+            t0=None if t0 == 0.0 else float(t0),
             llh=np.array([math.radians(v["initial_state.lat"]),
                           math.radians(v["initial_state.lon"]), v["initial_state.h"]]),
             vel_ned=np.array(v["initial_state.vel_ned"]), rpy=np.array(v["initial_state.rpy"]),

@@ -21,7 +21,9 @@ from ins_gnss_fusion.fusion import new_filter
 from ins_gnss_fusion.core.state import ATT, POS, VEL
 from synthetic_drive import LEVER_ARM, POS_STD, VEL_STD, make_drive
 
-PARAMS = config.validate({**turin_parameters(), "gnss.lever_arm": LEVER_ARM.tolist()})
+# the course's mechanics (the motion's heading and the choice between them: test_alignment.py)
+PARAMS = config.validate({**turin_parameters(), "gnss.lever_arm": LEVER_ARM.tolist(),
+                          "init.heading_source": "course"})
 
 
 def auto_initializer(params):
@@ -107,7 +109,7 @@ def test_level_heading_position_velocity_and_covariance():
     last = samples[-1]
     init.push_imu(t_fix + 0.002, last[1], last[2])
     t0, nav, P0 = init.result()
-    assert t0 == t_fix and init.status == "ready"
+    assert t0 == t_fix and init.status == "ready (heading from the course)"
     e = nav.euler
     assert abs(e[0] - roll) < 2e-3 and abs(e[1] - pitch) < 2e-3
     assert e[2] == pytest.approx(math.atan2(4.0, 3.0), abs=1e-12)
@@ -223,7 +225,7 @@ def test_rest_then_drive_heading_within_1_deg_30_s_after_moving(rest_then_drive)
             if k % 20 == 0:
                 heading_err[t - d.move_t] = math.degrees(
                     float(wrap_angle(filt.nav.euler[2] - d.truth.euler[k, 2])))
-    assert init.status == "ready"
+    assert init.status == "ready (heading from the course)"
     t_init = d.t[k0] - d.move_t
     print(f"\ninitialized {t_init:.2f} s after moving; errors at init (deg) "
           f"roll {math.degrees(init_err[0]):.3f} pitch {math.degrees(init_err[1]):.3f} "

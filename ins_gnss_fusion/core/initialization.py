@@ -22,7 +22,21 @@
    fix is that fix's velocity, whichever arrives first. A fix without velocity is paired
    with the previous one at least 1 s older: their difference gives the velocity.
 3. **heading** -- the GNSS course ``atan2(v_e, v_n)`` once the horizontal speed exceeds
-   ``init.heading_speed`` (a car moves along its x axis; side slip is neglected).
+   ``init.heading_speed`` (a car moves along its x axis; side slip is neglected), checked
+   against the heading the motion gives (:mod:`~ins_gnss_fusion.core.alignment`: the
+   specific force carried by the gyros against the GNSS velocity changes, whatever the
+   mount) as ``init.heading_source`` says:
+
+   * ``course``: the course, at once;
+   * ``motion``: the motion's heading, once its sigma is below :data:`ALIGN_STD` over at
+     least :data:`ALIGN_PAIRS` pairs (no speed needed, accelerations are);
+   * ``auto`` (the default): once the motion's sigma is below :data:`CHECK_STD`, the
+     course where the motion's heading agrees with it (within 3 sigma of both, at least
+     :data:`AGREE_MIN`); where it does not (the IMU does not point along the direction of
+     travel: a mount yaw not stated), the motion's once sure. The wait is at most
+     :data:`ALIGN_WAIT` s after the course is ready: then the motion's if it disagreed,
+     else the course (unchecked, the status says). Without a level (never still), the
+     course.
 
 If the vehicle never stood still before it reached the heading speed, roll and pitch are
 those of a level start carried by the gyros, with the large one-sigma
@@ -56,6 +70,7 @@ import numpy as np
 from . import earth
 from .attitude import (dcm_from_quat, euler_from_dcm, quat_from_euler, quat_from_rotvec,
                        quat_mult)
+from .alignment import MotionHeading
 from .estimator import NavState, initial_covariance
 from .imu_model import ImuErrorModel
 from .measurements import GnssPosition, GnssVelocity, antenna_llh
@@ -75,6 +90,20 @@ STILL_SPEED_MAX = 0.5
 #: ... and a still run that such a fix ends keeps only its part older than this before the
 #: fix (s): the vehicle started to move some time before the GNSS saw the speed.
 MOTION_MARGIN = 2.0
+#: the motion's heading is sure below this one-sigma (rad) over at least ALIGN_PAIRS pairs
+ALIGN_STD = 0.1
+ALIGN_PAIRS = 8
+#: 'auto': the motion's heading checks the course once its one-sigma is below this (rad)
+CHECK_STD = 0.15
+#: 'auto': the course and the motion's heading agree within 3 sigma, at least this (rad)
+AGREE_MIN = math.radians(15.0)
+#: 'auto': the longest wait for the motion's heading after the course is ready (s)
+ALIGN_WAIT = 30.0
+#: the motion's heading is given this many times its fit's sigma, at least ALIGN_STD_MIN
+ALIGN_STD_FACTOR = 2.0
+ALIGN_STD_MIN = 0.02
+#: the heading sources of init.heading_source
+HEADING_SOURCES = ("auto", "course", "motion")
 
 
 @dataclass(frozen=True)
@@ -98,6 +127,7 @@ class InitConfig:
     standstill: StandstillConfig = field(default_factory=StandstillConfig)
     heading_speed: float = 3.0
     heading_std: float = 0.1
+    heading_source: str = "auto"
     t0: float | None = None
     llh: np.ndarray = field(default_factory=lambda: np.zeros(3))
     vel_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -113,6 +143,7 @@ class AutoInitializer:
     Parameters
     ----------
     still_time, heading_speed, heading_std : the ``init.*`` parameters (s, m/s, rad).
+    heading_source : ``init.heading_source`` ('auto', 'course' or 'motion').
     standstill : StandstillConfig of the still test.
     imu : ImuErrorModel, for the bias statistics of the covariance.
     gyro_bias, accel_bias : (3,) prior bias means (FRD).
@@ -121,7 +152,15 @@ class AutoInitializer:
     """
 
     def __init__(self, still_time, standstill, heading_speed, heading_std,
-                 imu: ImuErrorModel, gyro_bias, accel_bias, lever_arm_b, keep=2.0):
+                 imu: ImuErrorModel, gyro_bias, accel_bias, lever_arm_b, keep=2.0,
+                 heading_source="course"):
+        if heading_source not in HEADING_SOURCES:
+            raise ValueError(f"heading_source must be one of {HEADING_SOURCES}")
+        self.heading_source = heading_source
+        self._motion = MotionHeading()
+        self._waited_since = None      # stamp of the first course the motion did not check
+        self.heading_from = None       # 'course', 'motion' or 'course (unchecked)'
+        self._last_fit = None          # the motion's last HeadingFit
         self.still_time = float(still_time)
         self._detector = StandstillDetector(standstill)
         self.heading_speed = float(heading_speed)
@@ -172,6 +211,8 @@ class AutoInitializer:
             rel = quat_mult(quat_from_rotvec(np.array([g0 * dt, g1 * dt, g2 * dt])),
                             np.array(self._rel))
             self._rel = tuple((rel / np.linalg.norm(rel)).tolist())
+        if self.heading_source != "course" and self._result is None:
+            self._motion.push_imu(t, dcm_from_quat(np.array(self._rel)), (a0, a1, a2))
         self._t = t
         self._omega = (g0, g1, g2)
         w = self._win
@@ -241,6 +282,8 @@ class AutoInitializer:
                 dt = fix.t - base.t
                 vel = earth.llh_delta_to_ned(llh, np.asarray(base.llh, dtype=float)) / dt
                 cov_v = (np.asarray(fix.cov_pos_ned) + np.asarray(base.cov_pos_ned)) / dt ** 2
+        if fix.vel_n is not None and self.heading_source != "course":
+            self._motion.push_velocity(fix.t if fix.vel_t is None else fix.vel_t, fix.vel_n)
         self._fixes.append(fix)
         while fix.t - self._fixes[0].t > 3.0 * POSITION_DIFFERENCE_BASELINE:
             self._fixes.popleft()
@@ -249,7 +292,9 @@ class AutoInitializer:
             # moving: the open still run ends some time before this fix; keep what is
             # older than MOTION_MARGIN before it
             self._close_window(fix.t - MOTION_MARGIN)
-        if vel is not None and self._speed > self.heading_speed:
+        if vel is not None and (self._speed > self.heading_speed
+                                or (self.heading_source == "motion"
+                                    and self._speed >= STILL_SPEED_MAX)):
             self._candidate = (fix, np.asarray(vel, dtype=float), np.asarray(cov_v, dtype=float))
             if self._t is not None and self._t >= fix.t:
                 self._finish(*self._candidate)
@@ -320,9 +365,15 @@ class AutoInitializer:
         # level period only adds to the yaw (right-multiplied rotation about down), so the
         # roll and pitch of that product with yaw_level = 0 are those at t0, whatever it was
         carry = dcm_from_quat(np.array(rel)) @ dcm_from_quat(np.array(rel_end)).T
-        m = carry @ dcm_from_quat(quat_from_euler(np.array([roll0, pitch0, 0.0])))
+        level = dcm_from_quat(quat_from_euler(np.array([roll0, pitch0, 0.0])))
+        m = carry @ level
         e = euler_from_dcm(m)
-        yaw = math.atan2(vel_ant[1], vel_ant[0])
+        heading = self._heading(fix.t, math.atan2(vel_ant[1], vel_ant[0]), e[2],
+                                dcm_from_quat(np.array(rel_end)).T @ level)
+        if heading is None:
+            self._candidate = None         # wait for the next fix
+            return
+        yaw, yaw_std = heading
         euler = np.array([e[0], e[1], yaw])
         quat = quat_from_euler(euler)
         mat_nb = dcm_from_quat(quat).T
@@ -331,13 +382,55 @@ class AutoInitializer:
         vel = vel_ant - mat_nb @ np.cross(np.asarray(omega), la)
         carried = 0.0 if t_level is None else max(fix.t - t_level, 0.0)
         rp_std = math.sqrt(var_rp + self._gyro_bias_var * carried * carried)
-        att_std = np.array([rp_std, rp_std, self.heading_std])
+        att_std = np.array([rp_std, rp_std, yaw_std])
         P0 = initial_covariance(euler, att_std, np.ones(3), np.ones(3), self.imu)
         P0[POS, POS] = _sym(fix.cov_pos_ned)
         P0[VEL, VEL] = _sym(cov_v)
         nav = NavState(quat, llh, vel, np.array(self._bg), np.array(self._ba))
         self.level_assumed = self._level is None
         self._result = (float(fix.t), nav, P0)
+
+    def _heading(self, t, course, yaw_level, c_l_b0):
+        """``(yaw, sigma)`` at ``t`` by ``heading_source``, or None: wait (module docstring).
+
+        ``yaw_level``: the yaw of the level frame's body at ``t`` (the gyros' carry);
+        ``c_l_b0``: C_L^{b0}, the level frame in the first sample's body frame.
+        """
+        if self.heading_source == "motion" and self._level is None:
+            return None                    # the motion's heading needs the level
+        if self.heading_source == "course" or self._level is None:
+            self.heading_from = "course"
+            return course, self.heading_std
+        fit = self._motion.fit(c_l_b0.T)
+        self._last_fit = fit
+        if fit is None or fit.pairs < ALIGN_PAIRS:
+            fit_std = math.inf
+        else:
+            fit_std = fit.std
+        yaw = None if fit is None else _wrap(yaw_level + fit.psi)
+        motion = (yaw, max(ALIGN_STD_FACTOR * fit_std, ALIGN_STD_MIN))
+        if self.heading_source == "motion":
+            if fit_std > ALIGN_STD:
+                return None
+            self.heading_from = "motion"
+            return motion
+        if self._waited_since is None:
+            self._waited_since = t
+        waited = t - self._waited_since >= ALIGN_WAIT
+        if fit_std <= CHECK_STD:
+            apart = abs(_wrap(yaw - course))
+            if apart <= max(3.0 * math.hypot(fit_std, self.heading_std), AGREE_MIN):
+                self.heading_from = "course"
+                return course, self.heading_std
+            if fit_std <= ALIGN_STD or waited:
+                # the IMU does not point along the direction of travel
+                self.heading_from = "motion"
+                return motion
+            return None
+        if not waited:
+            return None
+        self.heading_from = "course (unchecked)"
+        return course, self.heading_std
 
     @property
     def status(self):
@@ -347,7 +440,7 @@ class AutoInitializer:
         """
         if self._result is not None:
             extra = " (level assumed: never still before moving)" if self.level_assumed else ""
-            return "ready" + extra
+            return f"ready (heading from the {self.heading_from})" + extra
         parts = []
         if not self._fixes:
             parts.append("waiting for a fix")
@@ -359,8 +452,20 @@ class AutoInitializer:
                 parts.append(f"levelling: {held:.1f}/{self.still_time:.1f} s still")
         speed = self._speed
         now = "" if speed is None else f" (now {speed:.1f} m/s)"
-        parts.append(f"waiting for speed > {self.heading_speed:g} m/s for heading{now}")
+        if self._waited_since is not None or self.heading_source == "motion":
+            fit = self._last_fit
+            got = ("" if fit is None else
+                   f": sigma {math.degrees(fit.std):.0f} deg over {fit.pairs} GNSS epochs")
+            parts.append(f"waiting for accelerations to align the heading{got} (needs "
+                         f"{math.degrees(ALIGN_STD):.0f} deg; the course is not trusted "
+                         f"alone: the mount's yaw may be another)")
+        else:
+            parts.append(f"waiting for speed > {self.heading_speed:g} m/s for heading{now}")
         return "; ".join(parts)
+
+
+def _wrap(a):
+    return math.atan2(math.sin(a), math.cos(a))
 
 
 def _sym(c):
@@ -376,7 +481,7 @@ def auto_initializer(init: InitConfig, imu: ImuErrorModel, lever_arm_b, keep=2.0
     """
     return AutoInitializer(init.still_time, init.standstill, init.heading_speed,
                            init.heading_std, imu, imu.gyro_bias, imu.accel_bias, lever_arm_b,
-                           keep=keep)
+                           keep=keep, heading_source=init.heading_source)
 
 
 def from_parameters(init: InitConfig, imu: ImuErrorModel):
