@@ -392,8 +392,9 @@ def test_an_incompatible_qos_peer_is_reported(ros):
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         h.tester.create_subscription(Odometry, "odometry/filtered", lambda m: None, latched)
-        keys = ("incompatible qos: imu/data (RELIABILITY)",
-                "incompatible qos: odometry/filtered (DURABILITY)")
+        # named as the graph names them (the namespace and any remap applied)
+        keys = (f"incompatible qos: {h.ns}/imu/data (RELIABILITY)",
+                f"incompatible qos: {h.ns}/odometry/filtered (DURABILITY)")
         assert h.spin_until(lambda: all(h.node.counts.get(k) for k in keys), 10.0), \
             h.node.counts
         st, kv = h.diagnostics()

@@ -269,7 +269,9 @@ def test_frames_and_covariances_consistent_with_the_filter(same_input):
         assert m.header.frame_id == "map" and m.child_frame_id == "base_link"
         assert f.header.frame_id == "base_link"
         assert f.position_covariance_type == NavSatFix.COVARIANCE_TYPE_KNOWN
-        assert f.status.status == NavSatStatus.STATUS_FIX
+        # a fix while GNSS aids the solution, none while dead-reckoning
+        assert f.status.status == (NavSatStatus.STATUS_FIX if sol["gnss_on"][i]
+                                   else NavSatStatus.STATUS_NO_FIX)
         llh = (sol["lat"][i], sol["lon"][i], sol["h"][i])
         o = m.pose.pose.orientation
         quat = frames.quat_from_map_orientation((o.x, o.y, o.z, o.w),
@@ -390,6 +392,29 @@ def test_frd_imu_twist_stamped_and_datum_parameter(ros, short_drive):
 
 
 # ---------------------------------------------------------------------------------- auto-init
+def test_an_input_with_no_publisher_is_named_in_the_diagnostics(ros, monkeypatch):
+    """A velocity topic nobody publishes (a remap to a wrong name): after SILENT_AFTER s the
+    diagnostics WARN with its resolved name, and the TF that cannot be published is said
+    once at start (the pip wheels have no tf2_ros)."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from ins_gnss_fusion.ros import fusion_node
+    monkeypatch.setattr(fusion_node, "SILENT_AFTER", 0.5)
+    h = Harness({})
+    try:
+        h.tester.destroy_publisher(h.pub_vel)
+        vel = h.node._inputs["vel"]
+        assert h.spin_until(lambda: vel.get_publisher_count() == 0, 10.0)
+        h.spin_until(lambda: False, 0.6)
+        st, kv = h.diagnostics()
+        assert kv["inputs without a publisher"] == f"{h.ns}/gnss/vel"
+        assert st.level == DiagnosticStatus.WARN
+        assert st.message.startswith(f"no publisher on {h.ns}/gnss/vel (a remap")
+        # the IMU and the fix have a publisher: waited for, not missing
+        assert "imu/data" not in st.message and "waiting for" in st.message
+    finally:
+        h.close()
+
+
 def test_auto_initialization_through_the_node(ros):
     from diagnostic_msgs.msg import DiagnosticStatus
 
@@ -632,6 +657,11 @@ def test_bad_input_is_refused_or_handled_and_counted(ros, short_drive, case):
             # the last fix is at 2.8 s, the last IMU sample at 6.0 s
             assert st.level == DiagnosticStatus.WARN and "no GNSS update for 3.2 s" in st.message
             assert float(kv["time since last gnss update [s]"]) == pytest.approx(3.2, abs=1e-6)
+            # fix/filtered says it is dead-reckoning: a fix while aided, none after
+            from sensor_msgs.msg import NavSatStatus
+            status = [m.status.status for m in sorted(h.out["fix"], key=_stamp)]
+            assert NavSatStatus.STATUS_FIX in status[:len(status) // 2]
+            assert status[-1] == NavSatStatus.STATUS_NO_FIX
         elif case in ("imu_gap", "fix_jump"):
             # a degraded solution is not OK: the report after the gap or the refusal says so
             assert st.level == DiagnosticStatus.WARN and "degraded" in st.message, st.message
@@ -684,6 +714,35 @@ def test_a_missing_or_malformed_parameters_file_is_one_line(tmp_path, content):
     assert "cannot start" in err[0] and "params file" in err[0] and str(path) in err[0]
 
 
+def test_a_parameters_file_for_another_node_name_is_refused(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text("fusion_node:\n  ros__parameters:\n    output_rate: 20.0\n")
+    r = _run_node("--params-file", str(path))
+    assert r.returncode == 1, (r.returncode, r.stderr)
+    err = [line for line in (r.stderr + r.stdout).splitlines() if "[ins_gnss_fusion]" in line]
+    assert len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "no section for the node 'ins_gnss_fusion'" in err[0] and "fusion_node" in err[0]
+    # keyed by the node's name, a wildcard or with a namespace: taken
+    from ins_gnss_fusion.ros.runner import params_file_problem
+    for key in ("ins_gnss_fusion", "/**", "/robot/ins_gnss_fusion"):
+        path.write_text(f"{key}:\n  ros__parameters:\n    output_rate: 20.0\n")
+        assert params_file_problem(["x", "--ros-args", "--params-file", str(path)],
+                                   "ins_gnss_fusion") == ""
+    # the node renamed: its new name is the one the file must hold
+    path.write_text("fusion_node:\n  ros__parameters:\n    output_rate: 20.0\n")
+    assert params_file_problem(["x", "--ros-args", "-r", "__node:=fusion_node",
+                                "--params-file", str(path)], "ins_gnss_fusion") == ""
+
+
+def test_help_prints_the_usage_and_starts_nothing():
+    env = dict(os.environ)
+    r = subprocess.run([sys.executable, "-m", "ins_gnss_fusion.ros.fusion_node", "--help"],
+                       cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("ins_gnss_fusion: ") and "--params-file" in r.stdout
+    assert "[INFO]" not in r.stdout + r.stderr          # no node came up
+
+
 def test_invalid_parameter_at_run_time_is_refused(ros, drive):
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
@@ -709,6 +768,38 @@ def test_invalid_parameter_at_run_time_is_refused(ros, drive):
         r = set_("output_rate", 10)                  # an integer is a valid rate
         assert r.successful
         assert h.node.params["output_rate"] == 10.0 and h.node.engine._output_rate == 10.0
+        # ... and the parameter stays a double (its kind is kept)
+        assert h.node.get_parameter("output_rate").type_ == Parameter.Type.DOUBLE
+        # a parameter used only at start-up cannot be changed: said, not pretended
+        r = set_("queue_time", 2.0)
+        assert not r.successful and "queue_time" in r.reason and "start-up" in r.reason
+        assert h.node.get_parameter("queue_time").value != 2.0
+    finally:
+        h.close()
+
+
+def test_a_parameter_of_the_next_initialization_says_so_when_set(ros, short_drive):
+    """imu.* set while the filter runs: accepted (it will hold at the next initialization)
+    and said in the log, naming it."""
+    from rclpy.parameter import Parameter
+    from ins_gnss_fusion.ros import params as rosparams
+    assert rosparams.at_reinitialization(["imu.gyro_arw", "output_rate", "imu.time_offset",
+                                          "filter.gate_probability"]) == \
+        ["filter.gate_probability", "imu.gyro_arw"]
+    d, imu, gnss = short_drive
+    h = Harness(dict(_param_init(d), output_rate=20.0))
+    try:
+        h.feed(imu[:200], [g for g in gnss if g[0] < 200])
+        h.settle()
+        assert h.node.engine.filter is not None          # started from the parameters
+        said = []
+        logger = h.node.get_logger()
+        real = logger.warning
+        logger.warning = lambda msg, **kw: said.append(msg) or real(msg, **kw)
+        res = h.node.set_parameters([Parameter("imu.gyro_arw", value=[1e-4, 1e-4, 1e-4])])
+        assert res[0].successful
+        assert any(m.startswith("imu.gyro_arw: applied at the next (re-)initialization")
+                   for m in said), said
     finally:
         h.close()
 

@@ -151,6 +151,10 @@ def level_and_message(kv, new_malformed, previous=None, health=(health_levels.OK
     if judged == health_levels.ERROR:
         return DiagnosticStatus.ERROR, f"inconsistent: {why}"
     grew = degraded(kv, previous or {})
+    silent = values.get("inputs without a publisher")
+    if silent:
+        return DiagnosticStatus.WARN, (f"no publisher on {silent} (a remap to the wrong "
+                                       f"name? a driver not started?); {values['state']}")
     if values["state"] != "running":
         return DiagnosticStatus.WARN, values["state"] + (f"; {grew}" if grew else "")
     if not since <= GNSS_STALE:

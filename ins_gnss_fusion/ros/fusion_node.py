@@ -58,6 +58,8 @@ NODE_NAME = "ins_gnss_fusion"
 IDLE_FLUSH = 0.5
 #: Messages a subscription callback takes from its own queue after the one it was given.
 DRAIN_BATCH = 10
+#: s after start-up after which an input with no message and no publisher is a WARN
+SILENT_AFTER = 10.0
 
 
 class _OutputConfig(NamedTuple):
@@ -102,6 +104,8 @@ class FusionNode(Node):
         self._imu_frame_in = ""         # the frame_id of the first IMU message
         self._datum = None
         self.latency_log = None        # a list to append per-IMU callback times to (bench)
+        self._started = time.monotonic()
+        self._said_silent = set()
         self.engine = FusionEngine(
             self.params, on_output=self._publish, on_restart=self._on_restart,
             on_initialized=lambda t0, status: self.get_logger().info(
@@ -125,7 +129,8 @@ class FusionNode(Node):
                                              clock=self._steady)
         self._diag_timer = None
         self._make_diag_timer()
-        rosparams.install_validation(self, on_change=self._on_params)
+        rosparams.install_validation(self, on_change=self._on_params,
+                                     startup_only=rosparams.STARTUP_ONLY)
 
     def _subscribe(self):
         p = self.params.node
@@ -140,13 +145,35 @@ class FusionNode(Node):
         if self.params.gnss.use_velocity:
             inputs.append((TwistWithCovarianceStamped if self._vel_cov else TwistStamped,
                            "gnss/vel", self._on_vel, False))
+        self._inputs = {}
         for msg_type, topic, handler, batched in inputs:
             callback = self._guarded(handler)
             sub = self.create_subscription(
                 msg_type, topic, callback, in_qos, event_callbacks=SubscriptionEventCallbacks(
                     incompatible_qos=self._qos_reporter(topic, "publisher")))
+            self._inputs[{"imu/data": "imu", "gnss/fix": "fix", "gnss/vel": "vel"}[topic]] = sub
             if batched:
                 callback.subscription = sub
+
+    def silent_inputs(self):
+        """The inputs (resolved topic names) with no message and no publisher yet.
+
+        Only once the node has run SILENT_AFTER s: a remap to a wrong name, or a driver that
+        never started. Each is logged once.
+        """
+        if time.monotonic() - self._started < SILENT_AFTER:
+            return []
+        silent = []
+        for key, sub in self._inputs.items():
+            if self.received[key] == 0 and sub.get_publisher_count() == 0:
+                silent.append(sub.topic_name)
+                if sub.topic_name not in self._said_silent:
+                    self._said_silent.add(sub.topic_name)
+                    self.get_logger().warning(
+                        f"{sub.topic_name}: no publisher and no message after "
+                        f"{SILENT_AFTER:.0f} s (a remap to the wrong name? a driver not "
+                        f"started?)")
+        return silent
 
     def _qos_reporter(self, topic, peer):
         """The incompatible-QoS event handler of ``topic``.
@@ -156,6 +183,8 @@ class FusionNode(Node):
         'incompatible qos: <topic> (<policy>)' (the diagnostics WARN when it grows) and
         logged.
         """
+        topic = self._resolved(topic)
+
         def report(info):
             try:
                 policy = QoSPolicyKind(info.last_policy_kind).name
@@ -168,8 +197,15 @@ class FusionNode(Node):
                 f"this node offers or requests {self._qos_text(topic)}")
         return report
 
+    def _resolved(self, topic):
+        """``topic`` as the graph names it (namespace and remaps applied)."""
+        try:
+            return self.resolve_topic_name(topic)
+        except Exception:   # noqa: BLE001 - an rclpy without it: the name as written
+            return topic
+
     def _qos_text(self, topic):
-        if topic in ("imu/data", "gnss/fix", "gnss/vel"):
+        if topic in [self._resolved(t) for t in ("imu/data", "gnss/fix", "gnss/vel")]:
             rel = "RELIABLE" if self.params.node.reliable_inputs else "BEST_EFFORT"
             return f"{rel}, VOLATILE (reliable_inputs: {self.params.node.reliable_inputs})"
         return "RELIABLE, VOLATILE"
@@ -239,6 +275,12 @@ class FusionNode(Node):
 
     def _on_params(self, p):
         old = self.params
+        later = rosparams.at_reinitialization(
+            n for n in p.values if p.values[n] != old.values.get(n))
+        if later and self.engine.filter is not None:
+            self.get_logger().warning(
+                f"{', '.join(later)}: applied at the next (re-)initialization; the running "
+                f"filter keeps the value it started with")
         self._apply_live(p)
         self._guarded_call(lambda: self.engine.configure(p))
         if p.node.diagnostics_rate != old.node.diagnostics_rate:
@@ -393,7 +435,7 @@ class FusionNode(Node):
             self._datum = np.array(nav.llh, dtype=float)
         stamp = stamp if stamp is not None else sec_to_sec_nsec(t)
         if self._solution.publish(stamp, nav, P, engine.mean_rate(), self._datum,
-                                  self._out_cfg):
+                                  self._out_cfg, engine.gnss_on(t)):
             self._count("outputs published")
         else:
             self._count("non-finite outputs suppressed")
@@ -412,6 +454,7 @@ class FusionNode(Node):
                  "gnss": self._rate("gnss", self.received["fix"])}
         kv, malformed = diag.diagnostics_values(self.engine, self.received, rates,
                                                 self.counts, self.engine.held)
+        kv.append(("inputs without a publisher", ", ".join(self.silent_inputs())))
         new = malformed - self._malformed_at_report
         self._malformed_at_report = malformed
         level, message = diag.level_and_message(kv, new, self._kv_at_report,

@@ -43,7 +43,10 @@ class SolutionPublisher:
             from tf2_ros import TransformBroadcaster   # on a ROS install, not in the wheels
             self._tf = TransformBroadcaster(node)
         except ImportError:
-            pass
+            # said once at start: a TF that silently never comes is a day lost
+            node.get_logger().warning(
+                "tf2_ros does not import (the pip wheels have no tf2_ros): no TF map -> "
+                "base_link is published; odometry/filtered carries the same pose")
         self._odom = Odometry()
         self._navsat = NavSatFix()
         self._navsat.status.status = NavSatStatus.STATUS_FIX
@@ -52,13 +55,14 @@ class SolutionPublisher:
         self._vg = Vector3Stamped()
         self._va = Vector3Stamped()
 
-    def publish(self, stamp, nav, P, rate, datum, frames_cfg):
+    def publish(self, stamp, nav, P, rate, datum, frames_cfg, gnss_on=True):
         """Publish one epoch.
 
         ``stamp`` (sec, nanosec); ``nav`` NavState; ``P`` 21 x 21; ``rate`` (w_ib_b FRD
         rad/s, averaging period s); ``datum`` llh of map; ``frames_cfg`` the node section
-        (frames, convention, tf). Returns False (nothing published) when an output is not
-        finite.
+        (frames, convention, tf); ``gnss_on`` False while dead-reckoning: the NavSatFix's
+        status is then STATUS_NO_FIX (no GNSS fix aids it; its covariance says how far it
+        may be off). Returns False (nothing published) when an output is not finite.
         """
         odom = self._odometry(nav, P, rate, datum, frames_cfg)
         if odom is None:
@@ -70,6 +74,8 @@ class SolutionPublisher:
         self._odom.header.frame_id = frames_cfg.map_frame
         self._pub_odom.publish(self._odom)
         self._fill_fix(nav, P, frames_cfg.base_frame)
+        self._navsat.status.status = (NavSatStatus.STATUS_FIX if gnss_on
+                                      else NavSatStatus.STATUS_NO_FIX)
         self._pub_fix.publish(self._navsat)
         self._publish_biases(nav, frames_cfg)
         if self._tf is not None and frames_cfg.publish_tf:

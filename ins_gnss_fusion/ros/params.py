@@ -14,7 +14,11 @@ The table is :data:`ins_gnss_fusion.config.PARAMETERS`.
   :class:`ParameterError` with that message. The nodes log it as one error line and exit
   with status 1.
 * :func:`install_validation` refuses invalid changes at run time: ``set_parameters`` gets
-  ``SetParametersResult(successful=False, reason=<the validator's message>)``.
+  ``SetParametersResult(successful=False, reason=<the validator's message>)``. It refuses a
+  change of a parameter that only takes effect at start-up (:data:`STARTUP_ONLY`: the
+  subscriptions are made then), keeps each parameter's kind (an integer ``25`` given to a
+  float parameter is set as ``25.0``), and names the changes that take effect only at the
+  next (re-)initialization (:func:`at_reinitialization`) for the node to say so.
 
 The documented parameters files (``config/fusion.yaml`` and the others) are written by
 :mod:`ins_gnss_fusion.app.param_files` with :func:`ins_gnss_fusion.config.params_yaml`.
@@ -96,17 +100,54 @@ def read(node, table=config.PARAMETERS, validator=config.validate):
         raise ParameterError(str(exc)) from None
 
 
+#: the fusion node's parameters that take effect only at start-up: refused at run time
+STARTUP_ONLY = ("queue_time", "reliable_inputs", "gnss_vel_type", "gnss.use_velocity")
+#: prefixes of the parameters the running filter keeps until the next (re-)initialization
+_REINIT_PREFIXES = ("imu.", "filter.", "init.", "initial_state.", "aids.", "standstill.")
+#: ... except these, which the engine applies at once
+_LIVE = ("imu.time_offset", "imu.time_drift", "imu.time_epoch", "imu.gyro_range",
+         "imu.accel_range", "imu.mount_rpy", "filter.reinit_gap")
+
+
+def at_reinitialization(names):
+    """Of the parameter ``names`` changed, those the running filter keeps until the next
+    (re-)initialization, sorted."""
+    return sorted(n for n in names if n.startswith(_REINIT_PREFIXES) and n not in _LIVE)
+
+
+def _kept_kind(p, prm):
+    """``prm`` (an rclpy Parameter) with the table's kind: integers of a float, vec3,
+    vec9 or floats parameter as floats; anything else as given."""
+    from rclpy.parameter import Parameter
+    v = prm.value
+    if p.kind == "float" and isinstance(v, int) and not isinstance(v, bool):
+        return Parameter(prm.name, Parameter.Type.DOUBLE, float(v))
+    if p.kind in ("vec3", "vec9", "floats") and prm.type_ == Parameter.Type.INTEGER_ARRAY:
+        return Parameter(prm.name, Parameter.Type.DOUBLE_ARRAY, [float(x) for x in v])
+    return prm
+
+
 def install_validation(node, table=config.PARAMETERS, validator=config.validate,
-                       on_change=None):
+                       on_change=None, startup_only=()):
     """Refuse invalid parameter changes; call ``on_change`` after a valid one.
 
-    ``on_change(validated)`` gets the validated parameters.
+    ``on_change(validated)`` gets the validated parameters; ``startup_only``: names whose
+    change is refused (they take effect only at start-up).
     """
     from rcl_interfaces.msg import SetParametersResult
 
     by_name = {p.name: p for p in table}
+    node.add_pre_set_parameters_callback(
+        lambda prms: [_kept_kind(by_name[q.name], q) if q.name in by_name else q
+                      for q in prms])
 
     def check(changes):
+        fixed = [prm.name for prm in changes if prm.name in startup_only
+                 and _as_python(by_name[prm.name], prm.value) != values(node, table)[prm.name]]
+        if fixed:
+            return SetParametersResult(successful=False, reason=(
+                f"{', '.join(fixed)}: takes effect only at start-up (the subscriptions are "
+                f"made then): restart the node with it"))
         merged = values(node, table)
         for prm in changes:
             if prm.name in by_name:

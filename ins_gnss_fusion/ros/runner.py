@@ -1,4 +1,11 @@
-"""How the package's nodes run: one executor, the Jazzy shutdown form, exit codes."""
+"""How the package's nodes run: one executor, the Jazzy shutdown form, exit codes.
+
+Before ROS starts, :func:`run_node` answers ``--help`` (the node's usage, nothing started)
+and refuses a ``--params-file`` with no section for the node (a file keyed ``fusion_node:``
+for the node ``ins_gnss_fusion`` would otherwise be ignored without a word).
+"""
+import sys
+
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
@@ -23,13 +30,68 @@ def make_executor(context=None, events=True):
         return SingleThreadedExecutor(context=context)
 
 
+def _ros_args(argv):
+    """``(before, ros)``: the arguments before ``--ros-args`` and those after it."""
+    argv = list(argv)
+    if "--ros-args" not in argv:
+        return argv, []
+    i = argv.index("--ros-args")
+    return argv[:i], argv[i + 1:]
+
+
+def params_file_problem(argv, name):
+    """Why a ``--params-file`` of ``argv`` applies nothing to the node ``name``, or ''.
+
+    The node's name is ``name`` unless remapped (``-r __node:=N``); a file section applies
+    when keyed by that name (with or without a namespace) or by a wildcard (``/**``).
+    """
+    import yaml
+    _, ros = _ros_args(argv)
+    files = [ros[i + 1] for i, a in enumerate(ros[:-1]) if a == "--params-file"]
+    for i, a in enumerate(ros[:-1]):
+        if a in ("-r", "--remap") and ros[i + 1].startswith(("__node:=", "__name:=")):
+            name = ros[i + 1].split(":=", 1)[1]
+    for path in files:
+        try:
+            with open(path, encoding="utf-8") as f:
+                doc = yaml.safe_load(f)
+        except (OSError, yaml.YAMLError):
+            continue                    # rcl says what is wrong with it
+        if not isinstance(doc, dict):
+            continue
+        keys = [str(k) for k in doc]
+        if not any(k.strip("/").split("/")[-1] in (name, "*", "**") for k in keys):
+            return (f"params file {path} has no section for the node '{name}' (its "
+                    f"sections: {', '.join(keys)}): none of it would be applied; key it "
+                    f"'{name}:' or '/**:'")
+    return ""
+
+
+def usage(name, doc):
+    """The ``--help`` text of a node: its docstring's summary and how to give parameters."""
+    summary = (doc or "").strip().split("\n\n")[0]
+    return (f"{name}: {summary}\n\nusage: <executable> --ros-args [--params-file FILE] "
+            f"[-p NAME:=VALUE] [-r FROM:=TO]\nparameters: `ros2 param describe {name} <name>`"
+            f" on a running node, or the generated config/*.yaml files of the package")
+
+
 def run_node(factory, name, args=None):
     """Create the node with ``factory()``, spin it until shutdown, clean up.
 
-    Returns the exit status: 0, or 1 when the node refused its parameters or rcl its
-    arguments (a parameters file missing or malformed): one error line, no traceback.
+    Returns the exit status: 0 (also after ``--help``), or 1 when the node refused its
+    parameters or rcl its arguments (a parameters file missing, malformed or with no
+    section for the node): one error line, no traceback.
     """
     from rclpy._rclpy_pybind11 import RCLError
+    argv = sys.argv if args is None else list(args)
+    before, _ = _ros_args(argv[1:] if args is None else argv)
+    if "-h" in before or "--help" in before:
+        print(usage(name, sys.modules[factory.__module__].__doc__))
+        return 0
+    problem = params_file_problem(argv, name)
+    if problem:
+        rclpy.logging.get_logger(name).error(f"cannot start: {problem}")
+        return 1
     try:
         rclpy.init(args=args)
     except RCLError as exc:
