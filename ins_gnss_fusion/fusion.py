@@ -138,6 +138,7 @@ class FusionEngine:
             self._folded = self._folded.merged(self.filter.stats)
         self.filter = None
         self.health = Consistency()
+        self._ahead = (0, 0.0)         # GNSS refused in a row as ahead of the IMU, and by
         self._output_clock = None
         self.aids = None
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
@@ -275,7 +276,9 @@ class FusionEngine:
         newest = restarts.newest
         if newest is not None and m.t > newest + self._history:
             self._count(f"{m.kind} rejected: ahead of the IMU by more than the history")
+            self._ahead = (self._ahead[0] + 1, m.t - newest)
             return
+        self._ahead = (0, 0.0)
         if restarts.behind(m.t):
             # of a new timeline (the source restarting, its first fix before its IMU), or
             # simply too old: decided with the IMU samples that follow
@@ -486,8 +489,12 @@ class FusionEngine:
         """'running', or 'initializing: <what the initializer waits for>'."""
         if self.filter is not None:
             return "running"
+        n, lead = self._ahead
+        ahead = ("" if n == 0 else f"; refusing the GNSS: {n} measurements in a row stamped "
+                 f"{lead:.1f} s ahead of the IMU (not on one clock: a driver restarted on "
+                 f"another? imu.time_offset)")
         if self.initializer is not None:
-            return "initializing: " + self.initializer.status
+            return "initializing: " + self.initializer.status + ahead
         return "initializing: waiting for the first IMU sample"
 
     def _count(self, key, n=1):

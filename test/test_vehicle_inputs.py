@@ -537,3 +537,30 @@ def test_missing_samples_are_counted_from_the_stamp_gaps(drive):
     t, g, a = _resampled(d, 0.5)              # 100 Hz: the interval is measured, not assumed
     _, eng = _run(d, {}, t=t, gyro=g, accel=a)
     assert "imu missing samples (stamp gaps)" not in eng.counts
+
+
+def test_gnss_on_another_clock_than_the_imu_is_named_while_waiting(drive):
+    """The IMU's stamps 2.6 s behind the GNSS (its driver restarted on another clock): every
+    fix is refused as ahead of the IMU, and the state says so instead of 'waiting for a
+    fix' alone; a fix on the IMU's clock clears it."""
+    d = drive
+    eng = FusionEngine(config.validate({**BASE, "initial_state.mode": "auto"}), output_rate=10.0)
+    gnss = {int(k): j for j, k in enumerate(d.gnss_idx)}
+    cov_p, cov_v = np.diag(np.square(POS_STD)), np.diag(np.square(VEL_STD))
+    for k in range(2000):
+        t = float(d.t[k])
+        if k in gnss:
+            eng.push(eng.gnss_position(t, d.gnss_llh[gnss[k]], cov_p))
+            eng.push(eng.gnss_velocity(t, d.gnss_vel[gnss[k]], cov_v))
+        eng.push_imu(t - 2.6, tuple(d.gyro[k]), tuple(d.accel[k]))
+    eng.flush()
+    assert eng.filter is None
+    state = eng.state
+    assert "waiting for a fix" in state
+    assert "refusing the GNSS: " in state and "stamped 2.6 s ahead of the IMU" in state
+    n = int(state.split("refusing the GNSS: ")[1].split()[0])
+    assert n == eng.counts["gnss_pos rejected: ahead of the IMU by more than the history"] + \
+        eng.counts["gnss_vel rejected: ahead of the IMU by more than the history"]
+    j = gnss[int(d.gnss_idx[5])]
+    eng.push(eng.gnss_position(float(d.t[1990]) - 2.6, d.gnss_llh[j], cov_p))
+    assert "refusing the GNSS" not in eng.state
