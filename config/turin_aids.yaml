@@ -226,6 +226,11 @@ ins_gnss_fusion:
       #   (auto-initialization, whatever initial_state.mode says: the stated state was the start's)
       #   [s]; default 5.0
       reinit_gap: 5.0
+      # a solution the consistency monitor (ins_gnss_fusion.health) judges an ERROR for this long
+      #   is ended and the filter re-initialized from the GNSS (auto-initialization; at most once a
+      #   minute); 0 (the default, until it is tried on more drives): never, the diagnostics say so
+      #   [s]; default 0.0
+      reinit_inconsistent: 0.0
       # chi-square gate of each 3-dof innovation; 0 disables the gate; default 0.9999
       gate_probability: 0.9999
       # after this long of consecutive gate rejections of one kind (GNSS position or velocity, or

@@ -240,6 +240,11 @@ PARAMETERS = (
     Param("filter.reinit_gap", 5.0, "s", "an IMU gap longer than this ends the solution: "
           "the filter is re-initialized from the GNSS (auto-initialization, whatever "
           "initial_state.mode says: the stated state was the start's)", "float", "pos"),
+    Param("filter.reinit_inconsistent", 0.0, "s", "a solution the consistency monitor "
+          "(ins_gnss_fusion.health) judges an ERROR for this long is ended and the filter "
+          "re-initialized from the GNSS (auto-initialization; at most once a minute); 0 "
+          "(the default, until it is tried on more drives): never, the diagnostics say so",
+          "float", "nonneg"),
     Param("filter.gate_probability", 0.9999, "-", "chi-square gate of each 3-dof innovation; "
           "0 disables the gate", "float", "prob0"),
     Param("filter.gate_reset_time", 5.0, "s", "after this long of consecutive gate rejections "

@@ -53,7 +53,7 @@ from .core.sequencer import (IMU, MEASUREMENT, FilterStats, RestartDetector, Sor
                              TimeOrderedFilter)
 from .core.state import POS, VEL
 from .core.ukf import ErrorStateUkf
-from .health import Consistency
+from .health import ERROR, Consistency
 from .solution import GNSS_ON_WINDOW, OutputClock
 
 #: An IMU interval above MISSING_FACTOR measured intervals has samples missing (dropped by
@@ -63,6 +63,8 @@ from .solution import GNSS_ON_WINDOW, OutputClock
 MISSING_FACTOR = 1.5
 MISSING_EWMA = 0.01
 RATE_CHANGE_RUN = 20
+#: s of stamps between two re-initializations for an inconsistent solution, at least
+INCONSISTENT_REINIT_EVERY = 60.0
 #: the count of :class:`MissingSamples` in :attr:`FusionEngine.counts`
 MISSING_KEY = "imu missing samples (stamp gaps)"
 
@@ -97,6 +99,7 @@ class FusionEngine:
         self.record = record
         self.counts = {}
         self._folded = FilterStats()
+        self._inconsistent_reinit_t = -math.inf
         self._window = SortWindow(params.node.sort_window, self._release)
         self.configure(params, output_rate)
         self._forget_inputs()
@@ -114,6 +117,7 @@ class FusionEngine:
         self._imu_drift = float(params["imu.time_drift"])
         self._imu_epoch = float(params["imu.time_epoch"]) or None
         self._reinit_gap = float(params["filter.reinit_gap"])
+        self._reinit_inconsistent = float(params["filter.reinit_inconsistent"])
         w_max, f_max = float(params["imu.gyro_range"]), float(params["imu.accel_range"])
         self._ranges = None if not (w_max or f_max) else (w_max or math.inf, f_max or math.inf)
         self._history = params.filter.ordering.history
@@ -138,6 +142,7 @@ class FusionEngine:
             self._folded = self._folded.merged(self.filter.stats)
         self.filter = None
         self.health = Consistency()
+        self._error_since = None       # stamp since which the health says ERROR
         self._ahead = (0, 0.0)         # GNSS refused in a row as ahead of the IMU, and by
         self._output_clock = None
         self.aids = None
@@ -155,6 +160,7 @@ class FusionEngine:
     def start(self, t0, nav, P0):
         """Start the filter at ``t0`` from ``nav`` (NavState) and ``P0`` (21 x 21)."""
         self.health = Consistency()
+        self._error_since = None
         self.filter = new_filter(self.params, t0, nav, P0, self.record, self._on_step,
                                  self._on_update, self.estimator)
         aids = self.params.aids
@@ -165,6 +171,11 @@ class FusionEngine:
 
     def _on_update(self, t, measurements, outcomes):
         self.health(t, measurements, outcomes)
+        if self._reinit_inconsistent:
+            if self.health.verdict()[0] != ERROR:
+                self._error_since = None
+            elif self._error_since is None:
+                self._error_since = t
         if self.on_update is not None:
             self.on_update(t, measurements, outcomes)
 
@@ -368,11 +379,20 @@ class FusionEngine:
             # the sample at the initial state's own stamp only fixes the time
             self._output_if_due(t)
             return
+        since = self._error_since
+        if (since is not None and t - since >= self._reinit_inconsistent
+                and t - self._inconsistent_reinit_t >= INCONSISTENT_REINIT_EVERY):
+            self._inconsistent_reinit_t = t
+            self._reinitialize(t, "inconsistent: " + self.health.verdict()[1],
+                               "re-initialized: inconsistent")
+            self._process_imu(t, gyro, accel, stamp)
+            return
         self._sample = (gyro, accel)
         filt.push_imu(t, gyro, accel)
 
-    def _reinitialize(self, t, why):
-        """A new filter after an IMU gap too long for the INS to bridge.
+    def _reinitialize(self, t, why, count="re-initialized after an IMU gap"):
+        """A new filter after an IMU gap too long for the INS to bridge (or a solution
+        inconsistent for ``filter.reinit_inconsistent`` s: ``count`` says which).
 
         The gap runs up to the sample at ``t``; the new filter is auto-initialized from the
         GNSS that follows. The measurements the old one held for the IMU, stamped inside the
@@ -380,7 +400,7 @@ class FusionEngine:
         initializer.
         """
         pending = self.filter.take_pending()
-        self._count("re-initialized after an IMU gap")
+        self._count(count)
         if self.on_restart is not None:
             self.on_restart(why)
         self.reset(auto=True)

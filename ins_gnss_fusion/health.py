@@ -26,6 +26,7 @@ measurement a rewind applies again keeps its last outcome (one per kind and stam
 ROS: the node's diagnostics and an offline run use the same monitor.
 """
 import math
+from collections import deque
 
 #: s of stamps each rate is taken over
 WINDOW = 20.0
@@ -57,6 +58,7 @@ class Consistency:
     def __init__(self, window=WINDOW):
         self.window = float(window)
         self._seen = {}          # (kind, t) -> (nis / dof or nan, status)
+        self._order = deque()    # the keys of _seen in arrival order
         self._forced = {}        # (kind, t) of the recoveries that were divergences
         self._last_forced = {}   # kind -> stamp of its last forced update
         self.t = -math.inf
@@ -69,7 +71,10 @@ class Consistency:
             nis = o.nis / dof[o.kind] if math.isfinite(o.nis) else math.nan
             if o.status == "forced":
                 self._forced_at(o.kind, t)
-            self._seen[(o.kind, t)] = (nis, o.status)
+            key = (o.kind, t)
+            if key not in self._seen:
+                self._order.append(key)
+            self._seen[key] = (nis, o.status)
         self.t = max(self.t, t)
         self._prune()
 
@@ -85,11 +90,13 @@ class Consistency:
 
     def _prune(self):
         old = self.t - self.window
-        for key in [k for k in self._seen if k[1] < old]:
-            del self._seen[key]
-        old = self.t - FORCED_WINDOW
-        for key in [k for k in self._forced if k[1] < old]:
-            del self._forced[key]
+        order = self._order
+        while order and order[0][1] < old:     # (arrival order is about stamp order)
+            self._seen.pop(order.popleft(), None)
+        if self._forced:
+            old = self.t - FORCED_WINDOW
+            for key in [k for k in self._forced if k[1] < old]:
+                del self._forced[key]
 
     def summary(self):
         """kind -> {'updates', 'ratio', 'refused_share', 'recoveries', 'last_recovery'}."""

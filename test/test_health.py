@@ -171,3 +171,44 @@ def test_a_confident_wrong_heading_is_an_error_within_10_s_of_moving(drive):
     assert errors, verdicts[-5:]
     assert errors[0][0] - d.move_t < 10.0, errors[0]
     assert "innovations" in errors[0][1] or "refused by the gate" in errors[0][1]
+
+
+def test_an_inconsistent_solution_is_ended_and_started_again_from_the_gnss(drive):
+    """The same confident wrong heading: after filter.reinit_inconsistent s of ERROR the
+    engine re-initializes from the GNSS (once), and the solution is consistent again."""
+    d = drive
+    k0 = int(np.searchsorted(d.t, d.move_t - 2.0))
+    euler = d.truth.euler[k0] + np.array([0.0, 0.0, math.radians(90.0)])
+    nav = NavState(quat_from_euler(euler), d.truth.llh[k0].copy(), d.truth.vel_n[k0].copy(),
+                   np.zeros(3), np.zeros(3))
+    P0 = initial_covariance(euler, np.radians([0.1, 0.1, 0.5]), POS_STD, VEL_STD,
+                            PARAMS.imu)
+    verdicts = []
+    params = config.validate({**PARAMS.values, "filter.reinit_inconsistent": 10.0})
+    engine = FusionEngine(params, output_rate=2.0,
+                          on_output=lambda t, _: verdicts.append((t, *engine.health.verdict())))
+    engine.start(float(d.t[k0]), nav, P0)
+    gnss = {int(k): j for j, k in enumerate(d.gnss_idx)}
+    cp, cv = np.diag(np.square(POS_STD)), np.diag(np.square(VEL_STD))
+    for k in range(k0 + 1, d.t.size):
+        t = float(d.t[k])
+        if k in gnss:
+            engine.push(engine.gnss_position(t, d.gnss_llh[gnss[k]], cp))
+            engine.push(engine.gnss_velocity(t, d.gnss_vel[gnss[k]], cv))
+        engine.push_imu(t, tuple(d.gyro[k]), tuple(d.accel[k]))
+    engine.flush()
+    assert engine.counts.get("re-initialized: inconsistent") == 1, engine.counts
+    first_error = next(t for t, level, _ in verdicts if level == health.ERROR)
+    assert verdicts[-1][1] == health.OK
+    # ERROR for 10 s, then a new start: the last 20 s are OK and follow the truth
+    assert all(level == health.OK for t, level, _ in verdicts if t > first_error + 35.0)
+    yaw = engine.filter.nav.euler[2]
+    truth = d.truth.euler[np.searchsorted(d.t, engine.filter.t), 2]
+    assert abs(math.degrees(math.remainder(yaw - truth, 2 * math.pi))) < 2.0
+    # off (the default): the wrong state lives on, ERROR nearly to the end (59 s after
+    # moving, against 30 s re-initialized)
+    assert not FusionEngine(PARAMS)._reinit_inconsistent
+    last_on = max(t for t, level, _ in verdicts if level == health.ERROR)
+    last_off = max(t for t, level, _ in _run(d, (float(d.t[k0]), nav, P0))
+                   if level == health.ERROR)
+    assert last_off > last_on + 20.0
