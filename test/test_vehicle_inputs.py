@@ -564,3 +564,27 @@ def test_gnss_on_another_clock_than_the_imu_is_named_while_waiting(drive):
     j = gnss[int(d.gnss_idx[5])]
     eng.push(eng.gnss_position(float(d.t[1990]) - 2.6, d.gnss_llh[j], cov_p))
     assert "refusing the GNSS" not in eng.state
+
+
+def test_stamps_taken_on_publish_jitter_without_a_sample_counted_missing():
+    """A 100 Hz driver that stamps on publish: each stamp 0-4 ms late (scheduling). A late
+    sample's step exceeds 1.5 intervals now and then, the next one is short: no loss. Ten
+    real single losses in the same jitter are ten."""
+    from ins_gnss_fusion.fusion import MissingSamples
+    rng = np.random.default_rng(5)
+    late = rng.uniform(0.0, 0.004, 20000) ** 3 / 0.004 ** 2    # mostly on time, a few late
+
+    def count(keep):
+        t = (np.arange(20000) * 0.01 + late)[keep]
+        found = []
+        ms = MissingSamples(found.append)
+        for dt in np.diff(t):
+            ms.push(float(dt))
+        ms.settle()
+        return sum(found)
+
+    keep = np.ones(20000, dtype=bool)
+    late[np.arange(100, 20000, 97)] = 0.0065          # a sample 6.5 ms late every ~1 s
+    assert count(keep) == 0
+    keep[np.arange(1000, 11000, 1000) + 50] = False
+    assert count(keep) == 10
