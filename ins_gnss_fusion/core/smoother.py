@@ -28,7 +28,7 @@ step.
 
 A gate recovery
 ---------------
-A measurement the gate forces in after a time without one (:mod:`.error_state_ekf`) was
+A measurement the gate forces in after a time without one (:mod:`.gate`) was
 computed with the prior inflated by ``e`` (the innovation squared, on the kind's states and
 their rates): the record keeps it as process noise of the step that ends at the update, so
 the fixes after an outage would not reach back into it. :func:`spread_recoveries` (called by
