@@ -16,7 +16,6 @@ messages of that phase. The two figures come from the same run on the same machi
 ratio is what to compare across machines (they differ by up to 4x). Not part of the tests.
 """
 import argparse
-import math
 import os
 import subprocess
 import sys
@@ -30,8 +29,9 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "test"))
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))                     # node_latency's parameters
 
-from synthetic_drive import LEVER_ARM, make_drive, messages  # noqa: E402
+from synthetic_drive import make_drive, messages  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -43,16 +43,10 @@ def _cpu(pid):
 
 
 def _params(drive, output_rate, path):
+    """node_latency.py's parameters (the drive's initial state), reliable inputs."""
     from ins_gnss_fusion import config
-    tr = drive.truth
-    values = {"initial_state.mode": "parameters",
-              "initial_state.lat": math.degrees(tr.llh[0, 0]),
-              "initial_state.lon": math.degrees(tr.llh[0, 1]),
-              "initial_state.h": float(tr.llh[0, 2]),
-              "initial_state.rpy": [float(v) for v in tr.euler[0]],
-              "initial_state.vel_ned": [float(v) for v in tr.vel_n[0]],
-              "gnss.lever_arm": LEVER_ARM.tolist(), "output_rate": output_rate,
-              "reliable_inputs": True}
+    from node_latency import _overrides
+    values = {**_overrides(drive, 0.0, output_rate), "reliable_inputs": True}
     return config.write_params_file(path, values)
 
 

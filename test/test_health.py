@@ -130,16 +130,19 @@ def drive():
     return make_drive(duration=70.0, rest=10.0, seed=3)
 
 
-def _run(d, start=None):
-    """Verdicts each 0.5 s of stamps: [(t, level, message)]."""
+def _run(d, start=None, params=PARAMS):
+    """``(verdicts, engine)``: the verdict each 0.5 s of stamps, [(t, level, message)], of
+    the drive fed from the first sample after ``start`` (``(t0, nav, P0)``; None: auto)."""
     verdicts = []
-    engine = FusionEngine(PARAMS, output_rate=2.0,
+    engine = FusionEngine(params, output_rate=2.0,
                           on_output=lambda t, _: verdicts.append((t, *engine.health.verdict())))
+    first = 0
     if start is not None:
         engine.start(*start)
+        first = int(np.searchsorted(d.t, start[0], side="right"))
     gnss = {int(k): j for j, k in enumerate(d.gnss_idx)}
     cp, cv = np.diag(np.square(POS_STD)), np.diag(np.square(VEL_STD))
-    for k in range(d.t.size):
+    for k in range(first, d.t.size):
         t = float(d.t[k])
         if k in gnss:
             j = gnss[k]
@@ -147,11 +150,22 @@ def _run(d, start=None):
             engine.push(engine.gnss_velocity(t, d.gnss_vel[j], cv))
         engine.push_imu(t, tuple(d.gyro[k]), tuple(d.accel[k]))
     engine.flush()
-    return verdicts
+    return verdicts, engine
+
+
+def _wrong_heading(d):
+    """The start 2 s before moving, 90 deg off in heading with a 0.5 deg sigma."""
+    k0 = int(np.searchsorted(d.t, d.move_t - 2.0))
+    euler = d.truth.euler[k0] + np.array([0.0, 0.0, math.radians(90.0)])
+    nav = NavState(quat_from_euler(euler), d.truth.llh[k0].copy(), d.truth.vel_n[k0].copy(),
+                   np.zeros(3), np.zeros(3))
+    P0 = initial_covariance(euler, np.radians([0.1, 0.1, 0.5]), POS_STD, VEL_STD,
+                            PARAMS.imu)
+    return float(d.t[k0]), nav, P0
 
 
 def test_a_healthy_drive_stays_ok_through_its_turns(drive):
-    verdicts = _run(drive)
+    verdicts, _ = _run(drive)
     assert len(verdicts) > 100
     ok = sum(level == health.OK for _, level, _ in verdicts)
     assert ok >= 0.95 * len(verdicts), [v for v in verdicts if v[1]]
@@ -159,17 +173,10 @@ def test_a_healthy_drive_stays_ok_through_its_turns(drive):
 
 
 def test_a_confident_wrong_heading_is_an_error_within_10_s_of_moving(drive):
-    d = drive
-    k0 = int(np.searchsorted(d.t, d.move_t - 2.0))
-    euler = d.truth.euler[k0] + np.array([0.0, 0.0, math.radians(90.0)])
-    nav = NavState(quat_from_euler(euler), d.truth.llh[k0].copy(), d.truth.vel_n[k0].copy(),
-                   np.zeros(3), np.zeros(3))
-    P0 = initial_covariance(euler, np.radians([0.1, 0.1, 0.5]), POS_STD, VEL_STD,
-                            PARAMS.imu)
-    verdicts = _run(d, (float(d.t[k0]), nav, P0))
+    verdicts, _ = _run(drive, _wrong_heading(drive))
     errors = [(t, why) for t, level, why in verdicts if level == health.ERROR]
     assert errors, verdicts[-5:]
-    assert errors[0][0] - d.move_t < 10.0, errors[0]
+    assert errors[0][0] - drive.move_t < 10.0, errors[0]
     assert "innovations" in errors[0][1] or "refused by the gate" in errors[0][1]
 
 
@@ -177,26 +184,8 @@ def test_an_inconsistent_solution_is_ended_and_started_again_from_the_gnss(drive
     """The same confident wrong heading: after filter.reinit_inconsistent s of ERROR the
     engine re-initializes from the GNSS (once), and the solution is consistent again."""
     d = drive
-    k0 = int(np.searchsorted(d.t, d.move_t - 2.0))
-    euler = d.truth.euler[k0] + np.array([0.0, 0.0, math.radians(90.0)])
-    nav = NavState(quat_from_euler(euler), d.truth.llh[k0].copy(), d.truth.vel_n[k0].copy(),
-                   np.zeros(3), np.zeros(3))
-    P0 = initial_covariance(euler, np.radians([0.1, 0.1, 0.5]), POS_STD, VEL_STD,
-                            PARAMS.imu)
-    verdicts = []
     params = config.validate({**PARAMS.values, "filter.reinit_inconsistent": 10.0})
-    engine = FusionEngine(params, output_rate=2.0,
-                          on_output=lambda t, _: verdicts.append((t, *engine.health.verdict())))
-    engine.start(float(d.t[k0]), nav, P0)
-    gnss = {int(k): j for j, k in enumerate(d.gnss_idx)}
-    cp, cv = np.diag(np.square(POS_STD)), np.diag(np.square(VEL_STD))
-    for k in range(k0 + 1, d.t.size):
-        t = float(d.t[k])
-        if k in gnss:
-            engine.push(engine.gnss_position(t, d.gnss_llh[gnss[k]], cp))
-            engine.push(engine.gnss_velocity(t, d.gnss_vel[gnss[k]], cv))
-        engine.push_imu(t, tuple(d.gyro[k]), tuple(d.accel[k]))
-    engine.flush()
+    verdicts, engine = _run(d, _wrong_heading(d), params)
     assert engine.counts.get("re-initialized: inconsistent") == 1, engine.counts
     first_error = next(t for t, level, _ in verdicts if level == health.ERROR)
     assert verdicts[-1][1] == health.OK
@@ -209,6 +198,6 @@ def test_an_inconsistent_solution_is_ended_and_started_again_from_the_gnss(drive
     # moving, against 30 s re-initialized)
     assert not FusionEngine(PARAMS)._reinit_inconsistent
     last_on = max(t for t, level, _ in verdicts if level == health.ERROR)
-    last_off = max(t for t, level, _ in _run(d, (float(d.t[k0]), nav, P0))
-                   if level == health.ERROR)
+    off, _ = _run(d, _wrong_heading(d))
+    last_off = max(t for t, level, _ in off if level == health.ERROR)
     assert last_off > last_on + 20.0
