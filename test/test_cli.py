@@ -72,12 +72,24 @@ def test_evaluate_reproduces_the_metrics_of_the_run(paper_run, tmp_path):
         np.testing.assert_allclose(b[k], a[k], rtol=1e-9)
 
 
-def test_ins_only_with_an_error_free_imu_follows_the_truth(tmp_path):
-    out = tmp_path / "ins"
-    assert cli.main(["run", "--ins-only", "--imu-errors", "none", "--out", str(out)]) == 0
-    sol = read_solution(out / "solution.csv")
+@pytest.fixture(scope="module")
+def ins_only(tmp_path_factory):
+    """The whole drive INS only with an error-free IMU, with --force into a folder that
+    already holds a stale solution and files of the user's own (one run for both tests)."""
+    out = tmp_path_factory.mktemp("ins") / "out"
+    (out / "sub").mkdir(parents=True)
+    (out / "notes.txt").write_text("mine")
+    (out / "sub" / "data.bin").write_bytes(b"\0\1")
+    (out / "solution.csv").write_text("stale")
+    assert cli.main(["run", "--ins-only", "--imu-errors", "none", "--force",
+                     "--out", str(out)]) == 0
+    return out
+
+
+def test_ins_only_with_an_error_free_imu_follows_the_truth(ins_only):
+    sol = read_solution(ins_only / "solution.csv")
     assert np.all(sol["gnss_on"] == 0)
-    metrics = json.loads((out / "metrics.json").read_text())
+    metrics = json.loads((ins_only / "metrics.json").read_text())
     # against the 1 Hz reference the whole drive: millimetres, not the kilometres of an
     # INS with errors
     assert metrics["accuracy"]["whole_run"]["e_xyz_max_m"] < 1e-3
@@ -114,17 +126,10 @@ def test_an_existing_output_is_not_overwritten_without_force(tmp_path, capsys):
     assert (out / "keep.txt").read_text() == "mine"
 
 
-def test_force_replaces_our_outputs_and_nothing_else(tmp_path):
-    out = tmp_path / "out"
-    (out / "sub").mkdir(parents=True)
-    (out / "notes.txt").write_text("mine")
-    (out / "sub" / "data.bin").write_bytes(b"\0\1")
-    (out / "solution.csv").write_text("stale")
-    assert cli.main(["run", "--ins-only", "--imu-errors", "none", "--force",
-                     "--out", str(out)]) == 0
-    assert (out / "notes.txt").read_text() == "mine"
-    assert (out / "sub" / "data.bin").read_bytes() == b"\0\1"
-    assert read_solution(out / "solution.csv")["t"].size > 1000
+def test_force_replaces_our_outputs_and_nothing_else(ins_only):
+    assert (ins_only / "notes.txt").read_text() == "mine"
+    assert (ins_only / "sub" / "data.bin").read_bytes() == b"\0\1"
+    assert read_solution(ins_only / "solution.csv")["t"].size > 1000
 
 
 def test_the_nodes_last_initializing_line_is_the_reason(tmp_path):
