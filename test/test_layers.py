@@ -9,10 +9,11 @@ import pytest
 PKG = pathlib.Path(__file__).resolve().parent.parent / "ins_gnss_fusion"
 
 #: what each layer may import of the package (besides itself), lowest first; the neutral
-#: modules solution, stamps, health and frames sit just above core
+#: modules solution, stamps, health, transforms (numpy only) and frames sit just above core
 ALLOWED = {
     "core": set(),
     "solution": set(),
+    "transforms": set(),
     "stamps": set(),
     "health": set(),
     "frames": {"core"},
@@ -22,11 +23,11 @@ ALLOWED = {
     "data": {"core", "solution", "stamps", "frames", "config"},
     "profiles": {"core", "config", "data", "frames"},
     "ros": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
-            "health"},
+            "health", "transforms"},
     "app": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
-            "profiles", "ros", "health"},
+            "profiles", "ros", "health", "transforms"},
     "cli": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
-            "profiles", "ros", "app", "health"},
+            "profiles", "ros", "app", "health", "transforms"},
 }
 
 
