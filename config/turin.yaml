@@ -21,10 +21,22 @@ ins_gnss_fusion:
     reliable_inputs: false
     # frame of the local ENU plane (REP-105 map); default map
     map_frame: map
-    # body frame published (child of map); default base_link
+    # body frame: the child of map in odometry/filtered and of odom_frame in the odom input;
+    #   default base_link
     base_frame: base_link
-    # broadcast map->base_link when tf2_ros is available; default true
-    publish_tf: true
+    # the transform published: 'map_to_odom' (REP-105: map->odom from the fused pose and the odom
+    #   input, on TF where tf2_ros imports and on the map_to_odom topic), 'map_to_base_link' (TF)
+    #   or 'none'; the old true/false mean map_to_base_link/none; default map_to_base_link
+    publish_tf: map_to_base_link
+    # frame of the local odometry (REP-105 odom, the parent of base_frame in the odom input);
+    #   default odom
+    odom_frame: odom
+    # map_to_odom: a solution newer than the latest odom pose by at most this uses that pose
+    #   (held); beyond it no map->odom [s]; default 1.0
+    odom_max_age: 1.0
+    # added to the stamp of the transforms (TF and map_to_odom), as robot_localization's:
+    #   future-dating for TF consumers [s]; default 0.0
+    transform_time_offset: 0.0
     # rate of odometry/filtered, fix/filtered and bias topics [Hz]; default 50.0
     output_rate: 50.0
     # rate of the diagnostics message [Hz]; default 1.0

@@ -72,8 +72,19 @@ PARAMETERS = (
     Param("reliable_inputs", False, "-", "subscribe the inputs RELIABLE instead of best effort "
           "(sensor-data QoS): for lossless replays, where the publisher may wait", "bool"),
     Param("map_frame", "map", "-", "frame of the local ENU plane (REP-105 map)", "str"),
-    Param("base_frame", "base_link", "-", "body frame published (child of map)", "str"),
-    Param("publish_tf", True, "-", "broadcast map->base_link when tf2_ros is available", "bool"),
+    Param("base_frame", "base_link", "-", "body frame: the child of map in odometry/filtered and "
+          "of odom_frame in the odom input", "str"),
+    Param("publish_tf", "map_to_base_link", "-", "the transform published: 'map_to_odom' "
+          "(REP-105: map->odom from the fused pose and the odom input, on TF where tf2_ros "
+          "imports and on the map_to_odom topic), 'map_to_base_link' (TF) or 'none'; the "
+          "old true/false mean map_to_base_link/none", "str", "map_to_odom|map_to_base_link|none"),
+    Param("odom_frame", "odom", "-", "frame of the local odometry (REP-105 odom, the parent of "
+          "base_frame in the odom input)", "str"),
+    Param("odom_max_age", 1.0, "s", "map_to_odom: a solution newer than the latest odom pose "
+          "by at most this uses that pose (held); beyond it no map->odom", "float", "pos"),
+    Param("transform_time_offset", 0.0, "s", "added to the stamp of the transforms (TF and "
+          "map_to_odom), as robot_localization's: future-dating for TF consumers", "float",
+          "nonneg"),
     Param("output_rate", 50.0, "Hz", "rate of odometry/filtered, fix/filtered and bias topics",
           "float", "pos"),
     Param("diagnostics_rate", 1.0, "Hz", "rate of the diagnostics message", "float", "pos"),
@@ -318,11 +329,18 @@ class NodeConfig:
     reliable_inputs: bool
     map_frame: str
     base_frame: str
-    publish_tf: bool
+    publish_tf: str
+    odom_frame: str
+    odom_max_age: float
+    transform_time_offset: float
     output_rate: float
     diagnostics_rate: float
     sort_window: float
     datum: tuple
+
+
+#: the values of ``publish_tf``
+TF_MODES = ("map_to_odom", "map_to_base_link", "none")
 
 
 #: ImuErrorModel field -> imu.* parameter name (the scale factors are reshaped apart)
@@ -501,9 +519,19 @@ def validate(values: dict | None = None) -> FusionParams:
     unknown = sorted(set(values) - set(BY_NAME))
     if unknown:
         raise ValueError(f"unknown parameter(s): {', '.join(unknown)}")
+    tf_mode = values.get("publish_tf", "none")
+    if isinstance(tf_mode, (bool, np.bool_)):       # the old boolean form
+        values["publish_tf"] = "map_to_base_link" if tf_mode else "none"
+    elif tf_mode not in TF_MODES:
+        raise ValueError(f"publish_tf: invalid value {tf_mode!r}; expected one of "
+                         f"{', '.join(TF_MODES)} (or true / false, the old form)")
     out = {}
     for p in PARAMETERS:
         out[p.name] = coerce(p, values.get(p.name, p.default))
+    if out["publish_tf"] == "map_to_odom" and out["odom_frame"] in (out["map_frame"],
+                                                                      out["base_frame"]):
+        raise ValueError(f"odom_frame: '{out['odom_frame']}' must differ from map_frame and "
+                         f"base_frame (publish_tf: map_to_odom)")
     if len(out["aids.nhc_std"]) != 2:
         raise ValueError("aids.nhc_std: expected 2 numbers (lateral, vertical), got "
                          f"{len(out['aids.nhc_std'])}")
