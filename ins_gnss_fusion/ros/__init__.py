@@ -12,6 +12,9 @@ params
     Declares the parameters of :data:`ins_gnss_fusion.config.PARAMETERS` on a node, reads
     them into a validated :class:`~ins_gnss_fusion.config.FusionParams`, refuses invalid
     changes at run time, and writes ``config/fusion.yaml``.
+outputs, map_odom, diagnostics
+    The fusion node's outputs: the solution's messages and TF map -> base_link; REP-105's
+    map -> odom from the fused pose and the local odometry; the diagnostics' values.
 fusion_node
     The ``ins_gnss_fusion`` node (executable ``fusion_node``): a thin adapter around
     :class:`~ins_gnss_fusion.fusion.FusionEngine`.

@@ -32,6 +32,8 @@ definite (all zero, a negative variance, ...) gets the configured one too and is
 diagonal only. A twist covariance that is all zero means "unknown" (configured
 ``gnss.vel_std``, not counted); any other non positive definite one is replaced and flagged.
 ``TwistStamped`` carries no covariance: the configured one is used.
+:func:`odometry_pose` checks the local odometry of ``publish_tf: map_to_odom`` (its frame
+ids, a finite pose, a unit orientation).
 """
 import math
 from typing import NamedTuple
@@ -53,6 +55,7 @@ from ..frames import (  # noqa: F401
     twist_covariance,
 )
 from ..stamps import sec_to_sec_nsec
+from ..transforms import Transform
 
 
 # ---------------------------------------------------------------------------------- time
@@ -216,3 +219,34 @@ def twist_to_velocity(msg, with_covariance, default_cov_ned):
     if cov is None:
         cov = np.array(default_cov_ned, dtype=float)
     return VelocityInput(t, np.array([vn, ve, -vu]), cov, replaced), ""
+
+
+#: largest departure of an odom orientation's norm from 1 that is normalized, not refused
+QUAT_NORM_TOLERANCE = 1e-2
+
+
+def odometry_pose(msg, odom_frame, base_frame):
+    """``nav_msgs/Odometry`` of the local odometry to ``(t, Transform or None, reason)``.
+
+    The pose ``odom_frame -> base_frame`` (:class:`ins_gnss_fusion.transforms.Transform`) of
+    a message whose ``header.frame_id`` is ``odom_frame`` and ``child_frame_id`` is
+    ``base_frame`` (a leading '/' is ignored, as tf2 does); its orientation normalized. The
+    reasons: 'non-finite pose', 'orientation not a unit quaternion (norm x)', 'frame_id ...
+    is not odom_frame ...', 'child_frame_id ... is not base_frame ...'.
+    """
+    t = stamp_to_sec(msg.header.stamp)
+    frame, child = msg.header.frame_id.lstrip("/"), msg.child_frame_id.lstrip("/")
+    if frame != odom_frame:
+        return t, None, f"frame_id '{msg.header.frame_id}' is not odom_frame '{odom_frame}'"
+    if child != base_frame:
+        return t, None, (f"child_frame_id '{msg.child_frame_id}' is not base_frame "
+                         f"'{base_frame}'")
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    pos = np.array([p.x, p.y, p.z])
+    quat = np.array([o.x, o.y, o.z, o.w])
+    if not (np.isfinite(pos).all() and np.isfinite(quat).all() and math.isfinite(t)):
+        return t, None, "non-finite pose"
+    norm = float(np.linalg.norm(quat))
+    if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+        return t, None, f"orientation not a unit quaternion (norm {norm:.3g})"
+    return t, Transform(pos, quat / norm), ""

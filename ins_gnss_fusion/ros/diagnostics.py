@@ -11,7 +11,10 @@ received``; for each measurement kind (``gnss_pos``, ``gnss_vel``, ...) ``<kind>
 node's counts by name (``source restarts``, ``bad covariance replaced``, ``outputs
 published``, ...); with the aids on, the standstill detector's ``standstills``,
 ``standstill s`` and ``standstills vetoed by the filter speed`` (of the filter running); the
-time since the last GNSS update, the position sigmas and the sort buffer's length.
+time since the last GNSS update, the position sigmas and the sort buffer's length. With
+``publish_tf: map_to_odom`` the node adds ``odom received``, ``odom restarts``, ``odom
+refused`` (and ``odom refused: <reason>``), ``map -> odom published`` and ``map -> odom``
+('published' or why not: a WARN).
 """
 import math
 
@@ -86,7 +89,8 @@ def diagnostics_values(engine, received, rates, counts, held):
     kv.append(("sort buffer", held))
     malformed = sum(n for table in [imu_rej, *kinds_rej.values()] for r, n in table.items()
                     if any(m in r for m in MALFORMED))
-    malformed += sum(n for k, n in all_counts.items() if "replaced" in k)
+    malformed += sum(n for k, n in all_counts.items() if "replaced" in k
+                     or (k.startswith("odom refused: ") and any(m in k for m in MALFORMED)))
     return kv, malformed
 
 
@@ -114,7 +118,8 @@ DEGRADED = (("gnss_pos gated as a jump", "GNSS position jump refused by the gate
             ("zupt forced", "ZUPT forced in (the INS velocity drifted at a stop)"),
             ("imu gaps", "IMU gap"),
             ("imu missing samples (stamp gaps)", "IMU samples missing"),
-            ("re-initialized after an IMU gap", "re-initialization after an IMU gap"))
+            ("re-initialized after an IMU gap", "re-initialization after an IMU gap"),
+            ("odom refused", "odom message refused (frame, stamp or pose)"))
 
 
 def degraded(kv, previous):
@@ -157,6 +162,9 @@ def level_and_message(kv, new_malformed, previous=None, health=(health_levels.OK
                                        f"name? a driver not started?); {values['state']}")
     if values["state"] != "running":
         return DiagnosticStatus.WARN, values["state"] + (f"; {grew}" if grew else "")
+    map_odom = values.get("map -> odom", "published")
+    if map_odom != "published":
+        return DiagnosticStatus.WARN, f"no map -> odom: {map_odom}"
     if not since <= GNSS_STALE:
         return DiagnosticStatus.WARN, ("no GNSS update yet" if math.isnan(since)
                                        else f"no GNSS update for {since:.1f} s")

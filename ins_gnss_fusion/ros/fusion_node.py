@@ -5,12 +5,15 @@ RELIABLE with ``reliable_inputs``)
     ``imu/data`` (sensor_msgs/Imu, axes ``imu_convention``), ``gnss/fix``
     (sensor_msgs/NavSatFix), ``gnss/vel`` (geometry_msgs/TwistWithCovarianceStamped, or
     TwistStamped with ``gnss_vel_type: twist``; ENU; not subscribed when
-    ``gnss.use_velocity`` is false).
+    ``gnss.use_velocity`` is false); with ``publish_tf: map_to_odom``, ``odom``
+    (nav_msgs/Odometry ``odom_frame -> base_frame`` of the local odometry).
 Outputs (reliable, depth 10; :mod:`ins_gnss_fusion.ros.outputs`), at ``output_rate`` on the
 IMU stamps chosen by :class:`ins_gnss_fusion.solution.OutputClock` (the rows of the offline
 run), stamped with the IMU stamp of the state; nothing before the filter is initialized:
-    ``odometry/filtered``, ``fix/filtered``, ``imu/bias/gyro``, ``imu/bias/accel``, TF
-    ``map -> base_link`` when ``tf2_ros`` imports and ``publish_tf`` is set; ``diagnostics``
+    ``odometry/filtered``, ``fix/filtered``, ``imu/bias/gyro``, ``imu/bias/accel``; by
+    ``publish_tf``, TF ``map -> base_link`` (when ``tf2_ros`` imports) or ``map -> odom``
+    (:mod:`ins_gnss_fusion.ros.map_odom`: on TF when tf2_ros imports, always on
+    ``map_to_odom``), stamped ``+ transform_time_offset``; ``diagnostics``
     (:mod:`ins_gnss_fusion.ros.diagnostics`, at ``diagnostics_rate`` on a steady timer).
 
 Each message is converted at the edge (:mod:`ins_gnss_fusion.ros.conversions`) into an IMU
@@ -40,6 +43,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from nav_msgs.msg import Odometry
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile,
                        ReliabilityPolicy)
 from sensor_msgs.msg import Imu, NavSatFix
@@ -49,6 +53,7 @@ from ..stamps import sec_to_sec_nsec
 from . import conversions as cv
 from . import diagnostics as diag
 from . import params as rosparams
+from .map_odom import MapOdomConfig, MapToOdom
 from .outputs import OUTPUT_QOS, SolutionPublisher
 from .runner import run_node
 
@@ -65,7 +70,8 @@ SILENT_AFTER = 10.0
 class _OutputConfig(NamedTuple):
     map_frame: str
     base_frame: str
-    publish_tf: bool
+    publish_tf: str
+    transform_time_offset: float
     output_rate: float
     imu_convention: str
     imu_frame: str
@@ -93,7 +99,8 @@ class FusionNode(Node):
             self.destroy_node()
             raise
         self.counts = {}
-        self.received = {"imu": 0, "fix": 0, "vel": 0}
+        self.received = {"imu": 0, "fix": 0, "vel": 0}      # and "odom" when subscribed
+        self._map_odom = None           # the map -> odom output (publish_tf: map_to_odom)
         # (count, stamp, first) at the last report, or at the first message (first = True)
         self._rate_marks = {"imu": None, "gnss": None}
         self._last_stamp = {"imu": None, "gnss": None}
@@ -118,6 +125,8 @@ class FusionNode(Node):
             DiagnosticArray, "diagnostics", OUTPUT_QOS, event_callbacks=PublisherEventCallbacks(
                 incompatible_qos=self._qos_reporter("diagnostics", "subscriber")))
         self._subscribe()
+        if self.params.node.publish_tf == "map_to_odom":
+            self._subscribe_odom()
         self._static_tf = {}            # (parent, child) -> rotation matrix, from /tf_static
         self._subscribe_tf_static()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -134,26 +143,50 @@ class FusionNode(Node):
 
     def _subscribe(self):
         p = self.params.node
-        in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=queue_depth(p.queue_time),
-                            reliability=(ReliabilityPolicy.RELIABLE if p.reliable_inputs
-                                         else ReliabilityPolicy.BEST_EFFORT),
-                            durability=DurabilityPolicy.VOLATILE)
+        self._in_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                                  depth=queue_depth(p.queue_time),
+                                  reliability=(ReliabilityPolicy.RELIABLE if p.reliable_inputs
+                                               else ReliabilityPolicy.BEST_EFFORT),
+                                  durability=DurabilityPolicy.VOLATILE)
         self._vel_cov = p.gnss_vel_type == "twist_with_covariance"
-        # (type, topic, handler, whether a wake takes the waiting batch: see _guarded)
-        inputs = [(Imu, "imu/data", self._on_imu, True),
-                  (NavSatFix, "gnss/fix", self._on_fix, False)]
-        if self.params.gnss.use_velocity:
-            inputs.append((TwistWithCovarianceStamped if self._vel_cov else TwistStamped,
-                           "gnss/vel", self._on_vel, False))
         self._inputs = {}
-        for msg_type, topic, handler, batched in inputs:
-            callback = self._guarded(handler)
-            sub = self.create_subscription(
-                msg_type, topic, callback, in_qos, event_callbacks=SubscriptionEventCallbacks(
-                    incompatible_qos=self._qos_reporter(topic, "publisher")))
-            self._inputs[{"imu/data": "imu", "gnss/fix": "fix", "gnss/vel": "vel"}[topic]] = sub
-            if batched:
-                callback.subscription = sub
+        # (key, type, topic, handler, whether a wake takes the waiting batch: see _guarded)
+        self._add_input("imu", Imu, "imu/data", self._on_imu, True)
+        self._add_input("fix", NavSatFix, "gnss/fix", self._on_fix)
+        if self.params.gnss.use_velocity:
+            self._add_input("vel", TwistWithCovarianceStamped if self._vel_cov else
+                            TwistStamped, "gnss/vel", self._on_vel)
+
+    def _add_input(self, key, msg_type, topic, handler, batched=False):
+        callback = self._guarded(handler)
+        sub = self.create_subscription(
+            msg_type, topic, callback, self._in_qos,
+            event_callbacks=SubscriptionEventCallbacks(
+                incompatible_qos=self._qos_reporter(topic, "publisher")))
+        self._inputs[key] = sub
+        if batched:
+            callback.subscription = sub
+
+    def _subscribe_odom(self):
+        """The odom input and the map -> odom output, once (:mod:`.map_odom`).
+
+        At start-up with ``publish_tf: map_to_odom``, or when it is first set so; the
+        input's QoS is the other inputs'.
+        """
+        if self._map_odom is not None:
+            return
+        self.received["odom"] = 0
+        self._add_input("odom", Odometry, "odom", self._on_odom)
+        self._map_odom = MapToOdom(
+            self, self._inputs["odom"].topic_name, self._solution.tf_broadcaster,
+            PublisherEventCallbacks(incompatible_qos=self._qos_reporter("map_to_odom",
+                                                                        "subscriber")))
+        self._map_odom.configure(self._map_odom_config(self.params.node))
+
+    @staticmethod
+    def _map_odom_config(node):
+        return MapOdomConfig(node.map_frame, node.odom_frame, node.base_frame,
+                             node.odom_max_age, node.transform_time_offset, node.sort_window)
 
     def silent_inputs(self):
         """The inputs (resolved topic names) with no message and no publisher yet.
@@ -165,6 +198,8 @@ class FusionNode(Node):
             return []
         silent = []
         for key, sub in self._inputs.items():
+            if key == "odom" and self.params.node.publish_tf != "map_to_odom":
+                continue                # subscribed once, not used now
             if self.received[key] == 0 and sub.get_publisher_count() == 0:
                 silent.append(sub.topic_name)
                 if sub.topic_name not in self._said_silent:
@@ -205,7 +240,7 @@ class FusionNode(Node):
             return topic
 
     def _qos_text(self, topic):
-        if topic in [self._resolved(t) for t in ("imu/data", "gnss/fix", "gnss/vel")]:
+        if topic in [self._resolved(t) for t in ("imu/data", "gnss/fix", "gnss/vel", "odom")]:
             rel = "RELIABLE" if self.params.node.reliable_inputs else "BEST_EFFORT"
             return f"{rel}, VOLATILE (reliable_inputs: {self.params.node.reliable_inputs})"
         return "RELIABLE, VOLATILE"
@@ -270,8 +305,11 @@ class FusionNode(Node):
         self._pos_cov = np.diag(np.square(p.gnss.pos_std))
         self._vel_cov_default = np.diag(np.square(p.gnss.vel_std))
         self._out_cfg = _OutputConfig(node.map_frame, node.base_frame, node.publish_tf,
-                                      node.output_rate, node.imu_convention, self._imu_frame,
+                                      node.transform_time_offset, node.output_rate,
+                                      node.imu_convention, self._imu_frame,
                                       np.array(p["imu.gyro_arw"]))
+        if self._map_odom is not None:
+            self._map_odom.configure(self._map_odom_config(node))
 
     def _on_params(self, p):
         old = self.params
@@ -282,6 +320,8 @@ class FusionNode(Node):
                 f"{', '.join(later)}: applied at the next (re-)initialization; the running "
                 f"filter keeps the value it started with")
         self._apply_live(p)
+        if p.node.publish_tf == "map_to_odom":
+            self._subscribe_odom()
         self._guarded_call(lambda: self.engine.configure(p))
         if p.node.diagnostics_rate != old.node.diagnostics_rate:
             self._make_diag_timer()
@@ -353,6 +393,15 @@ class FusionNode(Node):
         if v.cov_replaced:
             self._count("bad velocity covariance replaced")
         self.engine.push(self.engine.gnss_velocity(v.t, v.vel_ned, v.cov_ned))
+
+    def _on_odom(self, msg):
+        self.received["odom"] += 1
+        reason = self._map_odom.take(msg)
+        if reason:
+            self._count("odom refused")
+            self._count("odom refused: " + reason)
+            self.get_logger().warning(f"{self._map_odom.odom_topic}: refused: {reason}",
+                                      throttle_duration_sec=10.0)
 
     def _mark_rate(self, which, t):
         if self._rate_marks[which] is None:
@@ -437,6 +486,11 @@ class FusionNode(Node):
         if self._solution.publish(stamp, nav, P, engine.mean_rate(), self._datum,
                                   self._out_cfg, engine.gnss_on(t)):
             self._count("outputs published")
+            if self._out_cfg.publish_tf == "map_to_odom":
+                how = self._map_odom.publish(stamp, self._solution.base_pose())
+                self._count("map -> odom published" if how else "map -> odom not published")
+                if how == "held":
+                    self._count("map -> odom with the latest odom pose held")
         else:
             self._count("non-finite outputs suppressed")
 
@@ -455,6 +509,10 @@ class FusionNode(Node):
         kv, malformed = diag.diagnostics_values(self.engine, self.received, rates,
                                                 self.counts, self.engine.held)
         kv.append(("inputs without a publisher", ", ".join(self.silent_inputs())))
+        if self.params.node.publish_tf == "map_to_odom":
+            kv += [("odom received", self.received["odom"]),
+                   ("odom restarts", self._map_odom.buffer.restarts),
+                   ("map -> odom", self._map_odom.problem or "published")]
         new = malformed - self._malformed_at_report
         self._malformed_at_report = malformed
         level, message = diag.level_and_message(kv, new, self._kv_at_report,

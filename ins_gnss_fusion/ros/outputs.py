@@ -1,7 +1,8 @@
 """The fusion node's outputs: one solution epoch as messages and a transform.
 
 One solution epoch as Odometry, NavSatFix, the bias vectors and the map -> base_link
-transform.
+transform (``publish_tf: map_to_base_link``; the map -> odom of ``map_to_odom`` is
+:mod:`ins_gnss_fusion.ros.map_odom`'s, on the broadcaster made here).
 
 Frames and covariances follow :mod:`ins_gnss_fusion.frames` (REP-103/105): the pose is
 ``base_link`` in the ENU tangent plane of the datum (``map``), the twist in ``base_link``
@@ -19,6 +20,7 @@ from sensor_msgs.msg import NavSatFix, NavSatStatus
 from .. import frames
 from ..core import earth
 from ..core.attitude import dcm_from_quat
+from ..transforms import Transform
 
 OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                         reliability=ReliabilityPolicy.RELIABLE,
@@ -38,15 +40,17 @@ class SolutionPublisher:
         self._pub_fix = pub(NavSatFix, "fix/filtered")
         self._pub_bg = pub(Vector3Stamped, "imu/bias/gyro")
         self._pub_ba = pub(Vector3Stamped, "imu/bias/accel")
-        self._tf = None
+        self.tf_broadcaster = None
         try:
             from tf2_ros import TransformBroadcaster   # on a ROS install, not in the wheels
-            self._tf = TransformBroadcaster(node)
+            self.tf_broadcaster = TransformBroadcaster(node)
         except ImportError:
             # said once at start: a TF that silently never comes is a day lost
             node.get_logger().warning(
-                "tf2_ros does not import (the pip wheels have no tf2_ros): no TF map -> "
-                "base_link is published; odometry/filtered carries the same pose")
+                "tf2_ros does not import (the pip wheels have no tf2_ros): no TF is "
+                "broadcast (neither map -> base_link nor map -> odom); odometry/filtered "
+                "carries the pose of base_link in map and, with publish_tf: map_to_odom, "
+                "the map_to_odom topic the map -> odom transform")
         self._odom = Odometry()
         self._navsat = NavSatFix()
         self._navsat.status.status = NavSatStatus.STATUS_FIX
@@ -78,9 +82,14 @@ class SolutionPublisher:
                                       else NavSatStatus.STATUS_NO_FIX)
         self._pub_fix.publish(self._navsat)
         self._publish_biases(nav, frames_cfg)
-        if self._tf is not None and frames_cfg.publish_tf:
-            self._send_tf(frames_cfg.base_frame)
+        if self.tf_broadcaster is not None and frames_cfg.publish_tf == "map_to_base_link":
+            self._send_tf(stamp, frames_cfg)
         return True
+
+    def base_pose(self):
+        """The pose of base_link in map last published, as a ``transforms.Transform``."""
+        p, o = self._odom.pose.pose.position, self._odom.pose.pose.orientation
+        return Transform(np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]))
 
     def _odometry(self, nav, P, rate, datum, cfg):
         quat = nav.quat
@@ -134,13 +143,25 @@ class SolutionPublisher:
             m.vector.x, m.vector.y, m.vector.z = (float(v) for v in b)
             pub.publish(m)
 
-    def _send_tf(self, base_frame):
+    def _send_tf(self, stamp, cfg):
         od = self._odom
         tfm = TransformStamped()
-        tfm.header = od.header
-        tfm.child_frame_id = base_frame
+        tfm.header.stamp.sec, tfm.header.stamp.nanosec = offset_stamp(
+            stamp, cfg.transform_time_offset)
+        tfm.header.frame_id = cfg.map_frame
+        tfm.child_frame_id = cfg.base_frame
         p = od.pose.pose.position
         tfm.transform.translation.x, tfm.transform.translation.y = p.x, p.y
         tfm.transform.translation.z = p.z
         tfm.transform.rotation = od.pose.pose.orientation
-        self._tf.sendTransform(tfm)
+        self.tf_broadcaster.sendTransform(tfm)
+
+
+def offset_stamp(stamp, offset):
+    """``(sec, nanosec)`` of ``stamp`` (sec, nanosec) plus ``offset`` s, to the nanosecond.
+
+    The transforms' stamp (``transform_time_offset``, as robot_localization's).
+    """
+    sec, nsec = divmod(stamp[0] * 1_000_000_000 + stamp[1] + round(offset * 1e9),
+                       1_000_000_000)
+    return int(sec), int(nsec)
