@@ -301,3 +301,24 @@ def test_the_node_loads_the_nav2_style_file(ros):
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_odom_messages_are_checked_at_the_edge():
+    from ins_gnss_fusion.ros.conversions import odometry_pose
+    pose = transforms.Transform(np.array([1.0, 2.0, 0.5]), _yaw_quat(0.3))
+    m = _odom_msg(12.5, pose, frame="/odom", child="/base_link")     # tf2 drops the '/'
+    t, got, reason = odometry_pose(m, "odom", "base_link")
+    assert (t, reason) == (12.5, "") and np.allclose(got.pos, pose.pos)
+    m = _odom_msg(12.5, transforms.Transform(pose.pos, 1.005 * pose.quat))
+    _, got, reason = odometry_pose(m, "odom", "base_link")
+    assert reason == "" and abs(np.linalg.norm(got.quat) - 1.0) < 1e-15    # normalized
+    for q, words in ((np.zeros(4), "orientation not a unit quaternion (norm 0)"),
+                     (1.1 * pose.quat, "orientation not a unit quaternion (norm 1.1)"),
+                     (np.array([0.0, 0.0, np.inf, 1.0]), "non-finite pose")):
+        _, got, reason = odometry_pose(_odom_msg(1.0, transforms.Transform(pose.pos, q)),
+                                       "odom", "base_link")
+        assert got is None and reason == words
+    _, got, reason = odometry_pose(_odom_msg(1.0, pose, child="base_footprint"), "odom",
+                                   "base_link")
+    assert got is None and reason == ("child_frame_id 'base_footprint' is not base_frame "
+                                      "'base_link'")
