@@ -55,7 +55,9 @@ Arguments
 ``namespace`` (default empty), ``log_level`` (default ``info``)
 
 Outputs (of the node, in its namespace): ``odometry/filtered``, ``fix/filtered``,
-``imu/bias/gyro``, ``imu/bias/accel``, ``diagnostics``, TF ``map -> base_link``; of the
+``imu/bias/gyro``, ``imu/bias/accel``, ``diagnostics``, TF ``map -> base_link`` (or,
+with ``publish_tf: map_to_odom`` in the parameters file, ``map -> odom`` and the
+``map_to_odom`` topic, from the node's ``odom`` input); of the
 injector, ``gnss/outage``. The node's parameters can be changed at run time with ``ros2
 param set /ins_gnss_fusion <name> <value>`` (``config/fusion.yaml`` says which apply at once).
 
