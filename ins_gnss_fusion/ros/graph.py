@@ -44,8 +44,10 @@ LEVEL_NAMES = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 SORT_WINDOW = 5.0
 QUEUE_SIZE = 4000
 QUEUE_TIME = 20.0
-#: the player's rate (x real time) until the node's first output (bag_player docstring)
-PACE_INITIAL_RATE = 2.0
+#: the player's rate (x real time) until the node's first output (bag_player docstring):
+#: the sort window and the history then still give a relayed fix 1.2 s and 2.5 s of wall
+#: time to come, and the input queue holds 20 s of IMU the node may fall behind by
+PACE_INITIAL_RATE = 4.0
 HISTORY = 10.0
 
 
