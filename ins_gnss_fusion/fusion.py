@@ -37,6 +37,7 @@ Statistics survive resets (:attr:`FusionEngine.stats` folds the filters' counts;
 :attr:`FusionEngine.counts` holds the engine's own). No ROS here.
 """
 import bisect
+import collections
 import dataclasses
 import math
 
@@ -56,6 +57,15 @@ from .core.ukf import ErrorStateUkf
 from .health import ERROR, Consistency
 from .solution import GNSS_ON_WINDOW, OutputClock
 
+#: GNSS measurements refused in a row as ahead of the IMU by more than the history, all by
+#: the same lead (within RESYNC_SPREAD s: the IMU went on at their pace, it did not stall),
+#: that re-synchronize the IMU's clock to the GNSS (a driver restarted on another clock)
+RESYNC_RUN = 20
+RESYNC_SPREAD = 0.3
+#: a source that restarts within this many s of where the parameters' initial state was
+#: taken (``init.t0`` or the first IMU stamp) starts from it again (a bag played in a loop);
+#: elsewhere (a driver restarted mid-drive) it is auto-initialized
+RESTART_AT_T0 = 1.0
 #: An IMU interval above MISSING_FACTOR measured intervals has samples missing (dropped by
 #: a queue, a driver or a logger), counted; the measured interval is a running mean of
 #: weight MISSING_EWMA. RATE_CHANGE_RUN such gaps in a row, each of the same number of
@@ -103,6 +113,9 @@ class FusionEngine:
         self.counts = {}
         self._folded = FilterStats()
         self._inconsistent_reinit_t = -math.inf
+        self._resync = 0.0              # s added to the IMU stamps by clock re-synchronizations
+        self._param_t0 = None           # where the parameters' initial state was first taken
+        self._leads = collections.deque(maxlen=RESYNC_RUN)   # GNSS - newest IMU, when taken
         self._window = SortWindow(params.node.sort_window, self._release)
         self.configure(params, output_rate)
         self._forget_inputs()
@@ -147,6 +160,7 @@ class FusionEngine:
         self.health = Consistency()
         self._error_since = None       # stamp since which the health says ERROR
         self._ahead = (0, 0.0)         # GNSS refused in a row as ahead of the IMU, and by
+        self._ahead_run = []           # their leads over the newest IMU stamp (s)
         self._output_clock = None
         self.aids = None
         self._rate_sum = [0.0, 0.0, 0.0, 0.0]
@@ -158,6 +172,7 @@ class FusionEngine:
                                                 keep=self.params.filter.ordering.history)
         elif init.t0 is not None:
             _, nav, P0 = from_parameters(init, self.params.imu)
+            self._param_t0 = init.t0
             self.start(init.t0, nav, P0)
 
     def start(self, t0, nav, P0):
@@ -189,8 +204,8 @@ class FusionEngine:
         ``stamp`` (any value, e.g. the message's own (sec, nanosec)) is handed back with the
         output at this sample (None is given back when ``imu.time_offset`` moves the stamp).
         """
-        if self._imu_offset or self._imu_drift:
-            t = self._corrected_imu_stamp(t)
+        if self._imu_offset or self._imu_drift or self._resync:
+            t = self._corrected_imu_stamp(t) + self._resync
             stamp = None
         if not math.isfinite(t):
             # never a timeline's newest stamp, nor the end of a gap (+inf would make every
@@ -234,8 +249,12 @@ class FusionEngine:
             self._count("imu rejected: stamp went backwards", len(strays))
         if restarted:
             held_back, self._held_back = self._held_back, []
+            # the parameters' initial state again only where it was given for: a bag played
+            # again from its start; a driver restarted mid-drive initializes itself
+            t0 = self._param_t0
+            again = t0 is not None and abs(release[0][0] - t0) <= RESTART_AT_T0
             self.restart(f"IMU stamp went back {newest - release[0][0]:.3f} s: source "
-                         "restarted")
+                         "restarted", auto=None if again else True)
             self._restarts.newest = release[-1][0]
             self._held_back = held_back
             self._release_held_back()
@@ -243,6 +262,28 @@ class FusionEngine:
             self._missing.push(t - newest)
         for item in release:
             self._accept_imu(*item)
+
+    def _resync_imu_clock(self):
+        """The IMU's clock onto the GNSS's, after a run of GNSS all ahead of it alike.
+
+        The last RESYNC_RUN GNSS measurements were refused as ahead of the IMU by more than
+        the history. With their leads within RESYNC_SPREAD s of each other the IMU went on
+        at their pace on another clock (a driver restarted): its stamps are shifted by the
+        lead, less the usual lead of the GNSS when it was taken, and the filter starts
+        again on the one timeline, auto-initialized (mid-drive, whatever the mode). A lead
+        that grows is an IMU that stalled: no shift.
+        """
+        run = self._ahead_run[-RESYNC_RUN:]
+        if max(run) - min(run) > RESYNC_SPREAD:
+            return
+        usual = float(np.median(self._leads)) if self._leads else 0.0
+        shift = float(np.median(run)) - usual
+        self._resync += shift
+        self._count("imu clock re-synchronized to the GNSS")
+        self.restart(f"the GNSS {np.median(run):.3f} s ahead of the IMU for "
+                     f"{len(run)} measurements: IMU clock re-synchronized to the GNSS "
+                     f"(its stamps {shift:+.3f} s)", auto=True)
+        self._leads.clear()
 
     def _corrected_imu_stamp(self, t):
         """An IMU stamp on GNSS time.
@@ -291,8 +332,13 @@ class FusionEngine:
         if newest is not None and m.t > newest + self._history:
             self._count(f"{m.kind} rejected: ahead of the IMU by more than the history")
             self._ahead = (self._ahead[0] + 1, m.t - newest)
+            self._ahead_run.append(m.t - newest)
+            if len(self._ahead_run) >= RESYNC_RUN:
+                self._resync_imu_clock()
             return
-        self._ahead = (0, 0.0)
+        if newest is not None:
+            self._leads.append(m.t - newest)
+        self._ahead, self._ahead_run = (0, 0.0), []
         if restarts.behind(m.t):
             # of a new timeline (the source restarting, its first fix before its IMU), or
             # simply too old: decided with the IMU samples that follow
@@ -321,15 +367,18 @@ class FusionEngine:
             self._release_held_back()
         self._window.drain(math.inf)
 
-    def restart(self, why="restart"):
-        """The source restarted: finish what is held, reset, initialize again."""
+    def restart(self, why="restart", auto=None):
+        """The source restarted: finish what is held, reset, initialize again.
+
+        ``auto`` as :meth:`reset`'s (True: auto-initialization whatever the mode).
+        """
         self.flush()
         self._count("source restarts")
         if self.on_restart is not None:
             self.on_restart(why)
         self._window.clear()
         self._forget_inputs()
-        self.reset()
+        self.reset(auto)
 
     def _forget_inputs(self):
         """What the engine knows of the input streams.
@@ -370,6 +419,8 @@ class FusionEngine:
                 return
             # mode parameters, t0 = the first IMU stamp: this sample only fixes the time
             _, nav, P0 = from_parameters(self.params.init, self.params.imu)
+            if self._param_t0 is None:
+                self._param_t0 = t
             self.start(t, nav, P0)
             self._output_if_due(t)
             return

@@ -115,6 +115,12 @@ def jump_forward(seconds):
     return f
 
 
+def imu_clock_back(imu, gnss):
+    """From the fault on, the IMU's stamps 2.6 s behind the GNSS (its driver restarted on
+    another clock); the GNSS goes on."""
+    return (imu[:K] + [_with_stamp(m, _stamp(m) - 2.6) for m in imu[K:]], gnss, FAULT_T)
+
+
 def lost_in_bursts(imu, gnss):
     """For 2 s: 7 samples lost after every 20 (a driver's queue overflowing in bursts; 100
     in all), the stamps jittered by up to a fifth of the interval (seeded)."""
@@ -211,6 +217,9 @@ CASES = {
                                        "ERROR", 30.0, 100),
     "imu_jump_1s": (jump_forward(1.0), {"imu gaps": 1, "re-initialized after an IMU gap": 0},
                     "OK", 1.0, 100),
+    # the fixes ahead of the IMU re-synchronize its clock to the GNSS, then a new filter
+    "imu_clock_back_2_6s": (imu_clock_back, {"imu clock re-synchronized to the GNSS": 1,
+                                             "source restarts": 2}, "OK", 15.0, 100),
     "imu_burst_1000": (lambda i, g: (i, g, FAULT_T), {"imu rejected": 0}, "OK", 0.0, 1000),
     "imu_lost_in_bursts": (lost_in_bursts, {"imu missing samples (stamp gaps)": 100,
                                             "imu rejected": 0}, "OK", 0.0, 100),
@@ -260,13 +269,17 @@ def test_fault_while_driving(ros, moving, case):
             assert received + missing == len(imu2), (received, missing)
         else:
             assert received == len(imu2), (received, len(imu2))
-        if case not in ("imu_zero_values", "imu_zero_message", "imu_saturated"):
+        # (after the re-synchronization the samples go to the auto-initializer a while)
+        if case not in ("imu_zero_values", "imu_zero_message", "imu_saturated",
+                        "imu_clock_back_2_6s"):
             # (the first sample only fixes the time of the initial state)
             assert int(kv["imu accepted"]) == received - 1
         if case == "imu_rate_200_to_100":
             assert float(kv["imu rate [Hz]"]) < 200.0
         assert _finite_outputs(h)
-        assert abs(_stamp(h.out["odom"][-1]) - _stamp(imu2[-1])) < 0.06
+        # (on the GNSS clock: the IMU's stamps re-synchronized to it)
+        shift = 2.6 if case == "imu_clock_back_2_6s" else 0.0
+        assert abs(_stamp(h.out["odom"][-1]) - (_stamp(imu2[-1]) + shift)) < 0.06
         want = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
                 "ERROR": DiagnosticStatus.ERROR}[level]
         assert st.level == want, (st.message, kv)

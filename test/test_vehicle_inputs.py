@@ -539,31 +539,91 @@ def test_missing_samples_are_counted_from_the_stamp_gaps(drive):
     assert "imu missing samples (stamp gaps)" not in eng.counts
 
 
-def test_gnss_on_another_clock_than_the_imu_is_named_while_waiting(drive):
-    """The IMU's stamps 2.6 s behind the GNSS (its driver restarted on another clock): every
-    fix is refused as ahead of the IMU, and the state says so instead of 'waiting for a
-    fix' alone; a fix on the IMU's clock clears it."""
-    d = drive
-    eng = FusionEngine(config.validate({**BASE, "initial_state.mode": "auto"}), output_rate=10.0)
+def _live(d, eng, imu_shift):
+    """Feed ``eng`` the drive in arrival order (each fix and velocity before the IMU sample of
+    its index), the IMU stamps plus ``imu_shift(k)``; the outputs' (t, llh) rows."""
+    out = []
+    eng.on_output = lambda t, _stamp: out.append((t, *eng.filter.nav.llh))
     gnss = {int(k): j for j, k in enumerate(d.gnss_idx)}
     cov_p, cov_v = np.diag(np.square(POS_STD)), np.diag(np.square(VEL_STD))
-    for k in range(2000):
+    for k in range(len(d.t)):
         t = float(d.t[k])
         if k in gnss:
             eng.push(eng.gnss_position(t, d.gnss_llh[gnss[k]], cov_p))
             eng.push(eng.gnss_velocity(t, d.gnss_vel[gnss[k]], cov_v))
-        eng.push_imu(t - 2.6, tuple(d.gyro[k]), tuple(d.accel[k]))
+        eng.push_imu(t + imu_shift(k), tuple(d.gyro[k]), tuple(d.accel[k]))
     eng.flush()
+    rows = np.array(out)
+    return {"t": rows[:, 0], "lat": rows[:, 1], "lon": rows[:, 2], "h": rows[:, 3]}
+
+
+def test_gnss_on_another_clock_than_the_imu_is_named_while_waiting(drive):
+    """The IMU's stamps 2.6 s behind the GNSS (its driver restarted on another clock): the
+    fixes are refused as ahead of the IMU, and the state says so instead of 'waiting for a
+    fix' alone (until the run is long enough to re-synchronize); a fix on the IMU's clock
+    clears it."""
+    from ins_gnss_fusion.fusion import RESYNC_RUN
+    d = drive
+    eng = FusionEngine(config.validate({**BASE, "initial_state.mode": "auto"}), output_rate=10.0)
+    cov_p = np.diag(np.square(POS_STD))
+    for k in range(2000):
+        t = float(d.t[k])
+        if k % 40 == 0 and 0 < k // 40 < RESYNC_RUN:
+            eng.push(eng.gnss_position(t, d.gnss_llh[0], cov_p))
+        eng.push_imu(t - 2.6, tuple(d.gyro[k]), tuple(d.accel[k]))
     assert eng.filter is None
     state = eng.state
     assert "waiting for a fix" in state
-    assert "refusing the GNSS: " in state and "stamped 2.6 s ahead of the IMU" in state
-    n = int(state.split("refusing the GNSS: ")[1].split()[0])
-    assert n == eng.counts["gnss_pos rejected: ahead of the IMU by more than the history"] + \
-        eng.counts["gnss_vel rejected: ahead of the IMU by more than the history"]
-    j = gnss[int(d.gnss_idx[5])]
-    eng.push(eng.gnss_position(float(d.t[1990]) - 2.6, d.gnss_llh[j], cov_p))
+    assert f"refusing the GNSS: {RESYNC_RUN - 1} measurements in a row stamped 2.6 s ahead " \
+        "of the IMU" in state
+    assert eng.counts["gnss_pos rejected: ahead of the IMU by more than the history"] == \
+        RESYNC_RUN - 1
+    eng.push(eng.gnss_position(float(d.t[1990]) - 2.6, d.gnss_llh[0], cov_p))
     assert "refusing the GNSS" not in eng.state
+    assert "imu clock re-synchronized to the GNSS" not in eng.counts
+
+
+@pytest.mark.parametrize("jump_at", [0, 6000])
+def test_an_imu_clock_jump_is_re_synchronized_to_the_gnss(drive, jump_at):
+    """The IMU driver restarts on another clock, its stamps 2.6 s behind the GNSS from the
+    start or mid-drive: after RESYNC_RUN refused GNSS measurements the IMU's stamps are
+    put on the GNSS clock, the filter starts again and follows the truth (it once published
+    nothing for the rest of the drive)."""
+    d = drive
+    eng = FusionEngine(config.validate({**BASE, "initial_state.mode": "auto"}), output_rate=10.0)
+    restarts = []
+    eng.on_restart = restarts.append
+    sol = _live(d, eng, lambda k: -2.6 if k >= jump_at else 0.0)
+    assert eng.counts["imu clock re-synchronized to the GNSS"] == 1
+    # the lead less the usual one (from the start none is known yet: one IMU interval more)
+    shift = float(restarts[-1].split("its stamps ")[1].split(" s")[0])
+    assert shift == pytest.approx(2.6, abs=0.006), restarts
+    assert eng.state == "running"
+    # on the GNSS clock again: the rows' stamps are the truth's, and follow it
+    t_sync = d.t[jump_at] + 2.6 + 2.5          # the jump, then RESYNC_RUN measurements
+    late = sol["t"] > t_sync + 15.0
+    assert late.sum() > 10 * (d.t[-1] - t_sync - 16.0)
+    err = _horizontal_error(d, {k: v[late] for k, v in sol.items()})
+    assert err.max() < 0.5, err.max()
+
+
+def test_an_imu_that_stalls_is_not_re_synchronized(drive):
+    """An IMU that stops while the GNSS goes on: the fixes' lead over it grows, it is no
+    other clock; they are refused, and nothing is shifted."""
+    d = drive
+    eng = FusionEngine(config.validate({**BASE, "initial_state.mode": "auto"}), output_rate=10.0)
+    stalled = (d.t >= d.t[0] + 30.0) & (d.t < d.t[0] + 45.0)
+    cov_p, cov_v = np.diag(np.square(POS_STD)), np.diag(np.square(VEL_STD))
+    gnss = {int(k): j for j, k in enumerate(d.gnss_idx)}
+    for k in range(len(d.t)):
+        t = float(d.t[k])
+        if k in gnss:
+            eng.push(eng.gnss_position(t, d.gnss_llh[gnss[k]], cov_p))
+            eng.push(eng.gnss_velocity(t, d.gnss_vel[gnss[k]], cov_v))
+        if not stalled[k]:
+            eng.push_imu(t, tuple(d.gyro[k]), tuple(d.accel[k]))
+    assert eng.counts["gnss_pos rejected: ahead of the IMU by more than the history"] > 50
+    assert "imu clock re-synchronized to the GNSS" not in eng.counts
 
 
 def test_stamps_taken_on_publish_jitter_without_a_sample_counted_missing():

@@ -119,6 +119,7 @@ DEGRADED = (("gnss_pos gated as a jump", "GNSS position jump refused by the gate
             ("imu gaps", "IMU gap"),
             ("imu missing samples (stamp gaps)", "IMU samples missing"),
             ("re-initialized after an IMU gap", "re-initialization after an IMU gap"),
+            ("imu clock re-synchronized to the GNSS", "IMU clock re-synchronized to the GNSS"),
             ("odom refused", "odom message refused (frame, stamp or pose)"))
 
 
