@@ -229,3 +229,91 @@ def test_the_walk_with_fixes_1_ms_later_is_the_same_walk(walk_bag):
         np.array([a["lat"][k], a["lon"][k], a["h"][k]]),
         np.array([b["lat"][k], b["lon"][k], b["h"][k]]))[:2]) for k in range(0, n, 5)]
     assert max(d) < 0.1
+
+
+def _walk_through_the_node(bag, fix_shift, **extra):
+    """The walk's own messages through the fusion node over a real rclpy graph (in this
+    process), the IMU turned 180 deg about z with no mount given, its fixes and velocities
+    stamped ``fix_shift`` s later, with the parameters ``extra``. The node's fix/filtered
+    outputs as {stamp: (lat, lon) rad}, and the fixes as {stamp: (lat, lon) rad}."""
+    from geometry_msgs.msg import TwistWithCovarianceStamped
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Imu, NavSatFix
+
+    from ins_gnss_fusion.app.bag_run import replay_values
+    from ins_gnss_fusion.data.bag_read import iter_bag, read_bag_arrays
+    from test_fusion_node import Harness, _stamp
+
+    types = {"/imu/data": Imu, "/gnss/fix_raw": NavSatFix,
+             "/gnss/vel_raw": TwistWithCovarianceStamped}
+    imu, gnss, fix, fixes = [], [], None, {}
+    for topic, _, _, data in iter_bag(bag, topics=list(types)):
+        msg = deserialize_message(data, types[topic])
+        if topic == "/imu/data":
+            for v in (msg.angular_velocity, msg.linear_acceleration):
+                v.x, v.y = -v.x, -v.y
+            imu.append(msg)
+            continue
+        ns = msg.header.stamp.nanosec + round(fix_shift * 1e9)
+        msg.header.stamp.sec += ns // 1_000_000_000
+        msg.header.stamp.nanosec = ns % 1_000_000_000
+        if topic == "/gnss/fix_raw":
+            fix = msg
+            fixes[round(_stamp(msg) - fix_shift, 6)] = (math.radians(msg.latitude),
+                                                        math.radians(msg.longitude))
+        else:                          # a fix and its velocity, before the next IMU sample
+            gnss.append((len(imu), fix, msg))
+    values = replay_values(read_bag_arrays(bag), REPO / "config" / "walk_0827.yaml", "auto",
+                           10.0, None)
+    # the profile's biases are the unturned IMU's
+    values["imu.gyro_bias"] = [-values["imu.gyro_bias"][0], -values["imu.gyro_bias"][1],
+                               values["imu.gyro_bias"][2]]
+    # every parameter: the harness starts from the Turin profile's
+    values = {**{p.name: p.default for p in config.PARAMETERS}, **values, **extra}
+    h = Harness({k: v for k, v in values.items() if v is not None and v != []})
+    try:
+        h.feed(imu, gnss)
+        h.node.flush()
+        h.settle()
+        return ({round(_stamp(m), 6): (math.radians(m.latitude), math.radians(m.longitude))
+                 for m in h.out["fix"]}, fixes)
+    finally:
+        h.close()
+
+
+def _paired(a, b):
+    """The horizontal distances (m) of ``a``'s and ``b``'s positions ({t: (lat, lon) rad})
+    paired within one IMU interval (an output grid may start a sample later)."""
+    tb = np.array(sorted(b))
+    out = []
+    for t in sorted(a):
+        j = int(np.argmin(np.abs(tb - t)))
+        if abs(tb[j] - t) < 0.006:
+            pa, pb = a[t], b[float(tb[j])]
+            out.append(6378137.0 * math.hypot(pa[0] - pb[0], (pa[1] - pb[1]) * math.cos(pa[0])))
+    return np.array(out)
+
+
+@pytest.mark.slow
+@pytest.mark.graph
+def test_the_walk_through_the_node_with_fixes_1_ms_later_is_the_same_walk(ros, walk_bag):
+    """The coin flip of the live node (its heading taken from the course, the mount yaw
+    unknown: runs with fixes a millisecond apart 0.06 or 3-4 m off) on the node itself: the
+    walk's messages, the IMU turned 180 deg and no mount given, follow the fixes, and two
+    runs whose fixes are stamped 1 ms apart give the same solution to 0.1 m."""
+    a, fixes = _walk_through_the_node(walk_bag, 0.0)
+    b, _ = _walk_through_the_node(walk_bag, 0.001)
+    d = _paired(a, b)
+    assert len(d) > 0.95 * max(len(a), len(b)) and len(d) > 1000
+    # the outputs (10 Hz) interpolated to the fixes' stamps (4 Hz; base_link, the antenna
+    # 0.1 m away or less)
+    ta, tf = np.array(sorted(a)), np.array(sorted(fixes))
+    tf = tf[(tf > ta[0]) & (tf < ta[-1])]
+    lat = np.interp(tf, ta, [a[t][0] for t in ta]) - [fixes[t][0] for t in tf]
+    lon = np.interp(tf, ta, [a[t][1] for t in ta]) - [fixes[t][1] for t in tf]
+    near = 6378137.0 * np.hypot(lat, lon * np.cos([fixes[t][0] for t in tf]))
+    rms = float(np.sqrt(np.mean(near ** 2)))
+    print(f"\nthe walk turned 180 deg through the node: {rms:.3f} m RMS from the fixes; "
+          f"fixes 1 ms later: {d.max():.4f} m apart at most")
+    assert len(near) > 400 and rms < 0.15, rms
+    assert d.max() < 0.1, d.max()
