@@ -81,7 +81,7 @@ def ins_only(tmp_path_factory):
     (out / "notes.txt").write_text("mine")
     (out / "sub" / "data.bin").write_bytes(b"\0\1")
     (out / "solution.csv").write_text("stale")
-    assert cli.main(["run", "--ins-only", "--imu-errors", "none", "--force",
+    assert cli.main(["run", "--ins-only", "--imu-errors", "none", "--force", "--no-figures",
                      "--out", str(out)]) == 0
     return out
 
@@ -130,6 +130,9 @@ def test_force_replaces_our_outputs_and_nothing_else(ins_only):
     assert (ins_only / "notes.txt").read_text() == "mine"
     assert (ins_only / "sub" / "data.bin").read_bytes() == b"\0\1"
     assert read_solution(ins_only / "solution.csv")["t"].size > 1000
+    # --no-figures: the report and the metrics, no PNG
+    assert (ins_only / "report.md").is_file() and (ins_only / "metrics.json").is_file()
+    assert not list(ins_only.glob("*.png"))
 
 
 def test_the_nodes_last_initializing_line_is_the_reason(tmp_path):

@@ -102,7 +102,7 @@ def test_replay_of_the_car_takes_its_mount_from_tf_and_scores_its_truth(tmp_path
     outages.write_text("time_reference: first_imu\noutages:\n  - {start: 60.0, duration: 20.0}\n")
     out = tmp_path / "replay"
     assert cli.main(["replay", str(bag), "--init", "auto", "--params", str(params),
-                     "--outages", str(outages), "--out", str(out)]) == 0
+                     "--outages", str(outages), "--no-figures", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
     node = config.load_params_file(out / "fusion_node.params.yaml")
     assert np.allclose(node["imu.mount_rpy"], rec.mount_rpy, atol=1e-9)

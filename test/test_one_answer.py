@@ -32,11 +32,15 @@ def test_run_and_replay_of_an_imu_file_agree(tmp_path, seed):
     imu = _navego_file(tmp_path / "imu.mat", seed)
     outages = tmp_path / "o.yaml"
     outages.write_text("time_reference: first_imu\noutages:\n  - {start: 20.0, duration: 20.0}\n")
-    assert cli.main(["run", "--imu", str(imu), "--outages", str(outages),
+    # (the figures are tested elsewhere: none here, and the reports all the same)
+    assert cli.main(["run", "--imu", str(imu), "--outages", str(outages), "--no-figures",
                      "--out", str(tmp_path / "run")]) == 0
     assert cli.main(["convert", "--imu", str(imu), "--out", str(tmp_path / "bag")]) == 0
     assert cli.main(["replay", str(tmp_path / "bag"), "--outages", str(outages),
-                     "--out", str(tmp_path / "replay")]) == 0
+                     "--no-figures", "--out", str(tmp_path / "replay")]) == 0
+    for out in ("run", "replay"):
+        assert (tmp_path / out / "report.md").is_file()
+        assert not list((tmp_path / out).glob("*.png"))
     a = read_solution(tmp_path / "run" / "solution.csv")
     b = read_solution(tmp_path / "replay" / "solution.csv")
     assert len(a["t"]) == len(b["t"]) and a["t"][0] == b["t"][0]

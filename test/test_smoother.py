@@ -377,5 +377,6 @@ def test_run_smooth_writes_the_smoothed_solution_beside_the_forward_one(tmp_path
     assert a_s[-1] < a_f[-1]
     assert "post-processing" in capsys.readouterr().out
     # --force takes the smoothed file away with the rest of our outputs
-    assert cli.main(["run", "--imu", str(imu), "--force", "--out", str(out)]) == 0
+    assert cli.main(["run", "--imu", str(imu), "--force", "--no-figures", "--out",
+                     str(out)]) == 0
     assert not (out / "solution_smoothed.csv").exists()

@@ -44,6 +44,7 @@ class ReplayOptions:
     topics: tuple = PLAYED
     smooth: bool = False
     force: bool = False
+    figures: bool = True
 
 
 @dataclass
@@ -194,7 +195,8 @@ def _report_turin(outcome, opt, out, sol, arrays, dataset, schedule, meta, rep, 
                                "accel": np.asarray(dataset.params.ab_sta),
                                "label": "reference constant drifts (gb_sta, ab_sta)"}
     t_first = meta["t_first_imu"]
-    outcome.metrics = write_turin_outputs(out, sol, dataset, schedule, t_first, extras, meta)
+    outcome.metrics = write_turin_outputs(out, sol, dataset, schedule, t_first, extras, meta,
+                                          opt.figures)
     if smoothed is not None:
         outcome.smoothed = smoothing.write_outputs(out, smoothed, outcome.metrics, dataset,
                                                    schedule, t_first, extras, quiet=True)
@@ -213,7 +215,8 @@ def _report_bag(outcome, opt, out, sol, arrays, values, schedule, meta, smoothed
     write_solution(out / "solution.csv", sol)
     write_meta(out, meta)
     lever = params.gnss.lever_arm_b
-    outcome.metrics = bag_report(out, sol, arrays, schedule, t_first, lever, meta, nis)
+    outcome.metrics = bag_report(out, sol, arrays, schedule, t_first, lever, meta, nis,
+                                 figures=opt.figures)
     if smoothed is not None:
         outcome.smoothed = bag_metrics(smoothed.solution, arrays, schedule, t_first, lever)
         smoothing.write_bag_outputs(out, smoothed, outcome.metrics, outcome.smoothed,

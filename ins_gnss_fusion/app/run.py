@@ -61,6 +61,7 @@ class RunOptions:
     smooth: bool = False
     output_rate: float = 10.0
     force: bool = False
+    figures: bool = True
 
 
 def run_dataset(opt: RunOptions, command="ins-gnss-fusion run"):
@@ -94,7 +95,7 @@ def run_dataset(opt: RunOptions, command="ins-gnss-fusion run"):
     if opt.force and out.is_dir():
         clear_outputs(out)
     metrics = write_turin_outputs(out, result.solution, dataset, schedule, float(imu.t[0]),
-                                  extras, meta)
+                                  extras, meta, opt.figures)
     smoothed = smooth_result(result, "run") if opt.smooth else None
     if smoothed is None:
         return metrics, None

@@ -197,10 +197,12 @@ def true_bias(synth):
             "label": "simulated truth (constant + RW + GM)"}
 
 
-def write_turin_outputs(out, sol, dataset, schedule, t_first_imu, extras, meta):
+def write_turin_outputs(out, sol, dataset, schedule, t_first_imu, extras, meta,
+                        figures=True):
     """solution.csv, its meta, metrics.json, figures and report.md of a Turin solution.
 
-    The solution of the Turin drive, against its reference; returns the metrics.
+    The solution of the Turin drive, against its reference; returns the metrics. No
+    figures without ``figures`` (the report's tables and metrics.json are the same).
     """
     from ..analysis.report import evaluate_solution, make_figures, write_report
     from ..analysis.solution_io import write_meta, write_solution
@@ -208,6 +210,6 @@ def write_turin_outputs(out, sol, dataset, schedule, t_first_imu, extras, meta):
     write_solution(out / "solution.csv", sol)
     write_meta(out, meta)
     metrics = evaluate_solution(sol, dataset.ref, dataset.gnss, schedule, t_first_imu, extras)
-    figures = make_figures(out, sol, dataset.ref, metrics, extras)
-    write_report(out, metrics, figures, meta)
+    figs = make_figures(out, sol, dataset.ref, metrics, extras) if figures else {}
+    write_report(out, metrics, figs, meta)
     return metrics

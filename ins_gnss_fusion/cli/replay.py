@@ -24,6 +24,8 @@ def register(sub):
                    help="also the RTS-smoothed offline rebuild (post-processing, uses the "
                    "data after each epoch): solution_smoothed.csv, same columns, and its "
                    "figures beside the forward ones in report.md and metrics.json")
+    p.add_argument("--no-figures", action="store_true",
+                   help="no PNG figures (report.md and metrics.json are the same): scripts, CI")
     p.add_argument("--out", required=True)
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=cmd_replay)
@@ -35,7 +37,7 @@ def options(args):
                          params=args.params, output_rate=args.output_rate,
                          dataset=args.dataset, init=args.init,
                          topics=(args.imu_topic, args.fix_topic, args.vel_topic),
-                         smooth=args.smooth, force=args.force)
+                         smooth=args.smooth, force=args.force, figures=not args.no_figures)
 
 
 def cmd_replay(args):

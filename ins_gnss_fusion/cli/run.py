@@ -26,6 +26,8 @@ def register(sub):
                    help="also the RTS-smoothed solution (post-processing, uses the data after "
                    "each epoch): solution_smoothed.csv, same columns, and its outage table "
                    "beside the forward one in report.md")
+    r.add_argument("--no-figures", action="store_true",
+                   help="no PNG figures (report.md and metrics.json are the same): scripts, CI")
     r.add_argument("--out", required=True)
     r.set_defaults(func=cmd_run)
 
@@ -35,7 +37,7 @@ def cmd_run(args):
                      imu_errors=args.imu_errors, seed=args.seed, outages=args.outages,
                      params=args.params, filter_type=args.filter, aids=args.aids,
                      ins_only=args.ins_only, smooth=args.smooth, output_rate=args.output_rate,
-                     force=args.force)
+                     force=args.force, figures=not args.no_figures)
     metrics, smoothed = run_dataset(opt, command_line())
     print_summary(metrics, args.out)
     if smoothed is not None:
