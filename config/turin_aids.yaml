@@ -130,6 +130,28 @@ ins_gnss_fusion:
       #   frame (FRD): in a turn an IMU ahead of the axle moves sideways at the yaw rate times the
       #   distance [m]; default [0.0, 0.0, 0.0]
       nhc_lever: [-0.394, 0.0, 0.0]
+    wheel:
+      # fuse the forward wheel speed of wheel/odometry, with its scale factor error as a state;
+      #   default false
+      enabled: false
+      # one-sigma of a wheel speed [m/s]; default 0.05
+      speed_std: 0.05
+      # fuse the odometry's yaw rate too; default false
+      yaw_rate: false
+      # one-sigma of that yaw rate [rad/s]; default 0.01
+      yaw_rate_std: 0.01
+      # from the IMU to the odometer's wheel (the rear axle's centre for a car's mean wheel speed),
+      #   base_link FRD [m]; default [0.0, 0.0, 0.0]
+      lever: [0.0, 0.0, 0.0]
+      # added to every wheel stamp [s]; default 0.0
+      time_offset: 0.0
+      # prior mean of the odometer's scale factor error k (it reads 1 + k times the speed;
+      #   ins-gnss-fusion calibrate writes it); default 0.0
+      scale: 0.0
+      # prior one-sigma of k; default 0.02
+      scale_std: 0.02
+      # random walk of k (tyre wear, pressure, load) [1/sqrt(s)]; default 1.0e-05
+      scale_rw: 1.0e-05
     imu:
       # orientation of the IMU frame in base_link (roll, pitch, yaw, REP-103, in the convention of
       #   imu_convention; with flu as in /tf_static): the IMU data are rotated into the vehicle

@@ -26,25 +26,11 @@ import yaml
 from .core.aids import AidsConfig
 from .core.attitude import mount_matrix
 from .core.error_state import ClockStates, FilterConfig
-from .core.imu_model import ImuErrorModel
+from .core.imu_model import GENERIC_MEMS, ImuErrorModel
 from .core.initialization import InitConfig
+from .core.odometry import WheelConfig
 from .core.sequencer import OrderingConfig
 from .core.standstill import StandstillConfig
-
-#: the default sensor figures (FRD, per axis): a consumer MEMS IMU, pessimistic for its class
-GENERIC_MEMS = {
-    "gyro_arw": 3e-4,        # rad/s/sqrt(Hz), 0.017 deg/s/sqrt(Hz)
-    "accel_vrw": 2e-3,       # m/s^2/sqrt(Hz), 200 ug/sqrt(Hz)
-    "gyro_rrw": 1e-5,        # rad/s/sqrt(s)
-    "accel_rrw": 1e-4,       # m/s^2/sqrt(s)
-    "gyro_gm_std": 1e-4,     # rad/s, about 20 deg/h bias instability
-    "gyro_gm_tau": 100.0,    # s
-    "accel_gm_std": 1e-3,    # m/s^2, 100 ug
-    "accel_gm_tau": 100.0,   # s
-    "gyro_turn_on_std": 5e-3,   # rad/s, 0.3 deg/s of uncalibrated turn-on bias
-    "accel_turn_on_std": 0.1,   # m/s^2, 10 mg
-}
-
 
 def _generic3(name):
     return [GENERIC_MEMS[name]] * 3
@@ -163,6 +149,20 @@ PARAMETERS = (
     Param("aids.nhc_lever", [0.0, 0.0, 0.0], "m", "from the IMU to the point that does not "
           "slide sideways (the rear axle's centre), in the NHC frame (FRD): in a turn an IMU "
           "ahead of the axle moves sideways at the yaw rate times the distance", "vec3"),
+    # --- wheel odometry (core/odometry.py)
+    Param("wheel.enabled", False, "-", "fuse the forward wheel speed of wheel/odometry, with "
+          "its scale factor error as a state", "bool"),
+    Param("wheel.speed_std", 0.05, "m/s", "one-sigma of a wheel speed", "float", "pos"),
+    Param("wheel.yaw_rate", False, "-", "fuse the odometry's yaw rate too", "bool"),
+    Param("wheel.yaw_rate_std", 0.01, "rad/s", "one-sigma of that yaw rate", "float", "pos"),
+    Param("wheel.lever", [0.0, 0.0, 0.0], "m", "from the IMU to the odometer's wheel (the "
+          "rear axle's centre for a car's mean wheel speed), base_link FRD", "vec3"),
+    Param("wheel.time_offset", 0.0, "s", "added to every wheel stamp", "float"),
+    Param("wheel.scale", 0.0, "-", "prior mean of the odometer's scale factor error k (it "
+          "reads 1 + k times the speed; ins-gnss-fusion calibrate writes it)", "float"),
+    Param("wheel.scale_std", 0.02, "-", "prior one-sigma of k", "float", "pos"),
+    Param("wheel.scale_rw", 1e-5, "1/sqrt(s)", "random walk of k (tyre wear, pressure, load)",
+          "float", "nonneg"),
     # --- sensor error model (FRD body, per axis x, y, z)
     Param("imu.mount_rpy", [0.0, 0.0, 0.0], "rad", "orientation of the IMU frame in base_link "
           "(roll, pitch, yaw, REP-103, in the convention of imu_convention; with flu as in "
@@ -416,6 +416,7 @@ class FusionParams:
                                  gap_accel_std=v["filter.gap_accel_std"],
                                  gap_rate_std=v["filter.gap_rate_std"],
                                  pos_rw=tuple(v["gnss.pos_rw"]), clock=self.clock,
+                                 wheel_scale=self.wheel.scale_state,
                                  adaptive_window=v["filter.adaptive_window"],
                                  adaptive_max=max(v["filter.adaptive_max"], 1.0),
                                  believe_receiver=v["filter.gate_believes_receiver"])
@@ -432,6 +433,12 @@ class FusionParams:
                            drift_std=v["filter.clock_drift_std"],
                            offset_rw=v["filter.clock_offset_rw"],
                            drift_rw=v["filter.clock_drift_rw"])
+
+    @property
+    def wheel(self) -> WheelConfig:
+        v = self.values
+        return WheelConfig(**{name: (tuple(v["wheel." + name]) if name == "lever" else
+                                     v["wheel." + name]) for name in WheelConfig.__annotations__})
 
     @property
     def init(self) -> InitConfig:

@@ -27,7 +27,8 @@ core wants them) in arrival order and does everything between them and a solutio
   counted against the measured interval (:class:`MissingSamples`);
 * land-vehicle aids (:mod:`ins_gnss_fusion.core.aids`, ``aids.*``): ZUPT, ZARU and NHC
   measurements generated from the IMU stream (and the GNSS speed as the standstill witness),
-  applied at their stamps like any measurement;
+  applied at their stamps like any measurement; the wheel odometry
+  (:mod:`ins_gnss_fusion.core.odometry`, ``wheel.*``), its stamps moved by ``wheel.time_offset``;
 * outputs: ``on_output(t)`` at the IMU stamps :class:`~ins_gnss_fusion.solution.OutputClock`
   chooses, when the filter state is at that stamp; :func:`solution_row` makes the row;
 * consistency: :attr:`FusionEngine.health` (:class:`~ins_gnss_fusion.health.Consistency`)
@@ -44,11 +45,12 @@ import numpy as np
 
 from .config import FusionParams
 from .core.aids import LandVehicleAids
-from .core.attitude import euler_from_quat
+from .core.attitude import euler_from_quat, mount_matrix
 from .core.error_state_ekf import ErrorStateEkf
 from .core.estimator import euler_covariance
 from .core.initialization import auto_initializer, from_parameters
 from .core.measurements import GnssPosition, GnssVelocity
+from .core.odometry import WheelSpeed, WheelYawRate
 from .core.sequencer import (IMU, MEASUREMENT, FilterStats, RestartDetector, SortWindow,
                              TimeOrderedFilter)
 from .core.state import POS, VEL
@@ -127,6 +129,8 @@ class FusionEngine:
         mount = params.mount
         self._mount = None if np.allclose(mount, np.eye(3), rtol=0.0, atol=1e-15) \
             else mount.tolist()
+        self._wheel = params.wheel
+        self._wheel_frame = mount_matrix(params.aids.nhc_mount_rpy, "frd")
         self._floors = {GnssPosition: np.square(self._gnss.pos_std_min),
                         GnssVelocity: np.square(self._gnss.vel_std_min)}
         rate = float(output_rate or params.node.output_rate)
@@ -286,6 +290,12 @@ class FusionEngine:
             if shift:
                 m = dataclasses.replace(m, t=m.t + shift)
             m = _floored(m, self._floors[type(m)])
+        elif isinstance(m, (WheelSpeed, WheelYawRate)):
+            if not self._wheel.enabled:
+                self._count("wheel odometry not used (wheel.enabled false)")
+                return
+            if self._wheel.time_offset:
+                m = dataclasses.replace(m, t=m.t + self._wheel.time_offset)
         restarts = self._restarts
         newest = restarts.newest
         if newest is not None and m.t > newest + self._history:
@@ -310,6 +320,15 @@ class FusionEngine:
     def gnss_velocity(self, t, vel_n, cov_ned):
         """A GNSS velocity measurement of this vehicle's antenna (m/s NED; (m/s)^2)."""
         return GnssVelocity(t, vel_n, cov_ned, self._gnss.lever_arm_b)
+
+    def wheel_measurements(self, t, speed, yaw_rate=None):
+        """The measurements of one odometry sample: its forward speed (m/s), and its yaw rate
+        (rad/s, about the vehicle's down axis) with ``wheel.yaw_rate`` when given. A list."""
+        w = self._wheel
+        out = [WheelSpeed(t, speed, w.speed_std, self._wheel_frame, np.asarray(w.lever))]
+        if w.yaw_rate and yaw_rate is not None:
+            out.append(WheelYawRate(t, yaw_rate, w.yaw_rate_std, self._wheel_frame))
+        return out
 
     def flush(self):
         """Process everything the sort window holds.

@@ -3,7 +3,7 @@
 A filter whose heading is wrong, or whose sigmas are far too small, still applies most of
 its measurements; one refused fix in a tight turn is normal. What tells the two apart is a
 rate over a window: :class:`Consistency` is fed every update's outcome (an engine's
-``on_update``) and judges, per GNSS kind, the last :data:`WINDOW` s of stamps:
+``on_update``) and judges, per GNSS kind and the wheel speed, the last :data:`WINDOW` s of stamps:
 
 * the RMS normalized innovation ``r = sqrt(mean(NIS / dof))`` of the updates applied
   (the gate bounds each; the refused and the forced are judged by their own rates, so that
@@ -48,12 +48,13 @@ RUN_TIME = 5.0
 RECOVERY_GAP = 10.0
 #: the kinds judged, in words
 JUDGED = {"gnss_pos": ("GNSS position", "GNSS positions"),
-          "gnss_vel": ("GNSS velocity", "GNSS velocities")}
+          "gnss_vel": ("GNSS velocity", "GNSS velocities"),
+          "wheel_speed": ("wheel speed", "wheel speeds")}
 OK, WARN, ERROR = 0, 1, 2
 
 
 class Consistency:
-    """Windowed innovation statistics per GNSS kind, and a verdict (module docstring)."""
+    """Windowed innovation statistics per anchoring kind, and a verdict (module docstring)."""
 
     def __init__(self, window=WINDOW):
         self.window = float(window)

@@ -56,7 +56,7 @@ import numpy as np
 
 from . import earth
 from .attitude import dcm_from_quat, mount_matrix, skew
-from .measurements import Measurement, register
+from .measurements import Measurement, point_velocity_b, register
 from .standstill import StandstillConfig, StandstillDetector
 from .state import ATT, BG_GM, BG_RW, N_STATES, VEL
 
@@ -171,20 +171,8 @@ class NonHolonomic(Measurement):
         return "" if ok else "bad nhc"
 
     def matrices(self, lin):
-        c_bn = lin.mat_nb.T
-        v_b = c_bn @ lin.vel_n
         m = self.mat_vb
-        H = np.zeros((3, N_STATES))
-        H[:, ATT] = 2.0 * skew(v_b)
-        H[:, VEL] = c_bn
-        if np.any(self.lever):
-            llh, vel = lin.llh, lin.vel_n
-            w_in_b = c_bn @ (earth.rate_ie_n(llh[0]) + earth.rate_en_n(llh[0], llh[2], vel))
-            lever_b = m.T @ np.asarray(self.lever, dtype=float)
-            sl = skew(lever_b)
-            v_b = v_b + np.cross(np.asarray(lin.omega_ib_b, dtype=float) - w_in_b, lever_b)
-            H[:, ATT] += 2.0 * sl @ skew(w_in_b)
-            H[:, BG_RW] = H[:, BG_GM] = sl @ lin.gyro_scale_inv
+        v_b, H = point_velocity_b(lin, m.T @ np.asarray(self.lever, dtype=float))
         H = m @ H
         return -(m @ v_b)[1:3], H[1:3], np.diag(np.square(np.asarray(self.std, dtype=float)))
 

@@ -22,7 +22,6 @@ the nominal state (EKF), or a statistical linearization over sigma points (UKF).
   (error reset), as the paper's closed loop does.
 """
 import math
-from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -30,121 +29,19 @@ import numpy as np
 from . import earth, ekf
 from .attitude import dcm_from_quat
 from .estimator import KindOutcome, NavState, StepRecord
+# (ClockStates and WheelScaleState are FilterConfig's parts, re-exported where they were)
+from .filter_config import (ClockStates, FilterConfig, WheelScaleState,  # noqa: F401
+                            extend_dynamics, extra_noise_psd, with_extra_priors)
 from .gate import GateMemory, InnovationGate
-from .imu_model import ImuErrorModel
 from .measurements import Linearization
 from .mechanization import step as mech_step
 from .state import (ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, TIME_DRIFT, TIME_OFFSET,
-                    VEL, StateLayout)
+                    VEL, WHEEL_SCALE)
 
 #: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
 MAX_COV_STEP = 0.1
 #: IMU intervals whose Gauss-Markov decay factors are kept (a steady rate has a few, by rounding)
 _DECAY_CACHE = 8
-
-
-@dataclass(frozen=True)
-class ClockStates:
-    """The IMU clock's offset to GNSS time and its drift, as two more error states.
-
-    The residual offset is what is left to add to the IMU stamps (after ``imu.time_offset``)
-    to put them on GNSS time: the true time of an IMU sample is its stamp plus both; the drift
-    is the offset's rate (s/s). A GNSS measurement of GNSS time ``t`` is applied at the filter
-    (IMU) time ``t - offset`` (the engine moves it there with the current estimate), and an
-    output of filter time ``T`` is of GNSS time ``T + offset`` (the innovations an offset error
-    makes: see docs/notes/core.md, "The clock states").
-
-    Attributes
-    ----------
-    offset_std : prior one-sigma of the offset (s) about ``offset``.
-    drift_std : prior one-sigma of the drift (s/s) about ``drift``.
-    offset_rw : random walk of the offset (s/sqrt(s)): a latency that wanders.
-    drift_rw : random walk of the drift (s/s/sqrt(s)).
-    offset, drift : the prior means (s, s/s).
-    """
-
-    offset_std: float = 0.1
-    drift_std: float = 3e-4
-    offset_rw: float = 2e-4
-    drift_rw: float = 1e-7
-    offset: float = 0.0
-    drift: float = 0.0
-
-    def __post_init__(self):
-        for name in ("offset_std", "drift_std"):
-            if not (getattr(self, name) > 0.0 and math.isfinite(getattr(self, name))):
-                raise ValueError(f"{name} must be a positive number")
-        for name in ("offset_rw", "drift_rw", "offset", "drift"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or (name.endswith("_rw") and value < 0.0):
-                raise ValueError(f"{name} must be a finite number (>= 0 for a random walk)")
-
-
-@dataclass(frozen=True)
-class FilterConfig:
-    """The error-state filter's settings besides the data.
-
-    Attributes
-    ----------
-    imu : ImuErrorModel
-        Noise densities, Gauss-Markov correlation times and calibrated scale factors. The
-        biases of the model are *not* used: the prior bias means come with the initial state.
-    cov_interval : seconds between covariance propagations (0: at every IMU sample).
-    gate_probability : chi-square gate probability of each kind's innovation; None: no gate.
-    gate_reset_time : after this many seconds of consecutive gate rejections the gated
-        kinds are applied anyway (re-anchoring after a long outage instead of diverging).
-    jump_time : a kind refused because its innovation *stepped* (the GNSS jumped) is
-        refused until one fits the gate again, for at most this many seconds from the step;
-        then it is re-anchored as above. ``jump_min`` (m): a smaller step is not a jump.
-    gap_time, gap_accel_std, gap_rate_std : an IMU interval longer than ``gap_time`` (s) is
-        a gap: the motion in it was not measured, so the covariance grows by it (velocity
-        ``(a dt)^2``, position ``(a dt^2 / 2)^2``, attitude half-angle ``(w dt / 2)^2``).
-    pos_rw : (3,) random walk of the receiver's position error, N, E, D (m/sqrt(s)): white
-        noise of PSD ``pos_rw^2`` on the position states (``ekf.discretize``'s ``q_pos``).
-    clock : ClockStates or None, the IMU clock's offset and drift as states.
-    adaptive_window : s, the time constant of each kind's running mean of its normalized
-        innovation (NIS per degree of freedom); 0 turns the adaptive noise off.
-    adaptive_max : the largest factor the adaptive noise puts on a measurement covariance.
-    believe_receiver : a refused GNSS fix whose step agrees with the receiver's own history
-        is forced in at once (:mod:`~.gate`); False: only after ``gate_reset_time``.
-    """
-
-    imu: ImuErrorModel
-    cov_interval: float = 0.05
-    gate_probability: float | None = 0.9999
-    gate_reset_time: float = 5.0
-    jump_time: float = 10.0
-    jump_min: float = 1.0
-    gap_time: float = 0.1
-    gap_accel_std: float = 2.0
-    gap_rate_std: float = 0.2
-    pos_rw: tuple = (0.0, 0.0, 0.0)
-    clock: ClockStates | None = None
-    adaptive_window: float = 0.0
-    adaptive_max: float = 100.0
-    believe_receiver: bool = True
-
-    @property
-    def layout(self) -> StateLayout:
-        """The error state: the paper's 21, and the clock's two with ``clock``."""
-        return StateLayout((TIME_OFFSET, TIME_DRIFT) if self.clock is not None else ())
-
-    def __post_init__(self):
-        if not (self.cov_interval >= 0.0 and math.isfinite(self.cov_interval)):
-            raise ValueError("cov_interval must be a finite number of seconds >= 0")
-        if self.gate_probability is not None and not 0.0 < self.gate_probability < 1.0:
-            raise ValueError("gate_probability must lie in (0, 1) or be None")
-        if not self.gate_reset_time > 0.0:
-            raise ValueError("gate_reset_time must be positive (s)")
-        if not self.jump_time > 0.0:
-            raise ValueError("jump_time must be positive (s)")
-        if not (self.adaptive_window >= 0.0 and math.isfinite(self.adaptive_window)):
-            raise ValueError("adaptive_window must be a finite number of seconds >= 0")
-        if not self.adaptive_max >= 1.0:
-            raise ValueError("adaptive_max must be at least 1")
-        if len(self.pos_rw) != 3 or not all(math.isfinite(v) and v >= 0.0
-                                            for v in self.pos_rw):
-            raise ValueError("pos_rw must be three finite numbers >= 0 (m/sqrt(s))")
 
 
 class FilterModel:
@@ -171,11 +68,9 @@ class FilterModel:
                                           self.accel_scale_inv)
         self.layout = config.layout
         self.size = self.layout.size
-        clock = config.clock
-        if clock is not None:
-            # the offset integrates the drift; both are driven by their random walks
-            self.q_psd = np.concatenate([self.q_psd, [clock.offset_rw ** 2,
-                                                      clock.drift_rw ** 2]])
+        if self.size > N_STATES:
+            # the optional states, each driven by a random walk of its own
+            self.q_psd = np.concatenate([self.q_psd, extra_noise_psd(config)])
 
     def matrices(self, x, mean_rate, mean_force):
         """``F`` (n x n) and ``G`` (n x noises) at the nominal state ``x``.
@@ -186,15 +81,7 @@ class FilterModel:
                                       mean_force)
         if self.size == N_STATES:
             return F, G
-        n, k = self.size, G.shape[1]
-        F_all = np.zeros((n, n))
-        F_all[:N_STATES, :N_STATES] = F
-        G_all = np.zeros((n, k + 2))
-        G_all[:N_STATES, :k] = G
-        offset, drift = self.layout.index(TIME_OFFSET), self.layout.index(TIME_DRIFT)
-        F_all[offset, drift] = 1.0
-        G_all[offset, k] = G_all[drift, k + 1] = 1.0
-        return F_all, G_all
+        return extend_dynamics(F, G, self.layout)
 
     def discrete_step(self, x, mean_rate, mean_force, T):
         """``(phi, qd, n)``: the transition and noise of one of ``n`` sub-steps over ``T``.
@@ -245,8 +132,9 @@ class NominalState(NamedTuple):
     """The nominal state as the filter keeps it (Python floats, immutable).
 
     ``x`` = (q1, q2, q3, q4, lat, lon, h, vn, ve, vd), the total gyro and accelerometer bias
-    estimates and their Gauss-Markov parts (3-tuples), and the clock: ``(offset at t_ref, drift,
-    t_ref)`` (the offset at ``t`` is ``offset + drift (t - t_ref)``; zeros without clock states).
+    estimates and their Gauss-Markov parts (3-tuples), the clock: ``(offset at t_ref, drift,
+    t_ref)`` (the offset at ``t`` is ``offset + drift (t - t_ref)``; zeros without clock states),
+    and the odometer's scale factor estimate (its prior mean without the state).
     """
 
     x: tuple
@@ -255,6 +143,7 @@ class NominalState(NamedTuple):
     gyro_gm: tuple
     accel_gm: tuple
     clock: tuple = (0.0, 0.0, 0.0)
+    wheel_scale: float = 0.0
 
 
 class FilterSnapshot(NamedTuple):
@@ -345,7 +234,7 @@ class ErrorStateFilter:
         self._cov_interval = float(config.cov_interval)
         self.layout = self.model.layout
         n = self.layout.size
-        P0 = _with_clock_prior(np.array(P0, dtype=float), config.clock, n)
+        P0 = with_extra_priors(np.array(P0, dtype=float), config)
         if P0.shape != (n, n) or not np.all(np.isfinite(P0)):
             raise ValueError(f"P0 must be a finite {N_STATES} x {N_STATES} (or {n} x {n}) "
                              f"matrix")
@@ -365,6 +254,8 @@ class ErrorStateFilter:
         clock = config.clock
         self._clock = (0.0, 0.0, self.t) if clock is None else \
             (float(clock.offset), float(clock.drift), self.t)
+        wheel = config.wheel_scale
+        self._wheel_scale = 0.0 if wheel is None else float(wheel.scale)
         self._no_correction = np.zeros(n)
         self._no_correction.flags.writeable = False
         self._force = (0.0, 0.0, 0.0)       # mean compensated specific force of the interval
@@ -407,7 +298,8 @@ class ErrorStateFilter:
     @property
     def nominal(self) -> NominalState:
         """The nominal state and bias estimates as the filter keeps them."""
-        return NominalState(self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._clock)
+        return NominalState(self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._clock,
+                            self._wheel_scale)
 
     @property
     def time_offset(self):
@@ -421,6 +313,11 @@ class ErrorStateFilter:
         return self._clock[1]
 
     @property
+    def wheel_scale(self):
+        """The estimated scale factor error of the odometer (-; its prior without the state)."""
+        return self._wheel_scale
+
+    @property
     def interval_start(self):
         """The nominal ``x`` (10 floats) where the current covariance interval began."""
         return self._interval_start
@@ -432,14 +329,14 @@ class ErrorStateFilter:
     def snapshot(self) -> FilterSnapshot:
         # taken at every IMU sample (the sequencer's history): references only
         n_rec = None if self.record is None else len(self.record)
-        return FilterSnapshot(self.t, NominalState(self._x, self._bg, self._ba, self._bg_gm,
-                                                   self._ba_gm, self._clock),
+        return FilterSnapshot(self.t, self.nominal,
                               self._P, self._interval, self._rate, self._interval_start,
                               self._memory, n_rec)
 
     def restore(self, snap: FilterSnapshot):
         self.t = snap.t
-        self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._clock = snap.nominal
+        (self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._clock,
+         self._wheel_scale) = snap.nominal
         self._P = snap.P
         self._interval = snap.interval
         self._rate = snap.rate
@@ -534,7 +431,8 @@ class ErrorStateFilter:
         llh, vel = np.array(x[4:7]), np.array(x[7:10])
         return Linearization(mat_nb, llh, vel, np.array(self._rate), self.model.gyro_scale_inv,
                              np.array(self._bg),
-                             earth.kinematic_acceleration(mat_nb @ self._force, llh, vel))
+                             earth.kinematic_acceleration(mat_nb @ self._force, llh, vel),
+                             self._wheel_scale)
 
     def update(self, measurements):
         """Apply measurements stamped at :attr:`t` in one stacked correction.
@@ -672,20 +570,9 @@ class ErrorStateFilter:
             drift_i = self.layout.index(TIME_DRIFT)
             self._clock = (self.time_offset + dx[offset_i], self._clock[1] + dx[drift_i],
                            self.t)
-
-
-def _with_clock_prior(P0, clock, n):
-    """``P0`` of the paper's 21 states, with the clock states' prior variances after.
-
-    The clock states are uncorrelated; a covariance of the whole layout is kept as it is.
-    """
-    if clock is None or P0.shape != (N_STATES, N_STATES):
-        return P0
-    out = np.zeros((n, n))
-    out[:N_STATES, :N_STATES] = P0
-    out[N_STATES, N_STATES] = clock.offset_std ** 2
-    out[N_STATES + 1, N_STATES + 1] = clock.drift_std ** 2
-    return out
+        scale_i = self.layout.index(WHEEL_SCALE)
+        if scale_i is not None:
+            self._wheel_scale += dx[scale_i]
 
 
 def _block_diag(mats):

@@ -84,6 +84,22 @@ __all__ = [
     "RRW_HORIZON_S",
 ]
 
+#: the package's default sensor figures (FRD, per axis): a consumer MEMS IMU, pessimistic for
+#: its class (config.py's defaults)
+GENERIC_MEMS = {
+    "gyro_arw": 3e-4,        # rad/s/sqrt(Hz), 0.017 deg/s/sqrt(Hz)
+    "accel_vrw": 2e-3,       # m/s^2/sqrt(Hz), 200 ug/sqrt(Hz)
+    "gyro_rrw": 1e-5,        # rad/s/sqrt(s)
+    "accel_rrw": 1e-4,       # m/s^2/sqrt(s)
+    "gyro_gm_std": 1e-4,     # rad/s, about 20 deg/h bias instability
+    "gyro_gm_tau": 100.0,    # s
+    "accel_gm_std": 1e-3,    # m/s^2, 100 ug
+    "accel_gm_tau": 100.0,   # s
+    "gyro_turn_on_std": 5e-3,   # rad/s, 0.3 deg/s of uncalibrated turn-on bias
+    "accel_turn_on_std": 0.1,   # m/s^2, 10 mg
+}
+
+
 #: Our choice of the gyro constant-bias turn-on standard deviation, rad/s (about 10 deg/h).
 GYRO_TURN_ON_STD = 5e-5
 #: Our choice of the accelerometer constant-bias turn-on standard deviation, m/s^2 (~0.5 mg).

@@ -88,7 +88,7 @@ class Linearization:
     ``mat_nb`` C_b^n, ``llh`` (rad, rad, m), ``vel_n`` NED m/s, ``omega_ib_b`` the compensated
     rate of the last IMU interval (rad/s), ``gyro_scale_inv`` ``(I + S_g)^-1``, ``gyro_bias``
     the total gyro bias estimate (rad/s, FRD), ``accel_n`` the NED acceleration of the last
-    covariance interval (m/s^2).
+    covariance interval (m/s^2), ``wheel_scale`` the odometer's scale factor estimate (-).
     """
 
     mat_nb: np.ndarray
@@ -98,15 +98,17 @@ class Linearization:
     gyro_scale_inv: np.ndarray
     gyro_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
     accel_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    wheel_scale: float = 0.0
 
 
 @dataclass(frozen=True)
 class LinearizationPoints:
     """Navigation states at n points, as :class:`Linearization` with a first axis of n.
 
-    The first axis is on each field but ``gyro_scale_inv`` (shared): ``mat_nb`` (n, 3, 3),
-    ``llh``, ``vel_n``, ``omega_ib_b``, ``gyro_bias`` (n, 3). The sigma-point filter evaluates
-    every measurement's innovation at such a set (:meth:`Measurement.innovations`).
+    The first axis is on each field but ``gyro_scale_inv`` and ``wheel_scale`` (shared):
+    ``mat_nb`` (n, 3, 3), ``llh``, ``vel_n``, ``omega_ib_b``, ``gyro_bias`` (n, 3). The
+    sigma-point filter evaluates every measurement's innovation at such a set
+    (:meth:`Measurement.innovations`).
     """
 
     mat_nb: np.ndarray
@@ -115,6 +117,7 @@ class LinearizationPoints:
     omega_ib_b: np.ndarray
     gyro_scale_inv: np.ndarray
     gyro_bias: np.ndarray
+    wheel_scale: float = 0.0
 
     def __len__(self):
         return self.llh.shape[0]
@@ -122,7 +125,35 @@ class LinearizationPoints:
     def point(self, i):
         """Point ``i`` as a :class:`Linearization`."""
         return Linearization(self.mat_nb[i], self.llh[i], self.vel_n[i], self.omega_ib_b[i],
-                             self.gyro_scale_inv, self.gyro_bias[i])
+                             self.gyro_scale_inv, self.gyro_bias[i],
+                             wheel_scale=self.wheel_scale)
+
+
+def omega_in_b(lin):
+    """``C^T omega_in^n``: the navigation frame's rate in the body (rad/s)."""
+    llh, vel = lin.llh, lin.vel_n
+    return lin.mat_nb.T @ (earth.rate_ie_n(llh[0]) + earth.rate_en_n(llh[0], llh[2], vel))
+
+
+def point_velocity_b(lin, lever_b):
+    """The body-frame velocity of the point at ``lever_b`` (body, m) and its Jacobian.
+
+    ``v_b = C^T v_n + omega_nb^b x l_b`` (m/s) and ``H`` (3 x 21) w.r.t. the error state:
+    ``2 [(C^T v_n) x] + 2 [l_b x] [(C^T omega_in^n) x]`` on attitude, ``C^T`` on velocity,
+    ``[l_b x] (I + S_g)^-1`` on both gyro bias states.
+    """
+    c_bn = lin.mat_nb.T
+    v_b = c_bn @ lin.vel_n
+    H = np.zeros((3, N_STATES))
+    H[:, ATT] = 2.0 * skew(v_b)
+    H[:, VEL] = c_bn
+    if np.any(lever_b):
+        w_in_b = omega_in_b(lin)
+        sl = skew(lever_b)
+        v_b = v_b + np.cross(np.asarray(lin.omega_ib_b, dtype=float) - w_in_b, lever_b)
+        H[:, ATT] += 2.0 * sl @ skew(w_in_b)
+        H[:, BG_RW] = H[:, BG_GM] = sl @ lin.gyro_scale_inv
+    return v_b, H
 
 
 #: the registered measurement kinds by name, in stacking order

@@ -58,10 +58,13 @@ STATE_NAMES = tuple(
 #: Optional states after the paper's 21, by name, in this order when present:
 #: ``time_offset`` (s), the error of the estimated lag of the IMU's clock behind the GNSS
 #: time (the true time of an IMU sample is its stamp plus ``imu.time_offset`` plus this
-#: lag), and ``time_drift`` (s/s), the error of that lag's rate (the IMU clock's drift).
+#: lag), ``time_drift`` (s/s), the error of that lag's rate (the IMU clock's drift), and
+#: ``wheel_scale`` (-), the error of the odometer's estimated scale factor (it reads ``1 + k``
+#: times the true speed; :mod:`~.odometry`).
 TIME_OFFSET = "time_offset"
 TIME_DRIFT = "time_drift"
-EXTRA_STATES = (TIME_OFFSET, TIME_DRIFT)
+WHEEL_SCALE = "wheel_scale"
+EXTRA_STATES = (TIME_OFFSET, TIME_DRIFT, WHEEL_SCALE)
 
 
 class StateLayout:

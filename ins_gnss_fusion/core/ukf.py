@@ -269,7 +269,7 @@ def linearization_points(filt, Y):
     sg = filt.model.gyro_scale_inv
     omega = (np.array(filt.rate)[:, None] - sg @ dbg).T
     bias = (np.array(nominal.gyro_bias)[:, None] + dbg).T
-    return LinearizationPoints(mat_nb, llh, vel, omega, sg, bias)
+    return LinearizationPoints(mat_nb, llh, vel, omega, sg, bias, nominal.wheel_scale)
 
 
 # ---------------------------------------------------------------------------------- filter
