@@ -50,7 +50,7 @@ from .core.error_state_ekf import ErrorStateEkf
 from .core.estimator import euler_covariance
 from .core.initialization import auto_initializer, from_parameters
 from .core.measurements import GnssPosition, GnssVelocity
-from .core.odometry import WheelSpeed, WheelYawRate
+from .core.odometry import WheelSpeed, WheelYawRate, odometry_measurements
 from .core.sequencer import (IMU, MEASUREMENT, FilterStats, RestartDetector, SortWindow,
                              TimeOrderedFilter)
 from .core.state import POS, VEL
@@ -324,11 +324,7 @@ class FusionEngine:
     def wheel_measurements(self, t, speed, yaw_rate=None):
         """The measurements of one odometry sample: its forward speed (m/s), and its yaw rate
         (rad/s, about the vehicle's down axis) with ``wheel.yaw_rate`` when given. A list."""
-        w = self._wheel
-        out = [WheelSpeed(t, speed, w.speed_std, self._wheel_frame, np.asarray(w.lever))]
-        if w.yaw_rate and yaw_rate is not None:
-            out.append(WheelYawRate(t, yaw_rate, w.yaw_rate_std, self._wheel_frame))
-        return out
+        return odometry_measurements(self._wheel, self._wheel_frame, t, speed, yaw_rate)
 
     def flush(self):
         """Process everything the sort window holds.

@@ -139,3 +139,30 @@ def test_the_engine_moves_wheel_stamps_and_refuses_them_when_disabled():
     assert config.validate({"wheel.enabled": True}).filter.estimator.layout.index(WHEEL_SCALE)
     assert config.validate().filter.estimator.layout.index(WHEEL_SCALE) is None
     assert "wheel_speed" in JUDGED
+
+
+def test_the_simulated_odometer_reads_the_true_forward_speed_scaled_and_quantized():
+    from ins_gnss_fusion.data.synth import Truth
+    from ins_gnss_fusion.data.wheel_sim import WheelProfile, simulate_wheel
+    # a car heading north-east at 10 m/s, turning at 0.2 rad/s about down, for 4 s at 100 Hz
+    t = np.arange(0.0, 4.0 + 1e-9, 0.01)
+    yaw = 0.8 + 0.2 * t
+    vel = np.column_stack([10.0 * np.cos(yaw), 10.0 * np.sin(yaw), np.zeros_like(t)])
+    llh = np.column_stack([0.8 + np.cumsum(vel[:, 0]) * 0.01 / 6.37e6,
+                           0.1 + np.cumsum(vel[:, 1]) * 0.01 / (6.39e6 * math.cos(0.8)),
+                           np.full_like(t, 250.0)])
+    euler = np.column_stack([np.zeros_like(t), np.zeros_like(t), yaw])
+    truth = Truth(t, llh, vel, quat_from_euler(euler), euler)
+    profile = WheelProfile(rate_hz=50.0, scale_error=0.01, quantum_ms=0.01, noise_std_ms=0.0,
+                           yaw_rate_std_rads=0.0, lever_m=(-1.0, -0.8, 0.0))
+    rec = simulate_wheel(truth, profile)
+    inner = slice(5, -5)
+    assert np.allclose(np.diff(rec.t), 0.02)
+    # forward speed 10 m/s, plus the lever's share: 0.8 m to the left, outside the turn
+    assert np.allclose(rec.true_speed[inner], 10.0 + 0.2 * 0.8, atol=5e-3)
+    assert np.allclose(rec.true_yaw_rate[inner], 0.2, atol=1e-3)
+    assert np.allclose(rec.speed[inner], 1.01 * rec.true_speed[inner], atol=0.005 + 1e-9)
+    assert np.allclose(np.round(rec.speed / 0.01) * 0.01, rec.speed)
+    noisy = simulate_wheel(truth, profile.replace(noise_std_ms=0.02), seed=4)
+    assert 0.012 < np.std(noisy.speed[inner] - rec.speed[inner]) < 0.03
+    assert np.array_equal(noisy.speed, simulate_wheel(truth, noisy.profile, seed=4).speed)

@@ -23,7 +23,7 @@ from ..data.cdr import header_stamp, typestore
 from ..profiles.turin import turin_parameters
 from ..ros.graph import HISTORY, QUEUE_TIME, SORT_WINDOW
 from ..solution import GNSS_ON_WINDOW
-from .measurements import gnss_measurements
+from .measurements import gnss_measurements, merged, wheel_measurements
 from .offline import OfflineInputs, run_offline
 from .parameters import load_layered
 from .turin_run import reference_state
@@ -150,8 +150,9 @@ def bag_inputs(arrays, values, schedule, t_first):
     if params.init.mode == "parameters":
         _, nav, P0 = from_parameters(params.init, params.imu)
         start = (t_first, nav, P0)
-    return OfflineInputs(params, imu["t"], imu["gyro"], imu["accel"],
-                         gnss_measurements(arrays["gnss"], params, schedule, t_first), start)
+    measurements = merged(gnss_measurements(arrays["gnss"], params, schedule, t_first),
+                          wheel_measurements(arrays.get("wheel"), params))
+    return OfflineInputs(params, imu["t"], imu["gyro"], imu["accel"], measurements, start)
 
 
 def rebuild(arrays, values, schedule, t_first, output_rate, *, record=False, on_update=None):

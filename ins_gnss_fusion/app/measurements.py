@@ -1,4 +1,4 @@
-"""The GNSS of a source as the filter's measurements: one builder for every path.
+"""The GNSS and wheel odometry of a source as the filter's measurements: one builder each.
 
 It is the one builder for every offline path. A source's GNSS is a dict of arrays, the form
 :func:`ins_gnss_fusion.data.bag_read.read_bag_arrays` gives (``t``, ``llh``, ``pos_cov_ned``,
@@ -7,7 +7,9 @@ dataset's fixes into it.
 """
 import numpy as np
 
+from ..core.attitude import mount_matrix
 from ..core.measurements import GnssPosition, GnssVelocity
+from ..core.odometry import odometry_measurements
 from ..frames import fix_status_usable
 
 
@@ -58,3 +60,27 @@ def gnss_measurements(gnss, params, schedule=None, t_first=None):
             out.append(kind(float(t[i]), values[i], cov, lever))
     out.sort(key=lambda m: (m.t, m.order))
     return out
+
+
+def wheel_measurements(wheel, params):
+    """A source's wheel arrays as odometry measurements, with ``wheel.enabled`` (else none).
+
+    ``wheel``: ``t`` (k,) s, ``speed`` (k,) m/s and optionally ``yaw_rate`` (k,) rad/s (the
+    form :func:`ins_gnss_fusion.data.bag_read.read_bag_arrays` gives; None or empty: none), in
+    (stamp, kind) order. The stamps are the sensor's: the engine adds ``wheel.time_offset``.
+    """
+    config = params.wheel
+    if not config.enabled or not wheel or not len(wheel.get("t", ())):
+        return []
+    mat_vb = mount_matrix(params.aids.nhc_mount_rpy, "frd")
+    rates = wheel.get("yaw_rate")
+    out = []
+    for i, t in enumerate(np.asarray(wheel["t"], dtype=float).tolist()):
+        rate = None if rates is None else float(rates[i])
+        out += odometry_measurements(config, mat_vb, t, float(wheel["speed"][i]), rate)
+    return out
+
+
+def merged(*lists):
+    """Measurement lists as one, in (stamp, kind) order."""
+    return sorted((m for ms in lists for m in ms), key=lambda m: (m.t, m.order))

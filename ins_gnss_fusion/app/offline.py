@@ -43,7 +43,8 @@ class RunResult:
     ``cov_blocks`` (n, 9, 9) covariance of [dq, dr, dv] at the rows, the filter statistics,
     the loop's wall time, the IMU samples fed; ``extras``: ``engine_state`` ('running' or what
     an engine still initializing waits for), ``filter_t`` the filter's time of each row (the
-    row's ``t`` less the estimated clock lag) and, with ``record``, the step record
+    row's ``t`` less the estimated clock lag), with ``wheel.enabled`` the odometer's scale
+    factor estimate at the end (``wheel_scale``) and, with ``record``, the step record
     (``record``).
     """
 
@@ -104,8 +105,10 @@ def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progre
     wall = time.perf_counter() - start
     arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
     sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
-    return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t),
-                     {"engine_state": engine.state, "filter_t": np.array(filter_t)})
+    extras = {"engine_state": engine.state, "filter_t": np.array(filter_t)}
+    if engine.params.wheel.enabled and engine.filter is not None:
+        extras["wheel_scale"] = engine.filter.estimator.wheel_scale
+    return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t), extras)
 
 
 def _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress):

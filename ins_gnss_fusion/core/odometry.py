@@ -130,3 +130,15 @@ class WheelYawRate(Measurement):
         H[0, BG_RW] = H[0, BG_GM] = -(m[2] @ lin.gyro_scale_inv)
         return (np.array([self.rate - m[2] @ omega_nb]), H,
                 np.array([[self.std ** 2]]))
+
+
+def odometry_measurements(config: WheelConfig, mat_vb, t, speed, yaw_rate=None):
+    """The measurements of one odometry sample stamped ``t``: a list.
+
+    Its forward speed (m/s), and its yaw rate (rad/s) when ``config.yaw_rate`` and given
+    (finite or not: a NaN is refused, counted, by its validation).
+    """
+    out = [WheelSpeed(t, speed, config.speed_std, mat_vb, np.asarray(config.lever, dtype=float))]
+    if config.yaw_rate and yaw_rate is not None:
+        out.append(WheelYawRate(t, yaw_rate, config.yaw_rate_std, mat_vb))
+    return out
