@@ -52,8 +52,8 @@ from .core.estimator import euler_covariance
 from .core.initialization import auto_initializer, from_parameters
 from .core.measurements import GnssPosition, GnssVelocity
 from .core.odometry import WheelSpeed, WheelYawRate, odometry_measurements
-from .core.sequencer import (IMU, MEASUREMENT, FilterStats, RestartDetector, SortWindow,
-                             TimeOrderedFilter)
+from .core.sequencer import (IMU, MEASUREMENT, FilterStats,
+                             MissingSamples, RestartDetector, SortWindow, TimeOrderedFilter)
 from .core.state import POS, VEL
 from .core.ukf import ErrorStateUkf
 from .health import ERROR, Consistency
@@ -68,16 +68,6 @@ RESYNC_SPREAD = 0.3
 #: taken (``init.t0`` or the first IMU stamp) starts from it again (a bag played in a loop);
 #: elsewhere (a driver restarted mid-drive) it is auto-initialized
 RESTART_AT_T0 = 1.0
-#: An IMU interval above MISSING_FACTOR measured intervals has samples missing (dropped by
-#: a queue, a driver or a logger), counted; the measured interval is a running mean of
-#: weight MISSING_EWMA. RATE_CHANGE_RUN such gaps in a row, each of the same number of
-#: samples, are a lower rate (200 Hz to 100 Hz looks like every other sample lost).
-MISSING_FACTOR = 1.5
-MISSING_EWMA = 0.01
-#: a step shorter than this many intervals after a gap: the two steps are counted together
-#: (a late sample's gap and its successor's short step span what they would have)
-JITTER_SHORT = 1.0
-RATE_CHANGE_RUN = 20
 #: s of stamps between two re-initializations for an inconsistent solution, at least
 INCONSISTENT_REINIT_EVERY = 60.0
 #: the count of :class:`MissingSamples` in :attr:`FusionEngine.counts`
@@ -588,71 +578,6 @@ class FusionEngine:
 
     def _count(self, key, n=1):
         self.counts[key] = self.counts.get(key, 0) + n
-
-
-class MissingSamples:
-    """The IMU samples missing in the stamp gaps, against the measured interval.
-
-    :meth:`push` takes each step of the newest IMU stamp. A step above MISSING_FACTOR
-    measured intervals is a gap that holds ``k = round(step / interval) - 1`` missing
-    samples (stamp jitter below a quarter of an interval changes neither). The interval is a
-    running mean of weight MISSING_EWMA, to which a gap adds the mean interval of its
-    ``k + 1``, so that a burst of losses does not stretch the interval the next one is
-    measured against. A gap followed by a step shorter than JITTER_SHORT intervals may be a
-    late sample (stamps taken on publish): the two steps are counted together,
-    ``round((gap + step) / interval) - 2``, when that is less.
-    RATE_CHANGE_RUN gaps in a row of the same ``k`` are a new, lower rate:
-    their mean becomes the interval and they count nothing. So a run of gaps is counted
-    (``report(n)``, n > 0) when it ends: at a step that is not a gap or is a gap of another
-    size, or at :meth:`settle`. A higher rate is learnt by the running mean (samples lost
-    meanwhile, within about a hundred samples, are not counted).
-    """
-
-    def __init__(self, report):
-        self.report = report
-        self.interval = None            # the measured interval (s)
-        self._run = 0                   # gaps in a row, each of _run_missing samples
-        self._run_missing = 0
-        self._run_time = 0.0            # their total length (s)
-        self._last_dt = 0.0             # the last gap's step (s)
-        self._correction = 0            # of the run's count: the last gap was jitter
-
-    def push(self, dt):
-        """A step of ``dt`` > 0 s from the newest stamp to the next."""
-        interval = self.interval
-        if interval is None:
-            self.interval = dt
-            return
-        if dt <= MISSING_FACTOR * interval:
-            if self._run:
-                if dt < JITTER_SHORT * interval:
-                    # the gap's sample was late, its successor on time: the two steps
-                    # span what they would have without the delay (stamps taken on
-                    # publish jitter; no sample was lost in them)
-                    k2 = max(round((self._last_dt + dt) / interval) - 2, 0)
-                    self._correction = max(self._run_missing - k2, 0)
-                self.settle()
-            self.interval = interval + MISSING_EWMA * (dt - interval)
-            return
-        k = round(dt / interval) - 1
-        if self._run and k != self._run_missing:
-            self.settle()
-        self._run += 1
-        self._run_missing = k
-        self._run_time += dt
-        self._last_dt = dt
-        if self._run == RATE_CHANGE_RUN:
-            self.interval = self._run_time / RATE_CHANGE_RUN
-            self._run, self._run_time = 0, 0.0
-            return
-        self.interval = interval + MISSING_EWMA * (dt / (k + 1) - interval)
-
-    def settle(self):
-        """Count the gaps of the run under way as losses."""
-        n = self._run * self._run_missing - self._correction
-        self._run, self._run_time, self._correction = 0, 0.0, 0
-        if n > 0:
-            self.report(n)
 
 
 def _floored(m, floor_var):
