@@ -358,8 +358,11 @@ class FusionEngine:
         return GnssVelocity(t, vel_n, cov_ned, self._gnss.lever_arm_b)
 
     def wheel_measurements(self, t, speed, yaw_rate=None):
-        """The measurements of one odometry sample: its forward speed (m/s), and its yaw rate
-        (rad/s, about the vehicle's down axis) with ``wheel.yaw_rate`` when given. A list."""
+        """The measurements of one odometry sample, as a list.
+
+        Its forward speed (m/s), and its yaw rate (rad/s, about the vehicle's down axis)
+        with ``wheel.yaw_rate`` when given.
+        """
         return odometry_measurements(self._wheel, self._wheel_frame, t, speed, yaw_rate)
 
     def flush(self):
@@ -450,7 +453,9 @@ class FusionEngine:
         filt.push_imu(t, gyro, accel)
 
     def _reinitialize(self, t, why, count="re-initialized after an IMU gap"):
-        """A new filter after an IMU gap too long for the INS to bridge (or a solution
+        """A new filter after an IMU gap or an inconsistent solution.
+
+        A new filter after an IMU gap too long for the INS to bridge (or a solution
         inconsistent for ``filter.reinit_inconsistent`` s: ``count`` says which).
 
         The gap runs up to the sample at ``t``; the new filter is auto-initialized from the

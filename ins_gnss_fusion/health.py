@@ -1,4 +1,4 @@
-"""The solution's consistency over a window of stamps: does its sigma tell the truth?
+"""The solution's consistency over a window of stamps: is its sigma true?
 
 A filter whose heading is wrong, or whose sigmas are far too small, still applies most of
 its measurements; one refused fix in a tight turn is normal. What tells the two apart is a
@@ -54,7 +54,7 @@ OK, WARN, ERROR = 0, 1, 2
 
 
 class Consistency:
-    """Windowed innovation statistics per anchoring kind, and a verdict (module docstring)."""
+    """Windowed innovation statistics per anchoring kind, and a verdict."""
 
     def __init__(self, window=WINDOW):
         self.window = float(window)

@@ -1,4 +1,4 @@
-"""Rigid transforms between ROS frames (REP-105 map / odom / base_link), numpy only.
+"""Rigid transforms between ROS frames (REP-105 map, odom, base_link).
 
 A transform ``T_ab`` (parent ``a``, child ``b``) is what a ``TransformStamped`` from ``a`` to
 ``b`` or the pose of an ``Odometry`` (``header.frame_id`` a, ``child_frame_id`` b) holds: the
@@ -38,7 +38,10 @@ def _transform(t):
 
 
 def quat_mult(a, b):
-    """Hamilton product ``a (x) b`` of ``(x, y, z, w)`` quaternions: ``R(ab) = R(a) R(b)``."""
+    """The Hamilton product ``a (x) b`` of (x, y, z, w) quaternions.
+
+    ``R(ab) = R(a) R(b)``.
+    """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     av, aw = a[..., :3], a[..., 3:]
@@ -68,7 +71,10 @@ def _normalized(q):
 
 
 def compose(t_ab, t_bc):
-    """``T_ac`` from ``T_ab`` and ``T_bc``: ``pos_ab + R_ab pos_bc``, ``q_ab (x) q_bc``."""
+    """``T_ac`` from ``T_ab`` and ``T_bc``.
+
+    ``pos_ab + R_ab pos_bc``, ``q_ab (x) q_bc``.
+    """
     t_ab, t_bc = _transform(t_ab), _transform(t_bc)
     return Transform(t_ab.pos + quat_rotate(t_ab.quat, t_bc.pos),
                      _normalized(quat_mult(t_ab.quat, t_bc.quat)))
@@ -91,11 +97,11 @@ def map_to_odom(map_base, odom_base):
 
 
 def slerp(q0, q1, s):
-    """Spherical linear interpolation from ``q0`` (s = 0) to ``q1`` (s = 1), shortest path.
+    """Spherical linear interpolation from ``q0`` (s = 0) to ``q1`` (s = 1).
 
-    ``s`` a scalar or (n,) array; quaternions (4,) or (n, 4). Nearly equal rotations (the
-    angle below 1e-6 rad) are interpolated linearly and normalized, where slerp's weights
-    would divide by a vanishing sine.
+    The shortest path. ``s`` a scalar or (n,) array; quaternions (4,) or (n, 4). Nearly
+    equal rotations (the angle below 1e-6 rad) are interpolated linearly and normalized,
+    where slerp's weights would divide by a vanishing sine.
     """
     q0 = _normalized(np.asarray(q0, dtype=float))
     q1 = _normalized(np.asarray(q1, dtype=float))
@@ -129,7 +135,7 @@ def rotation_angle(q0, q1):
 
 
 class PoseBuffer:
-    """The last ``span`` s of stamped poses of one frame (``odom -> base_link``), by stamp.
+    """The last ``span`` s of stamped poses of one frame, by stamp.
 
     :meth:`push` refuses a stamp that is not after the newest one (the reason, else '');
     ``restart_after`` such refusals in a row (a source restarted, a bag looped) empty the

@@ -1,4 +1,4 @@
-"""The drift at the end of each GNSS outage as a share of the distance travelled in it.
+"""The drift at each GNSS outage's end, as a share of the distance driven in it.
 
 The figure a wheel odometer is judged by: the horizontal error of the solution's last row
 inside each outage, against the truth, over the length of the truth's path from the outage's
@@ -10,7 +10,9 @@ from ..core import earth
 
 
 def end_drift(sol, truth, schedule, t_first):
-    """Per outage of ``schedule``: a dict of ``start``, ``end`` (s, the last row's),
+    """The drift at the end of each outage of ``schedule``, one dict per outage.
+
+    Per outage of ``schedule``: a dict of ``start``, ``end`` (s, the last row's),
     ``drift_m`` (the horizontal error there), ``growth_m`` (its change since the outage's
     first row: what the outage added to the error the GNSS left), ``distance_m``, and
     ``percent``, ``growth_percent`` (each over the distance, %).

@@ -228,9 +228,12 @@ def estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=1.0, step=0
 
 
 def _slip_fit(t, gyro, accel, gnss_t, vel_ned, i, j, d_course, d_head, lags):
-    """The multiple correlation (k,) of the course increments on the heading increments and
+    """The course-on-heading fit with sideslip terms at each trial offset.
+
+    The multiple correlation (k,) of the course increments on the heading increments and
     the increments of ``omega / speed`` and ``1 / speed``, and the slopes (k, 3), for each
-    trial offset (:func:`estimate_time_offset`)."""
+    trial offset (:func:`estimate_time_offset`).
+    """
     down = -_lowpass(t, accel, 1.0)
     down /= np.linalg.norm(down, axis=-1, keepdims=True)
     rate = _lowpass(t, np.einsum("ij,ij->i", gyro, down)[:, None], 0.5)[:, 0]
@@ -328,9 +331,12 @@ def velocity_time_offset(gnss_t, llh, vel_t, vel_ned, min_speed=0.5, max_offset=
 
 
 class _CourseFit:
-    """The course increments of a record's GNSS epoch pairs and the IMU's regressors at any
+    """A record's course increments and the IMU's regressors at any trial offset.
+
+    The course increments of a record's GNSS epoch pairs and the IMU's regressors at any
     trial offset: heading increment, increments of ``omega / speed`` and of ``1 / speed``
-    (:func:`~.calibration.estimate_time_offset` with ``sideslip``)."""
+    (:func:`~.calibration.estimate_time_offset` with ``sideslip``).
+    """
 
     def __init__(self, t, gyro, accel, gnss_t, vel, span=0.5, min_speed=1.0):
         self.t = np.asarray(t, dtype=float)
@@ -346,8 +352,11 @@ class _CourseFit:
         self.mid = 0.5 * (self.gnss_t[self.i] + self.gnss_t[self.j])
 
     def design(self, lag, sel):
-        """(..., p, 4) regressors of the pairs ``sel`` at the trial offsets ``lag`` (broadcast
-        against the pairs: a sample stamped s was taken at s + lag)."""
+        """The regressors of the pairs ``sel`` at the trial offsets ``lag``.
+
+        (..., p, 4) regressors of the pairs ``sel`` at the trial offsets ``lag`` (broadcast
+        against the pairs: a sample stamped s was taken at s + lag).
+        """
         ti, tj = self.gnss_t[self.i[sel]] - lag, self.gnss_t[self.j[sel]] - lag
         d_head = np.interp(tj, self.t, self.heading) - np.interp(ti, self.t, self.heading)
         d_slip = (np.interp(tj, self.t, self.rate) * self.inv_speed[self.j[sel]]
@@ -365,15 +374,17 @@ class _CourseFit:
             & (b + margin <= self.t[-1])
 
     def coefficients(self, line, sel):
-        """The least-squares coefficients (4,) of the pairs ``sel`` with the offset
-        ``line(mid)``."""
+        """The least-squares coefficients (4,) of the pairs ``sel`` at ``line(mid)``."""
         x = self.design(line(self.mid[sel]), sel)
         coef, *_ = np.linalg.lstsq(x, self.d_course[sel], rcond=None)
         return coef
 
     def offset(self, coef, sel, base, max_offset, step):
-        """The offset about ``base`` (per pair) minimizing the residual with ``coef`` fixed,
-        and its standard error: ``(offset, se)``, or None."""
+        """The offset minimizing the residual with ``coef`` fixed, and its error.
+
+        The offset about ``base`` (per pair) minimizing the residual with ``coef`` fixed,
+        and its standard error: ``(offset, se)``, or None.
+        """
         lags = np.arange(-max_offset, max_offset + step / 2.0, step)
         x = self.design(base[None, :] + lags[:, None], sel)
         resid = self.d_course[sel][None, :] - x @ coef
@@ -392,9 +403,12 @@ class _CourseFit:
 
 
 def _line_fit(x, y, se, rounds=3, reject=4.0):
-    """Weighted straight line ``y = a + b x`` with windows more than ``reject`` sigma off
+    """A weighted straight line with outlying windows dropped.
+
+    Weighted straight line ``y = a + b x`` with windows more than ``reject`` sigma off
     dropped (``rounds`` times): coefficients, covariance (scaled by the reduced chi-square
-    when above 1), residual RMS and the mask kept."""
+    when above 1), residual RMS and the mask kept.
+    """
     keep = np.ones(x.size, dtype=bool)
     for _ in range(rounds):
         w = 1.0 / se[keep] ** 2

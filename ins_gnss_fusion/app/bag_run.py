@@ -172,9 +172,12 @@ def rebuild(arrays, values, schedule, t_first, output_rate, *, record=False, on_
 
 
 def timing_summary(values, result):
-    """The timing a run used (its parameters) and, with the clock states on, what they
+    """The timing a run used, and what its clock states estimated on top of it.
+
+    The timing a run used (its parameters) and, with the clock states on, what they
     estimated on top of it: the residual IMU offset at the first and last rows (s, the
-    rows' ``t`` less the filter's own time) and its rate over the run (ppm)."""
+    rows' ``t`` less the filter's own time) and its rate over the run (ppm).
+    """
     params = config.validate(values)
     out = {"imu_time_offset": float(params["imu.time_offset"]),
            "imu_time_drift": float(params["imu.time_drift"]),

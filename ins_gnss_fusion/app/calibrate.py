@@ -126,7 +126,7 @@ def _first_fix(gnss: dict):
 
 
 def _level_matrix(accel_mean, axis, sign):
-    """``M`` from the level alone: the gravity axis to the vehicle's z, then the small tilt.
+    """``M`` from the level alone: gravity to the vehicle's z, then the small tilt.
 
     A right-angle rotation ``P`` takes the sensor axis carrying gravity (``axis``, ``sign``
     +1 when it points up) to the vehicle's down axis (vehicle x: the first other sensor axis);
@@ -278,8 +278,11 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
 
 
 def _with_clock(cal: Calibration, timing):
-    """The calibration with the IMU time offset of the positions' course (the whole
-    record's, or the clock line's at the first stamp when its drift is determined)."""
+    """The calibration with the IMU time offset of the positions' course.
+
+    The calibration with the IMU time offset of the positions' course (the whole
+    record's, or the clock line's at the first stamp when its drift is determined).
+    """
     clock = timing.clock
     if clock is None or cal.time_offset is None:
         return cal
@@ -288,8 +291,11 @@ def _with_clock(cal: Calibration, timing):
 
 
 def _clock_values(cal: Calibration, timing):
-    """``imu.time_offset`` and, with a determined drift, ``imu.time_drift`` and
-    ``imu.time_epoch``."""
+    """The clock's parameters: the IMU time offset, and its drift when determined.
+
+    ``imu.time_offset`` and, with a determined drift, ``imu.time_drift`` and
+    ``imu.time_epoch``.
+    """
     out = {"imu.time_offset": round(float(cal.time_offset.offset), 4)}
     clock = timing.clock
     if clock is not None and clock.drift_determined:
@@ -344,9 +350,12 @@ TF_LEVEL_TOLERANCE = 10.0
 
 
 def _tf_mount(bag, imu_topic, convention, cal: Calibration, mat_bs, mount_missing):
-    """The bag's ``/tf_static`` mount (what a replay takes when the parameters give none)
+    """The bag's ``/tf_static`` mount where the calibration left the yaw open.
+
+    The bag's ``/tf_static`` mount (what a replay takes when the parameters give none)
     in place of a mounting whose yaw the calibration did not determine, when its down axis
-    agrees with the level at rest: ``(mat_bs, mount_missing, notes)``."""
+    agrees with the level at rest: ``(mat_bs, mount_missing, notes)``.
+    """
     tf = static_mount(bag, imu_topic) if mount_missing else None
     if tf is None:
         return mat_bs, mount_missing, []
@@ -378,9 +387,12 @@ HEADING_SPEED_MIN = 0.5
 
 
 def _heading_speed(gnss):
-    """``init.heading_speed`` for a bag whose GNSS speed rarely reaches the default (a walk,
+    """``init.heading_speed`` for a bag whose GNSS speed rarely reaches the default.
+
+    ``init.heading_speed`` for a bag whose GNSS speed rarely reaches the default (a walk,
     a slow robot): ``(value or None, note or '')``. None keeps the default: the bag has
-    HEADING_EPOCHS velocity epochs above it, or no velocities at all."""
+    HEADING_EPOCHS velocity epochs above it, or no velocities at all.
+    """
     vel = gnss.get("vel_n")
     if vel is None or len(vel) == 0:
         return None, ""
@@ -402,8 +414,10 @@ def _heading_speed(gnss):
 
 
 def _nothing_determined(cal: Calibration, accel, min_standstill) -> str:
-    """Why a calibration found nothing to write, with a hint when the accelerometer's
-    magnitude is not gravity's (a unit given wrong)."""
+    """Why a calibration found nothing to write, with a hint.
+
+    The hint when the accelerometer's magnitude is not gravity's (a unit given wrong).
+    """
     g = float(np.median(np.linalg.norm(accel, axis=1)))
     hint = ""
     if not 5.0 < g < 15.0:
@@ -419,8 +433,10 @@ def _is_caveat(note: str) -> bool:
 
 
 def _rounded_zero(vec):
-    """A vector (list) with the components below 1e-15 of its norm set to 0 (rotation
-    rounding of exact zeros)."""
+    """A vector (list) with its rounding-level components set to 0.
+
+    The components below 1e-15 of its norm (rotation rounding of exact zeros).
+    """
     v = np.asarray(vec, dtype=float)
     return np.where(np.abs(v) < 1e-15 * np.max(np.abs(v), initial=0.0), 0.0, v).tolist()
 
@@ -454,8 +470,11 @@ def _accel_residual_cov(cal: Calibration, t, accel, still_time, up, lat):
 
 
 def _turn_on_stds(cal: Calibration, t, accel, mat_bs, lat):
-    """``imu.gyro_turn_on_std`` and ``imu.accel_turn_on_std`` (vehicle FRD) and the rule's
-    text; nothing without a standstill (module docstring)."""
+    """The turn-on bias sigmas (vehicle FRD) and the rule's text.
+
+    ``imu.gyro_turn_on_std`` and ``imu.accel_turn_on_std`` (vehicle FRD) and the rule's
+    text; nothing without a standstill (module docstring).
+    """
     if cal.gyro_bias is None:
         return {}, []
     still_time = float(np.sum(cal.standstills[:, 1] - cal.standstills[:, 0]))
@@ -484,7 +503,7 @@ _NOT_ESTIMATED = (
 
 
 def _bookkeeping(cal: Calibration, values: dict, lat):
-    """``determined`` (names) and ``not_determined`` ((name, reason)) beyond the mounting."""
+    """``determined`` (names) and ``not_determined`` ((name, reason)), the mount aside."""
     determined = [k for k in values if k.startswith("imu.") and k != "imu.mount_rpy"]
     if cal.mounting is not None or cal.accel_mean is not None:
         determined.insert(0, "imu.mount_rpy")
@@ -506,8 +525,10 @@ def _bookkeeping(cal: Calibration, values: dict, lat):
 
 
 def _instability_reason(cal: Calibration, kind, fit, unit) -> str:
-    """Why the bias instability of ``kind`` is not determined, with its upper bounds in
-    ``unit`` ('deg/s' or 'ug')."""
+    """Why the bias instability of ``kind`` is not determined.
+
+    With its upper bounds in ``unit`` ('deg/s' or 'ug').
+    """
     if fit is None:
         return _notes(cal, (f"{kind} noise",)) or "no Allan deviation"
     axes = "".join(a for a, ok in zip("xyz", fit.bi_determined) if not ok)
@@ -626,8 +647,10 @@ def new_output(path, force):
 def calibrate_to_file(bag, out, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX,
                       vel_topic=TOPIC_VEL, convention="flu", min_standstill=2.0, force=False,
                       look_at_vehicle=True, log=lambda m: None):
-    """The ``calibrate`` command: the bag's calibration written to ``out``; returns the
-    :class:`BagCalibration`. UsageError for what cannot be used."""
+    """The ``calibrate`` command: the bag's calibration written to ``out``.
+
+    Returns the :class:`BagCalibration`; UsageError for what cannot be used.
+    """
     from .errors import UsageError
     if not min_standstill > 0:
         raise UsageError("--min-standstill must be positive (s)")

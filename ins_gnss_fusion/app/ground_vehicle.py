@@ -1,4 +1,4 @@
-"""``calibrate``'s look at the vehicle: a wheeled ground vehicle, and its constraints.
+"""``calibrate``'s look at the vehicle: is it wheeled, and its constraints.
 
 A car neither slides sideways nor leaves the road: in the frame of its direction of motion
 its body velocity has no lateral or vertical part but for the sideslip of a turn at a
@@ -30,8 +30,11 @@ MOVING_EPOCHS = 100
 
 @dataclass
 class GroundVehicle:
-    """What :func:`ground_vehicle` found: ``wheeled``, the parameter ``values`` to write
-    (empty when not wheeled), the ``frame`` measured (or None) and ``note`` (a line)."""
+    """What :func:`ground_vehicle` found.
+
+    What :func:`ground_vehicle` found: ``wheeled``, the parameter ``values`` to write
+    (empty when not wheeled), the ``frame`` measured (or None) and ``note`` (a line).
+    """
 
     wheeled: bool
     values: dict = field(default_factory=dict)
@@ -62,7 +65,7 @@ def _moving_epochs(gnss, speed):
 
 
 def ground_vehicle(arrays, values, log=lambda m: None) -> GroundVehicle:
-    """Whether the recording's vehicle is wheeled, and its constraints (module docstring).
+    """Whether the vehicle is wheeled, and its constraints (module docstring).
 
     Parameters
     ----------

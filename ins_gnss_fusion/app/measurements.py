@@ -1,4 +1,4 @@
-"""The GNSS and wheel odometry of a source as the filter's measurements: one builder each.
+"""A source's GNSS and wheel odometry as the filter's measurements.
 
 It is the one builder for every offline path. A source's GNSS is a dict of arrays, the form
 :func:`ins_gnss_fusion.data.bag_read.read_bag_arrays` gives (``t``, ``llh``, ``pos_cov_ned``,
@@ -63,7 +63,7 @@ def gnss_measurements(gnss, params, schedule=None, t_first=None):
 
 
 def wheel_measurements(wheel, params):
-    """A source's wheel arrays as odometry measurements, with ``wheel.enabled`` (else none).
+    """A source's wheel arrays as measurements with ``wheel.enabled`` (else none).
 
     ``wheel``: ``t`` (k,) s, ``speed`` (k,) m/s and optionally ``yaw_rate`` (k,) rad/s (the
     form :func:`ins_gnss_fusion.data.bag_read.read_bag_arrays` gives; None or empty: none), in

@@ -1,4 +1,4 @@
-"""The heading from the motion itself: the IMU's yaw from its specific force, any mount.
+"""The heading from the motion: the IMU's yaw from its specific force, any mount.
 
 The GNSS course gives the heading of a vehicle that moves along its IMU's x axis; an IMU
 mounted at an unknown yaw (a handheld device, a sensor turned 90 deg in its box) gets a
@@ -34,8 +34,11 @@ WINDOW = 60.0
 
 
 class HeadingFit(NamedTuple):
-    """``psi``: yaw of the level frame in NED (rad); ``std`` its one-sigma (rad);
-    ``pairs`` used; ``excitation``: sqrt(sum |u|^2), m/s."""
+    """A heading fit: the yaw, its sigma, the pairs used and the excitation.
+
+    ``psi``: yaw of the level frame in NED (rad); ``std`` its one-sigma (rad);
+    ``pairs`` used; ``excitation``: sqrt(sum |u|^2), m/s.
+    """
 
     psi: float
     std: float

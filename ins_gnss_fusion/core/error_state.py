@@ -314,7 +314,7 @@ class ErrorStateFilter:
 
     @property
     def wheel_scale(self):
-        """The estimated scale factor error of the odometer (-; its prior without the state)."""
+        """The odometer's estimated scale factor error (its prior without the state)."""
         return self._wheel_scale
 
     @property

@@ -151,7 +151,7 @@ class FilterConfig:
 
 
 def extra_noise_psd(config: FilterConfig):
-    """The PSDs of the optional states' driving noises, one each, in the layout's order."""
+    """The PSDs of the optional states' driving noises, in the layout's order."""
     out = []
     if config.clock is not None:
         out += [config.clock.offset_rw ** 2, config.clock.drift_rw ** 2]
@@ -180,7 +180,7 @@ def extend_dynamics(F, G, layout: StateLayout):
 
 
 def with_extra_priors(P0, config: FilterConfig):
-    """``P0`` of the paper's 21 states, with the optional states' prior variances after.
+    """``P0`` of the 21 states, with the optional states' prior variances after.
 
     The optional states start uncorrelated; a covariance of the whole layout is kept as it is.
     """

@@ -391,7 +391,7 @@ class AutoInitializer:
         self._result = (float(fix.t), nav, P0)
 
     def _heading(self, t, course, yaw_level, c_l_b0):
-        """``(yaw, sigma)`` at ``t`` by ``heading_source``, or None: wait (module docstring).
+        """``(yaw, sigma)`` at ``t`` by ``heading_source``, or None to wait.
 
         ``yaw_level``: the yaw of the level frame's body at ``t`` (the gyros' carry);
         ``c_l_b0``: C_L^{b0}, the level frame in the first sample's body frame.

@@ -1,4 +1,4 @@
-"""Wheel odometry as measurement kinds: the forward speed and the yaw rate of the vehicle.
+"""Wheel odometry as measurement kinds: the forward speed and the yaw rate.
 
 Kinds (``z`` measured minus predicted, ``H`` w.r.t. the error state of :mod:`~.state`;
 ``C = Chat_b^n``, the filter's convention ``C_n^b = (I - 2 [dq x]) Chat_n^b``, ``M`` the

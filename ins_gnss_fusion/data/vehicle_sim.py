@@ -318,14 +318,20 @@ class VehicleRecording:
 
     @property
     def imu_time_offset(self) -> float:
-        """s to add to the IMU stamps to get the true time at the first stamp (the
-        ``imu.time_offset`` at ``imu.time_epoch`` = :attr:`imu_time_epoch`)."""
+        """s to add to the IMU stamps for the true time at the first stamp.
+
+        s to add to the IMU stamps to get the true time at the first stamp (the
+        ``imu.time_offset`` at ``imu.time_epoch`` = :attr:`imu_time_epoch`).
+        """
         return -float(self.imu_delay)
 
     @property
     def imu_time_drift(self) -> float:
-        """s/s: the ``imu.time_drift`` that, with :attr:`imu_time_offset`, gives the true
-        time of every stamp (``-r / (1 + r)`` of the clock's rate error ``r``)."""
+        """s/s: the ``imu.time_drift`` that gives the true time of every stamp.
+
+        s/s: the ``imu.time_drift`` that, with :attr:`imu_time_offset`, gives the true
+        time of every stamp (``-r / (1 + r)`` of the clock's rate error ``r``).
+        """
         r = float(self.profile.imu_clock_drift_ppm) * 1e-6
         return -r / (1.0 + r)
 

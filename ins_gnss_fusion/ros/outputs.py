@@ -158,7 +158,7 @@ class SolutionPublisher:
 
 
 def offset_stamp(stamp, offset):
-    """``(sec, nanosec)`` of ``stamp`` (sec, nanosec) plus ``offset`` s, to the nanosecond.
+    """``stamp`` (sec, nanosec) plus ``offset`` s, to the nanosecond.
 
     The transforms' stamp (``transform_time_offset``, as robot_localization's).
     """

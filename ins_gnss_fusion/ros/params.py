@@ -110,14 +110,20 @@ _LIVE = ("imu.time_offset", "imu.time_drift", "imu.time_epoch", "imu.gyro_range"
 
 
 def at_reinitialization(names):
-    """Of the parameter ``names`` changed, those the running filter keeps until the next
-    (re-)initialization, sorted."""
+    """The changed parameters the running filter keeps until it restarts.
+
+    Of the parameter ``names`` changed, those the running filter keeps until the next
+    (re-)initialization, sorted.
+    """
     return sorted(n for n in names if n.startswith(_REINIT_PREFIXES) and n not in _LIVE)
 
 
 def _kept_kind(p, prm):
-    """``prm`` (an rclpy Parameter) with the table's kind: integers of a float, vec3,
-    vec9 or floats parameter as floats; anything else as given."""
+    """``prm`` (an rclpy Parameter) with the kind of the parameter table.
+
+    ``prm`` (an rclpy Parameter) with the table's kind: integers of a float, vec3,
+    vec9 or floats parameter as floats; anything else as given.
+    """
     from rclpy.parameter import Parameter
     v = prm.value
     if p.kind == "float" and isinstance(v, int) and not isinstance(v, bool):

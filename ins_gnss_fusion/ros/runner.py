@@ -68,7 +68,7 @@ def params_file_problem(argv, name):
 
 
 def usage(name, doc):
-    """The ``--help`` text of a node: its docstring's summary and how to give parameters."""
+    """A node's ``--help`` text: its docstring's summary, how to give parameters."""
     summary = (doc or "").strip().split("\n\n")[0]
     return (f"{name}: {summary}\n\nusage: <executable> --ros-args [--params-file FILE] "
             f"[-p NAME:=VALUE] [-r FROM:=TO]\nparameters: `ros2 param describe {name} <name>`"
