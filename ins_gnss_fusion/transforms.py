@@ -11,8 +11,7 @@ Every function takes one transform (``pos`` (3,), ``quat`` (4,)) or n of them (`
 ``(n, 4)``) alike. :class:`PoseBuffer` keeps the recent stamped ``odom -> base_link`` poses
 of a local odometry and gives the pose at a stamp: position interpolated linearly,
 orientation by slerp, the latest pose held for a stamp after it (as robot_localization,
-which takes the latest ``odom -> base_link`` from TF for its ``map -> odom``). Tests:
-``test/test_transforms.py``.
+which takes the latest ``odom -> base_link`` from TF for its ``map -> odom``).
 """
 from __future__ import annotations
 
