@@ -1,4 +1,4 @@
-"""The fusion parameters: one table, used by the offline ``run`` and by the ROS node alike.
+"""The fusion parameters: one table, for the offline ``run`` and the node alike.
 
 Every parameter has a name (dotted, as in ``config/fusion.yaml``), a default, a unit and a
 meaning; :func:`validate` turns a mapping of values into a checked :class:`FusionParams`,
@@ -298,8 +298,11 @@ BY_NAME = {p.name: p for p in PARAMETERS}
 
 @dataclass(frozen=True)
 class GnssConfig:
-    """The ``gnss.*`` section: antenna lever arm (m, FRD), the one-sigmas used when a message
-    has no covariance (m, m/s, NED), and whether velocities are used."""
+    """The ``gnss.*`` section.
+
+    The antenna lever arm (m, FRD), the one-sigmas used when a message has no covariance
+    (m, m/s, NED), and whether velocities are used.
+    """
 
     lever_arm_b: np.ndarray
     pos_std: np.ndarray
@@ -353,9 +356,12 @@ _IMU_FIELDS = {"gyro_bias": "gyro_bias", "accel_bias": "accel_bias", "arw": "gyr
 
 @dataclass(frozen=True)
 class FusionParams:
-    """Validated parameter values, by name (``params['imu.gyro_arw']``) and as typed
+    """Validated parameter values, by name and as typed sections.
+
+    By name (``params['imu.gyro_arw']``) and as typed
     sections (``params.imu``, ``params.gnss``, ``params.filter``, ``params.init``,
-    ``params.node``)."""
+    ``params.node``).
+    """
 
     values: dict
 
@@ -474,7 +480,7 @@ def _invalid(p: Param, value):
 
 
 def coerce(p: Param, value):
-    """One parameter value checked and converted to its kind; ValueError names the problem."""
+    """One parameter value checked and converted to its kind (else ValueError)."""
     name = p.name
     try:
         if p.kind == "float":
@@ -521,7 +527,7 @@ def coerce(p: Param, value):
 
 
 def validate(values: dict | None = None) -> FusionParams:
-    """Defaults overridden by ``values``; unknown names and bad values raise ValueError."""
+    """Defaults overridden by ``values``; unknown names, bad values: ValueError."""
     values = dict(values or {})
     unknown = sorted(set(values) - set(BY_NAME))
     if unknown:
@@ -555,7 +561,7 @@ def validate(values: dict | None = None) -> FusionParams:
 
 
 def nest(values: dict) -> dict:
-    """Dotted names to nested mappings (the params-file layout; :func:`_flatten` undoes it)."""
+    """Dotted names to nested mappings (the params-file layout)."""
     nested = {}
     for key, val in values.items():
         d = nested
@@ -578,7 +584,7 @@ def _flatten(d, prefix=""):
 
 
 def load_params_file(path) -> dict:
-    """Parameter values from a YAML file (ROS params-file layout or flat), not yet validated."""
+    """Parameter values from a YAML file (params-file layout or flat), unvalidated."""
     try:
         with open(path, encoding="utf-8") as fh:
             doc = yaml.safe_load(fh)
@@ -620,8 +626,10 @@ def _yaml_float(x):
 
 
 def yaml_value(v):
-    """One value as YAML text that rcl and :func:`load_params_file` read back the same
-    (floats to their last digit, strings quoted where YAML would read another type)."""
+    """One value as YAML text that rcl and :func:`load_params_file` read back alike.
+
+    Floats to their last digit, strings quoted where YAML would read another type.
+    """
     if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
     if isinstance(v, (int, np.integer)):
@@ -638,12 +646,13 @@ def yaml_value(v):
 
 
 def params_yaml(values, header=(), node_name=NODE_NAME, table=None):
-    """The text of a ROS parameters file for ``node_name`` (the one writer of the package).
+    """The text of a ROS parameters file for ``node_name`` (the one writer).
 
     Without ``table``: the ``values`` given (dotted names nested: ``imu.gyro_arw`` ->
     ``imu: gyro_arw: [...]``) under the comment lines ``header``. With ``table`` (a tuple
     of :class:`Param`): every parameter of it, each with its meaning, unit and default as
-    a comment, ``values`` overriding the defaults written."""
+    a comment, ``values`` overriding the defaults written.
+    """
     lines = [f"# {line}".rstrip() if not line.startswith("#") else line for line in header]
     lines += [f"{node_name}:", "  ros__parameters:"]
     if table is None:
@@ -678,8 +687,11 @@ def params_yaml(values, header=(), node_name=NODE_NAME, table=None):
 
 
 def write_params_file(path, values, header=()):
-    """A fusion-node parameters file of ``values`` (validated first: nothing is written when
-    they fail) under the comment lines ``header``; returns the Path."""
+    """A fusion-node parameters file of ``values``; returns the Path.
+
+    Validated first (nothing is written when they fail), under the comment lines
+    ``header``.
+    """
     validate(values)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
