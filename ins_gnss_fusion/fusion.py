@@ -357,10 +357,12 @@ class FusionEngine:
         """A GNSS velocity measurement of this vehicle's antenna (m/s NED; (m/s)^2)."""
         return GnssVelocity(t, vel_n, cov_ned, self._gnss.lever_arm_b)
 
-    def wheel_measurements(self, t, speed, yaw_rate=None):
+    def wheel_measurements(self, t, speed, yaw_rate=None, speed_std=None, yaw_rate_std=None):
         """The measurements of one odometry sample: its forward speed (m/s), and its yaw rate
-        (rad/s, about the vehicle's down axis) with ``wheel.yaw_rate`` when given. A list."""
-        return odometry_measurements(self._wheel, self._wheel_frame, t, speed, yaw_rate)
+        (rad/s, about the vehicle's down axis) with ``wheel.yaw_rate`` when given. A list.
+        The sigmas: the sample's own, or (None) the configured ``wheel.*_std``."""
+        return odometry_measurements(self._wheel, self._wheel_frame, t, speed, yaw_rate,
+                                     speed_std, yaw_rate_std)
 
     def flush(self):
         """Process everything the sort window holds.

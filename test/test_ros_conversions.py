@@ -274,3 +274,68 @@ def test_a_text_for_a_number_is_refused_naming_the_parameter():
         with pytest.raises(ValueError) as exc:
             config.validate(values)
         assert str(exc.value).startswith(words) and "could not convert" not in str(exc.value)
+
+
+# ---------------------------------------------------------------------------------- wheel
+def _wheel_msg(speed=3.0, yaw_rate=0.2, cov=None, child="base_link", t=7.25):
+    from nav_msgs.msg import Odometry
+    m = Odometry()
+    m.header.stamp = cv.sec_to_stamp(t)
+    m.header.frame_id = "odom"
+    m.child_frame_id = child
+    m.twist.twist.linear.x = speed
+    m.twist.twist.angular.z = yaw_rate
+    if cov is not None:
+        m.twist.covariance = [float(c) for c in cov]
+    return m
+
+
+def test_wheel_odometry_speed_yaw_rate_and_sigmas():
+    cov = np.diag([0.04 ** 2, 1e3, 1e3, 1e3, 1e3, 0.003 ** 2]).ravel()
+    w, reason = cv.odometry_wheel(_wheel_msg(cov=cov, child="/base_link"), "base_link", True,
+                                  0.05, 0.01)
+    assert reason == "" and (w.t, w.speed) == (7.25, 3.0)
+    assert w.yaw_rate == -0.2                      # FLU about up -> the core's about down
+    assert math.isclose(w.speed_std, 0.04) and math.isclose(w.yaw_rate_std, 0.003)
+    assert not w.cov_replaced
+    # all zero: unknown, the configured sigmas, not flagged; without the yaw rate: None
+    w, _ = cv.odometry_wheel(_wheel_msg(), "base_link", False, 0.05, 0.01)
+    assert (w.yaw_rate, w.speed_std, w.yaw_rate_std, w.cov_replaced) == (None, 0.05, 0.01,
+                                                                         False)
+    # a used variance not finite or not positive: the configured one, flagged
+    for bad in (-1.0, np.nan, 0.0):
+        c = np.diag([bad, 1.0, 1.0, 1.0, 1.0, 1e-4]).ravel()
+        w, _ = cv.odometry_wheel(_wheel_msg(cov=c), "base_link", True, 0.05, 0.01)
+        assert w.speed_std == 0.05 and math.isclose(w.yaw_rate_std, 0.01) and w.cov_replaced
+    # the yaw rate's variance is not looked at when the yaw rate is not used
+    c = np.diag([1e-4, 1.0, 1.0, 1.0, 1.0, np.nan]).ravel()
+    w, _ = cv.odometry_wheel(_wheel_msg(cov=c), "base_link", False, 0.05, 0.01)
+    assert not w.cov_replaced and math.isclose(w.speed_std, 0.01)
+
+
+def test_wheel_odometry_refusals():
+    for msg, words in ((_wheel_msg(speed=np.nan), "non-finite speed"),
+                       (_wheel_msg(speed=np.inf), "non-finite speed"),
+                       (_wheel_msg(yaw_rate=np.nan), "non-finite yaw rate"),
+                       (_wheel_msg(child="base_footprint"),
+                        "child_frame_id 'base_footprint' is not base_frame 'base_link'")):
+        w, reason = cv.odometry_wheel(msg, "base_link", True, 0.05, 0.01)
+        assert w is None and reason == words
+    # a NaN yaw rate does not matter when it is not used
+    w, reason = cv.odometry_wheel(_wheel_msg(yaw_rate=np.nan), "base_link", False, 0.05, 0.01)
+    assert reason == "" and w.speed == 3.0
+
+
+def test_wheel_input_refuses_stamps_out_of_order_and_takes_a_restart():
+    from ins_gnss_fusion.core.odometry import WheelConfig
+    from ins_gnss_fusion.ros.wheel_input import RESTART_AFTER, WheelOdometryInput
+    wi, cfg = WheelOdometryInput("/wheel/odometry"), WheelConfig(enabled=True)
+    assert wi.take(_wheel_msg(t=10.0), "base_link", cfg)[1] == ""
+    assert wi.take(_wheel_msg(t=10.0), "base_link", cfg) == (None, "duplicate stamp")
+    assert wi.take(_wheel_msg(t=9.9), "base_link", cfg) == (None, "stamp went backwards")
+    assert wi.take(_wheel_msg(t=10.02), "base_link", cfg)[1] == ""
+    # a source that restarted: RESTART_AFTER stamps back in a row start a new timeline
+    got = [wi.take(_wheel_msg(t=1.0 + 0.02 * i), "base_link", cfg)[1]
+           for i in range(RESTART_AFTER)]
+    assert got == ["stamp went backwards"] * (RESTART_AFTER - 1) + [""] and wi.restarts == 1
+    assert wi.take(_wheel_msg(t=1.2), "base_link", cfg)[1] == ""

@@ -132,13 +132,18 @@ class WheelYawRate(Measurement):
                 np.array([[self.std ** 2]]))
 
 
-def odometry_measurements(config: WheelConfig, mat_vb, t, speed, yaw_rate=None):
+def odometry_measurements(config: WheelConfig, mat_vb, t, speed, yaw_rate=None,
+                          speed_std=None, yaw_rate_std=None):
     """The measurements of one odometry sample stamped ``t``: a list.
 
     Its forward speed (m/s), and its yaw rate (rad/s) when ``config.yaw_rate`` and given
-    (finite or not: a NaN is refused, counted, by its validation).
+    (finite or not: a NaN is refused, counted, by its validation). ``speed_std`` (m/s),
+    ``yaw_rate_std`` (rad/s): the sample's own sigmas (a message's covariance); None, the
+    configured ones.
     """
-    out = [WheelSpeed(t, speed, config.speed_std, mat_vb, np.asarray(config.lever, dtype=float))]
+    speed_std = config.speed_std if speed_std is None else speed_std
+    out = [WheelSpeed(t, speed, speed_std, mat_vb, np.asarray(config.lever, dtype=float))]
     if config.yaw_rate and yaw_rate is not None:
-        out.append(WheelYawRate(t, yaw_rate, config.yaw_rate_std, mat_vb))
+        rate_std = config.yaw_rate_std if yaw_rate_std is None else yaw_rate_std
+        out.append(WheelYawRate(t, yaw_rate, rate_std, mat_vb))
     return out

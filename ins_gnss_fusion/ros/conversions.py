@@ -33,7 +33,10 @@ diagonal only. A twist covariance that is all zero means "unknown" (configured
 ``gnss.vel_std``, not counted); any other non positive definite one is replaced and flagged.
 ``TwistStamped`` carries no covariance: the configured one is used.
 :func:`odometry_pose` checks the local odometry of ``publish_tf: map_to_odom`` (its frame
-ids, a finite pose, a unit orientation).
+ids, a finite pose, a unit orientation). :func:`odometry_wheel` takes the wheel speed (and
+yaw rate) out of a ``nav_msgs/Odometry`` twist (base_frame FLU): an all-zero twist
+covariance means "unknown" (the configured sigmas, not counted); a used variance that is not
+finite and positive is replaced by the configured one and flagged.
 """
 import math
 from typing import NamedTuple
@@ -250,3 +253,61 @@ def odometry_pose(msg, odom_frame, base_frame):
     if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
         return t, None, f"orientation not a unit quaternion (norm {norm:.3g})"
     return t, Transform(pos, quat / norm), ""
+
+
+class WheelInput(NamedTuple):
+    """A valid wheel odometry sample: stamp (s), forward speed (m/s), yaw rate and sigmas.
+
+    ``yaw_rate`` (rad/s) is about the vehicle's *down* axis (the core's FRD; ROS's
+    ``angular.z`` negated), None when not asked for; ``speed_std`` (m/s), ``yaw_rate_std``
+    (rad/s) from the twist covariance or the configured ones; ``cov_replaced``: a used
+    variance was not finite and positive and the configured one was taken.
+    """
+
+    t: float
+    speed: float
+    yaw_rate: float | None
+    speed_std: float
+    yaw_rate_std: float
+    cov_replaced: bool
+
+
+def _sigma(variance, default):
+    """``(sqrt(variance), False)`` when finite and positive, else ``(default, True)``."""
+    if math.isfinite(variance) and variance > 0.0:
+        return math.sqrt(variance), False
+    return default, True
+
+
+def odometry_wheel(msg, base_frame, with_yaw_rate, speed_std, yaw_rate_std):
+    """``nav_msgs/Odometry`` of a wheel odometer to ``(WheelInput or None, reason)``.
+
+    The forward speed is ``twist.twist.linear.x`` and the yaw rate ``twist.twist.angular.z``
+    (with ``with_yaw_rate``), both in ``child_frame_id``, which must be ``base_frame`` (a
+    leading '/' ignored); variances ``twist.covariance[0]`` and ``[35]`` (module
+    docstring), else ``speed_std``, ``yaw_rate_std``. The reasons: 'non-finite speed',
+    'non-finite yaw rate', "child_frame_id '...' is not base_frame '...'". The pose and
+    ``header.frame_id`` are not used.
+    """
+    t = stamp_to_sec(msg.header.stamp)
+    if msg.child_frame_id.lstrip("/") != base_frame:
+        return None, (f"child_frame_id '{msg.child_frame_id}' is not base_frame "
+                      f"'{base_frame}'")
+    tw = msg.twist.twist
+    speed = tw.linear.x
+    if not math.isfinite(speed):
+        return None, "non-finite speed"
+    rate = None
+    if with_yaw_rate:
+        if not math.isfinite(tw.angular.z):
+            return None, "non-finite yaw rate"
+        rate = -tw.angular.z                # FLU (about up) -> FRD (about down)
+    cov = msg.twist.covariance
+    replaced = False
+    if any(c != 0.0 for c in cov):
+        speed_std, replaced = _sigma(cov[0], speed_std)
+        if with_yaw_rate:
+            yaw_rate_std, bad = _sigma(cov[35], yaw_rate_std)
+            replaced = replaced or bad
+    return WheelInput(t, float(speed), rate, float(speed_std), float(yaw_rate_std),
+                      replaced), ""
