@@ -14,7 +14,9 @@ published``, ...); with the aids on, the standstill detector's ``standstills``,
 time since the last GNSS update, the position sigmas and the sort buffer's length. With
 ``publish_tf: map_to_odom`` the node adds ``odom received``, ``odom restarts``, ``odom
 refused`` (and ``odom refused: <reason>``), ``map -> odom published`` and ``map -> odom``
-('published' or why not: a WARN).
+('published' or why not: a WARN). With ``wheel.enabled`` it adds ``wheel received`` and
+``wheel restarts``; the wheel input's refusals are ``wheel_speed rejected: <reason>``, with the
+kind's own counts (:mod:`ins_gnss_fusion.ros.wheel_input`).
 """
 import math
 

@@ -6,7 +6,9 @@ RELIABLE with ``reliable_inputs``)
     (sensor_msgs/NavSatFix), ``gnss/vel`` (geometry_msgs/TwistWithCovarianceStamped, or
     TwistStamped with ``gnss_vel_type: twist``; ENU; not subscribed when
     ``gnss.use_velocity`` is false); with ``publish_tf: map_to_odom``, ``odom``
-    (nav_msgs/Odometry ``odom_frame -> base_frame`` of the local odometry).
+    (nav_msgs/Odometry ``odom_frame -> base_frame`` of the local odometry); with
+    ``wheel.enabled``, ``wheel/odometry`` (nav_msgs/Odometry, its twist in ``base_frame``:
+    :mod:`ins_gnss_fusion.ros.wheel_input`).
 Outputs (reliable, depth 10; :mod:`ins_gnss_fusion.ros.outputs`), at ``output_rate`` on the
 IMU stamps chosen by :class:`ins_gnss_fusion.solution.OutputClock` (the rows of the offline
 run), stamped with the IMU stamp of the state; nothing before the filter is initialized:
@@ -56,6 +58,7 @@ from . import params as rosparams
 from .map_odom import MapOdomConfig, MapToOdom
 from .outputs import OUTPUT_QOS, SolutionPublisher
 from .runner import run_node
+from .wheel_input import WheelOdometryInput
 
 NODE_NAME = "ins_gnss_fusion"
 #: Wall-clock seconds without any input after which the sort window is flushed (the only
@@ -99,8 +102,10 @@ class FusionNode(Node):
             self.destroy_node()
             raise
         self.counts = {}
-        self.received = {"imu": 0, "fix": 0, "vel": 0}      # and "odom" when subscribed
+        # and "odom", "wheel" when subscribed
+        self.received = {"imu": 0, "fix": 0, "vel": 0}
         self._map_odom = None           # the map -> odom output (publish_tf: map_to_odom)
+        self._wheel = None              # the wheel/odometry input's checks (wheel.enabled)
         # (count, stamp, first) at the last report, or at the first message (first = True)
         self._rate_marks = {"imu": None, "gnss": None}
         self._last_stamp = {"imu": None, "gnss": None}
@@ -127,6 +132,8 @@ class FusionNode(Node):
         self._subscribe()
         if self.params.node.publish_tf == "map_to_odom":
             self._subscribe_odom()
+        if self.params.wheel.enabled:
+            self._subscribe_wheel()
         self._static_tf = {}            # (parent, child) -> rotation matrix, from /tf_static
         self._subscribe_tf_static()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -183,6 +190,14 @@ class FusionNode(Node):
                                                                         "subscriber")))
         self._map_odom.configure(self._map_odom_config(self.params.node))
 
+    def _subscribe_wheel(self):
+        """The wheel/odometry input, once: at start-up or when wheel.enabled is first set."""
+        if self._wheel is not None:
+            return
+        self.received["wheel"] = 0
+        self._add_input("wheel", Odometry, "wheel/odometry", self._on_wheel)
+        self._wheel = WheelOdometryInput(self._inputs["wheel"].topic_name)
+
     @staticmethod
     def _map_odom_config(node):
         return MapOdomConfig(node.map_frame, node.odom_frame, node.base_frame,
@@ -200,6 +215,8 @@ class FusionNode(Node):
         for key, sub in self._inputs.items():
             if key == "odom" and self.params.node.publish_tf != "map_to_odom":
                 continue                # subscribed once, not used now
+            if key == "wheel" and not self.params.wheel.enabled:
+                continue
             if self.received[key] == 0 and sub.get_publisher_count() == 0:
                 silent.append(sub.topic_name)
                 if sub.topic_name not in self._said_silent:
@@ -240,7 +257,8 @@ class FusionNode(Node):
             return topic
 
     def _qos_text(self, topic):
-        if topic in [self._resolved(t) for t in ("imu/data", "gnss/fix", "gnss/vel", "odom")]:
+        if topic in [self._resolved(t) for t in ("imu/data", "gnss/fix", "gnss/vel", "odom",
+                                                         "wheel/odometry")]:
             rel = "RELIABLE" if self.params.node.reliable_inputs else "BEST_EFFORT"
             return f"{rel}, VOLATILE (reliable_inputs: {self.params.node.reliable_inputs})"
         return "RELIABLE, VOLATILE"
@@ -322,6 +340,8 @@ class FusionNode(Node):
         self._apply_live(p)
         if p.node.publish_tf == "map_to_odom":
             self._subscribe_odom()
+        if p.wheel.enabled:
+            self._subscribe_wheel()
         self._guarded_call(lambda: self.engine.configure(p))
         if p.node.diagnostics_rate != old.node.diagnostics_rate:
             self._make_diag_timer()
@@ -402,6 +422,20 @@ class FusionNode(Node):
             self._count("odom refused: " + reason)
             self.get_logger().warning(f"{self._map_odom.odom_topic}: refused: {reason}",
                                       throttle_duration_sec=10.0)
+
+    def _on_wheel(self, msg):
+        self.received["wheel"] += 1
+        sample, reason = self._wheel.take(msg, self.params.node.base_frame, self.params.wheel)
+        if sample is None:
+            self._count("wheel_speed rejected: " + reason)
+            self.get_logger().warning(f"{self._wheel.topic}: refused: {reason}",
+                                      throttle_duration_sec=10.0)
+            return
+        if sample.cov_replaced:
+            self._count("bad wheel covariance replaced")
+        for m in self.engine.wheel_measurements(sample.t, sample.speed, sample.yaw_rate,
+                                                sample.speed_std, sample.yaw_rate_std):
+            self.engine.push(m)
 
     def _mark_rate(self, which, t):
         if self._rate_marks[which] is None:
@@ -513,6 +547,9 @@ class FusionNode(Node):
             kv += [("odom received", self.received["odom"]),
                    ("odom restarts", self._map_odom.buffer.restarts),
                    ("map -> odom", self._map_odom.problem or "published")]
+        if self._wheel is not None:
+            kv += [("wheel received", self.received["wheel"]),
+                   ("wheel restarts", self._wheel.restarts)]
         new = malformed - self._malformed_at_report
         self._malformed_at_report = malformed
         level, message = diag.level_and_message(kv, new, self._kv_at_report,
