@@ -176,7 +176,9 @@ def test_the_wheel_diagnostics_count_what_was_sent_and_each_refusal(runs):
           f"rejected, last NIS {kv['wheel_speed last nis']}, window updates "
           f"{kv['wheel_speed window updates']}, innovation / sigma "
           f"{kv['wheel_speed window innovation / sigma']}, refused share "
-          f"{kv['wheel_speed window refused share']}")
+          f"{kv['wheel_speed window refused share']}; "
+          + ", ".join(f"{k[len('wheel_speed rejected: '):]} {v}" for k, v in kv.items()
+                      if k.startswith("wheel_speed rejected: ")))
     assert applied + rejected == r["sent"]
     assert rejected - 4 <= 0.01 * r["sent"]         # the gate refuses few of the good ones
     assert math.isfinite(float(kv["wheel_speed last nis"]))
@@ -192,11 +194,15 @@ def test_the_wheel_diagnostics_count_what_was_sent_and_each_refusal(runs):
 @pytest.mark.graph
 def test_no_wheel_publisher_is_a_warn_naming_the_topic(ros, drive, monkeypatch):
     from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.parameter import Parameter
     from ins_gnss_fusion.ros import fusion_node
     monkeypatch.setattr(fusion_node, "SILENT_AFTER", 0.5)
     imu, gnss = messages(drive)
-    h = Harness(dict(_param_init(drive), output_rate=10.0, diagnostics_rate=0.01, **WHEEL))
+    h = Harness(dict(_param_init(drive), output_rate=10.0, diagnostics_rate=0.01))
     try:
+        # not enabled: no input; enabled at run time, it is made then
+        assert "wheel" not in h.node._inputs
+        assert h.node.set_parameters([Parameter("wheel.enabled", value=True)])[0].successful
         assert h.node._inputs["wheel"].topic_name == f"{h.ns}/wheel/odometry"
         h.feed(imu[:600], [g for g in gnss if g[0] < 600])
         h.settle()
@@ -206,5 +212,8 @@ def test_no_wheel_publisher_is_a_warn_naming_the_topic(ros, drive, monkeypatch):
         assert kv["wheel received"] == "0"
         assert st.level == DiagnosticStatus.WARN
         assert st.message.startswith(f"no publisher on {h.ns}/wheel/odometry")
+        # disabled again: not a silent input any more
+        assert h.node.set_parameters([Parameter("wheel.enabled", value=False)])[0].successful
+        assert h.diagnostics()[1]["inputs without a publisher"] == ""
     finally:
         h.close()
