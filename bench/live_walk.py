@@ -20,7 +20,8 @@ Issue 25's targets on a live graph, as a robotics engineer would set it up:
   mapped back, against the recording's fixes with the package's functions (the antenna lever
   arm applied, as ``replay`` scores): the GNSS-on horizontal RMS, the horizontal error at the
   gap's last withheld fix, the share of fix stamps at which the horizontal error exceeds 3x
-  the output's own horizontal sigma (``hypot`` of its N and E sigmas), and the share of the
+  the output's own horizontal sigma (``hypot`` of its N and E sigmas; in brackets with the
+  fix's stated sigma added, the reference's own error), and the share of the
   node's diagnostics reports at each level while running (as ``replay`` counts them).
 
 Each run has its own ``ROS_DOMAIN_ID`` (``--domain``, then one more per run). Writes
@@ -312,12 +313,16 @@ def score(out_bag, arrays, params, shift_ns, t_first_imu):
     sel = res["ok"] & res["covered"]
     err = np.hypot(res["ned"][sel, 0], res["ned"][sel, 1])
     sigma = np.hypot(res["sol_std"][sel, 0], res["sol_std"][sel, 1])
+    # the fix is a reference with its own error: its stated sigma beside the output's
+    with_fix = np.hypot(sigma, np.hypot(res["std"][sel, 0], res["std"][sel, 1]))
     drift = metrics["outage_drift"]["outages"][0]
     fig = {"rows": int(len(sol["t"])),
            "gnss_on_rms_m": metrics["position_residuals"]["horizontal_rms_m"],
            "gap_end_m": drift["last_horizontal_m"],
            "gap_end_sigma_m": drift["sol_sigma_horizontal_last_m"],
-           "wrong_share": float(np.mean(err > 3.0 * sigma)), "n_scored": int(err.size),
+           "wrong_share": float(np.mean(err > 3.0 * sigma)),
+           "wrong_share_with_fix_sigma": float(np.mean(err > 3.0 * with_fix)),
+           "n_scored": int(err.size),
            "max_error_m": float(err.max())}
     series = {"t": res["t"][sel] - t_first_imu, "error": err, "sigma": sigma}
     return fig, series
@@ -377,8 +382,9 @@ def _meets(fig):
 
 def table(figs):
     """The markdown table of the runs, one row each."""
-    rows = ["| yaw, deg | seed | GNSS-on RMS, m | gap end, m (1 sigma) | error > 3 sigma | "
-            "diagnostics OK / WARN / ERROR | targets |", "|---|---|---|---|---|---|---|"]
+    rows = ["| yaw, deg | seed | GNSS-on RMS, m | gap end, m (1 sigma) | error > 3 sigma "
+            "(with the fix's sigma) | diagnostics OK / WARN / ERROR | targets |",
+            "|---|---|---|---|---|---|---|"]
     for f in figs:
         if "gnss_on_rms_m" not in f:
             rows.append(f"| {f['yaw']:g} | {f['seed']} | failed: {f.get('failed', '?')} "
@@ -387,7 +393,8 @@ def table(figs):
         lv, n = _levels(f)
         rows.append(f"| {f['yaw']:g} | {f['seed']} | {f['gnss_on_rms_m']:.3f} | "
                     f"{f['gap_end_m']:.2f} ({f['gap_end_sigma_m']:.2f}) | "
-                    f"{100 * f['wrong_share']:.1f} % | {100 * lv['OK']:.0f} / "
+                    f"{100 * f['wrong_share']:.1f} % "
+                    f"({100 * f['wrong_share_with_fix_sigma']:.1f} %) | {100 * lv['OK']:.0f} / "
                     f"{100 * lv['WARN']:.0f} / {100 * lv['ERROR']:.0f} % of {n} | "
                     f"{'met' if _meets(f) else 'missed'} |")
     return "\n".join(rows)
