@@ -378,3 +378,20 @@ def test_one_value_takes_the_scalar_form_and_gets_the_array_forms_numbers_exactl
                 np.testing.assert_array_equal(np.signbit(one), np.signbit(many[k]), err_msg=name)
     assert att.euler_from_dcm(mats[0])[1] == -np.pi / 2
     assert np.isnan(att.euler_from_dcm(np.full((3, 3), np.nan))).all()
+
+
+def test_one_quaternion_product_equals_the_batched_one():
+    """quat_mult has a scalar form for one product (the filter's per-update path) beside the
+    batched one: they agree, and with the DCM product A(p q) = A(p) A(q)."""
+    from ins_gnss_fusion.core.attitude import dcm_from_quat, quat_mult
+    rng = np.random.default_rng(11)
+    p = rng.normal(size=(200, 4))
+    q = rng.normal(size=(200, 4))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    batched = quat_mult(p, q)
+    for k in range(200):
+        one = quat_mult(p[k], q[k])
+        np.testing.assert_allclose(one, batched[k], rtol=0.0, atol=1e-15)
+        np.testing.assert_allclose(dcm_from_quat(one), dcm_from_quat(p[k]) @ dcm_from_quat(q[k]),
+                                   rtol=0.0, atol=1e-12)

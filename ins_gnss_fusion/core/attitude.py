@@ -46,6 +46,13 @@ def quat_mult(p, q):
     """Quaternion product ``p (x) q`` such that ``A(p (x) q) = A(p) A(q)``."""
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
+    if p.ndim == 1 and q.ndim == 1:           # one product: the cheap scalar form
+        p0, p1, p2, p3 = p.tolist()
+        q0, q1, q2, q3 = q.tolist()
+        return np.array([p3 * q0 + q3 * p0 - (p1 * q2 - p2 * q1),
+                         p3 * q1 + q3 * p1 - (p2 * q0 - p0 * q2),
+                         p3 * q2 + q3 * p2 - (p0 * q1 - p1 * q0),
+                         p3 * q3 - (p0 * q0 + p1 * q1 + p2 * q2)])
     pv, p4 = p[..., :3], p[..., 3:4]
     qv, q4 = q[..., :3], q[..., 3:4]
     vec = p4 * qv + q4 * pv - np.cross(pv, qv)

@@ -150,7 +150,7 @@ def point_velocity_b(lin, lever_b):
     if np.any(lever_b):
         w_in_b = omega_in_b(lin)
         sl = skew(lever_b)
-        v_b = v_b + np.cross(np.asarray(lin.omega_ib_b, dtype=float) - w_in_b, lever_b)
+        v_b = v_b + cross3(np.asarray(lin.omega_ib_b, dtype=float) - w_in_b, lever_b)
         H[:, ATT] += 2.0 * sl @ skew(w_in_b)
         H[:, BG_RW] = H[:, BG_GM] = sl @ lin.gyro_scale_inv
     return v_b, H
