@@ -626,6 +626,32 @@ def test_an_imu_that_stalls_is_not_re_synchronized(drive):
     assert "imu clock re-synchronized to the GNSS" not in eng.counts
 
 
+def test_a_jitter_as_large_as_the_interval_counts_no_loss():
+    """The walk's IMU (steps of 6-9 ms) stamped on publish 0-5 ms late, as a live driver
+    does (bench/live_walk.py): a late sample's step reaches twice the interval, and was
+    counted as a loss in nearly every report. None is lost: none is counted; bursts of five
+    lost samples, longer than the jitter, are counted."""
+    from ins_gnss_fusion.fusion import MissingSamples
+    rng = np.random.default_rng(8)
+    n = 30000
+    t_true = np.cumsum(rng.uniform(0.006, 0.009, n))
+    t = t_true + rng.uniform(0.0, 0.005, n)
+
+    def count(keep):
+        found = []
+        ms = MissingSamples(found.append)
+        for dt in np.diff(t[keep]):
+            ms.push(float(dt))
+        ms.settle()
+        return sum(found)
+
+    keep = np.ones(n, dtype=bool)
+    assert count(keep) == 0
+    for k in range(2000, 22000, 2000):
+        keep[k:k + 5] = False
+    assert 45 <= count(keep) <= 55
+
+
 def test_stamps_taken_on_publish_jitter_without_a_sample_counted_missing():
     """A 100 Hz driver that stamps on publish: each stamp 0-4 ms late (scheduling). A late
     sample's step exceeds 1.5 intervals now and then, the next one is short: no loss. Ten

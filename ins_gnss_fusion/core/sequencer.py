@@ -508,6 +508,14 @@ MISSING_EWMA = 0.01
 #: (a late sample's gap and its successor's short step span what they would have)
 JITTER_SHORT = 1.0
 RATE_CHANGE_RUN = 20
+#: the stamps' own jitter widens the gap limit: a step is a gap only above the interval plus
+#: JITTER_K mean absolute deviations of the steps (a running mean of weight JITTER_EWMA;
+#: a quarter of an interval over the first JITTER_WARMUP steps). A uniform publish jitter
+#: of J moves a step by J at most, three of its mean deviations
+JITTER_K = 5.0
+JITTER_EWMA = 0.05
+JITTER_WARMUP = 20
+
 
 class MissingSamples:
     """The IMU samples missing in the stamp gaps, against the measured interval.
@@ -525,6 +533,10 @@ class MissingSamples:
     (``report(n)``, n > 0) when it ends: at a step that is not a gap or is a gap of another
     size, or at :meth:`settle`. A higher rate is learnt by the running mean (samples lost
     meanwhile, within about a hundred samples, are not counted).
+
+    Stamps taken on publish jitter by up to several milliseconds, as much as the interval
+    of a 150 Hz IMU: a step is a gap only when it is also above the interval plus JITTER_K
+    mean deviations of the steps. A loss shorter than the jitter cannot be told from it.
     """
 
     def __init__(self, report):
@@ -535,6 +547,8 @@ class MissingSamples:
         self._run_time = 0.0            # their total length (s)
         self._last_dt = 0.0             # the last gap's step (s)
         self._correction = 0            # of the run's count: the last gap was jitter
+        self._dev = 0.0                 # mean absolute deviation of the steps (s)
+        self._steps = 0                 # steps taken into it
 
     def push(self, dt):
         """A step of ``dt`` > 0 s from the newest stamp to the next."""
@@ -542,7 +556,10 @@ class MissingSamples:
         if interval is None:
             self.interval = dt
             return
-        if dt <= MISSING_FACTOR * interval:
+        dev = self._dev if self._steps >= JITTER_WARMUP else max(self._dev, 0.25 * interval)
+        if dt <= max(MISSING_FACTOR * interval, interval + JITTER_K * dev):
+            self._dev += JITTER_EWMA * (abs(dt - interval) - self._dev)
+            self._steps += 1
             if self._run:
                 if dt < JITTER_SHORT * interval:
                     # the gap's sample was late, its successor on time: the two steps
