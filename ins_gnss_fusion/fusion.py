@@ -199,7 +199,7 @@ class FusionEngine:
         output at this sample (None is given back when ``imu.time_offset`` moves the stamp).
         """
         if self._imu_offset or self._imu_drift or self._resync:
-            t = self._corrected_imu_stamp(t) + self._resync
+            t = self._corrected_imu_stamp(t)
             stamp = None
         if not math.isfinite(t):
             # never a timeline's newest stamp, nor the end of a gap (+inf would make every
@@ -282,14 +282,15 @@ class FusionEngine:
     def _corrected_imu_stamp(self, t):
         """An IMU stamp on GNSS time.
 
-        Plus ``imu.time_offset`` and the clock's drift since ``imu.time_epoch`` (the first
-        stamp seen when 0).
+        Plus ``imu.time_offset``, the clock's drift since ``imu.time_epoch`` (the first
+        stamp seen when 0) and the shift of any clock re-synchronization.
         """
+        offset = self._imu_offset + self._resync
         if not self._imu_drift:
-            return t + self._imu_offset
+            return t + offset
         if self._epoch is None and math.isfinite(t):
             self._epoch = self._imu_epoch if self._imu_epoch is not None else t
-        return t + self._imu_offset + self._imu_drift * (t - (self._epoch or 0.0))
+        return t + offset + self._imu_drift * (t - (self._epoch or 0.0))
 
     def _release_held_back(self):
         """The measurements held while a restart was undecided, into the sort window.

@@ -18,6 +18,8 @@ deflection of the normal-gravity vector from the ellipsoid normal above the surf
 """
 import numpy as np
 
+from .attitude import cross3
+
 #: semi-major axis (m)
 A = 6378137.0
 #: flattening
@@ -116,7 +118,7 @@ def kinematic_acceleration(f_n, llh, vel_n):
     """
     lat, h = float(llh[0]), float(llh[2])
     coriolis = 2.0 * rate_ie_n(lat) + rate_en_n(lat, h, vel_n)
-    return np.asarray(f_n, dtype=float) + gravity_n(lat, h) - np.cross(coriolis, vel_n)
+    return np.asarray(f_n, dtype=float) + gravity_n(lat, h) - cross3(coriolis, vel_n)
 
 
 def llh_to_ecef(llh):

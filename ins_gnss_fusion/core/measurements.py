@@ -135,6 +135,24 @@ def omega_in_b(lin):
     return lin.mat_nb.T @ (earth.rate_ie_n(llh[0]) + earth.rate_en_n(llh[0], llh[2], vel))
 
 
+def _point_velocity_parts(lin, lever_b):
+    """``(C^T v_n, C^T omega_in^n or None, v_b)`` of :func:`point_velocity_b`.
+
+    ``C^T omega_in^n`` is None without a lever arm (it is not needed then).
+    """
+    v_rot = lin.mat_nb.T @ lin.vel_n
+    if not np.any(lever_b):
+        return v_rot, None, v_rot
+    w_in_b = omega_in_b(lin)
+    return v_rot, w_in_b, v_rot + cross3(np.asarray(lin.omega_ib_b, dtype=float) - w_in_b,
+                                         lever_b)
+
+
+def point_velocity(lin, lever_b):
+    """The body-frame velocity ``v_b`` (m/s) of the point at ``lever_b`` (body, m)."""
+    return _point_velocity_parts(lin, lever_b)[2]
+
+
 def point_velocity_b(lin, lever_b):
     """The body-frame velocity of the point at ``lever_b`` (body, m) and its Jacobian.
 
@@ -142,15 +160,12 @@ def point_velocity_b(lin, lever_b):
     ``2 [(C^T v_n) x] + 2 [l_b x] [(C^T omega_in^n) x]`` on attitude, ``C^T`` on velocity,
     ``[l_b x] (I + S_g)^-1`` on both gyro bias states.
     """
-    c_bn = lin.mat_nb.T
-    v_b = c_bn @ lin.vel_n
+    v_rot, w_in_b, v_b = _point_velocity_parts(lin, lever_b)
     H = np.zeros((3, N_STATES))
-    H[:, ATT] = 2.0 * skew(v_b)
-    H[:, VEL] = c_bn
-    if np.any(lever_b):
-        w_in_b = omega_in_b(lin)
+    H[:, ATT] = 2.0 * skew(v_rot)
+    H[:, VEL] = lin.mat_nb.T
+    if w_in_b is not None:
         sl = skew(lever_b)
-        v_b = v_b + cross3(np.asarray(lin.omega_ib_b, dtype=float) - w_in_b, lever_b)
         H[:, ATT] += 2.0 * sl @ skew(w_in_b)
         H[:, BG_RW] = H[:, BG_GM] = sl @ lin.gyro_scale_inv
     return v_b, H

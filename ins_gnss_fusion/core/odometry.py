@@ -30,7 +30,8 @@ import numpy as np
 from . import aids  # noqa: F401 (the aids' kinds are registered, so stacked, before these)
 from .attitude import skew
 from .filter_config import WheelScaleState
-from .measurements import Measurement, omega_in_b, point_velocity_b, register
+from .measurements import (Measurement, omega_in_b, point_velocity, point_velocity_b,
+                           register)
 from .state import ATT, BG_GM, BG_RW, N_STATES, WHEEL_SCALE
 
 #: wheel speeds beyond this are refused as implausible (m/s)
@@ -99,7 +100,9 @@ class WheelSpeed(Measurement):
         return z, scale * h[None, :], np.array([[self.std ** 2]])
 
     def extra_columns(self, lin):
-        return {WHEEL_SCALE: np.array([self._forward(lin)[0]])}
+        # the forward speed alone: matrices() built the Jacobian already
+        v_b = point_velocity(lin, np.asarray(self.lever_b, dtype=float))
+        return {WHEEL_SCALE: np.array([float(np.asarray(self.mat_vb, dtype=float)[0] @ v_b)])}
 
 
 @register
