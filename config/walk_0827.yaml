@@ -17,7 +17,7 @@
 # note: turn-on sigmas: residual after calibration over 28.9 s at rest (white noise of the mean, bias change between standstills, Earth rate left in the gyro bias, gravity model); horizontal accelerometer: the generic default 0.1 m/s^2 (not observable at one attitude); valid for this recording's power-on
 # note: init.heading_speed 0.8 m/s: the GNSS speed stays below the default 3 m/s (at most 1.8 m/s); 10 times the receiver's velocity sigma (0.071 m/s)
 # note: aids.nhc: fewer than 100 GNSS velocities faster than 2 m/s: not looked for
-# note: gnss.vel_time_offset -0.133 s: the receiver's velocity against its positions' differences, RMS 0.155 m/s at its stamp, 0.062 m/s 0.133 s earlier (406 moving epochs)
+# note: gnss.vel_time_offset -0.133 s: the receiver's velocity against its positions' differences, RMS 0.162 m/s at its stamp, 0.093 m/s 0.133 s earlier (406 moving epochs)
 ins_gnss_fusion:
   ros__parameters:
     imu_convention: flu
@@ -30,6 +30,6 @@ ins_gnss_fusion:
       gyro_turn_on_std: [0.0005268921207615839, 0.0003446119697766379, 0.0005405748570840608]
       accel_turn_on_std: [0.1, 0.1, 0.010940195210869927]
     gnss:
-      vel_time_offset: -0.1329
+      vel_time_offset: -0.1332
     init:
       heading_speed: 0.8

@@ -113,6 +113,20 @@ def test_the_velocity_is_found_half_an_epoch_early(realistic, dataset):
     assert abs(v0.offset) < 0.01
 
 
+def test_a_metre_level_receiver_is_not_found_half_an_epoch_off(dataset):
+    # 0.5 m positions at 4 Hz, the velocity true at its stamp, the fix's (as a receiver
+    # sends both of one epoch): the positions' differences are noise (about 1.4 m/s), and
+    # linear between fixes that noise halves midway, which found the velocity valid 0.125 s
+    # early and wrote it; smoothed over an epoch it does not
+    rec = vehicle_sim.consumer_car(dataset, seed=5, duration=600.0,
+                                   profile=vehicle_sim.CONSUMER_CAR.replace(
+                                       gnss_pos_std_m=(0.5, 0.5, 1.0), gnss_vel_lead_s=0.0))
+    v = velocity_time_offset(rec.fix_t, rec.fix_llh, rec.vel_t, rec.vel_ned)
+    assert v.rms_at_zero > 0.5                   # the differences are noise-dominated
+    assert not v.determined, (v.offset, v.rms_at_zero, v.rms_best)
+    assert abs(v.offset) < 0.05
+
+
 def test_position_velocities_are_valid_at_the_fixes(realistic):
     rec = realistic
     t, vel = position_velocities(rec.fix_t, rec.fix_llh)

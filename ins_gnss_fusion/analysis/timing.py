@@ -278,14 +278,33 @@ def position_velocities(gnss_t, llh):
     return t[1:-1][regular], vel[regular]
 
 
+def gaussian_at(tq, t, values, sigma, reach=4):
+    """``values`` (at sorted stamps ``t``) averaged with Gaussian weights at ``tq``.
+
+    At each of ``tq``, over the ``reach`` samples on either side. With ``sigma`` the sample
+    interval, the noise left does not depend on where ``tq`` falls between the samples
+    (unlike linear interpolation, whose noise is least midway), so that a fit over trial
+    time offsets does not prefer offsets that fall midway.
+    """
+    t = np.asarray(t, dtype=float)
+    values = np.asarray(values, dtype=float)
+    j = np.searchsorted(t, tq)[:, None] + np.arange(-reach, reach)[None, :]
+    j = np.clip(j, 0, t.size - 1)
+    w = np.exp(-0.5 * ((t[j] - np.asarray(tq, dtype=float)[:, None]) / sigma) ** 2)
+    w /= w.sum(axis=1, keepdims=True)
+    return np.einsum("qk,qkc->qc", w, values[j])
+
+
 def velocity_time_offset(gnss_t, llh, vel_t, vel_ned, min_speed=0.5, max_offset=0.5,
                          step=0.005):
     """When the receiver's velocity is valid against its positions (module docstring).
 
     For trial offsets ``-max_offset .. max_offset``, the horizontal RMS of the velocity
-    against the positions' velocity (:func:`position_velocities`, linear between fixes) at
-    the velocity's stamp plus the offset, over the epochs moving faster than ``min_speed``;
-    the minimum refined by a parabola. Determined when the minimum lies inside the span and
+    against the positions' velocity (:func:`position_velocities`, smoothed by
+    :func:`gaussian_at`) at the velocity's stamp plus the offset, over the epochs moving
+    faster than ``min_speed``; the minimum refined by a parabola. (Linear between fixes, the
+    positions' noise would be halved midway between them, and a noisy receiver's velocity
+    found valid half an epoch off.) Determined when the minimum lies inside the span and
     lowers the RMS at 0 by more than 10 % and more than three times its standard error.
 
     Returns
@@ -311,7 +330,7 @@ def velocity_time_offset(gnss_t, llh, vel_t, vel_ned, min_speed=0.5, max_offset=
     lags = np.arange(-max_offset, max_offset + step / 2.0, step)
     curve = np.empty(lags.size)
     for i, lag in enumerate(lags):
-        ref = np.column_stack([np.interp(tj + lag, t_p, v_p[:, c]) for c in (0, 1)])
+        ref = gaussian_at(tj + lag, t_p, v_p[:, 0:2], dt)
         curve[i] = np.sqrt(np.mean(np.sum((vj - ref) ** 2, axis=1)))
     k = int(np.argmin(curve))
     offset = float(lags[k])
