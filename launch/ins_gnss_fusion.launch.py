@@ -11,6 +11,10 @@ On a ROS 2 install, after ``colcon build`` and ``source install/setup.bash``::
     ros2 launch ins_gnss_fusion ins_gnss_fusion.launch.py params_file:=/path/to/my_car.yaml \\
         imu_topic:=/imu/data_raw fix_topic:=/rtk/fix vel_topic:=/rtk/vel
 
+    # a robot under Nav2: map -> odom from the base's odometry, its wheel speed fused
+    ros2 launch ins_gnss_fusion ins_gnss_fusion.launch.py params_file:=/path/to/nav2_style.yaml \\
+        odom_topic:=/odometry/wheel wheel_topic:=/odometry/wheel
+
     # with GNSS outages injected: the injector reads the receiver's topics and feeds the node;
     # without outages_file it uses the installed config/outage_injector.yaml (the paper's
     # seven 60 s outages)
@@ -50,6 +54,13 @@ Arguments
     ``gnss/vel_raw`` (empty: ``gnss/fix_raw``, ``gnss/vel_raw``, the bag topics), and the
     injector's ``gnss/fix`` and ``gnss/vel`` feed the node; a receiver topic named
     ``gnss/fix`` or ``gnss/vel`` is refused then (it would loop).
+``odom_topic`` (default ``odom``)
+    nav_msgs/Odometry of the local odometry (``odom -> base_link``), remapped onto the node's
+    ``odom`` input; read with ``publish_tf: map_to_odom`` only.
+``wheel_topic`` (default ``wheel/odometry``)
+    nav_msgs/Odometry of a wheel odometer (its twist in ``base_link``), remapped onto the
+    node's ``wheel/odometry`` input; read with ``wheel.enabled`` only. It may be the same
+    topic as ``odom_topic`` (a base driver's odometry gives both).
 ``use_sim_time`` (default ``false``)
     Both nodes on ``/clock`` (a bag replay). The filter itself uses only message stamps.
 ``namespace`` (default empty), ``log_level`` (default ``info``)
@@ -89,6 +100,8 @@ ARGUMENTS = {
                       "with the injector"),
     "vel_topic": ("", "geometry_msgs/TwistWithCovarianceStamped input topic; empty: gnss/vel, "
                       "or gnss/vel_raw with the injector"),
+    "odom_topic": ("odom", "nav_msgs/Odometry of odom -> base_link (publish_tf: map_to_odom)"),
+    "wheel_topic": ("wheel/odometry", "nav_msgs/Odometry of the wheel speed (wheel.enabled)"),
     "use_sim_time": ("false", "use /clock (bag replays)"),
     "namespace": ("", "namespace of both nodes"),
     "log_level": ("info", "log level of both nodes"),
@@ -158,7 +171,9 @@ def node_settings(values, share_dir):
         node_vel = v["vel_topic"] or "gnss/vel"
     nodes.append(dict(common, **FUSION_NODE, parameters=[params_file, sim_time],
                       remappings=[("imu/data", imu_topic), ("gnss/fix", node_fix),
-                                  ("gnss/vel", node_vel)]))
+                                  ("gnss/vel", node_vel),
+                                  ("odom", v["odom_topic"] or "odom"),
+                                  ("wheel/odometry", v["wheel_topic"] or "wheel/odometry")]))
     return nodes
 
 

@@ -94,14 +94,20 @@ def test_the_node_topics_and_parameters(launch_module, setup_kwargs):
     assert fusion["executable"] == "fusion_node" and fusion["name"] == "ins_gnss_fusion"
     assert fusion["parameters"] == [f"{share}/config/fusion.yaml", {"use_sim_time": False}]
     assert fusion["remappings"] == [("imu/data", "imu/data"), ("gnss/fix", "gnss/fix"),
-                                    ("gnss/vel", "gnss/vel")]
+                                    ("gnss/vel", "gnss/vel"), ("odom", "odom"),
+                                    ("wheel/odometry", "wheel/odometry")]
     # a user's car
     (fusion,) = node_settings({"params_file": "/my/car.yaml", "imu_topic": "/imu/raw",
                                "fix_topic": "/rtk/fix", "vel_topic": "/rtk/vel",
                                "use_sim_time": "true"}, share)
     assert fusion["parameters"] == ["/my/car.yaml", {"use_sim_time": True}]
-    assert fusion["remappings"] == [("imu/data", "/imu/raw"), ("gnss/fix", "/rtk/fix"),
-                                    ("gnss/vel", "/rtk/vel")]
+    assert fusion["remappings"][:3] == [("imu/data", "/imu/raw"), ("gnss/fix", "/rtk/fix"),
+                                        ("gnss/vel", "/rtk/vel")]
+    # a robot: its base's odometry as the odom input and the wheel speed
+    (fusion,) = node_settings({"odom_topic": "/odometry/wheel",
+                               "wheel_topic": "/odometry/wheel"}, share)
+    assert fusion["remappings"][3:] == [("odom", "/odometry/wheel"),
+                                        ("wheel/odometry", "/odometry/wheel")]
     # the injector between the receiver (default: the bag's raw topics) and the node
     injector, fusion = node_settings({"use_injector": "true"}, share)
     assert injector["executable"] == "outage_injector" and injector["name"] == "outage_injector"
@@ -109,8 +115,8 @@ def test_the_node_topics_and_parameters(launch_module, setup_kwargs):
                                       {"use_sim_time": False}]
     assert injector["remappings"] == [("imu/data", "imu/data"), ("gnss/fix_raw", "gnss/fix_raw"),
                                       ("gnss/vel_raw", "gnss/vel_raw")]
-    assert fusion["remappings"] == [("imu/data", "imu/data"), ("gnss/fix", "gnss/fix"),
-                                    ("gnss/vel", "gnss/vel")]
+    assert fusion["remappings"][:3] == [("imu/data", "imu/data"), ("gnss/fix", "gnss/fix"),
+                                        ("gnss/vel", "gnss/vel")]
     # an outage file replaces the installed schedule (the injector refuses both)
     injector, _ = node_settings({"use_injector": "True", "outages_file": "/o.yaml"}, share)
     assert injector["parameters"] == [{"outage_file": "/o.yaml"}, {"use_sim_time": False}]
@@ -138,7 +144,7 @@ def test_the_topics_exist_in_the_nodes():
     fusion = (ROOT / "ins_gnss_fusion" / "ros" / "fusion_node.py").read_text(encoding="utf-8")
     injector = (ROOT / "ins_gnss_fusion" / "ros" / "outage_injector.py").read_text(
         encoding="utf-8")
-    for topic in ("imu/data", "gnss/fix", "gnss/vel"):
+    for topic in ("imu/data", "gnss/fix", "gnss/vel", "odom", "wheel/odometry"):
         assert f'"{topic}"' in fusion, topic
     for topic in ("imu/data", "gnss/fix_raw", "gnss/vel_raw", "gnss/fix", "gnss/vel"):
         assert f'"{topic}"' in injector, topic

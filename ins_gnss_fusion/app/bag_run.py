@@ -207,11 +207,30 @@ def outages_not_aided(sol, schedule, t_first):
     return sol
 
 
+def matched_stamps(ta, tb, tol=1e-6):
+    """Indices ``(ia, ib)`` of the stamps of ``ta`` and ``tb`` within ``tol`` s.
+
+    Each stamp of ``ta`` is paired with the nearest of ``tb`` (sorted or not); a stamp the
+    float round trip of a CSV or a message moved by a nanosecond still pairs.
+    """
+    ta, tb = np.asarray(ta, float), np.asarray(tb, float)
+    if not len(ta) or not len(tb):
+        return np.zeros(0, int), np.zeros(0, int)
+    order = np.argsort(tb, kind="stable")
+    sb = tb[order]
+    j = np.zeros(len(ta), int)
+    if len(sb) > 1:
+        j = np.clip(np.searchsorted(sb, ta), 1, len(sb) - 1)
+        j = np.where(np.abs(sb[j - 1] - ta) <= np.abs(sb[j] - ta), j - 1, j)
+    hit = np.abs(sb[j] - ta) <= tol
+    return np.flatnonzero(hit), order[j[hit]]
+
+
 def compare_solutions(replayed, offline):
     """Largest differences on the common stamps: position (m), attitude (rad)."""
-    ta, tb = np.round(replayed["t"], 6), np.round(offline["t"], 6)
-    common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
-    if not len(common):
+    ta, tb = np.asarray(replayed["t"], float), np.asarray(offline["t"], float)
+    ia, ib = matched_stamps(ta, tb)
+    if not len(ia):
         return {"rows_compared": 0, "rows_replay": int(len(ta)), "rows_offline": int(len(tb))}
 
     def llh(s, i):
@@ -222,7 +241,7 @@ def compare_solutions(replayed, offline):
     dpos = np.linalg.norm(earth.llh_delta_to_ned(llh(replayed, ia), llh(offline, ib)), axis=1)
     datt = np.linalg.norm(rotvec_from_quat(quat_mult(quat(replayed, ia),
                                                      quat_conj(quat(offline, ib)))), axis=1)
-    return {"rows_compared": int(len(common)), "rows_replay": int(len(ta)),
+    return {"rows_compared": int(len(ia)), "rows_replay": int(len(ta)),
             "rows_offline": int(len(tb)), "max_position_diff_m": float(dpos.max()),
             "max_attitude_diff_rad": float(datt.max())}
 

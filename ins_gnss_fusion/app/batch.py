@@ -56,7 +56,7 @@ SUMMARY_FILES = ("summary.csv", "summary.md", "summary.png")
 #: the name of the parameter set when no --params is given (the bag's own profile)
 DEFAULT_PARAMS = "default"
 #: the bag topics, as in replay
-TOPICS = ("/imu/data", "/gnss/fix_raw", "/gnss/vel_raw")
+TOPICS = ("/imu/data", "/gnss/fix_raw", "/gnss/vel_raw", "/wheel/odometry")
 #: the measurement kinds of the NIS columns
 NIS_KINDS = (("pos", "gnss_pos"), ("vel", "gnss_vel"))
 
@@ -88,9 +88,9 @@ class Pair:
 
 
 def _read_bag(pair):
-    imu_topic, fix_topic, vel_topic = pair.topics
+    imu_topic, fix_topic, vel_topic, wheel_topic = pair.topics
     arrays = read_bag_arrays(pair.bag, imu_topic=imu_topic, fix_topic=fix_topic,
-                             vel_topic=vel_topic)
+                             vel_topic=vel_topic, wheel_topic=wheel_topic)
     if not arrays["imu"]:
         raise BatchError(f"no IMU topic {imu_topic} in the bag (has "
                          f"{', '.join(sorted(arrays['topics'])) or 'no topics'})")
@@ -374,8 +374,8 @@ def check_topics(bags, topics):
     the bags' metadata only, before any pair starts). A bag that cannot be opened, or one
     without them among others that have them, fails alone as its pairs run.
     """
-    imu_topic, fix_topic, vel_topic = topics
-    roles = topic_roles(zip(("IMU", "fix", "velocity"), topics))     # (BagError: ValueError)
+    imu_topic, fix_topic, vel_topic, _ = topics
+    roles = topic_roles(zip(("IMU", "fix", "velocity", "wheel odometry"), topics))
     problem = ""
     for bag in bags:
         try:

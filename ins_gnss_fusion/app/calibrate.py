@@ -48,10 +48,10 @@ from ..analysis.calibration import Calibration, calibrate, to_parameters
 from ..analysis.timing import measure_timing
 from ..core.earth import OMEGA_IE
 from ..data.bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM,
-                                 TOPIC_VEL, BagError)
+                                 TOPIC_VEL, TOPIC_WHEEL, BagError)
 from ..data.bag_read import missing_topic, read_bag_arrays, role_topics, static_mount
 from ..frames import FLU_FRD, mount_matrix, mount_rpy
-from .ground_vehicle import ground_vehicle
+from .ground_vehicle import ground_vehicle, wheel_odometer
 
 #: the ground truth's topics, never taken for the GNSS
 TRUTH_TOPICS = (TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM)
@@ -167,7 +167,7 @@ def _notes(cal: Calibration, prefixes) -> str:
 
 def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TOPIC_VEL,
                   convention="flu", min_standstill=2.0, look_at_vehicle=True,
-                  log=lambda m: None) -> BagCalibration:
+                  log=lambda m: None, wheel_topic=TOPIC_WHEEL) -> BagCalibration:
     """Calibrate the IMU of a bag and express the figures as the node's parameters.
 
     Parameters
@@ -177,6 +177,9 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     imu_topic, fix_topic, vel_topic : str
         sensor_msgs/Imu, sensor_msgs/NavSatFix, geometry_msgs/TwistWithCovarianceStamped
         (ENU); the GNSS topics are optional (latitude, speed witness, time offset, mounting).
+    wheel_topic : str
+        nav_msgs/Odometry of a wheel odometer, optional: its scale factor and time offset
+        against the GNSS speed (:func:`~.ground_vehicle.wheel_odometer`).
     convention : {'flu', 'frd'}
         How the node reads the IMU messages (``imu_convention``, written too).
     min_standstill : float
@@ -207,7 +210,8 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     if not (min_standstill > 0.0 and math.isfinite(min_standstill)):
         raise ValueError(f"min_standstill must be a positive number of seconds, got "
                          f"{min_standstill}")
-    arrays = read_bag_arrays(bag, imu_topic=imu_topic, fix_topic=fix_topic, vel_topic=vel_topic)
+    arrays = read_bag_arrays(bag, imu_topic=imu_topic, fix_topic=fix_topic, vel_topic=vel_topic,
+                             wheel_topic=None if wheel_topic in ("", "none") else wheel_topic)
     imu, gnss = arrays["imu"], arrays["gnss"]
     if not imu or len(imu["t"]) == 0:
         raise BagError(missing_topic(bag, arrays["topics"], "IMU", imu_topic, "--imu-topic")
@@ -268,6 +272,10 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
         values.update(vehicle.values)
         determined += list(vehicle.values)
         rule = rule + [vehicle.note]
+    wheel, wheel_note = wheel_odometer(arrays, values)
+    values.update(wheel)
+    determined += [k for k in wheel if k != "wheel.enabled"]
+    rule = rule + ([wheel_note] if wheel_note else [])
     return BagCalibration(values=values, determined=determined,
                           not_determined=mount_missing + missing, calibration=cal,
                           mat_bs=np.asarray(mat_bs, dtype=float),
@@ -646,7 +654,7 @@ def new_output(path, force):
 
 def calibrate_to_file(bag, out, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX,
                       vel_topic=TOPIC_VEL, convention="flu", min_standstill=2.0, force=False,
-                      look_at_vehicle=True, log=lambda m: None):
+                      look_at_vehicle=True, log=lambda m: None, wheel_topic=TOPIC_WHEEL):
     """The ``calibrate`` command: the bag's calibration written to ``out``.
 
     Returns the :class:`BagCalibration`; UsageError for what cannot be used.
@@ -659,7 +667,7 @@ def calibrate_to_file(bag, out, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX,
         cal = calibrate_bag(bag, imu_topic=imu_topic, fix_topic=fix_topic,
                             vel_topic=vel_topic, convention=convention,
                             min_standstill=min_standstill, look_at_vehicle=look_at_vehicle,
-                            log=log)
+                            log=log, wheel_topic=wheel_topic)
     except (BagError, ValueError, OSError) as exc:
         text = str(exc)
         raise UsageError(text if text.startswith(str(bag)) else f"{bag}: {text}") from None

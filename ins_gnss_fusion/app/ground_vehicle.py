@@ -10,6 +10,12 @@ calls the vehicle wheeled when both the lateral velocity (lever taken out) and t
 one stay below :data:`WHEELED_MAX_MS` RMS: a handheld device or a walking person, whose
 body turns against its course, does not. It then gives the NHC on, its frame, lever and a
 sigma of twice what is left (at least the default), and ZUPT and ZARU at stops.
+
+:func:`wheel_odometer` gives a bag's wheel odometry (``/wheel/odometry``) its scale factor
+and time offset against the GNSS speed
+(:func:`~ins_gnss_fusion.analysis.wheel_scale.fit_wheel_scale`) and turns it on: the scale's
+prior sigma twice the fit's (at least WHEEL_SCALE_STD_MIN, a tyre's radius changes with
+load and pressure).
 """
 from dataclasses import dataclass, field
 
@@ -17,6 +23,7 @@ import numpy as np
 
 from .. import config
 from ..analysis.nhc_frame import NhcFrame, estimate_nhc_frame
+from ..analysis.wheel_scale import fit_wheel_scale
 from ..data.outages import OutageSchedule
 from .bag_run import node_parameters, rebuild
 
@@ -26,6 +33,8 @@ SPAN_S = 600.0
 WHEELED_MAX_MS = 0.25
 #: GNSS velocity epochs faster than the NHC's speed a recording needs to be looked at
 MOVING_EPOCHS = 100
+#: the smallest prior one-sigma of the odometer's scale factor written
+WHEEL_SCALE_STD_MIN = 0.001
 
 
 @dataclass
@@ -110,3 +119,26 @@ def ground_vehicle(arrays, values, log=lambda m: None) -> GroundVehicle:
     return GroundVehicle(True, out, frame, f"aids.nhc on: a wheeled ground vehicle ({what}); "
                                            f"frame and lever as nhc-frame measures them, "
                                            f"sigma twice what is left")
+
+
+def wheel_odometer(arrays, values):
+    """``(values, note)`` of a bag's wheel odometry: on, its scale and time offset.
+
+    ``values`` the parameters calibrated so far (``gnss.vel_time_offset``). No values when
+    the bag has no wheel odometry, no GNSS velocity or the scale is not determined; the note
+    says why ('' without odometry).
+    """
+    wheel, gnss = arrays.get("wheel") or {}, arrays.get("gnss") or {}
+    if not wheel:
+        return {}, ""
+    if not len(gnss.get("vel_t", ())):
+        return {}, "wheel.scale: not determined (the bag has no GNSS velocity)"
+    fit = fit_wheel_scale(wheel["t"], wheel["speed"], gnss["vel_t"], gnss["vel_n"],
+                          vel_time_offset=float(values.get("gnss.vel_time_offset", 0.0)))
+    if not fit.determined:
+        return {}, fit.note
+    out = {"wheel.enabled": True, "wheel.scale": round(fit.scale, 6),
+           "wheel.scale_std": round(max(2.0 * fit.scale_std, WHEEL_SCALE_STD_MIN), 6)}
+    if fit.time_offset_std is not None:
+        out["wheel.time_offset"] = round(fit.time_offset, 4)
+    return out, "wheel.enabled: " + fit.note

@@ -5,6 +5,8 @@ It is the one builder for every offline path. A source's GNSS is a dict of array
 ``status``; ``vel_t``, ``vel_n``, ``vel_cov_ned``); :func:`turin_gnss` makes the Turin
 dataset's fixes into it.
 """
+import math
+
 import numpy as np
 
 from ..core.attitude import mount_matrix
@@ -65,20 +67,37 @@ def gnss_measurements(gnss, params, schedule=None, t_first=None):
 def wheel_measurements(wheel, params):
     """A source's wheel arrays as measurements with ``wheel.enabled`` (else none).
 
-    ``wheel``: ``t`` (k,) s, ``speed`` (k,) m/s and optionally ``yaw_rate`` (k,) rad/s (the
+    ``wheel``: ``t`` (k,) s, ``speed`` (k,) m/s and optionally ``yaw_rate`` (k,) rad/s,
+    ``speed_std``, ``yaw_rate_std`` (k,) (NaN: the configured sigma) and ``child_frame`` (the
     form :func:`ins_gnss_fusion.data.bag_read.read_bag_arrays` gives; None or empty: none), in
     (stamp, kind) order. The stamps are the sensor's: the engine adds ``wheel.time_offset``.
+    ValueError when the odometry is not of ``base_frame`` (the node refuses every message).
     """
     config = params.wheel
     if not config.enabled or not wheel or not len(wheel.get("t", ())):
         return []
+    child = wheel.get("child_frame")
+    if child is not None and child != params.node.base_frame:
+        raise ValueError(f"wheel odometry: child_frame_id '{child}' is not base_frame "
+                         f"'{params.node.base_frame}' (its twist must be base_frame's)")
     mat_vb = mount_matrix(params.aids.nhc_mount_rpy, "frd")
+    n = len(wheel["t"])
     rates = wheel.get("yaw_rate")
+    speed_std = _sigmas(wheel.get("speed_std"), n)
+    rate_std = _sigmas(wheel.get("yaw_rate_std"), n)
     out = []
     for i, t in enumerate(np.asarray(wheel["t"], dtype=float).tolist()):
         rate = None if rates is None else float(rates[i])
-        out += odometry_measurements(config, mat_vb, t, float(wheel["speed"][i]), rate)
+        out += odometry_measurements(config, mat_vb, t, float(wheel["speed"][i]), rate,
+                                     speed_std[i], rate_std[i])
     return out
+
+
+def _sigmas(values, n):
+    """Per-sample sigmas as a list, None where NaN or not given (the configured one)."""
+    if values is None:
+        return [None] * n
+    return [None if not math.isfinite(v) else v for v in np.asarray(values, float).tolist()]
 
 
 def merged(*lists):

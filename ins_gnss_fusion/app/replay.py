@@ -84,7 +84,7 @@ def read_replay_bag(bag, topics, log):
     """
     try:
         arrays = read_bag_arrays(bag, imu_topic=topics[0], fix_topic=topics[1],
-                                 vel_topic=topics[2])
+                                 vel_topic=topics[2], wheel_topic=topics[3])
     except (BagError, OSError, ValueError) as exc:
         text = str(exc)
         raise UsageError(text if text.startswith(str(bag)) else f"{bag}: {text}") from None
@@ -125,6 +125,17 @@ def node_values(opt, arrays, init, log):
     return values
 
 
+def _wheel_note(values, arrays, topic):
+    """The line that says how the bag's wheel odometry is used, or ''."""
+    if values.get("wheel.enabled") and not arrays["wheel"]:
+        return (f"warning: wheel.enabled, but the bag has no wheel odometry on {topic} "
+                f"(--wheel-topic): the replay runs without it")
+    if arrays["wheel"] and not values.get("wheel.enabled"):
+        return (f"replay: the bag's wheel odometry {topic} is not fused (wheel.enabled is "
+                f"false)")
+    return ""
+
+
 def replay_bag(opt: ReplayOptions, log=lambda m: print(m, file=sys.stderr),
                command="ins-gnss-fusion replay") -> ReplayOutcome:
     """The ``replay`` command (module docstring).
@@ -144,6 +155,9 @@ def replay_bag(opt: ReplayOptions, log=lambda m: print(m, file=sys.stderr),
     # a Turin bag is scored against the dataset's reference: refused now if it is missing
     dataset = load_turin(opt.dataset) if is_turin_bag(arrays) else None
     values = node_values(opt, arrays, init, log)
+    wheel_note = _wheel_note(values, arrays, opt.topics[3])
+    if wheel_note:
+        log(wheel_note)
     if opt.force and out.is_dir():
         clear_outputs(out)
     t_start = time.perf_counter()

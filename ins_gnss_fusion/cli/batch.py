@@ -31,6 +31,8 @@ def register(subparsers):
     b.add_argument("--imu-topic", default=TOPICS[0])
     b.add_argument("--fix-topic", default=TOPICS[1])
     b.add_argument("--vel-topic", default=TOPICS[2])
+    b.add_argument("--wheel-topic", default=TOPICS[3],
+                   help="wheel odometry (nav_msgs/Odometry), fused with wheel.enabled")
     b.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
     b.add_argument("--figures", action="store_true",
                    help="also write each pair's GNSS figures (PNG)")
@@ -43,7 +45,7 @@ def register(subparsers):
 def cmd_batch(args):
     if args.workers < 1:
         raise UsageError("--workers must be at least 1")
-    topics = (args.imu_topic, args.fix_topic, args.vel_topic)
+    topics = (args.imu_topic, args.fix_topic, args.vel_topic, args.wheel_topic)
     try:
         pairs = batch_pairs(args.bags, args.params or [], args.outages, args.out, args.init,
                             topics, args.output_rate, args.figures)

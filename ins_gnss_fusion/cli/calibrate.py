@@ -17,6 +17,9 @@ def register(sub):
     k.add_argument("--vel-topic", default="/gnss/vel_raw",
                    help="its GNSS velocity topic (speed witness, mounting, time offset; "
                    "none: without)")
+    k.add_argument("--wheel-topic", default="/wheel/odometry",
+                   help="its wheel odometry (nav_msgs/Odometry): the odometer's scale factor "
+                   "and time offset against the GNSS speed, wheel.enabled (none: without)")
     k.add_argument("--convention", choices=("flu", "frd"), default="flu",
                    help="the IMU message axes (imu_convention)")
     k.add_argument("--min-standstill", type=float, default=2.0,
@@ -32,6 +35,7 @@ def cmd_calibrate(args):
                             fix_topic=args.fix_topic, vel_topic=args.vel_topic,
                             convention=args.convention, min_standstill=args.min_standstill,
                             force=args.force, look_at_vehicle=not args.no_vehicle,
+                            wheel_topic=args.wheel_topic,
                             log=lambda m: print(m, file=sys.stderr))
     print(calibration_report(cal))
     print(f"wrote {args.out}: give it to replay (--params) or the node (--params-file)")

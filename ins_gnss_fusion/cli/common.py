@@ -33,6 +33,9 @@ def add_topics(parser):
                         help="the bag's sensor_msgs/NavSatFix topic")
     parser.add_argument("--vel-topic", default="/gnss/vel_raw",
                         help="the bag's TwistWithCovarianceStamped topic (ENU), optional")
+    parser.add_argument("--wheel-topic", default="/wheel/odometry",
+                        help="the bag's wheel odometry (nav_msgs/Odometry), fused with "
+                        "wheel.enabled; optional")
 
 
 def fmt(x):

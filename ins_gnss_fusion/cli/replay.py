@@ -36,7 +36,8 @@ def options(args):
     return ReplayOptions(bag=args.bag, out=args.out, outages=args.outages, rate=args.rate,
                          params=args.params, output_rate=args.output_rate,
                          dataset=args.dataset, init=args.init,
-                         topics=(args.imu_topic, args.fix_topic, args.vel_topic),
+                         topics=(args.imu_topic, args.fix_topic, args.vel_topic,
+                                 args.wheel_topic),
                          smooth=args.smooth, force=args.force, figures=not args.no_figures)
 
 

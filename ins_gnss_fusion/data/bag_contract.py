@@ -33,6 +33,13 @@ No ROS imports. The topics of a converted bag (docs/interfaces.md), as
     Covariances zero (truth).
 ``/ground_truth/fix`` (sensor_msgs/NavSatFix, frame ``base_link``)
     The true position of base_link; covariance type ``UNKNOWN`` (zeros).
+``/wheel/odometry`` (nav_msgs/Odometry, ``odom`` -> ``base_link``), optional
+    A wheel odometer, as a robot's base driver publishes it: ``twist.twist.linear.x`` the
+    forward speed (m/s) and ``twist.twist.angular.z`` the yaw rate (rad/s, about up), both in
+    ``base_link`` (FLU); the pose is not used (identity). ``twist.covariance[0]`` and
+    ``[35]`` the variances of that speed and yaw rate, zeros when the odometer gives none (the
+    node's ``wheel.speed_std`` and ``wheel.yaw_rate_std`` then apply). The fusion node's
+    ``wheel/odometry`` input, fused with ``wheel.enabled``.
 
 Stamps, log times, bytes
 ------------------------
@@ -51,7 +58,8 @@ storage-level compression), or sqlite3 on request (uncompressed).
 """
 
 __all__ = ["BagError", "TOPIC_IMU", "TOPIC_FIX", "TOPIC_VEL", "TOPIC_TRUTH_ODOM",
-           "TOPIC_TRUTH_FIX", "IMU_FRAME", "GNSS_FRAME", "MAP_FRAME", "BASE_FRAME",
+           "TOPIC_TRUTH_FIX", "TOPIC_WHEEL", "ODOM_FRAME", "IMU_FRAME", "GNSS_FRAME",
+           "MAP_FRAME", "BASE_FRAME",
            "UNMEASURED_VARIANCE"]
 
 TOPIC_IMU = "/imu/data"
@@ -59,11 +67,13 @@ TOPIC_FIX = "/gnss/fix_raw"
 TOPIC_VEL = "/gnss/vel_raw"
 TOPIC_TRUTH_ODOM = "/ground_truth/odometry"
 TOPIC_TRUTH_FIX = "/ground_truth/fix"
+TOPIC_WHEEL = "/wheel/odometry"
 
 IMU_FRAME = "base_link"
 GNSS_FRAME = "gnss_link"
 MAP_FRAME = "map"
 BASE_FRAME = "base_link"
+ODOM_FRAME = "odom"
 
 #: Variance put on the (unmeasured) angular part of the GNSS twist covariance.
 UNMEASURED_VARIANCE = 1.0e6

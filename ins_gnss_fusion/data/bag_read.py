@@ -20,8 +20,8 @@ from ..core.attitude import dcm_from_quat, euler_from_dcm
 from ..frames import FLU_FRD, NED_ENU, cov_enu_ned, cov_flu_frd, quat_nb_from_enu_flu
 from ..stamps import seconds_from_ns
 from .bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM, TOPIC_VEL,
-                           BagError)
-from .cdr import RawTopic, TopicFields
+                           TOPIC_WHEEL, BagError)
+from .cdr import RawTopic, TopicFields, typestore
 
 __all__ = ["read_custom_data", "decode_custom_data", "open_reader", "read_topics", "iter_bag",
            "read_bag_arrays", "llh_from_fields", "rows_at_stamps", "static_mount",
@@ -94,7 +94,8 @@ ROLE_TYPES = {"IMU": ("sensor_msgs/msg/Imu",), "fix": ("sensor_msgs/msg/NavSatFi
               "velocity": ("geometry_msgs/msg/TwistWithCovarianceStamped",
                            "geometry_msgs/msg/TwistStamped"),
               "truth odometry": ("nav_msgs/msg/Odometry",),
-              "truth fix": ("sensor_msgs/msg/NavSatFix",)}
+              "truth fix": ("sensor_msgs/msg/NavSatFix",),
+              "wheel odometry": ("nav_msgs/msg/Odometry",)}
 
 
 def role_topics(inventory, role, exclude=()):
@@ -214,6 +215,30 @@ def _velocity_arrays(vel: TopicFields):
             "vel_cov_ned": cov, "std_vel_ned": np.sqrt(np.diagonal(cov, axis1=1, axis2=2))}
 
 
+def _wheel_std(variance):
+    """One-sigmas of twist variances where positive and finite, else NaN (configured)."""
+    v = np.asarray(variance, dtype=float)
+    ok = np.isfinite(v) & (v > 0.0)
+    return np.where(ok, np.sqrt(np.where(ok, v, 1.0)), np.nan)
+
+
+def _wheel_arrays(odom: TopicFields, raw):
+    """A wheel odometry topic as the node's ``wheel/odometry`` input reads it.
+
+    ``speed`` the twist's forward speed, ``yaw_rate`` about down (FRD), ``speed_std`` and
+    ``yaw_rate_std`` the message's one-sigmas, NaN where the node takes the configured ones
+    (a covariance of zeros, or a variance not positive), ``child_frame`` of its first message.
+    """
+    cov = odom.get("twist_covariance")
+    given = np.any(cov != 0.0, axis=1)
+    child = typestore().deserialize_cdr(raw.raw(0), raw.msgtype).child_frame_id
+    return {"t": seconds_from_ns(odom.stamp_ns()), "speed": odom.get("linear")[:, 0],
+            "yaw_rate": -odom.get("angular")[:, 2],
+            "speed_std": np.where(given, _wheel_std(cov[:, 0]), np.nan),
+            "yaw_rate_std": np.where(given, _wheel_std(cov[:, 35]), np.nan),
+            "child_frame": child.lstrip("/")}
+
+
 def _datum_of(custom):
     """The map datum (rad, rad, m) recorded in the custom data, or None."""
     d = custom.get("ins_gnss_fusion.datum")
@@ -241,7 +266,8 @@ def _truth_arrays(odom: TopicFields, truth_fix: TopicFields | None, datum):
 
 
 def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TOPIC_VEL,
-                    truth_odom_topic=TOPIC_TRUTH_ODOM, truth_fix_topic=TOPIC_TRUTH_FIX) -> dict:
+                    truth_odom_topic=TOPIC_TRUTH_ODOM, truth_fix_topic=TOPIC_TRUTH_FIX,
+                    wheel_topic=TOPIC_WHEEL) -> dict:
     """Read a converted bag back into arrays in the core's conventions.
 
     Returns
@@ -255,6 +281,9 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
         ``truth``: ``t`` (p,), ``llh`` (p, 3) (from ``/ground_truth/fix``, exact),
         ``pos_enu`` (p, 3) map, ``vel_n`` (p, 3), ``quat`` (p, 4) C_n^b scalar last,
         ``euler`` (p, 3), ``rate_b`` (p, 3) FRD rate w.r.t. the map; ``datum`` (3,) or None.
+        ``wheel``: ``t`` (k,), ``speed`` (k,) m/s, ``yaw_rate`` (k,) rad/s FRD, ``speed_std``,
+        ``yaw_rate_std`` (k,) (NaN: the configured sigma), ``child_frame``
+        (:func:`_wheel_arrays`).
         ``custom``: the custom data, JSON values decoded. ``topics``: ``{topic: (type,
         count)}`` of every topic in the bag.
         A section whose topics are missing from the bag is an empty dict.
@@ -264,7 +293,8 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
     the first and last message); others are deserialized one by one.
     """
     given = (("IMU", imu_topic), ("fix", fix_topic), ("velocity", vel_topic),
-             ("truth odometry", truth_odom_topic), ("truth fix", truth_fix_topic))
+             ("truth odometry", truth_odom_topic), ("truth fix", truth_fix_topic),
+             ("wheel odometry", wheel_topic))
     roles = topic_roles(given, str(path))      # (None: not read, a calibration without GNSS)
     raw = read_topics(path, set(roles))
     for topic, data in raw.items():
@@ -277,7 +307,8 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
         inventory = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
     finally:
         reader.close()
-    out = {"imu": {}, "gnss": {}, "truth": {}, "custom": custom, "topics": inventory}
+    out = {"imu": {}, "gnss": {}, "truth": {}, "wheel": {}, "custom": custom,
+           "topics": inventory}
     if imu_topic in fields:
         out["imu"] = _imu_arrays(fields[imu_topic])
     if fix_topic in fields:
@@ -287,6 +318,8 @@ def read_bag_arrays(path, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic
     if truth_odom_topic in fields:
         out["truth"] = _truth_arrays(fields[truth_odom_topic], fields.get(truth_fix_topic),
                                      _datum_of(custom))
+    if wheel_topic in fields:
+        out["wheel"] = _wheel_arrays(fields[wheel_topic], raw[wheel_topic])
     return out
 
 

@@ -32,13 +32,14 @@ from ..core.attitude import dcm_from_quat
 from ..frames import (FLU_FRD, NED_ENU, cov_enu_ned, cov_flu_frd, enu_flu_quaternion,
                       map_rotation_matrices, rate_wrt_map)
 from ..stamps import NS_PER_S, stamps_from_seconds
-from .bag_contract import (BASE_FRAME, GNSS_FRAME, IMU_FRAME, MAP_FRAME, TOPIC_FIX, TOPIC_IMU,
+from .bag_contract import (BASE_FRAME, GNSS_FRAME, IMU_FRAME, MAP_FRAME, ODOM_FRAME,
+                           TOPIC_FIX, TOPIC_IMU, TOPIC_WHEEL,
                            TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM, TOPIC_VEL, UNMEASURED_VARIANCE,
                            BagError)
 from .cdr import padded, typestore
 
-__all__ = ["ImuSeries", "FixSeries", "VelocitySeries", "TruthSeries", "StaticTransform",
-           "BagWriteResult", "CUSTOM_KEYS", "TOPIC_TF_STATIC", "tf_static_qos", "write_bag"]
+__all__ = ["ImuSeries", "FixSeries", "VelocitySeries", "TruthSeries", "WheelSeries",
+           "StaticTransform", "BagWriteResult", "CUSTOM_KEYS", "TOPIC_TF_STATIC", "tf_static_qos", "write_bag"]
 
 #: The static transforms topic (tf2_msgs/msg/TFMessage), written when asked.
 TOPIC_TF_STATIC = "/tf_static"
@@ -67,7 +68,7 @@ CUSTOM_KEYS = {
 }
 
 _COUNT_ORDER = (TOPIC_IMU, TOPIC_FIX, TOPIC_VEL, TOPIC_TRUTH_ODOM, TOPIC_TRUTH_FIX,
-                TOPIC_TF_STATIC)
+                TOPIC_WHEEL, TOPIC_TF_STATIC)
 _BAG_FILE_SUFFIXES = (".mcap", ".db3", ".db3-wal", ".db3-shm", ".db3-journal", ".zstd")
 _STATUS_FIX, _SERVICE_GPS = 0, 1                 # sensor_msgs/NavSatStatus
 _COV_UNKNOWN, _COV_DIAGONAL_KNOWN, _COV_KNOWN = 0, 2, 3   # NavSatFix covariance types
@@ -130,6 +131,23 @@ class VelocitySeries:
     t: np.ndarray
     vel_ned: np.ndarray
     cov_ned: np.ndarray
+
+
+@dataclass
+class WheelSeries:
+    """Wheel odometry for ``/wheel/odometry``.
+
+    Stamps ``t`` (k,) s; forward ``speed`` (k,) m/s; ``yaw_rate`` (k,) rad/s about down
+    (FRD, the core's sign; written about up) or None (written 0, its variance 0); the
+    one-sigma ``speed_std`` (m/s) and ``yaw_rate_std`` (rad/s), None: the covariance is
+    zeros (the odometer gives none).
+    """
+
+    t: np.ndarray
+    speed: np.ndarray
+    yaw_rate: np.ndarray | None = None
+    speed_std: float | None = None
+    yaw_rate_std: float | None = None
 
 
 @dataclass
@@ -336,6 +354,21 @@ class _MessageBuilder:
                                 twist=self.TwistWC(twist=twist, covariance=zero36))
             yield padded(serialize(msg, "nav_msgs/msg/Odometry"))
 
+    def wheel_odometry(self, sec, nanosec, speed, yaw_rate_flu, cov36):
+        serialize = self.store.serialize_cdr
+        pose = self.PoseWC(pose=self.Pose(position=self.Point(x=0.0, y=0.0, z=0.0),
+                                          orientation=self.Quaternion(x=0.0, y=0.0, z=0.0,
+                                                                      w=1.0)),
+                           covariance=np.zeros(36))
+        speed, rate = speed.tolist(), yaw_rate_flu.tolist()
+        for k in range(len(sec)):
+            twist = self.Twist(linear=self.Vector3(x=speed[k], y=0.0, z=0.0),
+                               angular=self.Vector3(x=0.0, y=0.0, z=rate[k]))
+            msg = self.Odometry(header=self._header(sec[k], nanosec[k], ODOM_FRAME),
+                                child_frame_id=BASE_FRAME, pose=pose,
+                                twist=self.TwistWC(twist=twist, covariance=cov36[k]))
+            yield padded(serialize(msg, "nav_msgs/msg/Odometry"))
+
 
 # --------------------------------------------------------------------------------------
 # The generic writer
@@ -381,7 +414,23 @@ def _truth_messages(build, truth, datum):
                             np.full(n, _COV_UNKNOWN), np.full(n, _STATUS_FIX)))
 
 
-def _streams(imu, fixes, velocities, truth, datum, static_transforms=None, t_first=None):
+def _wheel_messages(build, wheel):
+    """The wheel odometry stream's arguments: speed, FLU yaw rate, twist covariances."""
+    t = np.asarray(wheel.t, dtype=float)
+    n = len(t)
+    rate = np.zeros(n) if wheel.yaw_rate is None else -np.asarray(wheel.yaw_rate, dtype=float)
+    cov = np.zeros((n, 36))
+    if wheel.speed_std is not None:
+        cov[:, 0] = float(wheel.speed_std) ** 2
+    if wheel.yaw_rate_std is not None and wheel.yaw_rate is not None:
+        cov[:, 35] = float(wheel.yaw_rate_std) ** 2
+    sec, nanosec = stamps_from_seconds(t)
+    return sec, nanosec, build.wheel_odometry(sec, nanosec, np.asarray(wheel.speed, dtype=float),
+                                              _no_negative_zero(rate), cov)
+
+
+def _streams(imu, fixes, velocities, truth, datum, static_transforms=None, t_first=None,
+             wheel=None):
     """``{topic: (msgtype, stamps s, message generator)}``, in connection order.
 
     The order is that of the bag's connections, which is also the order at equal stamps
@@ -419,6 +468,8 @@ def _streams(imu, fixes, velocities, truth, datum, static_transforms=None, t_fir
         odometry, true_fix = _truth_messages(build, truth, datum)
         out[TOPIC_TRUTH_ODOM] = ("nav_msgs/msg/Odometry", sec, nanosec, odometry)
         out[TOPIC_TRUTH_FIX] = ("sensor_msgs/msg/NavSatFix", sec, nanosec, true_fix)
+    if wheel is not None:
+        out[TOPIC_WHEEL] = ("nav_msgs/msg/Odometry",) + _wheel_messages(build, wheel)
     return out
 
 
@@ -501,7 +552,8 @@ def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
               datum=None, custom_data: dict | None = None, storage: str = "mcap",
               progress: Callable[[float], Any] | None = None,
               force: bool = False,
-              static_transforms: list[StaticTransform] | None = None) -> BagWriteResult:
+              static_transforms: list[StaticTransform] | None = None,
+              wheel: WheelSeries | None = None) -> BagWriteResult:
     """Write a bag of the contract from arrays.
 
     The contract is that of :mod:`ins_gnss_fusion.data.bag_contract`.
@@ -532,6 +584,8 @@ def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
     static_transforms : list of StaticTransform, optional
         Written as one ``/tf_static`` message (tf2_msgs/msg/TFMessage) at the first stamp of
         the bag, offered QoS reliable + transient local; None or empty: no such topic.
+    wheel : WheelSeries, optional
+        ``/wheel/odometry``; None: no such topic.
 
     Returns
     -------
@@ -548,14 +602,14 @@ def write_bag(out_path, imu: ImuSeries, fixes: FixSeries,
     check_output(out, force)
     if len(imu.t) == 0:
         raise BagError("no IMU sample to write")
-    series = [s for s in (imu, fixes, velocities, truth) if s is not None]
+    series = [s for s in (imu, fixes, velocities, truth, wheel) if s is not None]
     all_t = np.concatenate([np.asarray(s.t, dtype=float) for s in series])
     if not np.all(np.isfinite(all_t)):
         raise BagError("cannot stamp a non-finite time")
     if truth is not None and datum is None and len(truth.t):
         datum = np.asarray(truth.llh, dtype=float)[0]
     streams = _streams(imu, fixes, velocities, truth, datum, static_transforms,
-                       float(all_t.min()))
+                       float(all_t.min()), wheel)
     tmp_root = out.parent / f".{out.name}.partial-{os.getpid()}"
     if tmp_root.exists():
         shutil.rmtree(tmp_root)

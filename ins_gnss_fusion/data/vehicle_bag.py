@@ -18,7 +18,7 @@ from ..core.attitude import dcm_from_euler
 from ..frames import FLU_FRD
 from .bag_contract import BASE_FRAME, BagError
 from .bag_write import (TOPIC_TF_STATIC, BagWriteResult, FixSeries, ImuSeries,
-                        StaticTransform, TruthSeries, VelocitySeries, write_bag)
+                        StaticTransform, TruthSeries, VelocitySeries, WheelSeries, write_bag)
 from .vehicle_sim import VehicleRecording
 
 #: The IMU's own frame in the bags of this module (child of base_link on /tf_static).
@@ -172,7 +172,7 @@ def write_profile_bag(recording: VehicleRecording, out, *, storage: str = "mcap"
                       force: bool = False, tf_static: bool = True,
                       truth_rate: float | None = None,
                       progress: Callable[[float], Any] | None = None,
-                      parameters: dict | None = None) -> BagWriteResult:
+                      parameters: dict | None = None, wheel=None) -> BagWriteResult:
     """Write ``recording`` as a bag of the contract with :func:`bag_write.write_bag`.
 
     Topics: ``/imu/data`` (the sensor-axes data as stamped, frame ``imu_link``, covariances
@@ -180,7 +180,9 @@ def write_profile_bag(recording: VehicleRecording, out, *, storage: str = "mcap"
     ``/gnss/vel_raw`` (at its own stamps), ``/ground_truth/odometry`` and
     ``/ground_truth/fix`` (base_link, true time; decimated to about ``truth_rate`` Hz when
     given), and with ``tf_static`` one ``/tf_static`` message ``base_link -> imu_link``
-    (:func:`mount_transform`) at the first stamp, offered transient local. The custom data are
+    (:func:`mount_transform`) at the first stamp, offered transient local; with ``wheel`` (a
+    :class:`~ins_gnss_fusion.data.wheel_sim.WheelRecording`) ``/wheel/odometry`` with its
+    noise figures as the covariance. The custom data are
     those of :data:`bag_write.CUSTOM_KEYS` plus :data:`PROFILE_KEYS`.
 
     Parameters
@@ -218,8 +220,12 @@ def write_profile_bag(recording: VehicleRecording, out, *, storage: str = "mcap"
                                 vel_ned=np.asarray(recording.vel_ned),
                                 cov_ned=np.diag(np.asarray(recording.vel_std_ned) ** 2))
     truth = _truth_series(recording, truth_rate)
+    odometer = None if wheel is None else WheelSeries(
+        t=np.asarray(wheel.t), speed=np.asarray(wheel.speed), yaw_rate=np.asarray(wheel.yaw_rate),
+        speed_std=wheel.profile.noise_std_ms, yaw_rate_std=wheel.profile.yaw_rate_std_rads)
     custom = _profile_custom_data(recording, [imu.t, fixes.t, velocities.t, truth.t],
                                   tf_static, parameters)
     return write_bag(os.fspath(out), imu, fixes, velocities, truth, datum=recording.datum,
                      custom_data=custom, storage=storage, progress=progress, force=force,
-                     static_transforms=[mount_transform(recording)] if tf_static else None)
+                     static_transforms=[mount_transform(recording)] if tf_static else None,
+                     wheel=odometer)

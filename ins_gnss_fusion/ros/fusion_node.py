@@ -195,7 +195,7 @@ class FusionNode(Node):
         if self._wheel is not None:
             return
         self.received["wheel"] = 0
-        self._add_input("wheel", Odometry, "wheel/odometry", self._on_wheel)
+        self._add_input("wheel", Odometry, "wheel/odometry", self._on_wheel, batched=True)
         self._wheel = WheelOdometryInput(self._inputs["wheel"].topic_name)
 
     @staticmethod
@@ -447,16 +447,18 @@ class FusionNode(Node):
         """The subscription callback around ``handler``, with its guard and IMU batch.
 
         It notes the arrival (for the idle flush), turns an unexpected exception into a
-        counted re-initialization and, once ``callback.subscription`` is set (the IMU's),
-        takes up to DRAIN_BATCH more messages waiting in that subscription's queue.
+        counted re-initialization and, once ``callback.subscription`` is set (the IMU's and
+        the wheel odometry's), takes up to DRAIN_BATCH more messages waiting in that
+        subscription's queue.
 
         The executor builds and waits on its whole wait set (inputs, the QoS events of every
         publisher and subscription, timers, parameter services) for each message it hands
         out, which costs far more than the filter's work per IMU sample (see
         docs/notes/ros.md, "Why the IMU callback takes a batch"). Taking the waiting IMU
         samples in one go spends that once per batch; the queue keeps its order. The GNSS
-        inputs (10 messages/s) are served one message per wake, and a batch puts the IMU at
-        most DRAIN_BATCH samples (50 ms at 200 Hz) ahead of them. A sort window longer than
+        inputs (10 messages/s) are served one message per wake (a 50 Hz odometer served so
+        fell seconds behind a batched IMU and lost a fifth of its messages), and a batch puts
+        the IMU at most DRAIN_BATCH samples (50 ms at 200 Hz) ahead of them. A sort window longer than
         that absorbs it; without one, a measurement the batch has passed is applied by the
         filter's exact late replay (counted as late). A queue holds more than one message
         only when the node has fallen behind its input. Written for the

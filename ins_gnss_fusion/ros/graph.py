@@ -28,8 +28,9 @@ import numpy as np
 
 from ..config import write_params_file
 
-#: topics the player sends (the ground truth stays in the bag: the evaluation reads it)
-PLAYED = ("/imu/data", "/gnss/fix_raw", "/gnss/vel_raw")
+#: topics the player sends (the ground truth stays in the bag: the evaluation reads it); the
+#: wheel odometry only with wheel.enabled, straight to the node's wheel/odometry input
+PLAYED = ("/imu/data", "/gnss/fix_raw", "/gnss/vel_raw", "/wheel/odometry")
 #: topics the recorder keeps: the node's outputs and what the injector let through
 RECORDED = ("/odometry/filtered", "/fix/filtered", "/imu/bias/gyro", "/imu/bias/accel",
             "/diagnostics", "/gnss/outage", "/gnss/fix")
@@ -225,7 +226,7 @@ class Monitor:
             self.executor.spin_once(timeout_sec=0.1)
         return False
 
-    def wait_for_graph(self, graph, timeout=60.0):
+    def wait_for_graph(self, graph, ready=READY, timeout=60.0):
         """Block until the node, the injector and the recorder have all subscribed.
 
         Seen from the ROS graph, so that the first messages of the bag are not lost to
@@ -233,7 +234,7 @@ class Monitor:
         """
         deadline = time.monotonic() + timeout
         while True:
-            missing = [t for t, n in READY if self.node.count_subscribers(t) < n]
+            missing = [t for t, n in ready if self.node.count_subscribers(t) < n]
             if not missing:
                 return
             graph.check_alive()
@@ -284,13 +285,15 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
 
     ``arrays``: the bag's (``read_bag_arrays``); ``schedule_file``: outage YAML or None for
     no outage; ``rate``: 'max' (lossless, as fast as the graph keeps up) or a factor of real
-    time; ``topics``: the bag's IMU, fix and velocity topics (played under the graph's
-    names /imu/data, /gnss/fix_raw, /gnss/vel_raw).
+    time; ``topics``: the bag's IMU, fix, velocity and wheel odometry topics (played under
+    the graph's names :data:`PLAYED`; the wheel odometry only with ``wheel.enabled``).
     """
     out = Path(out)
     t_first = float(arrays["imu"]["t"][0])
     out.mkdir(parents=True, exist_ok=True)
-    present = [(b, name) for b, name in zip(topics, PLAYED) if b in arrays["topics"]]
+    present = [(b, name) for b, name in zip(topics, PLAYED) if b in arrays["topics"]
+               and (name != PLAYED[3] or values.get("wheel.enabled"))]
+    ready = READY + tuple((name, 1) for _, name in present if name == PLAYED[3])
     env = ros_env()
     node_yaml = out / "fusion_node.params.yaml"
     write_params_file(node_yaml, values, ["the fusion node's parameters in this replay"])
@@ -312,7 +315,7 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
             inj += ["-p", f"outage_starts:={_float_list(starts)}",
                     "-p", f"outage_durations:={_float_list(ends - starts)}"]
         g.start("injector", inj)
-        monitor.wait_for_graph(g)
+        monitor.wait_for_graph(g, ready)
         t0 = time.monotonic()
         g.sample_cpu()
         cpu_at_start = dict(g.cpu)
@@ -424,6 +427,8 @@ def _counts(out_bag, arrays):
     return {"imu_in": int(len(arrays["imu"]["t"])), "fix_in": int(len(arrays["gnss"]["t"])),
             "imu_node": int(kv.get("imu received", -1)),
             "fix_relayed": n_relayed, "fix_node": int(kv.get("gnss fixes received", -1)),
+            "wheel_in": int(len((arrays.get("wheel") or {}).get("t", ()))),
+            "wheel_node": int(kv.get("wheel received", 0)),
             "odometry_out": n_odom, "node_diagnostics": kv, "diagnostics_levels": levels,
             "diagnostics_initializing": waiting,
             "diagnostics_messages": dict(sorted(messages.items(), key=lambda m: -m[1])[:10])}
