@@ -43,6 +43,7 @@ setup(
         'rosbags',
         'mcap',
         'dask[distributed]>=2024.1',   # ins-gnss-fusion batch
+        'optuna>=3.0',                 # ins-gnss-fusion tune
     ],
     extras_require={
         'ros': ROS_WHEELS,

@@ -17,7 +17,8 @@ EXIT_USAGE = 2
 #: the subcommands, in the order of ``--help``: module name -> command name
 COMMANDS = {"run": "run", "convert": "convert", "calibrate": "calibrate",
             "nhc_frame": "nhc-frame", "gnss_drift": "gnss-drift", "replay": "replay",
-            "demo": "demo", "evaluate": "evaluate", "batch": "batch"}
+            "demo": "demo", "evaluate": "evaluate", "batch": "batch",
+            "tune": "tune"}
 
 
 def build_parser():
