@@ -17,7 +17,7 @@ from ins_gnss_fusion.analysis.tune_windows import (MAX_LENGTH_S, MIN_LENGTH_S, S
                                                    pick_windows, split_windows)
 from ins_gnss_fusion.app.parameters import load_layered
 from ins_gnss_fusion.app.tune import Recording, Trial, TuneResult, load_recording, \
-    run_candidate
+    run_candidate, until
 from ins_gnss_fusion.app.tune_report import tuned_values, write_profile
 from ins_gnss_fusion.app.tune_space import overrides_of, search_space, start_point
 
@@ -119,6 +119,20 @@ def test_the_objective_prefers_the_cars_own_noise(car):
             assert parts["rho_out"] > 2.0
     assert value["true"] < value["wrong"] - 0.5, value
     assert value["true"] < value["loud"] - 0.5, value
+
+
+def test_a_trial_runs_only_up_to_the_last_window():
+    gnss = _track(duration=50.0)
+    gnss["vel_t"] = gnss["t"] - 0.125
+    t = np.arange(0.0, 50.0, 0.01)
+    arrays = {"imu": {"t": t, "gyro": np.zeros((t.size, 3)), "accel": np.ones((t.size, 3))},
+              "gnss": gnss, "truth": {}}
+    cut = until(arrays, 20.0)
+    assert cut["imu"]["t"][-1] < 20.0 and len(cut["imu"]["gyro"]) == len(cut["imu"]["t"])
+    g = cut["gnss"]
+    assert g["t"][-1] < 20.0 and len(g["llh"]) == len(g["t"])
+    assert g["vel_t"][-1] < 20.0 and len(g["vel_n"]) == len(g["vel_t"]) == len(g["t"]) + 1
+    assert len(arrays["imu"]["t"]) == t.size        # the original untouched
 
 
 def test_a_run_without_a_score_fails_the_objective():

@@ -28,6 +28,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .. import config
 from ..analysis.tune_objective import FAILED, objective, window_scores
 from ..analysis.tune_windows import pick_windows, split_windows
@@ -41,6 +43,8 @@ from .tune_space import search_space, start_point, suggest
 
 #: the solution rate of a trial's run (Hz), as batch's default
 OUTPUT_RATE = 10.0
+#: the recording a trial runs ends this long after the last window (s)
+TAIL_S = 2.0
 
 
 class TuneError(ValueError):
@@ -107,8 +111,34 @@ def load_recording(bag, params, n_windows, min_speed=0.5, topics=TOPICS):
         windows = split_windows(pick_windows(arrays["gnss"], n_windows, min_speed))
     except ValueError as exc:
         raise TuneError(f"{bag}: {exc}") from None
-    return Recording(str(bag), Path(bag).name, arrays, values,
+    t_end = max(w.end for w in windows) + TAIL_S
+    return Recording(str(bag), Path(bag).name, until(arrays, t_end), values,
                      float(arrays["imu"]["t"][0]), windows)
+
+
+def _cut(series, stamps, keep):
+    n = len(stamps)
+    return {k: v[keep] if isinstance(v, np.ndarray) and v.ndim and len(v) == n else v
+            for k, v in series.items()}
+
+
+def until(arrays, t_end):
+    """``arrays`` with the IMU and the GNSS stamped before ``t_end`` (s) only.
+
+    What follows the last window scores nothing: a trial need not run it.
+    """
+    out = dict(arrays)
+    imu_t = np.asarray(arrays["imu"]["t"])
+    out["imu"] = _cut(arrays["imu"], imu_t, imu_t < t_end)
+    gnss = arrays["gnss"]
+    vel = {k: v for k, v in gnss.items() if k.startswith(("vel", "std_vel"))}
+    pos = {k: v for k, v in gnss.items() if k not in vel}
+    fix_t = np.asarray(gnss.get("t", ()))
+    out["gnss"] = _cut(pos, fix_t, fix_t < t_end)
+    if "vel_t" in vel:
+        vel_t = np.asarray(vel["vel_t"])
+        out["gnss"].update(_cut(vel, vel_t, vel_t < t_end))
+    return out
 
 
 def run_candidate(arrays, values, overrides, spans, excluded):

@@ -52,7 +52,9 @@ def provenance(result, params_spec, when=None):
              f"{best.number}, {result.wall_time_s:.0f} s on {result.workers} worker(s)",
              "objective J (lower is better; report.md beside this file): "
              f"tune windows {start.value:.3f} -> {best.value:.3f}; held-out windows "
-             f"{_held_out_line(result, 'start')} -> {_held_out_line(result, 'best')}"]
+             f"{_held_out_line(result, 'start')} -> {_held_out_line(result, 'best')}"
+             + ("" if result.held_out["best"]["value"] < result.held_out["start"]["value"]
+                else " (NOT better on the held-out windows: the tune fits its own windows)")]
     for rec in result.recordings:
         for w in rec.windows:
             lines.append(f"window {rec.name} {w.start - rec.t_first:.1f}-"

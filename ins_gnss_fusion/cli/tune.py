@@ -57,4 +57,8 @@ def cmd_tune(args):
           f"{result.wall_time_s:.0f} s; objective on the tune windows {start.value:.3f} -> "
           f"{best.value:.3f}, on the held-out windows {held['start']['value']:.3f} -> "
           f"{held['best']['value']:.3f}")
+    if not held["best"]["value"] < held["start"]["value"]:
+        print("warning: the tuned settings do not beat the starting ones on the held-out "
+              "windows (they fit the tune windows only): keep the starting file, or tune on "
+              "a longer recording or more of them", file=sys.stderr)
     return 0
