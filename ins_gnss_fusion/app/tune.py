@@ -273,7 +273,7 @@ class ProgressLine:
                  f"{best.number}); {time.perf_counter() - self.t0:.1f} s")
 
 
-def prepare(bag_specs, params, n_windows=6, min_speed=0.5, topics=TOPICS):
+def prepare(bag_specs, params, n_windows=9, min_speed=0.5, topics=TOPICS):
     """The recordings of a tune and its knobs, before any run; TuneError/ValueError."""
     if n_windows < 3:
         raise TuneError("--windows must be at least 3 (2 to tune on, 1 held out)")
@@ -303,7 +303,7 @@ def run_tune(recordings, knobs, budget=60, workers=2, scheduler=None, seed=0, lo
                       n_workers, seed)
 
 
-def tune_to_file(bag_specs, params, out, n_windows=6, budget=60, workers=2, scheduler=None,
+def tune_to_file(bag_specs, params, out, n_windows=9, budget=60, workers=2, scheduler=None,
                  seed=0, min_speed=0.5, topics=TOPICS, force=False, log=print):
     """Tune on ``bag_specs`` from ``params``; write the profile ``out`` and its report.
 

@@ -23,8 +23,8 @@ def register(subparsers):
                    help="the starting parameters (calibrate's file); several, "
                    "comma-separated, are layered")
     t.add_argument("--out", required=True, metavar="TUNED.yaml", help="the profile to write")
-    t.add_argument("--windows", type=int, default=6,
-                   help="windows of withheld GNSS per bag (every third held out; default 6)")
+    t.add_argument("--windows", type=int, default=9,
+                   help="windows of withheld GNSS per bag (every third held out; default 9)")
     t.add_argument("--budget", type=int, default=60, help="candidates to run (default 60)")
     t.add_argument("--workers", type=int, default=2,
                    help="worker processes of the local cluster (default 2)")
