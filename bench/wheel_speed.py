@@ -5,7 +5,8 @@ Two cars along the Turin drive, each with a 50 Hz odometer simulated from its tr
 (``data/wheel_sim.py``: 1 % scale error, 1 cm/s quantization, 2 cm/s noise, at the rear
 axle): the consumer car (``data/vehicle_sim.py``, auto-initialized from its bag) and the
 paper's Turin run (synthesized Ekinox IMU, the real GNSS). Each without and with the wheel
-speed, without and with the aids (ZUPT, ZARU, NHC).
+speed, without and with the aids (ZUPT, ZARU, NHC); Turin also with the odometer's scale and
+time offset as ``calibrate`` measures them against the receiver's speed.
 
     .venv/bin/python bench/wheel_speed.py [--seeds 0] [--cars consumer turin]
 """
@@ -22,6 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from ins_gnss_fusion import config                                    # noqa: E402
 from ins_gnss_fusion.analysis.outage_drift import end_drift           # noqa: E402
+from ins_gnss_fusion.analysis.wheel_scale import fit_wheel_scale      # noqa: E402
 from ins_gnss_fusion.app.bag_run import rebuild                       # noqa: E402
 from ins_gnss_fusion.app.measurements import merged, wheel_measurements  # noqa: E402
 from ins_gnss_fusion.app.offline import run_offline                   # noqa: E402
@@ -72,7 +74,16 @@ def turin_runs(dataset, seed, schedule, log):
     wheel = simulate_wheel(synth.truth, profile, seed=1000 + seed)
     out = {}
     plain, aided = turin_parameters(), turin_aids_parameters()
-    for name, values in configurations(plain, profile.lever_m, aided).items():
+    runs = configurations(plain, profile.lever_m, aided)
+    # calibrate's figures of the odometer against the receiver's speed (its scale, and its
+    # time offset against that velocity), as a user's calibrate file gives them
+    fit = fit_wheel_scale(wheel.t, wheel.speed, dataset.gnss.t, dataset.gnss.vel_n)
+    log(f"turin seed {seed}: {fit.note}")
+    runs["+ wheel (calibrated) + aids"] = {
+        **runs["+ wheel + aids"], "wheel.scale": round(fit.scale, 6),
+        "wheel.scale_std": max(2.0 * fit.scale_std, 1e-3),
+        "wheel.time_offset": round(fit.time_offset, 4)}
+    for name, values in runs.items():
         params = config.validate(values)
         inputs = turin_inputs(dataset, imu, synth, schedule, params)
         inputs.measurements = merged(inputs.measurements,
