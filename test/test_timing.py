@@ -11,6 +11,7 @@ import pytest
 from ins_gnss_fusion.analysis.calibration import estimate_time_offset
 from ins_gnss_fusion.analysis.timing import (imu_clock, measure_timing, position_velocities,
                                              velocity_time_offset)
+from ins_gnss_fusion.app.calibrate import TIME_OFFSET_MAX_STD
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.data import vehicle_sim
 from ins_gnss_fusion.data.turin import load_dataset
@@ -147,6 +148,28 @@ def test_the_course_lead_in_turns_is_not_taken_for_a_time_offset(realistic):
     assert abs(slip.offset) < 0.03
     assert 0.2 < slip.slip < 0.6                     # the reference's ~0.35-0.6 m
     assert slip.gain == pytest.approx(1.0, abs=0.03)  # the 1 % scale error, mounted askew
+
+
+def test_a_time_offset_the_turns_cannot_tell_has_a_large_sigma(realistic):
+    """Turns at one speed: the course's lead ``l omega / v`` and a time offset ``L omega`` are
+    one regressor, and the sideslip fit traded the lever for 0.29 s (the synthetic drive's
+    IMU is on time); its sigma says so, and calibrate does not write it. The realistic
+    car's turns, at changing speeds, tell them apart."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from synthetic_drive import make_drive
+    drive = make_drive(duration=70.0, rest=6.0, seed=31)
+    k = drive.gnss_idx
+    slip = estimate_time_offset(drive.t, drive.gyro, drive.accel, drive.t[k], drive.gnss_vel,
+                                sideslip=True)
+    plain = estimate_time_offset(drive.t, drive.gyro, drive.accel, drive.t[k],
+                                 drive.gnss_vel)
+    assert slip.std > 0.2 and abs(slip.offset) > 3.0 * TIME_OFFSET_MAX_STD
+    assert abs(plain.offset) < 0.03 and plain.std < 0.05        # no lead to confound
+    rec = realistic
+    t_p, v_p = position_velocities(rec.fix_t, rec.fix_llh)
+    car = estimate_time_offset(rec.t_true, rec.gyro, rec.accel, t_p, v_p, sideslip=True)
+    assert car.std < TIME_OFFSET_MAX_STD and abs(car.offset) < 3.0 * car.std + 0.01
 
 
 def test_the_imu_clock_and_its_drift(realistic, steady):

@@ -6,7 +6,7 @@ node then takes the configured sigma); a bag without the topic reads as no wheel
 offline measurements take each message's own sigma and refuse an odometry of another
 child frame, as the node does. Over a real graph, ``replay`` of a synthetic drive with its
 odometer and a 20 s GNSS outage plays the wheel topic to the node (every message received)
-and gives the offline rebuild's solution, and the wheel cuts the drift at the outage's end.
+and gives the offline rebuild's solution (the drift with and without it: test_wheel_node).
 ``calibrate`` measures the odometer's scale factor (the simulated 1 %) and time offset
 against the GNSS speed, and turns it on.
 """
@@ -190,18 +190,25 @@ def _end_error(out_dir, drive):
 def test_replay_plays_the_wheel_topic_and_agrees_with_the_offline_run(ros, drive_bag,
                                                                       tmp_path):
     drive, odo, _ = drive_bag
-    on, lines = _replay(drive_bag, tmp_path / "on", True)
+    on, _ = _replay(drive_bag, tmp_path / "on", True)
     cmp = on.graph["replay_vs_offline"]
     assert cmp["rows_compared"] > 600 and cmp["max_position_diff_m"] < 1e-3, cmp
     counts = on.graph["counts"]
     assert counts["wheel_node"] == counts["wheel_in"] == len(odo.t), counts
     diag = counts["node_diagnostics"]
     assert int(diag["wheel_speed applied"]) == len(odo.t), diag
-    off, lines_off = _replay(drive_bag, tmp_path / "off", False)
-    assert any("is not fused (wheel.enabled is false)" in m for m in lines_off), lines_off
-    e_on, e_off = _end_error(tmp_path / "on" / "out", drive), \
-        _end_error(tmp_path / "off" / "out", drive)
-    assert e_on < 0.5 * e_off, (e_on, e_off)
+    # the node's drift with and without the odometer: test_wheel_node.py; here the replay's
+    e_on = _end_error(tmp_path / "on" / "out", drive)
+    assert e_on < 0.3, e_on            # 1.2 m without it (test_wheel_node)
+    print(f"horizontal error at the outage's end {e_on:.3f} m")
+
+
+def test_replay_says_when_a_bags_odometry_is_not_fused():
+    from ins_gnss_fusion.app.replay import _wheel_note
+    some = {"wheel": {"t": [1.0]}}
+    assert "is not fused (wheel.enabled is false)" in _wheel_note({}, some, "/w")
+    assert "no wheel odometry on /w" in _wheel_note({"wheel.enabled": True}, {"wheel": {}}, "/w")
+    assert _wheel_note({"wheel.enabled": True}, some, "/w") == ""
 
 
 @pytest.mark.slow
@@ -216,5 +223,8 @@ def test_calibrate_turns_the_odometer_on_with_its_scale(drive_bag):
     # a receiver whose velocity is true at its stamp: no velocity offset written (the
     # odometer's offset is measured against the velocity's validity time)
     assert "gnss.vel_time_offset" not in v
+    # nor an IMU time offset: the drive's turns at one speed do not tell it from the
+    # course's lead (its sideslip fit's sigma is large); the drive's IMU is on time
+    assert "imu.time_offset" not in v
     assert any(n.startswith("wheel.enabled: wheel.scale") for n in cal.notes)
     config.validate(v)

@@ -15,6 +15,7 @@
 Every figure comes with what it rests on (epochs, windows, the RMS it improves) and whether
 it is determined; a figure that is not is reported, never written.
 """
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,6 +107,10 @@ class TimeOffset:
         With the sideslip fitted: how far ahead of the point that does not slide the
         course's point is, m (its course leads the heading by ``slip / speed`` in turns);
         0 otherwise.
+    std : float
+        One-sigma of ``offset``, s, the fit's other coefficients free
+        (:func:`_offset_std`): large when the course's lead in turns and a time offset cannot
+        be told apart (turns driven at one speed).
     """
 
     offset: float
@@ -115,6 +120,7 @@ class TimeOffset:
     lags: np.ndarray = field(repr=False)
     curve: np.ndarray = field(repr=False)
     slip: float = 0.0
+    std: float = math.inf
 
 
 def _lowpass(t, y, width):
@@ -223,8 +229,49 @@ def estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=1.0, step=0
         gain, slip = float(slopes[k, 0]), float(slopes[k, 1])
     else:
         gain, slip = float(np.dot(dh[k], dc) / np.dot(dh[k], dh[k])), 0.0
+    columns = [d_head[k], np.ones(i.size)]
+    rate = _vertical_rate(t, gyro, accel)
+    if sideslip:
+        columns += list(_slip_columns(t, rate, gnss_t, vel_ned, i, j, lags[k]))
+    overlap = max(1, int(round(span / np.median(np.diff(gnss_t)))))
+    std = _offset_std(t, rate, gnss_t, i, j, lags[k], np.column_stack(columns), d_course,
+                      gain, overlap)
     return TimeOffset(offset=float(offset), correlation=float(curve[k]), gain=gain,
-                      pairs=int(i.size), lags=lags, curve=curve, slip=slip)
+                      pairs=int(i.size), lags=lags, curve=curve, slip=slip, std=std)
+
+
+def _vertical_rate(t, gyro, accel):
+    """The rate about the 1 s mean down axis (its 0.5 s mean), rad/s, (n,)."""
+    down = -_lowpass(t, accel, 1.0)
+    down /= np.linalg.norm(down, axis=-1, keepdims=True)
+    return _lowpass(t, np.einsum("ij,ij->i", gyro, down)[:, None], 0.5)[:, 0]
+
+
+def _slip_columns(t, rate, gnss_t, vel_ned, i, j, lag):
+    """The sideslip fit's increments of ``omega / speed`` and ``1 / speed`` at one offset."""
+    inv_speed = 1.0 / np.maximum(np.hypot(vel_ned[:, 0], vel_ned[:, 1]), 1e-6)
+    w_i = np.interp(gnss_t[i] - lag, t, rate)
+    w_j = np.interp(gnss_t[j] - lag, t, rate)
+    return w_j * inv_speed[j] - w_i * inv_speed[i], inv_speed[j] - inv_speed[i]
+
+
+def _offset_std(t, rate, gnss_t, i, j, lag, x, d_course, gain, overlap):
+    """One-sigma (s) of the time offset by least squares, the other coefficients free.
+
+    The course increments' derivative with respect to the offset is ``gain`` times the
+    rate's increment over the shifted interval; only its part outside the span of the other
+    columns ``x`` (m, p) tells the offset. The residual's variance is inflated by
+    ``overlap``, the epochs one increment spans (neighbouring increments share them).
+    """
+    jl = gain * (np.interp(gnss_t[j] - lag, t, rate) - np.interp(gnss_t[i] - lag, t, rate))
+    coef, *_ = np.linalg.lstsq(x, d_course, rcond=None)
+    resid = d_course - x @ coef
+    dof = max(len(d_course) - x.shape[1] - 1, 1)
+    sigma2 = float(resid @ resid) / dof * overlap
+    q, _ = np.linalg.qr(x)
+    jl_perp = jl - q @ (q.T @ jl)
+    info = float(jl_perp @ jl_perp)
+    return math.sqrt(sigma2 / info) if info > 0.0 else math.inf
 
 
 def _slip_fit(t, gyro, accel, gnss_t, vel_ned, i, j, d_course, d_head, lags):

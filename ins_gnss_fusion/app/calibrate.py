@@ -58,6 +58,8 @@ TRUTH_TOPICS = (TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM)
 #: gravity model error along the vertical, m/s^2: normal gravity at the latitude, or none
 _G_MODEL_STD, _G_UNKNOWN_STD = 1e-3, 0.03
 _DEG = math.pi / 180.0
+#: the largest one-sigma (s) of an IMU time offset that is written
+TIME_OFFSET_MAX_STD = 0.05
 _UG = 9.80665e-6
 
 
@@ -243,7 +245,8 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     # the offset comes from the gyro's heading increments against the GNSS course: it holds
     # when the IMU turns with the course, which a determined mounting yaw shows; a handheld
     # device (the walk: -0.35 s, where a replay tracks best near 0 to +0.1 s) does not
-    if cal.time_offset is not None and yaw_fitted:
+    sharp = cal.time_offset is not None and cal.time_offset.std <= TIME_OFFSET_MAX_STD
+    if sharp and yaw_fitted:
         values.update(_clock_values(cal, timing))
     if timing.velocity is not None and timing.velocity.determined:
         values["gnss.vel_time_offset"] = round(float(timing.velocity.offset), 4)
@@ -259,6 +262,12 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
     if speed_note:
         rule = rule + [speed_note]
     rule = tf_note + rule
+    if cal.time_offset is not None and yaw_fitted and not sharp:
+        missing = [m for m in missing if m[0] != "imu.time_offset"] + [(
+            "imu.time_offset", f"estimate {cal.time_offset.offset:+.3f} +/- "
+            f"{cal.time_offset.std:.3f} s (heading increments against the GNSS course) not "
+            f"written: the course's lead in turns and a time offset are not told apart on "
+            f"this recording (turns at one speed)")]
     if cal.time_offset is not None and not yaw_fitted:
         missing = [m for m in missing if m[0] != "imu.time_offset"] + [(
             "imu.time_offset", f"estimate {cal.time_offset.offset:+.3f} s (heading increments "
