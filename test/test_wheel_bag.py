@@ -10,6 +10,8 @@ and gives the offline rebuild's solution (the drift with and without it: test_wh
 ``calibrate`` measures the odometer's scale factor (the simulated 1 %) and time offset
 against the GNSS speed, and turns it on.
 """
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
@@ -228,3 +230,61 @@ def test_calibrate_turns_the_odometer_on_with_its_scale(drive_bag):
     assert "imu.time_offset" not in v
     assert any(n.startswith("wheel.enabled: wheel.scale") for n in cal.notes)
     config.validate(v)
+
+
+# --------------------------------------------------------------------------------------
+# A user's wheel log: convert --wheel-csv
+# --------------------------------------------------------------------------------------
+
+def _wheel_log(path, t, speed_kmh, rate_dps_up, header="stamp_ms,speed_kmh,yaw_dps\n"):
+    rows = "".join(f"{a * 1000.0:.3f},{b:.6f},{c:.6f}\n"
+                   for a, b, c in zip(t, speed_kmh, rate_dps_up))
+    path.write_text(header + rows)
+    return path
+
+
+WHEEL_MAP = {"time": {"column": 0, "unit": "ms"}, "speed": {"column": 1, "unit": "km/h"},
+             "yaw_rate": {"column": 2, "unit": "deg/s", "about": "up"}, "header_lines": 1}
+
+
+def test_convert_takes_a_users_wheel_log_into_the_bag(tmp_path):
+    from ins_gnss_fusion import cli
+    walk = Path(__file__).resolve().parent.parent / "bags" / "walk_0827"
+    cfg = Path(__file__).resolve().parent.parent / "config"
+    from ins_gnss_fusion.data.rtklib import read_pos
+    pos_t = read_pos(walk / "gnss_1730_sf.pos").t
+    t = np.arange(pos_t[0], pos_t[0] + 60.0, 0.05)
+    log = _wheel_log(tmp_path / "wheel.csv", t, np.full(t.size, 5.4), np.full(t.size, 9.0))
+    (tmp_path / "wheel.yaml").write_text(yaml.safe_dump(WHEEL_MAP))
+    assert cli.main(["convert", "--pos", str(walk / "gnss_1730_sf.pos"),
+                     "--imu-csv", str(walk / "imu_1730_sf.csv"),
+                     "--imu-columns", str(cfg / "walk_0827_imu_columns.yaml"),
+                     "--wheel-csv", str(log), "--wheel-columns", str(tmp_path / "wheel.yaml"),
+                     "--out", str(tmp_path / "bag")]) == 0
+    w = read_bag_arrays(tmp_path / "bag")["wheel"]
+    np.testing.assert_allclose(w["t"], t, atol=1e-6)
+    np.testing.assert_allclose(w["speed"], 1.5, rtol=1e-9)           # 5.4 km/h
+    np.testing.assert_allclose(w["yaw_rate"], -np.radians(9.0), rtol=1e-9)   # about down
+    assert np.all(np.isnan(w["speed_std"]))          # no covariance: the configured sigma
+
+
+def test_a_wheel_log_that_cannot_be_read_is_one_clear_error(tmp_path):
+    from ins_gnss_fusion.data.wheel_csv import WheelColumns, read_wheel_csv
+    t = np.arange(10) * 0.02
+    good = _wheel_log(tmp_path / "w.csv", t, np.ones(10), np.zeros(10))
+    w = read_wheel_csv(good, WHEEL_MAP)
+    assert w["t"][1] == pytest.approx(0.02) and w["speed"][0] == pytest.approx(1.0 / 3.6)
+    back = _wheel_log(tmp_path / "b.csv", t[::-1], np.ones(10), np.zeros(10))
+    with pytest.raises(ValueError, match="do not increase at row 2"):
+        read_wheel_csv(back, WHEEL_MAP)
+    text = _wheel_log(tmp_path / "x.csv", t, np.ones(10), np.zeros(10),
+                      header="").read_text().replace("1.000000", "fast", 1)
+    (tmp_path / "x.csv").write_text(text)
+    with pytest.raises(ValueError, match="not a table of numbers"):
+        read_wheel_csv(tmp_path / "x.csv", dict(WHEEL_MAP, header_lines=0))
+    with pytest.raises(ValueError, match="speed unit 'knots'"):
+        WheelColumns.from_dict({"speed": {"column": 1, "unit": "knots"}})
+    with pytest.raises(ValueError, match="unknown key"):
+        WheelColumns.from_dict({"speed": {"column": 1}, "sped": 2})
+    with pytest.raises(ValueError, match="no such wheel odometry file"):
+        read_wheel_csv(tmp_path / "none.csv", WHEEL_MAP)

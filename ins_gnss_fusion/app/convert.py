@@ -41,15 +41,18 @@ def convert_turin(dataset_dir, out, *, imu_file=None, storage="mcap", seed=0, du
         raise UsageError(str(exc)) from None
 
 
-def convert_recording(pos_file, imu_csv, columns, out, *, storage="mcap", force=False):
-    """An RTKLIB ``.pos`` file and an IMU CSV into the bag ``out``.
+def convert_recording(pos_file, imu_csv, columns, out, *, storage="mcap", force=False,
+                      wheel_csv=None, wheel_columns=None):
+    """An RTKLIB ``.pos`` file and an IMU CSV (and a wheel odometry CSV) into ``out``.
 
-    ``columns`` is the CSV's column map, a file. Returns the BagWriteResult.
+    ``columns`` is the CSV's column map, a file (``wheel_columns`` the wheel file's). Returns
+    the BagWriteResult.
     """
     if not (pos_file and imu_csv and columns):
         raise UsageError("importing a recording needs --pos, --imu-csv and --imu-columns")
     try:
         return import_recording(pos_file, imu_csv, columns, out, storage=storage,
-                                progress=Progress("convert"), force=force)
+                                progress=Progress("convert"), force=force,
+                                wheel_csv=wheel_csv, wheel_columns=wheel_columns)
     except (BagError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None

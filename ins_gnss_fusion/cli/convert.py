@@ -26,6 +26,10 @@ def register(sub):
     c.add_argument("--imu-csv", default=None, help="import: the IMU CSV file")
     c.add_argument("--imu-columns", default=None, help="import: the CSV's column map and units "
                    "(YAML or JSON; e.g. config/walk_0827_imu_columns.yaml)")
+    c.add_argument("--wheel-csv", default=None, help="import: a wheel odometer's CSV (speed, "
+                   "optionally yaw rate) as /wheel/odometry")
+    c.add_argument("--wheel-columns", default=None, help="import: its column map and units "
+                   "(YAML or JSON; data/wheel_csv.py)")
     c.set_defaults(func=cmd_convert)
 
 
@@ -34,7 +38,8 @@ def cmd_convert(args):
         if args.out == TURIN_BAG:
             raise UsageError("give --out for the imported bag")
         res = convert_recording(args.pos, args.imu_csv, args.imu_columns, args.out,
-                                storage=args.storage, force=args.force)
+                                storage=args.storage, force=args.force,
+                                wheel_csv=args.wheel_csv, wheel_columns=args.wheel_columns)
     else:
         res = convert_turin(args.dataset, args.out, imu_file=args.imu, storage=args.storage,
                             seed=args.seed, duration=args.duration, force=args.force)

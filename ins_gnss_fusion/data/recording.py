@@ -35,9 +35,11 @@ import yaml
 
 from ..frames import FLU_FRD
 from .bag_contract import TOPIC_FIX, TOPIC_IMU, TOPIC_VEL, BagError
-from .bag_write import BagWriteResult, FixSeries, ImuSeries, VelocitySeries, write_bag
+from .bag_write import (BagWriteResult, FixSeries, ImuSeries, VelocitySeries, WheelSeries,
+                        write_bag)
 from .imu_csv import ImuColumns, read_imu_csv
 from .rtklib import read_pos
+from .wheel_csv import read_wheel_csv
 
 #: RTKLIB Q -> sensor_msgs/NavSatStatus status: fix, float and DGPS are ground-based
 #: augmentation (GBAS_FIX 2), SBAS is SBAS_FIX (1), single and PPP a plain FIX (0); any other
@@ -124,7 +126,7 @@ def _navsat_status(quality):
 
 def import_recording(pos_path, imu_csv_path, columns, out, *, storage="mcap",
                      progress: Callable[[float], Any] | None = None,
-                     force=False) -> BagWriteResult:
+                     force=False, wheel_csv=None, wheel_columns=None) -> BagWriteResult:
     """Write an RTKLIB ``.pos`` file and an IMU CSV to a bag of the contract.
 
     Parameters
@@ -147,6 +149,9 @@ def import_recording(pos_path, imu_csv_path, columns, out, *, storage="mcap",
         ``progress(fraction)`` while writing.
     force : bool
         Replace an existing bag at ``out``.
+    wheel_csv, wheel_columns : path-like, optional
+        A wheel odometer's text file and its column map (:mod:`.wheel_csv`):
+        ``/wheel/odometry``, covariance zeros (the parameters' ``wheel.*_std`` apply).
 
     Returns
     -------
@@ -175,9 +180,16 @@ def import_recording(pos_path, imu_csv_path, columns, out, *, storage="mcap",
     if pos.vel_ned is not None:
         velocities = VelocitySeries(t=pos.t, vel_ned=pos.vel_ned,
                                     cov_ned=zero if pos.vel_cov_ned is None else pos.vel_cov_ned)
+    wheel = None
+    if wheel_csv is not None or wheel_columns is not None:
+        if not (wheel_csv and wheel_columns):
+            raise ValueError("a wheel odometry file needs both --wheel-csv and --wheel-columns")
+        odo = read_wheel_csv(wheel_csv, wheel_columns)
+        _check_overlap(odo["t"], pos.t, Path(wheel_csv), pos_file)
+        wheel = WheelSeries(t=odo["t"], speed=odo["speed"], yaw_rate=odo["yaw_rate"])
     custom = _custom_data(pos, rec, cols, _file_info(pos_file), _file_info(imu_file))
     return write_bag(out, imu, fixes, velocities, None, custom_data=custom, storage=storage,
-                     progress=progress, force=force)
+                     progress=progress, force=force, wheel=wheel)
 
 
 def _check_overlap(imu_t, gnss_t, imu_file, pos_file):
