@@ -248,7 +248,7 @@ def _vertical_rate(t, gyro, accel):
 
 
 def _slip_columns(t, rate, gnss_t, vel_ned, i, j, lag):
-    """The sideslip fit's increments of ``omega / speed`` and ``1 / speed`` at one offset."""
+    """The sideslip fit's increments of ``omega / speed`` and ``1 / speed`` at ``lag``."""
     inv_speed = 1.0 / np.maximum(np.hypot(vel_ned[:, 0], vel_ned[:, 1]), 1e-6)
     w_i = np.interp(gnss_t[i] - lag, t, rate)
     w_j = np.interp(gnss_t[j] - lag, t, rate)

@@ -1,4 +1,4 @@
-"""Reader of wheel odometer text files (speed, yaw rate) with a column map from the user.
+"""Reader of wheel odometer text files (speed, yaw rate) with a user's column map.
 
 The file is delimited text, one sample a row. The map is a small dict (YAML or JSON), e.g.::
 
@@ -100,7 +100,7 @@ def load_wheel_columns(path_or_dict) -> WheelColumns:
 
 
 def read_wheel_csv(path, columns) -> dict:
-    """The odometer's samples: ``t`` (k,) s, ``speed`` m/s, ``yaw_rate`` rad/s about down.
+    """The odometer's samples: ``t`` s, ``speed`` m/s, ``yaw_rate`` rad/s about down.
 
     ``yaw_rate`` is None without its column. ValueError for a missing file, a row that is
     not numbers (its line), no rows, or stamps that do not increase.
