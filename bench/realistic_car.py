@@ -7,7 +7,7 @@ what was simulated, and the figures of issue 24: GNSS-on horizontal RMS against 
 share of fixes refused, position NIS per dof, drift at 10 / 20 / 30 s against the withheld
 fixes, the forward sigma's coverage at the outages' ends, and the errors against the truth.
 
-    .venv/bin/python bench/realistic_car.py [--seeds 0 1] [--params extra.yaml]
+    .venv/bin/python bench/realistic_car.py [--seeds 0 1] [--params extra.yaml] [--smooth]
 """
 import argparse
 import sys
@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT))
 from ins_gnss_fusion import config                                  # noqa: E402
 from ins_gnss_fusion.app.bag_run import bag_metrics, rebuild, replay_values  # noqa: E402
 from ins_gnss_fusion.app.calibrate import calibrate_bag, write_params_yaml   # noqa: E402
+from ins_gnss_fusion.app import smoothing                            # noqa: E402
 from ins_gnss_fusion.app.offline import InnovationLog               # noqa: E402
 from ins_gnss_fusion.data.bag_read import read_bag_arrays, static_mount  # noqa: E402
 from ins_gnss_fusion.data.outages import OutageSchedule              # noqa: E402
@@ -34,7 +35,7 @@ from ins_gnss_fusion.data.vehicle_sim import REALISTIC_CAR, consumer_car  # noqa
 OUTAGES = ([150.0, 350.0, 550.0, 750.0, 950.0], [30.0] * 5)
 
 
-def run(seed, dataset, extra=None, log=print, profile=REALISTIC_CAR):
+def run(seed, dataset, extra=None, log=print, profile=REALISTIC_CAR, smooth=False):
     rec = consumer_car(dataset, seed=seed, profile=profile)
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "bag"
@@ -54,11 +55,26 @@ def run(seed, dataset, extra=None, log=print, profile=REALISTIC_CAR):
     t_first = float(arrays["imu"]["t"][0])
     log_nis = InnovationLog()
     start = time.perf_counter()
-    result = rebuild(arrays, values, schedule, t_first, 10.0, on_update=log_nis)
+    result = rebuild(arrays, values, schedule, t_first, 10.0, on_update=log_nis, record=smooth)
     wall = time.perf_counter() - start
     lever = config.validate(values).gnss.lever_arm_b
     metrics = bag_metrics(result.solution, arrays, schedule, t_first, lever, log_nis.series())
+    if smooth:
+        smoothed = smoothing.smooth_run(result, result.extras.pop("record"))
+        metrics["smoothed"] = bag_metrics(smoothed.solution, arrays, schedule, t_first, lever)
     return rec, cal, values, metrics, result, wall
+
+
+def _drift_lines(m, what):
+    d = m["outage_drift"]
+    cells = "  ".join(f"{t:g}s {v:.2f}" for t, v in zip(d["drift_times_s"],
+                                                        d["mean_horizontal_m"])
+                      if v is not None)
+    truth = m.get("truth") or {}
+    against = (f" (against the truth {truth['gnss_on']['horizontal_rms_m']:.4f} m)"
+               if truth else "")
+    return [f"  {what} GNSS-on horizontal RMS {m['position_residuals']['horizontal_rms_m']:.4f}"
+            f" m{against}; drift (mean over outages): {cells}"]
 
 
 def _timing_lines(rec, values, result):
@@ -77,11 +93,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--params", default=None, help="a parameters file layered on calibrate's")
+    ap.add_argument("--smooth", action="store_true",
+                    help="also the RTS-smoothed rebuild's GNSS-on RMS and drift")
     args = ap.parse_args(argv)
     dataset = load_dataset(ROOT / "bags" / "turin")
     for seed in args.seeds:
         rec, cal, values, m, result, wall = run(seed, dataset, args.params,
-                                                log=lambda s: print(s, file=sys.stderr))
+                                                log=lambda s: print(s, file=sys.stderr),
+                                                smooth=args.smooth)
         print(f"\nseed {seed}: realistic car, calibrate -> rebuild, 5 x 30 s outages "
               f"({wall:.1f} s)")
         print("\n".join(_timing_lines(rec, values, result)))
@@ -103,6 +122,8 @@ def main(argv=None):
         tr = m.get("truth") or {}
         if tr:
             print(f"  truth: GNSS-on horizontal RMS {tr['gnss_on']['horizontal_rms_m']:.4f} m")
+        if "smoothed" in m:
+            print("\n".join(_drift_lines(m["smoothed"], "smoothed:")))
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from ins_gnss_fusion import config
+from ins_gnss_fusion.app import smoothing
 from ins_gnss_fusion.app.bag_run import bag_metrics, rebuild, replay_values, timing_summary
 from ins_gnss_fusion.app.calibrate import calibrate_bag, write_params_yaml
 from ins_gnss_fusion.app.offline import InnovationLog
@@ -42,9 +43,11 @@ def car(tmp_path_factory):
     schedule = OutageSchedule.from_params(*OUTAGES, "first_imu")
     t_first = float(arrays["imu"]["t"][0])
     log = InnovationLog()
-    result = rebuild(arrays, values, schedule, t_first, 10.0, on_update=log)
+    result = rebuild(arrays, values, schedule, t_first, 10.0, on_update=log, record=True)
     lever = config.validate(values).gnss.lever_arm_b
     metrics = bag_metrics(result.solution, arrays, schedule, t_first, lever, log.series())
+    smoothed = smoothing.smooth_run(result, result.extras.pop("record"))
+    metrics["smoothed"] = bag_metrics(smoothed.solution, arrays, schedule, t_first, lever)
     return rec, cal, values, result, metrics
 
 
@@ -84,6 +87,16 @@ def test_the_fixes_are_followed_and_believed(car):
     assert 0.25 < m["nis"]["gnss_pos"]["mean_over_dof"] < 2.0
     assert 0.5 < m["nis"]["gnss_vel"]["mean_over_dof"] < 2.0
     assert m["truth"]["gnss_on"]["horizontal_rms_m"] < 0.05
+
+
+def test_the_smoothed_rows_are_on_the_gnss_time_base(car):
+    # the clock states move the filter's time: a smoothed state belongs to the smoothed
+    # offset's GNSS time, not to the forward row's; taken at the forward row's it was 5 cm
+    # off the truth with the GNSS on (the forward solution 2.3 cm)
+    _, _, _, _, m = car
+    fwd, smo = m["truth"]["gnss_on"], m["smoothed"]["truth"]["gnss_on"]
+    assert smo["horizontal_rms_m"] < 1.1 * fwd["horizontal_rms_m"], (smo, fwd)
+    assert m["smoothed"]["position_residuals"]["horizontal_rms_m"] < 0.02
 
 
 def test_the_clock_states_end_on_the_true_clock(car):

@@ -105,7 +105,8 @@ def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progre
     wall = time.perf_counter() - start
     arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
     sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
-    extras = {"engine_state": engine.state, "filter_t": np.array(filter_t)}
+    extras = {"engine_state": engine.state, "filter_t": np.array(filter_t),
+              "layout": None if engine.filter is None else engine.filter.estimator.layout}
     if engine.params.wheel.enabled and engine.filter is not None:
         extras["wheel_scale"] = engine.filter.estimator.wheel_scale
     return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t), extras)

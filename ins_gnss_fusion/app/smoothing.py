@@ -23,6 +23,11 @@ row's covariance is that record's too, the filter propagates it at the steps onl
 (:func:`~ins_gnss_fusion.core.smoother.at_times`). The rows after the last record (the last
 IMU samples, less than one interval) keep the forward state and sigmas: no data came after
 them.
+
+With the clock states on, a forward row is stamped at the filter's time plus the offset it
+estimated then; the smoothed offset differs from it by the smoothed correction ``d`` of that
+state, so the smoothed state is that of the GNSS time ``t + d`` and the row at ``t`` is it
+moved back along the velocity, ``r - v d``.
 """
 import json
 import time
@@ -32,10 +37,10 @@ import numpy as np
 
 from ..analysis.report import cell, evaluate_solution
 from ..analysis.solution_io import to_jsonable, write_solution
-from ..core import smoother
+from ..core import earth, smoother
 from ..core.attitude import euler_from_quat, euler_rate_matrix, quat_from_euler
 from ..core.estimator import NavState
-from ..core.state import ATT, POS, VEL
+from ..core.state import ATT, POS, TIME_OFFSET, VEL
 from ..solution import SOLUTION_COLUMNS
 from .offline import RunResult
 
@@ -54,16 +59,19 @@ def smooth_run(result: RunResult, records) -> RunResult:
     """
     start = time.perf_counter()
     sm = smoother.rts(records)
-    sol, blocks = smoothed_solution(result.solution, result.cov_blocks, records, sm)
+    layout = result.extras.get("layout")
+    offset_i = None if layout is None else layout.index(TIME_OFFSET)
+    sol, blocks = smoothed_solution(result.solution, result.cov_blocks, records, sm, offset_i)
     wall = time.perf_counter() - start
     return RunResult(sol, blocks, result.stats, wall, result.imu_steps,
                      {"smoothed": sm, "records": len(records)})
 
 
-def smoothed_solution(sol, cov_blocks, records, sm):
+def smoothed_solution(sol, cov_blocks, records, sm, offset_i=None):
     """The solution dict and (n, 9, 9) covariance blocks of ``sm`` at the forward rows.
 
-    The rows are those of the forward solution ``sol`` (module docstring, Rows).
+    The rows are those of the forward solution ``sol`` (module docstring, Rows);
+    ``offset_i`` the index of the clock's offset in the error state (None: no clock states).
     """
     t = np.asarray(sol["t"], dtype=float)
     at = smoother.at_times(sm, t)
@@ -77,6 +85,8 @@ def smoothed_solution(sol, cov_blocks, records, sm):
                                          _select(sm, at.record[on]))
         nav = NavState(*(_put(getattr(nav, f), on, getattr(exact, f))
                          for f in ("quat", "llh", "vel_n", "gyro_bias", "accel_bias")))
+    if offset_i is not None:
+        nav = _at_row_time(nav, at.dx[:, offset_i])
     blocks = np.where(at.covered[:, None, None], at.block, np.asarray(cov_blocks, dtype=float))
     euler = euler_from_quat(nav.quat)
     e = euler_rate_matrix(euler)
@@ -87,6 +97,17 @@ def smoothed_solution(sol, cov_blocks, records, sm):
         np.sqrt(np.einsum("nii->ni", blocks[:, VEL, VEL])), np.sqrt(eul_var),
         np.asarray(sol["gnss_on"], dtype=float)])
     return {c: values[:, i].copy() for i, c in enumerate(SOLUTION_COLUMNS)}, blocks
+
+
+def _at_row_time(nav, shift):
+    """``nav``, valid at each row's time plus ``shift`` (s), moved back to the row's time."""
+    llh = np.array(nav.llh, dtype=float)
+    dr = -np.asarray(nav.vel_n, dtype=float) * np.asarray(shift, dtype=float)[:, None]
+    m, n = earth.radii(llh[:, 0])
+    llh[:, 0] += dr[:, 0] / (m + llh[:, 2])
+    llh[:, 1] += dr[:, 1] / ((n + llh[:, 2]) * np.cos(llh[:, 0]))
+    llh[:, 2] -= dr[:, 2]
+    return NavState(nav.quat, llh, nav.vel_n, nav.gyro_bias, nav.accel_bias)
 
 
 def _cols(sol, *names):
