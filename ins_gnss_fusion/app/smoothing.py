@@ -100,7 +100,7 @@ def smoothed_solution(sol, cov_blocks, records, sm, offset_i=None):
 
 
 def _at_row_time(nav, shift):
-    """``nav``, valid at each row's time plus ``shift`` (s), moved back to the row's time."""
+    """``nav``, valid at the rows' times plus ``shift`` (s), moved back to them."""
     llh = np.array(nav.llh, dtype=float)
     dr = -np.asarray(nav.vel_n, dtype=float) * np.asarray(shift, dtype=float)[:, None]
     m, n = earth.radii(llh[:, 0])
