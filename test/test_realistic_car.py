@@ -12,6 +12,7 @@ import pytest
 
 from ins_gnss_fusion import config
 from ins_gnss_fusion.app import smoothing
+from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.app.bag_run import bag_metrics, rebuild, replay_values, timing_summary
 from ins_gnss_fusion.app.calibrate import calibrate_bag, write_params_yaml
 from ins_gnss_fusion.app.offline import InnovationLog
@@ -48,6 +49,7 @@ def car(tmp_path_factory):
     metrics = bag_metrics(result.solution, arrays, schedule, t_first, lever, log.series())
     smoothed = smoothing.smooth_run(result, result.extras.pop("record"))
     metrics["smoothed"] = bag_metrics(smoothed.solution, arrays, schedule, t_first, lever)
+    metrics["smoothed_solution"] = smoothed.solution
     return rec, cal, values, result, metrics
 
 
@@ -95,8 +97,25 @@ def test_the_smoothed_rows_are_on_the_gnss_time_base(car):
     # off the truth with the GNSS on (the forward solution 2.3 cm)
     _, _, _, _, m = car
     fwd, smo = m["truth"]["gnss_on"], m["smoothed"]["truth"]["gnss_on"]
-    assert smo["horizontal_rms_m"] < 1.1 * fwd["horizontal_rms_m"], (smo, fwd)
+    assert smo["horizontal_rms_m"] < fwd["horizontal_rms_m"], (smo, fwd)
     assert m["smoothed"]["position_residuals"]["horizontal_rms_m"] < 0.02
+    # at each outage's end (its last withheld fix) the smoothed solution is on the fixes
+    # that follow: the rows between two covariance steps come from the smoothed states, not
+    # from the forward row, which a velocity applied late (0.125 s, a rewind) had not yet
+    # corrected when it was emitted (0.83 m off in the first outage of bench/realistic_car)
+    ends = [o["last_horizontal_m"] for o in m["smoothed"]["outage_drift"]["outages"]]
+    assert max(ends) < 0.1, ends
+    # and continuous: from row to row it moves as its velocity says (to 5 cm at 10 Hz; 4.7 m
+    # at the first outage's end when the rows between steps were the forward ones)
+    sol = m["smoothed_solution"]
+    ned = earth.llh_delta_to_ned(np.column_stack([sol["lat"], sol["lon"], sol["h"]])[1:],
+                                 np.column_stack([sol["lat"], sol["lon"], sol["h"]])[:-1])
+    vel = np.column_stack([sol["vn"], sol["ve"], sol["vd"]])
+    step = ned - 0.5 * (vel[1:] + vel[:-1]) * np.diff(sol["t"])[:, None]
+    jump = np.hypot(step[:, 0], step[:, 1])
+    print("smoothed outage ends (m):", [round(e, 3) for e in ends], "largest jump",
+          round(float(jump.max()), 4))
+    assert jump.max() < 0.05, (jump.max(), sol["t"][int(np.argmax(jump))])
 
 
 def test_the_clock_states_end_on_the_true_clock(car):

@@ -61,20 +61,23 @@ def smooth_run(result: RunResult, records) -> RunResult:
     sm = smoother.rts(records)
     layout = result.extras.get("layout")
     offset_i = None if layout is None else layout.index(TIME_OFFSET)
-    sol, blocks = smoothed_solution(result.solution, result.cov_blocks, records, sm, offset_i)
+    sol, blocks = smoothed_solution(result.solution, result.cov_blocks, records, sm, offset_i,
+                                    result.extras.get("filter_t"))
     wall = time.perf_counter() - start
     return RunResult(sol, blocks, result.stats, wall, result.imu_steps,
                      {"smoothed": sm, "records": len(records)})
 
 
-def smoothed_solution(sol, cov_blocks, records, sm, offset_i=None):
+def smoothed_solution(sol, cov_blocks, records, sm, offset_i=None, filter_t=None):
     """The solution dict and (n, 9, 9) covariance blocks of ``sm`` at the forward rows.
 
     The rows are those of the forward solution ``sol`` (module docstring, Rows);
-    ``offset_i`` the index of the clock's offset in the error state (None: no clock states).
+    ``offset_i`` the index of the clock's offset in the error state (None: no clock states),
+    ``filter_t`` the filter's time of each row (the records' time base; default ``t``).
     """
     t = np.asarray(sol["t"], dtype=float)
-    at = smoother.at_times(sm, t)
+    t_f = t if filter_t is None else np.asarray(filter_t, dtype=float)
+    at = smoother.at_times(sm, t_f)
     rows = NavState(quat_from_euler(_cols(sol, "roll", "pitch", "yaw")),
                     _cols(sol, "lat", "lon", "h"), _cols(sol, "vn", "ve", "vd"),
                     _cols(sol, "bgx", "bgy", "bgz"), _cols(sol, "bax", "bay", "baz"))
@@ -85,6 +88,7 @@ def smoothed_solution(sol, cov_blocks, records, sm, offset_i=None):
                                          _select(sm, at.record[on]))
         nav = NavState(*(_put(getattr(nav, f), on, getattr(exact, f))
                          for f in ("quat", "llh", "vel_n", "gyro_bias", "accel_bias")))
+    nav = _between_records(nav, t_f, at, records, sm)
     if offset_i is not None:
         nav = _at_row_time(nav, at.dx[:, offset_i])
     blocks = np.where(at.covered[:, None, None], at.block, np.asarray(cov_blocks, dtype=float))
@@ -97,6 +101,39 @@ def smoothed_solution(sol, cov_blocks, records, sm, offset_i=None):
         np.sqrt(np.einsum("nii->ni", blocks[:, VEL, VEL])), np.sqrt(eul_var),
         np.asarray(sol["gnss_on"], dtype=float)])
     return {c: values[:, i].copy() for i, c in enumerate(SOLUTION_COLUMNS)}, blocks
+
+
+def _between_records(nav, t, at, records, sm):
+    """Position and velocity of rows between two records, from their smoothed states.
+
+    A cubic Hermite of the two smoothed positions and velocities (the velocity linear):
+    within a covariance interval (0.05 s) it is exact to millimetres, and it does not take
+    the forward row's nominal, which a measurement applied late (a rewind) may have
+    corrected after the row was emitted.
+    """
+    between = at.covered & (at.record < 0)
+    if not np.any(between):
+        return nav
+    k = np.searchsorted(sm.t, t[between] + smoother.SAME_TIME, side="right") - 1
+    idx = np.unique(np.concatenate([k, k + 1]))
+    states = smoother.smoothed_states([records[i] for i in idx], _select(sm, idx))
+    where = {int(i): j for j, i in enumerate(idx)}
+    a = np.array([where[int(i)] for i in k])
+    b = np.array([where[int(i) + 1] for i in k])
+    dt = (sm.t[k + 1] - sm.t[k])[:, None]
+    s = (t[between][:, None] - sm.t[k][:, None]) / dt
+    llh0, v0, v1 = states.llh[a], states.vel_n[a], states.vel_n[b]
+    dp = earth.llh_delta_to_ned(states.llh[b], llh0)
+    p = ((s ** 3 - 2.0 * s ** 2 + s) * dt * v0 + (3.0 * s ** 2 - 2.0 * s ** 3) * dp
+         + (s ** 3 - s ** 2) * dt * v1)
+    m, n = earth.radii(llh0[:, 0])
+    llh = llh0.copy()
+    llh[:, 0] += p[:, 0] / (m + llh0[:, 2])
+    llh[:, 1] += p[:, 1] / ((n + llh0[:, 2]) * np.cos(llh0[:, 0]))
+    llh[:, 2] -= p[:, 2]
+    return NavState(nav.quat, _put(nav.llh, between, llh),
+                    _put(nav.vel_n, between, (1.0 - s) * v0 + s * v1),
+                    nav.gyro_bias, nav.accel_bias)
 
 
 def _at_row_time(nav, shift):
