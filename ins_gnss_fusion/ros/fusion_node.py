@@ -183,7 +183,7 @@ class FusionNode(Node):
         if self._map_odom is not None:
             return
         self.received["odom"] = 0
-        self._add_input("odom", Odometry, "odom", self._on_odom)
+        self._add_input("odom", Odometry, "odom", self._on_odom, batched=True)
         self._map_odom = MapToOdom(
             self, self._inputs["odom"].topic_name, self._solution.tf_broadcaster,
             PublisherEventCallbacks(incompatible_qos=self._qos_reporter("map_to_odom",
@@ -447,9 +447,9 @@ class FusionNode(Node):
         """The subscription callback around ``handler``, with its guard and IMU batch.
 
         It notes the arrival (for the idle flush), turns an unexpected exception into a
-        counted re-initialization and, once ``callback.subscription`` is set (the IMU's and
-        the wheel odometry's), takes up to DRAIN_BATCH more messages waiting in that
-        subscription's queue.
+        counted re-initialization and, once ``callback.subscription`` is set (the IMU's, the
+        wheel odometry's and the odom input's), takes up to DRAIN_BATCH more messages
+        waiting in that subscription's queue.
 
         The executor builds and waits on its whole wait set (inputs, the QoS events of every
         publisher and subscription, timers, parameter services) for each message it hands
