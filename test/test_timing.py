@@ -112,6 +112,8 @@ def test_the_velocity_is_found_half_an_epoch_early(realistic, dataset):
     clean = vehicle_sim.consumer_car(dataset, seed=4, duration=600.0)
     v0 = velocity_time_offset(clean.fix_t, clean.fix_llh, clean.vel_t, clean.vel_ned)
     assert abs(v0.offset) < 0.01
+    # and determined there (a sharp minimum): calibrate writes 0, which a tune then leaves
+    assert v0.determined
 
 
 def test_a_metre_level_receiver_is_not_found_half_an_epoch_off(dataset):

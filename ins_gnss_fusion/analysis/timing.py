@@ -39,7 +39,8 @@ class VelocityOffset:
     epochs : int
         Moving epochs used.
     determined : bool
-        A minimum inside the trial span that lowers the RMS by more than its noise.
+        A minimum inside the trial span that lowers the RMS at 0 by more than its noise, or
+        one that the RMS 0.1 s either side exceeds by as much (a velocity true at its stamp).
     lags, curve : ndarray
         The RMS against the trial offset.
     """
@@ -352,7 +353,8 @@ def velocity_time_offset(gnss_t, llh, vel_t, vel_ned, min_speed=0.5, max_offset=
     faster than ``min_speed``; the minimum refined by a parabola. (Linear between fixes, the
     positions' noise would be halved midway between them, and a noisy receiver's velocity
     found valid half an epoch off.) Determined when the minimum lies inside the span and
-    lowers the RMS at 0 by more than 10 % and more than three times its standard error.
+    lowers the RMS at 0 by more than 10 % and more than three times its standard error, or
+    when the RMS 0.1 s either side of it exceeds it by as much (a sharp minimum at 0).
 
     Returns
     -------
@@ -390,7 +392,13 @@ def velocity_time_offset(gnss_t, llh, vel_t, vel_ned, min_speed=0.5, max_offset=
     # the RMS's standard error, as a fraction: about 1 / sqrt(2 n)
     noise = at_zero / np.sqrt(2.0 * tj.size)
     interior = 0 < k < lags.size - 1
-    determined = interior and at_zero - best > max(0.1 * at_zero, 3.0 * noise)
+    # a minimum away from 0 that lowers the RMS at 0, or one at 0 that is sharp (the RMS a
+    # tenth of a second either side is higher by as much): a receiver true at its stamps is
+    # determined at 0, not left for a tune to move
+    aside = min(float(curve[int(np.argmin(np.abs(lags - (lags[k] + d))))])
+                for d in (-0.1, 0.1))
+    determined = interior and (at_zero - best > max(0.1 * at_zero, 3.0 * noise)
+                               or aside - best > max(0.1 * aside, 3.0 * noise))
     if not interior:
         offset = float(lags[k])
     return VelocityOffset(offset, at_zero, best, int(tj.size), bool(determined), lags, curve)

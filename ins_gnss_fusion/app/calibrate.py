@@ -342,10 +342,11 @@ def _timing_notes(timing, values):
     notes = []
     vel = timing.velocity
     if vel is not None and "gnss.vel_time_offset" in values:
+        where = (f"{vel.rms_best:.3f} m/s {-vel.offset:.3f} s earlier"
+                 if abs(vel.offset) >= 0.005 else "a sharp minimum there")
         notes.append(f"gnss.vel_time_offset {vel.offset:+.3f} s: the receiver's velocity "
                      f"against its positions' differences, RMS {vel.rms_at_zero:.3f} m/s at "
-                     f"its stamp, {vel.rms_best:.3f} m/s {-vel.offset:.3f} s earlier "
-                     f"({vel.epochs} moving epochs)")
+                     f"its stamp, {where} ({vel.epochs} moving epochs)")
     clock = timing.clock
     if clock is not None and "imu.time_offset" in values:
         what = (f"drift {clock.drift * 1e6:+.0f} +- {clock.drift_std * 1e6:.0f} ppm"
