@@ -213,9 +213,9 @@ def estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=1.0, step=0
     # a sample stamped s was taken at s + offset: the IMU heading at GNSS time T is h(T - offset)
     d_head = (np.interp(gnss_t[j][None, :] - lags[:, None], t, heading)
               - np.interp(gnss_t[i][None, :] - lags[:, None], t, heading))
+    rate = _vertical_rate(t, gyro, accel)
     if sideslip:
-        curve, slopes = _slip_fit(t, gyro, accel, gnss_t, vel_ned, i, j, d_course, d_head,
-                                  lags)
+        curve, slopes = _slip_fit(t, rate, gnss_t, vel_ned, i, j, d_course, d_head, lags)
     else:
         dc = d_course - d_course.mean()
         dh = d_head - d_head.mean(axis=1, keepdims=True)
@@ -231,7 +231,6 @@ def estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=1.0, step=0
     else:
         gain, slip = float(np.dot(dh[k], dc) / np.dot(dh[k], dh[k])), 0.0
     columns = [d_head[k], np.ones(i.size)]
-    rate = _vertical_rate(t, gyro, accel)
     if sideslip:
         columns += list(_slip_columns(t, rate, gnss_t, vel_ned, i, j, lags[k]))
     overlap = max(1, int(round(span / np.median(np.diff(gnss_t)))))
@@ -275,21 +274,15 @@ def _offset_std(t, rate, gnss_t, i, j, lag, x, d_course, gain, overlap):
     return math.sqrt(sigma2 / info) if info > 0.0 else math.inf
 
 
-def _slip_fit(t, gyro, accel, gnss_t, vel_ned, i, j, d_course, d_head, lags):
+def _slip_fit(t, rate, gnss_t, vel_ned, i, j, d_course, d_head, lags):
     """The course-on-heading fit with sideslip terms at each trial offset.
 
     The multiple correlation (k,) of the course increments on the heading increments and
     the increments of ``omega / speed`` and ``1 / speed``, and the slopes (k, 3), for each
     trial offset (:func:`estimate_time_offset`).
     """
-    down = -_lowpass(t, accel, 1.0)
-    down /= np.linalg.norm(down, axis=-1, keepdims=True)
-    rate = _lowpass(t, np.einsum("ij,ij->i", gyro, down)[:, None], 0.5)[:, 0]
-    inv_speed = 1.0 / np.maximum(np.hypot(vel_ned[:, 0], vel_ned[:, 1]), 1e-6)
-    w_i = np.interp(gnss_t[i][None, :] - lags[:, None], t, rate)
-    w_j = np.interp(gnss_t[j][None, :] - lags[:, None], t, rate)
-    d_slip = w_j * inv_speed[j] - w_i * inv_speed[i]
-    d_inv = np.broadcast_to(inv_speed[j] - inv_speed[i], d_head.shape)
+    d_slip, d_inv = _slip_columns(t, rate, gnss_t, vel_ned, i, j, lags[:, None])
+    d_inv = np.broadcast_to(d_inv, d_head.shape)
     x = np.stack([d_head, d_slip, d_inv, np.ones_like(d_head)], axis=-1)   # (k, p, 4)
     xtx = np.einsum("kpa,kpb->kab", x, x)
     xty = np.einsum("kpa,p->ka", x, d_course)

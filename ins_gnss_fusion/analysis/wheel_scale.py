@@ -12,7 +12,7 @@ vehicle drives straight and fast enough:
 * the epochs used: speed at least ``min_speed`` (a wheel's quantization and creep weigh
   less), course rate at most ``max_course_rate`` (in a turn the antenna's and the rear axle's
   speeds differ by the lever arm), odometer samples on both sides within ``max_gap``;
-* the odometer's speed is smoothed first by a Gaussian of ``SMOOTH_S`` (zero phase): its
+* the odometer's speed is taken Gaussian-weighted over ``SMOOTH_S`` (zero phase): its
   white noise interpolated between samples would otherwise be least midway between them,
   and the fit would prefer offsets that put the epochs there;
 * for each time offset of a grid (``lags``) the odometer is interpolated to the epochs less
@@ -29,6 +29,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .timing import gaussian_at
 
 #: the fewest GNSS epochs that make a determined scale, and its largest one-sigma
 MIN_EPOCHS = 50
@@ -70,32 +72,18 @@ def _usable(gnss_t, vel, min_speed, max_course_rate):
     return ok, speed
 
 
-def _smoothed(t, v, sigma=SMOOTH_S):
-    """``v`` (at sorted stamps ``t``) convolved with a Gaussian of ``sigma`` s.
-
-    At the record's ends the kernel is renormalized over the samples there are.
-    """
-    if len(t) < 5:
-        return v
-    dt = float(np.median(np.diff(t)))
-    if not dt > 0.0:
-        return v
-    grid = t[0] + np.arange(int((t[-1] - t[0]) / dt) + 1) * dt
-    half = int(math.ceil(3.0 * sigma / dt))
-    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) * dt / sigma) ** 2)
-    on_grid = np.interp(grid, t, v)
-    num = np.convolve(on_grid, kernel, mode="same")
-    den = np.convolve(np.ones_like(on_grid), kernel, mode="same")
-    return np.interp(t, grid, num / den)
-
-
 def _interp_at(t, wheel_t, wheel_speed, max_gap):
-    """The odometer's speed at ``t`` (linear), NaN where no samples within ``max_gap``."""
+    """The odometer's smoothed speed at ``t``, NaN where no samples within ``max_gap``.
+
+    Gaussian-weighted over ``SMOOTH_S`` (:func:`~.timing.gaussian_at`).
+    """
     j = np.searchsorted(wheel_t, t)
     inside = (j > 0) & (j < len(wheel_t))
     jj = np.clip(j, 1, len(wheel_t) - 1)
     gap = wheel_t[jj] - wheel_t[jj - 1]
-    out = np.interp(t, wheel_t, wheel_speed)
+    dt = float(np.median(np.diff(wheel_t)))
+    reach = max(1, int(math.ceil(3.0 * SMOOTH_S / dt))) if dt > 0.0 else 1
+    out = gaussian_at(t, wheel_t, wheel_speed[:, None], SMOOTH_S, reach)[:, 0]
     return np.where(inside & (gap <= max_gap), out, np.nan)
 
 
@@ -130,7 +118,6 @@ def fit_wheel_scale(wheel_t, wheel_speed, gnss_t, gnss_vel_n, *, vel_time_offset
     finite = np.isfinite(wt) & np.isfinite(ws)
     order = np.argsort(wt[finite], kind="stable")
     wt, ws = wt[finite][order], ws[finite][order]
-    ws = _smoothed(wt, ws)
     gt = np.asarray(gnss_t, dtype=float) + float(vel_time_offset)
     vel = np.asarray(gnss_vel_n, dtype=float).reshape(-1, 3)
     ok, speed = _usable(gt, vel, min_speed, max_course_rate)

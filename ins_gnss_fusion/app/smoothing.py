@@ -126,11 +126,7 @@ def _between_records(nav, t, at, records, sm):
     dp = earth.llh_delta_to_ned(states.llh[b], llh0)
     p = ((s ** 3 - 2.0 * s ** 2 + s) * dt * v0 + (3.0 * s ** 2 - 2.0 * s ** 3) * dp
          + (s ** 3 - s ** 2) * dt * v1)
-    m, n = earth.radii(llh0[:, 0])
-    llh = llh0.copy()
-    llh[:, 0] += p[:, 0] / (m + llh0[:, 2])
-    llh[:, 1] += p[:, 1] / ((n + llh0[:, 2]) * np.cos(llh0[:, 0]))
-    llh[:, 2] -= p[:, 2]
+    llh = smoother.llh_plus_ned(llh0, p)
     return NavState(nav.quat, _put(nav.llh, between, llh),
                     _put(nav.vel_n, between, (1.0 - s) * v0 + s * v1),
                     nav.gyro_bias, nav.accel_bias)
@@ -138,12 +134,8 @@ def _between_records(nav, t, at, records, sm):
 
 def _at_row_time(nav, shift):
     """``nav``, valid at the rows' times plus ``shift`` (s), moved back to them."""
-    llh = np.array(nav.llh, dtype=float)
     dr = -np.asarray(nav.vel_n, dtype=float) * np.asarray(shift, dtype=float)[:, None]
-    m, n = earth.radii(llh[:, 0])
-    llh[:, 0] += dr[:, 0] / (m + llh[:, 2])
-    llh[:, 1] += dr[:, 1] / ((n + llh[:, 2]) * np.cos(llh[:, 0]))
-    llh[:, 2] -= dr[:, 2]
+    llh = smoother.llh_plus_ned(nav.llh, dr)
     return NavState(nav.quat, llh, nav.vel_n, nav.gyro_bias, nav.accel_bias)
 
 

@@ -1,8 +1,9 @@
 """``ins-gnss-fusion batch``: every (bag, parameter set) pair offline, on Dask."""
 import sys
 
-from ..app.batch import TOPICS, batch_pairs, run_batch
+from ..app.batch import batch_pairs, run_batch
 from ..app.errors import UsageError
+from .common import add_topics
 
 
 def register(subparsers):
@@ -28,11 +29,7 @@ def register(subparsers):
                    help="worker processes of the local cluster (default 2)")
     b.add_argument("--init", choices=("auto", "truth"), default=None,
                    help="as replay: truth when the bag has a ground truth, else auto")
-    b.add_argument("--imu-topic", default=TOPICS[0])
-    b.add_argument("--fix-topic", default=TOPICS[1])
-    b.add_argument("--vel-topic", default=TOPICS[2])
-    b.add_argument("--wheel-topic", default=TOPICS[3],
-                   help="wheel odometry (nav_msgs/Odometry), fused with wheel.enabled")
+    add_topics(b)
     b.add_argument("--output-rate", type=float, default=10.0, help="solution rate (Hz)")
     b.add_argument("--figures", action="store_true",
                    help="also write each pair's GNSS figures (PNG)")

@@ -4,6 +4,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..app.batch import TOPICS
+
 
 def default_dataset():
     """``bags/turin`` of the working directory, else of the package's source tree.
@@ -27,13 +29,15 @@ def add_params(parser, what="fusion node parameters YAML"):
 
 
 def add_topics(parser):
-    parser.add_argument("--imu-topic", default="/imu/data",
+    """The bag topic options of replay, batch and tune (defaults: the bag contract's)."""
+    imu, fix, vel, wheel = TOPICS
+    parser.add_argument("--imu-topic", default=imu,
                         help="the bag's sensor_msgs/Imu topic")
-    parser.add_argument("--fix-topic", default="/gnss/fix_raw",
+    parser.add_argument("--fix-topic", default=fix,
                         help="the bag's sensor_msgs/NavSatFix topic")
-    parser.add_argument("--vel-topic", default="/gnss/vel_raw",
+    parser.add_argument("--vel-topic", default=vel,
                         help="the bag's TwistWithCovarianceStamped topic (ENU), optional")
-    parser.add_argument("--wheel-topic", default="/wheel/odometry",
+    parser.add_argument("--wheel-topic", default=wheel,
                         help="the bag's wheel odometry (nav_msgs/Odometry), fused with "
                         "wheel.enabled; optional")
 

@@ -1,9 +1,9 @@
 """``ins-gnss-fusion tune``: a vehicle profile learned from recordings' own GNSS."""
 import sys
 
-from ..app.batch import TOPICS
 from ..app.errors import UsageError
 from ..app.tune import TuneError, tune_to_file
+from .common import add_topics
 
 
 def register(subparsers):
@@ -33,11 +33,7 @@ def register(subparsers):
     t.add_argument("--seed", type=int, default=0, help="the sampler's seed")
     t.add_argument("--min-speed", type=float, default=0.5,
                    help="GNSS speed a window must keep throughout (m/s, default 0.5)")
-    t.add_argument("--imu-topic", default=TOPICS[0])
-    t.add_argument("--fix-topic", default=TOPICS[1])
-    t.add_argument("--vel-topic", default=TOPICS[2])
-    t.add_argument("--wheel-topic", default=TOPICS[3],
-                   help="wheel odometry (nav_msgs/Odometry), fused with wheel.enabled")
+    add_topics(t)
     t.add_argument("--force", action="store_true", help="replace --out and report.md")
     t.set_defaults(func=cmd_tune)
     return t

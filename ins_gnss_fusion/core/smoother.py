@@ -250,6 +250,21 @@ def _gains(records, lo, hi):
     return np.swapaxes(at / d[:, :, None], 1, 2)
 
 
+def llh_plus_ned(llh, dr):
+    """``llh`` (rad, rad, m) moved by the NED metres ``dr``, radii at its own latitude.
+
+    The filter's small-difference map (the inverse of
+    :func:`~ins_gnss_fusion.core.earth.llh_delta_to_ned`); one point or n alike.
+    """
+    llh = np.array(llh, dtype=float)
+    dr = np.asarray(dr, dtype=float)
+    lat, h = llh[..., 0], llh[..., 2]
+    m, n = radii(lat)
+    return np.stack([lat + dr[..., 0] / (m + h),
+                     llh[..., 1] + dr[..., 1] / ((n + h) * np.cos(lat)),
+                     h - dr[..., 2]], axis=-1)
+
+
 def inject(nav: NavState, dx) -> NavState:
     """``nav`` corrected by the error estimate ``dx``, as the filter does its nominal.
 
@@ -263,13 +278,7 @@ def inject(nav: NavState, dx) -> NavState:
     scalar = np.sqrt(np.maximum(1.0 - np.sum(dq * dq, axis=-1, keepdims=True), 0.0))
     q = quat_mult(np.concatenate([dq, scalar], axis=-1), nav.quat)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    llh = np.array(nav.llh, dtype=float)
-    lat, h = llh[..., 0], llh[..., 2]
-    m, n = radii(lat)
-    dr = dx[..., POS]
-    out_llh = np.stack([lat + dr[..., 0] / (m + h),
-                        llh[..., 1] + dr[..., 1] / ((n + h) * np.cos(lat)),
-                        h - dr[..., 2]], axis=-1)
+    out_llh = llh_plus_ned(nav.llh, dx[..., POS])
     return NavState(q, out_llh, np.asarray(nav.vel_n) + dx[..., VEL],
                     np.asarray(nav.gyro_bias) + dx[..., BG_RW] + dx[..., BG_GM],
                     np.asarray(nav.accel_bias) + dx[..., BA_RW] + dx[..., BA_GM])
