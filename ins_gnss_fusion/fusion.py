@@ -257,6 +257,59 @@ class FusionEngine:
         for item in release:
             self._accept_imu(*item)
 
+    def push_imu_run(self, times, gyros, accels):
+        """Samples in stamp order, no stamps of their own: :meth:`push_imu` of each.
+
+        The offline run's path: ``times`` floats, ``gyros`` and ``accels`` sequences of
+        3-lists. A sample the running filter takes plainly (its timeline going on, nothing
+        held or sorted, no re-initialization due) is taken by one loop here, with the checks
+        and effects of :meth:`push_imu` written out in its order; any other goes through
+        :meth:`push_imu`. The same solution, counts and outputs, with fewer calls.
+        """
+        push_imu = self.push_imu
+        shifted = bool(self._imu_offset or self._imu_drift or self._resync)
+        ranges, m, window = self._ranges, self._mount, self._window
+        for k in range(len(times)):
+            t = times[k]
+            gyro, accel = gyros[k], accels[k]
+            if shifted:
+                t = self._corrected_imu_stamp(times[k])
+            filt = self.filter
+            restarts = self._restarts
+            newest = restarts.newest
+            if (filt is None or newest is None or restarts._held or self._held_back
+                    or not t >= newest - restarts.backwards or window.window > 0.0
+                    or window._heap or self._error_since is not None
+                    or t - filt.t > self._reinit_gap
+                    or (t == filt.t and filt.stats.imu_accepted == 0)):
+                push_imu(times[k], gyro, accel)
+                continue
+            g0, g1, g2 = gyro
+            a0, a1, a2 = accel
+            if ranges is not None:
+                w_max, f_max = ranges
+                if (max(abs(g0), abs(g1), abs(g2)) >= w_max
+                        or max(abs(a0), abs(a1), abs(a2)) >= f_max):
+                    self._count("imu rejected: saturated (at imu.*_range)")
+                    continue
+            if m is not None:
+                gyro = (m[0][0] * g0 + m[0][1] * g1 + m[0][2] * g2,
+                        m[1][0] * g0 + m[1][1] * g1 + m[1][2] * g2,
+                        m[2][0] * g0 + m[2][1] * g1 + m[2][2] * g2)
+                accel = (m[0][0] * a0 + m[0][1] * a1 + m[0][2] * a2,
+                         m[1][0] * a0 + m[1][1] * a1 + m[1][2] * a2,
+                         m[2][0] * a0 + m[2][1] * a1 + m[2][2] * a2)
+            values = (g0, g1, g2, a0, a1, a2)
+            if values == self._last_sample:
+                self._count("imu repeated samples")
+            self._last_sample = values
+            if t > newest:
+                restarts.newest = t
+                self._missing.push(t - newest)
+            self._stamp = None
+            self._sample = (gyro, accel)
+            filt.push_imu(t, gyro, accel)
+
     def _resync_imu_clock(self):
         """The IMU's clock onto the GNSS's, after a run of GNSS all ahead of it alike.
 

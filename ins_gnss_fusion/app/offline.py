@@ -113,23 +113,57 @@ def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progre
 
 
 def _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress):
-    times = np.asarray(imu_t, dtype=float).tolist()
+    """The IMU in runs up to each measurement, the measurement before its sample.
+
+    A measurement goes before the first sample (after the one the measurement before it
+    went before) stamped at or after it; one stamped after the last sample is not given,
+    nor any after it.
+    """
+    times = np.asarray(imu_t, dtype=float)
     gyros = np.asarray(imu_gyro, dtype=float).tolist()
     accels = np.asarray(imu_accel, dtype=float).tolist()
-    next_m, n_m = 0, len(measurements)
+    firsts = _firsts(times, [m.t for m in measurements])
+    times = times.tolist()
     n = len(times)
     every = max(1, n // 20)
-    push_imu, push = engine.push_imu, engine.push
-    for k in range(n):
-        t = times[k]
-        while next_m < n_m and measurements[next_m].t <= t:
-            push(measurements[next_m])
-            next_m += 1
-        push_imu(t, gyros[k], accels[k])
-        if progress is not None and k % every == 0:
-            progress(k / n)
+    push_run, push = engine.push_imu_run, engine.push
+    k = 0
+    for m, first in zip(measurements, firsts):
+        if first > k:
+            _run(push_run, times, gyros, accels, k, first, every, progress)
+            k = first
+        push(m)
+    _run(push_run, times, gyros, accels, k, n, every, progress)
     if progress is not None:
         progress(1.0)
+
+
+def _firsts(times, stamps):
+    """The sample index each stamp goes before (:func:`_feed`), while there is one."""
+    n = len(times)
+    if n and np.all(times[1:] >= times[:-1]):           # (False with a NaN stamp)
+        # (a NaN stamp sorts last: it and every stamp after it have no sample)
+        firsts = np.maximum.accumulate(np.searchsorted(times, stamps, side="left"))
+        return firsts[:np.searchsorted(firsts, n)].tolist()
+    out, k = [], 0
+    times = times.tolist()
+    for s in stamps:
+        while k < n and not s <= times[k]:
+            k += 1
+        if k == n:
+            break
+        out.append(k)
+    return out
+
+
+def _run(push_run, times, gyros, accels, k, stop, every, progress):
+    """Samples ``k`` to ``stop`` into the engine, ``progress`` about every ``every``."""
+    while k < stop:
+        end = stop if progress is None else min(stop, (k // every + 1) * every)
+        push_run(times[k:end], gyros[k:end], accels[k:end])
+        if progress is not None and end % every == 0:
+            progress(end / len(times))
+        k = end
 
 
 class InnovationLog:
