@@ -16,7 +16,6 @@ profile explicitly: :func:`ins_gnss_fusion.profiles.turin.turin_parameters` (the
 and the Turin lever arm), which the Turin commands apply.
 """
 import math
-import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +30,7 @@ from .core.initialization import InitConfig
 from .core.odometry import WheelConfig
 from .core.sequencer import OrderingConfig
 from .core.standstill import StandstillConfig
+from .param_yaml import NODE_NAME, params_yaml, yaml_value  # noqa: F401 (the API)
 
 def _generic3(name):
     return [GENERIC_MEMS[name]] * 3
@@ -604,88 +604,6 @@ def load_params_file(path) -> dict:
 
 
 # ---------------------------------------------------------------------------------- files
-#: the fusion node's name: the key of its section in a parameters file
-NODE_NAME = "ins_gnss_fusion"
-_YAML_WORDS = {"y", "n", "yes", "no", "on", "off", "true", "false", "null", "nan", "inf"}
-
-
-def _yaml_float(x):
-    x = float(x)
-    if not math.isfinite(x):
-        raise ValueError(f"cannot write {x!r} to a parameters file")
-    s = repr(x)
-    if "e" in s and "." not in s.split("e")[0]:
-        mant, exp = s.split("e")
-        s = f"{mant}.0e{exp}"
-    if "e" in s:
-        mant, exp = s.split("e")
-        if exp[0] not in "+-":
-            exp = "+" + exp
-        s = f"{mant}e{exp}"
-    return s
-
-
-def yaml_value(v):
-    """One value as YAML text that rcl and :func:`load_params_file` read back alike.
-
-    Floats to their last digit, strings quoted where YAML would read another type.
-    """
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return _yaml_float(v)
-    if isinstance(v, str):
-        plain = (v.replace("_", "").replace("/", "").isalnum() and not v[0].isdigit()
-                 and v.lower() not in _YAML_WORDS)
-        return v if plain else "'" + v.replace("'", "''") + "'"
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(yaml_value(float(x)) for x in v) + "]"
-    raise TypeError(f"no YAML form for {v!r}")
-
-
-def params_yaml(values, header=(), node_name=NODE_NAME, table=None):
-    """The text of a ROS parameters file for ``node_name`` (the one writer).
-
-    Without ``table``: the ``values`` given (dotted names nested: ``imu.gyro_arw`` ->
-    ``imu: gyro_arw: [...]``) under the comment lines ``header``. With ``table`` (a tuple
-    of :class:`Param`): every parameter of it, each with its meaning, unit and default as
-    a comment, ``values`` overriding the defaults written.
-    """
-    lines = [f"# {line}".rstrip() if not line.startswith("#") else line for line in header]
-    lines += [f"{node_name}:", "  ros__parameters:"]
-    if table is None:
-        entries = [(name, None, value) for name, value in values.items()]
-    else:
-        entries = [(p.name, p, values.get(p.name, p.default)) for p in table]
-    groups, order = {}, []
-    for name, p, value in entries:
-        parts = name.split(".")
-        if len(parts) > 2:
-            raise ValueError(f"{name}: only one level of nesting is supported")
-        group, key = (parts[0], parts[1]) if len(parts) == 2 else (None, name)
-        if not order or order[-1] != group:
-            if group in groups and table is not None:
-                raise ValueError(f"{name}: the parameters of '{group}' are not contiguous")
-            order.append(group)
-        groups.setdefault(group, []).append((key, p, value))
-    for group in dict.fromkeys(order):
-        items = groups[group]
-        if group is not None:
-            lines.append(f"    {group}:")
-        indent = "      " if group else "    "
-        for key, p, value in items:
-            if p is not None:
-                unit = "" if p.unit == "-" else f" [{p.unit}]"
-                lines += textwrap.wrap(f"{p.doc}{unit}; default {yaml_value(p.default)}",
-                                       width=99, initial_indent=indent + "# ",
-                                       subsequent_indent=indent + "#   ",
-                                       break_long_words=False, break_on_hyphens=False)
-            lines.append(f"{indent}{key}: {yaml_value(value)}")
-    return "\n".join(lines) + "\n"
-
-
 def write_params_file(path, values, header=()):
     """A fusion-node parameters file of ``values``; returns the Path.
 

@@ -9,15 +9,17 @@ import pytest
 PKG = pathlib.Path(__file__).resolve().parent.parent / "ins_gnss_fusion"
 
 #: what each layer may import of the package (besides itself), lowest first; the neutral
-#: modules solution, stamps, health, transforms (numpy only) and frames sit just above core
+#: modules solution, stamps, health, transforms, param_yaml (numpy only) and frames sit just
+#: above core
 ALLOWED = {
     "core": set(),
     "solution": set(),
     "transforms": set(),
     "stamps": set(),
     "health": set(),
+    "param_yaml": set(),
     "frames": {"core"},
-    "config": {"core"},
+    "config": {"core", "param_yaml"},
     "fusion": {"core", "config", "solution", "health"},
     "analysis": {"core", "solution", "stamps", "frames"},
     "data": {"core", "solution", "stamps", "frames", "config"},
