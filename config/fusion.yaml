@@ -7,9 +7,9 @@
 # Frames: imu/data in imu_convention axes; the filter works in NED/FRD; outputs are ENU/FLU.
 # Set at run time (ros2 param set): invalid values are refused with a message. Applied at once:
 # imu_convention, map_frame, base_frame, publish_tf, odom_frame, odom_max_age,
-# transform_time_offset, output_rate, diagnostics_rate, sort_window, gnss.pos_std,
-# gnss.vel_std, imu.mount_rpy, imu.time_offset, gnss.time_offset, gnss.pos_std_min,
-# gnss.vel_std_min; queue_time, gnss_vel_type and gnss.use_velocity at the next start of the
+# transform_time_offset, output_rate, diagnostics_rate, diagnostics_gnss_timeout,
+# diagnostics_max_std, sort_window, gnss.pos_std, gnss.vel_std, imu.mount_rpy, imu.time_offset,
+# gnss.time_offset, gnss.pos_std_min, gnss.vel_std_min; queue_time, gnss_vel_type and gnss.use_velocity at the next start of the
 # node; the others at the next (re-)initialization of the filter. A robot with wheel odometry
 # under Nav2 (publish_tf: map_to_odom): config/nav2_style.yaml.
 ins_gnss_fusion:
@@ -47,6 +47,13 @@ ins_gnss_fusion:
     output_rate: 50.0
     # rate of the diagnostics message [Hz]; default 1.0
     diagnostics_rate: 1.0
+    # diagnostics WARN when no GNSS update was applied for this long (a receiver or its topic
+    #   down); a shorter gap is dead-reckoning, said in an OK report with its horizontal sigma [s];
+    #   default 10.0
+    diagnostics_gnss_timeout: 10.0
+    # diagnostics WARN when the horizontal position sigma is above this (too uncertain for the
+    #   vehicle's use; 0: no bound) [m]; default 0.0
+    diagnostics_max_std: 0.0
     # hold inputs this long and process them in stamp order (0: process on arrival; late fixes are
     #   still applied exactly by rewinding) [s]; default 0.0
     sort_window: 0.0

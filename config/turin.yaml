@@ -41,6 +41,13 @@ ins_gnss_fusion:
     output_rate: 50.0
     # rate of the diagnostics message [Hz]; default 1.0
     diagnostics_rate: 1.0
+    # diagnostics WARN when no GNSS update was applied for this long (a receiver or its topic
+    #   down); a shorter gap is dead-reckoning, said in an OK report with its horizontal sigma [s];
+    #   default 10.0
+    diagnostics_gnss_timeout: 10.0
+    # diagnostics WARN when the horizontal position sigma is above this (too uncertain for the
+    #   vehicle's use; 0: no bound) [m]; default 0.0
+    diagnostics_max_std: 0.0
     # hold inputs this long and process them in stamp order (0: process on arrival; late fixes are
     #   still applied exactly by rewinding) [s]; default 0.0
     sort_window: 0.0

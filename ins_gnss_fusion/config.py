@@ -74,6 +74,12 @@ PARAMETERS = (
     Param("output_rate", 50.0, "Hz", "rate of odometry/filtered, fix/filtered and bias topics",
           "float", "pos"),
     Param("diagnostics_rate", 1.0, "Hz", "rate of the diagnostics message", "float", "pos"),
+    Param("diagnostics_gnss_timeout", 10.0, "s", "diagnostics WARN when no GNSS update was "
+          "applied for this long (a receiver or its topic down); a shorter gap is "
+          "dead-reckoning, said in an OK report with its horizontal sigma", "float", "pos"),
+    Param("diagnostics_max_std", 0.0, "m", "diagnostics WARN when the horizontal position "
+          "sigma is above this (too uncertain for the vehicle's use; 0: no bound)", "float",
+          "nonneg"),
     Param("sort_window", 0.0, "s",
           "hold inputs this long and process them in stamp order (0: process on arrival; late "
           "fixes are still applied exactly by rewinding)", "float", "nonneg"),
@@ -338,6 +344,8 @@ class NodeConfig:
     transform_time_offset: float
     output_rate: float
     diagnostics_rate: float
+    diagnostics_gnss_timeout: float
+    diagnostics_max_std: float
     sort_window: float
     datum: tuple
 

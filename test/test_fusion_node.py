@@ -654,8 +654,10 @@ def test_bad_input_is_refused_or_handled_and_counted(ros, short_drive, case):
         if case == "imu_nan_burst":
             assert st.level == DiagnosticStatus.ERROR
         elif case == "gnss_gap":
-            # the last fix is at 2.8 s, the last IMU sample at 6.0 s
-            assert st.level == DiagnosticStatus.WARN and "no GNSS update for 3.2 s" in st.message
+            # the last fix is at 2.8 s, the last IMU sample at 6.0 s: dead-reckoning, at OK
+            # within diagnostics_gnss_timeout (10 s), and said
+            assert st.level == DiagnosticStatus.OK, st.message
+            assert "dead-reckoning: no GNSS update for 3.2 s" in st.message
             assert float(kv["time since last gnss update [s]"]) == pytest.approx(3.2, abs=1e-6)
             # fix/filtered says it is dead-reckoning: a fix while aided, none after
             from sensor_msgs.msg import NavSatStatus

@@ -28,9 +28,9 @@ Use: ros2 run ins_gnss_fusion fusion_node --ros-args --params-file config/fusion
 Frames: imu/data in imu_convention axes; the filter works in NED/FRD; outputs are ENU/FLU.
 Set at run time (ros2 param set): invalid values are refused with a message. Applied at once:
 imu_convention, map_frame, base_frame, publish_tf, odom_frame, odom_max_age,
-transform_time_offset, output_rate, diagnostics_rate, sort_window, gnss.pos_std,
-gnss.vel_std, imu.mount_rpy, imu.time_offset, gnss.time_offset, gnss.pos_std_min,
-gnss.vel_std_min; queue_time, gnss_vel_type and gnss.use_velocity at the next start of the
+transform_time_offset, output_rate, diagnostics_rate, diagnostics_gnss_timeout,
+diagnostics_max_std, sort_window, gnss.pos_std, gnss.vel_std, imu.mount_rpy, imu.time_offset,
+gnss.time_offset, gnss.pos_std_min, gnss.vel_std_min; queue_time, gnss_vel_type and gnss.use_velocity at the next start of the
 node; the others at the next (re-)initialization of the filter. A robot with wheel odometry
 under Nav2 (publish_tf: map_to_odom): config/nav2_style.yaml."""
 

@@ -84,6 +84,7 @@ class FilterStats:
     rejected: dict = field(default_factory=dict)         # kind -> {reason -> n}
     last_update_t: float = float("nan")
     last_nis: dict = field(default_factory=dict)         # kind -> NIS of its last update
+    last_t: dict = field(default_factory=dict)           # kind -> stamp of its last update
 
     def count(self, counter, kind, reason=None, n=1):
         """Add ``n`` to ``counter`` ('applied', 'forced', 'late' or 'rejected')."""
@@ -111,6 +112,7 @@ class FilterStats:
         has_other = math.isfinite(other.last_update_t)
         out.last_update_t = other.last_update_t if has_other else self.last_update_t
         out.last_nis = dict(self.last_nis, **other.last_nis)
+        out.last_t = dict(self.last_t, **other.last_t)
         return out
 
     def rejected_total(self, kind=None):
@@ -314,6 +316,7 @@ class TimeOrderedFilter:
                 self._effect("forced", m.kind)
             st.last_update_t = m.t
             st.last_nis[m.kind] = outcome.nis
+            st.last_t[m.kind] = m.t
             return UpdateResult(outcome.status, "", outcome.nis)
         if outcome.status == "gated":
             reason = GATE_JUMP if outcome.reason == "jump" else GATE

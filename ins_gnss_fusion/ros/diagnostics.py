@@ -27,8 +27,11 @@ from .. import health as health_levels
 from ..core.measurements import KINDS
 from ..core.sequencer import GATE, GATE_JUMP
 
-#: Diagnostics WARN when no GNSS update was applied for this long (s of stamps).
-GNSS_STALE = 2.0
+#: A GNSS gap longer than this (s of stamps) is dead-reckoning, said in an OK report's
+#: message; WARN only beyond ``diagnostics_gnss_timeout`` or ``diagnostics_max_std``
+DEAD_RECKONING = 2.0
+#: the measurement kinds of the GNSS, whose last update the reports time
+GNSS_KINDS = ("gnss_pos", "gnss_vel")
 #: Diagnostics ERROR when this many malformed inputs arrived since the previous report.
 BAD_INPUT_ERROR = 10
 #: reasons that mean a malformed message (as opposed to a valid one not used)
@@ -100,7 +103,8 @@ def _filter_values(engine):
     filt = engine.filter
     since = sig_h = sig_v = math.nan
     if filt is not None:
-        last = filt.stats.last_update_t
+        # the GNSS's own updates: the aids' (NHC at every epoch) do not bound the drift
+        last = max((filt.stats.last_t.get(k, -math.inf) for k in GNSS_KINDS))
         if math.isfinite(last):
             since = max(filt.t - last, 0.0)
         d = np.diag(filt.P)
@@ -145,14 +149,19 @@ def degraded(kv, previous):
     return ", ".join(parts)
 
 
-def level_and_message(kv, new_malformed, previous=None, health=(health_levels.OK, "")):
+def level_and_message(kv, new_malformed, previous=None, health=(health_levels.OK, ""),
+                      gnss_timeout=10.0, max_std=0.0):
     """The DiagnosticStatus level and message of a report.
 
     ``previous``: the values of the report before, for what grew since; ``health``: the
     engine's consistency verdict (:meth:`ins_gnss_fusion.health.Consistency.verdict`).
+    A GNSS gap is dead-reckoning: said at OK up to ``gnss_timeout`` s (the
+    ``diagnostics_gnss_timeout`` parameter) while the horizontal sigma stays within
+    ``max_std`` m (``diagnostics_max_std``; 0: no bound), WARN beyond either.
     """
     values = dict(kv)
     since = values["time since last gnss update [s]"]
+    sig_h = values.get("position sigma horizontal [m]", math.nan)
     if new_malformed >= BAD_INPUT_ERROR:
         return DiagnosticStatus.ERROR, f"{new_malformed} malformed inputs since last report"
     judged, why = health
@@ -168,13 +177,23 @@ def level_and_message(kv, new_malformed, previous=None, health=(health_levels.OK
     map_odom = values.get("map -> odom", "published")
     if map_odom != "published":
         return DiagnosticStatus.WARN, f"no map -> odom: {map_odom}"
-    if not since <= GNSS_STALE:
-        return DiagnosticStatus.WARN, ("no GNSS update yet" if math.isnan(since)
-                                       else f"no GNSS update for {since:.1f} s")
+    if math.isnan(since):
+        return DiagnosticStatus.WARN, "no GNSS update yet"
+    if since > gnss_timeout:
+        return DiagnosticStatus.WARN, (f"no GNSS update for {since:.1f} s (over "
+                                       f"diagnostics_gnss_timeout, {gnss_timeout:g} s): "
+                                       f"dead-reckoning, horizontal sigma {sig_h:.2f} m")
+    if max_std and sig_h > max_std:
+        return DiagnosticStatus.WARN, (f"horizontal sigma {sig_h:.2f} m over "
+                                       f"diagnostics_max_std ({max_std:g} m); no GNSS "
+                                       f"update for {since:.1f} s")
     if grew:
         return DiagnosticStatus.WARN, f"degraded since last report: {grew}"
     if judged == health_levels.WARN:
         return DiagnosticStatus.WARN, f"degraded: {why}"
+    if since > DEAD_RECKONING:
+        return DiagnosticStatus.OK, (f"dead-reckoning: no GNSS update for {since:.1f} s, "
+                                     f"horizontal sigma {sig_h:.2f} m")
     return DiagnosticStatus.OK, "running"
 
 

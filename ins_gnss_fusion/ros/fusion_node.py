@@ -554,8 +554,11 @@ class FusionNode(Node):
                    ("wheel restarts", self._wheel.restarts)]
         new = malformed - self._malformed_at_report
         self._malformed_at_report = malformed
+        node = self.params.node
         level, message = diag.level_and_message(kv, new, self._kv_at_report,
-                                                self.engine.health.verdict())
+                                                self.engine.health.verdict(),
+                                                node.diagnostics_gnss_timeout,
+                                                node.diagnostics_max_std)
         self._kv_at_report = dict(kv)
         if (level, message) != self._reported:
             # a line in the log when the state of the solution changes (at most one a
