@@ -16,6 +16,14 @@ ros (session)
     Initializes rclpy once for the session (default context) and shuts it down at the end;
     yields the ``rclpy`` module. rclpy is imported inside the fixture, so tests that do not
     ask for it (the core tests) never import rclpy.
+
+Order
+-----
+With ``--dist loadfile`` a file runs on one worker, and a worker takes the next file of the
+queue when it is nearly done. The queue is put heaviest first (:data:`HEAVIEST_FIRST`, the
+files' measured seconds; the others after them in their own order) and pytest-xdist told
+not to reorder it by the number of tests: a file of a few long tests (a whole drive, a
+replay through the graph) then never comes last, with one worker idle while it runs.
 """
 import os
 
@@ -41,6 +49,16 @@ os.environ["ROS_DOMAIN_ID"] = _domain_id()
 
 import pytest  # noqa: E402
 
+#: the test files of a minute or so, slowest first (seconds of the whole suite on 2 cores,
+#: measured 2026-12-24: 92 s for the fault matrix down to 20 s for test_wheel_node)
+HEAVIEST_FIRST = (
+    "test_fault_matrix.py", "test_replay_any_bag.py", "test_cli.py", "test_ukf.py",
+    "test_batch.py", "test_alignment.py", "test_realistic_car.py", "test_replay_smooth.py",
+    "test_smoother.py", "test_filter.py", "test_consumer_car.py", "test_wheel_drive.py",
+    "test_tune.py", "test_one_answer.py", "test_wheel_bag.py", "test_bags.py",
+    "test_fusion_node.py", "test_demo.py", "test_vehicle_inputs.py", "test_wheel_node.py",
+)
+
 
 @pytest.fixture(scope="session")
 def ros():
@@ -54,7 +72,21 @@ def ros():
         rclpy.try_shutdown()
 
 
+def pytest_configure(config):
+    # the queue of files is ours (pytest_collection_modifyitems): not by number of tests
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
+def _weight(item):
+    """The sort key of a test's file: its place in HEAVIEST_FIRST, else after them."""
+    name = item.path.name if hasattr(item, "path") else ""
+    return HEAVIEST_FIRST.index(name) if name in HEAVIEST_FIRST else len(HEAVIEST_FIRST)
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if "ros" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.graph)
+    # stable: the tests of a file keep their order, the lighter files theirs
+    items.sort(key=_weight)
