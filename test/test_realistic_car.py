@@ -3,8 +3,9 @@ its bag (data/vehicle_sim.REALISTIC_CAR: IMU stamps 0.2 s late on a clock 250 pp
 gyro scale error, a 10 Hz zero-phase low-pass, 2 % repeats, the receiver's velocity the
 backward difference of its 4 Hz RTK fixes), ``calibrate`` on it (timing, a car's
 constraints), and the offline run a ``replay`` reproduces, with three 30 s outages, scored
-against the bag's own fixes. ``bench/realistic_car.py`` runs the whole 1260 s drive with five
-outages."""
+against the bag's own fixes (and its truth, written at 10 Hz: the solution's rate; at the
+IMU's 100 Hz the bag took 6 s more to write and read, for the same figures to 1 mm).
+``bench/realistic_car.py`` runs the whole 1260 s drive with five outages."""
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ def car(tmp_path_factory):
                        duration=DURATION)
     d = tmp_path_factory.mktemp("realistic")
     bag = d / "bag"
-    write_profile_bag(rec, bag)
+    write_profile_bag(rec, bag, truth_rate=10.0)
     arrays = read_bag_arrays(bag)
     cal = calibrate_bag(bag)
     params = d / "car.yaml"
