@@ -4,7 +4,10 @@ a simulated 50 Hz odometer (``data/wheel_sim.py``: 1 % scale error, 1 cm/s quant
 the outage within 1 % of the distance travelled in it with the NHC (and with the ZUPT and
 ZARU too), several times less than without the wheel speed; the scale factor found within
 0.1 %. Without the NHC the lateral velocity of this IMU is free: the wheel speed alone
-still drifts 3.8 % here (bench/wheel_speed.py).
+still drifts 3.8 % here (bench/wheel_speed.py). The bag's truth is written at 10 Hz (the
+drift is the same to the millimetre as against the 100 Hz truth; the distance it is a share
+of, measured on the truth between the outage's first and last row, 0.2 % shorter: a
+stricter share): 48,600 fewer messages to write and read, 6 s less.
 ``bench/wheel_speed.py`` runs the whole drive with the paper's seven outages."""
 import pytest
 
@@ -32,7 +35,7 @@ WHEEL = {"wheel.enabled": True, "wheel.lever": list(CAR_WHEEL.lever_m),
 def runs(tmp_path_factory):
     rec = consumer_car(load_dataset("bags/turin"), seed=0, duration=DURATION)
     bag = tmp_path_factory.mktemp("car") / "bag"
-    write_profile_bag(rec, bag)
+    write_profile_bag(rec, bag, truth_rate=10.0)
     arrays = read_bag_arrays(bag)
     arrays["wheel"] = simulate_wheel(rec.truth, CAR_WHEEL, seed=7).arrays()
     schedule = OutageSchedule.from_params([OUTAGE[0]], [OUTAGE[1]], "first_imu")
