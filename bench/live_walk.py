@@ -1,6 +1,6 @@
 """The walk of bags/walk_0827 republished live at 1x, scored against its own fixes.
 
-Usage: ``.venv/bin/python bench/live_walk.py [--runs 10] [--yaw 0 [90 ...]] [--parallel 2]``
+Usage: ``.venv/bin/python bench/live_walk.py [--runs 10] [--yaw 0 [90 ...]] [--parallel 2] [--calibrate-live]``
 
 Issue 25's targets on a live graph, as a robotics engineer would set it up:
 
@@ -57,35 +57,57 @@ TARGET_RMS_M, TARGET_DRIFT_M, TARGET_WRONG, TARGET_OK = 0.08, 2.0, 0.01, 0.90
 # The recording: converted and calibrated per yaw, once
 # --------------------------------------------------------------------------------------
 
-def _rotated_csv(yaw_deg, path):
-    """The walk's IMU CSV with its accelerometer and gyro axes turned about z by yaw_deg.
+#: the seed of the jitter on the recording that --calibrate-live calibrates
+CALIBRATION_SEED = 1000
 
-    The sensor turned by +yaw about its z axis measures ``R_z(yaw)^T v``.
+
+def _walk_csv(yaw_deg, path, jitter=False):
+    """The walk's IMU CSV, its axes turned about z by yaw_deg, its stamps jittered or not.
+
+    The sensor turned by +yaw about its z axis measures ``R_z(yaw)^T v``; ``jitter``: the
+    stamps plus a uniform 0-JITTER_S (seed CALIBRATION_SEED), as a recording of the live
+    drivers' topics has them.
     """
     data = np.loadtxt(WALK / "imu_1730_sf.csv", delimiter=",")
     c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
     rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     for cols in ((1, 2, 3), (4, 5, 6)):
         data[:, cols] = data[:, cols] @ rot_t.T
+    if jitter:
+        data[:, 0] += np.random.default_rng(CALIBRATION_SEED).uniform(0.0, JITTER_S,
+                                                                      len(data))
     np.savetxt(path, data, fmt="%.7f", delimiter=",")
     return path
 
 
-def prepare(work, yaw_deg, log):
-    """(bag, params file) of the walk turned by ``yaw_deg``: ``convert``, ``calibrate``."""
+def _convert(csv, bag, yaw_deg):
     from ins_gnss_fusion import cli
-    d = work / f"yaw{yaw_deg:g}"
-    bag, params = d / "bag", d / "params.yaml"
-    if bag.is_dir() and params.is_file():
-        return bag, params
-    d.mkdir(parents=True, exist_ok=True)
-    csv = WALK / "imu_1730_sf.csv" if yaw_deg == 0 else _rotated_csv(yaw_deg, d / "imu.csv")
-    log(f"yaw {yaw_deg:g} deg: convert and calibrate into {d}")
     if cli.main(["convert", "--pos", str(WALK / "gnss_1730_sf.pos"), "--imu-csv", str(csv),
                  "--imu-columns", str(CONFIG / "walk_0827_imu_columns.yaml"),
                  "--out", str(bag), "--force"]) != 0:
         raise SystemExit(f"convert failed for yaw {yaw_deg:g}")
-    if cli.main(["calibrate", str(bag), "--out", str(params)]) != 0:
+
+
+def prepare(work, yaw_deg, log, live=False):
+    """(bag, params file) of the walk turned by ``yaw_deg``: ``convert``, ``calibrate``.
+
+    ``live``: calibrate a recording of the live topics (the IMU stamps jittered as the
+    drivers stamp them) rather than the bag itself; the bag played stays the recording's.
+    """
+    from ins_gnss_fusion import cli
+    d = work / (f"yaw{yaw_deg:g}" + ("_live" if live else ""))
+    bag, params = d / "bag", d / "params.yaml"
+    if bag.is_dir() and params.is_file():
+        return bag, params
+    d.mkdir(parents=True, exist_ok=True)
+    csv = WALK / "imu_1730_sf.csv" if yaw_deg == 0 else _walk_csv(yaw_deg, d / "imu.csv")
+    log(f"yaw {yaw_deg:g} deg: convert and calibrate into {d}")
+    _convert(csv, bag, yaw_deg)
+    calibrated = bag
+    if live:
+        calibrated = d / "recorded"
+        _convert(_walk_csv(yaw_deg, d / "imu_recorded.csv", jitter=True), calibrated, yaw_deg)
+    if cli.main(["calibrate", str(calibrated), "--out", str(params)]) != 0:
         raise SystemExit(f"calibrate failed for yaw {yaw_deg:g}")
     return bag, params
 
@@ -462,7 +484,7 @@ def run_bench(args):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = "python bench/live_walk.py " + " ".join(sys.argv[1:])
-    prepared = {yaw: prepare(out / "work", yaw, print) for yaw in args.yaw}
+    prepared = {yaw: prepare(out / "work", yaw, print, args.calibrate_live) for yaw in args.yaw}
     jobs = [(yaw, seed, *prepared[yaw]) for yaw in args.yaw for seed in range(args.runs)]
     print(f"{len(jobs)} live runs of {Path(WALK).name} (135 s each), {args.parallel} at once, "
           f"domains {args.domain}-{args.domain + len(jobs) - 1}", flush=True)
@@ -494,6 +516,10 @@ def main():
     ap.add_argument("--parallel", type=int, default=2)
     ap.add_argument("--domain", type=int, default=150, help="ROS_DOMAIN_ID of the first run")
     ap.add_argument("--out", default=str(ROOT / "results" / "live_walk"))
+    ap.add_argument("--calibrate-live", action="store_true",
+                    help="calibrate a recording of the live topics (the IMU stamps jittered "
+                    "as the drivers stamp them: calibrate measures imu.stamp_jitter) instead "
+                    "of the bag")
     # the child processes (not for the user)
     ap.add_argument("--role", choices=("bench", "run", "driver"), default="bench",
                     help=argparse.SUPPRESS)

@@ -182,6 +182,10 @@ ins_gnss_fusion:
       # the stamp at which imu.time_offset holds (0: the first IMU stamp the filter sees) [s];
       #   default 0.0
       time_epoch: 0.0
+      # standard deviation of the IMU stamps' jitter about the true sample times (a driver stamping
+      #   on receipt or publish; calibrate measures it): process noise for the intervals it makes
+      #   wrong (0: stamps exact) [s]; default 0.0
+      stamp_jitter: 0.0
       # the gyros' full scale (datasheet; 2000 deg/s = 34.9): a sample with an axis at it is
       #   saturated, refused and bridged as an IMU gap; 0: not stated [rad/s]; default 0.0
       gyro_range: 0.0

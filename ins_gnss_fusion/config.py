@@ -180,6 +180,10 @@ PARAMETERS = (
           "clock 250 ppm fast: -2.5e-4)", "float"),
     Param("imu.time_epoch", 0.0, "s", "the stamp at which imu.time_offset holds (0: the first "
           "IMU stamp the filter sees)", "float"),
+    Param("imu.stamp_jitter", 0.0, "s", "standard deviation of the IMU stamps' jitter about "
+          "the true sample times (a driver stamping on receipt or publish; calibrate "
+          "measures it): process noise for the intervals it makes wrong (0: stamps exact)",
+          "float", "nonneg"),
     Param("imu.gyro_range", 0.0, "rad/s", "the gyros' full scale (datasheet; 2000 deg/s = "
           "34.9): a sample with an axis at it is saturated, refused and bridged as an IMU "
           "gap; 0: not stated", "float", "nonneg"),
@@ -433,7 +437,8 @@ class FusionParams:
                                  wheel_scale=self.wheel.scale_state,
                                  adaptive_window=v["filter.adaptive_window"],
                                  adaptive_max=max(v["filter.adaptive_max"], 1.0),
-                                 believe_receiver=v["filter.gate_believes_receiver"])
+                                 believe_receiver=v["filter.gate_believes_receiver"],
+                                 stamp_jitter=v["imu.stamp_jitter"])
         return FilterSection(estimator, OrderingConfig(v["filter.history"],
                                                        v["filter.max_imu_gap"]))
 

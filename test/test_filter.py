@@ -185,14 +185,22 @@ def _feed(params, sr, fixes, nav, P0, n, lag=0, cov_steps=None):
     return filt, results
 
 
-def test_a_late_fix_gives_the_same_state_as_one_in_time(ref):
+@pytest.mark.parametrize("jitter", [0.0, 0.002])
+def test_a_late_fix_gives_the_same_state_as_one_in_time(ref, jitter):
+    # with imu.stamp_jitter the process noise depends on the samples of each interval: a
+    # rewind must carry it as the first pass had it
     params, sr, fixes, nav, P0, n = _short(ref)
+    params = config.validate({**params.values, "imu.stamp_jitter": jitter})
     a, ra = _feed(params, sr, fixes, nav, P0, n, lag=0)
     b, rb = _feed(params, sr, fixes, nav, P0, n, lag=40)   # 0.2 s late
     assert b.stats.late["gnss_pos"] > 100 and not a.stats.late, (a.stats, b.stats)
     assert a.stats.applied == b.stats.applied == {"gnss_pos": len(fixes), "gnss_vel": len(fixes)}
     np.testing.assert_allclose(_x(b), _x(a), rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.P, a.P, rtol=1e-10, atol=1e-18)
+    if jitter:          # (and the jitter's noise is there to be carried)
+        c, _ = _feed(config.validate({**params.values, "imu.stamp_jitter": 0.0}), sr, fixes,
+                     nav, P0, n)
+        assert np.trace(a.P[0:3, 0:3]) > 1.01 * np.trace(c.P[0:3, 0:3])
 
 
 def test_a_fix_between_samples_is_applied_at_its_own_stamp(ref):

@@ -590,6 +590,35 @@ class RecordingTiming:
     notes: list
 
 
+#: the stamps' jitter below this (s) is not written: the process noise it adds is under 2 %
+#: of that of the 1.4 ms of a 0-5 ms stamp-on-publish jitter
+STAMP_JITTER_MIN = 2e-4
+
+
+def stamp_jitter(t):
+    """The standard deviation of the stamps' jitter about the true sample times (s).
+
+    A jitter ``d_k`` (independent, sigma ``s``) makes each interval ``T_k + d_k - d_(k-1)``:
+    the intervals' autocovariance is ``-s^2`` at lag 1 and 0 at lag 2, where the sample
+    times' own variations (a sensor whose interval alternates, a scheduler) give lags 1 and
+    2 alike. So ``s^2 = max(gamma_2 - gamma_1, 0)``, over the positive intervals up to 2.5
+    medians (not across gaps; a jitter as large as the interval stays inside). NaN for
+    fewer than 100 of them.
+    """
+    d = np.diff(np.asarray(t, dtype=float))
+    d = d[np.isfinite(d)]
+    if d.size < 100:
+        return math.nan
+    med = float(np.median(d))
+    d = d[(d > 0.0) & (d < 2.5 * med)]
+    if d.size < 100:
+        return math.nan
+    x = d - d.mean()
+    g1 = float(np.mean(x[1:] * x[:-1]))
+    g2 = float(np.mean(x[2:] * x[:-2]))
+    return math.sqrt(max(g2 - g1, 0.0))
+
+
 def measure_timing(t, gyro, accel, gnss):
     """The timing of a recording: the velocity's validity, the course, the IMU clock.
 

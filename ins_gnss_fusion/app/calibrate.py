@@ -45,7 +45,7 @@ import numpy as np
 
 from .. import config
 from ..analysis.calibration import Calibration, calibrate, to_parameters
-from ..analysis.timing import measure_timing
+from ..analysis.timing import STAMP_JITTER_MIN, measure_timing, stamp_jitter
 from ..core.earth import OMEGA_IE
 from ..data.bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM,
                                  TOPIC_VEL, TOPIC_WHEEL, BagError)
@@ -250,6 +250,9 @@ def calibrate_bag(bag, *, imu_topic=TOPIC_IMU, fix_topic=TOPIC_FIX, vel_topic=TO
         values.update(_clock_values(cal, timing))
     if timing.velocity is not None and timing.velocity.determined:
         values["gnss.vel_time_offset"] = round(float(timing.velocity.offset), 4)
+    jitter = stamp_jitter(t)
+    if jitter >= STAMP_JITTER_MIN:      # (NaN: too few intervals to tell)
+        values["imu.stamp_jitter"] = round(jitter, 6)
     turn_on, rule = _turn_on_stds(cal, t, accel, mat_bs, lat)
     values.update(turn_on)
     determined, missing = _bookkeeping(cal, values, lat)
@@ -359,6 +362,11 @@ def _timing_notes(timing, values):
     elif timing.course_source == "velocity" and "imu.time_offset" in values:
         notes.append("imu.time_offset: gyro heading increments against the receiver's "
                      "velocity course (on its validity time)")
+    jitter = values.get("imu.stamp_jitter")
+    notes.append(f"imu.stamp_jitter {jitter * 1e3:.2f} ms: the IMU intervals' lag-1 against "
+                 f"lag-2 autocovariance (stamps taken on receipt or publish)" if jitter else
+                 f"imu.stamp_jitter: under {STAMP_JITTER_MIN * 1e3:.1f} ms, the stamps taken "
+                 f"as the sample times")
     return notes
 
 

@@ -35,8 +35,8 @@ from .filter_config import (ClockStates, FilterConfig, WheelScaleState,  # noqa:
 from .gate import GateMemory, InnovationGate
 from .measurements import Linearization
 from .mechanization import step as mech_step
-from .state import (ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_STATES, POS, TIME_DRIFT, TIME_OFFSET,
-                    VEL, WHEEL_SCALE)
+from .state import (ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_ARW, N_STATES, N_VRW, POS, TIME_DRIFT,
+                    TIME_OFFSET, VEL, WHEEL_SCALE)
 
 #: longest covariance step (s); longer IMU intervals (gaps) are propagated in sub-steps
 MAX_COV_STEP = 0.1
@@ -83,20 +83,27 @@ class FilterModel:
             return F, G
         return extend_dynamics(F, G, self.layout)
 
-    def discrete_step(self, x, mean_rate, mean_force, T):
+    def discrete_step(self, x, mean_rate, mean_force, T, jitter=None):
         """``(phi, qd, n)``: the transition and noise of one of ``n`` sub-steps over ``T``.
 
         The sub-steps are at most MAX_COV_STEP each, with F and G at the nominal state ``x``
-        and the interval's mean compensated rate and specific force.
+        and the interval's mean compensated rate and specific force. ``jitter``: None, or the
+        (6,) PSD the stamps' jitter adds to the angle and velocity random walks
+        (:meth:`ErrorStateFilter.jitter_psd`).
         """
         F, G = self.matrices(x, mean_rate, mean_force)
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
-        phi, qd = ekf.discretize(F, G, self.q_psd, T / n, self.q_pos)
+        q_psd = self.q_psd
+        if jitter is not None:
+            q_psd = q_psd.copy()
+            q_psd[N_ARW] += jitter[0:3]
+            q_psd[N_VRW] += jitter[3:6]
+        phi, qd = ekf.discretize(F, G, q_psd, T / n, self.q_pos)
         return phi, qd, n
 
-    def process_noise(self, x, mean_rate, mean_force, T):
+    def process_noise(self, x, mean_rate, mean_force, T, jitter=None):
         """The process noise over ``T``: :meth:`discrete_step`'s sub-steps compounded."""
-        phi, qd, n = self.discrete_step(x, mean_rate, mean_force, T)
+        phi, qd, n = self.discrete_step(x, mean_rate, mean_force, T, jitter)
         qd_all = qd
         for _ in range(n - 1):
             qd_all = phi @ qd_all @ phi.T + qd
@@ -157,6 +164,9 @@ class FilterSnapshot(NamedTuple):
     interval_start: tuple
     gate: GateMemory
     n_record: int | None
+    #: the stamps' jitter: the last compensated (rate, force) and the interval's sums of
+    #: squared changes (None when ``stamp_jitter`` is 0)
+    jitter: tuple | None = None
 
 
 class Linearized(NamedTuple):
@@ -264,6 +274,9 @@ class ErrorStateFilter:
         self._interval = NO_INTERVAL
         self._interval_start = self._x      # the nominal state where the interval began
         self._rate = (0.0, 0.0, 0.0)
+        self._jitter_var = float(config.stamp_jitter) ** 2
+        # (last compensated rate and force or None, the interval's 6 sums of squared changes)
+        self._jitter = (None, NO_CHANGES) if self._jitter_var else None
         # shared with the snapshots: an update works on a copy (GateMemory.copy)
         self._memory = GateMemory()
         self.record = None
@@ -331,7 +344,7 @@ class ErrorStateFilter:
         n_rec = None if self.record is None else len(self.record)
         return FilterSnapshot(self.t, self.nominal,
                               self._P, self._interval, self._rate, self._interval_start,
-                              self._memory, n_rec)
+                              self._memory, n_rec, self._jitter)
 
     def restore(self, snap: FilterSnapshot):
         self.t = snap.t
@@ -342,6 +355,7 @@ class ErrorStateFilter:
         self._rate = snap.rate
         self._interval_start = snap.interval_start
         self._memory = snap.gate
+        self._jitter = snap.jitter
         if snap.n_record is not None:
             del self.record[snap.n_record:]
 
@@ -370,6 +384,9 @@ class ErrorStateFilter:
         T, sw0, sw1, sw2, sf0, sf1, sf2, n = self._interval
         self._interval = IntervalSums(T + dt, sw0 + w0 * dt, sw1 + w1 * dt, sw2 + w2 * dt,
                                       sf0 + f0 * dt, sf1 + f1 * dt, sf2 + f2 * dt, n + 1)
+        if self._jitter is not None:
+            self._jitter = _jitter_changes(self._jitter, w, (f0, f1, f2),
+                                           dt <= self.config.gap_time)
         if T + dt >= self._cov_interval - 0.5 * dt:
             self.propagate_covariance()
         if dt > self.config.gap_time:
@@ -382,12 +399,28 @@ class ErrorStateFilter:
             return
         self._force = interval.means()[1]
         step = self.propagation.propagate(self, interval, self.record is not None)
+        if self._jitter is not None:
+            self._jitter = (self._jitter[0], NO_CHANGES)
         if self.record is not None:
             self.record.append(StepRecord(self.t, step.phi, step.qd, step.P, step.P,
                                           self.nav, self._no_correction))
         self._P = step.P
         self._interval = NO_INTERVAL
         self._interval_start = self._x
+
+    def jitter_psd(self):
+        """The (6,) PSD the stamps' jitter adds over the current interval, or None.
+
+        ``stamp_jitter^2`` times the interval's sum of squared sample-to-sample changes of
+        the compensated rate (3, rad^2/s) and specific force (3, (m/s^2)^2 s) over its
+        length: the error of ``sum x_k (d_k - d_(k-1))``, the samples integrated with
+        intervals wrong by the difference of two jitters ``d``, is
+        ``-sum d_k (x_(k+1) - x_k)`` to its ends (FilterConfig).
+        """
+        T = self._interval.time
+        if self._jitter is None or not T > 0.0:
+            return None
+        return np.array(self._jitter[1]) * (self._jitter_var / T)
 
     def _widen(self, dt):
         """The covariance after an IMU gap of ``dt`` s (FilterConfig).
@@ -573,6 +606,25 @@ class ErrorStateFilter:
         scale_i = self.layout.index(WHEEL_SCALE)
         if scale_i is not None:
             self._wheel_scale += dx[scale_i]
+
+
+#: the sums of squared changes of an interval without any
+NO_CHANGES = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _jitter_changes(jitter, w, f, counted):
+    """The jitter state after a sample of compensated rate ``w`` and force ``f``.
+
+    Its squared changes from the sample before added (``counted``: not across a gap).
+    """
+    last, s = jitter
+    if last is None or not counted:
+        return (w, f), s
+    (lw, lf) = last
+    a, b, c = w[0] - lw[0], w[1] - lw[1], w[2] - lw[2]
+    d, e, g = f[0] - lf[0], f[1] - lf[1], f[2] - lf[2]
+    return (w, f), (s[0] + a * a, s[1] + b * b, s[2] + c * c,
+                    s[3] + d * d, s[4] + e * e, s[5] + g * g)
 
 
 def _block_diag(mats):

@@ -17,7 +17,8 @@ class JacobianPropagation:
 
     def propagate(self, filt, interval, transition):
         rate, force = interval.means()
-        phi, qd, n = filt.model.discrete_step(filt.nominal.x, rate, force, interval.time)
+        phi, qd, n = filt.model.discrete_step(filt.nominal.x, rate, force, interval.time,
+                                              filt.jitter_psd())
         P = filt.covariance
         for _ in range(n):
             P = ekf.predict(P, phi, qd)

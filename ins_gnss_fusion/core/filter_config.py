@@ -108,6 +108,12 @@ class FilterConfig:
     adaptive_max : the largest factor the adaptive noise puts on a measurement covariance.
     believe_receiver : a refused GNSS fix whose step agrees with the receiver's own history
         is forced in at once (:mod:`~.gate`); False: only after ``gate_reset_time``.
+    stamp_jitter : s, the standard deviation of the IMU stamps' jitter about the true sample
+        times (stamps taken on receipt or publish; 0: exact). Each sample's interval is then
+        wrong by the difference of two jitters, and the rate and specific force the
+        mechanization integrates with it: process noise of PSD ``stamp_jitter^2`` times the
+        interval's sum of squared sample-to-sample changes over its length, per axis, added
+        to the angle and velocity random walks (:meth:`ErrorStateFilter.jitter_psd`).
     """
 
     imu: ImuErrorModel
@@ -125,6 +131,7 @@ class FilterConfig:
     adaptive_window: float = 0.0
     adaptive_max: float = 100.0
     believe_receiver: bool = True
+    stamp_jitter: float = 0.0
 
     @property
     def layout(self) -> StateLayout:
@@ -143,6 +150,8 @@ class FilterConfig:
             raise ValueError("jump_time must be positive (s)")
         if not (self.adaptive_window >= 0.0 and math.isfinite(self.adaptive_window)):
             raise ValueError("adaptive_window must be a finite number of seconds >= 0")
+        if not (self.stamp_jitter >= 0.0 and math.isfinite(self.stamp_jitter)):
+            raise ValueError("stamp_jitter must be a finite number of seconds >= 0")
         if not self.adaptive_max >= 1.0:
             raise ValueError("adaptive_max must be at least 1")
         if len(self.pos_rw) != 3 or not all(math.isfinite(v) and v >= 0.0

@@ -165,7 +165,7 @@ class CubaturePropagation:
         gm_mean = (1.0 - gm_end) * model.gm_tau / T
         D0, S = cubature_points(filt.covariance)
         D1 = _propagate_points(model, filt.interval_start, D0, w, f, T, gm_mean, gm_end)
-        qd = model.process_noise(filt.nominal.x, w, f, T)
+        qd = model.process_noise(filt.nominal.x, w, f, T, filt.jitter_psd())
         P = D1 @ D1.T / D1.shape[1] + qd
         P = 0.5 * (P + P.T)
         if not transition:
