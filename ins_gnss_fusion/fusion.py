@@ -206,26 +206,10 @@ class FusionEngine:
             # stamp after it a restart, and the filter re-initialize)
             self._count("imu rejected: non-finite stamp")
             return
-        g0, g1, g2 = gyro
-        a0, a1, a2 = accel
-        if self._ranges is not None:
-            w_max, f_max = self._ranges
-            if (max(abs(g0), abs(g1), abs(g2)) >= w_max
-                    or max(abs(a0), abs(a1), abs(a2)) >= f_max):
-                self._count("imu rejected: saturated (at imu.*_range)")
-                return
-        m = self._mount
-        if m is not None:
-            gyro = (m[0][0] * g0 + m[0][1] * g1 + m[0][2] * g2,
-                    m[1][0] * g0 + m[1][1] * g1 + m[1][2] * g2,
-                    m[2][0] * g0 + m[2][1] * g1 + m[2][2] * g2)
-            accel = (m[0][0] * a0 + m[0][1] * a1 + m[0][2] * a2,
-                     m[1][0] * a0 + m[1][1] * a1 + m[1][2] * a2,
-                     m[2][0] * a0 + m[2][1] * a1 + m[2][2] * a2)
-        values = (g0, g1, g2, a0, a1, a2)
-        if values == self._last_sample:
-            self._count("imu repeated samples")
-        self._last_sample = values
+        sample = self._in_vehicle_axes(gyro, accel)
+        if sample is None:
+            return
+        gyro, accel = sample
         restarts = self._restarts
         step = restarts.step(t)
         if step is not None:
@@ -257,18 +241,46 @@ class FusionEngine:
         for item in release:
             self._accept_imu(*item)
 
+    def _in_vehicle_axes(self, gyro, accel):
+        """``(gyro, accel)`` rotated by the mount, or None when saturated (counted).
+
+        A sample equal to the one before on every axis is counted as repeated.
+        """
+        g0, g1, g2 = gyro
+        a0, a1, a2 = accel
+        if self._ranges is not None:
+            w_max, f_max = self._ranges
+            if (max(abs(g0), abs(g1), abs(g2)) >= w_max
+                    or max(abs(a0), abs(a1), abs(a2)) >= f_max):
+                self._count("imu rejected: saturated (at imu.*_range)")
+                return None
+        m = self._mount
+        if m is not None:
+            gyro = (m[0][0] * g0 + m[0][1] * g1 + m[0][2] * g2,
+                    m[1][0] * g0 + m[1][1] * g1 + m[1][2] * g2,
+                    m[2][0] * g0 + m[2][1] * g1 + m[2][2] * g2)
+            accel = (m[0][0] * a0 + m[0][1] * a1 + m[0][2] * a2,
+                     m[1][0] * a0 + m[1][1] * a1 + m[1][2] * a2,
+                     m[2][0] * a0 + m[2][1] * a1 + m[2][2] * a2)
+        values = (g0, g1, g2, a0, a1, a2)
+        if values == self._last_sample:
+            self._count("imu repeated samples")
+        self._last_sample = values
+        return gyro, accel
+
     def push_imu_run(self, times, gyros, accels):
         """Samples in stamp order, no stamps of their own: :meth:`push_imu` of each.
 
         The offline run's path: ``times`` floats, ``gyros`` and ``accels`` sequences of
         3-lists. A sample the running filter takes plainly (its timeline going on, nothing
         held or sorted, no re-initialization due) is taken by one loop here, with the checks
-        and effects of :meth:`push_imu` written out in its order; any other goes through
-        :meth:`push_imu`. The same solution, counts and outputs, with fewer calls.
+        and effects of :meth:`push_imu` in its order (the vehicle's axes by the same
+        :meth:`_in_vehicle_axes`); any other goes through :meth:`push_imu`. The same
+        solution, counts and outputs, with fewer calls.
         """
         push_imu = self.push_imu
         shifted = bool(self._imu_offset or self._imu_drift or self._resync)
-        ranges, m, window = self._ranges, self._mount, self._window
+        window = self._window
         for k in range(len(times)):
             t = times[k]
             gyro, accel = gyros[k], accels[k]
@@ -277,32 +289,17 @@ class FusionEngine:
             filt = self.filter
             restarts = self._restarts
             newest = restarts.newest
-            if (filt is None or newest is None or restarts._held or self._held_back
+            if (filt is None or newest is None or restarts.held or self._held_back
                     or not t >= newest - restarts.backwards or window.window > 0.0
-                    or window._heap or self._error_since is not None
+                    or len(window) or self._error_since is not None
                     or t - filt.t > self._reinit_gap
                     or (t == filt.t and filt.stats.imu_accepted == 0)):
                 push_imu(times[k], gyro, accel)
                 continue
-            g0, g1, g2 = gyro
-            a0, a1, a2 = accel
-            if ranges is not None:
-                w_max, f_max = ranges
-                if (max(abs(g0), abs(g1), abs(g2)) >= w_max
-                        or max(abs(a0), abs(a1), abs(a2)) >= f_max):
-                    self._count("imu rejected: saturated (at imu.*_range)")
-                    continue
-            if m is not None:
-                gyro = (m[0][0] * g0 + m[0][1] * g1 + m[0][2] * g2,
-                        m[1][0] * g0 + m[1][1] * g1 + m[1][2] * g2,
-                        m[2][0] * g0 + m[2][1] * g1 + m[2][2] * g2)
-                accel = (m[0][0] * a0 + m[0][1] * a1 + m[0][2] * a2,
-                         m[1][0] * a0 + m[1][1] * a1 + m[1][2] * a2,
-                         m[2][0] * a0 + m[2][1] * a1 + m[2][2] * a2)
-            values = (g0, g1, g2, a0, a1, a2)
-            if values == self._last_sample:
-                self._count("imu repeated samples")
-            self._last_sample = values
+            sample = self._in_vehicle_axes(gyro, accel)
+            if sample is None:
+                continue
+            gyro, accel = sample
             if t > newest:
                 restarts.newest = t
                 self._missing.push(t - newest)

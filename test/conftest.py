@@ -16,6 +16,9 @@ ros (session)
     Initializes rclpy once for the session (default context) and shuts it down at the end;
     yields the ``rclpy`` module. rclpy is imported inside the fixture, so tests that do not
     ask for it (the core tests) never import rclpy.
+walk_bag (module)
+    The walk of ``bags/walk_0827`` converted to a bag as the README's ``convert`` line does
+    (its RTKLIB .pos, its IMU CSV and the committed column map).
 
 Order
 -----
@@ -26,6 +29,7 @@ not to reorder it by the number of tests: a file of a few long tests (a whole dr
 replay through the graph) then never comes last, with one worker idle while it runs.
 """
 import os
+from pathlib import Path
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
@@ -49,6 +53,8 @@ os.environ["ROS_DOMAIN_ID"] = _domain_id()
 
 import pytest  # noqa: E402
 
+REPO = Path(__file__).resolve().parent.parent
+
 #: the test files of a minute or so, slowest first (seconds of the whole suite on 2 cores,
 #: measured 2026-12-24: 92 s for the fault matrix down to 20 s for test_wheel_node)
 HEAVIEST_FIRST = (
@@ -70,6 +76,18 @@ def ros():
         yield rclpy
     finally:
         rclpy.try_shutdown()
+
+
+@pytest.fixture(scope="module")
+def walk_bag(tmp_path_factory):
+    from ins_gnss_fusion import cli
+    bag = tmp_path_factory.mktemp("walk") / "bag"
+    walk = REPO / "bags" / "walk_0827"
+    assert cli.main(["convert", "--pos", str(walk / "gnss_1730_sf.pos"),
+                     "--imu-csv", str(walk / "imu_1730_sf.csv"),
+                     "--imu-columns", str(REPO / "config" / "walk_0827_imu_columns.yaml"),
+                     "--out", str(bag)]) == 0
+    return bag
 
 
 def pytest_configure(config):

@@ -173,18 +173,6 @@ def test_no_acceleration_waits_then_takes_the_course_unchecked():
 
 
 # ------------------------------------------------------------------------------- the walk
-@pytest.fixture(scope="module")
-def walk_bag(tmp_path_factory):
-    from ins_gnss_fusion import cli
-    bag = tmp_path_factory.mktemp("walk") / "bag"
-    walk = REPO / "bags" / "walk_0827"
-    assert cli.main(["convert", "--pos", str(walk / "gnss_1730_sf.pos"),
-                     "--imu-csv", str(walk / "imu_1730_sf.csv"),
-                     "--imu-columns", str(REPO / "config" / "walk_0827_imu_columns.yaml"),
-                     "--out", str(bag)]) == 0
-    return bag
-
-
 def _walk_run(bag, deg, **extra):
     from ins_gnss_fusion.app.bag_run import bag_metrics, rebuild, replay_values
     from ins_gnss_fusion.data.bag_read import read_bag_arrays

@@ -74,18 +74,6 @@ def test_the_jitter_noise_is_its_variance_times_the_squared_changes_over_the_tim
     assert added == pytest.approx(0.25 * 1e-6 * 99 * 4 * a * a, rel=0.02)
 
 
-@pytest.fixture(scope="module")
-def walk_bag(tmp_path_factory):
-    from ins_gnss_fusion import cli
-    bag = tmp_path_factory.mktemp("walk") / "bag"
-    walk = REPO / "bags" / "walk_0827"
-    assert cli.main(["convert", "--pos", str(walk / "gnss_1730_sf.pos"),
-                     "--imu-csv", str(walk / "imu_1730_sf.csv"),
-                     "--imu-columns", str(REPO / "config" / "walk_0827_imu_columns.yaml"),
-                     "--out", str(bag)]) == 0
-    return bag
-
-
 @pytest.mark.slow
 def test_on_the_jittered_walk_the_sigmas_cover_the_errors(walk_bag):
     """The walk, its IMU stamps plus a uniform 0-5 ms: > 3 sigma at 1 % of the fixes at most."""
