@@ -4,7 +4,8 @@
 core wants them) in arrival order and does everything between them and a solution:
 
 * the sort window (:class:`~ins_gnss_fusion.core.sequencer.SortWindow`, ``sort_window`` s):
-  inputs released in stamp order, measurements before the IMU at equal stamps;
+  inputs released in stamp order, measurements before the IMU at equal stamps, the GNSS's at
+  their stamp less the IMU clock's offset the clock states estimate (no rewind for them);
 * restarts (:class:`~ins_gnss_fusion.core.sequencer.RestartDetector`): IMU stamps more than
   RESTART_BACKWARDS s older than the newest, RESTART_CONFIRM of them in a row, mean the
   source restarted (a bag loop); what is held is processed, the filter is reset and
@@ -108,7 +109,7 @@ class FusionEngine:
         self._resync = 0.0              # s added to the IMU stamps by clock re-synchronizations
         self._param_t0 = None           # where the parameters' initial state was first taken
         self._leads = collections.deque(maxlen=RESYNC_RUN)   # GNSS - newest IMU, when taken
-        self._window = SortWindow(params.node.sort_window, self._release)
+        self._window = SortWindow(params.node.sort_window, self._release, self._clock_offset)
         self.configure(params, output_rate)
         self._forget_inputs()
         self.reset()
@@ -349,7 +350,7 @@ class FusionEngine:
         """
         held, self._held_back = self._held_back, []
         for m in held:
-            self._window.push(m.t, MEASUREMENT, m)
+            self._window.push(m.t, MEASUREMENT, m, on_clock=_on_gnss_time(m))
 
     def _accept_imu(self, t, gyro, accel, stamp):
         window = self._window
@@ -395,7 +396,11 @@ class FusionEngine:
             # simply too old: decided with the IMU samples that follow
             self._held_back.append(m)
             return
-        self._window.push(m.t, MEASUREMENT, m)
+        self._window.push(m.t, MEASUREMENT, m, on_clock=_on_gnss_time(m))
+
+    def _clock_offset(self):
+        """The IMU clock's offset as the running filter estimates it (s; 0 without one)."""
+        return 0.0 if self.filter is None else self.filter.estimator.time_offset
 
     def gnss_position(self, t, llh, cov_ned):
         """A GNSS position measurement of this vehicle's antenna.
@@ -547,8 +552,9 @@ class FusionEngine:
             bisect.insort(stamps, m.t)
             if len(stamps) > 64:
                 del stamps[:32]
-            # onto the filter's (IMU) time with the clock offset estimated now: when it is
-            # released in stamp order, so that the node and the offline run agree
+            # onto the filter's (IMU) time with the clock offset estimated now: when the sort
+            # window releases it (at its stamp less that offset, before the IMU samples after
+            # it on the filter's time), so that the node and the offline run agree
             offset = self.filter.estimator.time_offset
             if offset:
                 arrived_late = m.t < self.filter.t
@@ -636,6 +642,11 @@ class FusionEngine:
 
     def _count(self, key, n=1):
         self.counts[key] = self.counts.get(key, 0) + n
+
+
+def _on_gnss_time(m):
+    """Whether the measurement is stamped on GNSS time, which the clock states move."""
+    return isinstance(m, (GnssPosition, GnssVelocity))
 
 
 def _floored(m, floor_var):

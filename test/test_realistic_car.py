@@ -134,6 +134,17 @@ def test_the_clock_states_end_on_the_true_clock(car):
     assert abs(total - truth) < 0.02, (total, truth)
 
 
+def test_the_fixes_reach_the_filter_in_order_on_its_own_clock(car):
+    # the replay's sort window releases a fix at its stamp less the clock states' offset:
+    # before the IMU samples that follow it on the filter's time, so that no fix needs a
+    # rewind (every one of them did, when the window released it at its own stamp)
+    _, _, _, result, _ = car
+    stats = result.stats
+    for kind in ("gnss_pos", "gnss_vel"):
+        assert stats.applied[kind] > 1000
+        assert stats.rewound.get(kind, 0) < 0.01 * stats.applied[kind], (kind, stats.rewound)
+
+
 def test_the_outages_drift_within_the_targets_and_reach_their_end(car):
     _, _, _, _, m = car
     d = m["outage_drift"]

@@ -127,7 +127,7 @@ def test_the_engine_moves_wheel_stamps_and_refuses_them_when_disabled():
     ms = on.wheel_measurements(10.0, 5.0, 0.1)
     assert [m.kind for m in ms] == ["wheel_speed", "wheel_yaw_rate"]
     held = []
-    on._window.push = lambda t, prio, m: held.append(m)
+    on._window.push = lambda t, prio, m, on_clock=False: held.append(m)
     for m in ms:
         on.push(m)
     assert [m.t for m in held] == [pytest.approx(9.9)] * 2

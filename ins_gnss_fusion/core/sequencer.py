@@ -81,13 +81,14 @@ class FilterStats:
     applied: dict = field(default_factory=dict)          # kind -> n
     forced: dict = field(default_factory=dict)           # kind -> n (also in applied)
     late: dict = field(default_factory=dict)             # kind -> n
+    rewound: dict = field(default_factory=dict)          # kind -> n applied by a rewind
     rejected: dict = field(default_factory=dict)         # kind -> {reason -> n}
     last_update_t: float = float("nan")
     last_nis: dict = field(default_factory=dict)         # kind -> NIS of its last update
     last_t: dict = field(default_factory=dict)           # kind -> stamp of its last update
 
     def count(self, counter, kind, reason=None, n=1):
-        """Add ``n`` to ``counter`` ('applied', 'forced', 'late' or 'rejected')."""
+        """Add ``n`` to ``counter`` ('applied', 'forced', 'late', 'rewound', 'rejected')."""
         table = getattr(self, counter)
         if reason is None:
             _bump(table, kind, n)
@@ -103,7 +104,7 @@ class FilterStats:
         for src in (self, other):
             for reason, n in src.imu_rejected.items():
                 _bump(out.imu_rejected, reason, n)
-            for counter in ("applied", "forced", "late"):
+            for counter in ("applied", "forced", "late", "rewound"):
                 for kind, n in getattr(src, counter).items():
                     out.count(counter, kind, n=n)
             for kind, reasons in src.rejected.items():
@@ -253,6 +254,7 @@ class TimeOrderedFilter:
             return self._reject(m, "older than the kept IMU history")
         if late:                       # (at the current stamp it joins that stamp's update)
             self.stats.count("late", m.kind)
+        self.stats.count("rewound", m.kind)
         replay = list(hist)[j:]
         for _ in range(len(hist) - j):
             hist.pop()
@@ -454,30 +456,51 @@ class SortWindow:
     They go to ``sink(prio, item)``, at equal stamps measurements first, in kind order. The
     window follows the IMU stamps (one measurement with a wild stamp cannot push it ahead);
     ``window = 0`` passes everything through at once.
+
+    Items pushed ``on_clock`` are on another clock than the IMU's: each is released at its
+    stamp less ``offset()`` taken at the moment it is next in line (the IMU clock's offset
+    as the filter estimates it then), so that it reaches the filter before the IMU samples
+    that follow it on the filter's time, not after them (which would need a rewind).
     """
 
-    def __init__(self, window, sink):
+    def __init__(self, window, sink, offset=None):
         self.window = float(window)
         self._sink = sink
+        self._offset = offset
         self._heap = []
+        self._clocked = []             # the on_clock items, by their own stamps
         self._seq = 0
         self._newest = -math.inf
 
     def __len__(self):
-        return len(self._heap)
+        return len(self._heap) + len(self._clocked)
 
-    def push(self, t, prio, item):
-        if self.window <= 0.0 and not self._heap:
+    def push(self, t, prio, item, on_clock=False):
+        if self.window <= 0.0 and not self._heap and not self._clocked:
             self._sink(prio, item)
             return
         self._seq += 1
         # at equal stamps: measurements before the IMU, and measurements in kind order (the
         # offline order), whatever their order of arrival
         kind = item.order if prio == MEASUREMENT else 0
-        heapq.heappush(self._heap, (t, prio, kind, self._seq, item))
-        if prio == IMU and t > self._newest:
-            self._newest = t
+        entry = (t, prio, kind, self._seq, item)
+        if on_clock and self._offset is not None:
+            heapq.heappush(self._clocked, entry)
+        else:
+            heapq.heappush(self._heap, entry)
+            if prio == IMU and t > self._newest:
+                self._newest = t
         self.drain()
+
+    def _next(self):
+        """The entry due next (its on_clock stamp moved by the offset) and its heap."""
+        heap, clocked = self._heap, self._clocked
+        if clocked:
+            first = clocked[0]
+            entry = (first[0] - self._offset(),) + first[1:]
+            if not heap or entry < heap[0]:
+                return entry, clocked
+        return (heap[0], heap) if heap else (None, None)
 
     def drain(self, limit=None):
         """Release what is stamped before ``limit``, in stamp order.
@@ -486,10 +509,21 @@ class SortWindow:
         """
         if limit is None:
             limit = self._newest - self.window
-        heap = self._heap
-        while heap and heap[0][0] < limit:
-            _, prio, _, _, item = heapq.heappop(heap)
-            self._sink(prio, item)
+        if not self._clocked:
+            heap = self._heap
+            while heap and heap[0][0] < limit:
+                _, prio, _, _, item = heapq.heappop(heap)
+                self._sink(prio, item)
+                if self._clocked:          # (the sink may push)
+                    break
+            else:
+                return
+        while True:
+            entry, heap = self._next()
+            if entry is None or not entry[0] < limit:
+                return
+            heapq.heappop(heap)
+            self._sink(entry[1], entry[4])
 
     def resize(self, window):
         """A new window; what a smaller one no longer holds is released (all at 0)."""
@@ -498,6 +532,7 @@ class SortWindow:
 
     def clear(self):
         self._heap = []
+        self._clocked = []
         self._newest = -math.inf
 
 
