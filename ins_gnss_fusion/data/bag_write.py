@@ -17,7 +17,6 @@ IMU's mounting. Without them the bag is byte for byte what it was.
 """
 from __future__ import annotations
 
-import heapq
 import os
 import shutil
 import time
@@ -37,6 +36,7 @@ from .bag_contract import (BASE_FRAME, GNSS_FRAME, IMU_FRAME, MAP_FRAME, ODOM_FR
                            TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM, TOPIC_VEL, UNMEASURED_VARIANCE,
                            BagError)
 from .cdr import padded, typestore
+from .cdr_write import Layout
 
 __all__ = ["ImuSeries", "FixSeries", "VelocitySeries", "TruthSeries", "WheelSeries",
            "StaticTransform", "BagWriteResult", "CUSTOM_KEYS", "TOPIC_TF_STATIC", "tf_static_qos", "write_bag"]
@@ -285,38 +285,64 @@ class _MessageBuilder:
         return self.Vector3(x=xyz[0], y=xyz[1], z=xyz[2])
 
     def imu(self, sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov, frame=IMU_FRAME):
-        serialize = self.store.serialize_cdr
-        orientation = self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
         orientation_cov = np.zeros(9)
         orientation_cov[0] = -1.0
-        gyro, accel = gyro_flu.tolist(), accel_flu.tolist()
-        for k in range(len(sec)):
+
+        def layout(lo, hi):
+            return (Layout(hi - lo).header(sec[lo:hi], nanosec[lo:hi], frame)
+                    .floats((0.0, 0.0, 0.0, 1.0), 4).floats(orientation_cov, 9)
+                    .floats(gyro_flu[lo:hi], 3).floats(gyro_cov, 9)
+                    .floats(accel_flu[lo:hi], 3).floats(accel_cov, 9))
+        return _checked(len(sec), layout, self._imu_messages(
+            sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov, orientation_cov, frame))
+
+    def _imu_messages(self, sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov,
+                      orientation_cov, frame):
+        serialize = self.store.serialize_cdr
+        orientation = self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        for k in range(len(sec)):          # (a row at a time: only the first is needed)
             msg = self.Imu(header=self._header(sec[k], nanosec[k], frame),
                            orientation=orientation, orientation_covariance=orientation_cov,
-                           angular_velocity=self._vector(gyro[k]),
+                           angular_velocity=self._vector(gyro_flu[k].tolist()),
                            angular_velocity_covariance=gyro_cov,
-                           linear_acceleration=self._vector(accel[k]),
+                           linear_acceleration=self._vector(accel_flu[k].tolist()),
                            linear_acceleration_covariance=accel_cov)
             yield padded(serialize(msg, "sensor_msgs/msg/Imu"))
 
     def navsatfix(self, sec, nanosec, frame, llh, cov_enu, cov_type, status):
+        lat, lon = np.degrees(llh[:, 0]), np.degrees(llh[:, 1])
+
+        def layout(lo, hi):
+            return (Layout(hi - lo).header(sec[lo:hi], nanosec[lo:hi], frame)
+                    .numbers("<i1", status[lo:hi]).numbers("<u2", _SERVICE_GPS)
+                    .floats(lat[lo:hi]).floats(lon[lo:hi]).floats(llh[lo:hi, 2])
+                    .floats(cov_enu[lo:hi], 9).numbers("<u1", cov_type[lo:hi]))
+        return _checked(len(sec), layout, self._navsatfix_messages(
+            sec, nanosec, frame, lat, lon, llh[:, 2], cov_enu, cov_type, status))
+
+    def _navsatfix_messages(self, sec, nanosec, frame, lat, lon, h, cov_enu, cov_type,
+                            status):
         serialize = self.store.serialize_cdr
-        lat, lon, h = np.degrees(llh[:, 0]).tolist(), np.degrees(llh[:, 1]).tolist(), \
-            llh[:, 2].tolist()
         for k in range(len(sec)):
             fix_status = self.NavSatStatus(status=int(status[k]), service=_SERVICE_GPS)
             msg = self.NavSatFix(header=self._header(sec[k], nanosec[k], frame),
-                                 status=fix_status, latitude=lat[k], longitude=lon[k],
-                                 altitude=h[k], position_covariance=cov_enu[k],
+                                 status=fix_status, latitude=float(lat[k]),
+                                 longitude=float(lon[k]), altitude=float(h[k]),
+                                 position_covariance=cov_enu[k],
                                  position_covariance_type=int(cov_type[k]))
             yield padded(serialize(msg, "sensor_msgs/msg/NavSatFix"))
 
     def twist_enu(self, sec, nanosec, vel_enu, cov6):
+        def layout(lo, hi):
+            return (Layout(hi - lo).header(sec[lo:hi], nanosec[lo:hi], GNSS_FRAME)
+                    .floats(vel_enu[lo:hi], 3).floats(0.0, 3).floats(cov6[lo:hi], 36))
+        return _checked(len(sec), layout, self._twist_messages(sec, nanosec, vel_enu, cov6))
+
+    def _twist_messages(self, sec, nanosec, vel_enu, cov6):
         serialize = self.store.serialize_cdr
         zero = self.Vector3(x=0.0, y=0.0, z=0.0)
-        vel = vel_enu.tolist()
         for k in range(len(sec)):
-            twist = self.Twist(linear=self._vector(vel[k]), angular=zero)
+            twist = self.Twist(linear=self._vector(vel_enu[k].tolist()), angular=zero)
             msg = self.TwistWCS(header=self._header(sec[k], nanosec[k], GNSS_FRAME),
                                 twist=self.TwistWC(twist=twist, covariance=cov6[k]))
             yield padded(serialize(msg, "geometry_msgs/msg/TwistWithCovarianceStamped"))
@@ -339,15 +365,23 @@ class _MessageBuilder:
         yield padded(self.store.serialize_cdr(msg, "tf2_msgs/msg/TFMessage"))
 
     def odometry(self, sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu):
+        def layout(lo, hi):
+            return (Layout(hi - lo).header(sec[lo:hi], nanosec[lo:hi], MAP_FRAME)
+                    .string(BASE_FRAME).floats(pos_enu[lo:hi], 3).floats(quat_ros[lo:hi], 4)
+                    .floats(0.0, 36).floats(vel_flu[lo:hi], 3).floats(rate_flu[lo:hi], 3)
+                    .floats(0.0, 36))
+        return _checked(len(sec), layout, self._odometry_messages(
+            sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu))
+
+    def _odometry_messages(self, sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu):
         serialize = self.store.serialize_cdr
         zero36 = np.zeros(36)
-        pos, quat = pos_enu.tolist(), quat_ros.tolist()
-        vel, rate = vel_flu.tolist(), rate_flu.tolist()
         for k in range(len(sec)):
-            p, q = pos[k], quat[k]
+            p, q = pos_enu[k].tolist(), quat_ros[k].tolist()
             pose = self.Pose(position=self.Point(x=p[0], y=p[1], z=p[2]),
                              orientation=self.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
-            twist = self.Twist(linear=self._vector(vel[k]), angular=self._vector(rate[k]))
+            twist = self.Twist(linear=self._vector(vel_flu[k].tolist()),
+                               angular=self._vector(rate_flu[k].tolist()))
             msg = self.Odometry(header=self._header(sec[k], nanosec[k], MAP_FRAME),
                                 child_frame_id=BASE_FRAME,
                                 pose=self.PoseWC(pose=pose, covariance=zero36),
@@ -368,6 +402,31 @@ class _MessageBuilder:
                                 child_frame_id=BASE_FRAME, pose=pose,
                                 twist=self.TwistWC(twist=twist, covariance=cov36[k]))
             yield padded(serialize(msg, "nav_msgs/msg/Odometry"))
+
+
+#: rows serialized at a time by :func:`_checked`
+CHUNK = 20000
+
+
+def _checked(n, layout, messages):
+    """The ``n`` messages as bytes, ``layout(lo, hi)``'s rows checked against rosbags.
+
+    ``messages`` yields rosbags' serialization of each message (the reference); its first
+    is compared with the first row, and should they ever differ its messages are written.
+    """
+    first = next(messages, None)
+    if first is None:
+        return
+    rows = layout(0, min(n, CHUNK)).rows()
+    if rows[0].tobytes() != first:
+        yield first
+        yield from messages
+        return
+    for lo in range(0, n, CHUNK):
+        if lo:
+            rows = layout(lo, min(n, lo + CHUNK)).rows()
+        for row in rows:
+            yield row.tobytes()
 
 
 # --------------------------------------------------------------------------------------
@@ -473,11 +532,17 @@ def _streams(imu, fixes, velocities, truth, datum, static_transforms=None, t_fir
     return out
 
 
-def _keyed(messages, sec, nanosec, priority):
-    """``(log time ns, priority, bytes)`` of each message, for the merge by time."""
-    log_ns = sec * NS_PER_S + nanosec
-    for k, data in enumerate(messages):
-        yield int(log_ns[k]), priority, data
+def _merged_order(streams):
+    """``(log time ns, stream index)`` of every message of ``streams``, by time.
+
+    At equal times in the streams' order, and within a stream in its own order.
+    """
+    log_ns = [np.asarray(sec, dtype=np.int64) * NS_PER_S + np.asarray(nanosec, dtype=np.int64)
+              for _, sec, nanosec, _ in streams.values()]
+    which = np.concatenate([np.full(len(t), i) for i, t in enumerate(log_ns)])
+    times = np.concatenate(log_ns)
+    order = np.lexsort((which, times))        # (stable: each stream keeps its order)
+    return zip(times[order].tolist(), which[order].tolist())
 
 
 def storage_plugin(storage):
@@ -531,10 +596,9 @@ def _write_messages(bag_dir, storage, custom_data, streams, progress):
                                              **({"offered_qos_profiles": [tf_static_qos()]}
                                                 if topic == TOPIC_TF_STATIC else {}))
                        for topic, (msgtype, _, _, _) in streams.items()]
-        keyed = [_keyed(messages, sec, nanosec, priority) for priority, (_, sec, nanosec, messages)
-                 in enumerate(streams.values())]
-        for log_ns, priority, data in heapq.merge(*keyed, key=lambda m: (m[0], m[1])):
-            writer.write(connections[priority], log_ns, data)
+        messages = [iter(m) for _, _, _, m in streams.values()]
+        for log_ns, priority in _merged_order(streams):
+            writer.write(connections[priority], log_ns, next(messages[priority]))
             written += 1
             if progress is not None and written % every == 0:
                 progress(written / total)
