@@ -4,7 +4,7 @@ gyro scale error, a 10 Hz zero-phase low-pass, 2 % repeats, the receiver's veloc
 backward difference of its 4 Hz RTK fixes), ``calibrate`` on it (timing, a car's
 constraints), and the offline run a ``replay`` reproduces, with three 30 s outages, scored
 against the bag's own fixes (and its truth, written at 10 Hz: the solution's rate; at the
-IMU's 100 Hz the bag took 6 s more to write and read, for the same figures to 1 mm).
+IMU's 100 Hz the bag holds ten times the truth messages, for the same figures to 1 mm).
 ``bench/realistic_car.py`` runs the whole 1260 s drive with five outages."""
 from pathlib import Path
 

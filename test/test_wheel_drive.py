@@ -7,7 +7,7 @@ ZARU too), several times less than without the wheel speed; the scale factor fou
 still drifts 3.8 % here (bench/wheel_speed.py). The bag's truth is written at 10 Hz (the
 drift is the same to the millimetre as against the 100 Hz truth; the distance it is a share
 of, measured on the truth between the outage's first and last row, 0.2 % shorter: a
-stricter share): 48,600 fewer messages to write and read, 6 s less.
+stricter share): 48,600 fewer messages to write and read.
 ``bench/wheel_speed.py`` runs the whole drive with the paper's seven outages."""
 import pytest
 
