@@ -22,6 +22,7 @@ from ..stamps import seconds_from_ns
 from .bag_contract import (TOPIC_FIX, TOPIC_IMU, TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM, TOPIC_VEL,
                            TOPIC_WHEEL, BagError)
 from .cdr import RawTopic, TopicFields, typestore
+from .mcap_read import Unsupported, read_mcap
 
 __all__ = ["read_custom_data", "decode_custom_data", "open_reader", "read_topics", "iter_bag",
            "read_bag_arrays", "llh_from_fields", "rows_at_stamps", "static_mount",
@@ -78,6 +79,11 @@ def read_topics(path, wanted) -> dict[str, RawTopic]:
             out.setdefault(c.topic, RawTopic(c.msgtype))
         if not conns:       # (rosbags reads every connection when given none)
             return out
+        fast = _read_mcap_fast(reader, set(out))
+        if fast is not None:
+            for topic, (log, data) in fast.items():
+                out[topic].extend(log, data)
+            return out
         try:
             for conn, log_ns, data in reader.messages(connections=conns):
                 out[conn.topic].add(log_ns, data)
@@ -87,6 +93,27 @@ def read_topics(path, wanted) -> dict[str, RawTopic]:
         return out
     finally:
         reader.close()
+
+
+def _read_mcap_fast(reader, topics):
+    """``read_mcap`` of the open bag's MCAP files, or None where rosbags must read it.
+
+    None: another storage or compression, a file :mod:`.mcap_read` does not read, or a
+    topic it did not find (rosbags then reads the bag, and says what is wrong with a damaged
+    one).
+    """
+    if getattr(reader, "compression_mode", "") not in (None, "", "storage"):
+        return None                    # (messages or the whole file compressed)
+    storages = getattr(getattr(reader, "storage", None), "storages", None) or []
+    paths = [getattr(st, "path", None) for st in storages]
+    if not paths or any(type(st).__name__ != "McapReader" or path is None
+                        for st, path in zip(storages, paths)):
+        return None
+    try:
+        found = read_mcap(paths, topics)
+    except Unsupported:
+        return None
+    return found if set(found) == set(topics) else None
 
 
 #: the message types each role of a bag may carry

@@ -83,6 +83,12 @@ class RawTopic:
         self.lengths.append(len(data))
         self.buf += data
 
+    def extend(self, log_ns, messages):
+        """Append messages logged at ``log_ns`` (two lists, in order)."""
+        self.log += log_ns
+        self.lengths += [len(m) for m in messages]
+        self.buf += b"".join(messages)
+
     def __len__(self):
         return len(self.log)
 
