@@ -70,6 +70,15 @@ def test_evaluate_reproduces_the_metrics_of_the_run(paper_run, tmp_path):
     b = json.loads((out / "metrics.json").read_text())["outages"]["a"]
     for k in a:
         np.testing.assert_allclose(b[k], a[k], rtol=1e-9)
+    # --no-figures: the same report and metrics, no PNG
+    bare = tmp_path / "bare"
+    assert cli.main(["evaluate", "--solution", str(paper_run / "solution.csv"),
+                     "--no-figures", "--out", str(bare)]) == 0
+    assert list(out.glob("*.png")) and not list(bare.glob("*.png"))
+    assert (bare / "report.md").is_file()
+    c = json.loads((bare / "metrics.json").read_text())["outages"]["a"]
+    for k in a:
+        np.testing.assert_allclose(c[k], a[k], rtol=1e-9)
 
 
 @pytest.fixture(scope="module")

@@ -164,3 +164,11 @@ def test_evaluate_scores_a_solution_against_the_bag(walk, tmp_path):
         pytest.approx(b["position_residuals"]["horizontal_rms_m"], rel=1e-9)
     assert a["outage_drift"]["outages"][0]["last_horizontal_m"] == \
         pytest.approx(b["outage_drift"]["outages"][0]["last_horizontal_m"], rel=1e-9)
+    # --no-figures: the same metrics, no PNG
+    bare = tmp_path / "bare"
+    assert cli.main(["evaluate", "--solution", str(out / "solution.csv"), "--bag", str(bag),
+                     "--params", str(CONFIG / "walk_0827.yaml"), "--no-figures",
+                     "--outages", str(CONFIG / "outages_walk.yaml"), "--out", str(bare)]) == 0
+    assert list(ev.glob("*.png")) and not list(bare.glob("*.png"))
+    c = json.loads((bare / "metrics.json").read_text())
+    assert c["position_residuals"] == pytest.approx(a["position_residuals"], rel=1e-12)

@@ -21,8 +21,12 @@ def read_solution_file(path):
         raise UsageError(str(exc)) from None
 
 
-def evaluate_dataset(solution, dataset_dir, out, imu_file=None, outages=None, force=False):
-    """``evaluate``: a solution.csv against the Turin reference; returns the metrics."""
+def evaluate_dataset(solution, dataset_dir, out, imu_file=None, outages=None, force=False,
+                     figures=True):
+    """``evaluate``: a solution.csv against the Turin reference; returns the metrics.
+
+    No figures without ``figures`` (the same report tables and metrics.json).
+    """
     from ..analysis.report import evaluate_solution, make_figures, write_report
     sol_path = Path(solution)
     sol = read_solution_file(sol_path)
@@ -47,16 +51,16 @@ def evaluate_dataset(solution, dataset_dir, out, imu_file=None, outages=None, fo
     meta["evaluated"] = str(sol_path)
     out.mkdir(parents=True, exist_ok=True)
     metrics = evaluate_solution(sol, dataset.ref, dataset.gnss, schedule, t_first, extras)
-    figures = make_figures(out, sol, dataset.ref, metrics, extras)
-    write_report(out, metrics, figures, meta)
+    figs = make_figures(out, sol, dataset.ref, metrics, extras) if figures else {}
+    write_report(out, metrics, figs, meta)
     return metrics
 
 
 def evaluate_bag(solution, bag, out, params=None, outages=None, topics=None, force=False,
-                 command="ins-gnss-fusion evaluate"):
+                 command="ins-gnss-fusion evaluate", figures=True):
     """``evaluate --bag``: a solution against a user's bag; returns the metrics.
 
-    Against its GNSS; against its truth if any.
+    Against its GNSS; against its truth if any; the figures with ``figures``.
     """
     sol = read_solution_file(solution)
     out = prepare_out_dir(out, force)
@@ -77,4 +81,5 @@ def evaluate_bag(solution, bag, out, params=None, outages=None, topics=None, for
             "bag": str(bag), "outages": schedule.to_dict(), "t_first_imu": t_first,
             "command": command, "params_file": params}
     out.mkdir(parents=True, exist_ok=True)
-    return bag_report(out, sol, arrays, schedule, t_first, values.gnss.lever_arm_b, meta)
+    return bag_report(out, sol, arrays, schedule, t_first, values.gnss.lever_arm_b, meta,
+                      figures=figures)

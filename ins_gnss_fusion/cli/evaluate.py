@@ -10,6 +10,8 @@ def register(sub):
     e.add_argument("--imu", default=None,
                    help="NaveGo-format ekinox_imu.mat to use instead of synthesizing")
     e.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    e.add_argument("--no-figures", action="store_true",
+                   help="no PNG figures (the same report.md and metrics.json)")
     e.add_argument("--outages", default=None, help="outage schedule YAML (default: as run)")
     e.add_argument("--bag", default=None, help="score against this bag's GNSS (and its truth "
                    "when it has one) instead of the dataset's reference")
@@ -26,10 +28,10 @@ def cmd_evaluate(args):
     if args.bag:
         metrics = evaluate_bag(args.solution, args.bag, args.out, args.params, args.outages,
                                (args.imu_topic, args.fix_topic, args.vel_topic), args.force,
-                               command_line())
+                               command_line(), figures=not args.no_figures)
         print_gnss_summary(metrics, args.out, solution=False)
         return 0
     metrics = evaluate_dataset(args.solution, args.dataset, args.out, args.imu, args.outages,
-                               args.force)
+                               args.force, figures=not args.no_figures)
     print_summary(metrics, args.out)
     return 0
