@@ -1,7 +1,8 @@
-"""The bag writer's CDR rows from arrays (``data.cdr_write.Layout``) are rosbags' bytes,
-message for message, for every message type the writer serializes so, with frame ids of
-every length mod 8 (the alignment after a string), negative zeros, NaN and infinities, a
-varying fix status and full covariances; a layout that disagrees is not written."""
+"""The bag writer's CDR rows from arrays (``data.cdr_write``, laid out by the table the
+reader parses with, ``cdr.LAYOUTS``) are rosbags' bytes, message for message, for every
+message type the writer serializes so, with frame ids of every length mod 8 (the alignment
+after a string), negative zeros, NaN and infinities, a varying fix status and full
+covariances; a layout that disagrees is not written."""
 import math
 
 import numpy as np
@@ -89,7 +90,7 @@ def test_a_layout_that_disagrees_with_rosbags_is_not_written(builder):
 
     def wrong(lo, hi):           # the angular block left out
         return (Layout(hi - lo).header(sec[lo:hi], ns[lo:hi], "gnss")
-                .floats(vel[lo:hi], 3).floats(cov6[lo:hi], 36))
+                .floats(vel[lo:hi], 3).floats(cov6[lo:hi], 36).rows())
     _same_as_rosbags(_checked(N, wrong, builder._twist_messages(sec, ns, vel, cov6)),
                      builder._twist_messages(sec, ns, vel, cov6))
 

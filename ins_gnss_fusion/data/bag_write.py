@@ -35,8 +35,8 @@ from .bag_contract import (BASE_FRAME, GNSS_FRAME, IMU_FRAME, MAP_FRAME, ODOM_FR
                            TOPIC_FIX, TOPIC_IMU, TOPIC_WHEEL,
                            TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM, TOPIC_VEL, UNMEASURED_VARIANCE,
                            BagError)
-from .cdr import padded, typestore
-from .cdr_write import Layout
+from .cdr import LAYOUTS, padded, typestore
+from .cdr_write import layout_rows
 
 __all__ = ["ImuSeries", "FixSeries", "VelocitySeries", "TruthSeries", "WheelSeries",
            "StaticTransform", "BagWriteResult", "CUSTOM_KEYS", "TOPIC_TF_STATIC", "tf_static_qos", "write_bag"]
@@ -289,10 +289,13 @@ class _MessageBuilder:
         orientation_cov[0] = -1.0
 
         def layout(lo, hi):
-            return (Layout(hi - lo).header(sec[lo:hi], nanosec[lo:hi], frame)
-                    .floats((0.0, 0.0, 0.0, 1.0), 4).floats(orientation_cov, 9)
-                    .floats(gyro_flu[lo:hi], 3).floats(gyro_cov, 9)
-                    .floats(accel_flu[lo:hi], 3).floats(accel_cov, 9))
+            return layout_rows(LAYOUTS["sensor_msgs/msg/Imu"], sec[lo:hi], nanosec[lo:hi],
+                               frame, {"orientation": (0.0, 0.0, 0.0, 1.0),
+                                       "orientation_cov": orientation_cov,
+                                       "angular_velocity": gyro_flu[lo:hi],
+                                       "angular_velocity_cov": gyro_cov,
+                                       "linear_acceleration": accel_flu[lo:hi],
+                                       "linear_acceleration_cov": accel_cov})
         return _checked(len(sec), layout, self._imu_messages(
             sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov, orientation_cov, frame))
 
@@ -313,10 +316,13 @@ class _MessageBuilder:
         lat, lon = np.degrees(llh[:, 0]), np.degrees(llh[:, 1])
 
         def layout(lo, hi):
-            return (Layout(hi - lo).header(sec[lo:hi], nanosec[lo:hi], frame)
-                    .numbers("<i1", status[lo:hi]).numbers("<u2", _SERVICE_GPS)
-                    .floats(lat[lo:hi]).floats(lon[lo:hi]).floats(llh[lo:hi, 2])
-                    .floats(cov_enu[lo:hi], 9).numbers("<u1", cov_type[lo:hi]))
+            return layout_rows(LAYOUTS["sensor_msgs/msg/NavSatFix"], sec[lo:hi],
+                               nanosec[lo:hi], frame, {
+                                   "status": status[lo:hi], "service": _SERVICE_GPS,
+                                   "latitude": lat[lo:hi], "longitude": lon[lo:hi],
+                                   "altitude": llh[lo:hi, 2],
+                                   "position_covariance": cov_enu[lo:hi],
+                                   "position_covariance_type": cov_type[lo:hi]})
         return _checked(len(sec), layout, self._navsatfix_messages(
             sec, nanosec, frame, lat, lon, llh[:, 2], cov_enu, cov_type, status))
 
@@ -334,8 +340,10 @@ class _MessageBuilder:
 
     def twist_enu(self, sec, nanosec, vel_enu, cov6):
         def layout(lo, hi):
-            return (Layout(hi - lo).header(sec[lo:hi], nanosec[lo:hi], GNSS_FRAME)
-                    .floats(vel_enu[lo:hi], 3).floats(0.0, 3).floats(cov6[lo:hi], 36))
+            return layout_rows(LAYOUTS["geometry_msgs/msg/TwistWithCovarianceStamped"],
+                               sec[lo:hi], nanosec[lo:hi], GNSS_FRAME,
+                               {"linear": vel_enu[lo:hi], "angular": 0.0,
+                                "covariance": cov6[lo:hi]})
         return _checked(len(sec), layout, self._twist_messages(sec, nanosec, vel_enu, cov6))
 
     def _twist_messages(self, sec, nanosec, vel_enu, cov6):
@@ -366,10 +374,14 @@ class _MessageBuilder:
 
     def odometry(self, sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu):
         def layout(lo, hi):
-            return (Layout(hi - lo).header(sec[lo:hi], nanosec[lo:hi], MAP_FRAME)
-                    .string(BASE_FRAME).floats(pos_enu[lo:hi], 3).floats(quat_ros[lo:hi], 4)
-                    .floats(0.0, 36).floats(vel_flu[lo:hi], 3).floats(rate_flu[lo:hi], 3)
-                    .floats(0.0, 36))
+            return layout_rows(LAYOUTS["nav_msgs/msg/Odometry"], sec[lo:hi], nanosec[lo:hi],
+                               MAP_FRAME, {"child_frame_id": BASE_FRAME,
+                                           "position": pos_enu[lo:hi],
+                                           "orientation": quat_ros[lo:hi],
+                                           "pose_covariance": 0.0,
+                                           "linear": vel_flu[lo:hi],
+                                           "angular": rate_flu[lo:hi],
+                                           "twist_covariance": 0.0})
         return _checked(len(sec), layout, self._odometry_messages(
             sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu))
 
@@ -409,7 +421,7 @@ CHUNK = 20000
 
 
 def _checked(n, layout, messages):
-    """The ``n`` messages as bytes, ``layout(lo, hi)``'s rows checked against rosbags.
+    """The ``n`` messages as bytes, ``layout(lo, hi)`` rows checked against rosbags.
 
     ``messages`` yields rosbags' serialization of each message (the reference); its first
     is compared with the first row, and should they ever differ its messages are written.
@@ -417,14 +429,14 @@ def _checked(n, layout, messages):
     first = next(messages, None)
     if first is None:
         return
-    rows = layout(0, min(n, CHUNK)).rows()
+    rows = layout(0, min(n, CHUNK))
     if rows[0].tobytes() != first:
         yield first
         yield from messages
         return
     for lo in range(0, n, CHUNK):
         if lo:
-            rows = layout(lo, min(n, lo + CHUNK)).rows()
+            rows = layout(lo, min(n, lo + CHUNK))
         for row in rows:
             yield row.tobytes()
 

@@ -8,16 +8,17 @@ length counting its NUL, its bytes and the NUL), and fills an ``(n, length)`` by
 column by column. Rows are padded with zeros to a multiple of 4, as the rmw hands messages
 over (:func:`~ins_gnss_fusion.data.cdr.padded`).
 
-Serializing 60,000 IMU messages this way takes milliseconds where a message object and a
-call of rosbags' ``serialize_cdr`` each take about 26 us. :mod:`.bag_write` checks the first
-row of each stream against rosbags' own bytes and writes rosbags' messages should they ever
-differ; the tests compare every row.
+The messages are laid out by :data:`.cdr.LAYOUTS`, the table the reader parses them with
+(:func:`layout_rows`). Serializing 60,000 IMU messages this way takes milliseconds, where a
+message object and a call of rosbags' ``serialize_cdr`` take about 26 us each.
+:mod:`.bag_write` checks the first row of each stream against rosbags' own bytes and writes
+rosbags' messages should they ever differ; the tests compare every row.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Layout"]
+__all__ = ["Layout", "layout_rows"]
 
 #: little endian, plain CDR; two option bytes
 ENCAPSULATION = bytes((0, 1, 0, 0))
@@ -80,3 +81,22 @@ class Layout:
             else:
                 out[:, start:start + data.shape[1]] = data
         return out
+
+
+def layout_rows(spec, sec, nanosec, frame_id, values):
+    """The rows of the messages that ``spec`` lays out (a ``cdr.LAYOUTS`` entry).
+
+    ``spec``: ``('header',)`` (stamps ``sec``, ``nanosec`` (n,), one ``frame_id``),
+    ``('str', name)`` (a string ``values[name]``) and ``(dtype, count, name)`` (numbers
+    ``values[name]``), in order: the table the reader parses the same messages with.
+    """
+    layout = Layout(len(sec))
+    for item in spec:
+        if item[0] == "header":
+            layout.header(sec, nanosec, frame_id)
+        elif item[0] == "str":
+            layout.string(values[item[1]])
+        else:
+            dtype, count, name = item
+            layout.numbers("<" + dtype, values[name], count)
+    return layout.rows()
