@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from ins_gnss_fusion.data import bag_write
-from ins_gnss_fusion.data.bag_write import _MessageBuilder, _checked
-from ins_gnss_fusion.data.cdr_write import Layout
+from ins_gnss_fusion.data import bag_write, cdr_write
+from ins_gnss_fusion.data.bag_write import _MessageBuilder
+from ins_gnss_fusion.data.cdr_write import Layout, checked_rows
 
 N = 57
 
@@ -31,8 +31,8 @@ def _first_only(messages):
 @pytest.fixture
 def builder(monkeypatch):
     # rows of a few messages at a time: the chunks' seams are checked too
-    monkeypatch.setattr(bag_write, "CHUNK", 10)
-    monkeypatch.setattr(bag_write, "_checked", lambda n, layout, messages: _checked(
+    monkeypatch.setattr(cdr_write, "CHUNK", 10)
+    monkeypatch.setattr(bag_write, "checked_rows", lambda n, layout, messages: checked_rows(
         n, layout, _first_only(messages)))
     return _MessageBuilder()
 
@@ -91,7 +91,7 @@ def test_a_layout_that_disagrees_with_rosbags_is_not_written(builder):
     def wrong(lo, hi):           # the angular block left out
         return (Layout(hi - lo).header(sec[lo:hi], ns[lo:hi], "gnss")
                 .floats(vel[lo:hi], 3).floats(cov6[lo:hi], 36).rows())
-    _same_as_rosbags(_checked(N, wrong, builder._twist_messages(sec, ns, vel, cov6)),
+    _same_as_rosbags(checked_rows(N, wrong, builder._twist_messages(sec, ns, vel, cov6)),
                      builder._twist_messages(sec, ns, vel, cov6))
 
 

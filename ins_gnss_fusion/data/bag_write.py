@@ -36,7 +36,7 @@ from .bag_contract import (BASE_FRAME, GNSS_FRAME, IMU_FRAME, MAP_FRAME, ODOM_FR
                            TOPIC_TRUTH_FIX, TOPIC_TRUTH_ODOM, TOPIC_VEL, UNMEASURED_VARIANCE,
                            BagError)
 from .cdr import LAYOUTS, padded, typestore
-from .cdr_write import layout_rows
+from .cdr_write import checked_rows, layout_rows
 
 __all__ = ["ImuSeries", "FixSeries", "VelocitySeries", "TruthSeries", "WheelSeries",
            "StaticTransform", "BagWriteResult", "CUSTOM_KEYS", "TOPIC_TF_STATIC", "tf_static_qos", "write_bag"]
@@ -296,7 +296,7 @@ class _MessageBuilder:
                                        "angular_velocity_cov": gyro_cov,
                                        "linear_acceleration": accel_flu[lo:hi],
                                        "linear_acceleration_cov": accel_cov})
-        return _checked(len(sec), layout, self._imu_messages(
+        return checked_rows(len(sec), layout, self._imu_messages(
             sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov, orientation_cov, frame))
 
     def _imu_messages(self, sec, nanosec, gyro_flu, accel_flu, gyro_cov, accel_cov,
@@ -323,7 +323,7 @@ class _MessageBuilder:
                                    "altitude": llh[lo:hi, 2],
                                    "position_covariance": cov_enu[lo:hi],
                                    "position_covariance_type": cov_type[lo:hi]})
-        return _checked(len(sec), layout, self._navsatfix_messages(
+        return checked_rows(len(sec), layout, self._navsatfix_messages(
             sec, nanosec, frame, lat, lon, llh[:, 2], cov_enu, cov_type, status))
 
     def _navsatfix_messages(self, sec, nanosec, frame, lat, lon, h, cov_enu, cov_type,
@@ -344,7 +344,7 @@ class _MessageBuilder:
                                sec[lo:hi], nanosec[lo:hi], GNSS_FRAME,
                                {"linear": vel_enu[lo:hi], "angular": 0.0,
                                 "covariance": cov6[lo:hi]})
-        return _checked(len(sec), layout, self._twist_messages(sec, nanosec, vel_enu, cov6))
+        return checked_rows(len(sec), layout, self._twist_messages(sec, nanosec, vel_enu, cov6))
 
     def _twist_messages(self, sec, nanosec, vel_enu, cov6):
         serialize = self.store.serialize_cdr
@@ -382,7 +382,7 @@ class _MessageBuilder:
                                            "linear": vel_flu[lo:hi],
                                            "angular": rate_flu[lo:hi],
                                            "twist_covariance": 0.0})
-        return _checked(len(sec), layout, self._odometry_messages(
+        return checked_rows(len(sec), layout, self._odometry_messages(
             sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu))
 
     def _odometry_messages(self, sec, nanosec, pos_enu, quat_ros, vel_flu, rate_flu):
@@ -414,31 +414,6 @@ class _MessageBuilder:
                                 child_frame_id=BASE_FRAME, pose=pose,
                                 twist=self.TwistWC(twist=twist, covariance=cov36[k]))
             yield padded(serialize(msg, "nav_msgs/msg/Odometry"))
-
-
-#: rows serialized at a time by :func:`_checked`
-CHUNK = 20000
-
-
-def _checked(n, layout, messages):
-    """The ``n`` messages as bytes, ``layout(lo, hi)`` rows checked against rosbags.
-
-    ``messages`` yields rosbags' serialization of each message (the reference); its first
-    is compared with the first row, and should they ever differ its messages are written.
-    """
-    first = next(messages, None)
-    if first is None:
-        return
-    rows = layout(0, min(n, CHUNK))
-    if rows[0].tobytes() != first:
-        yield first
-        yield from messages
-        return
-    for lo in range(0, n, CHUNK):
-        if lo:
-            rows = layout(lo, min(n, lo + CHUNK))
-        for row in rows:
-            yield row.tobytes()
 
 
 # --------------------------------------------------------------------------------------

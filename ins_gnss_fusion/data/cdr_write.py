@@ -11,14 +11,15 @@ over (:func:`~ins_gnss_fusion.data.cdr.padded`).
 The messages are laid out by :data:`.cdr.LAYOUTS`, the table the reader parses them with
 (:func:`layout_rows`). Serializing 60,000 IMU messages this way takes milliseconds, where a
 message object and a call of rosbags' ``serialize_cdr`` take about 26 us each.
-:mod:`.bag_write` checks the first row of each stream against rosbags' own bytes and writes
-rosbags' messages should they ever differ; the tests compare every row.
+:func:`checked_rows` compares the first row of each stream with rosbags' own bytes and
+gives rosbags' messages should they ever differ (:mod:`.bag_write`); the tests compare
+every row.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Layout", "layout_rows"]
+__all__ = ["Layout", "layout_rows", "checked_rows", "CHUNK"]
 
 #: little endian, plain CDR; two option bytes
 ENCAPSULATION = bytes((0, 1, 0, 0))
@@ -100,3 +101,29 @@ def layout_rows(spec, sec, nanosec, frame_id, values):
             dtype, count, name = item
             layout.numbers("<" + dtype, values[name], count)
     return layout.rows()
+
+
+#: rows serialized at a time by :func:`checked_rows`
+CHUNK = 20000
+
+
+def checked_rows(n, layout, messages):
+    """The ``n`` messages as bytes, ``layout(lo, hi)`` rows checked against rosbags.
+
+    ``messages`` yields rosbags' serialization of each message (the reference); its first
+    is compared with the first row, and should they ever differ its messages are given.
+    """
+    first = next(messages, None)
+    if first is None:
+        return
+    chunk = CHUNK
+    rows = layout(0, min(n, chunk))
+    if rows[0].tobytes() != first:
+        yield first
+        yield from messages
+        return
+    for lo in range(0, n, chunk):
+        if lo:
+            rows = layout(lo, min(n, lo + chunk))
+        for row in rows:
+            yield row.tobytes()
