@@ -70,3 +70,12 @@ def test_a_window_of_zero_passes_everything_through_at_once():
     win.push(1.0, IMU, 1.0)
     win.push(0.5, MEASUREMENT, Fix(0.5), on_clock=True)
     assert _names(out) == [1.0, "fix"] and len(win) == 0
+
+
+def test_an_offset_that_is_not_finite_holds_nothing_back():
+    win, out = _window(lambda: math.nan)
+    win.push(0.5, MEASUREMENT, Fix(0.5), on_clock=True)
+    for k in range(4):
+        win.push(0.25 * k, IMU, 0.25 * k)
+    win.drain(math.inf)
+    assert _names(out) == [0.0, 0.25, "fix", 0.5, 0.75] and len(win) == 0

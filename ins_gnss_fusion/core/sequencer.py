@@ -460,7 +460,8 @@ class SortWindow:
     Items pushed ``on_clock`` are on another clock than the IMU's: each is released at its
     stamp less ``offset()`` taken at the moment it is next in line (the IMU clock's offset
     as the filter estimates it then), so that it reaches the filter before the IMU samples
-    that follow it on the filter's time, not after them (which would need a rewind).
+    that follow it on the filter's time, not after them (which would need a rewind). An
+    offset that is not finite counts as 0: nothing is held back for ever.
     """
 
     def __init__(self, window, sink, offset=None):
@@ -497,7 +498,10 @@ class SortWindow:
         heap, clocked = self._heap, self._clocked
         if clocked:
             first = clocked[0]
-            entry = (first[0] - self._offset(),) + first[1:]
+            offset = self._offset()
+            if not math.isfinite(offset):      # (a filter gone non-finite: its own stamp)
+                offset = 0.0
+            entry = (first[0] - offset,) + first[1:]
             if not heap or entry < heap[0]:
                 return entry, clocked
         return (heap[0], heap) if heap else (None, None)
