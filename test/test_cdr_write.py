@@ -42,12 +42,11 @@ def _stamps(rng):
     return sec, rng.integers(0, 10 ** 9, N)
 
 
-def _same_as_rosbags(fast_generator, slow_generator):
+def _unlike_rosbags(fast_generator, slow_generator):
+    """The indices of the rows that are not rosbags' bytes (padded to 4), or a missing one."""
     fast, slow = list(fast_generator), list(slow_generator)
-    assert len(fast) == len(slow) == N
-    for k, (a, b) in enumerate(zip(fast, slow)):
-        assert a == b, k
-        assert len(a) % 4 == 0
+    bad = [k for k, (a, b) in enumerate(zip(fast, slow)) if a != b or len(a) % 4]
+    return bad if len(fast) == len(slow) == N else bad + ["count"]
 
 
 @pytest.mark.parametrize("frame", ["", "a", "ab", "imu", "imu_", "imu_l", "imu_li", "imu_lin",
@@ -59,8 +58,9 @@ def test_imu_rows_are_rosbags_bytes(builder, frame):
     g_cov, a_cov = _values(rng, 9), _values(rng, 9)
     o_cov = np.zeros(9)
     o_cov[0] = -1.0
-    _same_as_rosbags(builder.imu(sec, ns, gyro, accel, g_cov, a_cov, frame),
-                     builder._imu_messages(sec, ns, gyro, accel, g_cov, a_cov, o_cov, frame))
+    assert _unlike_rosbags(
+        builder.imu(sec, ns, gyro, accel, g_cov, a_cov, frame),
+        builder._imu_messages(sec, ns, gyro, accel, g_cov, a_cov, o_cov, frame)) == []
 
 
 @pytest.mark.parametrize("frame", ["gnss", "gnss_link", "x"])
@@ -71,16 +71,17 @@ def test_fix_twist_and_odometry_rows_are_rosbags_bytes(builder, frame):
                            _values(rng, N)])
     cov, status = _values(rng, N, 9), rng.integers(-1, 3, N)
     cov_type = rng.integers(0, 4, N)
-    _same_as_rosbags(builder.navsatfix(sec, ns, frame, llh, cov, cov_type, status),
-                     builder._navsatfix_messages(sec, ns, frame, np.degrees(llh[:, 0]),
-                                                 np.degrees(llh[:, 1]), llh[:, 2], cov,
-                                                 cov_type, status))
+    assert _unlike_rosbags(
+        builder.navsatfix(sec, ns, frame, llh, cov, cov_type, status),
+        builder._navsatfix_messages(sec, ns, frame, np.degrees(llh[:, 0]),
+                                    np.degrees(llh[:, 1]), llh[:, 2], cov, cov_type,
+                                    status)) == []
     vel, cov6 = _values(rng, N, 3), _values(rng, N, 36)
-    _same_as_rosbags(builder.twist_enu(sec, ns, vel, cov6),
-                     builder._twist_messages(sec, ns, vel, cov6))
+    assert _unlike_rosbags(builder.twist_enu(sec, ns, vel, cov6),
+                           builder._twist_messages(sec, ns, vel, cov6)) == []
     args = (_values(rng, N, 3), _values(rng, N, 4), _values(rng, N, 3), _values(rng, N, 3))
-    _same_as_rosbags(builder.odometry(sec, ns, *args),
-                     builder._odometry_messages(sec, ns, *args))
+    assert _unlike_rosbags(builder.odometry(sec, ns, *args),
+                           builder._odometry_messages(sec, ns, *args)) == []
 
 
 def test_a_layout_that_disagrees_with_rosbags_is_not_written(builder):
@@ -91,8 +92,10 @@ def test_a_layout_that_disagrees_with_rosbags_is_not_written(builder):
     def wrong(lo, hi):           # the angular block left out
         return (Layout(hi - lo).header(sec[lo:hi], ns[lo:hi], "gnss")
                 .floats(vel[lo:hi], 3).floats(cov6[lo:hi], 36).rows())
-    _same_as_rosbags(checked_rows(N, wrong, builder._twist_messages(sec, ns, vel, cov6)),
-                     builder._twist_messages(sec, ns, vel, cov6))
+    rows = wrong(0, N)
+    assert rows[0].tobytes() != next(builder._twist_messages(sec, ns, vel, cov6))
+    assert _unlike_rosbags(checked_rows(N, wrong, builder._twist_messages(sec, ns, vel, cov6)),
+                           builder._twist_messages(sec, ns, vel, cov6)) == []
 
 
 def test_the_layout_aligns_each_number_to_its_size():
