@@ -547,7 +547,7 @@ class FusionEngine:
                 self._start_from_initializer()
             return
         arrived_late = None
-        if isinstance(m, (GnssPosition, GnssVelocity)):
+        if _on_gnss_time(m):
             stamps = self._gnss_stamps          # on GNSS time, as the outputs
             bisect.insort(stamps, m.t)
             if len(stamps) > 64:
@@ -555,7 +555,7 @@ class FusionEngine:
             # onto the filter's (IMU) time with the clock offset estimated now: when the sort
             # window releases it (at its stamp less that offset, before the IMU samples after
             # it on the filter's time), so that the node and the offline run agree
-            offset = self.filter.estimator.time_offset
+            offset = self._clock_offset()
             if offset:
                 arrived_late = m.t < self.filter.t
                 m = dataclasses.replace(m, t=m.t - offset)
