@@ -166,3 +166,23 @@ def test_only_ros_imports_rclpy_or_messages():
             for name in names:
                 top = name.split(".")[0]
                 assert top != "rclpy" and not top.endswith("_msgs"), (path, name)
+
+
+#: what a node process has no use for, and what each would add to its every start (s over
+#: numpy's 0.24, measured here): scipy.signal 1.1, scipy.optimize 0.5, matplotlib.pyplot 0.8,
+#: dask.distributed 0.7, optuna 0.2
+NOT_AT_NODE_START = ("scipy.signal", "scipy.stats", "scipy.optimize", "matplotlib", "dask",
+                     "optuna")
+
+
+@pytest.mark.parametrize("node", ["fusion_node", "outage_injector", "bag_player",
+                                  "bag_recorder", "wheel_input", "map_odom"])
+def test_a_node_starts_without_the_offline_tools(node):
+    """Every graph replay starts four node processes: what they import costs every run."""
+    import subprocess
+    import sys
+    code = (f"import sys, ins_gnss_fusion.ros.{node}; "
+            f"print(','.join(m for m in {NOT_AT_NODE_START!r} if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, check=True)
+    assert r.stdout.strip() == "", (node, r.stdout)

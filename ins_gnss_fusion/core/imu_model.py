@@ -74,7 +74,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.signal
 
 __all__ = [
     "ImuErrorModel",
@@ -483,6 +482,7 @@ def _gauss_markov(gen, std, tau, n, dt):
         return out
     noise = gen.standard_normal((n, 3))
     if np.ndim(dt) == 0:
+        import scipy.signal    # (here: a node that never simulates need not load it, 1 s)
         a = np.exp(-dt / tau)
         drive = std * np.sqrt(-np.expm1(-2.0 * dt / tau))
         for j in range(3):
