@@ -51,6 +51,15 @@ def _domain_id():
 
 os.environ["ROS_DOMAIN_ID"] = _domain_id()
 
+# every participant of a test process (the in-process graphs, a replay's monitor) with the
+# replay's Fast DDS profile, as the replay's own processes have it (ros/fastdds_replay.xml:
+# quick repairs, quick discovery); Fast DDS reads it once per process, so it is set first
+_PROFILE = Path(__file__).resolve().parent.parent / "ins_gnss_fusion" / "ros" / "fastdds_replay.xml"
+if not any(os.environ.get(k) for k in ("FASTRTPS_DEFAULT_PROFILES_FILE",
+                                        "FASTDDS_DEFAULT_PROFILES_FILE")):
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(_PROFILE)
+    os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(_PROFILE)
+
 import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent

@@ -471,7 +471,7 @@ def test_recorder_closes_the_bag_on_sigterm(tmp_path, ros):
 class _Consumer:
     """A slow consumer with a finite best-effort queue that reports its progress."""
 
-    def __init__(self, ros, topic, progress_topic, depth, work_s):
+    def __init__(self, ros, topic, progress_topic, depth, work_s, report_until=None):
         from geometry_msgs.msg import Vector3Stamped
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Imu
@@ -479,6 +479,7 @@ class _Consumer:
         self.node = ros.create_node(f"consumer_{uuid.uuid4().hex[:6]}")
         self.stamps = []
         self.work_s = work_s
+        self.report_until = report_until       # (ns) no progress after this stamp
         self.progress = self.node.create_publisher(Vector3Stamped, progress_topic, 10)
         self._msg = Vector3Stamped()
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
@@ -490,7 +491,8 @@ class _Consumer:
         while time.perf_counter() < end:      # the consumer's work
             pass
         self.stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
-        if len(self.stamps) % 5 == 0:
+        if len(self.stamps) % 5 == 0 and (self.report_until is None
+                                           or self.stamps[-1] <= self.report_until):
             self._msg.header.stamp = msg.header.stamp
             self.progress.publish(self._msg)
 
@@ -504,11 +506,12 @@ def _player(ros, bag, **params):
                      + [Parameter(k, value=v) for k, v in params.items()])
 
 
-def _play_to_slow_consumer(ros, bag, paced, passes=1):
+def _play_to_slow_consumer(ros, bag, paced, passes=1, report_until=None, **extra):
     """The first 3 s of ``bag``'s IMU at rate max into a best-effort depth-30 consumer that
     reports its progress (with ``paced``, the player's pace_topic), ``passes`` times over;
     returns the PlayStats of each pass and the stamps the consumer took, by pass (a pass
-    begins where the stamps go back)."""
+    begins where the stamps go back). ``report_until`` (ns): the consumer reports no
+    progress past it; ``extra``: more player parameters."""
     from rclpy.executors import SingleThreadedExecutor
 
     params = dict(rate="max", topics=["/imu/data"], duration=3.0, wait_topics=["/imu/data"],
@@ -516,9 +519,11 @@ def _play_to_slow_consumer(ros, bag, paced, passes=1):
     if paced:
         params.update(pace_topic="progress", pace_type="geometry_msgs/msg/Vector3Stamped",
                       pace_max_lead=0.1)
+    params.update(extra)
     player = _player(ros, bag, **params)
     ns = player.get_namespace()
-    consumer = _Consumer(ros, "/imu/data", f"{ns}/progress", depth=30, work_s=3e-4)
+    consumer = _Consumer(ros, "/imu/data", f"{ns}/progress", depth=30, work_s=3e-4,
+                         report_until=report_until)
     ex = SingleThreadedExecutor()
     ex.add_node(player)
     ex.add_node(consumer.node)
@@ -566,6 +571,31 @@ def test_every_pass_of_a_loop_is_paced_on_the_consumer(small_bag, ros):
     assert [len(p) for p in by_pass] == [600, 600]
     assert by_pass[0] == by_pass[1]
     assert [s.pace_releases for s in stats] == [0, 0]
+
+
+@pytest.mark.parametrize("with_end", [True, False])
+def test_what_is_stamped_after_pace_end_is_not_held(small_bag, ros, with_end):
+    """A consumer whose progress ends before the bag does (the fusion node's outputs end at
+    the last IMU sample; fixes stamped after it follow): with ``pace_end`` there, the rest
+    goes out at once; without it, it waits ``pace_timeout`` per ``pace_max_lead``."""
+    from ins_gnss_fusion.data.bag_read import read_bag_arrays
+    t = read_bag_arrays(small_bag[0])["imu"]["t"]
+    end = float(t[0]) + 2.5
+    extra = {"pace_timeout": 0.5, **({"pace_end": end} if with_end else {})}
+    (stats,), (stamps,) = _play_to_slow_consumer(ros, small_bag[0], True,
+                                                 report_until=int(round(end * 1e9)), **extra)
+    assert stats.per_topic["/imu/data"] == 600
+    # lossless while paced (what comes after pace_end is not paced at all: in a replay a
+    # few fixes after the last IMU sample; here 0.5 s of IMU burst into the depth-30 queue,
+    # which then drops its oldest: the last ones before pace_end)
+    paced = round((end - 0.3) * 1e9)
+    took = [s for s in stamps if s <= paced]
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    assert took == t_ns[t_ns <= paced].tolist()
+    if with_end:
+        assert stats.pace_releases == 0
+    else:
+        assert stats.pace_releases >= 1 and len(stamps) == 600
 
 
 def test_rate_factor_and_clock_in_process(small_bag, ros):

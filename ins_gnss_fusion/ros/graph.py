@@ -167,8 +167,11 @@ class Monitor:
 
     def __enter__(self):
         import rclpy
+        # (Fast DDS reads the profile once per process: for the monitor's announcements it
+        # applies when its participant is this process's first, as in the replay command)
         saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID",
-                                                "ROS_AUTOMATIC_DISCOVERY_RANGE")}
+                                                "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                                *PROFILE_VARIABLES) if k in self.env}
         os.environ.update({k: self.env[k] for k in saved})
         try:
             self.ctx = rclpy.Context()
@@ -336,7 +339,9 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
             player += ["-p", "pace_topic:=/odometry/filtered", "-p", f"pace_max_lead:={lead}",
                        # until the node publishes (it may be initializing from the bag):
                        # 2x real time, so that relayed fixes keep within its sort window
-                       "-p", f"pace_initial_rate:={PACE_INITIAL_RATE}"]
+                       "-p", f"pace_initial_rate:={PACE_INITIAL_RATE}",
+                       # (the node's outputs end at the last IMU sample)
+                       "-p", f"pace_end:={float(arrays['imu']['t'][-1])!r}"]
         g.start("player", player)
         player = g.procs["player"][0]
         seen = 0
