@@ -11,7 +11,8 @@ Any rosbag2 with an IMU, a NavSatFix and optionally a twist topic plays, under t
 user gives (the player remaps them onto the graph's). The player starts once every
 subscription is seen in the graph; when it has published the bag and every reader has
 acknowledged it, the node's ``sort_window`` is set to 0 (it processes what it holds at
-once) and the graph is stopped 2 s later. The processes run with a Fast DDS profile of
+once) and the graph is stopped once the node's next report after its idle flush has come
+(at most 2 s later). The processes run with a Fast DDS profile of
 20 ms heartbeats (``fastdds_replay.xml``): a sample lost on the way is repaired within
 milliseconds instead of the default 3 s, which at the replay's speed would be minutes of
 bag time. A fix that still reaches the node after the IMU has passed it is counted in its
@@ -198,6 +199,7 @@ class Monitor:
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self.node_diagnostics = {}
+        self.diagnostics_time = None        # (monotonic s) when the last report came
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics,
                                       QoSProfile(depth=10,
                                                  reliability=ReliabilityPolicy.RELIABLE))
@@ -206,6 +208,7 @@ class Monitor:
         for st in msg.status:
             if st.name.startswith("ins_gnss_fusion"):
                 self.node_diagnostics = {v.key: v.value for v in st.values}
+                self.diagnostics_time = time.monotonic()
 
     def __exit__(self, *exc):
         import rclpy
@@ -245,6 +248,21 @@ class Monitor:
                 raise ReplayError("the graph did not come up within "
                                   f"{timeout:.0f} s (no subscriber on {', '.join(missing)})")
             time.sleep(0.1)
+
+    def wait_for_final_report(self, graph, after, timeout):
+        """Block until a report of the node after ``after`` shows an empty sort buffer.
+
+        ``after`` is a monotonic time (s); at most ``timeout`` s. Its 1 Hz report after the
+        idle flush: the state the replay's counts are taken from. Returns whether it came.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            graph.check_alive()
+            t = self.diagnostics_time
+            if t is not None and t > after and self.node_diagnostics.get("sort buffer") == "0":
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return False
 
     def finish_node(self, timeout=10.0):
         """Set the fusion node's ``sort_window`` to 0, so that it processes all it holds.
@@ -373,7 +391,11 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
                 f"lets through within 10 s")
         finished = monitor.finish_node()
         if finished:
-            time.sleep(IDLE_FLUSH + 1.5)
+            # the idle flush comes IDLE_FLUSH s after the last input (its timer ticks every
+            # IDLE_FLUSH / 2 s), the next report within 1 s of it; the old fixed wait,
+            # IDLE_FLUSH + 1.5 s, is the bound
+            monitor.wait_for_final_report(g, time.monotonic() + 1.5 * IDLE_FLUSH,
+                                          IDLE_FLUSH + 1.5)
         else:                       # it flushes by itself once idle for twice its window
             log("replay: the fusion node did not take sort_window:=0; waiting for its "
                 "idle flush")
