@@ -27,9 +27,13 @@ def cut_bag(src, dst, t_from, t_to, custom=True):
         writer.close()
 
 
-def copy_bag(src, dst, keep=lambda topic: True, rename=None, empty=False):
+def copy_bag(src, dst, keep=lambda topic: True, rename=None, empty=False, log_shift_ns=0,
+             drop=None):
     """The connections of ``src`` whose topic ``keep`` accepts, each renamed by ``rename``
-    (topic -> new name), with their messages (none with ``empty``), as a new bag."""
+    (topic -> new name), with their messages (none with ``empty``), as a new bag.
+
+    ``log_shift_ns`` is added to every log time (not to the messages' stamps); ``drop(topic,
+    log_time_ns)`` true leaves that message out."""
     from rosbags.rosbag2 import Reader, Writer
 
     from ins_gnss_fusion.data.cdr import typestore
@@ -40,5 +44,5 @@ def copy_bag(src, dst, keep=lambda topic: True, rename=None, empty=False):
                  for c in r.connections if keep(c.topic)}
         if not empty:
             for c, t_ns, raw in r.messages():
-                if c.id in conns:
-                    w.write(conns[c.id], t_ns, raw)
+                if c.id in conns and not (drop is not None and drop(c.topic, t_ns)):
+                    w.write(conns[c.id], t_ns + log_shift_ns, raw)

@@ -574,28 +574,34 @@ def test_every_pass_of_a_loop_is_paced_on_the_consumer(small_bag, ros):
 
 
 @pytest.mark.parametrize("with_end", [True, False])
-def test_what_is_stamped_after_pace_end_is_not_held(small_bag, ros, with_end):
+def test_nothing_is_held_after_the_last_message_of_pace_end_topic(small_bag, ros, with_end):
     """A consumer whose progress ends before the bag does (the fusion node's outputs end at
-    the last IMU sample; fixes stamped after it follow): with ``pace_end`` there, the rest
-    goes out at once; without it, it waits ``pace_timeout`` per ``pace_max_lead``."""
+    the last IMU sample; the fixes logged after it follow): with ``pace_end_topic`` the
+    IMU, the rest goes out at once; without it, it waits ``pace_timeout`` per lead. The
+    bag's log times are 50 ms after its stamps, as a recording's times of receipt: the end is
+    counted, not timed."""
+    from short_bags import copy_bag
+
     from ins_gnss_fusion.data.bag_read import read_bag_arrays
-    t = read_bag_arrays(small_bag[0])["imu"]["t"]
-    end = float(t[0]) + 2.5
-    extra = {"pace_timeout": 0.5, **({"pace_end": end} if with_end else {})}
-    (stats,), (stamps,) = _play_to_slow_consumer(ros, small_bag[0], True,
-                                                 report_until=int(round(end * 1e9)), **extra)
-    assert stats.per_topic["/imu/data"] == 600
-    # lossless while paced (what comes after pace_end is not paced at all: in a replay a
-    # few fixes after the last IMU sample; here 0.5 s of IMU burst into the depth-30 queue,
-    # which then drops its oldest: the last ones before pace_end)
-    paced = round((end - 0.3) * 1e9)
-    took = [s for s in stamps if s <= paced]
-    t_ns = np.round(t * 1e9).astype(np.int64)
-    assert took == t_ns[t_ns <= paced].tolist()
+    bag = small_bag[0].parent / f"shifted_{with_end}"
+    if not bag.exists():
+        # the IMU's last 0.5 s left out: the fixes go on after it
+        t_imu = read_bag_arrays(small_bag[0])["imu"]["t"]
+        cut = round((float(t_imu[-1]) - 0.5) * 1e9)
+        copy_bag(small_bag[0], bag, log_shift_ns=50 * 10**6,
+                 drop=lambda topic, t_ns: topic == "/imu/data" and t_ns > cut)
+    arrays = read_bag_arrays(bag)
+    t, n_fix = arrays["imu"]["t"], len(arrays["gnss"]["t"])
+    extra = {"pace_timeout": 0.3, "topics": ["/imu/data", "/gnss/fix_raw"], "duration": 0.0,
+             **({"pace_end_topic": "/imu/data"} if with_end else {})}
+    (stats,), (stamps,) = _play_to_slow_consumer(ros, bag, True, **extra)
+    assert stats.per_topic["/imu/data"] == len(t) and stats.per_topic["/gnss/fix_raw"] == n_fix
+    # every IMU message taken, in order: the pacing held each one until the consumer came
+    assert stamps == np.round(t * 1e9).astype(np.int64).tolist()
     if with_end:
         assert stats.pace_releases == 0
     else:
-        assert stats.pace_releases >= 1 and len(stamps) == 600
+        assert stats.pace_releases >= 1
 
 
 def test_rate_factor_and_clock_in_process(small_bag, ros):

@@ -11,8 +11,7 @@ Any rosbag2 with an IMU, a NavSatFix and optionally a twist topic plays, under t
 user gives (the player remaps them onto the graph's). The player starts once every
 subscription is seen in the graph; when it has published the bag and every reader has
 acknowledged it, the node's ``sort_window`` is set to 0 (it processes what it holds at
-once) and the graph is stopped once the node's next report after its idle flush has come
-(at most 2 s later). The processes run with a Fast DDS profile of
+once) and the graph is stopped once the node's next report after that has come. The processes run with a Fast DDS profile of
 20 ms heartbeats (``fastdds_replay.xml``): a sample lost on the way is repaired within
 milliseconds instead of the default 3 s, which at the replay's speed would be minutes of
 bag time. A fix that still reaches the node after the IMU has passed it is counted in its
@@ -250,16 +249,18 @@ class Monitor:
             time.sleep(0.1)
 
     def wait_for_final_report(self, graph, after, timeout):
-        """Block until a report of the node after ``after`` shows an empty sort buffer.
+        """Block until a report of the node comes later than ``after`` (monotonic s).
 
-        ``after`` is a monotonic time (s); at most ``timeout`` s. Its 1 Hz report after the
-        idle flush: the state the replay's counts are taken from. Returns whether it came.
+        At most ``timeout`` s; returns whether it came. Once the node has taken
+        ``sort_window:=0`` it has processed all it held, so a report published after that is
+        the final state the replay's counts are taken from (``after`` leaves out one still on
+        its way).
         """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             graph.check_alive()
             t = self.diagnostics_time
-            if t is not None and t > after and self.node_diagnostics.get("sort buffer") == "0":
+            if t is not None and t > after:
                 return True
             self.executor.spin_once(timeout_sec=0.05)
         return False
@@ -267,9 +268,8 @@ class Monitor:
     def finish_node(self, timeout=10.0):
         """Set the fusion node's ``sort_window`` to 0, so that it processes all it holds.
 
-        It processes all it holds at once (and the fixes still waiting for a velocity at its
-        idle flush, IDLE_FLUSH s later) instead of waiting for its input to be idle for twice
-        the window. Returns whether the node accepted.
+        It processes all its sort window holds in taking the parameter, instead of waiting
+        for its input to be idle for twice the window. Returns whether the node accepted.
         """
         import rclpy
         from rclpy.parameter import Parameter
@@ -359,7 +359,7 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
                        # 2x real time, so that relayed fixes keep within its sort window
                        "-p", f"pace_initial_rate:={PACE_INITIAL_RATE}",
                        # (the node's outputs end at the last IMU sample)
-                       "-p", f"pace_end:={float(arrays['imu']['t'][-1])!r}"]
+                       "-p", f"pace_end_topic:={topics[0]}"]
         g.start("player", player)
         player = g.procs["player"][0]
         seen = 0
@@ -381,9 +381,8 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
             log("replay: warning: not every reader acknowledged every message the player "
                 "sent (see logs/player.log); the counts below tell what arrived")
         # the player's readers have acknowledged every message; the fixes the injector
-        # relays must reach the node too. Then the node processes its sort window at once,
-        # flushes the held fixes once idle for IDLE_FLUSH s and publishes its diagnostics
-        # (also at 1 Hz): give it that long, then stop the graph
+        # relays must reach the node too. Then the node processes its sort window at once
+        # and reports (at diagnostics_rate): the first report after that, then stop
         from .fusion_node import IDLE_FLUSH
         relayed = _fixes_let_through(arrays, schedule_file, t_first)
         if not monitor.wait_for_fixes(g, relayed):
@@ -391,11 +390,13 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
                 f"lets through within 10 s")
         finished = monitor.finish_node()
         if finished:
-            # the idle flush comes IDLE_FLUSH s after the last input (its timer ticks every
-            # IDLE_FLUSH / 2 s), the next report within 1 s of it; the old fixed wait,
-            # IDLE_FLUSH + 1.5 s, is the bound
-            monitor.wait_for_final_report(g, time.monotonic() + 1.5 * IDLE_FLUSH,
-                                          IDLE_FLUSH + 1.5)
+            # the node processed all it held in taking the parameter; its next report (one
+            # period of diagnostics_rate) is the final state
+            period = 1.0 / float(values.get("diagnostics_rate") or 1.0)
+            if not monitor.wait_for_final_report(g, time.monotonic() + IDLE_FLUSH,
+                                                 IDLE_FLUSH + period + 0.5):
+                log("replay: no report of the fusion node after it finished; the counts are "
+                    "those of its last one")
         else:                       # it flushes by itself once idle for twice its window
             log("replay: the fusion node did not take sort_window:=0; waiting for its "
                 "idle flush")
