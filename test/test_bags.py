@@ -573,32 +573,33 @@ def test_every_pass_of_a_loop_is_paced_on_the_consumer(small_bag, ros):
     assert [s.pace_releases for s in stats] == [0, 0]
 
 
-@pytest.mark.parametrize("with_end", [True, False])
-def test_nothing_is_held_after_the_last_message_of_pace_end_topic(small_bag, ros, with_end):
-    """A consumer whose progress ends before the bag does (the fusion node's outputs end at
-    the last IMU sample; the fixes logged after it follow): with ``pace_end_topic`` the
-    IMU, the rest goes out at once; without it, it waits ``pace_timeout`` per lead. The
-    bag's log times are 50 ms after its stamps, as a recording's times of receipt: the end is
-    counted, not timed."""
+@pytest.mark.parametrize("input_topic, log_shift_s", [("/imu/data", 100.0), ("", 0.05)])
+def test_pace_input_topic_paces_by_its_stamps_and_holds_nothing_else(small_bag, ros,
+                                                                     input_topic, log_shift_s):
+    """A consumer whose progress follows the IMU's stamps, the IMU ending 0.5 s before the
+    fixes (as the fusion node's outputs end at its last IMU sample). With
+    ``pace_input_topic`` the IMU is held by its own stamps, though the bag's log times run
+    100 s after them, and the fixes after it go out at once: no pace release. Without it,
+    with log times 50 ms after the stamps (a recording's receipt times), the fixes after
+    the IMU wait ``pace_timeout`` per lead."""
     from short_bags import copy_bag
 
     from ins_gnss_fusion.data.bag_read import read_bag_arrays
-    bag = small_bag[0].parent / f"shifted_{with_end}"
+    bag = small_bag[0].parent / f"shifted_{log_shift_s}"
     if not bag.exists():
-        # the IMU's last 0.5 s left out: the fixes go on after it
         t_imu = read_bag_arrays(small_bag[0])["imu"]["t"]
         cut = round((float(t_imu[-1]) - 0.5) * 1e9)
-        copy_bag(small_bag[0], bag, log_shift_ns=50 * 10**6,
+        copy_bag(small_bag[0], bag, log_shift_ns=round(log_shift_s * 1e9),
                  drop=lambda topic, t_ns: topic == "/imu/data" and t_ns > cut)
     arrays = read_bag_arrays(bag)
     t, n_fix = arrays["imu"]["t"], len(arrays["gnss"]["t"])
     extra = {"pace_timeout": 0.3, "topics": ["/imu/data", "/gnss/fix_raw"], "duration": 0.0,
-             **({"pace_end_topic": "/imu/data"} if with_end else {})}
+             "pace_input_topic": input_topic}
     (stats,), (stamps,) = _play_to_slow_consumer(ros, bag, True, **extra)
     assert stats.per_topic["/imu/data"] == len(t) and stats.per_topic["/gnss/fix_raw"] == n_fix
     # every IMU message taken, in order: the pacing held each one until the consumer came
     assert stamps == np.round(t * 1e9).astype(np.int64).tolist()
-    if with_end:
+    if input_topic:
         assert stats.pace_releases == 0
     else:
         assert stats.pace_releases >= 1

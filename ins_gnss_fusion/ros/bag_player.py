@@ -34,7 +34,7 @@ Parameters (``--ros-args -p name:=value``)
     it (see docs/notes/ros.md, "Why the player waits to settle").
 ``pace_topic`` (string, default off), ``pace_type`` (string, default: from the graph),
 ``pace_max_lead`` (s, 0.5), ``pace_timeout`` (s, 5.0), ``pace_initial_rate`` (0 = off),
-``pace_end_topic`` (string, default off)
+``pace_input_topic`` (string, default off)
     Progress pacing: a stamped topic the consumer publishes as it goes (the fusion node's
     ``/odometry/filtered``); the player never gets more than ``pace_max_lead`` of bag time
     ahead of the newest stamp seen there. If nothing new arrives for ``pace_timeout`` s of
@@ -43,11 +43,13 @@ Parameters (``--ros-args -p name:=value``)
     ``pace_initial_rate`` > 0, until the first progress message the player plays at that
     factor of real time instead (no burst of ``pace_max_lead`` at once: a consumer that
     sorts its inputs in a window shorter than the lead would see a relayed topic late).
-    Once the last message of ``pace_end_topic`` is out, nothing more is held: the
-    consumer's progress cannot pass its last input (the fusion node's outputs end at the
-    bag's last IMU sample, and the fixes logged after it would wait ``pace_timeout`` each
-    lead). Counted by messages, not by time (a bag's log times and its messages' stamps
-    may differ); with ``start_offset`` or ``duration`` the count is unknown and it is off.
+    With ``pace_input_topic`` (the consumer's input its progress follows: the fusion
+    node's IMU), only that topic's messages are held, each by its own header stamp, the
+    clock of the consumer's progress; the others go out in the bag's order between them.
+    Without it every message is held by its log time. With it, a bag whose stamps run on
+    another clock than its log times (a driver's time since boot, GPS time) is paced
+    as well, and the fixes logged after the last IMU sample are not held for an output that
+    cannot come (``pace_timeout`` each lead).
     Each pass of a ``loop`` is paced afresh: the progress counts from the pass's own first
     message, and a progress stamp more than ``pace_max_lead`` ahead of what the pass has
     published is not taken (a consumer is not ahead of its input: it is a late output of
@@ -208,7 +210,7 @@ class BagPlayer(Node):
             "loop": False, "publish_clock": True, "clock_period": 0.01, "wait_topics": None,
             "wait_count": 1, "wait_timeout": 30.0, "wait_settle": 0.5, "pace_topic": "",
             "pace_type": "", "pace_max_lead": 0.5, "pace_timeout": 5.0,
-            "pace_initial_rate": 0.0, "pace_end_topic": "", "max_rate_hz": 0.0,
+            "pace_initial_rate": 0.0, "pace_input_topic": "", "max_rate_hz": 0.0,
             "burst": 200, "exit_when_done": True, "ack_timeout": 30.0,
         }
         raw = {k: self.declare_parameter(k, v, _DYN).value for k, v in defaults.items()}
@@ -229,7 +231,9 @@ class BagPlayer(Node):
         self._pace_wall = None
         self._played_ns = None          # the newest stamp this pass has published (ns)
         self._pace_lead = int(round(self.cfg["pace_max_lead"] * _NS))
-        self._pace_end_count = self._end_count(self.cfg["pace_end_topic"])
+        self._pace_input = self.cfg["pace_input_topic"] or None
+        if self._pace_input is not None and self._pace_input not in self.topic_types:
+            raise PlayerError(f"pace_input_topic: {self._pace_input} is not a played topic")
 
     # ------------------------------------------------------------------ set-up
     def _validate(self, raw):
@@ -260,7 +264,7 @@ class BagPlayer(Node):
                                   f"got {value!r}")
             cfg[key] = value
         cfg["wait_topics"] = as_str_list(raw["wait_topics"], "wait_topics")
-        for key in ("pace_topic", "pace_type", "pace_end_topic"):
+        for key in ("pace_topic", "pace_type", "pace_input_topic"):
             if not isinstance(raw[key], str):
                 raise PlayerError(f"parameter {key} must be a string, got {raw[key]!r}")
             cfg[key] = raw[key]
@@ -296,17 +300,6 @@ class BagPlayer(Node):
         if self.cfg["duration"] > 0:
             stop = min(stop, start + int(round(self.cfg["duration"] * _NS)))
         self.span = (start, stop)
-
-    def _end_count(self, topic):
-        """The messages of ``topic`` a pass plays (pace_end_topic), or None: not known."""
-        if not topic:
-            return None
-        if topic not in self.topic_types:
-            raise PlayerError(f"pace_end_topic: {topic} is not a played topic")
-        if self.cfg["start_offset"] > 0 or self.cfg["duration"] > 0:
-            return None
-        counts = [getattr(c, "msgcount", None) for c in self.connections if c.topic == topic]
-        return None if None in counts else sum(counts)
 
     def close(self):
         if getattr(self, "reader", None) is not None:
@@ -440,12 +433,14 @@ class BagPlayer(Node):
         next_spin = wall0
         last_clock = None
         next_report = 0.1
-        pace_base = None        # pacing before any progress message: from the first stamp
+        pace_base = None        # pacing before any progress message: from the first key
         for conn, stamp, data in self.reader.messages(connections=self.connections,
                                                       start=start_ns, stop=stop_ns):
             if stats.first_ns is None:
                 stats.first_ns = stamp
-                pace_base = stamp
+            key = self._pace_key(topic_of[conn.id], stamp, data)
+            if key is not None and pace_base is None:
+                pace_base = key
                 self._pace_wall = self._pace_start = time.monotonic()
             # pacing: wall clock (rate), message cap, consumer progress
             if rate > 0.0:
@@ -463,8 +458,8 @@ class BagPlayer(Node):
                 now = time.monotonic()
                 if now < target:
                     time.sleep(target - now)
-            if self._pace_sub is not None and not self._pace_ended(stats):
-                pace_base = self._wait_for_consumer(executor, stamp, pace_base, lead, stats)
+            if key is not None:
+                pace_base = self._wait_for_consumer(executor, key, pace_base, lead, stats)
             if self.clock_pub is not None and (last_clock is None
                                                or stamp - last_clock >= clock_step):
                 self._send_clock(stamp, stats)
@@ -472,7 +467,9 @@ class BagPlayer(Node):
             self._publish(pubs[conn.id], data, executor, stats)
             stats.count += 1
             stats.per_topic[topic_of[conn.id]] += 1
-            stats.last_ns = self._played_ns = stamp
+            stats.last_ns = stamp
+            if key is not None:
+                self._played_ns = key
             if stats.count % burst == 0:
                 self._spin(executor, 0.0)
             done = (stamp - start_ns) / span_ns
@@ -484,10 +481,16 @@ class BagPlayer(Node):
         stats.wall_time = time.monotonic() - wall0
         return self._finish(executor, stats)
 
-    def _pace_ended(self, stats):
-        """Whether this pass has published every message of ``pace_end_topic``."""
-        n = self._pace_end_count
-        return n is not None and stats.per_topic[self.cfg["pace_end_topic"]] >= n
+    def _pace_key(self, topic, stamp, data):
+        """The time a message is paced by (ns): None, not held (module docstring)."""
+        if self._pace_sub is None:
+            return None
+        if self._pace_input is None:
+            return stamp
+        if topic != self._pace_input:
+            return None
+        key = header_stamp_ns(data)
+        return stamp if key is None else key
 
     def _wait_for_consumer(self, executor, stamp, pace_base, lead, stats):
         """Hold the message stamped ``stamp`` until the pace topic's consumer is near it.

@@ -358,8 +358,8 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
                        # until the node publishes (it may be initializing from the bag):
                        # 2x real time, so that relayed fixes keep within its sort window
                        "-p", f"pace_initial_rate:={PACE_INITIAL_RATE}",
-                       # (the node's outputs end at the last IMU sample)
-                       "-p", f"pace_end_topic:={topics[0]}"]
+                       # (the node's progress follows its IMU's stamps)
+                       "-p", f"pace_input_topic:={topics[0]}"]
         g.start("player", player)
         player = g.procs["player"][0]
         seen = 0
