@@ -100,6 +100,46 @@ def test_imu_sample_refusals():
     assert cv.imu_sample(m)[3] == ""
 
 
+@pytest.mark.parametrize("frame_id", ["", "a", "imu", "imu_", "imu_link", "imu_link_1"])
+def test_the_imu_read_from_its_bytes_is_the_imu_message(frame_id):
+    """The node's raw IMU path gives imu_sample's numbers, whatever the frame's padding."""
+    from rclpy.serialization import serialize_message
+    from ins_gnss_fusion.data.cdr import typestore
+    cases = [_imu(), _imu(gyro=(0.1, math.nan, 0.0)), _imu(gyro=(-1e-300, 3.5, -7.25))]
+    for field in ("angular_velocity_covariance", "linear_acceleration_covariance",
+                  "orientation_covariance"):
+        m = _imu()
+        getattr(m, field)[0] = -1.0
+        cases.append(m)
+    store = typestore()
+    Imu = store.types["sensor_msgs/msg/Imu"]
+    for m in cases:
+        m.header.frame_id = frame_id
+        for flu in (True, False):
+            want = cv.imu_sample(m, flu)
+            data = bytes(serialize_message(m))
+            got = cv.imu_sample_raw(data, flu)
+            np.testing.assert_array_equal(np.array(got[1] + got[2]), np.array(want[1] + want[2]))
+            assert got[0] == want[0] and got[3] == want[3]
+            assert got[4] == (100, 5_000_000) and got[5] == frame_id
+            # the same message big endian, as rosbags writes it
+            big = store.serialize_cdr(store.deserialize_cdr(data, Imu.__msgtype__),
+                                      Imu.__msgtype__, little_endian=False)
+            again = cv.imu_sample_raw(bytes(big), flu)
+            np.testing.assert_array_equal(np.array(again[1] + again[2]),
+                                          np.array(want[1] + want[2]))
+            assert again[3:] == got[3:]
+
+
+def test_bytes_that_are_not_an_imu_message_are_refused_as_malformed():
+    from rclpy.serialization import serialize_message
+    data = bytes(serialize_message(_imu()))
+    for bad in (b"", data[:20], data[:-8], b"\x01\x02" + data[2:],
+                data[:12] + b"\xff\xff\xff\x7f" + data[16:]):
+        got = cv.imu_sample_raw(bad)
+        assert got[3] == "malformed message" and math.isnan(got[0])
+
+
 def _fix(cov=None, kind=None, status=0, lat=45.0, lon=7.5, alt=250.0):
     from sensor_msgs.msg import NavSatFix
     m = NavSatFix()

@@ -26,10 +26,15 @@ import numpy as np
 
 from .bag_contract import BagError
 
-__all__ = ["typestore", "header_stamp", "padded", "RawTopic", "TopicFields", "LAYOUTS"]
+__all__ = ["typestore", "header_stamp", "imu_fields", "padded", "RawTopic", "TopicFields",
+           "LAYOUTS"]
 
 _HEADER_STAMP_LE = struct.Struct("<iI")
 _HEADER_STAMP_BE = struct.Struct(">iI")
+#: a sensor_msgs/Imu after its frame_id: orientation, angular velocity, linear acceleration,
+#: each with its 9 covariances (37 doubles)
+_IMU_DOUBLES = {1: struct.Struct("<37d"), 0: struct.Struct(">37d")}
+_LENGTH = {1: struct.Struct("<I"), 0: struct.Struct(">I")}
 
 
 @functools.lru_cache(maxsize=1)
@@ -57,6 +62,33 @@ def header_stamp(data) -> tuple[int, int] | None:
         return None
     layout = _HEADER_STAMP_LE if data[1] == 1 else _HEADER_STAMP_BE
     return layout.unpack_from(data, 4)
+
+
+def imu_fields(data):
+    """The fields of a serialized sensor_msgs/Imu that the fusion node reads.
+
+    Parameters
+    ----------
+    data : bytes-like
+        The CDR bytes, encapsulation header included (plain CDR, either byte order).
+
+    Returns
+    -------
+    ``(sec, nanosec, frame_id, gyro, gyro_cov0, accel, accel_cov0)``: the header stamp and
+    frame, the angular velocity and linear acceleration (3-tuples of floats) and element 0 of
+    their covariances (-1 when not provided, REP-145). ValueError when ``data`` is not one.
+    """
+    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError("not a plain CDR message")
+    order = data[1]
+    sec, nanosec = (_HEADER_STAMP_LE if order else _HEADER_STAMP_BE).unpack_from(data, 4)
+    (size,) = _LENGTH[order].unpack_from(data, 12)
+    pos = _align(16 + size, 8)
+    if size < 1 or len(data) < pos + _IMU_DOUBLES[order].size:
+        raise ValueError("too short for a sensor_msgs/Imu")
+    frame_id = bytes(data[16:16 + size - 1]).decode("utf-8", "replace")
+    v = _IMU_DOUBLES[order].unpack_from(data, pos)
+    return sec, nanosec, frame_id, v[13:16], v[16], v[25:28], v[28]
 
 
 def padded(data) -> bytes:

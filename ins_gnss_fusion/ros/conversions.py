@@ -39,6 +39,7 @@ covariance means "unknown" (the configured sigmas, not counted); a used variance
 finite and positive is replaced by the configured one and flagged.
 """
 import math
+import struct
 from typing import NamedTuple
 
 import numpy as np
@@ -46,6 +47,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import NavSatFix
 
 from .. import frames
+from ..data import cdr
 from ..frames import cov_enu_ned
 # the frame maths the node calls through this module (``cv.map_rotation`` ...); new code
 # imports them from ins_gnss_fusion.frames
@@ -145,20 +147,40 @@ def imu_sample(msg, flu=True):
     covariance element 0 = -1). Non-finite values are returned as they are with the reason.
     """
     st = msg.header.stamp
-    t = st.sec + st.nanosec * 1e-9
     w = msg.angular_velocity
     a = msg.linear_acceleration
+    return _sample(st.sec, st.nanosec, (w.x, w.y, w.z), msg.angular_velocity_covariance[0],
+                   (a.x, a.y, a.z), msg.linear_acceleration_covariance[0], flu)
+
+
+def imu_sample_raw(data, flu=True):
+    """A serialized ``sensor_msgs/Imu`` (CDR bytes) to imu_sample's tuple, and more.
+
+    ``(t, gyro_frd, accel_frd, reason, (sec, nanosec), frame_id)``: the same numbers as
+    :func:`imu_sample` of the message, read from its bytes (:func:`~ins_gnss_fusion.data.cdr.
+    imu_fields`) without building the message, which costs more than the filter's step. A
+    message that cannot be read gives the reason 'malformed message' and NaN values.
+    """
+    try:
+        sec, nanosec, frame_id, w, w_cov0, a, a_cov0 = cdr.imu_fields(data)
+    except (ValueError, struct.error):
+        nan3 = (math.nan, math.nan, math.nan)
+        return math.nan, nan3, nan3, "malformed message", (0, 0), ""
+    return (*_sample(sec, nanosec, w, w_cov0, a, a_cov0, flu), (sec, nanosec), frame_id)
+
+
+def _sample(sec, nanosec, w, w_cov0, a, a_cov0, flu):
+    t = sec + nanosec * 1e-9
     if flu:
-        gyro = (w.x, -w.y, -w.z)
-        accel = (a.x, -a.y, -a.z)
+        gyro = (w[0], -w[1], -w[2])
+        accel = (a[0], -a[1], -a[2])
     else:
-        gyro = (w.x, w.y, w.z)
-        accel = (a.x, a.y, a.z)
+        gyro, accel = tuple(w), tuple(a)
     if not math.isfinite(gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2]):
         return t, gyro, accel, "non-finite value"
-    if msg.angular_velocity_covariance[0] == -1.0:
+    if w_cov0 == -1.0:
         return t, gyro, accel, "angular velocity not provided"
-    if msg.linear_acceleration_covariance[0] == -1.0:
+    if a_cov0 == -1.0:
         return t, gyro, accel, "linear acceleration not provided"
     return t, gyro, accel, ""
 

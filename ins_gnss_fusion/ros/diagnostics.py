@@ -36,7 +36,7 @@ GNSS_KINDS = ("gnss_pos", "gnss_vel")
 BAD_INPUT_ERROR = 10
 #: reasons that mean a malformed message (as opposed to a valid one not used)
 MALFORMED = ("non-finite", "not provided", "out of range", "went backwards", "duplicate",
-             "not positive definite", "implausible")
+             "not positive definite", "implausible", "malformed")
 
 
 def _rejections(stats, counts):

@@ -158,18 +158,20 @@ class FusionNode(Node):
         self._vel_cov = p.gnss_vel_type == "twist_with_covariance"
         self._inputs = {}
         # (key, type, topic, handler, whether a wake takes the waiting batch: see _guarded)
-        self._add_input("imu", Imu, "imu/data", self._on_imu, True)
+        # the IMU as raw bytes, read by the package's own CDR reader: rclpy's message
+        # building costs more than the filter's step (docs/notes/ros.md, "The IMU raw")
+        self._add_input("imu", Imu, "imu/data", self._on_imu, True, raw=True)
         self._add_input("fix", NavSatFix, "gnss/fix", self._on_fix)
         if self.params.gnss.use_velocity:
             self._add_input("vel", TwistWithCovarianceStamped if self._vel_cov else
                             TwistStamped, "gnss/vel", self._on_vel)
 
-    def _add_input(self, key, msg_type, topic, handler, batched=False):
+    def _add_input(self, key, msg_type, topic, handler, batched=False, raw=False):
         callback = self._guarded(handler)
         sub = self.create_subscription(
             msg_type, topic, callback, self._in_qos,
             event_callbacks=SubscriptionEventCallbacks(
-                incompatible_qos=self._qos_reporter(topic, "publisher")))
+                incompatible_qos=self._qos_reporter(topic, "publisher")), raw=raw)
         self._inputs[key] = sub
         if batched:
             callback.subscription = sub
@@ -367,27 +369,30 @@ class FusionNode(Node):
             self.publish_diagnostics()
 
     # ------------------------------------------------------------------ callbacks
-    def _on_imu(self, msg):
+    def _on_imu(self, data):
+        """One sensor_msgs/Imu, as its CDR bytes (the subscription is raw)."""
         if self.latency_log is not None:
             start = time.perf_counter()
         self.received["imu"] += 1
-        t, gyro, accel, reason = cv.imu_sample(msg, self._flu)
+        t, gyro, accel, reason, stamp, frame_id = cv.imu_sample_raw(data, self._flu)
+        if reason == "malformed message":
+            self._count("imu rejected: " + reason)
+            return
         if not self._imu_frame:
-            self._imu_frame = msg.header.frame_id or self.params.node.base_frame
-            self._imu_frame_in = msg.header.frame_id
+            self._imu_frame = frame_id or self.params.node.base_frame
+            self._imu_frame_in = frame_id
             self._out_cfg = self._out_cfg._replace(imu_frame=self._imu_frame)
             self._mount_from_tf()
-        elif msg.header.frame_id != self._imu_frame_in:
+        elif frame_id != self._imu_frame_in:
             self._count("imu frame_id changed (first one kept)")
             self.get_logger().warning(
-                f"imu/data frame_id is '{msg.header.frame_id}', was '{self._imu_frame_in}': "
+                f"imu/data frame_id is '{frame_id}', was '{self._imu_frame_in}': "
                 "the samples are used with the first frame's mount", throttle_duration_sec=10.0)
         self._mark_rate("imu", t)
         if reason:
             self._count("imu rejected: " + reason)
         else:
-            st = msg.header.stamp
-            self.engine.push_imu(t, gyro, accel, (st.sec, st.nanosec))
+            self.engine.push_imu(t, gyro, accel, stamp)
         if self.latency_log is not None:
             self.latency_log.append(time.perf_counter() - start)
 
