@@ -54,11 +54,11 @@ os.environ["ROS_DOMAIN_ID"] = _domain_id()
 # every participant of a test process (the in-process graphs, a replay's monitor) with the
 # replay's Fast DDS profile, as the replay's own processes have it (ros/fastdds_replay.xml:
 # quick repairs, quick discovery); Fast DDS reads it once per process, so it is set first
-_PROFILE = Path(__file__).resolve().parent.parent / "ins_gnss_fusion" / "ros" / "fastdds_replay.xml"
-if not any(os.environ.get(k) for k in ("FASTRTPS_DEFAULT_PROFILES_FILE",
-                                        "FASTDDS_DEFAULT_PROFILES_FILE")):
-    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(_PROFILE)
-    os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(_PROFILE)
+# (ros.graph imports no rclpy at module level)
+from ins_gnss_fusion.ros.graph import FASTDDS_PROFILE, PROFILE_VARIABLES  # noqa: E402
+
+if not any(os.environ.get(k) for k in PROFILE_VARIABLES):
+    os.environ.update({k: str(FASTDDS_PROFILE) for k in PROFILE_VARIABLES})
 
 import pytest  # noqa: E402
 

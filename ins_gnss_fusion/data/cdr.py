@@ -78,10 +78,11 @@ def imu_fields(data):
     frame, the angular velocity and linear acceleration (3-tuples of floats) and element 0 of
     their covariances (-1 when not provided, REP-145). ValueError when ``data`` is not one.
     """
-    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+    stamp = header_stamp(data)
+    if stamp is None or len(data) < 16:
         raise ValueError("not a plain CDR message")
+    sec, nanosec = stamp
     order = data[1]
-    sec, nanosec = (_HEADER_STAMP_LE if order else _HEADER_STAMP_BE).unpack_from(data, 4)
     (size,) = _LENGTH[order].unpack_from(data, 12)
     pos = _align(16 + size, 8)
     if size < 1 or len(data) < pos + _IMU_DOUBLES[order].size:

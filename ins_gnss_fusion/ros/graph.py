@@ -11,10 +11,11 @@ Any rosbag2 with an IMU, a NavSatFix and optionally a twist topic plays, under t
 user gives (the player remaps them onto the graph's). The player starts once every
 subscription is seen in the graph; when it has published the bag and every reader has
 acknowledged it, the node's ``sort_window`` is set to 0 (it processes what it holds at
-once) and the graph is stopped once the node's next report after that has come. The processes run with a Fast DDS profile of
-20 ms heartbeats (``fastdds_replay.xml``): a sample lost on the way is repaired within
-milliseconds instead of the default 3 s, which at the replay's speed would be minutes of
-bag time. A fix that still reaches the node after the IMU has passed it is counted in its
+once) and the graph is stopped once the node's next report after that has come. The
+processes run with a Fast DDS profile of 20 ms heartbeats (``fastdds_replay.xml``): a
+sample lost on the way is repaired within milliseconds instead of the default 3 s, which at
+the replay's speed would be minutes of bag time; its participants announce themselves every
+250 ms, so that the graph is seen within a second of its start. A fix that still reaches the node after the IMU has passed it is counted in its
 diagnostics ('late fixes').
 """
 import os
