@@ -465,6 +465,11 @@ class FusionEngine:
         """Inputs waiting in the sort window."""
         return len(self._window)
 
+    @property
+    def unsettled(self):
+        """Sort window, held-back measurements or an uncounted gap: :meth:`flush`'s work."""
+        return bool(len(self._window) or self._held_back or self._missing.pending)
+
     # ------------------------------------------------------------------ processing
     def _release(self, prio, item):
         if prio == IMU:

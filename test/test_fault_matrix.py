@@ -18,7 +18,8 @@ import pytest
 from ins_gnss_fusion import cli
 from ins_gnss_fusion.core import earth
 from synthetic_drive import LEVER_ARM, at_half_rate, make_drive, messages
-from test_fusion_node import Harness, _copy, _finite_outputs, _param_init, _stamp
+from test_fusion_node import (Harness, _copy, _finite_outputs, _param_init, _stamp,
+                               _with_stamp)
 
 pytestmark = pytest.mark.graph
 
@@ -67,13 +68,6 @@ def _remap(gnss, keep):
     """GNSS (index, fix, vel) onto the kept IMU indices: before the first kept index >= k."""
     keep = np.asarray(keep)
     return [(int(np.searchsorted(keep, k)), f, v) for k, f, v in gnss]
-
-
-def _with_stamp(m, t):
-    from ins_gnss_fusion.ros import conversions as cv
-    m = _copy(m)
-    cv.sec_to_stamp(t, m.header.stamp)
-    return m
 
 
 # ------------------------------------------------------------------------------ the cases

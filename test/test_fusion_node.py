@@ -464,6 +464,14 @@ def short_drive():
     return d, imu, gnss
 
 
+def _with_stamp(m, t):
+    """A copy of message ``m`` stamped ``t`` (s)."""
+    from ins_gnss_fusion.ros import conversions as cv
+    m = _copy(m)
+    cv.sec_to_stamp(t, m.header.stamp)
+    return m
+
+
 def _copy(msg):
     from rclpy.serialization import deserialize_message, serialize_message
     return deserialize_message(serialize_message(msg), type(msg))
@@ -879,6 +887,31 @@ def test_shrinking_the_sort_window_to_zero_processes_all_it_holds(ros, short_dri
     assert int(kv["imu accepted"]) == len(imu) - 1
     assert int(kv["gnss_pos applied"]) == sum(1 for _, f, _ in gnss if f is not None)
     assert int(kv["sort buffer"]) == 0
+
+
+def test_the_idle_flush_settles_the_last_gap_and_a_held_back_fix(ros, short_drive):
+    """With the default ``sort_window`` 0 the sort window is always empty, yet a flush still
+    has work: the last gap in the IMU stamps is counted only when a later step shows it was
+    not a new rate, and a fix older than the IMU timeline is held until the next sample
+    decides whether the source restarted. When the input goes quiet the node settles both
+    (its idle flush) and reports them, instead of leaving them unsaid for ever."""
+    from ins_gnss_fusion.fusion import MISSING_KEY
+    d, imu, gnss = short_drive
+    n = 400
+    h = Harness(_param_init(d))
+    try:
+        h.feed(imu[:n] + [imu[n + 3]], [g for g in gnss if g[0] < n])  # 3 lost at the end
+        stale = _with_stamp(gnss[1][1], _stamp(imu[n + 3]) - 10.0)
+        h.publish("fix", stale)
+        assert h.spin_until(h.consumed, 10.0), (h.node.received, h.sent)
+        engine = h.node.engine
+        assert engine.held == 0 and engine.unsettled
+        assert h.spin_until(lambda: not engine.unsettled, 5.0), h.node.counts
+        _, kv = h.diagnostics()
+    finally:
+        h.close()
+    assert int(kv[MISSING_KEY]) == 3, kv
+    assert int(kv["gnss_pos rejected: older than the kept IMU history"]) == 1, kv
 
 
 def test_a_static_transform_sets_the_mount_through_the_parameter(ros):

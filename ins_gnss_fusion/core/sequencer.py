@@ -625,6 +625,11 @@ class MissingSamples:
             return
         self.interval = interval + MISSING_EWMA * (dt / (k + 1) - interval)
 
+    @property
+    def pending(self):
+        """Whether a run of gaps is under way, not yet counted (:meth:`settle` counts it)."""
+        return self._run > 0
+
     def settle(self):
         """Count the gaps of the run under way as losses."""
         n = self._run * self._run_missing - self._correction

@@ -364,7 +364,7 @@ class FusionNode(Node):
         if self._idle_reported or time.monotonic() - self._last_arrival <= quiet:
             return
         self._idle_reported = True
-        if self.engine.held:
+        if self.engine.unsettled:
             self._guarded_call(self.flush)
             self.publish_diagnostics()
 
