@@ -171,7 +171,7 @@ def _feed(params, sr, fixes, nav, P0, n, lag=0, cov_steps=None):
     if cov_steps is not None:
         params = config.validate({**params.values, "filter.cov_interval": cov_steps * 0.005})
     filt = new_filter(params, sr.imu.t[0], nav, P0)
-    t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    t, g, a = (x[:n].tolist() for x in (sr.imu.t, sr.imu.gyro, sr.imu.accel))
     fi, results = 0, []
     for k in range(1, n):
         filt.push_imu(t[k], g[k], a[k])
@@ -253,7 +253,7 @@ def test_covariance_every_10_steps_gives_the_same_solution_as_every_step(ref):
 def test_bad_input_is_refused_counted_and_loses_nothing(ref):
     params, sr, fixes, nav, P0, n = _short(ref, seconds=3.0)
     filt = new_filter(params, sr.imu.t[0], nav, P0)
-    t, g, a = sr.imu.t, sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    t, g, a = sr.imu.t, sr.imu.gyro[:101].tolist(), sr.imu.accel[:101].tolist()
     for k in range(1, 100):
         filt.push_imu(t[k], g[k], a[k])
     before = _x(filt)
@@ -292,7 +292,7 @@ def _gnss_jump_run(ref, **values):
     fixes = _epochs(gnss_measurements(turin_gnss(gnss), params))
     filt = new_filter(params, sr.imu.t[0], nav, P0)
     jump_t = sr.imu.t[0] + 20.0
-    t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    t, g, a = (x[:40 * 200].tolist() for x in (sr.imu.t, sr.imu.gyro, sr.imu.accel))
     fi, out = 0, []
     for k in range(1, 40 * 200):
         filt.push_imu(t[k], g[k], a[k])

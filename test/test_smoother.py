@@ -185,7 +185,7 @@ def test_the_record_is_the_same_when_fixes_come_late_and_rewind_the_filter(ref):
     sr = synthesize_imu(ref, seed=5)
     gnss = simulate_gnss(sr.truth, sr.gyro_true, [1.0, 1.0, 3.0], [0.05] * 3, LEVER, seed=5,
                          duration=20.0)
-    t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    t, g, a = (x[:20 * 200].tolist() for x in (sr.imu.t, sr.imu.gyro, sr.imu.accel))
     # (the late run gets every fix before its last IMU sample too)
     fixes = [f for f in _epochs(gnss_measurements(turin_gnss(gnss), params))
              if f[0].t < t[20 * 200 - 1] - 0.5]
@@ -231,7 +231,7 @@ def test_a_gate_recovery_is_recorded_as_process_noise_and_the_smoother_stays_bel
     nav, P0 = _start(params, sr.truth, 10)
     filt = new_filter(params, sr.imu.t[0], nav, P0, record=True)
     jump_t = sr.imu.t[0] + 20.0
-    t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    t, g, a = (x[:40 * 200].tolist() for x in (sr.imu.t, sr.imu.gyro, sr.imu.accel))
     fi = 0
     for k in range(1, 40 * 200):
         filt.push_imu(t[k], g[k], a[k])

@@ -312,7 +312,7 @@ def test_a_late_fix_gives_the_ukf_the_same_state_as_one_in_time(ref):
 def test_snapshot_and_restore_in_the_middle_of_a_covariance_interval(ref):
     params, sr, fixes, nav, P0, n = _short(ref, seconds=2.0)
     filt = ErrorStateUkf(config.validate(params.values).filter.estimator, sr.imu.t[0], nav, P0)
-    t, g, a = sr.imu.t.tolist(), sr.imu.gyro.tolist(), sr.imu.accel.tolist()
+    t, g, a = (x[:60].tolist() for x in (sr.imu.t, sr.imu.gyro, sr.imu.accel))
     for k in range(1, 24):          # 23 samples: two propagations and 3 samples into a third
         filt.predict(t[k], g[k], a[k])
     snap = filt.snapshot()
