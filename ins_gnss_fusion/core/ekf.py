@@ -14,7 +14,7 @@ import functools
 import math
 
 import numpy as np
-from scipy.linalg.lapack import dgesv
+from scipy.linalg.lapack import dgesv, dpotrf, dtrtri
 
 from . import earth
 from .state import ATT, BA_GM, BA_RW, BG_GM, BG_RW, N_ACCRW, N_AD, N_ARW, N_GD, N_NOISE, \
@@ -250,9 +250,15 @@ def correct(P, z, H, R, PHt=None, S=None):
     if PHt is None or S is None:
         PHt = P @ H.T
         S = H @ PHt + R
-    L = np.linalg.cholesky(0.5 * (S + S.T))
+    # LAPACK's dpotrf and dtrtri called directly, as for the NIS: numpy's cholesky and inv
+    # wrap the same factorizations in checks that cost more than they do on an m x m
+    L, info = dpotrf(0.5 * (S + S.T), lower=True, clean=True)
+    if info != 0:
+        raise np.linalg.LinAlgError("Matrix is not positive definite")
     # S^-1 = L^-T L^-1 from the inverse of the (small) triangular factor
-    Linv = np.linalg.inv(L)
+    Linv, info = dtrtri(L, lower=True)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix")
     K = PHt @ (Linv.T @ Linv)
     nu = Linv @ z
     dx = K @ z

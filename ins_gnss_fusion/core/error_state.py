@@ -526,7 +526,7 @@ class ErrorStateFilter:
             R_all = _block_diag([p.R for p in kept])
         z = np.concatenate([p.z for p in kept])
         dx, P_new, _, _ = ekf.correct(P, z, H_all, R_all, PHt, S_all)
-        if not (np.isfinite(dx).all() and np.isfinite(P_new).all()):
+        if not math.isfinite(dx.sum() + P_new.sum()):     # (a NaN or an inf in either)
             for o, g in zip(outcomes, gated):
                 if not g:
                     o.status, o.reason = "rejected", "non-finite correction"
