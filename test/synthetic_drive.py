@@ -55,10 +55,12 @@ def _smoothstep(u):
 
 
 def make_drive(duration=60.0, rest=10.0, speed=12.0, heading0=math.radians(40.0), seed=0,
-               errors="ekinox"):
-    """The drive (module docstring); ``errors`` 'ekinox' or None (error-free IMU)."""
+               errors="ekinox", ramp=8.0):
+    """The drive (module docstring); ``errors`` 'ekinox' or None (error-free IMU).
+
+    ``ramp``: the seconds from rest to ``speed`` (a cosine: a longer one creeps off).
+    """
     fine = np.arange(0.0, duration + 1e-9, 1e-3)
-    ramp = 8.0
     v = speed * 0.5 * (1.0 - np.cos(np.pi * np.clip((fine - rest) / ramp, 0.0, 1.0)))
     psi = (heading0 + math.radians(90.0) * _smoothstep((fine - (rest + 14.0)) / 8.0)
            - math.radians(60.0) * _smoothstep((fine - (rest + 32.0)) / 6.0))

@@ -317,6 +317,61 @@ def test_zupt_and_zaru_hold_a_vehicle_at_rest_through_an_outage(drive):
     assert on < 0.2 * off and on < 0.3, (on, off)
 
 
+def test_zupts_taken_back_leave_the_filter_that_never_had_them(drive):
+    """TimeOrderedFilter.retract: taking back the ZUPTs stamped after a time (one of them
+    still pending, ahead of the IMU) leaves the state, covariance and applied counts of a
+    filter that was never given them, and the measurements of other kinds at their stamps
+    stay."""
+    from ins_gnss_fusion.fusion import new_filter
+    d = drive
+    params = config.validate(BASE)
+    nav, P0 = _start(d, params)
+    since = float(d.t[1200])                     # the last 1.5 s of 7.5 s at rest
+
+    def run(all_zupts):
+        filt = new_filter(params, float(d.t[0]), nav, P0)
+        for k in range(1, 1500):
+            filt.push_imu(float(d.t[k]), d.gyro[k].tolist(), d.accel[k].tolist())
+            if k % 20 == 0 and (all_zupts or d.t[k] <= since):
+                filt.push(ZeroVelocity(float(d.t[k]), 0.02))
+            if k % 40 == 0:                      # a fix at every other ZUPT's stamp
+                filt.push(GnssPosition(float(d.t[k]), d.truth.llh[k], np.diag(POS_STD ** 2),
+                                       np.zeros(3)))
+        if all_zupts:
+            filt.push(ZeroVelocity(float(d.t[1510]), 0.02))
+        return filt
+
+    a, b = run(True), run(False)
+    assert a.stats.applied["zupt"] == b.stats.applied["zupt"] + 14
+    assert a.retract(("zupt",), since) == 15
+    assert a.stats.applied == b.stats.applied
+    np.testing.assert_allclose(a.nav.llh[:2], b.nav.llh[:2], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(a.nav.vel_n, b.nav.vel_n, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.P, b.P, rtol=1e-9, atol=1e-18)
+    assert a.retract(("zupt",), since) == 0
+    # only those within the kept history (2 s: 10 ZUPTs, 5 of them taken back already)
+    n = a.retract(("zupt",), float(d.t[0]))
+    assert 4 <= n <= 6 and a.stats.applied["zupt"] == 60 - n, n
+
+
+def test_moving_off_in_an_outage_takes_back_the_standstills_last_zupts():
+    """A car moves off 2 s before the end of a GNSS outage that began at rest. The
+    standstill detector sees the motion only once a block shows it, after the ZUPTs have
+    held the INS still while it crept; the ZUPTs and ZARUs of the standstill's last window
+    are taken back and the IMU alone follows the start. Without that the solution ended
+    0.10 m off at the outage's end (0.08 m 2 s earlier), its sigma 0.16 m."""
+    d = make_drive(duration=40.0, rest=20.0, seed=3)
+    aids = {"aids.zupt": True, "aids.zaru": True}
+    t0 = d.t[0]
+    res, eng = _run(d, aids, ms=_gnss(d, keep=lambda s: not (12.0 <= s < 24.0)))
+    assert eng.counts["aids taken back as the vehicle moved off"] == 1
+    sol = res.solution
+    k = np.searchsorted(np.asarray(sol["t"]) - t0, 24.0 - 1e-6) - 1
+    err = _horizontal_error(d, sol)[k]
+    sigma = math.hypot(sol["lat_std"][k], sol["lon_std"][k])
+    assert err < 0.06 and err < sigma, (err, sigma)
+
+
 def test_a_stop_whose_zupts_the_gate_refuses_is_brought_to_rest(drive):
     # a stop in an outage, the INS velocity 0.5 m/s off with a covariance that says 5 mm/s
     # (and an IMU said to be nearly perfect, so that it stays small): every ZUPT is refused

@@ -201,6 +201,7 @@ class LandVehicleAids:
         self._nhc_lever = np.asarray(config.nhc_lever, dtype=float)
         self._ins_speed2 = config.ins_speed_max ** 2
         self._vetoed = False
+        self._ended = None                      # the end of a standstill, until taken back
         self._accel_decision = (-1, False)      # (detector decision, vetoed)
         self.counts = {"standstills": 0, "standstill s": 0.0,
                        "standstills vetoed by the filter speed": 0,
@@ -236,6 +237,7 @@ class LandVehicleAids:
                 self._zaru_from = t
             else:
                 self.counts["standstill s"] += t - self._still_since
+                self._ended = t
         if still:
             s = self._zaru_sums
             s[0] += gyro[0]
@@ -263,6 +265,21 @@ class LandVehicleAids:
     @property
     def still(self):
         return self._still
+
+    def take_back(self):
+        """``(kinds, since)`` once, when a standstill has just ended; else None.
+
+        The detector sees the motion only once a whole block shows it, and a car creeping
+        off stays under its thresholds a while: the ZUPTs and ZARUs of the standstill's last
+        ``standstill.window`` s may have been applied in motion. The filter takes them back
+        (:meth:`~.sequencer.TimeOrderedFilter.retract`) and has the IMU alone over that
+        time, which follows the start (without it, the INS is held back by the distance
+        crept: 0.2 m at the end of a 30 s outage that ends as the car moves off).
+        """
+        t, self._ended = self._ended, None
+        if t is None:
+            return None
+        return (ZeroVelocity.kind, ZeroRate.kind), t - self.config.standstill.window
 
     def due(self, t, estimator):
         """The aids stamped ``t`` (a list, often empty).

@@ -244,17 +244,49 @@ class TimeOrderedFilter:
 
         It is counted as late when ``late``.
         """
-        hist = self._hist
-        j = None
-        for i in range(len(hist) - 1, -1, -1):
-            if hist[i][0].t < m.t:
-                j = i
-                break
+        j = self._interval_before(m.t)
         if j is None:
             return self._reject(m, "older than the kept IMU history")
         if late:                       # (at the current stamp it joins that stamp's update)
             self.stats.count("late", m.kind)
         self.stats.count("rewound", m.kind)
+        return self._replay(j, [m], watch=m) or UpdateResult("applied")
+
+    def retract(self, kinds, since):
+        """Take back the measurements of ``kinds`` stamped after ``since`` (s).
+
+        Those applied: the filter goes back to the interval of the first and runs on
+        without them, as a rewind does (exact; their counts undone); those pending are
+        dropped. Only those within the kept history can be taken back: older ones stay
+        applied. Returns how many were taken back.
+        """
+        def drop(p):
+            return p.kind in kinds and p.t > since
+        n = sum(1 for p in self._pending if drop(p))
+        self._pending = [p for p in self._pending if not drop(p)]
+        first = next((g[0].t for g, _ in self._seen if any(drop(p) for p in g)), None)
+        j = None if first is None else self._interval_before(first)
+        if j is None:
+            return n
+        n += sum(1 for g, _ in self._seen for p in g if drop(p))
+        self._replay(j, [], drop=drop)
+        return n
+
+    def _interval_before(self, t):
+        """The index of the newest history entry before ``t`` (None: none kept)."""
+        hist = self._hist
+        for i in range(len(hist) - 1, -1, -1):
+            if hist[i][0].t < t:
+                return i
+        return None
+
+    def _replay(self, j, extra, watch=None, drop=None):
+        """Back to history entry ``j``; its samples again, with ``extra`` measurements.
+
+        The measurements applied after it go back to the pending ones (their counts
+        undone), less those ``drop`` is true for. Returns the result of ``watch``.
+        """
+        hist = self._hist
         replay = list(hist)[j:]
         for _ in range(len(hist) - j):
             hist.pop()
@@ -264,13 +296,13 @@ class TimeOrderedFilter:
         self._seen = deque((g, eff) for g, eff in self._seen if g[0].t <= t_from)
         for _, eff in reversed(redo):
             self._undo(eff)
-        again = [p for g, _ in redo for p in g] + [m] + self._pending
-        self._pending = sorted(again, key=lambda p: (p.t, p.order))
+        again = [p for g, _ in redo for p in g if drop is None or not drop(p)]
+        self._pending = sorted(again + extra + self._pending, key=lambda p: (p.t, p.order))
         result = None
         for _, sample in replay:
             hist.append((self.estimator.snapshot(), sample))
-            result = self._process(sample, watch=m) or result
-        return result or UpdateResult("applied")
+            result = self._process(sample, watch=watch) or result
+        return result
 
     def _process(self, sample, watch=None):
         t, gyro, accel = sample
