@@ -1,11 +1,12 @@
 """A real recording to a bag and back, its calibration as the node's parameters: the walk_0827
 files (bags/walk_0827/NOTICE.md) and a synthetic vehicle with a known bias, mounting and delay."""
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ins_gnss_fusion import config
+from ins_gnss_fusion import cli, config
 from ins_gnss_fusion.app.calibrate import calibrate_bag, calibration_report, write_params_yaml
 from ins_gnss_fusion.core.earth import OMEGA_IE
 from ins_gnss_fusion.data.bag_contract import TOPIC_IMU, BagError
@@ -277,13 +278,15 @@ def _drive(t, still):
 
 
 def synthetic_bag(path, mount_flu, gyro_bias_u, late, seed=0, still=20.0, drive=100.0,
-                  velocities=True, speed_scale=1.0, tf_rpy=None, fix_sigma=0.02):
+                  velocities=True, speed_scale=1.0, tf_rpy=None, fix_sigma=0.02,
+                  gyro_factor=1.0):
     """A bag of a car with an IMU mounted ``mount_flu`` (imu.mount_rpy, flu, rad) whose IMU
     FRD axes read ``gyro_bias_u`` (rad/s) too much and whose stamps are ``late`` s late
     (without a GNSS velocity topic unless ``velocities``; the speed times ``speed_scale``;
     with ``tf_rpy`` (rad), the IMU in ``imu_link`` and ``base_link -> imu_link`` of that
     rotation in ``/tf_static``; the fixes exact, stated ``fix_sigma`` m: above 0.1 m they
-    are too coarse for a course of their own, and without velocities there is none)."""
+    are too coarse for a course of their own, and without velocities there is none; the
+    gyro's axes read ``gyro_factor`` times what they should)."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, still + drive, 0.01)
     speed, heading, rate = _drive(t, still)
@@ -294,7 +297,7 @@ def synthetic_bag(path, mount_flu, gyro_bias_u, late, seed=0, still=20.0, drive=
                                np.full(t.size, -np.sin(LAT0))], axis=-1)
     w_vehicle = np.stack([zeros, zeros, rate], axis=-1) + earth
     mat = mount_matrix(mount_flu, "flu")                     # IMU FRD -> vehicle FRD
-    gyro_u = w_vehicle @ mat + gyro_bias_u + rng.normal(0, 0.002, (t.size, 3))
+    gyro_u = (w_vehicle @ mat + gyro_bias_u + rng.normal(0, 0.002, (t.size, 3))) * gyro_factor
     accel_u = f_vehicle @ mat + rng.normal(0, 0.05, (t.size, 3))
     k = np.arange(0, t.size, 25)                             # 4 Hz GNSS
     vel = np.stack([speed * np.cos(heading), speed * np.sin(heading), zeros], axis=-1)
@@ -338,6 +341,25 @@ def test_synthetic_bias_mount_and_delay_recovered(tmp_path, mount_deg):
     assert v["imu.time_offset"] == pytest.approx(-0.2, abs=0.02)
     params = config.validate(v)
     assert params["imu.time_offset"] == v["imu.time_offset"]
+
+
+@pytest.mark.parametrize("factor, words", [
+    ((1.0, 1.0, -1.0), "the gyro turns the wrong way; check the sign of its axes"),
+    (math.pi / 180.0, "check the gyro's unit"),
+])
+def test_a_gyro_read_wrong_is_refused_in_one_line(tmp_path, factor, words, capsys):
+    """A gyro axis of the wrong sign, or a gyro in deg/s given as rad/s: the heading it
+    integrates turns against the GNSS course, or 57 times less. calibrate refuses the
+    recording (exit 2, one line) instead of writing figures that drift 119 m in a 15 s
+    outage of the walk (its gyro z negated)."""
+    synthetic_bag(tmp_path / "bag", np.radians([2.0, -3.0, 50.0]), np.zeros(3), late=0.0,
+                  gyro_factor=np.asarray(factor))
+    with pytest.raises(ValueError, match=words):
+        calibrate_bag(tmp_path / "bag")
+    out = tmp_path / "cal.yaml"
+    assert cli.main(["calibrate", str(tmp_path / "bag"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0] and not out.exists(), err
 
 
 def test_precise_fixes_without_velocities_give_the_course_mount_and_delay(tmp_path):

@@ -477,6 +477,28 @@ def calibrate(t, gyro, accel, gnss_t=None, gnss_vel_ned=None, lat=None, h=None,
 #: the range of the mounting fit's scale (specific force against GNSS acceleration) that a
 #: body carrying the IMU rigidly shows (a car: 1.06; the handheld walk: 0.53)
 MOUNT_SCALE = (0.7, 1.4)
+#: the range of the time offset fit's gain (GNSS course increments on the gyro's heading
+#: increments) of a gyro read right: a car about 1, the handheld walk 0.90. A flipped axis
+#: makes it negative (the walk with its gyro z negated: -0.90), a rate given in deg/s read
+#: as rad/s 57 (the walk: 51)
+GYRO_GAIN = (0.3, 3.0)
+
+
+def gyro_problem(offset) -> str:
+    """Why the gyro cannot be read as given, from the time offset fit's gain, or ''.
+
+    A fit that correlates (``offset.correlation``) with a gain outside GYRO_GAIN: the gyro
+    turns against the GNSS course (an axis's sign) or by another amount (its unit).
+    """
+    gain = offset.gain
+    if GYRO_GAIN[0] <= gain <= GYRO_GAIN[1]:
+        return ""
+    fit = (f"the GNSS course turns {gain:.3g} times the gyro's heading (correlation "
+           f"{offset.correlation:.2f})")
+    if gain < 0.0:
+        return (f"{fit}: the gyro turns the wrong way; check the sign of its axes (the "
+                f"IMU columns, or the convention)")
+    return f"{fit}: check the gyro's unit (rad/s; deg/s read as rad/s is 57.3)"
 
 
 def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset, sideslip):
@@ -489,6 +511,8 @@ def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset, sid
     if offset.correlation < 0.5:
         notes.append(f"time offset: weak correlation ({offset.correlation:.2f}), not used")
         offset = None
+    elif gyro_problem(offset):
+        raise ValueError(gyro_problem(offset))
     shift = 0.0 if offset is None else offset.offset
     moving = ~np.any(_segment_masks(t, segments), axis=0) if segments.size else None
     mounting = estimate_mounting(t + shift, gyro, accel, gnss_t, vel_ned, moving)
