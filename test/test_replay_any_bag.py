@@ -172,3 +172,15 @@ def test_evaluate_scores_a_solution_against_the_bag(walk, tmp_path):
     assert list(ev.glob("*.png")) and not list(bare.glob("*.png"))
     c = json.loads((bare / "metrics.json").read_text())
     assert c["position_residuals"] == pytest.approx(a["position_residuals"], rel=1e-12)
+
+
+def test_evaluate_of_a_bags_solution_without_the_bag_is_one_line(walk, tmp_path, capsys):
+    """Without --bag, evaluate scores against the Turin reference: a solution of the walk
+    has no row there. One line that says so and names --bag, status 2, nothing written."""
+    _, _, _, out = walk
+    ev = tmp_path / "ev"
+    assert cli.main(["evaluate", "--solution", str(out / "solution.csv"), "--no-figures",
+                     "--out", str(ev)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not within the reference" in err[0] and "--bag" in err[0], err
+    assert not ev.exists()

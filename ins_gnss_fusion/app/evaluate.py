@@ -33,6 +33,7 @@ def evaluate_dataset(solution, dataset_dir, out, imu_file=None, outages=None, fo
     out = prepare_out_dir(out, force)
     meta = read_meta(sol_path.parent, missing_ok=True) or {}
     dataset = load_turin(dataset_dir, imu_file)
+    _overlapping(sol_path, sol["t"], dataset.ref.t, dataset_dir)
     if outages is not None:
         schedule = load_schedule(outages)
     elif meta.get("outages"):
@@ -54,6 +55,19 @@ def evaluate_dataset(solution, dataset_dir, out, imu_file=None, outages=None, fo
     figs = make_figures(out, sol, dataset.ref, metrics, extras) if figures else {}
     write_report(out, metrics, figs, meta)
     return metrics
+
+
+def _overlapping(path, sol_t, ref_t, dataset_dir):
+    """Refuse a solution none of whose rows lie within the dataset's reference.
+
+    A solution of another recording (a user's bag): it is scored against that bag's GNSS.
+    """
+    if len(sol_t) and len(ref_t) and ref_t[0] <= sol_t[-1] and sol_t[0] <= ref_t[-1]:
+        return
+    span = f"[{sol_t[0]:.3f}, {sol_t[-1]:.3f}] s" if len(sol_t) else "no rows"
+    raise UsageError(f"{path}: its rows ({span}) are not within the reference of "
+                     f"{dataset_dir} ([{ref_t[0]:.3f}, {ref_t[-1]:.3f}] s): a solution of "
+                     f"another recording is scored against its bag (--bag BAG)")
 
 
 def evaluate_bag(solution, bag, out, params=None, outages=None, topics=None, force=False,
