@@ -251,6 +251,28 @@ def test_outage_drift_reads_a_known_linear_drift(as_schedule):
     assert p["horizontal_max_m"] < 1e-6
 
 
+def test_an_outage_the_data_ends_in_has_no_drift_after_its_last_fix(capsys):
+    """The GNSS ends 7.5 s into a 20 s outage: the drift is read up to that last withheld
+    fix, not carried to the times after it (their mean would count 7.5 s as 20 s), and the
+    command's summary says where it stops."""
+    from ins_gnss_fusion.cli.common import _print_drift
+    start = T0 + 40.0
+    sol, gnss = drifting_solution(start, 20.0, (0.3, 0.0, 0.0))
+    keep = gnss["t"] < start + 7.6
+    gnss = {k: v[keep] for k, v in gnss.items()}
+    d = G.evaluate_against_gnss(sol, gnss, ([start], [start + 20.0]),
+                                lever_arm_b=LEVER)["outage_drift"]
+    row = d["outages"][0]
+    assert row["n_fixes"] == row["n_withheld"] == 8 and row["last_tau_s"] == 7.0
+    assert row["horizontal_at_m"][0] == pytest.approx(1.5, abs=1e-5)
+    assert row["horizontal_at_m"][1:] == [None] * 6
+    assert d["n_outages"] == [1, 0, 0, 0, 0, 0, 0]
+    _print_drift(d)
+    out, err = capsys.readouterr()
+    assert "5 s 1.50 m;" in out and "10 s" not in out
+    assert "last withheld fix is 7.0 s in" in err
+
+
 def test_drift_between_fixes_is_interpolated_and_summarized_over_outages():
     sol, gnss = drifting_solution(T0 + 40.0, 20.0, (0.3, 0.0, 0.0))
     keep = np.abs(gnss["t"] - (T0 + 45.0)) > 1e-6        # no fix at 5 s: read between 4 and 6

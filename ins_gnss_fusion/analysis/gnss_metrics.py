@@ -383,7 +383,8 @@ def _vector_at(tau: np.ndarray, vec: np.ndarray, x: float) -> np.ndarray | None:
 
 def _one_outage(res: Mapping[str, np.ndarray], k: int, start: float, end: float,
                 drift_times: Sequence[float]) -> dict[str, Any]:
-    sel = res["ok"] & res["covered"] & (res["t"] >= start) & (res["t"] < end)
+    inside = res["ok"] & (res["t"] >= start) & (res["t"] < end)
+    sel = inside & res["covered"]
     tau = res["t"][sel] - start
     ned = res["ned"][sel]
     horiz, d3 = np.hypot(ned[:, 0], ned[:, 1]), np.linalg.norm(ned, axis=1)
@@ -393,7 +394,7 @@ def _one_outage(res: Mapping[str, np.ndarray], k: int, start: float, end: float,
         v = None
         if x < end - start - _EPS_T and x <= last + _EPS_T:
             v = _vector_at(tau, ned, float(x))
-        elif last < x <= end - start + _EPS_T:
+        elif last < x <= end - start + _EPS_T and end - start - last <= MAX_INTERP_GAP_S:
             v = ned[-1]                     # the outage's end: its last withheld fix
         at_h.append(float("nan") if v is None else float(np.hypot(v[0], v[1])))
         at_3.append(float("nan") if v is None else float(np.linalg.norm(v)))
@@ -406,6 +407,7 @@ def _one_outage(res: Mapping[str, np.ndarray], k: int, start: float, end: float,
     return {
         "index": k + 1, "start_abs": float(start), "end_abs": float(end),
         "duration_s": float(end - start), "n_fixes": int(sel.sum()),
+        "n_withheld": int(inside.sum()),
         "tau_s": tau, "horizontal_m": horiz, "d3_m": d3,
         "horizontal_at_m": at_h, "d3_at_m": at_3,
         "max_horizontal_m": _max(horiz), "max_3d_m": _max(d3),

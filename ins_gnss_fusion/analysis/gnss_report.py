@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from .gnss_figures import CAPTIONS, FIGURE_FILES
-from .gnss_metrics import ATT_STD_COLUMNS, REFERENCE_TEXT, VEL_STD_COLUMNS
+from .gnss_metrics import ATT_STD_COLUMNS, MAX_INTERP_GAP_S, REFERENCE_TEXT, VEL_STD_COLUMNS
 from .solution_io import to_jsonable
 
 def _cell(x: Any, fmt: str = ".2f") -> str:
@@ -71,7 +71,9 @@ def _drift_section(d: Mapping[str, Any] | None) -> list[str]:
              "[start, end), which the filter did not use, at each time since the outage "
              "start (the fix at that time, else linear between the fixes around it; a time "
              "past the last withheld fix but within the window reads that fix, the outage's "
-             "end; n/a past the window). The fixes carry the receiver's own error "
+             f"end, when it lies within {MAX_INTERP_GAP_S:g} s of the window's end; n/a "
+             "past the window, and past a last fix further from it: the data ends in the "
+             "outage). The fixes carry the receiver's own error "
              "(stated horizontal sigma in the last column of the per-outage table below); "
              "nothing is subtracted.", "", "### Horizontal, m", ""]
     lines += _drift_table(d, "horizontal", "horizontal")

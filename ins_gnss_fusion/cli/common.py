@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..analysis.gnss_metrics import MAX_INTERP_GAP_S
 from ..app.batch import TOPICS
 
 
@@ -112,15 +113,26 @@ def print_gnss_summary(metrics, out, solution=True):
 def _print_drift(drift):
     for o in drift.get("outages") or []:
         last = o.get("last_horizontal_m")
+        name = f"outage {o['index']} ({o['duration_s']:.0f} s)"
+        if (last is None or last != last) and o.get("n_withheld"):
+            print(f"warning: {name}: its {o['n_withheld']} withheld fixes lie outside the "
+                  f"solution's span (the IMU starts after them or ends before them): no drift "
+                  f"figure for it", file=sys.stderr)
+            continue
         if last is None or last != last:
-            print(f"warning: outage {o['index']} ({o['duration_s']:.0f} s) withheld no fix "
-                  f"(it lies outside the bag's GNSS, or its time_reference is not that of "
-                  f"its figures): no drift figure for it", file=sys.stderr)
+            print(f"warning: {name} withheld no fix (it lies outside the bag's GNSS, or its "
+                  f"time_reference is not that of its figures): no drift figure for it",
+                  file=sys.stderr)
             continue
         cells = ", ".join(f"{t:g} s {d:.2f} m" for t, d in zip(drift["drift_times_s"],
-                                                              o["horizontal_at_m"]) if d is not None)
-        print(f"outage {o['index']} ({o['duration_s']:.0f} s), horizontal distance from the "
-              f"withheld fixes: {cells}; {last:.2f} m at {o['last_tau_s']:.1f} s")
+                                                              o["horizontal_at_m"])
+                          if d is not None and d == d)
+        print(f"{name}, horizontal distance from the withheld fixes: {cells}; {last:.2f} m "
+              f"at {o['last_tau_s']:.1f} s")
+        if o["duration_s"] - o["last_tau_s"] > MAX_INTERP_GAP_S:
+            print(f"warning: {name}: its last withheld fix is {o['last_tau_s']:.1f} s in (the "
+                  f"GNSS or the solution ends there): no drift figure after it",
+                  file=sys.stderr)
 
 
 def print_graph_summary(rep, duration):
