@@ -13,6 +13,10 @@ rate over a window: :class:`Consistency` is fed every update's outcome (an engin
   at least :data:`RATIO_WARN`, a WARN;
 * the share the gate refused: at least :data:`REFUSED_ERROR` an ERROR, at least
   :data:`REFUSED_WARN` a WARN (a few refused velocities in turns stay OK);
+* the share the gate forced in (refused by the innovation, taken on the receiver's own
+  history or as a recovery): at least :data:`FORCED_SHARE_ERROR` an ERROR (a solution that
+  keeps leaving the fixes, each forced back at once, is never refused; a recovery after an
+  outage forces for ``gate_reset_time`` s at most, a quarter of the window);
 * the recoveries that were divergences: the gate forcing the filter back onto a kind whose
   previous measurement it refused (within :data:`RUN_TIME` s; the forced fix after an
   outage, or one the receiver's own history vouches for among applied ones, is not one),
@@ -38,6 +42,8 @@ RATIO_ERROR = 5.0
 #: share of a kind refused by the gate that is a WARN, an ERROR
 REFUSED_WARN = 0.2
 REFUSED_ERROR = 0.5
+#: share of a kind forced in by the gate that is an ERROR
+FORCED_SHARE_ERROR = 0.5
 #: recoveries of a kind from divergence within FORCED_WINDOW s that are an ERROR
 FORCED_ERROR = 2
 FORCED_WINDOW = 60.0
@@ -100,15 +106,20 @@ class Consistency:
                 del self._forced[key]
 
     def summary(self):
-        """kind -> {'updates', 'ratio', 'refused_share', 'recoveries', 'last_recovery'}."""
+        """kind -> {'updates', 'ratio', 'refused_share', 'forced_share', 'recoveries', ...}.
+
+        And 'last_recovery', the stamp of the last recovery.
+        """
         out = {}
         for kind in JUDGED:
             rows = [v for (k, _), v in self._seen.items() if k == kind]
             nis = [v for v, s in rows if s == "applied" and math.isfinite(v)]
             refused = sum(1 for _, s in rows if s == "gated")
+            forced = sum(1 for _, s in rows if s == "forced")
             out[kind] = {"updates": len(rows),
                          "ratio": math.sqrt(sum(nis) / len(nis)) if nis else math.nan,
                          "refused_share": refused / len(rows) if rows else math.nan,
+                         "forced_share": forced / len(rows) if rows else math.nan,
                          "recoveries": sum(1 for k, _ in self._forced if k == kind),
                          "last_recovery": max((tk for k, tk in self._forced if k == kind),
                                               default=-math.inf)}
@@ -137,6 +148,10 @@ class Consistency:
                 if level:
                     found.append((level, f"{share:.0%} of the {many} refused by the gate over "
                                          f"{self.window:.0f} s"))
+                if s["forced_share"] >= FORCED_SHARE_ERROR:
+                    found.append((ERROR, f"{s['forced_share']:.0%} of the {many} forced in "
+                                         f"over {self.window:.0f} s: the solution keeps "
+                                         f"leaving them"))
             for level, text in found:
                 worst = max(worst, level)
                 causes.append((level, text))
@@ -150,5 +165,6 @@ class Consistency:
             kv += [(f"{kind} window updates", s["updates"]),
                    (f"{kind} window innovation / sigma", s["ratio"]),
                    (f"{kind} window refused share", s["refused_share"]),
+                   (f"{kind} window forced share", s["forced_share"]),
                    (f"{kind} recoveries in {FORCED_WINDOW:.0f} s", s["recoveries"])]
         return kv

@@ -57,6 +57,26 @@ def test_a_few_refusals_are_ok_a_rate_is_not():
     assert why == "25% of the GNSS positions refused by the gate over 20 s"
 
 
+def test_fixes_forced_in_at_once_most_of_the_time_are_an_error():
+    """A solution that keeps leaving the fixes, each forced back at once (the gate takes a
+    fix the receiver's own history vouches for), has no refusal and no recovery from one
+    to count (found by review: a gyro axis of the wrong sign, 243 of 416 fixes forced, never
+    an ERROR). More than half of a kind forced in over the window is an ERROR; a recovery's
+    5 s of forced fixes after an outage (a quarter of the window) is not."""
+    mon = health.Consistency()
+    for k in range(100):
+        _feed(mon, 0.2 * k, "gnss_pos", 3.0 * (400.0 if k % 5 < 3 else 4.0),
+              "forced" if k % 5 < 3 else "applied")
+    level, why = mon.verdict()
+    assert level == health.ERROR and mon.summary()["gnss_pos"]["recoveries"] == 0
+    assert why == "60% of the GNSS positions forced in over 20 s: the solution keeps leaving them"
+    mon = health.Consistency()
+    for k in range(100):
+        _feed(mon, 0.2 * k, "gnss_pos", 3.0, "forced" if k < 25 else "applied")
+    assert mon.verdict() == (health.OK, "")
+    assert dict(mon.values())["gnss_pos window forced share"] == 0.25
+
+
 def test_one_jump_refused_or_one_recovery_does_not_swamp_the_mean():
     mon = health.Consistency()
     for k in range(50):
@@ -102,7 +122,13 @@ def test_forced_back_twice_in_a_minute_is_divergence():
     assert level == health.ERROR
     assert "forced back onto the GNSS positions it refused 2 times in 60 s" in why
     _feed(mon, 66.0, "gnss_pos", 3.0, "applied")
-    assert mon.verdict()[0] == health.OK                       # 21 s since the last
+    # 21 s since the last recovery: no longer a divergence, but the window holds the 4 s of
+    # forced fixes that followed it (and nothing else: no fix came for 16 s)
+    assert mon.verdict() == (health.ERROR, "95% of the GNSS positions forced in over 20 s: "
+                                           "the solution keeps leaving them")
+    for k in range(100):
+        _feed(mon, 66.2 + 0.2 * k, "gnss_pos", 3.0, "applied")
+    assert mon.verdict() == (health.OK, "")
     _feed(mon, 100.0, "gnss_pos", 3.0, "applied")              # the first is 85 s old
     assert mon.summary()["gnss_pos"]["recoveries"] == 1
 
