@@ -106,9 +106,10 @@ class Consistency:
                 del self._forced[key]
 
     def summary(self):
-        """kind -> {'updates', 'ratio', 'refused_share', 'forced_share', 'recoveries', ...}.
+        """Per judged kind: its window's counts, rates and recoveries, a dict.
 
-        And 'last_recovery', the stamp of the last recovery.
+        kind -> {'updates', 'ratio', 'refused_share', 'forced_share', 'recoveries',
+        'last_recovery'} (the stamp of the last recovery).
         """
         out = {}
         for kind in JUDGED:
