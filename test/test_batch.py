@@ -87,6 +87,19 @@ def first_run(inputs, cluster):
     return code, out, _rows(out / "summary.csv")
 
 
+
+def test_bags_of_one_folder_name_are_named_by_their_parents_in_any_order():
+    """Each drive converted into its own ``bag``: the pairs' folders are named by the parents
+    that tell the bags apart (found by review: ``bag`` and ``bag-2`` by the order given, so a
+    second batch with the bags in another order put each bag's results in the other's
+    folder)."""
+    from pathlib import Path
+    from ins_gnss_fusion.app.batch import _bag_names
+    bags = [Path("/d/walk/bag"), Path("/d/half/bag"), Path("/e/car_1730")]
+    assert _bag_names(bags) == ["walk_bag", "half_bag", "car_1730"]
+    assert _bag_names(bags[::-1]) == ["car_1730", "half_bag", "walk_bag"]
+    assert _bag_names([Path("/a/x/bag"), Path("/b/x/bag")]) == ["a_x_bag", "b_x_bag"]
+
 def test_the_local_cluster_is_two_single_thread_workers_on_loopback(cluster):
     from dask.distributed import Client
     assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")

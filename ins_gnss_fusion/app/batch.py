@@ -252,6 +252,23 @@ def find_bags(specs):
     return list(dict.fromkeys(bags))
 
 
+def _bag_names(bags):
+    """Each bag's name: its folder's, and the parents that tell it apart.
+
+    Bags of one folder name (each converted into its drive's ``bag``) are named by as many of
+    their parent folders as tell them from the others (``walk_bag``, ``half_bag``), so that a
+    pair's folder stays that bag's when the bags are given in another order.
+    """
+    parts = [[x for x in Path(b).parts if x not in ("/", "\\")] for b in bags]
+    names = []
+    for i, p in enumerate(parts):
+        k = 1
+        while k < len(p) and any(q[-k:] == p[-k:] for j, q in enumerate(parts) if j != i):
+            k += 1
+        names.append("_".join(p[-k:]))
+    return _unique_names(names)
+
+
 def _unique_names(names):
     """The names, with -2, -3, ... added to repeats (in order)."""
     seen, out = {}, []
@@ -280,7 +297,7 @@ def make_pairs(bags, params_specs, outages, out, init=None, topics=TOPICS, outpu
     sets = sets or [[]]
     pnames = _unique_names([Path(files[-1]).stem if files else DEFAULT_PARAMS
                             for files in sets])
-    bnames = _unique_names([b.name for b in bags])
+    bnames = _bag_names(bags)
     outages = str(Path(outages).resolve()) if outages else None
     fixed = _digest(Path(outages).read_bytes() if outages else b"", init, topics,
                     output_rate, figures)
