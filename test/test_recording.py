@@ -362,6 +362,17 @@ def test_a_gyro_read_wrong_is_refused_in_one_line(tmp_path, factor, words, capsy
     assert len(err) == 1 and words in err[0] and not out.exists(), err
 
 
+def test_imu_stamps_on_another_clock_are_refused_naming_the_offset(tmp_path):
+    """IMU stamps 18 s late (UTC against GPS time, found by review on the walk): within the
+    1 s the time offset fit searches nothing matches, and calibrate wrote noise figures of
+    standstills the GNSS speed did not witness. A coarse search finds the heading turning
+    with the course 18 s off: refused in one line that names it."""
+    synthetic_bag(tmp_path / "bag", np.radians([2.0, -3.0, 50.0]), np.zeros(3), late=18.0)
+    with pytest.raises(ValueError, match=r"the IMU's stamps are 18\.0\d s ahead of the "
+                                         r"GNSS's .* UTC against GPS time"):
+        calibrate_bag(tmp_path / "bag")
+
+
 def test_precise_fixes_without_velocities_give_the_course_mount_and_delay(tmp_path):
     """An RTK source of positions only (no velocity topic): calibrate makes the course of
     the fixes themselves, so the mount's yaw and the IMU delay are found as with one."""

@@ -501,6 +501,28 @@ def gyro_problem(offset) -> str:
     return f"{fit}: check the gyro's unit (rad/s; deg/s read as rad/s is 57.3)"
 
 
+#: s: how far a coarse search looks for the IMU's stamps when they match the GNSS course
+#: nowhere within the time offset fit's range (GPS time against UTC: 18 s since 2017)
+FAR_OFFSET, FAR_STEP, FAR_CORRELATION = 30.0, 0.02, 0.7
+
+
+def _far_offset(t, gyro, accel, gnss_t, vel_ned, max_offset):
+    """Why the IMU's stamps are on another clock than the GNSS's, or ''.
+
+    When the heading increments match the course increments well only beyond
+    ``max_offset`` (within FAR_OFFSET s).
+    """
+    far = estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=FAR_OFFSET,
+                               step=FAR_STEP)
+    if far is None or far.correlation < FAR_CORRELATION or abs(far.offset) <= max_offset:
+        return ""
+    return (f"the IMU's stamps are {abs(far.offset):.2f} s "
+            f"{'ahead of' if far.offset < 0 else 'behind'} the GNSS's (its heading turns "
+            f"with the GNSS course there, correlation {far.correlation:.2f}; within "
+            f"{max_offset:g} s it does not): two clocks, UTC against GPS time (18 s)? Put "
+            f"them on one (the IMU column map's time offset, or the driver's clock)")
+
+
 def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset, sideslip):
     notes = []
     offset = estimate_time_offset(t, gyro, accel, gnss_t, vel_ned, max_offset=max_offset,
@@ -508,6 +530,11 @@ def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset, sid
     if offset is None:
         notes.append("time offset: fewer than 20 moving GNSS epoch pairs")
         return None, None, notes
+    if offset.correlation < 0.5 or abs(offset.offset) >= max_offset - 1e-9:
+        # nothing matches within the range, or the best is at its edge: further off?
+        far = _far_offset(t, gyro, accel, gnss_t, vel_ned, max_offset)
+        if far:
+            raise ValueError(far)
     if offset.correlation < 0.5:
         notes.append(f"time offset: weak correlation ({offset.correlation:.2f}), not used")
         offset = None
