@@ -353,6 +353,13 @@ def test_nis_summary_of_chi_square_samples():
         assert s[kind]["mean_over_dof"] == pytest.approx(1.0, abs=0.05)
         assert s[kind]["fraction_in_sample_band"] == pytest.approx(0.95, abs=0.015)
     assert G.nis_summary(None) == {}
+    # with the outcomes: the shares refused and forced in, and the report's row says both
+    vel = dict(nis["gnss_vel"], outcomes={"applied": 6, "forced": 3, "gated": 1})
+    s = G.nis_summary({"gnss_vel": vel})["gnss_vel"]
+    assert s["refused_share"] == pytest.approx(0.1) and s["forced_share"] == pytest.approx(0.3)
+    row = [line for line in gnss_report._nis_section({"gnss_vel": s})
+           if line.startswith("| gnss_vel |")]
+    assert row and row[0].endswith("| 10.00 % | 30.00 % |"), row
 
 
 @pytest.mark.slow

@@ -525,8 +525,9 @@ def nis_summary(nis: Mapping[str, Any] | None, alpha: float = 0.05) -> dict[str,
         ``sample_band_low``/``high``, ``fraction_in_sample_band``, ...) plus
         ``mean_over_dof`` (1 for a consistent filter), ``t_start`` and ``t_end`` (s); with
         the entry's ``outcomes`` ({status: count}, :class:`~ins_gnss_fusion.app.offline.
-        InnovationLog`) also those and ``refused_share``, the share of the kind's
-        measurements the gate refused ('gated' or 'rejected').
+        InnovationLog`) also those, ``refused_share``, the share of the kind's
+        measurements the gate refused ('gated' or 'rejected'), and ``forced_share``, the
+        share it forced in.
     """
     out = {}
     for kind, entry in (nis or {}).items():
@@ -538,6 +539,7 @@ def nis_summary(nis: Mapping[str, Any] | None, alpha: float = 0.05) -> dict[str,
             total = sum(counts.values())
             s["outcomes"] = {str(k): int(v) for k, v in counts.items()}
             s["refused_share"] = (counts.get("gated", 0) + counts.get("rejected", 0)) / total
+            s["forced_share"] = counts.get("forced", 0) / total
         s["t_start"] = float(t[0]) if t.size else float("nan")
         s["t_end"] = float(t[-1]) if t.size else float("nan")
         out[str(kind)] = s

@@ -138,14 +138,15 @@ def _nis_section(nis: Mapping[str, Any] | None) -> list[str]:
              "NIS = nu^T S^-1 nu per update; for a consistent filter its mean is the dof and "
              "95 % of the updates fall inside the two-sided 95 % chi-square band.", "",
              "| kind | dof | updates | mean NIS / dof | fraction inside the 95% band | "
-             "refused by the gate |",
-             "|---|---|---|---|---|---|"]
+             "refused by the gate | forced in by the gate |",
+             "|---|---|---|---|---|---|---|"]
     for kind, s in nis.items():
-        refused = s.get("refused_share")
+        shares = [s.get("refused_share"), s.get("forced_share")]
         lines.append(f"| {kind} | {s.get('dof')} | {s.get('n')} | "
                      f"{_cell(s.get('mean_over_dof'), '.3g')} | "
                      f"{_cell(s.get('fraction_in_sample_band'), '.3f')} | "
-                     f"{'n/a' if refused is None else f'{100.0 * refused:.2f} %'} |")
+                     + " | ".join("n/a" if v is None else f"{100.0 * v:.2f} %" for v in shares)
+                     + " |")
     lines.append("")
     return lines
 
