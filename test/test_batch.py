@@ -155,6 +155,7 @@ def test_the_summary_is_the_offline_run_of_each_pair_by_hand(first_run, inputs):
         if r["status"] != "ok":
             continue
         bag = inputs["bags"] / r["bag"]
+        assert Path(r["bag_path"]) == bag.resolve()      # (the summary says which bag)
         if bag not in bags:                 # (read once for both parameter sets)
             bags[bag] = read_bag_arrays(bag)
         arrays = bags[bag]

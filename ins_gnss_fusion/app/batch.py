@@ -194,7 +194,8 @@ def run_pair(pair):
     """
     out = Path(pair.out)
     t0, c0 = time.perf_counter(), time.process_time()
-    head = {"bag": pair.bag_name, "params": pair.params_name, "pair": pair.name}
+    head = {"bag": pair.bag_name, "params": pair.params_name, "pair": pair.name,
+            "bag_path": pair.bag}
     try:
         _clear_pair(out)
         row = dict(head, **summary_row(solve_pair(pair, out)))
@@ -375,7 +376,8 @@ def run_on(client, pairs, progress=None):
         except Exception as exc:          # noqa: BLE001 - reported, the others go on
             p = pairs[i]
             row = {"bag": p.bag_name, "params": p.params_name, "pair": p.name,
-                   "status": "error", "error": "task failed: " + _one_line(exc)}
+                   "bag_path": p.bag, "status": "error",
+                   "error": "task failed: " + _one_line(exc)}
         rows[i] = row
         future.release()
         if progress is not None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-#: the first columns of summary.csv (then a(T_OFF) vs truth, then status and error)
+#: the first columns of summary.csv (then a(T_OFF) vs truth, status, error, the bag's path)
 COLUMNS = ("bag", "params", "pair", "rows", "data_s", "gnss_h_rms_m", "gnss_v_rms_m",
            "gnss_drift_end_m", "truth_h_rms_m", "truth_v_rms_m", "nis_pos_mean_dof",
            "nis_pos_in_band", "nis_vel_mean_dof", "nis_vel_in_band", "gnss_gated",
@@ -19,7 +19,7 @@ LOG_SCALE_RATIO = 30.0
 
 def _columns(rows):
     extra = list(dict.fromkeys(k for r in rows for k in r if k.startswith("exyz_a")))
-    return list(COLUMNS) + extra + ["status", "reused", "error"]
+    return list(COLUMNS) + extra + ["status", "reused", "error", "bag_path"]
 
 
 def _csv_value(v):
