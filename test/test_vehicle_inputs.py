@@ -360,11 +360,21 @@ def test_moving_off_in_an_outage_takes_back_the_standstills_last_zupts():
     held the INS still while it crept; the ZUPTs and ZARUs of the standstill's last window
     are taken back and the IMU alone follows the start. Without that the solution ended
     0.10 m off at the outage's end (0.08 m 2 s earlier), its sigma 0.16 m."""
+    from ins_gnss_fusion.app.offline import InnovationLog
     d = make_drive(duration=40.0, rest=20.0, seed=3)
-    aids = {"aids.zupt": True, "aids.zaru": True}
+    params = config.validate({**BASE, "aids.zupt": True, "aids.zaru": True})
     t0 = d.t[0]
-    res, eng = _run(d, aids, ms=_gnss(d, keep=lambda s: not (12.0 <= s < 24.0)))
+    log = InnovationLog()
+    eng = FusionEngine(params, output_rate=10.0, on_update=log)
+    eng.start(float(t0), *_start(d, params))
+    res = drive_engine(eng, d.t[1:], d.gyro[1:], d.accel[1:],
+                       _gnss(d, keep=lambda s: not (12.0 <= s < 24.0)))
     assert eng.counts["aids taken back as the vehicle moved off"] == 1
+    # the log of the updates forgets those taken back (the report's outcome counts and NIS)
+    outcomes = log.outcomes()
+    for kind in ("zupt", "zaru", "gnss_pos"):
+        assert outcomes[kind].get("applied", 0) == eng.stats.applied[kind], kind
+    assert len(log.series()["zupt"]["t"]) == eng.stats.applied["zupt"]
     sol = res.solution
     k = np.searchsorted(np.asarray(sol["t"]) - t0, 24.0 - 1e-6) - 1
     err = _horizontal_error(d, sol)[k]

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.estimator import RETRACTED
 from ..fusion import FusionEngine, solution_row
 from ..solution import SOLUTION_COLUMNS
 
@@ -169,7 +170,8 @@ def _run(push_run, times, gyros, accels, k, stop, every, progress):
 class InnovationLog:
     """The NIS of every update, per measurement kind, for an engine's ``on_update``.
 
-    A measurement re-applied by a rewind keeps its last value (one per kind and stamp).
+    A measurement re-applied by a rewind keeps its last value (one per kind and stamp); one
+    taken back (its outcome RETRACTED) is forgotten.
     """
 
     def __init__(self):
@@ -180,6 +182,10 @@ class InnovationLog:
     def __call__(self, t, measurements, outcomes):
         dof = {m.kind: m.dof for m in measurements}
         for o in outcomes:
+            if o.status == RETRACTED:       # taken back: as if never presented
+                self._status.pop((o.kind, t), None)
+                self._nis.pop((o.kind, t), None)
+                continue
             self._status[(o.kind, t)] = o.status
             if math.isfinite(o.nis):
                 self._nis[(o.kind, t)] = o.nis

@@ -58,12 +58,17 @@ class Sigmas:
     euler: np.ndarray
 
 
+#: the status of a measurement taken back after it was applied
+#: (:meth:`~.sequencer.TimeOrderedFilter.retract`): a log of the updates forgets it
+RETRACTED = "retracted"
+
+
 @dataclass
 class KindOutcome:
     """What an update did with the measurements of one kind."""
 
     kind: str
-    status: str                 # 'applied', 'gated', 'forced', 'rejected'
+    status: str                 # 'applied', 'gated', 'forced', 'rejected'; RETRACTED
     nis: float = float("nan")
     reason: str = ""
     #: the factor the adaptive gate applied to the kind's measurement covariance (>= 1)

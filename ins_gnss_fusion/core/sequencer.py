@@ -26,6 +26,8 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+from .estimator import RETRACTED, KindOutcome
+
 #: rejection reasons of the innovation gate: refused, and refused as a jump of the sensor
 GATE = "innovation gate"
 GATE_JUMP = "innovation gate (jump)"
@@ -256,9 +258,10 @@ class TimeOrderedFilter:
         """Take back the measurements of ``kinds`` stamped after ``since`` (s).
 
         Those applied: the filter goes back to the interval of the first and runs on
-        without them, as a rewind does (exact; their counts undone); those pending are
-        dropped. Only those within the kept history can be taken back: older ones stay
-        applied. Returns how many were taken back.
+        without them, as a rewind does (exact; their counts undone), and ``on_update`` is
+        told of each with the outcome status 'retracted' (a log of the updates forgets it);
+        those pending are dropped. Only those within the kept history can be taken back:
+        older ones stay applied. Returns how many were taken back.
         """
         def drop(p):
             return p.kind in kinds and p.t > since
@@ -268,9 +271,12 @@ class TimeOrderedFilter:
         j = None if first is None else self._interval_before(first)
         if j is None:
             return n
-        n += sum(1 for g, _ in self._seen for p in g if drop(p))
+        applied = [p for g, _ in self._seen for p in g if drop(p)]
         self._replay(j, [], drop=drop)
-        return n
+        if self.on_update is not None:
+            for p in applied:
+                self.on_update(p.t, [p], [KindOutcome(p.kind, RETRACTED, reason="taken back")])
+        return n + len(applied)
 
     def _interval_before(self, t):
         """The index of the newest history entry before ``t`` (None: none kept)."""
