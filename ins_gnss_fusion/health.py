@@ -15,8 +15,10 @@ rate over a window: :class:`Consistency` is fed every update's outcome (an engin
   :data:`REFUSED_WARN` a WARN (a few refused velocities in turns stay OK);
 * the share the gate forced in (refused by the innovation, taken on the receiver's own
   history or as a recovery): at least :data:`FORCED_SHARE_ERROR` an ERROR (a solution that
-  keeps leaving the fixes, each forced back at once, is never refused; a recovery after an
-  outage forces for ``gate_reset_time`` s at most, a quarter of the window);
+  keeps leaving the fixes, each forced back at once, is never refused), judged once the
+  kind's updates in the window span :data:`FORCED_SPAN` of it: a recovery after an outage
+  forces for ``gate_reset_time`` s (5) at most, under half of 15 s of fixes, but all of a
+  window that has nothing else yet;
 * the recoveries that were divergences: the gate forcing the filter back onto a kind whose
   previous measurement it refused (within :data:`RUN_TIME` s; the forced fix after an
   outage, or one the receiver's own history vouches for among applied ones, is not one),
@@ -42,8 +44,10 @@ RATIO_ERROR = 5.0
 #: share of a kind refused by the gate that is a WARN, an ERROR
 REFUSED_WARN = 0.2
 REFUSED_ERROR = 0.5
-#: share of a kind forced in by the gate that is an ERROR
+#: share of a kind forced in by the gate that is an ERROR, over updates that span at least
+#: this share of the window
 FORCED_SHARE_ERROR = 0.5
+FORCED_SPAN = 0.75
 #: recoveries of a kind from divergence within FORCED_WINDOW s that are an ERROR
 FORCED_ERROR = 2
 FORCED_WINDOW = 60.0
@@ -73,6 +77,8 @@ class Consistency:
     def __call__(self, t, measurements, outcomes):
         dof = {m.kind: m.dof for m in measurements}
         for o in outcomes:
+            if o.kind in JUDGED and o.status == "retracted":     # taken back: forgotten
+                self._seen.pop((o.kind, t), None)
             if o.kind not in JUDGED or o.status not in ("applied", "gated", "forced"):
                 continue
             nis = o.nis / dof[o.kind] if math.isfinite(o.nis) else math.nan
@@ -108,11 +114,12 @@ class Consistency:
     def summary(self):
         """Per judged kind: its window's counts, rates and recoveries, a dict.
 
-        kind -> {'updates', 'ratio', 'refused_share', 'forced_share', 'recoveries',
-        'last_recovery'} (the stamp of the last recovery).
+        kind -> {'updates', 'ratio', 'refused_share', 'forced_share', 'span' (s of stamps
+        the updates span), 'recoveries', 'last_recovery'} (the stamp of the last recovery).
         """
         out = {}
         for kind in JUDGED:
+            stamps = [tk for (k, tk) in self._seen if k == kind]
             rows = [v for (k, _), v in self._seen.items() if k == kind]
             nis = [v for v, s in rows if s == "applied" and math.isfinite(v)]
             refused = sum(1 for _, s in rows if s == "gated")
@@ -121,6 +128,7 @@ class Consistency:
                          "ratio": math.sqrt(sum(nis) / len(nis)) if nis else math.nan,
                          "refused_share": refused / len(rows) if rows else math.nan,
                          "forced_share": forced / len(rows) if rows else math.nan,
+                         "span": max(stamps) - min(stamps) if stamps else 0.0,
                          "recoveries": sum(1 for k, _ in self._forced if k == kind),
                          "last_recovery": max((tk for k, tk in self._forced if k == kind),
                                               default=-math.inf)}
@@ -149,7 +157,8 @@ class Consistency:
                 if level:
                     found.append((level, f"{share:.0%} of the {many} refused by the gate over "
                                          f"{self.window:.0f} s"))
-                if s["forced_share"] >= FORCED_SHARE_ERROR:
+                if (s["forced_share"] >= FORCED_SHARE_ERROR
+                        and s["span"] >= FORCED_SPAN * self.window):
                     found.append((ERROR, f"{s['forced_share']:.0%} of the {many} forced in "
                                          f"over {self.window:.0f} s: the solution keeps "
                                          f"leaving them"))

@@ -75,6 +75,18 @@ def test_fixes_forced_in_at_once_most_of_the_time_are_an_error():
         _feed(mon, 0.2 * k, "gnss_pos", 3.0, "forced" if k < 25 else "applied")
     assert mon.verdict() == (health.OK, "")
     assert dict(mon.values())["gnss_pos window forced share"] == 0.25
+    # after an outage longer than the window, the recovery's 5 s of forced fixes are all the
+    # window holds at first (found by review: an ERROR for 20 s after every long tunnel)
+    mon = health.Consistency()
+    for k in range(200):                          # 40 s of fixes
+        _feed(mon, 0.2 * k, "gnss_pos", 3.0)
+    worst = health.OK
+    for k in range(200):                          # a 30 s outage, then 5 s forced back
+        t = 70.0 + 0.2 * k
+        _feed(mon, t, "gnss_pos", 3.0 * 400.0 if k < 25 else 3.0,
+              "forced" if k < 25 else "applied")
+        worst = max(worst, mon.verdict()[0])
+    assert worst == health.OK
 
 
 def test_one_jump_refused_or_one_recovery_does_not_swamp_the_mean():
