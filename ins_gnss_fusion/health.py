@@ -119,8 +119,9 @@ class Consistency:
         """
         out = {}
         for kind in JUDGED:
-            stamps = [tk for (k, tk) in self._seen if k == kind]
-            rows = [v for (k, _), v in self._seen.items() if k == kind]
+            mine = [(tk, v) for (k, tk), v in self._seen.items() if k == kind]
+            stamps = [tk for tk, _ in mine]
+            rows = [v for _, v in mine]
             nis = [v for v, s in rows if s == "applied" and math.isfinite(v)]
             refused = sum(1 for _, s in rows if s == "gated")
             forced = sum(1 for _, s in rows if s == "forced")

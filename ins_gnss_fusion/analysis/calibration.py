@@ -538,8 +538,8 @@ def _timing_and_mount(t, gyro, accel, gnss_t, vel_ned, segments, max_offset, sid
     if offset.correlation < 0.5:
         notes.append(f"time offset: weak correlation ({offset.correlation:.2f}), not used")
         offset = None
-    elif gyro_problem(offset):
-        raise ValueError(gyro_problem(offset))
+    elif problem := gyro_problem(offset):
+        raise ValueError(problem)
     shift = 0.0 if offset is None else offset.offset
     moving = ~np.any(_segment_masks(t, segments), axis=0) if segments.size else None
     mounting = estimate_mounting(t + shift, gyro, accel, gnss_t, vel_ned, moving)

@@ -391,11 +391,14 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
                 f"lets through within 10 s")
         finished = monitor.finish_node()
         if finished:
-            # the node processed all it held in taking the parameter; its next report (one
-            # period of diagnostics_rate) is the final state
+            # the node processed its sort window in taking the parameter, and settles the
+            # rest (the last gap, held-back fixes) at its idle flush, IDLE_FLUSH after its
+            # last input and one idle timer period (IDLE_FLUSH / 2) at most later, which
+            # reports; a report after that is the final state
             period = 1.0 / float(values.get("diagnostics_rate") or 1.0)
-            if not monitor.wait_for_final_report(g, time.monotonic() + IDLE_FLUSH,
-                                                 IDLE_FLUSH + period + 0.5):
+            settled = 1.5 * IDLE_FLUSH
+            if not monitor.wait_for_final_report(g, time.monotonic() + settled,
+                                                 settled + period + 0.5):
                 log("replay: no report of the fusion node after it finished; the counts are "
                     "those of its last one")
         else:                       # it flushes by itself once idle for twice its window
