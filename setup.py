@@ -38,6 +38,7 @@ setup(
     install_requires=[
         'numpy',
         'scipy',
+        'numba>=0.59',                 # core.kernels: the compiled per-sample path
         'pyyaml',
         'matplotlib',
         'rosbags',

@@ -46,6 +46,7 @@ import math
 import numpy as np
 
 from .config import FusionParams
+from .fusion_run import push_imu_run
 from .core.aids import LandVehicleAids
 from .core.attitude import euler_from_quat, mount_matrix
 from .core.error_state_ekf import ErrorStateEkf
@@ -273,40 +274,10 @@ class FusionEngine:
         """Samples in stamp order, no stamps of their own: :meth:`push_imu` of each.
 
         The offline run's path: ``times`` floats, ``gyros`` and ``accels`` sequences of
-        3-lists. A sample the running filter takes plainly (its timeline going on, nothing
-        held or sorted, no re-initialization due) is taken by one loop here, with the checks
-        and effects of :meth:`push_imu` in its order (the vehicle's axes by the same
-        :meth:`_in_vehicle_axes`); any other goes through :meth:`push_imu`. The same
-        solution, counts and outputs, with fewer calls.
+        3-lists. Plain samples go as blocks (:mod:`~ins_gnss_fusion.fusion_run`): the same
+        solution, counts and outputs, in fewer calls.
         """
-        push_imu = self.push_imu
-        shifted = bool(self._imu_offset or self._imu_drift or self._resync)
-        window = self._window
-        for k in range(len(times)):
-            t = times[k]
-            gyro, accel = gyros[k], accels[k]
-            if shifted:
-                t = self._corrected_imu_stamp(times[k])
-            filt = self.filter
-            restarts = self._restarts
-            newest = restarts.newest
-            if (filt is None or newest is None or restarts.held or self._held_back
-                    or not t >= newest - restarts.backwards or window.window > 0.0
-                    or len(window) or self._error_since is not None
-                    or t - filt.t > self._reinit_gap
-                    or (t == filt.t and filt.stats.imu_accepted == 0)):
-                push_imu(times[k], gyro, accel)
-                continue
-            sample = self._in_vehicle_axes(gyro, accel)
-            if sample is None:
-                continue
-            gyro, accel = sample
-            if t > newest:
-                restarts.newest = t
-                self._missing.push(t - newest)
-            self._stamp = None
-            self._sample = (gyro, accel)
-            filt.push_imu(t, gyro, accel)
+        push_imu_run(self, times, gyros, accels)
 
     def _resync_imu_clock(self):
         """The IMU's clock onto the GNSS's, after a run of GNSS all ahead of it alike.

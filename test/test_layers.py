@@ -20,16 +20,17 @@ ALLOWED = {
     "param_yaml": set(),
     "frames": {"core"},
     "config": {"core", "param_yaml"},
-    "fusion": {"core", "config", "solution", "health"},
+    "fusion_run": {"core"},
+    "fusion": {"core", "config", "solution", "health", "fusion_run"},
     "analysis": {"core", "solution", "stamps", "frames"},
     "data": {"core", "solution", "stamps", "frames", "config"},
     "profiles": {"core", "config", "data", "frames"},
     "ros": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
-            "health", "transforms"},
+            "health", "transforms", "fusion_run"},
     "app": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
-            "profiles", "ros", "health", "transforms"},
+            "profiles", "ros", "health", "transforms", "fusion_run"},
     "cli": {"core", "config", "fusion", "solution", "stamps", "frames", "data", "analysis",
-            "profiles", "ros", "app", "health", "transforms"},
+            "profiles", "ros", "app", "health", "transforms", "fusion_run"},
 }
 
 
@@ -170,9 +171,9 @@ def test_only_ros_imports_rclpy_or_messages():
 
 #: what a node process has no use for, and what each would add to its every start (s over
 #: numpy's 0.24, measured here): scipy.signal 1.1, scipy.optimize 0.5, matplotlib.pyplot 0.8,
-#: dask.distributed 0.7, optuna 0.2
+#: dask.distributed 0.7, optuna 0.2, numba 0.6 (the offline run's kernels)
 NOT_AT_NODE_START = ("scipy.signal", "scipy.stats", "scipy.optimize", "matplotlib", "dask",
-                     "optuna")
+                     "optuna", "numba")
 
 
 @pytest.mark.parametrize("node", ["fusion_node", "outage_injector", "bag_player",

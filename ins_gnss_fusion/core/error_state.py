@@ -347,6 +347,8 @@ class ErrorStateFilter:
                               self._memory, n_rec, self._jitter)
 
     def restore(self, snap: FilterSnapshot):
+        if type(snap) is not FilterSnapshot:        # a run's (sample_block.DeferredSnapshot)
+            snap = snap.snapshot()
         self.t = snap.t
         (self._x, self._bg, self._ba, self._bg_gm, self._ba_gm, self._clock,
          self._wheel_scale) = snap.nominal

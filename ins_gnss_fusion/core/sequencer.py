@@ -27,6 +27,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .estimator import RETRACTED, KindOutcome
+from .sample_block import DeferredSnapshot, predict_run
 
 #: rejection reasons of the innovation gate: refused, and refused as a jump of the sensor
 GATE = "innovation gate"
@@ -193,6 +194,27 @@ class TimeOrderedFilter:
         if self.on_step is not None:
             self.on_step(t, dt)
         return ""
+
+    def push_imu_block(self, times, gyros, accels, samples, out, start, stop, t_output, acc):
+        """Plain samples ``start`` to at most ``stop`` in one call; the index after them.
+
+        The caller checked them as :meth:`push_imu` would (finite, plausible, each after the
+        one before and the estimator): arrays, and ``samples`` the ``(t, gyro, accel)`` of
+        each for the history; ``out`` the rows of the run. :func:`~.sample_block.predict_run`
+        takes them up to a covariance step, a pending measurement, a gap or ``t_output``;
+        ``on_step`` is not called (the caller does its part: ``acc``, its 4 sums of rate x
+        dt and dt, a list).
+        """
+        t_pending = self._pending[0].t if self._pending else math.inf
+        k, block = predict_run(self.estimator, times, gyros, accels, out, start, stop,
+                               self.config.max_imu_gap, t_pending, t_output, acc)
+        if block is not None:
+            hist = self._hist
+            hist.extend((DeferredSnapshot(samples[i - 1][0] if i > start else block.first.t,
+                                          block, i), samples[i]) for i in range(start, k))
+            self._trim(samples[k - 1][0] - self._history)
+            self.stats.imu_accepted += k - start
+        return k
 
     def take_pending(self):
         """The measurements waiting for the IMU to reach them, taken out.

@@ -1,0 +1,161 @@
+"""The offline run's IMU path in blocks (ins_gnss_fusion.fusion_run) against sample by sample.
+
+Blocks are integrated by the compiled kernel (core.kernels) and their snapshots made only if
+a rewind restores them (core.sample_block). Whatever the input, the run in blocks must give
+the solution, the counts and the outputs of the run that takes every sample on its own:
+stamps late or early, a gap, bad samples, a mount, the scale factors and the stamps'
+jitter, measurements a rewind applies; and the kernel run as the Python it is written in
+(NUMBA_DISABLE_JIT) gives the compiled one's solution.
+"""
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ins_gnss_fusion import config, fusion_run
+from ins_gnss_fusion.core.measurements import GnssVelocity
+from ins_gnss_fusion.core.sample_block import SampleBlock
+from ins_gnss_fusion.fusion import FusionEngine
+from ins_gnss_fusion.app.offline import drive as drive_engine
+
+from synthetic_drive import VEL_STD, LEVER_ARM, make_drive
+from test_vehicle_inputs import BASE, _gnss, _start
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return make_drive(duration=40.0, rest=5.0, seed=5)
+
+
+def _run(d, values, blocks, t=None, gyro=None, accel=None, ms=None, monkeypatch=None):
+    """The drive through an engine, in blocks or (``blocks`` False) sample by sample."""
+    if not blocks:
+        monkeypatch.setattr(fusion_run, "MIN_BLOCK", 10 ** 9)
+    params = config.validate({**BASE, **values})
+    eng = FusionEngine(params, output_rate=10.0)
+    t = d.t if t is None else t
+    gyro = d.gyro if gyro is None else gyro
+    accel = d.accel if accel is None else accel
+    nav, P0 = _start(d, params)
+    eng.start(float(t[0]), nav, P0)
+    res = drive_engine(eng, t[1:], gyro[1:], accel[1:], _gnss(d) if ms is None else ms)
+    if not blocks:
+        monkeypatch.undo()
+    return res, eng
+
+
+def _both(d, values, monkeypatch, **kw):
+    taken, restored = [0], [0]
+    blocks, snapshot = fusion_run._blocks, SampleBlock.snapshot
+
+    def counted_blocks(engine, T, G, A, samples, repeated, gyros, accels, k, end):
+        stop = blocks(engine, T, G, A, samples, repeated, gyros, accels, k, end)
+        taken[0] += stop - k
+        return stop
+
+    def counted_snapshot(block, i):
+        restored[0] += i != block.start
+        return snapshot(block, i)
+
+    monkeypatch.setattr(fusion_run, "_blocks", counted_blocks)
+    monkeypatch.setattr(SampleBlock, "snapshot", counted_snapshot)
+    a, ea = _run(d, values, True, **kw)
+    monkeypatch.undo()
+    # most samples went in blocks; the counts of the snapshots a rewind made
+    assert taken[0] > 0.8 * len(d.t)
+    ea.restored = restored[0]
+    b, eb = _run(d, values, False, monkeypatch=monkeypatch, **kw)
+    return (a, ea), (b, eb)
+
+
+def _assert_same(a, ea, b, eb):
+    assert len(a.solution["t"]) == len(b.solution["t"]) > 100
+    for c in a.solution:
+        np.testing.assert_allclose(a.solution[c], b.solution[c], rtol=0, atol=1e-9, err_msg=c)
+    np.testing.assert_allclose(a.cov_blocks, b.cov_blocks, rtol=1e-9, atol=1e-15)
+    assert dataclasses.asdict(ea.stats) == dataclasses.asdict(eb.stats)
+    assert ea.counts == eb.counts
+
+
+def test_blocks_give_the_solution_counts_and_outputs_of_sample_by_sample(drive, monkeypatch):
+    values = {"imu.gyro_scale": [0.01, 0.0, 0.0, 0.0, -0.02, 0.0, 0.0, 0.0, 0.005],
+              "imu.accel_scale": [0.002, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.003],
+              "imu.stamp_jitter": 0.001}
+    (a, ea), (b, eb) = _both(drive, values, monkeypatch)
+    _assert_same(a, ea, b, eb)
+    assert ea.stats.imu_accepted == len(drive.t) - 1
+
+
+def test_bad_samples_a_gap_and_a_mount_take_the_same_path(drive, monkeypatch):
+    d = drive
+    t, gyro, accel = d.t.copy(), d.gyro.copy(), d.accel.copy()
+    gyro[1000] = np.nan                      # non-finite
+    gyro[1500], accel[1500] = 0.0, 0.0       # all zero
+    accel[2000, 2] = 1e4                     # implausible
+    gyro[2500:2504] = gyro[2499]             # repeated
+    accel[2500:2504] = accel[2499]
+    t[3000] = t[2990]                        # a stamp back in time
+    keep = np.ones(len(t), dtype=bool)
+    keep[4000:4030] = False                  # a 0.15 s gap
+    values = {"imu.mount_rpy": [0.0, 0.0, 0.01], "imu.gyro_range": 30.0,
+              "imu.accel_range": 150.0}
+    (a, ea), (b, eb) = _both(d, values, monkeypatch, t=t[keep], gyro=gyro[keep],
+                             accel=accel[keep])
+    _assert_same(a, ea, b, eb)
+    st = ea.stats
+    assert st.imu_gaps == 1 and sum(st.imu_rejected.values()) >= 3
+    assert ea.counts.get("imu repeated samples", 0) >= 4
+
+
+def test_a_velocity_stamped_earlier_rewinds_into_blocks_as_into_samples(drive, monkeypatch):
+    """Velocities stamped 0.12 s before the fixes they come with arrive late: each rewinds
+    into the samples a block took, restoring a snapshot the block made when asked."""
+    ms = [m if not isinstance(m, GnssVelocity) else
+          GnssVelocity(m.t - 0.12, m.vel_n, np.diag(VEL_STD ** 2), LEVER_ARM)
+          for m in _gnss(drive)]
+    ms.sort(key=lambda m: (m.t, m.order))
+    late = [m for m in ms if isinstance(m, GnssVelocity)]
+    (a, ea), (b, eb) = _both(drive, {}, monkeypatch, ms=ms)
+    _assert_same(a, ea, b, eb)
+    # the offline feed gives each velocity before its own sample: none is late there, so
+    # make them late: give each one after the fix it came with
+    shifted = sorted(ms, key=lambda m: (m.t + (0.12 if isinstance(m, GnssVelocity) else 0.0),
+                                        m.order))
+    (a, ea), (b, eb) = _both(drive, {}, monkeypatch, ms=shifted)
+    _assert_same(a, ea, b, eb)
+    assert ea.stats.rewound.get("gnss_vel", 0) >= 0.9 * len(late)
+    assert ea.restored >= 0.9 * len(late)          # rewinds into a block's samples
+
+
+def test_the_kernels_as_python_give_the_compiled_solution(drive, tmp_path):
+    """NUMBA_DISABLE_JIT=1: every kernel runs as written; the same solution to 1e-9 m."""
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import json, sys\n"
+        f"sys.path.insert(0, {HERE!r})\n"
+        "import numpy as np\n"
+        "from synthetic_drive import make_drive\n"
+        "from test_fusion_run import _run\n"
+        "from ins_gnss_fusion.core import kernels\n"
+        "d = make_drive(duration=15.0, rest=5.0, seed=5)\n"
+        "res, _ = _run(d, {'imu.stamp_jitter': 0.001}, True)\n"
+        "print(json.dumps({'python': not hasattr(kernels.predict_samples, 'py_func'),\n"
+        "                  'sol': {c: v.tolist() for c, v in res.solution.items()}}))\n")
+    out = {}
+    for flag in ("0", "1"):
+        env = dict(os.environ, NUMBA_DISABLE_JIT=flag)
+        run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                             env=env, timeout=300, check=True)
+        out[flag] = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["1"]["python"] and not out["0"]["python"]
+    a, b = out["0"]["sol"], out["1"]["sol"]
+    assert len(a["t"]) == len(b["t"]) > 100
+    for c in ("lat", "lon"):
+        assert np.max(np.abs(np.subtract(a[c], b[c]))) * 6.4e6 < 1e-9, c
+    assert np.max(np.abs(np.subtract(a["h"], b["h"]))) < 1e-9
