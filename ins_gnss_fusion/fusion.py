@@ -3,10 +3,10 @@
 :class:`FusionEngine` takes IMU samples and measurements (body FRD, NED, seconds, as the
 core wants them) in arrival order and does everything between them and a solution:
 
-* the sort window (:class:`~ins_gnss_fusion.core.sequencer.SortWindow`, ``sort_window`` s):
+* the sort window (:class:`~ins_gnss_fusion.core.input_order.SortWindow`, ``sort_window`` s):
   inputs released in stamp order, measurements before the IMU at equal stamps, the GNSS's at
   their stamp less the IMU clock's offset the clock states estimate (no rewind for them);
-* restarts (:class:`~ins_gnss_fusion.core.sequencer.RestartDetector`): IMU stamps more than
+* restarts (:class:`~ins_gnss_fusion.core.input_order.RestartDetector`): IMU stamps more than
   RESTART_BACKWARDS s older than the newest, RESTART_CONFIRM of them in a row, mean the
   source restarted (a bag loop); what is held is processed, the filter is reset and
   initializes again. A stray old stamp (the old timeline goes on) is refused as going
@@ -54,8 +54,8 @@ from .core.estimator import euler_covariance
 from .core.initialization import auto_initializer, from_parameters
 from .core.measurements import GnssPosition, GnssVelocity
 from .core.odometry import WheelSpeed, WheelYawRate, odometry_measurements
-from .core.sequencer import (IMU, MEASUREMENT, FilterStats,
-                             MissingSamples, RestartDetector, SortWindow, TimeOrderedFilter)
+from .core.input_order import IMU, MEASUREMENT, MissingSamples, RestartDetector, SortWindow
+from .core.sequencer import FilterStats, TimeOrderedFilter
 from .core.state import POS, VEL
 from .core.ukf import ErrorStateUkf
 from .health import ERROR, Consistency

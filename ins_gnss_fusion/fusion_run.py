@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from .core.sample_block import ROW_SIZE
+from .core.input_order import IMU
 from .core.sequencer import MAX_RATE, MAX_SPECIFIC_FORCE
 
 #: runs shorter than this go sample by sample (a block's set-up costs about as much)
@@ -26,6 +27,8 @@ def push_imu_run(engine, times, gyros, accels):
     n = len(times)
     if n < MIN_BLOCK or engine.aids is not None or engine.filter is None:
         return _one_by_one(engine, times, gyros, accels, 0, n)
+    if engine._window.window > 0.0:
+        return _through_the_window(engine, times, gyros, accels)
     t = [engine._corrected_imu_stamp(v) for v in times] if _shifted(engine) else times
     T = np.array(t, dtype=float)
     G = np.array(gyros, dtype=float).reshape(n, 3)
@@ -42,7 +45,8 @@ def push_imu_run(engine, times, gyros, accels):
             end = k + 1
             while end < n and plain[end]:
                 end += 1
-            taken = _blocks(engine, T, Gv, Av, samples, repeated, gyros, accels, k, end)
+            taken = _blocks(engine, T, Gv, Av, samples, k, end, lambda i, j: _effects(
+                engine, T, samples, repeated, gyros, accels, i, j))
             if taken > k:
                 k = taken
                 continue
@@ -71,15 +75,11 @@ def _plain(engine, T, G, A):
 
     The first one's step from the newest stamp is for :func:`_may_start` to judge.
     """
-    with np.errstate(invalid="ignore"):
-        ok = (np.isfinite(T) & np.all(np.abs(G) < MAX_RATE, axis=1)
-              & np.all(np.abs(A) < MAX_SPECIFIC_FORCE, axis=1)
-              & ~(np.all(G == 0.0, axis=1) & np.all(A == 0.0, axis=1)))
-        if engine._ranges is not None:
-            w_max, f_max = engine._ranges
+    ok = _sound(engine, T, G, A)
+    if engine._ranges is not None:
+        w_max, f_max = engine._ranges
+        with np.errstate(invalid="ignore"):
             ok &= (np.max(np.abs(G), axis=1) < w_max) & (np.max(np.abs(A), axis=1) < f_max)
-        dt = np.diff(T)
-        ok[1:] &= (dt > 0.0) & (dt <= engine.filter.config.max_imu_gap)
     return ok
 
 
@@ -97,8 +97,107 @@ def _vehicle_axes(mount, G, A):
     return out[0], out[1]
 
 
-def _blocks(engine, T, G, A, samples, repeated, gyros, accels, k, end):
-    """Samples ``k`` to at most ``end`` as blocks; the index after the last taken."""
+def _through_the_window(engine, times, gyros, accels):
+    """The samples through the sort window, what it releases of them in blocks.
+
+    Each goes into the window as ``push_imu`` puts it there; the IMU samples the window
+    releases are gathered and go on as blocks (:func:`_released`) when a measurement comes
+    out or the run ends. The filter is then later to see them than sample by sample, so
+    that nothing may depend on its state meanwhile: gathering stops at a sample the
+    timeline may not take plainly (a restart, one held back) and while the window holds
+    measurements on the GNSS's clock whose release depends on the filter's clock offset
+    (with the clock states on: without them the offset is 0 whatever the filter's state).
+    """
+    window = engine._window
+    gathered = []
+    fixed = engine.filter.estimator.config.clock is None
+
+    def release(prio, item):
+        if prio == IMU and (fixed or not window._clocked):
+            gathered.append(item)
+            return
+        _released(engine, gathered)
+        gathered.clear()
+        engine._release(prio, item)
+
+    restarts = engine._restarts
+    shifted = _shifted(engine)
+    window._sink = release
+    try:
+        for i in range(len(times)):
+            t = engine._corrected_imu_stamp(times[i]) if shifted else times[i]
+            if (restarts.newest is None or not t > restarts.newest or restarts.held
+                    or engine._held_back or (window._clocked and not fixed)
+                    or engine.aids is not None or engine.filter is None
+                    or (engine.filter.estimator.config.clock is None) != fixed):
+                _released(engine, gathered)
+                gathered.clear()
+                window._sink = engine._release
+                engine.push_imu(times[i], gyros[i], accels[i])
+                window._sink = release
+                continue
+            engine.push_imu(times[i], gyros[i], accels[i])
+    finally:
+        window._sink = engine._release
+        _released(engine, gathered)
+
+
+def _released(engine, items):
+    """IMU samples ``(t, gyro, accel, stamp)`` the window released, in blocks."""
+    n = len(items)
+    if n < MIN_BLOCK or engine.filter is None or engine.aids is not None:
+        for item in items:
+            engine._process_imu(*item)
+        return
+    T = np.array([it[0] for it in items], dtype=float)
+    G = np.array([it[1] for it in items], dtype=float).reshape(n, 3)
+    A = np.array([it[2] for it in items], dtype=float).reshape(n, 3)
+    plain = _sound(engine, T, G, A).tolist()
+    samples = [it[0:3] for it in items]
+
+    def effects(i, j):
+        engine._stamp = items[j - 1][3]
+        engine._sample = samples[j - 1][1:]
+
+    k = 0
+    while k < n:
+        if plain[k] and _may_release(engine, samples[k][0]):
+            end = k + 1
+            while end < n and plain[end]:
+                end += 1
+            taken = _blocks(engine, T, G, A, samples, k, end, effects)
+            if taken > k:
+                k = taken
+                continue
+        engine._process_imu(*items[k])
+        k += 1
+
+
+def _may_release(engine, t):
+    """Whether the running filter may take a block from a sound sample stamped ``t``."""
+    filt = engine.filter
+    if (filt is None or engine._error_since is not None or engine.aids is not None
+            or filt.stats.imu_accepted == 0 or engine._output_clock._next is None):
+        return False
+    return filt.t < t <= filt.t + filt.config.max_imu_gap
+
+
+def _sound(engine, T, G, A):
+    """The samples the filter takes plainly: finite, plausible, in stamp order."""
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(T) & np.all(np.abs(G) < MAX_RATE, axis=1)
+              & np.all(np.abs(A) < MAX_SPECIFIC_FORCE, axis=1)
+              & ~(np.all(G == 0.0, axis=1) & np.all(A == 0.0, axis=1)))
+        dt = np.diff(T)
+        ok[1:] &= (dt > 0.0) & (dt <= engine.filter.config.max_imu_gap)
+    return ok
+
+
+def _blocks(engine, T, G, A, samples, k, end, effects):
+    """Samples ``k`` to at most ``end`` as blocks; the index after the last taken.
+
+    ``effects(i, j)``: what the per-sample path does besides, for samples ``i`` to ``j``.
+    """
     filt = engine.filter
     clock = engine._output_clock
     out = np.empty((len(T), ROW_SIZE))
@@ -107,7 +206,7 @@ def _blocks(engine, T, G, A, samples, repeated, gyros, accels, k, end):
                                    engine._rate_sum)
         if stop == k:
             break
-        _effects(engine, T, samples, repeated, gyros, accels, k, stop)
+        effects(k, stop)
         engine._output_if_due(samples[stop - 1][0])
         k = stop
     return k

@@ -54,8 +54,8 @@ def _both(d, values, monkeypatch, **kw):
     taken, restored = [0], [0]
     blocks, snapshot = fusion_run._blocks, SampleBlock.snapshot
 
-    def counted_blocks(engine, T, G, A, samples, repeated, gyros, accels, k, end):
-        stop = blocks(engine, T, G, A, samples, repeated, gyros, accels, k, end)
+    def counted_blocks(engine, T, G, A, samples, k, end, effects):
+        stop = blocks(engine, T, G, A, samples, k, end, effects)
         taken[0] += stop - k
         return stop
 
@@ -83,8 +83,11 @@ def _assert_same(a, ea, b, eb):
     assert ea.counts == eb.counts
 
 
-def test_blocks_give_the_solution_counts_and_outputs_of_sample_by_sample(drive, monkeypatch):
-    values = {"imu.gyro_scale": [0.01, 0.0, 0.0, 0.0, -0.02, 0.0, 0.0, 0.0, 0.005],
+@pytest.mark.parametrize("window", [0.0, 0.1])
+def test_blocks_give_the_solution_counts_and_outputs_of_sample_by_sample(drive, monkeypatch,
+                                                                         window):
+    """Straight in, and through a sort window (a bag's run) that releases them later."""
+    values = {"sort_window": window, "imu.gyro_scale": [0.01, 0.0, 0.0, 0.0, -0.02, 0.0, 0.0, 0.0, 0.005],
               "imu.accel_scale": [0.002, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.003],
               "imu.stamp_jitter": 0.001}
     (a, ea), (b, eb) = _both(drive, values, monkeypatch)
@@ -92,7 +95,8 @@ def test_blocks_give_the_solution_counts_and_outputs_of_sample_by_sample(drive, 
     assert ea.stats.imu_accepted == len(drive.t) - 1
 
 
-def test_bad_samples_a_gap_and_a_mount_take_the_same_path(drive, monkeypatch):
+@pytest.mark.parametrize("window", [0.0, 0.1])
+def test_bad_samples_a_gap_and_a_mount_take_the_same_path(drive, monkeypatch, window):
     d = drive
     t, gyro, accel = d.t.copy(), d.gyro.copy(), d.accel.copy()
     gyro[1000] = np.nan                      # non-finite
@@ -103,7 +107,7 @@ def test_bad_samples_a_gap_and_a_mount_take_the_same_path(drive, monkeypatch):
     t[3000] = t[2990]                        # a stamp back in time
     keep = np.ones(len(t), dtype=bool)
     keep[4000:4030] = False                  # a 0.15 s gap
-    values = {"imu.mount_rpy": [0.0, 0.0, 0.01], "imu.gyro_range": 30.0,
+    values = {"sort_window": window, "imu.mount_rpy": [0.0, 0.0, 0.01], "imu.gyro_range": 30.0,
               "imu.accel_range": 150.0}
     (a, ea), (b, eb) = _both(d, values, monkeypatch, t=t[keep], gyro=gyro[keep],
                              accel=accel[keep])
@@ -113,7 +117,9 @@ def test_bad_samples_a_gap_and_a_mount_take_the_same_path(drive, monkeypatch):
     assert ea.counts.get("imu repeated samples", 0) >= 4
 
 
-def test_a_velocity_stamped_earlier_rewinds_into_blocks_as_into_samples(drive, monkeypatch):
+@pytest.mark.parametrize("window", [0.0, 0.1])
+def test_a_velocity_stamped_earlier_rewinds_into_blocks_as_into_samples(drive, monkeypatch,
+                                                                         window):
     """Velocities stamped 0.12 s before the fixes they come with arrive late: each rewinds
     into the samples a block took, restoring a snapshot the block made when asked."""
     ms = [m if not isinstance(m, GnssVelocity) else
@@ -121,13 +127,13 @@ def test_a_velocity_stamped_earlier_rewinds_into_blocks_as_into_samples(drive, m
           for m in _gnss(drive)]
     ms.sort(key=lambda m: (m.t, m.order))
     late = [m for m in ms if isinstance(m, GnssVelocity)]
-    (a, ea), (b, eb) = _both(drive, {}, monkeypatch, ms=ms)
+    (a, ea), (b, eb) = _both(drive, {"sort_window": window}, monkeypatch, ms=ms)
     _assert_same(a, ea, b, eb)
     # the offline feed gives each velocity before its own sample: none is late there, so
     # make them late: give each one after the fix it came with
     shifted = sorted(ms, key=lambda m: (m.t + (0.12 if isinstance(m, GnssVelocity) else 0.0),
                                         m.order))
-    (a, ea), (b, eb) = _both(drive, {}, monkeypatch, ms=shifted)
+    (a, ea), (b, eb) = _both(drive, {"sort_window": window}, monkeypatch, ms=shifted)
     _assert_same(a, ea, b, eb)
     assert ea.stats.rewound.get("gnss_vel", 0) >= 0.9 * len(late)
     assert ea.restored >= 0.9 * len(late)          # rewinds into a block's samples

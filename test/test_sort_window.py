@@ -1,10 +1,10 @@
 """The sort window's release order: stamp order, measurements first at equal stamps, and
 items on the GNSS clock released at their stamp less the IMU clock's offset as it is
-estimated when each is next in line (``core.sequencer.SortWindow``)."""
+estimated when each is next in line (``core.input_order.SortWindow``)."""
 import math
 from dataclasses import dataclass
 
-from ins_gnss_fusion.core.sequencer import IMU, MEASUREMENT, SortWindow
+from ins_gnss_fusion.core.input_order import IMU, MEASUREMENT, SortWindow
 
 
 @dataclass

@@ -21,7 +21,7 @@ Schedule
     RESTART_CONFIRM (5) in a row, mean the source restarted (a bag loop): the reference
     becomes the first of them. A stray old stamp (the old timeline goes on) changes nothing;
     it is counted. The rule is the fusion engine's
-    (:class:`ins_gnss_fusion.core.sequencer.RestartDetector`, which holds the constants).
+    (:class:`ins_gnss_fusion.core.input_order.RestartDetector`, which holds the constants).
 
 Every decision uses the header stamp of the message itself (never the wall clock); the
 ``gnss/outage`` state follows the newest stamp seen on any input, or the manual gate.
@@ -39,7 +39,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu, NavSatFix
 from std_msgs.msg import Bool
 
-from ..core.sequencer import RestartDetector
+from ..core.input_order import RestartDetector
 from ..data.cdr import header_stamp
 from ..data.outages import INJECTOR_NODE_NAME
 from ..data.outages import INJECTOR_PARAMETERS as PARAMETERS
