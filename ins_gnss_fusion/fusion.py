@@ -555,20 +555,24 @@ class FusionEngine:
                 return
 
     def _on_step(self, t, dt):
-        aids = self.aids
-        est = self.filter.estimator
-        if aids is not None:
-            g, a = self._sample
-            aids.push_imu(t, g, a, est.vel_n, est)
-            if (back := aids.take_back()) is not None and self.filter.retract(*back):
-                self._count("aids taken back as the vehicle moved off")
-            for m in aids.due(t, est):
-                self.filter.push(m)
-        w = est.rate
+        if self.aids is not None:
+            self._aid_step(t)
+        w = self.filter.estimator.rate
         acc = self._rate_sum
         acc[0], acc[1], acc[2], acc[3] = (acc[0] + w[0] * dt, acc[1] + w[1] * dt,
                                           acc[2] + w[2] * dt, acc[3] + dt)
         self._output_if_due(t)
+
+    def _aid_step(self, t):
+        """The aids after the sample at ``t`` (``_sample``): take it, take back, apply."""
+        aids = self.aids
+        est = self.filter.estimator
+        g, a = self._sample
+        aids.push_imu(t, g, a, est.vel_n, est)
+        if (back := aids.take_back()) is not None and self.filter.retract(*back):
+            self._count("aids taken back as the vehicle moved off")
+        for m in aids.due(t, est):
+            self.filter.push(m)
 
     def _output_if_due(self, t):
         if self._output_clock.due(t) and self.filter.t == t and self.on_output is not None:

@@ -2,30 +2,71 @@
 
 :meth:`~ins_gnss_fusion.fusion.FusionEngine.push_imu_run` (the offline run's path) hands
 its samples to :func:`push_imu_run`. While the running filter takes samples plainly (its
-timeline going on, nothing held or sorted, no re-initialization due, no land-vehicle aids
-to feed at each sample), they go as blocks: checked for the whole block at once (finite,
-plausible, not saturated, each after the one before, no gap), turned into the vehicle's
-axes, and integrated by the time-ordered filter's ``push_imu_block`` in one compiled call,
-up to the next thing the per-sample path does besides (a covariance step, a measurement, an
-output). Any other sample goes through ``FusionEngine.push_imu``. The same solution, counts
-and outputs as sample by sample (``test_fusion_run``).
+timeline going on, nothing held, no re-initialization due, the land-vehicle aids with
+nothing to do but take the samples), they go as blocks: checked for the whole block at
+once (finite, plausible, not saturated, each after the one before, no gap), turned into
+the vehicle's axes, and integrated by the time-ordered filter's ``push_imu_block`` in one
+compiled call, up to the next thing the per-sample path does besides (a covariance step,
+a measurement, an output, an aid epoch). Any other sample goes through
+``FusionEngine.push_imu``. The same solution, counts and outputs as sample by sample
+(``test_fusion_run``).
 """
 import math
+import weakref
 
 import numpy as np
 
-from .core.sample_block import ROW_SIZE
+from .core.sample_block import ROW_SIZE, samples_to_covariance_step
 from .core.input_order import IMU
-from .core.sequencer import MAX_RATE, MAX_SPECIFIC_FORCE
+from .core.sequencer import MAX_RATE, MAX_SPECIFIC_FORCE, imu_sample_problem
 
 #: runs shorter than this go sample by sample (a block's set-up costs about as much)
 MIN_BLOCK = 4
+#: a block shorter than this (samples) costs more than its samples one by one
+SHORT_BLOCK = 2
+#: an engine whose blocks come out shorter than this on average (samples: a 100 Hz IMU
+#: with the aids and the clock states has an event every three, and its blocks cost more
+#: than they save) takes its runs one by one, for RETRY_AFTER runs before it tries the
+#: blocks again
+WORTH_BLOCK = 5.0
+RETRY_AFTER = 64
+
+
+class _Gauge:
+    """How long an engine's blocks come out, and so whether they are worth making."""
+
+    __slots__ = ("mean", "skip", "__weakref__")
+
+    def __init__(self):
+        self.mean, self.skip = 2.0 * WORTH_BLOCK, 0
+
+    def taken(self, n):
+        self.mean += 0.05 * (n - self.mean)
+
+    def worth(self):
+        if self.mean >= WORTH_BLOCK:
+            return True
+        if self.skip > 0:
+            self.skip -= 1
+            return False
+        self.skip, self.mean = RETRY_AFTER, WORTH_BLOCK     # a run to measure again
+        return True
+
+
+_GAUGES = weakref.WeakKeyDictionary()
+
+
+def _gauge(engine):
+    g = _GAUGES.get(engine)
+    if g is None:
+        g = _GAUGES[engine] = _Gauge()
+    return g
 
 
 def push_imu_run(engine, times, gyros, accels):
     """``times`` floats, ``gyros`` and ``accels`` 3-lists, into ``engine`` (above)."""
     n = len(times)
-    if n < MIN_BLOCK or engine.aids is not None or engine.filter is None:
+    if n < MIN_BLOCK or engine.filter is None or not _gauge(engine).worth():
         return _one_by_one(engine, times, gyros, accels, 0, n)
     if engine._window.window > 0.0:
         return _through_the_window(engine, times, gyros, accels)
@@ -39,6 +80,8 @@ def push_imu_run(engine, times, gyros, accels):
     raw = np.hstack([G, A])
     repeated = np.zeros(n, dtype=bool)
     repeated[1:] = np.all(raw[1:] == raw[:-1], axis=1)
+    if not repeated.any():
+        repeated = None
     k = 0
     while k < n:
         if plain[k] and _may_start(engine, samples[k][0]):
@@ -63,7 +106,7 @@ def _may_start(engine, t):
     filt, restarts, window = engine.filter, engine._restarts, engine._window
     if (filt is None or restarts.newest is None or restarts.held or engine._held_back
             or window.window > 0.0 or len(window) or engine._error_since is not None
-            or engine.aids is not None or filt.stats.imu_accepted == 0
+            or filt.stats.imu_accepted == 0
             or engine._output_clock._next is None):
         return False
     newest = restarts.newest
@@ -100,52 +143,97 @@ def _vehicle_axes(mount, G, A):
 def _through_the_window(engine, times, gyros, accels):
     """The samples through the sort window, what it releases of them in blocks.
 
-    Each goes into the window as ``push_imu`` puts it there; the IMU samples the window
-    releases are gathered and go on as blocks (:func:`_released`) when a measurement comes
-    out or the run ends. The filter is then later to see them than sample by sample, so
-    that nothing may depend on its state meanwhile: gathering stops at a sample the
-    timeline may not take plainly (a restart, one held back) and while the window holds
-    measurements on the GNSS's clock whose release depends on the filter's clock offset
-    (with the clock states on: without them the offset is 0 whatever the filter's state).
+    Each goes into the window as ``push_imu`` puts it there. The IMU samples the window
+    releases are gathered while the filter would take them plainly, and go on as blocks
+    (:func:`_released`) when anything else comes out or the run ends. The filter then sees
+    them later than sample by sample, so nothing may depend on its state meanwhile:
+    gathering stops at a sample the timeline may not take plainly (a restart, one held
+    back), and the window, which releases a GNSS measurement by the filter's clock offset
+    at that moment, is given the offset the filter would have after the gathered samples:
+    with the clock states, the offset at the last one's stamp while no update comes
+    between (:func:`_clock_steady_until`), else the filter's own once they are taken.
     """
     window = engine._window
     gathered = []
-    fixed = engine.filter.estimator.config.clock is None
+    steady = [math.inf]
 
-    def release(prio, item):
-        if prio == IMU and (fixed or not window._clocked):
-            gathered.append(item)
-            return
+    def flush():
         _released(engine, gathered)
         gathered.clear()
+
+    def release(prio, item):
+        if prio == IMU and _may_gather(engine, gathered, item):
+            if not gathered:
+                steady[0] = _clock_steady_until(engine)
+            gathered.append(item)
+            return
+        flush()
         engine._release(prio, item)
+
+    def offset():
+        if gathered and gathered[-1][0] < steady[0]:
+            return engine.filter.estimator.time_offset_at(gathered[-1][0])
+        flush()
+        return engine._clock_offset()
 
     restarts = engine._restarts
     shifted = _shifted(engine)
-    window._sink = release
+    own = (window._sink, window._offset)
+    window._sink, window._offset = release, offset
     try:
         for i in range(len(times)):
             t = engine._corrected_imu_stamp(times[i]) if shifted else times[i]
             if (restarts.newest is None or not t > restarts.newest or restarts.held
-                    or engine._held_back or (window._clocked and not fixed)
-                    or engine.aids is not None or engine.filter is None
-                    or (engine.filter.estimator.config.clock is None) != fixed):
-                _released(engine, gathered)
-                gathered.clear()
-                window._sink = engine._release
+                    or engine._held_back):
+                flush()
+                window._sink, window._offset = own
                 engine.push_imu(times[i], gyros[i], accels[i])
-                window._sink = release
+                window._sink, window._offset = release, offset
                 continue
             engine.push_imu(times[i], gyros[i], accels[i])
     finally:
-        window._sink = engine._release
-        _released(engine, gathered)
+        window._sink, window._offset = own
+        flush()
+
+
+def _may_gather(engine, gathered, item):
+    """Whether the running filter takes the released ``item`` plainly, after those."""
+    filt = engine.filter
+    if filt is None or engine._error_since is not None or filt.stats.imu_accepted == 0:
+        return False
+    t = item[0]
+    last = gathered[-1][0] if gathered else filt.t
+    return last < t <= last + filt.config.max_imu_gap and not imu_sample_problem(
+        t, item[1], item[2])
+
+
+def _clock_steady_until(engine):
+    """The stamp from which the filter's clock states may change (an update); inf.
+
+    Without clock states never; with them at the first measurement pending, the next aid
+    epoch and, at rest, the standstill detector's next decision or the next ZARU.
+    """
+    filt = engine.filter
+    if filt.estimator.config.clock is None:
+        return math.inf
+    limit = filt._pending[0].t if filt._pending else math.inf
+    aids = engine.aids
+    if aids is not None:
+        limit = min(limit, aids._next - 1e-6)
+        if aids.still:
+            det = aids.detector
+            if det._origin is None:
+                return -math.inf
+            window = aids.config.standstill.window
+            limit = min(limit, det._origin + (det._block_index + 1) * det.config.block - 1e-6,
+                        aids._zaru_from + window - 1e-6)
+    return limit
 
 
 def _released(engine, items):
     """IMU samples ``(t, gyro, accel, stamp)`` the window released, in blocks."""
     n = len(items)
-    if n < MIN_BLOCK or engine.filter is None or engine.aids is not None:
+    if n < MIN_BLOCK or engine.filter is None:
         for item in items:
             engine._process_imu(*item)
         return
@@ -176,7 +264,7 @@ def _released(engine, items):
 def _may_release(engine, t):
     """Whether the running filter may take a block from a sound sample stamped ``t``."""
     filt = engine.filter
-    if (filt is None or engine._error_since is not None or engine.aids is not None
+    if (filt is None or engine._error_since is not None
             or filt.stats.imu_accepted == 0 or engine._output_clock._next is None):
         return False
     return filt.t < t <= filt.t + filt.config.max_imu_gap
@@ -200,33 +288,105 @@ def _blocks(engine, T, G, A, samples, k, end, effects):
     """
     filt = engine.filter
     clock = engine._output_clock
-    out = np.empty((len(T), ROW_SIZE))
+    aids = engine.aids
+    if aids is not None and _aids_quiet_until(aids, samples[k][0]) is None:
+        return k
+    out = None
+    gauge = _gauge(engine)
     while k < end and engine.filter is filt:
-        stop = filt.push_imu_block(T, G, A, samples, out, k, end, clock._next,
-                                   engine._rate_sum)
+        t_stop = clock._next
+        if aids is not None:
+            quiet = _aids_quiet_until(aids, samples[k][0])
+            if quiet is None:
+                break
+            t_stop = min(t_stop, quiet)
+        if _short(filt, T, k, end, t_stop):
+            break
+        if out is None:
+            out = np.empty((len(T), ROW_SIZE))
+        stop = filt.push_imu_block(T, G, A, samples, out, k, end, t_stop, engine._rate_sum)
+        gauge.taken(stop - k)
         if stop == k:
             break
         effects(k, stop)
+        if aids is not None:
+            push = aids.push_imu
+            for t, g, a in samples[k:stop - 1]:
+                push(t, g, a)
+            engine._aid_step(samples[stop - 1][0])
         engine._output_if_due(samples[stop - 1][0])
         k = stop
     return k
 
 
+def _short(filt, T, k, end, t_stop):
+    """Whether the block from sample ``k`` would be shorter than SHORT_BLOCK samples.
+
+    It ends at the covariance step, a measurement pending, ``t_stop`` or ``end``; a
+    short one costs more as a block than its samples one by one.
+    """
+    est = filt.estimator
+    n = min(end - k, samples_to_covariance_step(est, T[k] - est.t))
+    if n >= SHORT_BLOCK:
+        t_end = T[k + SHORT_BLOCK - 1]
+        pending = filt._pending
+        if t_end + 1e-9 < t_stop and not (pending and pending[0].t <= t_end):
+            return False
+    return True
+
+
+def _aids_quiet_until(aids, t0):
+    """Until when (s) the aids have nothing to do at a sample but take it; None: now.
+
+    While the vehicle moves and the standstill detector's last decision said so (or the
+    GNSS speed witness vetoes it), a sample from ``t0`` on only adds to the detector's
+    block until the next decision (the block's end), the next aid epoch or a change of the
+    witness: the samples before any of these need none of the filter's state. At rest
+    (ZUPT, ZARU, the filter's own vetoes, a take-back when it ends) every sample goes on
+    its own.
+    """
+    det = aids.detector
+    if aids.still or det._origin is None:
+        return None
+    # (margins: the sample that changes a decision, found by floor() or a comparison,
+    # ends a block, never sits in one)
+    until = min(aids._next, det._origin + (det._block_index + 1) * det.config.block - 1e-6)
+    if det.imu_still:
+        vetoed = _witness_vetoes_until(det, t0)
+        if vetoed is None:
+            return None
+        until = min(until, vetoed - 1e-6)
+    return until
+
+
+def _witness_vetoes_until(det, t0):
+    """Until when the GNSS speed witness vetoes a standstill from ``t0``; None.
+
+    The speed in effect at ``t0`` (the last given stamped at or before it) vetoes while it
+    is fresh and above ``speed_max``, until it times out or the next one given takes over.
+    """
+    cfg = det.config
+    speed, queued, i = det._speed, det._speeds, 0
+    while i < len(queued) and queued[i][0] <= t0:
+        speed, i = queued[i], i + 1
+    if speed is None or t0 - speed[0] > cfg.speed_timeout or not speed[1] > cfg.speed_max:
+        return None
+    until = speed[0] + cfg.speed_timeout
+    return min(until, queued[i][0]) if i < len(queued) else until
+
+
 def _effects(engine, T, samples, repeated, gyros, accels, k, stop):
     """What the per-sample path does besides the filter, for samples ``k`` to ``stop``."""
-    n_rep = int(np.count_nonzero(repeated[k + 1:stop]))
+    n_rep = int(np.count_nonzero(repeated[k + 1:stop])) if repeated is not None else 0
     if tuple(gyros[k]) + tuple(accels[k]) == engine._last_sample:
         n_rep += 1
     if n_rep:
         engine._count("imu repeated samples", n_rep)
     engine._last_sample = tuple(gyros[stop - 1]) + tuple(accels[stop - 1])
     restarts = engine._restarts
-    push = engine._missing.push
-    newest = restarts.newest
-    for t in T[k:stop].tolist():
-        push(t - newest)
-        newest = t
-    restarts.newest = newest
+    stamps = T[k:stop].tolist()
+    engine._missing.push_steps([b - a for a, b in zip([restarts.newest] + stamps, stamps)])
+    restarts.newest = stamps[-1]
     engine._stamp = None
     engine._sample = samples[stop - 1][1:]
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from ins_gnss_fusion import config, fusion_run
+from ins_gnss_fusion.core.input_order import MissingSamples
 from ins_gnss_fusion.core.measurements import GnssVelocity
 from ins_gnss_fusion.core.sample_block import SampleBlock
 from ins_gnss_fusion.fusion import FusionEngine
@@ -50,7 +51,7 @@ def _run(d, values, blocks, t=None, gyro=None, accel=None, ms=None, monkeypatch=
     return res, eng
 
 
-def _both(d, values, monkeypatch, **kw):
+def _both(d, values, monkeypatch, share=0.6, **kw):
     taken, restored = [0], [0]
     blocks, snapshot = fusion_run._blocks, SampleBlock.snapshot
 
@@ -68,7 +69,7 @@ def _both(d, values, monkeypatch, **kw):
     a, ea = _run(d, values, True, **kw)
     monkeypatch.undo()
     # most samples went in blocks; the counts of the snapshots a rewind made
-    assert taken[0] > 0.8 * len(d.t)
+    assert taken[0] > share * len(d.t)
     ea.restored = restored[0]
     b, eb = _run(d, values, False, monkeypatch=monkeypatch, **kw)
     return (a, ea), (b, eb)
@@ -139,6 +140,34 @@ def test_a_velocity_stamped_earlier_rewinds_into_blocks_as_into_samples(drive, m
     assert ea.restored >= 0.9 * len(late)          # rewinds into a block's samples
 
 
+@pytest.mark.parametrize("window", [0.0, 0.1])
+def test_with_the_aids_a_car_at_rest_then_off_is_the_same(monkeypatch, window):
+    """ZUPT and ZARU at rest, the take-back as it moves off, the NHC while it drives: the
+    samples at rest go one by one, the others in blocks up to each aid epoch and each of
+    the standstill detector's decisions."""
+    d = make_drive(duration=40.0, rest=8.0, seed=6, ramp=3.0)
+    values = {"sort_window": window, "aids.zupt": True, "aids.zaru": True, "aids.nhc": True}
+    (a, ea), (b, eb) = _both(d, values, monkeypatch, share=0.5)
+    _assert_same(a, ea, b, eb)
+    assert ea.aids.counts == eb.aids.counts
+    assert ea.aids.counts["standstills"] >= 1
+    assert ea.counts.get("aids taken back as the vehicle moved off", 0) >= 1
+    applied = ea.stats.applied
+    assert applied.get("zupt", 0) > 10 and applied.get("nhc", 0) > 50
+
+
+@pytest.mark.parametrize("aids", [False, True])
+def test_with_the_clock_states_through_a_window_as_a_bag_runs(drive, monkeypatch, aids):
+    """A bag's run: the clock states on, the IMU stamps shifted, a sort window that
+    releases each fix by the filter's clock offset at that moment (the blocks give it the
+    offset the filter would have), the aids' updates moving the clock states."""
+    values = {"sort_window": 0.5, "filter.clock_states": True, "imu.time_offset": 0.02,
+              "aids.zupt": aids, "aids.zaru": aids, "aids.nhc": aids}
+    (a, ea), (b, eb) = _both(drive, values, monkeypatch, share=0.5)
+    _assert_same(a, ea, b, eb)
+    assert abs(ea.filter.estimator.time_offset) > 1e-4     # the clock states moved
+
+
 def test_the_kernels_as_python_give_the_compiled_solution(drive, tmp_path):
     """NUMBA_DISABLE_JIT=1: every kernel runs as written; the same solution to 1e-9 m."""
     script = tmp_path / "run.py"
@@ -165,3 +194,22 @@ def test_the_kernels_as_python_give_the_compiled_solution(drive, tmp_path):
     for c in ("lat", "lon"):
         assert np.max(np.abs(np.subtract(a[c], b[c]))) * 6.4e6 < 1e-9, c
     assert np.max(np.abs(np.subtract(a["h"], b["h"]))) < 1e-9
+
+
+def test_missing_samples_push_steps_is_push_of_each():
+    """The blocks count lost samples by push_steps: the state and the reports of push."""
+    rng = np.random.default_rng(3)
+    dts = np.full(3000, 0.005) + rng.uniform(-0.001, 0.001, 3000)
+    dts[500] = 0.02                        # three lost
+    dts[900:930] = 0.01                    # a lower rate
+    dts[1500] = 0.0061                     # a late sample, its successor early
+    dts[1501] = 0.0039
+    dts = dts.tolist()
+    one, many = [], []
+    a, b = MissingSamples(one.append), MissingSamples(many.append)
+    for dt in dts:
+        a.push(dt)
+    for i in range(0, len(dts), 7):
+        b.push_steps(dts[i:i + 7])
+    assert one == many and sum(one) >= 3
+    assert (a.interval, a._dev, a._steps, a._run) == (b.interval, b._dev, b._steps, b._run)

@@ -320,6 +320,11 @@ class ErrorStateFilter:
         offset, drift, t_ref = self._clock
         return offset + drift * (self.t - t_ref)
 
+    def time_offset_at(self, t):
+        """:attr:`time_offset` once the filter is at ``t`` with no update meanwhile (s)."""
+        offset, drift, t_ref = self._clock
+        return offset + drift * (t - t_ref)
+
     @property
     def clock_drift(self):
         """The estimated drift of that offset (s/s)."""

@@ -277,6 +277,27 @@ class MissingSamples:
             return
         self.interval = interval + MISSING_EWMA * (dt / (k + 1) - interval)
 
+    def push_steps(self, dts):
+        """:meth:`push` of each step of ``dts`` in turn: its arithmetic, without its calls."""
+        interval = self.interval
+        if interval is None or self._run:
+            for dt in dts:
+                self.push(dt)
+            return
+        dev, steps = self._dev, self._steps
+        for i, dt in enumerate(dts):
+            d = dev if steps >= JITTER_WARMUP else max(dev, 0.25 * interval)
+            if not dt <= max(MISSING_FACTOR * interval, interval + JITTER_K * d):
+                # a gap: the rest step by step
+                self.interval, self._dev, self._steps = interval, dev, steps
+                for rest in dts[i:]:
+                    self.push(rest)
+                return
+            dev += JITTER_EWMA * (abs(dt - interval) - dev)
+            steps += 1
+            interval = interval + MISSING_EWMA * (dt - interval)
+        self.interval, self._dev, self._steps = interval, dev, steps
+
     @property
     def pending(self):
         """Whether a run of gaps is under way, not yet counted (:meth:`settle` counts it)."""

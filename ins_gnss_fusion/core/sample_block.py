@@ -9,6 +9,7 @@ The time-ordered filter keeps a snapshot before every sample, for its rewinds. T
 run are :class:`DeferredSnapshot`: the kernel's row of the sample before, made a
 :class:`~.error_state.FilterSnapshot` only if a rewind restores it.
 """
+import math
 import weakref
 from typing import NamedTuple
 
@@ -79,8 +80,7 @@ def predict_run(filt, times, gyros, accels, out, start, stop, gap, t_pending, t_
     The index after the last sample taken, and the :class:`SampleBlock` of those taken
     (None when none was). A covariance step due at the last one has been run.
     """
-    # numba, imported at the first run: a node (sample by sample) never loads it
-    from . import kernels
+    kernels = _kernels()
     jit = filt._jitter
     if jit is None:
         jitter = _NO_JITTER
@@ -114,6 +114,22 @@ def predict_run(filt, times, gyros, accels, out, start, stop, gap, t_pending, t_
     return k, block
 
 
+def samples_to_covariance_step(filt, dt):
+    """About how many samples of ``dt`` s the filter takes until its covariance step."""
+    left = filt._cov_interval - 0.5 * dt - filt._interval.time
+    return max(1, math.ceil(left / dt)) if dt > 0.0 else 1
+
+
+def _kernels():
+    """:mod:`~.kernels`, imported at the first run (a node never loads numba)."""
+    global _KERNELS
+    if _KERNELS is None:
+        from . import kernels
+        _KERNELS = kernels
+    return _KERNELS
+
+
+_KERNELS = None
 _NO_JITTER = (0.0,) * 14
 #: each filter's kernel constants (params), made at its first run
 _PARAMS = weakref.WeakKeyDictionary()
