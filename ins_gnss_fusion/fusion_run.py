@@ -12,45 +12,61 @@ a measurement, an output, an aid epoch). Any other sample goes through
 (``test_fusion_run``).
 """
 import math
+import time
 import weakref
 
 import numpy as np
 
-from .core.sample_block import ROW_SIZE, samples_to_covariance_step
+from .core.sample_block import ROW_SIZE
 from .core.input_order import IMU
 from .core.sequencer import MAX_RATE, MAX_SPECIFIC_FORCE, imu_sample_problem
 
 #: runs shorter than this go sample by sample (a block's set-up costs about as much)
 MIN_BLOCK = 4
-#: a block shorter than this (samples) costs more than its samples one by one
-SHORT_BLOCK = 2
-#: an engine whose blocks come out shorter than this on average (samples: a 100 Hz IMU
-#: with the aids and the clock states has an event every three, and its blocks cost more
-#: than they save) takes its runs one by one, for RETRY_AFTER runs before it tries the
-#: blocks again
-WORTH_BLOCK = 5.0
-RETRY_AFTER = 64
+#: an engine's first samples go one by one: the compiled kernels cost a process about
+#: 0.7 s to load (numba, the cached machine code), which a block's 10-15 us saved a sample
+#: pays back only over some 60 000 samples (5 min at 200 Hz); shorter records never load it
+BLOCKS_AFTER = 60_000
+#: every PROBE_EVERY-th run goes the other way than the cheaper one, to measure it again
+PROBE_EVERY = 16
 
 
 class _Gauge:
-    """How long an engine's blocks come out, and so whether they are worth making."""
+    """Which way an engine's runs cost less a sample: in blocks or one by one.
 
-    __slots__ = ("mean", "skip", "__weakref__")
+    Blocks cost a set-up each, and where the filter has something to do every few samples
+    (a 100 Hz IMU with the aids and the clock states: an event every three) they come out
+    short and cost more than they save; on a 200 Hz IMU without aids they save a third.
+    Both ways give the same numbers, so the gauge just times them: a running mean of the
+    seconds per sample of each way, the cheaper one taken, the other tried again every
+    PROBE_EVERY runs (the first run in blocks, which loads the kernels, is not counted).
+    """
+
+    __slots__ = ("cost", "seen", "runs", "warm", "__weakref__")
 
     def __init__(self):
-        self.mean, self.skip = 2.0 * WORTH_BLOCK, 0
+        self.cost = [None, None]         # one by one, in blocks (s a sample)
+        self.seen, self.runs, self.warm = 0, 0, False
 
-    def taken(self, n):
-        self.mean += 0.05 * (n - self.mean)
-
-    def worth(self):
-        if self.mean >= WORTH_BLOCK:
-            return True
-        if self.skip > 0:
-            self.skip -= 1
+    def choose(self, n):
+        """Whether the next run, of ``n`` samples, goes in blocks."""
+        self.seen += n
+        if self.seen <= BLOCKS_AFTER:
             return False
-        self.skip, self.mean = RETRY_AFTER, WORTH_BLOCK     # a run to measure again
-        return True
+        if self.cost[1] is None or self.cost[0] is None:
+            return self.cost[1] is None
+        self.runs += 1
+        cheaper = self.cost[1] < self.cost[0]
+        return cheaper if self.runs % PROBE_EVERY else not cheaper
+
+    def timed(self, blocks, seconds, n):
+        """A run of ``n`` samples took ``seconds`` (``blocks``: in blocks)."""
+        if blocks and not self.warm:
+            self.warm = True
+            return
+        c = self.cost[blocks]
+        per = seconds / n
+        self.cost[blocks] = per if c is None else c + 0.1 * (per - c)
 
 
 _GAUGES = weakref.WeakKeyDictionary()
@@ -66,10 +82,23 @@ def _gauge(engine):
 def push_imu_run(engine, times, gyros, accels):
     """``times`` floats, ``gyros`` and ``accels`` 3-lists, into ``engine`` (above)."""
     n = len(times)
-    if n < MIN_BLOCK or engine.filter is None or not _gauge(engine).worth():
+    if n < MIN_BLOCK or engine.filter is None:
         return _one_by_one(engine, times, gyros, accels, 0, n)
-    if engine._window.window > 0.0:
-        return _through_the_window(engine, times, gyros, accels)
+    gauge = _gauge(engine)
+    blocks = gauge.choose(n)
+    start = time.perf_counter()
+    if not blocks:
+        _one_by_one(engine, times, gyros, accels, 0, n)
+    elif engine._window.window > 0.0:
+        _through_the_window(engine, times, gyros, accels)
+    else:
+        _in_blocks(engine, times, gyros, accels)
+    gauge.timed(blocks, time.perf_counter() - start, n)
+
+
+def _in_blocks(engine, times, gyros, accels):
+    """The run straight into the engine (no sort window), plain samples in blocks."""
+    n = len(times)
     t = [engine._corrected_imu_stamp(v) for v in times] if _shifted(engine) else times
     T = np.array(t, dtype=float)
     G = np.array(gyros, dtype=float).reshape(n, 3)
@@ -292,7 +321,6 @@ def _blocks(engine, T, G, A, samples, k, end, effects):
     if aids is not None and _aids_quiet_until(aids, samples[k][0]) is None:
         return k
     out = None
-    gauge = _gauge(engine)
     while k < end and engine.filter is filt:
         t_stop = clock._next
         if aids is not None:
@@ -300,12 +328,9 @@ def _blocks(engine, T, G, A, samples, k, end, effects):
             if quiet is None:
                 break
             t_stop = min(t_stop, quiet)
-        if _short(filt, T, k, end, t_stop):
-            break
         if out is None:
             out = np.empty((len(T), ROW_SIZE))
         stop = filt.push_imu_block(T, G, A, samples, out, k, end, t_stop, engine._rate_sum)
-        gauge.taken(stop - k)
         if stop == k:
             break
         effects(k, stop)
@@ -317,22 +342,6 @@ def _blocks(engine, T, G, A, samples, k, end, effects):
         engine._output_if_due(samples[stop - 1][0])
         k = stop
     return k
-
-
-def _short(filt, T, k, end, t_stop):
-    """Whether the block from sample ``k`` would be shorter than SHORT_BLOCK samples.
-
-    It ends at the covariance step, a measurement pending, ``t_stop`` or ``end``; a
-    short one costs more as a block than its samples one by one.
-    """
-    est = filt.estimator
-    n = min(end - k, samples_to_covariance_step(est, T[k] - est.t))
-    if n >= SHORT_BLOCK:
-        t_end = T[k + SHORT_BLOCK - 1]
-        pending = filt._pending
-        if t_end + 1e-9 < t_stop and not (pending and pending[0].t <= t_end):
-            return False
-    return True
 
 
 def _aids_quiet_until(aids, t0):

@@ -35,9 +35,17 @@ def drive():
 
 
 def _run(d, values, blocks, t=None, gyro=None, accel=None, ms=None, monkeypatch=None):
-    """The drive through an engine, in blocks or (``blocks`` False) sample by sample."""
+    """The drive through an engine, in blocks or (``blocks`` False) sample by sample.
+
+    In blocks from the first sample on (the engine's first BLOCKS_AFTER samples go one by
+    one otherwise: these drives are shorter).
+    """
     if not blocks:
         monkeypatch.setattr(fusion_run, "MIN_BLOCK", 10 ** 9)
+    after, fusion_run.BLOCKS_AFTER = fusion_run.BLOCKS_AFTER, 0 if blocks else 10 ** 9
+    choose = fusion_run._Gauge.choose
+    if blocks:                  # (every run in blocks, whichever way costs less here)
+        fusion_run._Gauge.choose = lambda gauge, n: True
     params = config.validate({**BASE, **values})
     eng = FusionEngine(params, output_rate=10.0)
     t = d.t if t is None else t
@@ -45,7 +53,11 @@ def _run(d, values, blocks, t=None, gyro=None, accel=None, ms=None, monkeypatch=
     accel = d.accel if accel is None else accel
     nav, P0 = _start(d, params)
     eng.start(float(t[0]), nav, P0)
-    res = drive_engine(eng, t[1:], gyro[1:], accel[1:], _gnss(d) if ms is None else ms)
+    try:
+        res = drive_engine(eng, t[1:], gyro[1:], accel[1:], _gnss(d) if ms is None else ms)
+    finally:
+        fusion_run.BLOCKS_AFTER = after
+        fusion_run._Gauge.choose = choose
     if not blocks:
         monkeypatch.undo()
     return res, eng
@@ -213,3 +225,41 @@ def test_missing_samples_push_steps_is_push_of_each():
         b.push_steps(dts[i:i + 7])
     assert one == many and sum(one) >= 3
     assert (a.interval, a._dev, a._steps, a._run) == (b.interval, b._dev, b._steps, b._run)
+
+
+def test_a_short_record_never_loads_the_compiled_kernels(tmp_path):
+    """Under BLOCKS_AFTER samples the run goes one by one, without numba (0.7 s to load)."""
+    script = tmp_path / "short.py"
+    script.write_text(
+        "import sys\n"
+        f"sys.path.insert(0, {HERE!r})\n"
+        "from synthetic_drive import make_drive\n"
+        "from ins_gnss_fusion import config, fusion_run\n"
+        "from ins_gnss_fusion.fusion import FusionEngine\n"
+        "from ins_gnss_fusion.app.offline import drive\n"
+        "from test_vehicle_inputs import BASE, _gnss, _start\n"
+        "d = make_drive(duration=20.0, rest=5.0, seed=5)\n"
+        "params = config.validate(BASE)\n"
+        "eng = FusionEngine(params, output_rate=10.0)\n"
+        "eng.start(float(d.t[0]), *_start(d, params))\n"
+        "res = drive(eng, d.t[1:], d.gyro[1:], d.accel[1:], _gnss(d))\n"
+        "assert len(d.t) < fusion_run.BLOCKS_AFTER and len(res.solution['t']) > 100\n"
+        "print('numba' in sys.modules)\n")
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=300, check=True)
+    assert run.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_the_gauge_takes_the_cheaper_way_and_measures_the_other_again():
+    g = fusion_run._Gauge()
+    assert not g.choose(fusion_run.BLOCKS_AFTER)         # the first samples one by one
+    g.timed(False, 40e-6 * 40, 40)
+    assert g.choose(40)                                  # then blocks, to measure them
+    g.timed(True, 0.7, 40)                               # (loading the kernels: not counted)
+    assert g.choose(40)
+    g.timed(True, 20e-6 * 40, 40)
+    ways = [g.choose(40) for _ in range(2 * fusion_run.PROBE_EVERY)]
+    assert ways.count(True) == 2 * fusion_run.PROBE_EVERY - 2     # blocks, two probes
+    for _ in range(40):                                  # blocks grow dearer than samples
+        g.timed(True, 60e-6 * 40, 40)
+    assert not g.choose(40)

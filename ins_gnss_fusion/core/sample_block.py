@@ -9,7 +9,6 @@ The time-ordered filter keeps a snapshot before every sample, for its rewinds. T
 run are :class:`DeferredSnapshot`: the kernel's row of the sample before, made a
 :class:`~.error_state.FilterSnapshot` only if a rewind restores it.
 """
-import math
 import weakref
 from typing import NamedTuple
 
@@ -112,12 +111,6 @@ def predict_run(filt, times, gyros, accels, out, start, stop, gap, t_pending, t_
     if due:
         filt.propagate_covariance()
     return k, block
-
-
-def samples_to_covariance_step(filt, dt):
-    """About how many samples of ``dt`` s the filter takes until its covariance step."""
-    left = filt._cov_interval - 0.5 * dt - filt._interval.time
-    return max(1, math.ceil(left / dt)) if dt > 0.0 else 1
 
 
 def _kernels():
