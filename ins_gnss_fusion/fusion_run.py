@@ -9,7 +9,8 @@ the vehicle's axes, and integrated by the time-ordered filter's ``push_imu_block
 compiled call, up to the next thing the per-sample path does besides (a covariance step,
 a measurement, an output, an aid epoch). Any other sample goes through
 ``FusionEngine.push_imu``. The same solution, counts and outputs as sample by sample
-(``test_fusion_run``).
+(``test_fusion_run``). Which way costs less depends on the vehicle: each engine times both
+(:class:`_Gauge`; docs/notes/core.md, "Blocks of samples").
 """
 import math
 import time
