@@ -12,10 +12,10 @@ Three records, each run in a process of its own per way, the ways alternating
 
 ``blocks`` takes every run in blocks from the first sample (``fusion_run.BLOCKS_AFTER`` 0,
 the gauge told to choose them); ``samples`` takes them one by one; ``auto`` is the
-default (an engine's first 60 000 samples one by one, then the cheaper way). The kernels
-are loaded before the clock starts (their load, about 0.7 s a process, is printed apart),
-so the figures are of the loop. Each run's last solution row must agree across the ways
-to 1e-9 rad.
+default (an engine's first 60 000 samples one by one, then the cheaper way). numba and the
+kernels' module are imported before the clock starts (printed apart); the first call,
+which loads their cached machine code (about 0.35 s), is inside the timed run. Each run's
+last solution row must agree across the ways to 1e-9 rad.
 
     .venv/bin/python bench/blocks.py [--records turin car] [--repeat 3]
 """
