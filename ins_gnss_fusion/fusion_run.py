@@ -18,7 +18,7 @@ import weakref
 
 import numpy as np
 
-from .core.sample_block import ROW_SIZE
+from .core.sample_block import ROW_SIZE, integrates
 from .core.input_order import IMU
 from .core.sequencer import MAX_RATE, MAX_SPECIFIC_FORCE, imu_sample_problem
 
@@ -83,7 +83,7 @@ def _gauge(engine):
 def push_imu_run(engine, times, gyros, accels):
     """``times`` floats, ``gyros`` and ``accels`` 3-lists, into ``engine`` (above)."""
     n = len(times)
-    if n < MIN_BLOCK or engine.filter is None:
+    if n < MIN_BLOCK or engine.filter is None or not integrates(engine.filter.estimator):
         return _one_by_one(engine, times, gyros, accels, 0, n)
     gauge = _gauge(engine)
     blocks = gauge.choose(n)
@@ -104,8 +104,8 @@ def _in_blocks(engine, times, gyros, accels):
     T = np.array(t, dtype=float)
     G = np.array(gyros, dtype=float).reshape(n, 3)
     A = np.array(accels, dtype=float).reshape(n, 3)
-    plain = _plain(engine, T, G, A).tolist()
     Gv, Av = _vehicle_axes(engine._mount, G, A)
+    plain = _plain(engine, T, G, A, Gv, Av).tolist()
     samples = list(zip(T.tolist(), Gv.tolist(), Av.tolist()))
     raw = np.hstack([G, A])
     repeated = np.zeros(n, dtype=bool)
@@ -123,8 +123,15 @@ def _in_blocks(engine, times, gyros, accels):
             if taken > k:
                 k = taken
                 continue
+        before = (engine._epoch, engine._resync)
         _one_by_one(engine, times, gyros, accels, k, k + 1)
         k += 1
+        if (engine._epoch, engine._resync) != before and k < n:
+            # a restart: the IMU clock's drift is taken from its next stamp on (or the
+            # stamps shifted): the rest's stamps corrected again
+            if engine.filter is None:
+                return _one_by_one(engine, times, gyros, accels, k, n)
+            return _in_blocks(engine, times[k:], gyros[k:], accels[k:])
 
 
 def _shifted(engine):
@@ -140,15 +147,22 @@ def _may_start(engine, t):
             or engine._output_clock._next is None):
         return False
     newest = restarts.newest
-    return newest < t <= newest + filt.config.max_imu_gap and t - filt.t <= engine._reinit_gap
+    return newest < t <= newest + _gap(engine) and t - filt.t <= engine._reinit_gap
 
 
-def _plain(engine, T, G, A):
+def _gap(engine):
+    """The longest step a block may take: within the filter's IMU gap and re-init gap."""
+    return min(engine.filter.config.max_imu_gap, engine._reinit_gap)
+
+
+def _plain(engine, T, G, A, Gv, Av):
     """Which samples a block may take: finite, plausible, unsaturated, in order.
 
-    The first one's step from the newest stamp is for :func:`_may_start` to judge.
+    Saturation is of the raw sample (``G``, ``A``), plausibility of the sample in the
+    vehicle's axes (``Gv``, ``Av``), as the per-sample path judges them. The first one's
+    step from the newest stamp is for :func:`_may_start` to judge.
     """
-    ok = _sound(engine, T, G, A)
+    ok = _sound(engine, T, Gv, Av)
     if engine._ranges is not None:
         w_max, f_max = engine._ranges
         with np.errstate(invalid="ignore"):
@@ -233,7 +247,7 @@ def _may_gather(engine, gathered, item):
         return False
     t = item[0]
     last = gathered[-1][0] if gathered else filt.t
-    return last < t <= last + filt.config.max_imu_gap and not imu_sample_problem(
+    return last < t <= last + _gap(engine) and not imu_sample_problem(
         t, item[1], item[2])
 
 
@@ -297,7 +311,7 @@ def _may_release(engine, t):
     if (filt is None or engine._error_since is not None
             or filt.stats.imu_accepted == 0 or engine._output_clock._next is None):
         return False
-    return filt.t < t <= filt.t + filt.config.max_imu_gap
+    return filt.t < t <= filt.t + _gap(engine)
 
 
 def _sound(engine, T, G, A):
@@ -307,7 +321,7 @@ def _sound(engine, T, G, A):
               & np.all(np.abs(A) < MAX_SPECIFIC_FORCE, axis=1)
               & ~(np.all(G == 0.0, axis=1) & np.all(A == 0.0, axis=1)))
         dt = np.diff(T)
-        ok[1:] &= (dt > 0.0) & (dt <= engine.filter.config.max_imu_gap)
+        ok[1:] &= (dt > 0.0) & (dt <= _gap(engine))
     return ok
 
 
@@ -322,7 +336,7 @@ def _blocks(engine, T, G, A, samples, k, end, effects):
     if aids is not None and _aids_quiet_until(aids, samples[k][0]) is None:
         return k
     out = None
-    while k < end and engine.filter is filt:
+    while k < end and engine.filter is filt and engine._error_since is None:
         t_stop = clock._next
         if aids is not None:
             quiet = _aids_quiet_until(aids, samples[k][0])

@@ -9,6 +9,7 @@ jitter, measurements a rewind applies; and the kernel run as the Python it is wr
 """
 import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
@@ -18,7 +19,8 @@ import pytest
 
 from ins_gnss_fusion import config, fusion_run
 from ins_gnss_fusion.core.input_order import MissingSamples
-from ins_gnss_fusion.core.measurements import GnssVelocity
+from ins_gnss_fusion.core.error_state_ekf import ErrorStateEkf
+from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
 from ins_gnss_fusion.core.sample_block import SampleBlock
 from ins_gnss_fusion.fusion import FusionEngine
 from ins_gnss_fusion.app.offline import drive as drive_engine
@@ -34,11 +36,13 @@ def drive():
     return make_drive(duration=40.0, rest=5.0, seed=5)
 
 
-def _run(d, values, blocks, t=None, gyro=None, accel=None, ms=None, monkeypatch=None):
+def _run(d, values, blocks, t=None, gyro=None, accel=None, ms=None, monkeypatch=None,
+         start=True, estimator=None):
     """The drive through an engine, in blocks or (``blocks`` False) sample by sample.
 
     In blocks from the first sample on (the engine's first BLOCKS_AFTER samples go one by
-    one otherwise: these drives are shorter).
+    one otherwise: these drives are shorter). ``start``: the engine started at the first
+    sample from the truth (else as its parameters say, every sample fed).
     """
     if not blocks:
         monkeypatch.setattr(fusion_run, "MIN_BLOCK", 10 ** 9)
@@ -47,14 +51,16 @@ def _run(d, values, blocks, t=None, gyro=None, accel=None, ms=None, monkeypatch=
     if blocks:                  # (every run in blocks, whichever way costs less here)
         fusion_run._Gauge.choose = lambda gauge, n: True
     params = config.validate({**BASE, **values})
-    eng = FusionEngine(params, output_rate=10.0)
+    eng = FusionEngine(params, output_rate=10.0, estimator=estimator)
     t = d.t if t is None else t
     gyro = d.gyro if gyro is None else gyro
     accel = d.accel if accel is None else accel
-    nav, P0 = _start(d, params)
-    eng.start(float(t[0]), nav, P0)
+    if start:
+        nav, P0 = _start(d, params)
+        eng.start(float(t[0]), nav, P0)
+        t, gyro, accel = t[1:], gyro[1:], accel[1:]
     try:
-        res = drive_engine(eng, t[1:], gyro[1:], accel[1:], _gnss(d) if ms is None else ms)
+        res = drive_engine(eng, t, gyro, accel, _gnss(d) if ms is None else ms)
     finally:
         fusion_run.BLOCKS_AFTER = after
         fusion_run._Gauge.choose = choose
@@ -206,6 +212,50 @@ def test_the_kernels_as_python_give_the_compiled_solution(drive, tmp_path):
     for c in ("lat", "lon"):
         assert np.max(np.abs(np.subtract(a[c], b[c]))) * 6.4e6 < 1e-9, c
     assert np.max(np.abs(np.subtract(a["h"], b["h"]))) < 1e-9
+
+
+@pytest.mark.parametrize("window", [0.0, 0.1])
+def test_a_sample_implausible_only_in_the_vehicles_axes_is_refused_as_one_by_one(
+        drive, monkeypatch, window):
+    """Each raw axis under MAX_RATE (50 rad/s), 56.6 rad/s on one after a 45 deg mount."""
+    gyro = drive.gyro.copy()
+    gyro[2013] = [40.0, 40.0, 0.0]
+    values = {"imu.mount_rpy": [0.0, 0.0, math.pi / 4], "sort_window": window}
+    (a, ea), (b, eb) = _both(drive, values, monkeypatch, gyro=gyro)
+    _assert_same(a, ea, b, eb)
+    assert ea.stats.imu_rejected == {"implausible value": 1}
+
+
+def test_a_restart_in_a_run_takes_the_clock_drift_from_its_next_stamp(drive, monkeypatch):
+    """The record played twice in one run (a bag's loop), ``imu.time_drift`` on: the
+    restart re-anchors the drift at the first stamp after it, for the blocks too."""
+    tr = drive.truth
+    values = {"initial_state.mode": "parameters",
+              "initial_state.lat": float(np.degrees(tr.llh[0][0])),
+              "initial_state.lon": float(np.degrees(tr.llh[0][1])),
+              "initial_state.h": float(tr.llh[0][2]),
+              "initial_state.vel_ned": tr.vel_n[0].tolist(),
+              "initial_state.rpy": tr.euler[0].tolist(), "imu.time_drift": 1e-3}
+    twice = [np.concatenate([x, x]) for x in (drive.t, drive.gyro, drive.accel)]
+    # one fix after the 10th sample: everything after it is one run
+    ms = [GnssPosition(float(drive.t[10]) + 1e-4, np.array([1.0, 1.0, 0.0]), np.eye(3) * 1e6,
+                       np.zeros(3))]
+    (a, ea), (b, eb) = _both(drive, values, monkeypatch, t=twice[0], gyro=twice[1],
+                             accel=twice[2], ms=ms, start=False)
+    _assert_same(a, ea, b, eb)
+    assert ea.counts.get("source restarts", 0) >= 1
+
+
+def test_an_estimator_with_its_own_predict_goes_one_by_one(drive, monkeypatch):
+    """A subclass's predict (here: only the clock moves) is not replaced by the kernel."""
+    class ClockOnly(ErrorStateEkf):
+        def predict(self, t_to, gyro, accel):
+            self.t = t_to
+            self._rate = tuple(gyro)
+
+    a, ea = _run(drive, {}, True, estimator=ClockOnly)
+    b, eb = _run(drive, {}, False, monkeypatch=monkeypatch, estimator=ClockOnly)
+    _assert_same(a, ea, b, eb)
 
 
 def test_missing_samples_push_steps_is_push_of_each():

@@ -33,7 +33,8 @@ class SampleBlock:
         self.times = times
         self.rows = rows
         self.start = start
-        self.shared = shared        # (P, interval_start, gate memory, n_record, clock, wheel)
+        # (P, interval_start, gate memory, n_record, clock, wheel scale, jitter kept)
+        self.shared = shared
 
     def snapshot(self, i) -> "error_state.FilterSnapshot":
         """The filter's snapshot before sample ``i`` (an index of the run)."""
@@ -57,6 +58,12 @@ class DeferredSnapshot(NamedTuple):
 
     def snapshot(self):
         return self.block.snapshot(self.i)
+
+
+def integrates(estimator):
+    """Whether :func:`predict_run` stands for the estimator's own ``predict``."""
+    return (isinstance(estimator, error_state.ErrorStateFilter)
+            and type(estimator).predict is error_state.ErrorStateFilter.predict)
 
 
 def predict_run(filt, times, gyros, accels, out, start, stop, gap, t_pending, t_output,
