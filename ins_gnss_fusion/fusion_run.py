@@ -112,26 +112,46 @@ def _in_blocks(engine, times, gyros, accels):
     repeated[1:] = np.all(raw[1:] == raw[:-1], axis=1)
     if not repeated.any():
         repeated = None
-    k = 0
+    def block(k, end):
+        return _blocks(engine, T, Gv, Av, samples, k, end, lambda i, j: _effects(
+            engine, T, samples, repeated, gyros, accels, i, j))
+
+    def one(k):
+        before = (engine._epoch, engine._resync)
+        _one_by_one(engine, times, gyros, accels, k, k + 1)
+        # a restart: the IMU clock's drift is taken from its next stamp on (or the stamps
+        # shifted): the rest's stamps are to be corrected again
+        return (engine._epoch, engine._resync) == before
+
+    k = _spans(plain, lambda k: _may_start(engine, samples[k][0]), block, one)
+    if k < n:
+        if engine.filter is None:
+            return _one_by_one(engine, times, gyros, accels, k, n)
+        return _in_blocks(engine, times[k:], gyros[k:], accels[k:])
+
+
+def _spans(plain, may_start, block, one):
+    """Samples by index: plain ones in blocks where one may start, others one by one.
+
+    ``block(k, end)`` takes samples ``k`` to at most ``end`` (a plain span) and returns the
+    index after the last it took; ``one(k)`` takes sample ``k`` and returns whether to go
+    on. Returns the index it stopped at (``len(plain)`` when all were taken).
+    """
+    n, k = len(plain), 0
     while k < n:
-        if plain[k] and _may_start(engine, samples[k][0]):
+        if plain[k] and may_start(k):
             end = k + 1
             while end < n and plain[end]:
                 end += 1
-            taken = _blocks(engine, T, Gv, Av, samples, k, end, lambda i, j: _effects(
-                engine, T, samples, repeated, gyros, accels, i, j))
+            taken = block(k, end)
             if taken > k:
                 k = taken
                 continue
-        before = (engine._epoch, engine._resync)
-        _one_by_one(engine, times, gyros, accels, k, k + 1)
+        go_on = one(k)
         k += 1
-        if (engine._epoch, engine._resync) != before and k < n:
-            # a restart: the IMU clock's drift is taken from its next stamp on (or the
-            # stamps shifted): the rest's stamps corrected again
-            if engine.filter is None:
-                return _one_by_one(engine, times, gyros, accels, k, n)
-            return _in_blocks(engine, times[k:], gyros[k:], accels[k:])
+        if not go_on:
+            break
+    return k
 
 
 def _shifted(engine):
@@ -162,10 +182,14 @@ def _plain(engine, T, G, A, Gv, Av):
     vehicle's axes (``Gv``, ``Av``), as the per-sample path judges them. The first one's
     step from the newest stamp is for :func:`_may_start` to judge.
     """
-    ok = _sound(engine, T, Gv, Av)
-    if engine._ranges is not None:
-        w_max, f_max = engine._ranges
-        with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(T) & np.all(np.abs(Gv) < MAX_RATE, axis=1)
+              & np.all(np.abs(Av) < MAX_SPECIFIC_FORCE, axis=1)
+              & ~(np.all(Gv == 0.0, axis=1) & np.all(Av == 0.0, axis=1)))
+        dt = np.diff(T)
+        ok[1:] &= (dt > 0.0) & (dt <= _gap(engine))
+        if engine._ranges is not None:
+            w_max, f_max = engine._ranges
             ok &= (np.max(np.abs(G), axis=1) < w_max) & (np.max(np.abs(A), axis=1) < f_max)
     return ok
 
@@ -261,16 +285,8 @@ def _clock_steady_until(engine):
     if filt.estimator.config.clock is None:
         return math.inf
     limit = filt._pending[0].t if filt._pending else math.inf
-    aids = engine.aids
-    if aids is not None:
-        limit = min(limit, aids._next - 1e-6)
-        if aids.still:
-            det = aids.detector
-            if det._origin is None:
-                return -math.inf
-            window = aids.config.standstill.window
-            limit = min(limit, det._origin + (det._block_index + 1) * det.config.block - 1e-6,
-                        aids._zaru_from + window - 1e-6)
+    if engine.aids is not None:
+        limit = min(limit, engine.aids.applies_from())
     return limit
 
 
@@ -284,25 +300,19 @@ def _released(engine, items):
     T = np.array([it[0] for it in items], dtype=float)
     G = np.array([it[1] for it in items], dtype=float).reshape(n, 3)
     A = np.array([it[2] for it in items], dtype=float).reshape(n, 3)
-    plain = _sound(engine, T, G, A).tolist()
     samples = [it[0:3] for it in items]
 
     def effects(i, j):
         engine._stamp = items[j - 1][3]
         engine._sample = samples[j - 1][1:]
 
-    k = 0
-    while k < n:
-        if plain[k] and _may_release(engine, samples[k][0]):
-            end = k + 1
-            while end < n and plain[end]:
-                end += 1
-            taken = _blocks(engine, T, G, A, samples, k, end, effects)
-            if taken > k:
-                k = taken
-                continue
+    def one(k):
         engine._process_imu(*items[k])
-        k += 1
+        return True
+
+    # (every one sound and in order: _may_gather judged each as it was gathered)
+    _spans([True] * n, lambda k: _may_release(engine, samples[k][0]),
+           lambda k, end: _blocks(engine, T, G, A, samples, k, end, effects), one)
 
 
 def _may_release(engine, t):
@@ -314,17 +324,6 @@ def _may_release(engine, t):
     return filt.t < t <= filt.t + _gap(engine)
 
 
-def _sound(engine, T, G, A):
-    """The samples the filter takes plainly: finite, plausible, in stamp order."""
-    with np.errstate(invalid="ignore"):
-        ok = (np.isfinite(T) & np.all(np.abs(G) < MAX_RATE, axis=1)
-              & np.all(np.abs(A) < MAX_SPECIFIC_FORCE, axis=1)
-              & ~(np.all(G == 0.0, axis=1) & np.all(A == 0.0, axis=1)))
-        dt = np.diff(T)
-        ok[1:] &= (dt > 0.0) & (dt <= _gap(engine))
-    return ok
-
-
 def _blocks(engine, T, G, A, samples, k, end, effects):
     """Samples ``k`` to at most ``end`` as blocks; the index after the last taken.
 
@@ -333,13 +332,13 @@ def _blocks(engine, T, G, A, samples, k, end, effects):
     filt = engine.filter
     clock = engine._output_clock
     aids = engine.aids
-    if aids is not None and _aids_quiet_until(aids, samples[k][0]) is None:
+    if aids is not None and aids.quiet_until(samples[k][0]) is None:
         return k
     out = None
     while k < end and engine.filter is filt and engine._error_since is None:
         t_stop = clock._next
         if aids is not None:
-            quiet = _aids_quiet_until(aids, samples[k][0])
+            quiet = aids.quiet_until(samples[k][0])
             if quiet is None:
                 break
             t_stop = min(t_stop, quiet)
@@ -357,46 +356,6 @@ def _blocks(engine, T, G, A, samples, k, end, effects):
         engine._output_if_due(samples[stop - 1][0])
         k = stop
     return k
-
-
-def _aids_quiet_until(aids, t0):
-    """Until when (s) the aids have nothing to do at a sample but take it; None: now.
-
-    While the vehicle moves and the standstill detector's last decision said so (or the
-    GNSS speed witness vetoes it), a sample from ``t0`` on only adds to the detector's
-    block until the next decision (the block's end), the next aid epoch or a change of the
-    witness: the samples before any of these need none of the filter's state. At rest
-    (ZUPT, ZARU, the filter's own vetoes, a take-back when it ends) every sample goes on
-    its own.
-    """
-    det = aids.detector
-    if aids.still or det._origin is None:
-        return None
-    # (margins: the sample that changes a decision, found by floor() or a comparison,
-    # ends a block, never sits in one)
-    until = min(aids._next, det._origin + (det._block_index + 1) * det.config.block - 1e-6)
-    if det.imu_still:
-        vetoed = _witness_vetoes_until(det, t0)
-        if vetoed is None:
-            return None
-        until = min(until, vetoed - 1e-6)
-    return until
-
-
-def _witness_vetoes_until(det, t0):
-    """Until when the GNSS speed witness vetoes a standstill from ``t0``; None.
-
-    The speed in effect at ``t0`` (the last given stamped at or before it) vetoes while it
-    is fresh and above ``speed_max``, until it times out or the next one given takes over.
-    """
-    cfg = det.config
-    speed, queued, i = det._speed, det._speeds, 0
-    while i < len(queued) and queued[i][0] <= t0:
-        speed, i = queued[i], i + 1
-    if speed is None or t0 - speed[0] > cfg.speed_timeout or not speed[1] > cfg.speed_max:
-        return None
-    until = speed[0] + cfg.speed_timeout
-    return min(until, queued[i][0]) if i < len(queued) else until
 
 
 def _effects(engine, T, samples, repeated, gyros, accels, k, stop):

@@ -116,3 +116,24 @@ def test_config_validation():
         StandstillConfig(gyro_rate_max=0.0)
     assert StandstillConfig(window=1.0, block=0.1).blocks == 10
     assert StandstillConfig().blocks == 5
+
+
+def test_the_next_decision_and_the_witness_veto_looked_ahead():
+    """What the offline blocks read ahead: the stamp of the next decision, and until when
+    the speed witness vetoes (the next speed given, or its timeout), the queue untouched."""
+    cfg = StandstillConfig(block=0.2, speed_timeout=1.0, speed_max=0.2)
+    det = StandstillDetector(cfg)
+    assert det.next_decision() is None
+    for t in (10.0, 10.05, 10.25):               # the second block opens at 10.25
+        det.update(t, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
+    assert det.next_decision() == pytest.approx(10.4)
+    assert det.witness_vetoes_until(10.3) is None            # no speed yet
+    det.update_speed(10.3, 5.0)
+    det.update_speed(10.9, 0.1)
+    assert det.witness_vetoes_until(10.3) == 10.9             # until the slow one takes over
+    assert det.witness_vetoes_until(10.95) is None            # the slow one vetoes nothing
+    det2 = StandstillDetector(cfg)
+    det2.update_speed(10.3, 5.0)
+    assert det2.witness_vetoes_until(10.5) == pytest.approx(11.3)   # its timeout
+    assert det2.witness_vetoes_until(11.4) is None
+    assert len(det._speeds) == 2 and len(det2._speeds) == 1

@@ -266,6 +266,45 @@ class LandVehicleAids:
     def still(self):
         return self._still
 
+    #: the margin (s) by which :meth:`quiet_until` and :meth:`applies_from` come early: the
+    #: sample that changes a decision (found by floor() or a comparison) is never before them
+    MARGIN = 1e-6
+
+    def quiet_until(self, t0):
+        """Until when (s) :meth:`push_imu` only takes the samples from ``t0``; None: now.
+
+        While the vehicle moves and the detector's last decision said so (or the GNSS speed
+        witness vetoes it), a sample only adds to the detector's block until its next
+        decision, the next aid epoch or a change of the witness: the samples before any of
+        these need none of the filter's state (its velocity, attitude) and are given no aid.
+        At rest every sample is the filter's business (ZUPT, ZARU, its vetoes, a take-back).
+        """
+        det = self.detector
+        decision = det.next_decision()
+        if self._still or decision is None:
+            return None
+        until = min(self._next, decision) - self.MARGIN
+        if det.imu_still:
+            vetoed = det.witness_vetoes_until(t0)
+            if vetoed is None:
+                return None
+            until = min(until, vetoed - self.MARGIN)
+        return until
+
+    def applies_from(self):
+        """The stamp (s) from which :meth:`due` may give an aid; -inf: at once.
+
+        The next epoch; at rest the next ZARU or detector decision too (a take-back, when
+        the standstill ends there).
+        """
+        limit = self._next
+        if self._still:
+            decision = self.detector.next_decision()
+            if decision is None:
+                return -math.inf
+            limit = min(limit, decision, self._zaru_from + self.config.standstill.window)
+        return limit - self.MARGIN
+
     def take_back(self):
         """``(kinds, since)`` once, when a standstill has just ended; else None.
 

@@ -124,22 +124,14 @@ def predict_samples(params, io, times, gyro, accel, out, start, stop, gap, t_pen
         sf0, sf1, sf2 = sf0 + f0 * dt, sf1 + f1 * dt, sf2 + f2 * dt
         steps += 1
         if jitter[0] != 0.0:
-            if jitter[1] != 0.0:
-                d = w0 - jitter[2]
-                jitter[8] += d * d
-                d = w1 - jitter[3]
-                jitter[9] += d * d
-                d = w2 - jitter[4]
-                jitter[10] += d * d
-                d = f0 - jitter[5]
-                jitter[11] += d * d
-                d = f1 - jitter[6]
-                jitter[12] += d * d
-                d = f2 - jitter[7]
-                jitter[13] += d * d
+            # the squared changes from the sample before, then this sample as the last
+            values = (w0, w1, w2, f0, f1, f2)
+            for i in range(6):
+                if jitter[1] != 0.0:
+                    d = values[i] - jitter[2 + i]
+                    jitter[8 + i] += d * d
+                jitter[2 + i] = values[i]
             jitter[1] = 1.0
-            jitter[2], jitter[3], jitter[4] = w0, w1, w2
-            jitter[5], jitter[6], jitter[7] = f0, f1, f2
         acc[0], acc[1], acc[2], acc[3] = (acc[0] + w0 * dt, acc[1] + w1 * dt,
                                           acc[2] + w2 * dt, acc[3] + dt)
         row = out[k]

@@ -149,6 +149,28 @@ class StandstillDetector:
             self._count += 1
         return self._imu_still and not self._vetoed(t)
 
+    def next_decision(self):
+        """The stamp (s) from which a sample decides the next window; None before any."""
+        if self._origin is None:
+            return None
+        return self._origin + (self._block_index + 1) * self.config.block
+
+    def witness_vetoes_until(self, t0):
+        """Until when (s) the GNSS speed witness vetoes a standstill from ``t0``; None.
+
+        The speed in effect at ``t0`` (the last given stamped at or before it) vetoes while
+        it is fresh and above ``speed_max``, until it times out or the next one given takes
+        over. Nothing is taken from the queue.
+        """
+        cfg = self.config
+        speed, queued, i = self._speed, self._speeds, 0
+        while i < len(queued) and queued[i][0] <= t0:
+            speed, i = queued[i], i + 1
+        if speed is None or t0 - speed[0] > cfg.speed_timeout or not speed[1] > cfg.speed_max:
+            return None
+        until = speed[0] + cfg.speed_timeout
+        return min(until, queued[i][0]) if i < len(queued) else until
+
     @property
     def imu_still(self):
         """The IMU's own verdict at the last block boundary (without the witness)."""
