@@ -18,15 +18,17 @@ import weakref
 
 import numpy as np
 
-from .core.sample_block import ROW_SIZE, integrates
+from .core.sample_block import ROW_SIZE, compile_covariance, integrates
 from .core.input_order import IMU
 from .core.sequencer import MAX_RATE, MAX_SPECIFIC_FORCE, imu_sample_problem
 
 #: runs shorter than this go sample by sample (a block's set-up costs about as much)
 MIN_BLOCK = 4
-#: an engine's first samples go one by one: the compiled kernels cost a process about
+#: a process's first samples go one by one: the compiled kernels cost a process about
 #: 0.7 s to load (numba, the cached machine code), which a block's 10-15 us saved a sample
-#: pays back only over some 60 000 samples (5 min at 200 Hz); shorter records never load it
+#: pays back only over some 60 000 samples (5 min at 200 Hz); a process whose engines take
+#: fewer (a short record's run, a node) never loads it; one of many runs (batch, tune, the
+#: tests) loads it once for all of them
 BLOCKS_AFTER = 60_000
 #: every PROBE_EVERY-th run goes the other way than the cheaper one, to measure it again
 PROBE_EVERY = 16
@@ -43,17 +45,21 @@ class _Gauge:
     PROBE_EVERY runs (the first run in blocks, which loads the kernels, is not counted).
     """
 
-    __slots__ = ("cost", "seen", "runs", "warm", "__weakref__")
+    __slots__ = ("cost", "runs", "warm", "__weakref__")
 
     def __init__(self):
         self.cost = [None, None]         # one by one, in blocks (s a sample)
-        self.seen, self.runs, self.warm = 0, 0, False
+        self.runs, self.warm = 0, False
 
     def choose(self, n):
-        """Whether the next run, of ``n`` samples, goes in blocks."""
-        self.seen += n
-        if self.seen <= BLOCKS_AFTER:
-            return False
+        """Whether the next run, of ``n`` samples, goes in blocks.
+
+        None while the process's engines have taken BLOCKS_AFTER samples or fewer (one by
+        one, the kernels not loaded), else True or False.
+        """
+        _TAKEN[0] += n
+        if _TAKEN[0] <= BLOCKS_AFTER:
+            return None
         if self.cost[1] is None or self.cost[0] is None:
             return self.cost[1] is None
         self.runs += 1
@@ -71,6 +77,8 @@ class _Gauge:
 
 
 _GAUGES = weakref.WeakKeyDictionary()
+#: the samples this process's engines have taken in runs
+_TAKEN = [0]
 
 
 def _gauge(engine):
@@ -87,6 +95,9 @@ def push_imu_run(engine, times, gyros, accels):
         return _one_by_one(engine, times, gyros, accels, 0, n)
     gauge = _gauge(engine)
     blocks = gauge.choose(n)
+    if blocks is None:
+        return _one_by_one(engine, times, gyros, accels, 0, n)
+    compile_covariance(engine.filter.estimator)
     start = time.perf_counter()
     if not blocks:
         _one_by_one(engine, times, gyros, accels, 0, n)

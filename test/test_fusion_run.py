@@ -186,6 +186,33 @@ def test_with_the_clock_states_through_a_window_as_a_bag_runs(drive, monkeypatch
     assert abs(ea.filter.estimator.time_offset) > 1e-4     # the clock states moved
 
 
+@pytest.mark.parametrize("values", [{}, {
+    "filter.clock_states": True, "wheel.enabled": True, "gnss.pos_rw": [0.01, 0.02, 0.03],
+    "imu.gyro_scale": [0.01, 0.0, 0.0, 0.0, -0.02, 0.0, 0.0, 0.0, 0.005],
+    "imu.accel_scale": [0.002, 0.001, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.003]}])
+def test_the_compiled_covariance_step_is_the_numpy_one(drive, monkeypatch, values):
+    """The kernel's F, G, discretization and sub-steps against the model's numpy ones at a
+    filter's state: one step and a gap's three sub-steps, with the optional states, the
+    scale factors, the receiver's random walk and the stamps' jitter noise."""
+    from ins_gnss_fusion.core import kernels
+    _, eng = _run(drive, values, blocks=False, monkeypatch=monkeypatch)
+    filt = eng.filter.estimator
+    model = filt.model
+    assert model.size == (24 if values else 21) and not model.compiled
+    x, P = filt.nominal.x, filt.covariance
+    jitter = np.array([1e-7, 2e-7, 3e-7, 1e-4, 2e-4, 3e-4]) if values else None
+    for T in (0.05, 0.25):
+        model._kernel = None
+        a = model.propagate(x, (0.01, -0.02, 0.3), (0.4, -0.3, -9.6), T, jitter, P)
+        model.use_kernels(kernels)
+        b = model.propagate(x, (0.01, -0.02, 0.3), (0.4, -0.3, -9.6), T, jitter, P)
+        assert a[3] == b[3] == (1 if T < 0.1 else 3)
+        for u, v in zip(a[:3], b[:3]):
+            assert u.shape == v.shape == (model.size, model.size)
+            np.testing.assert_allclose(v, u, rtol=1e-12, atol=1e-15 * np.abs(u).max())
+        assert not np.allclose(a[0], P)          # (it moved)
+
+
 def test_the_kernels_as_python_give_the_compiled_solution(drive, tmp_path):
     """NUMBA_DISABLE_JIT=1: every kernel runs as written; the same solution to 1e-9 m."""
     script = tmp_path / "run.py"
@@ -300,9 +327,11 @@ def test_a_short_record_never_loads_the_compiled_kernels(tmp_path):
     assert run.stdout.strip().splitlines()[-1] == "False"
 
 
-def test_the_gauge_takes_the_cheaper_way_and_measures_the_other_again():
+def test_the_gauge_takes_the_cheaper_way_and_measures_the_other_again(monkeypatch):
+    monkeypatch.setattr(fusion_run, "_TAKEN", [0])      # a process that has taken none
     g = fusion_run._Gauge()
-    assert not g.choose(fusion_run.BLOCKS_AFTER)         # the first samples one by one
+    assert g.choose(fusion_run.BLOCKS_AFTER) is None     # its first samples one by one
+    assert fusion_run._Gauge().choose(1) is not None     # any engine's, after them
     g.timed(False, 40e-6 * 40, 40)
     assert g.choose(40)                                  # then blocks, to measure them
     g.timed(True, 0.7, 40)                               # (loading the kernels: not counted)

@@ -88,6 +88,15 @@ class ErrorDynamics:
             G[rows, cols] = _I3
         self._F, self._G = F, G
 
+    @property
+    def accel_scale_inv(self):
+        """``(I + S_a)^-1`` (3 x 3)."""
+        return self._accel_scale_inv
+
+    def constant_parts(self):
+        """Copies of F and G with the blocks that depend on the state zero."""
+        return self._F.copy(), self._G.copy()
+
     def matrices(self, mat_nb, llh, vel_n, omega_ib_b, f_b):
         """``F`` (21 x 21) and ``G`` (21 x 18), new arrays.
 

@@ -68,6 +68,7 @@ class FilterModel:
                                           self.accel_scale_inv)
         self.layout = config.layout
         self.size = self.layout.size
+        self._kernel = None               # the compiled propagation (use_kernels)
         if self.size > N_STATES:
             # the optional states, each driven by a random walk of its own
             self.q_psd = np.concatenate([self.q_psd, extra_noise_psd(config)])
@@ -100,6 +101,43 @@ class FilterModel:
             q_psd[N_VRW] += jitter[3:6]
         phi, qd = ekf.discretize(F, G, q_psd, T / n, self.q_pos)
         return phi, qd, n
+
+    def use_kernels(self, kernels):
+        """Propagate with the compiled :func:`~.kernels.covariance_step` from now on.
+
+        ``kernels`` is :mod:`~.kernels` (imported by the caller: a node never loads numba).
+        """
+        F0, G0 = self.dynamics.constant_parts()
+        if self.size > N_STATES:
+            F0, G0 = extend_dynamics(F0, G0, self.layout)
+        self._kernel = (kernels.covariance_step, F0, G0,
+                        np.ascontiguousarray(self.dynamics.accel_scale_inv),
+                        np.zeros(3) if self.q_pos is None else self.q_pos)
+
+    @property
+    def compiled(self):
+        """Whether :meth:`use_kernels` was called."""
+        return self._kernel is not None
+
+    def propagate(self, x, mean_rate, mean_force, T, jitter, P):
+        """``(P, phi, qd, n)``: ``P`` over ``T`` in :meth:`discrete_step`'s sub-steps.
+
+        ``P`` after the ``n`` sub-steps, each ``phi P phi^T + qd``; compiled once
+        :meth:`use_kernels` was called, the same numbers to rounding.
+        """
+        if self._kernel is None:
+            phi, qd, n = self.discrete_step(x, mean_rate, mean_force, T, jitter)
+            for _ in range(n):
+                P = ekf.predict(P, phi, qd)
+            return P, phi, qd, n
+        step, F0, G0, sa_inv, q_pos = self._kernel
+        q_psd = self.q_psd
+        if jitter is not None:
+            q_psd = q_psd.copy()
+            q_psd[N_ARW] += jitter[0:3]
+            q_psd[N_VRW] += jitter[3:6]
+        return step(F0, G0, sa_inv, q_psd, q_pos, np.array(x), np.array(mean_rate),
+                    np.array(mean_force), T, MAX_COV_STEP, P)
 
     def process_noise(self, x, mean_rate, mean_force, T, jitter=None):
         """The process noise over ``T``: :meth:`discrete_step`'s sub-steps compounded."""

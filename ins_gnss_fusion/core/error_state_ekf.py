@@ -8,7 +8,6 @@ It is the closed-loop error-state filter of :mod:`~.error_state` with the Jacobi
 * :class:`JacobianModel`: each measurement's own ``(z, H, R)``, its Jacobian at the nominal
   state (:meth:`~.measurements.Measurement.matrices`).
 """
-from . import ekf
 from .error_state import CovarianceStep, ErrorStateFilter, FilterConfig
 
 
@@ -17,11 +16,8 @@ class JacobianPropagation:
 
     def propagate(self, filt, interval, transition):
         rate, force = interval.means()
-        phi, qd, n = filt.model.discrete_step(filt.nominal.x, rate, force, interval.time,
-                                              filt.jitter_psd())
-        P = filt.covariance
-        for _ in range(n):
-            P = ekf.predict(P, phi, qd)
+        P, phi, qd, n = filt.model.propagate(filt.nominal.x, rate, force, interval.time,
+                                             filt.jitter_psd(), filt.covariance)
         if not transition:
             return CovarianceStep(P, None, None)
         phi_all, qd_all = phi, qd

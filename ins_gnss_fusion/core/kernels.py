@@ -11,13 +11,19 @@ samples in one call: the Gauss-Markov decay, the compensation, the strapdown ste
 the order and with the operations of the per-sample path, so that both give the same
 numbers. It stops where the per-sample path has something else to do: a covariance step,
 a measurement, an output, a gap.
+
+:func:`covariance_step` is the EKF's covariance propagation over one interval
+(:class:`~.error_state_ekf.JacobianPropagation`): the error dynamics F and G at the nominal
+state (:func:`~.ekf._navigation_block`, compiled), their discretization
+(:func:`~.ekf.discretize`'s series) and ``Phi P Phi^T + Qd`` over each sub-step.
 """
 import math
 import types
 
 import numba
+import numpy as np
 
-from . import mechanization
+from . import attitude, ekf, mechanization
 
 #: the decorator of the package's kernels (numba.njit, its machine code cached on disk)
 njit = numba.njit(cache=True)
@@ -33,6 +39,80 @@ def _compiled(func, helpers):
 #: :func:`~.mechanization.step`, compiled
 mech_step = _compiled(mechanization.step, (mechanization._rotation_quat,
                                            mechanization._gravity))
+#: :func:`~.ekf._navigation_block` (F's rows and columns of attitude, position and
+#: velocity) and :func:`~.attitude._dcm_entries`, compiled
+nav_block = _compiled(ekf._navigation_block, (ekf.rate_jacobians,))
+dcm_entries = njit(attitude._dcm_entries)
+
+
+@njit
+def covariance_step(F0, G0, accel_scale_inv, q_psd, q_pos, x, rate, force, T, max_step, P):
+    """The covariance after an interval of ``T`` s from ``P``: ``(P, phi, qd, n)``.
+
+    Parameters
+    ----------
+    F0 (n, n), G0 (n, k) : F and G with the blocks that depend on the state zero (the bias
+        dynamics, the optional states'); the attitude, position and velocity block and the
+        velocity's rows of the accelerometer bias and noise are written here.
+    accel_scale_inv : (3, 3) ``(I + S_a)^-1``.
+    q_psd : (k,) the noise PSDs (the stamps' jitter added); q_pos : (3,) the position's.
+    x : (10,) the nominal state; rate, force : (3,) the interval's mean compensated rate
+        and specific force.
+    max_step : the longest sub-step (s); the interval goes in ``n`` equal ones.
+
+    The sub-steps' phi and qd are returned with ``n``; the operations are those of
+    :meth:`~.error_state.FilterModel.discrete_step` and :func:`~.ekf.predict`.
+    """
+    c = dcm_entries(x[0], x[1], x[2], x[3])      # C_n^b; its transpose is C_b^n
+    nb = ((c[0][0], c[1][0], c[2][0]), (c[0][1], c[1][1], c[2][1]),
+          (c[0][2], c[1][2], c[2][2]))
+    nav = nav_block(nb, (x[4], x[5], x[6]), (x[7], x[8], x[9]),
+                    (rate[0], rate[1], rate[2]), (force[0], force[1], force[2]))
+    F = F0.copy()
+    G = G0.copy()
+    for i in range(9):
+        for j in range(9):
+            F[i, j] = nav[9 * i + j]
+    # the velocity's rows of the accelerometer bias and noise: -(C_b^n (I + S_a)^-1)
+    for i in range(3):
+        for j in range(3):
+            v = -(nb[i][0] * accel_scale_inv[0, j] + nb[i][1] * accel_scale_inv[1, j]
+                  + nb[i][2] * accel_scale_inv[2, j])
+            F[6 + i, 15 + j] = v
+            F[6 + i, 18 + j] = v
+            G[6 + i, 9 + j] = v
+    n = 1 if T <= max_step else int(math.ceil(T / max_step))
+    dt = T / n
+    size, k = F.shape[0], G.shape[1]
+    fdt = F * dt
+    ff = np.dot(fdt, fdt)
+    gq = np.empty((size, k))
+    for i in range(size):
+        for j in range(k):
+            gq[i, j] = G[i, j] * q_psd[j]
+    q1 = np.dot(gq, G.T)
+    for i in range(3):
+        q1[3 + i, 3 + i] += q_pos[i]
+    fq = np.dot(F, q1)
+    fqf = np.dot(fq, F.T)
+    phi = np.empty((size, size))
+    qd = np.empty((size, size))
+    c2, c3 = 0.5 * dt * dt, dt ** 3 / 3.0
+    for i in range(size):
+        for j in range(size):
+            phi[i, j] = (1.0 if i == j else 0.0) + fdt[i, j] + 0.5 * ff[i, j]
+            qd[i, j] = dt * q1[i, j] + c2 * (fq[i, j] + fq[j, i]) + c3 * fqf[i, j]
+    for i in range(size):
+        for j in range(i):
+            qd[i, j] = qd[j, i] = 0.5 * (qd[i, j] + qd[j, i])
+    phi_t = phi.T.copy()
+    for _ in range(n):
+        p = np.dot(np.dot(phi, P), phi_t)
+        for i in range(size):
+            for j in range(i + 1):
+                p[i, j] = p[j, i] = 0.5 * ((p[i, j] + qd[i, j]) + (p[j, i] + qd[j, i]))
+        P = p
+    return P, phi, qd, n
 
 
 

@@ -120,6 +120,12 @@ def predict_run(filt, times, gyros, accels, out, start, stop, gap, t_pending, t_
     return k, block
 
 
+def compile_covariance(filt):
+    """The filter's covariance propagation compiled from now on (its model's, once)."""
+    if not filt.model.compiled:
+        filt.model.use_kernels(_kernels())
+
+
 def _kernels():
     """:mod:`~.kernels`, imported at the first run (a node never loads numba)."""
     global _KERNELS
