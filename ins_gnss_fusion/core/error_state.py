@@ -136,8 +136,7 @@ class FilterModel:
             q_psd = q_psd.copy()
             q_psd[N_ARW] += jitter[0:3]
             q_psd[N_VRW] += jitter[3:6]
-        return step(F0, G0, sa_inv, q_psd, q_pos, np.array(x), np.array(mean_rate),
-                    np.array(mean_force), T, MAX_COV_STEP, P)
+        return step(F0, G0, sa_inv, q_psd, q_pos, x, mean_rate, mean_force, T, MAX_COV_STEP, P)
 
     def process_noise(self, x, mean_rate, mean_force, T, jitter=None):
         """The process noise over ``T``: :meth:`discrete_step`'s sub-steps compounded."""
