@@ -303,6 +303,7 @@ class ErrorStateFilter:
             (float(clock.offset), float(clock.drift), self.t)
         wheel = config.wheel_scale
         self._wheel_scale = 0.0 if wheel is None else float(wheel.scale)
+        self._clocked = self.layout.index(TIME_OFFSET) is not None
         self._no_correction = np.zeros(n)
         self._no_correction.flags.writeable = False
         self._force = (0.0, 0.0, 0.0)       # mean compensated specific force of the interval
@@ -502,14 +503,17 @@ class ErrorStateFilter:
 
     # ------------------------------------------------------------------ update
     def linearization(self) -> Linearization:
-        """The nominal state as the measurement models see it."""
+        """The nominal state as the measurement models see it.
+
+        Its ``accel_n`` is zero without the clock states (only their columns use it).
+        """
         x = self._x
         mat_nb = dcm_from_quat(x[0:4]).T
         llh, vel = np.array(x[4:7]), np.array(x[7:10])
+        accel = (earth.kinematic_acceleration(mat_nb @ self._force, llh, vel)
+                 if self._clocked else np.zeros(3))
         return Linearization(mat_nb, llh, vel, np.array(self._rate), self.model.gyro_scale_inv,
-                             np.array(self._bg),
-                             earth.kinematic_acceleration(mat_nb @ self._force, llh, vel),
-                             self._wheel_scale)
+                             np.array(self._bg), accel, self._wheel_scale)
 
     def update(self, measurements):
         """Apply measurements stamped at :attr:`t` in one stacked correction.
