@@ -744,6 +744,36 @@ def test_a_parameters_file_for_another_node_name_is_refused(tmp_path):
                                 "--params-file", str(path)], "ins_gnss_fusion") == ""
 
 
+@pytest.mark.parametrize("executor, sig", [("events", "SIGTERM"), ("single", "SIGINT")])
+def test_the_node_process_stops_on_a_signal_under_either_executor(executor, sig, tmp_path):
+    """The node as its own process (the default EventsExecutor, or the SingleThreadedExecutor
+    by INS_GNSS_FUSION_EXECUTOR) comes up and exits 0 within seconds of SIGTERM or SIGINT,
+    as a launch system stops it (the EventsExecutor's own spin() never returned)."""
+    import signal
+    env = dict(os.environ, INS_GNSS_FUSION_EXECUTOR=executor)
+    log = tmp_path / "node.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "ins_gnss_fusion.ros.fusion_node",
+                                 "--ros-args", "-p", "diagnostics_rate:=20.0"], cwd=REPO,
+                                env=env, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + 30.0
+            while "diagnostics:" not in log.read_text() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert "diagnostics:" in log.read_text(), log.read_text()     # spinning: timers
+            proc.send_signal(getattr(signal, sig))
+            assert proc.wait(timeout=10.0) == 0, log.read_text()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    # a value that is neither is refused before anything starts
+    r = subprocess.run([sys.executable, "-m", "ins_gnss_fusion.ros.fusion_node"], cwd=REPO,
+                       env=dict(env, INS_GNSS_FUSION_EXECUTOR="multi"), capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 1 and "INS_GNSS_FUSION_EXECUTOR='multi'" in r.stderr, r.stderr
+
+
 def test_help_prints_the_usage_and_starts_nothing():
     env = dict(os.environ)
     r = subprocess.run([sys.executable, "-m", "ins_gnss_fusion.ros.fusion_node", "--help"],

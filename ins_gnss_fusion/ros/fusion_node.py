@@ -26,8 +26,8 @@ offline run. Refused input is counted by reason and never reaches the filter; a 
 is not finite is never published (counted, and the filter re-initialized); an unexpected
 exception in a callback is counted and logged once per kind, and the filter re-initialized.
 
-The IMU callback also takes up to DRAIN_BATCH samples already waiting in its queue (one
-executor wake per batch, see ``_guarded``). The datum of ``map`` is the ``datum`` parameter
+Under the SingleThreadedExecutor the IMU callback also takes up to DRAIN_BATCH samples
+already waiting in its queue (one executor wake per batch, see ``_guarded``). The datum of ``map`` is the ``datum`` parameter
 (deg, deg, m), else the first published position; it is kept across re-initializations (a
 ``datum`` parameter set at run time takes effect at the next restart). The sort buffer is
 flushed on shutdown while the context is still up.
@@ -157,6 +157,8 @@ class FusionNode(Node):
                                   durability=DurabilityPolicy.VOLATILE)
         self._vel_cov = p.gnss_vel_type == "twist_with_covariance"
         self._inputs = {}
+        #: messages a batched callback takes after its own (0 under the EventsExecutor)
+        self.drain_batch = DRAIN_BATCH
         # (key, type, topic, handler, whether a wake takes the waiting batch: see _guarded)
         # the IMU as raw bytes, read by the package's own CDR reader: rclpy's message
         # building costs more than the filter's step (docs/notes/ros.md, "The IMU raw")
@@ -466,14 +468,17 @@ class FusionNode(Node):
         the IMU at most DRAIN_BATCH samples (50 ms at 200 Hz) ahead of them. A sort window longer than
         that absorbs it; without one, a measurement the batch has passed is applied by the
         filter's exact late replay (counted as late). A queue holds more than one message
-        only when the node has fallen behind its input. Written for the
-        SingleThreadedExecutor that ``runner.run_node`` uses (one callback at a time).
+        only when the node has fallen behind its input. Only for the
+        SingleThreadedExecutor (``INS_GNSS_FUSION_EXECUTOR=single``): ``runner.run_node``
+        sets :attr:`drain_batch` to 0 under the EventsExecutor (its default), which hands
+        out each message as an event of its own and lost or reordered the ones taken from
+        under it (the replay's solution differed from the offline run's).
         """
         def callback(msg):
             self._last_arrival = time.monotonic()
             self._idle_reported = False
             sub = callback.subscription
-            more = DRAIN_BATCH if sub is not None else 0
+            more = self.drain_batch if sub is not None else 0
             while True:
                 self._guarded_call(lambda: handler(msg))
                 if not more:

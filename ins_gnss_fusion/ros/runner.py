@@ -4,6 +4,7 @@ Before ROS starts, :func:`run_node` answers ``--help`` (the node's usage, nothin
 and refuses a ``--params-file`` with no section for the node (a file keyed ``fusion_node:``
 for the node ``ins_gnss_fusion`` would otherwise be ignored without a word).
 """
+import os
 import sys
 
 import rclpy
@@ -12,12 +13,19 @@ from rclpy.executors import ExternalShutdownException
 from . import params as rosparams
 
 
+#: the environment variable that picks the nodes' executor: ``events`` (the default) or
+#: ``single`` (rclpy's SingleThreadedExecutor, if the experimental one misbehaves)
+EXECUTOR_VARIABLE = "INS_GNSS_FUSION_EXECUTOR"
+#: s a node's spin waits at most before it looks at its context again (a signal's shutdown)
+SPIN_SLICE = 0.2
+
+
 def make_executor(context=None, events=True):
     """The EventsExecutor when available and asked for, else a SingleThreadedExecutor.
 
-    Both are rclpy's. The EventsExecutor has the higher message throughput for small callbacks (see
-    docs/notes/ros.md, "ins_gnss_fusion.ros.runner"). It is experimental in Jazzy: it serves
-    the recorder (subscriptions only); the nodes with timers and services use the other.
+    Both are rclpy's. The EventsExecutor has the higher message throughput for small
+    callbacks (see docs/notes/ros.md, "ins_gnss_fusion.ros.runner"); it is experimental in
+    Jazzy, so :func:`run_node` spins it in slices (:func:`spin`).
     """
     if not events:
         from rclpy.executors import SingleThreadedExecutor
@@ -75,6 +83,28 @@ def usage(name, doc):
             f" on a running node, or the generated config/*.yaml files of the package")
 
 
+def node_executor():
+    """The nodes' executor, ``events`` or ``single``, by EXECUTOR_VARIABLE.
+
+    Any other value is refused (ValueError), before anything starts.
+    """
+    value = os.environ.get(EXECUTOR_VARIABLE, "events").strip().lower() or "events"
+    if value not in ("events", "single"):
+        raise ValueError(f"{EXECUTOR_VARIABLE}={value!r}: expected 'events' or 'single'")
+    return value
+
+
+def spin(executor, context):
+    """Spin ``executor`` until ``context`` shuts down, in slices of SPIN_SLICE s.
+
+    The EventsExecutor waits in C++: its own ``spin()`` never returned on SIGINT or SIGTERM
+    (rclpy's handlers shut the context down, which it did not see), so each slice returns to
+    Python and the context is looked at again; the SingleThreadedExecutor is spun the same way.
+    """
+    while context.ok():
+        executor.spin_once(timeout_sec=SPIN_SLICE)
+
+
 def run_node(factory, name, args=None):
     """Create the node with ``factory()``, spin it until shutdown, clean up.
 
@@ -89,6 +119,10 @@ def run_node(factory, name, args=None):
         print(usage(name, sys.modules[factory.__module__].__doc__))
         return 0
     problem = params_file_problem(argv, name)
+    try:
+        node_executor()
+    except ValueError as exc:
+        problem = str(exc)
     if problem:
         rclpy.logging.get_logger(name).error(f"cannot start: {problem}")
         return 1
@@ -102,9 +136,12 @@ def run_node(factory, name, args=None):
     status = 0
     try:
         node = factory()
-        executor = make_executor(node.context, events=False)
+        events = node_executor() == "events"
+        executor = make_executor(node.context, events=events)
+        if events and hasattr(node, "drain_batch"):
+            node.drain_batch = 0
         executor.add_node(node)
-        executor.spin()
+        spin(executor, node.context)
     except rosparams.ParameterError as exc:
         rclpy.logging.get_logger(name).error(f"invalid parameter: {exc}")
         status = 1
