@@ -6,7 +6,8 @@ Usage: ``.venv/bin/python bench/soak.py [--part load|soak|both] [--load-seconds 
 
 1. Load (``--part load``, ``--load-seconds`` of wall time, default 600): the node, in a process
    of its own (this script with ``--serve-node``: a ``FusionNode`` on the
-   SingleThreadedExecutor, as ``fusion_node`` runs it, with ``FusionNode.latency_log`` set),
+   SingleThreadedExecutor, as ``fusion_node`` ran it before it took the EventsExecutor, with
+   ``FusionNode.latency_log`` set),
    is fed a seeded synthetic drive synthesized at 1,000 Hz (rest, then 8 m/s with slow
    S-bends; Ekinox errors through ``ins_gnss_fusion.data.synth.synthesize_imu``) and 5 Hz GNSS
    fix + velocity of the antenna from the same truth (test/synthetic_drive.py's messages and

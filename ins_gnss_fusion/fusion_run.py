@@ -138,6 +138,8 @@ def _in_blocks(engine, times, gyros, accels):
     if k < n:
         if engine.filter is None:
             return _one_by_one(engine, times, gyros, accels, k, n)
+        if integrates(engine.filter.estimator):             # (a restarted filter's)
+            compile_covariance(engine.filter.estimator)
         return _in_blocks(engine, times[k:], gyros[k:], accels[k:])
 
 

@@ -1,4 +1,5 @@
-"""The fusion node over a real rclpy graph (Fast DDS, one process, SingleThreadedExecutor).
+"""The fusion node over a real rclpy graph (Fast DDS, one process, SingleThreadedExecutor;
+the node's own process spins the EventsExecutor by default, tested at the end).
 
 * The node is the core: a seeded synthetic drive published message by message (mode
   parameters, sort_window > 0, every batch consumed before the next) gives the offline
@@ -772,6 +773,55 @@ def test_the_node_process_stops_on_a_signal_under_either_executor(executor, sig,
                        env=dict(env, INS_GNSS_FUSION_EXECUTOR="multi"), capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 1 and "INS_GNSS_FUSION_EXECUTOR='multi'" in r.stderr, r.stderr
+
+
+FLUSH_SCRIPT = """
+import os, signal, sys, threading
+sys.path.insert(0, {here!r})
+from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
+from synthetic_drive import make_drive, messages
+from test_fusion_node import _param_init
+from ins_gnss_fusion.profiles.turin import turin_parameters
+from ins_gnss_fusion.ros.fusion_node import NODE_NAME, FusionNode
+from ins_gnss_fusion.ros.runner import run_node
+d = make_drive(duration=12.0, rest=8.0, seed=3)
+imu, gnss = messages(d)
+values = dict(turin_parameters(), **_param_init(d), sort_window=5.0, output_rate=10.0)
+
+class Probe(FusionNode):
+    def destroy_node(self):
+        before = self.counts.get("outputs published", 0)
+        out = super().destroy_node()
+        print("outputs", before, self.counts.get("outputs published", 0), flush=True)
+        return out
+
+def make():
+    node = Probe(parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+    fixes = dict((k, (f, v)) for k, f, v in gnss)
+    for k, m in enumerate(imu[:800]):          # 4 s: all of it held in the 5 s window
+        if k in fixes:
+            node._on_fix(fixes[k][0])
+            node._on_vel(fixes[k][1])
+        node._on_imu(serialize_message(m))
+    threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.{sig})).start()
+    return node
+
+sys.exit(run_node(make, NODE_NAME, ["probe"]))
+"""
+
+
+@pytest.mark.parametrize("executor, sig", [("events", "SIGINT"), ("single", "SIGTERM")])
+def test_a_signal_flushes_the_sort_window_before_the_node_goes(executor, sig, tmp_path):
+    """What the sort window holds at SIGINT or SIGTERM is processed and published while the
+    context is still up (rclpy's own handlers shut it down first: nothing was)."""
+    script = tmp_path / "flush.py"
+    script.write_text(FLUSH_SCRIPT.format(here=os.path.join(REPO, "test"), sig=sig))
+    r = subprocess.run([sys.executable, str(script)], cwd=REPO, capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, INS_GNSS_FUSION_EXECUTOR=executor))
+    assert r.returncode == 0, r.stderr
+    before, after = map(int, r.stdout.split("outputs")[-1].split())
+    assert before == 0 and after >= 30, (before, after, r.stderr[-2000:])
 
 
 def test_help_prints_the_usage_and_starts_nothing():

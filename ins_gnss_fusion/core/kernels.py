@@ -57,7 +57,8 @@ def covariance_step(F0, G0, accel_scale_inv, q_psd, q_pos, x, rate, force, T, ma
     accel_scale_inv : (3, 3) ``(I + S_a)^-1``.
     q_psd : (k,) the noise PSDs (the stamps' jitter added); q_pos : (3,) the position's.
     x : the nominal state (10 floats); rate, force : the interval's mean compensated rate
-        and specific force (3 floats each); tuples (cheaper to pass than arrays) or arrays.
+        and specific force (3 floats each); tuples of floats (cheaper to pass than arrays;
+        an int among them fails numba's typing) or float arrays.
     max_step : the longest sub-step (s); the interval goes in ``n`` equal ones.
 
     The sub-steps' phi and qd are returned with ``n``; the operations are those of

@@ -30,7 +30,8 @@ Under the SingleThreadedExecutor the IMU callback also takes up to DRAIN_BATCH s
 already waiting in its queue (one executor wake per batch, see ``_guarded``). The datum of ``map`` is the ``datum`` parameter
 (deg, deg, m), else the first published position; it is kept across re-initializations (a
 ``datum`` parameter set at run time takes effect at the next restart). The sort buffer is
-flushed on shutdown while the context is still up.
+flushed on shutdown while the context is still up (``runner.run_node`` takes SIGINT and
+SIGTERM itself, so that rclpy's handlers do not shut the context down first).
 """
 import math
 import sys

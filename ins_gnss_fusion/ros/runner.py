@@ -5,10 +5,12 @@ and refuses a ``--params-file`` with no section for the node (a file keyed ``fus
 for the node ``ins_gnss_fusion`` would otherwise be ignored without a word).
 """
 import os
+import signal
 import sys
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
 from . import params as rosparams
 
@@ -94,15 +96,35 @@ def node_executor():
     return value
 
 
-def spin(executor, context):
-    """Spin ``executor`` until ``context`` shuts down, in slices of SPIN_SLICE s.
+def spin(executor, context, stop=None):
+    """Spin ``executor`` in slices until ``context`` is down or ``stop[0]`` is set.
 
-    The EventsExecutor waits in C++: its own ``spin()`` never returned on SIGINT or SIGTERM
-    (rclpy's handlers shut the context down, which it did not see), so each slice returns to
-    Python and the context is looked at again; the SingleThreadedExecutor is spun the same way.
+    The EventsExecutor waits in C++: its own ``spin()`` never returned on SIGINT or SIGTERM,
+    so each slice returns to Python, where a signal's handler has run, and the loop looks
+    again; the SingleThreadedExecutor is spun the same way.
     """
-    while context.ok():
+    while context.ok() and not (stop and stop[0]):
         executor.spin_once(timeout_sec=SPIN_SLICE)
+
+
+def _stop_on_signals():
+    """``[False]``, set True by SIGINT or SIGTERM (the handlers of :func:`run_node`).
+
+    rclpy's own handlers would shut the context down at the signal, before the node is
+    destroyed: the node could then publish nothing more (the fusion node flushes its sort
+    window then). So the node's process takes the two signals itself and shuts down after;
+    a second signal while it does interrupts it (KeyboardInterrupt).
+    """
+    stop = [False]
+
+    def handler(signum, frame):
+        if stop[0]:
+            raise KeyboardInterrupt
+        stop[0] = True
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
 
 
 def run_node(factory, name, args=None):
@@ -127,13 +149,14 @@ def run_node(factory, name, args=None):
         rclpy.logging.get_logger(name).error(f"cannot start: {problem}")
         return 1
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except RCLError as exc:
         rclpy.logging.get_logger(name).error(f"cannot start: {' '.join(str(exc).split())}")
         return 1
     node = None
     executor = None
     status = 0
+    stop = _stop_on_signals()
     try:
         node = factory()
         events = node_executor() == "events"
@@ -141,7 +164,7 @@ def run_node(factory, name, args=None):
         if events and hasattr(node, "drain_batch"):
             node.drain_batch = 0
         executor.add_node(node)
-        spin(executor, node.context)
+        spin(executor, node.context, stop)
     except rosparams.ParameterError as exc:
         rclpy.logging.get_logger(name).error(f"invalid parameter: {exc}")
         status = 1
