@@ -138,8 +138,7 @@ def _in_blocks(engine, times, gyros, accels):
     if k < n:
         if engine.filter is None:
             return _one_by_one(engine, times, gyros, accels, k, n)
-        if integrates(engine.filter.estimator):             # (a restarted filter's)
-            compile_covariance(engine.filter.estimator)
+        compile_covariance(engine.filter.estimator)          # (a restarted filter's)
         return _in_blocks(engine, times[k:], gyros[k:], accels[k:])
 
 

@@ -88,11 +88,6 @@ class ErrorDynamics:
             G[rows, cols] = _I3
         self._F, self._G = F, G
 
-    @property
-    def accel_scale_inv(self):
-        """``(I + S_a)^-1`` (3 x 3)."""
-        return self._accel_scale_inv
-
     def constant_parts(self):
         """Copies of F and G with the blocks that depend on the state zero."""
         return self._F.copy(), self._G.copy()

@@ -94,13 +94,17 @@ class FilterModel:
         """
         F, G = self.matrices(x, mean_rate, mean_force)
         n = 1 if T <= MAX_COV_STEP else int(math.ceil(T / MAX_COV_STEP))
-        q_psd = self.q_psd
-        if jitter is not None:
-            q_psd = q_psd.copy()
-            q_psd[N_ARW] += jitter[0:3]
-            q_psd[N_VRW] += jitter[3:6]
-        phi, qd = ekf.discretize(F, G, q_psd, T / n, self.q_pos)
+        phi, qd = ekf.discretize(F, G, self._noise_psd(jitter), T / n, self.q_pos)
         return phi, qd, n
+
+    def _noise_psd(self, jitter):
+        """The noise PSDs, the stamps' jitter (None, or its (6,) PSD) added."""
+        if jitter is None:
+            return self.q_psd
+        q_psd = self.q_psd.copy()
+        q_psd[N_ARW] += jitter[0:3]
+        q_psd[N_VRW] += jitter[3:6]
+        return q_psd
 
     def use_kernels(self, kernels):
         """Propagate with the compiled :func:`~.kernels.covariance_step` from now on.
@@ -111,7 +115,7 @@ class FilterModel:
         if self.size > N_STATES:
             F0, G0 = extend_dynamics(F0, G0, self.layout)
         self._kernel = (kernels.covariance_step, F0, G0,
-                        np.ascontiguousarray(self.dynamics.accel_scale_inv),
+                        np.ascontiguousarray(self.accel_scale_inv),
                         np.zeros(3) if self.q_pos is None else self.q_pos)
 
     @property
@@ -131,12 +135,8 @@ class FilterModel:
                 P = ekf.predict(P, phi, qd)
             return P, phi, qd, n
         step, F0, G0, sa_inv, q_pos = self._kernel
-        q_psd = self.q_psd
-        if jitter is not None:
-            q_psd = q_psd.copy()
-            q_psd[N_ARW] += jitter[0:3]
-            q_psd[N_VRW] += jitter[3:6]
-        return step(F0, G0, sa_inv, q_psd, q_pos, x, mean_rate, mean_force, T, MAX_COV_STEP, P)
+        return step(F0, G0, sa_inv, self._noise_psd(jitter), q_pos, x, mean_rate, mean_force,
+                    T, MAX_COV_STEP, P)
 
     def process_noise(self, x, mean_rate, mean_force, T, jitter=None):
         """The process noise over ``T``: :meth:`discrete_step`'s sub-steps compounded."""

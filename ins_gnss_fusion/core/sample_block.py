@@ -121,8 +121,11 @@ def predict_run(filt, times, gyros, accels, out, start, stop, gap, t_pending, t_
 
 
 def compile_covariance(filt):
-    """The filter's covariance propagation compiled from now on (its model's, once)."""
-    if not filt.model.compiled:
+    """The filter's covariance propagation compiled from now on (its model's, once).
+
+    Nothing for an estimator :func:`predict_run` does not stand for.
+    """
+    if integrates(filt) and not filt.model.compiled:
         filt.model.use_kernels(_kernels())
 
 
