@@ -290,10 +290,15 @@ ins_gnss_fusion:
       #   figure stated too small) [m]; default 1.0
       jump_min: 1.0
       # time constant of each GNSS kind's running mean of its normalized innovation (NIS per degree
-      #   of freedom, with the stated covariance); the kind's covariance is scaled by that mean
-      #   where it exceeds 1 (covariance matching: a receiver that states 1 cm and is off by 10 cm
-      #   is weighted as a 10 cm one, not refused); 0: off [s]; default 20.0
+      #   of freedom, with the stated covariance); the kind's covariance is scaled by that mean,
+      #   within adaptive_min and adaptive_max (covariance matching: a receiver that states 1 cm
+      #   and is off by 10 cm is weighted as a 10 cm one, not refused); 0: off [s]; default 20.0
       adaptive_window: 0.0
+      # smallest factor the adaptive noise puts on a measurement covariance (half its sigma): a
+      #   receiver whose innovations hold less than its stated variance (an RTK error that is
+      #   mostly slow, or a sigma stated too large) is believed that much more; 1: never below the
+      #   stated; default 0.25
+      adaptive_min: 0.25
       # largest factor the adaptive noise puts on a measurement covariance (10x its sigma); default
       #   100.0
       adaptive_max: 100.0

@@ -43,7 +43,7 @@ class Param:
     unit: str
     doc: str
     kind: str            # 'float', 'int', 'bool', 'str', 'vec3', 'vec9', 'floats'
-    check: str = ""      # 'pos', 'nonneg', 'prob0', choices 'a|b'
+    check: str = ""      # 'pos', 'nonneg', 'frac' (0, 1], 'prob0', choices 'a|b'
 
 
 PARAMETERS = (
@@ -281,9 +281,14 @@ PARAMETERS = (
           "nonneg"),
     Param("filter.adaptive_window", 20.0, "s", "time constant of each GNSS kind's running mean "
           "of its normalized innovation (NIS per degree of freedom, with the stated "
-          "covariance); the kind's covariance is scaled by that mean where it exceeds 1 "
-          "(covariance matching: a receiver that states 1 cm and is off by 10 cm is weighted "
-          "as a 10 cm one, not refused); 0: off", "float", "nonneg"),
+          "covariance); the kind's covariance is scaled by that mean, within adaptive_min "
+          "and adaptive_max (covariance matching: a receiver that states 1 cm and is off by "
+          "10 cm is weighted as a 10 cm one, not refused); 0: off", "float", "nonneg"),
+    Param("filter.adaptive_min", 0.25, "-", "smallest factor the adaptive noise puts on a "
+          "measurement covariance (half its sigma): a receiver whose innovations hold less "
+          "than its stated variance (an RTK error that is mostly slow, or a sigma stated "
+          "too large) is believed that much more; 1: never below the stated", "float",
+          "frac"),
     Param("filter.adaptive_max", 100.0, "-", "largest factor the adaptive noise puts on a "
           "measurement covariance (10x its sigma)", "float", "pos"),
     Param("filter.gate_believes_receiver", True, "-", "a GNSS fix the gate refuses whose step "
@@ -436,6 +441,7 @@ class FusionParams:
                                  pos_rw=tuple(v["gnss.pos_rw"]), clock=self.clock,
                                  wheel_scale=self.wheel.scale_state,
                                  adaptive_window=v["filter.adaptive_window"],
+                                 adaptive_min=v["filter.adaptive_min"],
                                  adaptive_max=max(v["filter.adaptive_max"], 1.0),
                                  believe_receiver=v["filter.gate_believes_receiver"],
                                  stamp_jitter=v["imu.stamp_jitter"])
@@ -531,6 +537,8 @@ def coerce(p: Param, value):
         raise ValueError(f"{name}: must be positive, got {value!r} ({p.unit})")
     if p.check == "nonneg" and any(x < 0 for x in nums):
         raise ValueError(f"{name}: must not be negative, got {value!r} ({p.unit})")
+    if p.check == "frac" and not 0.0 < out <= 1.0:
+        raise ValueError(f"{name}: must lie in (0, 1], got {value!r}")
     if p.check == "prob0" and not (out == 0.0 or 0.0 < out < 1.0):
         raise ValueError(f"{name}: must be 0 (off) or a probability in (0, 1), got {value!r}")
     if "|" in p.check and out not in p.check.split("|"):

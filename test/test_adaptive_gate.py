@@ -78,6 +78,40 @@ def test_a_receiver_noisier_than_it_says_is_weighted_as_noisy_not_refused(drive)
     assert 0.5 < nis < 2.0
 
 
+def test_a_receiver_that_states_twice_its_noise_is_believed_more_down_to_the_floor(drive):
+    # the fixes' own noise is POS_STD, VEL_STD; they state twice that (4x the variance):
+    # with the stated noise the NIS per dof is about a quarter, with the adaptive noise's
+    # floor below 1 the covariance is scaled down to what the innovations hold, never below
+    # adaptive_min
+    d = drive
+    ms = []
+    for j, k in enumerate(d.gnss_idx):
+        t = float(d.t[k])
+        ms.append(GnssPosition(t, d.gnss_llh[j], np.diag((2.0 * POS_STD) ** 2), LEVER_ARM))
+        ms.append(GnssVelocity(t, d.gnss_vel[j], np.diag((2.0 * VEL_STD) ** 2), LEVER_ARM))
+
+    def late(**values):
+        _, outcomes = _run(d, ms, **values)
+        pos = [o for o in outcomes if o.kind == "gnss_pos"]
+        tail = pos[len(pos) // 2:]
+        return (np.mean([o.nis for o in tail]) / 3.0, np.array([o.noise_scale for o in pos]),
+                _share_refused(outcomes))
+
+    stated_nis, stated_scale, _ = late(**{"filter.adaptive_min": 1.0})
+    nis, scale, refused = late()
+    floor_nis, floor_scale, _ = late(**{"filter.adaptive_min": 0.6})
+    print(f"\nposition NIS per dof: {stated_nis:.2f} with the stated noise, {nis:.2f} "
+          f"adaptive (scale {np.median(scale[len(scale) // 2:]):.2f}), {floor_nis:.2f} with "
+          f"the floor at 0.6")
+    assert stated_scale.min() == 1.0 and stated_nis < 0.45
+    assert 0.25 <= scale.min() and np.median(scale[len(scale) // 2:]) < 0.5
+    assert 0.5 < nis < 2.0 and refused < 0.01
+    assert floor_scale.min() == pytest.approx(0.6) and stated_nis < floor_nis < nis
+    for bad in (0.0, 1.5, -0.1):
+        with pytest.raises(ValueError, match="adaptive_min"):
+            config.validate({"filter.adaptive_min": bad})
+
+
 def test_the_first_fixes_after_an_outage_do_not_teach_the_gate(drive):
     # the drift an outage leaves is the INS's, not the receiver's: the scale after the
     # outage is the one before it, and the fixes after it re-anchor

@@ -86,8 +86,9 @@ def test_the_fixes_are_followed_and_believed(car):
         assert m["nis"][kind]["refused_share"] < 0.01, (kind, m["nis"][kind])
     # position NIS per dof: the simulated fix error is 80 % a 20 s Gauss-Markov process,
     # which a filter that takes it for white follows: (1 - 0.8^2) = 0.36 of the stated
-    # variance is left in the innovations
-    assert 0.25 < m["nis"]["gnss_pos"]["mean_over_dof"] < 2.0
+    # variance is left in the innovations (0.39 per dof with the stated noise), and the
+    # adaptive noise scales the covariance down to it (filter.adaptive_min)
+    assert 0.5 < m["nis"]["gnss_pos"]["mean_over_dof"] < 2.0
     assert 0.5 < m["nis"]["gnss_vel"]["mean_over_dof"] < 2.0
     assert m["truth"]["gnss_on"]["horizontal_rms_m"] < 0.05
 

@@ -71,7 +71,7 @@ class KindOutcome:
     status: str                 # 'applied', 'gated', 'forced', 'rejected'; RETRACTED
     nis: float = float("nan")
     reason: str = ""
-    #: the factor the adaptive gate applied to the kind's measurement covariance (>= 1)
+    #: the factor the adaptive gate applied to the kind's measurement covariance
     noise_scale: float = 1.0
 
 

@@ -105,7 +105,8 @@ class FilterConfig:
     wheel_scale : WheelScaleState or None, the odometer's scale factor error as a state.
     adaptive_window : s, the time constant of each kind's running mean of its normalized
         innovation (NIS per degree of freedom); 0 turns the adaptive noise off.
-    adaptive_max : the largest factor the adaptive noise puts on a measurement covariance.
+    adaptive_min, adaptive_max : the smallest and the largest factor the adaptive noise puts
+        on a measurement covariance (``0 < adaptive_min <= 1 <= adaptive_max``).
     believe_receiver : a refused GNSS fix whose step agrees with the receiver's own history
         is forced in at once (:mod:`~.gate`); False: only after ``gate_reset_time``.
     stamp_jitter : s, the standard deviation of the IMU stamps' jitter about the true sample
@@ -129,6 +130,7 @@ class FilterConfig:
     clock: ClockStates | None = None
     wheel_scale: WheelScaleState | None = None
     adaptive_window: float = 0.0
+    adaptive_min: float = 0.25
     adaptive_max: float = 100.0
     believe_receiver: bool = True
     stamp_jitter: float = 0.0
@@ -154,6 +156,8 @@ class FilterConfig:
             raise ValueError("stamp_jitter must be a finite number of seconds >= 0")
         if not self.adaptive_max >= 1.0:
             raise ValueError("adaptive_max must be at least 1")
+        if not 0.0 < self.adaptive_min <= 1.0:
+            raise ValueError("adaptive_min must lie in (0, 1]")
         if len(self.pos_rw) != 3 or not all(math.isfinite(v) and v >= 0.0
                                             for v in self.pos_rw):
             raise ValueError("pos_rw must be three finite numbers >= 0 (m/sqrt(s))")

@@ -17,10 +17,14 @@ Adaptive noise: each kind that ``adapts`` (the GNSS kinds) keeps a running mean 
 normalized innovation squared per degree of freedom, computed with its stated covariance,
 over ``adaptive_window`` s of its updates while the filter tracks it (not in the
 ``gate_reset_time`` after an outage or a recovery, nor in a jump); its covariance is scaled
-by that mean when it exceeds 1 (at most ``adaptive_max``). This is covariance matching of
-the innovations (Mehra 1972; Mohamed and Schwarz 1999): one bounded factor per kind, never
-below the stated noise, so a receiver that states 1 cm and is off by 10 cm is weighted as a
-10 cm one instead of being refused fix after fix. (Sage-Husa's estimate of the whole ``R``
+by that mean, bounded to ``[adaptive_min, adaptive_max]``. This is covariance matching of
+the innovations (Mehra 1972; Mohamed and Schwarz 1999): one bounded factor per kind, so a
+receiver that states 1 cm and is off by 10 cm is weighted as a 10 cm one instead of being
+refused fix after fix, and one whose innovations hold a fraction of its stated variance (an
+RTK fix whose error is mostly slow, and which the filter follows) is weighted by that
+fraction: its NIS is then about 1, and its sigmas are no longer too large. The floor
+(``adaptive_min``, 0.25: never under half the stated sigma) keeps a few quiet fixes from
+making the gate tight. (Sage-Husa's estimate of the whole ``R``
 can lose its positive definiteness on a few outliers, and variational Bayes iterates each
 update; neither is needed for a factor the diagnostics can show.)
 
@@ -124,7 +128,8 @@ class InnovationGate:
         """The factor on the covariance of ``kind`` (1 when it does not adapt)."""
         if self.config.adaptive_window <= 0.0 or kind not in memory.nis_mean:
             return 1.0
-        return min(max(memory.nis_mean[kind][0], 1.0), self.config.adaptive_max)
+        cfg = self.config
+        return min(max(memory.nis_mean[kind][0], cfg.adaptive_min), cfg.adaptive_max)
 
     def learn(self, memory: GateMemory, t, parts, nis, raw_S, scales):
         """Each adapting kind's running mean of its NIS per dof with its stated covariance.
