@@ -31,7 +31,9 @@ MIN_BLOCK = 4
 #: tests) loads it once for all of them
 BLOCKS_AFTER = 60_000
 #: every PROBE_EVERY-th run goes the other way than the cheaper one, to measure it again
-PROBE_EVERY = 16
+#: (on the Turin drive, a run a fix: 1 in 16 cost 6 % of the samples at about twice the
+#: cost each; 1 in 64 is 13 s of a 5 Hz receiver's runs)
+PROBE_EVERY = 64
 
 
 class _Gauge:
@@ -91,7 +93,14 @@ def _gauge(engine):
 def push_imu_run(engine, times, gyros, accels):
     """``times`` floats, ``gyros`` and ``accels`` 3-lists, into ``engine`` (above)."""
     n = len(times)
-    if n < MIN_BLOCK or engine.filter is None or not integrates(engine.filter.estimator):
+    if engine.filter is None or not integrates(engine.filter.estimator):
+        return _one_by_one(engine, times, gyros, accels, 0, n)
+    if n < MIN_BLOCK:
+        # (a measurement every sample or two: a wheel's, the aids') the covariance steps
+        # compiled, once the process has taken enough samples to load the kernels
+        _TAKEN[0] += n
+        if _TAKEN[0] > BLOCKS_AFTER:
+            compile_covariance(engine.filter.estimator)
         return _one_by_one(engine, times, gyros, accels, 0, n)
     gauge = _gauge(engine)
     blocks = gauge.choose(n)

@@ -213,6 +213,31 @@ def test_the_compiled_covariance_step_is_the_numpy_one(drive, monkeypatch, value
         assert not np.allclose(a[0], P)          # (it moved)
 
 
+def test_runs_of_a_sample_or_two_step_the_covariance_compiled(drive, monkeypatch):
+    """A velocity every second sample (a wheel's or the aids' rate against the IMU's) leaves
+    runs under MIN_BLOCK, which go one by one: their covariance steps are the compiled ones
+    all the same (once the kernels are loaded), with the numpy steps' solution."""
+    d = drive
+    fixes = set(d.gnss_idx.tolist())
+    dense = [GnssVelocity(float(d.t[k]), d.truth.vel_n[k], np.diag(VEL_STD ** 2), LEVER_ARM)
+             for k in range(1, len(d.t), 2) if k not in fixes]
+    ms = sorted(_gnss(d) + dense, key=lambda m: (m.t, m.order))
+    propagate, calls = fusion_run.compile_covariance, [0]
+
+    def counted(filt):
+        calls[0] += 1
+        propagate(filt)
+
+    monkeypatch.setattr(fusion_run, "compile_covariance", counted)
+    (a, ea) = _run(d, {}, True, ms=ms)
+    monkeypatch.undo()
+    assert calls[0] > 0.4 * len(d.t) and ea.filter.estimator.model.compiled
+    (b, eb) = _run(d, {}, False, ms=ms, monkeypatch=monkeypatch)
+    assert not eb.filter.estimator.model.compiled
+    assert eb.stats.applied["gnss_vel"] > 0.45 * len(d.t)
+    _assert_same(a, ea, b, eb)
+
+
 def test_the_kernels_as_python_give_the_compiled_solution(drive, tmp_path):
     """NUMBA_DISABLE_JIT=1: every kernel runs as written; the same solution to 1e-9 m."""
     script = tmp_path / "run.py"
