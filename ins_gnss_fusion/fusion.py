@@ -48,9 +48,8 @@ import numpy as np
 from .config import FusionParams
 from .fusion_run import push_imu_run
 from .core.aids import LandVehicleAids
-from .core.attitude import euler_from_quat, mount_matrix
+from .core.attitude import euler_from_quat, euler_rate_matrix, mount_matrix
 from .core.error_state_ekf import ErrorStateEkf
-from .core.estimator import euler_covariance
 from .core.initialization import auto_initializer, from_parameters
 from .core.measurements import GnssPosition, GnssVelocity
 from .core.odometry import WheelSpeed, WheelYawRate, odometry_measurements
@@ -662,13 +661,31 @@ def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None, on
 def solution_row(filt, gnss_on, t=None):
     """One solution.csv row of ``filt``'s current state, at time ``t``.
 
-    A tuple in SOLUTION_COLUMNS order; ``t`` defaults to the filter's (the output time when
-    the clock offset is estimated).
+    A tuple of floats in SOLUTION_COLUMNS order; ``t`` defaults to the filter's (the output
+    time when the clock offset is estimated). :func:`solution_rows` of the one state.
     """
-    nav = filt.nav
-    P = filt.P
-    d = P.diagonal()
-    euler = euler_from_quat(nav.quat)
-    std = np.sqrt(np.concatenate([d[POS], d[VEL], np.diag(euler_covariance(nav.quat, P, euler))]))
-    values = np.concatenate([nav.llh, nav.vel_n, euler, nav.gyro_bias, nav.accel_bias, std])
-    return (filt.t if t is None else t, *values.tolist(), 1.0 if gnss_on else 0.0)
+    rows = solution_rows([filt.t if t is None else t], [filt.nav],
+                         filt.P[None, 0:9, 0:9], [gnss_on])
+    return tuple(rows[0].tolist())
+
+
+def solution_rows(times, navs, blocks, gnss_on):
+    """The solution.csv rows (n, len(SOLUTION_COLUMNS)) of ``n`` states at once.
+
+    ``times`` (n,) s; ``navs`` their NavStates; ``blocks`` (n, 9, 9) the covariance of
+    [dq, dr, dv] of each; ``gnss_on`` (n,) booleans. The Euler angles and their sigmas are
+    computed for all rows together (an offline run's rows are collected first).
+    """
+    n = len(navs)
+    quat = np.array([v.quat for v in navs]).reshape(n, 4)
+    euler = euler_from_quat(quat).reshape(n, 3)
+    E = euler_rate_matrix(euler).reshape(n, 3, 3)
+    att = 4.0 * np.einsum("nij,njk,nlk->nil", E, blocks[:, 0:3, 0:3], E)
+    d = np.diagonal(blocks, axis1=1, axis2=2)
+    return np.column_stack([
+        np.asarray(times, dtype=float), np.array([v.llh for v in navs]).reshape(n, 3),
+        np.array([v.vel_n for v in navs]).reshape(n, 3), euler,
+        np.array([v.gyro_bias for v in navs]).reshape(n, 3),
+        np.array([v.accel_bias for v in navs]).reshape(n, 3),
+        np.sqrt(d[:, POS]), np.sqrt(d[:, VEL]), np.sqrt(np.diagonal(att, axis1=1, axis2=2)),
+        np.asarray(gnss_on, dtype=float)])

@@ -440,5 +440,6 @@ def test_a_solution_row_holds_the_state_and_its_sigmas():
     nav, s = filt.nav, sigmas(filt.nav.quat, filt.P)
     want = [filt.t, *nav.llh, *nav.vel_n, *euler_from_quat(nav.quat), *nav.gyro_bias,
             *nav.accel_bias, *s.pos_ned, *s.vel_ned, *s.euler, 1.0]
-    assert list(row.values()) == want
+    # (the rows' Euler sigmas are computed for all rows at once: the last digit may differ)
+    np.testing.assert_allclose(list(row.values()), want, rtol=1e-13, atol=0)
     assert all(type(v) is float for v in row.values())

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.estimator import RETRACTED
-from ..fusion import FusionEngine, solution_row
+from ..fusion import FusionEngine, solution_rows
 from ..solution import SOLUTION_COLUMNS
 
 
@@ -83,12 +83,14 @@ def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progre
     Returns a :class:`RunResult` of the rows it emitted meanwhile.
     """
     start = time.perf_counter()
-    rows, blocks, filter_t = [], [], []
+    times, navs, blocks, gnss_on, filter_t = [], [], [], [], []
 
     def on_output(t, _stamp):
         filt = engine.filter
-        rows.append(solution_row(filt, engine.gnss_on(t), t))
+        times.append(t)
+        navs.append(filt.nav)
         blocks.append(filt.P[0:9, 0:9].copy())
+        gnss_on.append(engine.gnss_on(t))
         filter_t.append(filt.t)
 
     engine.on_output = on_output
@@ -103,14 +105,15 @@ def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progre
         engine.on_output = None
         if gc_was_enabled:
             gc.enable()
+    cov = np.array(blocks).reshape(len(blocks), 9, 9)
+    arr = solution_rows(times, navs, cov, gnss_on)
     wall = time.perf_counter() - start
-    arr = np.array(rows) if rows else np.zeros((0, len(SOLUTION_COLUMNS)))
     sol = {c: arr[:, i] for i, c in enumerate(SOLUTION_COLUMNS)}
     extras = {"engine_state": engine.state, "filter_t": np.array(filter_t),
               "layout": None if engine.filter is None else engine.filter.estimator.layout}
     if engine.params.wheel.enabled and engine.filter is not None:
         extras["wheel_scale"] = engine.filter.estimator.wheel_scale
-    return RunResult(sol, np.array(blocks), engine.stats, wall, len(imu_t), extras)
+    return RunResult(sol, cov, engine.stats, wall, len(imu_t), extras)
 
 
 def _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress):
