@@ -56,3 +56,15 @@ def test_the_time_since_the_last_gnss_update_does_not_count_the_aids():
     values = dict(diag._filter_values(eng))
     assert eng.stats.applied.get("zupt", 0) > 0          # the aids updated meanwhile ...
     assert values["time since last gnss update [s]"] == pytest.approx(2.5, abs=1e-9)
+
+
+def test_the_replay_counts_reports_that_say_the_same_thing_as_one():
+    from ins_gnss_fusion.ros.graph import message_pattern
+    a = message_pattern("no GNSS update for 52.8 s (over diagnostics_gnss_timeout, 10 s): "
+                        "dead-reckoning, horizontal sigma 7.25 m")
+    b = message_pattern("no GNSS update for 27.3 s (over diagnostics_gnss_timeout, 10 s): "
+                        "dead-reckoning, horizontal sigma 3.10 m")
+    assert a == b == ("no GNSS update for N s (over diagnostics_gnss_timeout, N s): "
+                      "dead-reckoning, horizontal sigma N m")
+    assert message_pattern("no publisher on /imu_2 (2 s)") == "no publisher on /imu_2 (N s)"
+    assert message_pattern("no GNSS update yet") == "no GNSS update yet"

@@ -153,7 +153,10 @@ def print_graph_summary(rep, duration):
     levels = c.get("diagnostics_levels") or {}
     if levels:
         total = sum(levels.values())
-        top = next(iter(c.get("diagnostics_messages") or {}), None)
+        said = c.get("diagnostics_messages") or {}
+        top = next(iter(said), None)
+        if top is not None:
+            top = f"{top} ({said[top]} of the {total - levels.get('OK', 0)} not OK)"
         print("diagnostics: " + ", ".join(f"{n / total:.0%} {name}" for name, n in
                                           sorted(levels.items()))
               + f" of the {total} reports while running"

@@ -19,6 +19,7 @@ the replay's speed would be minutes of bag time; its participants announce thems
 diagnostics ('late fixes').
 """
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -425,6 +426,15 @@ def _fixes_let_through(arrays, schedule_file, t_first):
     return int(np.count_nonzero(~load_outages(schedule_file).in_outage(t, t_first)))
 
 
+def message_pattern(message):
+    """A diagnostics message, its figures as ``N``: the reports saying the same thing.
+
+    ``no GNSS update for 52.8 s (over diagnostics_gnss_timeout, 10 s)`` and the same for
+    27.3 s are one kind of report (a name's digits, ``imu_link_2``, stay).
+    """
+    return re.sub(r"(?<![A-Za-z_])\d+(\.\d+)?", "N", message)
+
+
 def _counts(out_bag, arrays):
     """Messages in (the bag) and out (the recorded graph), and what the node took.
 
@@ -452,7 +462,8 @@ def _counts(out_bag, arrays):
                     name = LEVEL_NAMES.get(int(st.level), "?")
                     levels[name] = levels.get(name, 0) + 1
                     if name != "OK":
-                        messages[st.message] = messages.get(st.message, 0) + 1
+                        said = message_pattern(st.message)
+                        messages[said] = messages.get(said, 0) + 1
     kv = {}
     if last_diag is not None:
         kv = {v.key: v.value for v in last_diag.values}
