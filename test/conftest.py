@@ -64,14 +64,16 @@ import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
-#: the test files of a minute or so, slowest first (seconds of the whole suite on 2 cores,
-#: measured 2026-12-24: 92 s for the fault matrix down to 20 s for test_wheel_node)
+#: the test files of ten seconds or more, slowest first (seconds of the whole suite on 2
+#: cores, measured 2026-12-25 with --durations=0: 74 s for the fault matrix down to 10 s
+#: for test_smoother)
 HEAVIEST_FIRST = (
-    "test_fault_matrix.py", "test_replay_any_bag.py", "test_cli.py", "test_ukf.py",
-    "test_batch.py", "test_alignment.py", "test_realistic_car.py", "test_replay_smooth.py",
-    "test_smoother.py", "test_filter.py", "test_consumer_car.py", "test_wheel_drive.py",
-    "test_tune.py", "test_one_answer.py", "test_wheel_bag.py", "test_bags.py",
-    "test_fusion_node.py", "test_demo.py", "test_vehicle_inputs.py", "test_wheel_node.py",
+    "test_fault_matrix.py", "test_replay_any_bag.py", "test_fusion_node.py",
+    "test_alignment.py", "test_batch.py", "test_replay_smooth.py", "test_consumer_car.py",
+    "test_bags.py", "test_ukf.py", "test_wheel_bag.py", "test_one_answer.py",
+    "test_fusion_run.py", "test_wheel_drive.py", "test_cli.py", "test_realistic_car.py",
+    "test_filter.py", "test_tune.py", "test_vehicle_inputs.py", "test_demo.py",
+    "test_smoother.py",
 )
 
 
