@@ -115,6 +115,8 @@ def push_imu_run(engine, times, gyros, accels):
     else:
         _in_blocks(engine, times, gyros, accels)
     gauge.timed(blocks, time.perf_counter() - start, n)
+    if engine.filter is not None:           # (a filter restarted in the run: from the next)
+        compile_covariance(engine.filter.estimator)
 
 
 def _in_blocks(engine, times, gyros, accels):
@@ -314,6 +316,8 @@ def _clock_steady_until(engine):
 def _released(engine, items):
     """IMU samples ``(t, gyro, accel, stamp)`` the window released, in blocks."""
     n = len(items)
+    if engine.filter is not None:           # (a filter restarted in the window's run)
+        compile_covariance(engine.filter.estimator)
     if n < MIN_BLOCK or engine.filter is None:
         for item in items:
             engine._process_imu(*item)

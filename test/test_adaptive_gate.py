@@ -112,6 +112,21 @@ def test_a_receiver_that_states_twice_its_noise_is_believed_more_down_to_the_flo
             config.validate({"filter.adaptive_min": bad})
 
 
+def test_the_scale_goes_below_one_only_on_twenty_samples_of_evidence():
+    # the running mean's first sample is the mean: one quiet fix would have set the scale
+    # to the floor, and the gate with it; above 1 it follows at once (a receiver off by far)
+    from ins_gnss_fusion.core.gate import DOWN_AFTER, GateMemory, InnovationGate
+    cfg = config.validate({"filter.adaptive_window": 20.0}).filter.estimator
+    gate = InnovationGate(cfg, 0.0)
+    memory = GateMemory()
+    for n in range(1, DOWN_AFTER + 1):
+        memory.nis_mean["gnss_pos"] = (0.1, float(n), n)
+        assert gate.noise_scale(memory, "gnss_pos") == (0.25 if n >= DOWN_AFTER else 1.0), n
+    memory.nis_mean["gnss_pos"] = (9.0, 1.0, 1)
+    assert gate.noise_scale(memory, "gnss_pos") == 9.0
+    assert gate.noise_scale(memory, "gnss_vel") == 1.0        # (nothing learnt of it)
+
+
 def test_the_first_fixes_after_an_outage_do_not_teach_the_gate(drive):
     # the drift an outage leaves is the INS's, not the receiver's: the scale after the
     # outage is the one before it, and the fixes after it re-anchor

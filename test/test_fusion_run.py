@@ -238,6 +238,38 @@ def test_runs_of_a_sample_or_two_step_the_covariance_compiled(drive, monkeypatch
     _assert_same(a, ea, b, eb)
 
 
+def test_a_filter_restarted_inside_a_windows_run_steps_compiled(drive, monkeypatch):
+    """The stamps jump back (the record fed twice, in one run through the sort window) and
+    the filter restarts: the new filter's covariance steps are the compiled ones before the
+    run ends, not only from the next run on."""
+    from ins_gnss_fusion.core.error_state import FilterModel
+    d = drive
+    tr = d.truth
+    values = {"initial_state.mode": "parameters", "sort_window": 0.05, "imu.time_drift": 1e-3,
+              "initial_state.lat": float(np.degrees(tr.llh[0][0])),
+              "initial_state.lon": float(np.degrees(tr.llh[0][1])),
+              "initial_state.h": float(tr.llh[0][2]),
+              "initial_state.vel_ned": tr.vel_n[0].tolist(),
+              "initial_state.rpy": tr.euler[0].tolist()}
+    twice = [np.concatenate([x, x]) for x in (d.t, d.gyro, d.accel)]
+    steps, propagate = [], FilterModel.propagate
+
+    def recorded(model, *args):
+        steps.append((id(model), model.compiled))
+        return propagate(model, *args)
+
+    monkeypatch.setattr(FilterModel, "propagate", recorded)
+    monkeypatch.setattr(fusion_run, "BLOCKS_AFTER", 0)
+    monkeypatch.setattr(fusion_run._Gauge, "choose", lambda gauge, n: True)
+    eng = FusionEngine(config.validate({**BASE, **values}), output_rate=10.0)
+    # (the first fix ends the run the filter starts in: the rest is one run, in the window)
+    drive_engine(eng, *twice, _gnss(d)[:2])
+    assert eng.counts.get("source restarts") == 1
+    last = id(eng.filter.estimator.model)
+    mine = [c for m, c in steps if m == last]
+    assert len(mine) > 100 and sum(mine) > 0.9 * len(mine), (len(mine), sum(mine))
+
+
 def test_the_kernels_as_python_give_the_compiled_solution(drive, tmp_path):
     """NUMBA_DISABLE_JIT=1: every kernel runs as written; the same solution to 1e-9 m."""
     script = tmp_path / "run.py"

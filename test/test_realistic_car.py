@@ -87,10 +87,31 @@ def test_the_fixes_are_followed_and_believed(car):
     # position NIS per dof: the simulated fix error is 80 % a 20 s Gauss-Markov process,
     # which a filter that takes it for white follows: (1 - 0.8^2) = 0.36 of the stated
     # variance is left in the innovations (0.39 per dof with the stated noise), and the
-    # adaptive noise scales the covariance down to it (filter.adaptive_min)
+    # adaptive noise scales the covariance down to it (filter.adaptive_min): the innovations'
+    # consistency, which is all a drive without truth can show
     assert 0.5 < m["nis"]["gnss_pos"]["mean_over_dof"] < 2.0
     assert 0.5 < m["nis"]["gnss_vel"]["mean_over_dof"] < 2.0
     assert m["truth"]["gnss_on"]["horizontal_rms_m"] < 0.05
+
+
+def test_the_gnss_on_sigmas_against_the_truth(car):
+    # the slow fix error the filter follows is in neither its sigmas nor its innovations:
+    # against the truth the GNSS-on error is 1.18 / 1.41x its sigma (N / E, the mean error
+    # taken out) with the stated noise (filter.adaptive_min 1), 1.47 / 1.79x with the scale
+    # down to the innovations: the price of their consistency; a floor that shrank the
+    # sigmas further would show here
+    rec, _, _, result, _ = car
+    sol = result.solution
+    keep = (sol["gnss_on"] > 0) & (sol["t"] > sol["t"][0] + 100.0)
+    truth = np.column_stack([np.interp(sol["t"][keep], rec.truth.t, rec.truth.llh[:, i])
+                             for i in range(3)])
+    got = np.column_stack([sol[c][keep] for c in ("lat", "lon", "h")])
+    err = earth.llh_delta_to_ned(got, truth)[:, :2]
+    sig = np.column_stack([sol["lat_std"][keep], sol["lon_std"][keep]])
+    ratio = np.sqrt(np.mean(((err - err.mean(axis=0)) / sig) ** 2, axis=0))
+    print(f"\nGNSS-on error over sigma against the truth, N / E: {ratio[0]:.2f} / "
+          f"{ratio[1]:.2f}; error RMS {np.sqrt(np.mean(err ** 2, axis=0))} m")
+    assert keep.sum() > 3000 and np.all(ratio < 2.0), ratio
 
 
 def test_the_smoothed_rows_are_on_the_gnss_time_base(car):

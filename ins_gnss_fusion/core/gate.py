@@ -22,9 +22,12 @@ the innovations (Mehra 1972; Mohamed and Schwarz 1999): one bounded factor per k
 receiver that states 1 cm and is off by 10 cm is weighted as a 10 cm one instead of being
 refused fix after fix, and one whose innovations hold a fraction of its stated variance (an
 RTK fix whose error is mostly slow, and which the filter follows) is weighted by that
-fraction: its NIS is then about 1, and its sigmas are no longer too large. The floor
-(``adaptive_min``, 0.25: never under half the stated sigma) keeps a few quiet fixes from
-making the gate tight. (Sage-Husa's estimate of the whole ``R``
+fraction: its NIS is then about 1. (That is consistency of the innovations only: the slow
+error the filter follows is not in its sigmas, with or without the scale; GNSS error
+states would model it.) The scale goes below 1 only once the mean holds DOWN_AFTER
+samples, and never below ``adaptive_min`` (0.25: half the stated sigma, which may be
+under ``gnss.pos_std_min``'s floor), so that a few quiet fixes cannot make the gate tight.
+(Sage-Husa's estimate of the whole ``R``
 can lose its positive definiteness on a few outliers, and variational Bayes iterates each
 update; neither is needed for a factor the diagnostics can show.)
 
@@ -45,6 +48,10 @@ from . import earth, ekf
 STREAK_GAP = 1.0
 #: one innovation's NIS per degree of freedom counts at most this much in the running mean
 NIS_CLIP = 100.0
+#: a kind's covariance is scaled below its stated one only once its running mean holds this
+#: many samples (about 5 s of a 4-5 Hz receiver): a few quiet fixes are no evidence that it
+#: states too much, and the scale below 1 tightens the gate
+DOWN_AFTER = 20
 
 
 class ChiSquareGate:
@@ -129,7 +136,9 @@ class InnovationGate:
         if self.config.adaptive_window <= 0.0 or kind not in memory.nis_mean:
             return 1.0
         cfg = self.config
-        return min(max(memory.nis_mean[kind][0], cfg.adaptive_min), cfg.adaptive_max)
+        mean, _, count = memory.nis_mean[kind]
+        low = cfg.adaptive_min if count >= DOWN_AFTER else 1.0
+        return min(max(mean, low), cfg.adaptive_max)
 
     def learn(self, memory: GateMemory, t, parts, nis, raw_S, scales):
         """Each adapting kind's running mean of its NIS per dof with its stated covariance.
