@@ -298,8 +298,8 @@ ins_gnss_fusion:
       adaptive_window: 0.0
       # smallest factor the adaptive noise puts on a measurement covariance (half its sigma): a
       #   receiver whose innovations hold less than its stated variance (an RTK error that is
-      #   mostly slow, or a sigma stated too large) is believed that much more; 1: never below the
-      #   stated; default 0.25
+      #   mostly slow, or a sigma stated too large) is believed that much more, once 20 of its
+      #   innovations say so; 1: never below the stated; default 0.25
       adaptive_min: 0.25
       # largest factor the adaptive noise puts on a measurement covariance (10x its sigma); default
       #   100.0

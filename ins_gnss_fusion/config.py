@@ -287,7 +287,8 @@ PARAMETERS = (
     Param("filter.adaptive_min", 0.25, "-", "smallest factor the adaptive noise puts on a "
           "measurement covariance (half its sigma): a receiver whose innovations hold less "
           "than its stated variance (an RTK error that is mostly slow, or a sigma stated "
-          "too large) is believed that much more; 1: never below the stated", "float",
+          "too large) is believed that much more, once 20 of its innovations say so; 1: "
+          "never below the stated", "float",
           "frac"),
     Param("filter.adaptive_max", 100.0, "-", "largest factor the adaptive noise puts on a "
           "measurement covariance (10x its sigma)", "float", "pos"),
