@@ -299,8 +299,8 @@ ins_gnss_fusion:
       #   mostly slow, or a sigma stated too large) is believed that much more, once 20 of its
       #   innovations say so; 1: never below the stated; default 0.25
       adaptive_min: 0.25
-      # largest factor the adaptive noise puts on a measurement covariance (10x its sigma); default
-      #   100.0
+      # largest factor the adaptive noise puts on a measurement covariance (10x its sigma); at
+      #   least 1; default 100.0
       adaptive_max: 100.0
       # a GNSS fix the gate refuses whose step from the receiver's previous fix agrees with the
       #   receiver's own velocity (the INS drifted, not the receiver) is applied at once, its

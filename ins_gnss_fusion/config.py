@@ -43,7 +43,7 @@ class Param:
     unit: str
     doc: str
     kind: str            # 'float', 'int', 'bool', 'str', 'vec3', 'vec9', 'floats'
-    check: str = ""      # 'pos', 'nonneg', 'frac' (0, 1], 'prob0', choices 'a|b'
+    check: str = ""      # 'pos', 'nonneg', 'frac' (0, 1], 'ge1', 'prob0', choices 'a|b'
 
 
 PARAMETERS = (
@@ -291,7 +291,7 @@ PARAMETERS = (
           "never below the stated", "float",
           "frac"),
     Param("filter.adaptive_max", 100.0, "-", "largest factor the adaptive noise puts on a "
-          "measurement covariance (10x its sigma)", "float", "pos"),
+          "measurement covariance (10x its sigma); at least 1", "float", "ge1"),
     Param("filter.gate_believes_receiver", True, "-", "a GNSS fix the gate refuses whose step "
           "from the receiver's previous fix agrees with the receiver's own velocity (the INS "
           "drifted, not the receiver) is applied at once, its position states inflated by "
@@ -443,7 +443,7 @@ class FusionParams:
                                  wheel_scale=self.wheel.scale_state,
                                  adaptive_window=v["filter.adaptive_window"],
                                  adaptive_min=v["filter.adaptive_min"],
-                                 adaptive_max=max(v["filter.adaptive_max"], 1.0),
+                                 adaptive_max=v["filter.adaptive_max"],
                                  believe_receiver=v["filter.gate_believes_receiver"],
                                  stamp_jitter=v["imu.stamp_jitter"])
         return FilterSection(estimator, OrderingConfig(v["filter.history"],
@@ -540,6 +540,8 @@ def coerce(p: Param, value):
         raise ValueError(f"{name}: must not be negative, got {value!r} ({p.unit})")
     if p.check == "frac" and not 0.0 < out <= 1.0:
         raise ValueError(f"{name}: must lie in (0, 1], got {value!r}")
+    if p.check == "ge1" and not out >= 1.0:
+        raise ValueError(f"{name}: must be at least 1, got {value!r}")
     if p.check == "prob0" and not (out == 0.0 or 0.0 < out < 1.0):
         raise ValueError(f"{name}: must be 0 (off) or a probability in (0, 1), got {value!r}")
     if "|" in p.check and out not in p.check.split("|"):

@@ -110,6 +110,9 @@ def test_a_receiver_that_states_twice_its_noise_is_believed_more_down_to_the_flo
     for bad in (0.0, 1.5, -0.1):
         with pytest.raises(ValueError, match="adaptive_min"):
             config.validate({"filter.adaptive_min": bad})
+    # (a largest factor under 1 was raised to 1 without a word)
+    with pytest.raises(ValueError, match="adaptive_max: must be at least 1"):
+        config.validate({"filter.adaptive_max": 0.5})
 
 
 def test_the_scale_goes_below_one_only_on_twenty_samples_of_evidence():
