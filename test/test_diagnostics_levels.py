@@ -68,3 +68,4 @@ def test_the_replay_counts_reports_that_say_the_same_thing_as_one():
                       "dead-reckoning, horizontal sigma N m")
     assert message_pattern("no publisher on /imu_2 (2 s)") == "no publisher on /imu_2 (N s)"
     assert message_pattern("no GNSS update yet") == "no GNSS update yet"
+    assert message_pattern("no publisher on /2d_pose") == "no publisher on /2d_pose"

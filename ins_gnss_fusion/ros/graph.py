@@ -430,9 +430,9 @@ def message_pattern(message):
     """A diagnostics message, its figures as ``N``: the reports saying the same thing.
 
     ``no GNSS update for 52.8 s (over diagnostics_gnss_timeout, 10 s)`` and the same for
-    27.3 s are one kind of report (a name's digits, ``imu_link_2``, stay).
+    27.3 s are one kind of report (a name's digits, ``imu_link_2``, ``/2d_pose``, stay).
     """
-    return re.sub(r"(?<![A-Za-z_])\d+(\.\d+)?", "N", message)
+    return re.sub(r"(?<![\w/.])\d+(\.\d+)?", "N", message)
 
 
 def _counts(out_bag, arrays):
