@@ -48,8 +48,9 @@ import numpy as np
 from .config import FusionParams
 from .fusion_run import push_imu_run
 from .core.aids import LandVehicleAids
-from .core.attitude import euler_from_quat, euler_rate_matrix, mount_matrix
+from .core.attitude import euler_from_quat, mount_matrix
 from .core.error_state_ekf import ErrorStateEkf
+from .core.estimator import euler_covariance
 from .core.initialization import auto_initializer, from_parameters
 from .core.measurements import GnssPosition, GnssVelocity
 from .core.odometry import WheelSpeed, WheelYawRate, odometry_measurements
@@ -679,8 +680,7 @@ def solution_rows(times, navs, blocks, gnss_on):
     n = len(navs)
     quat = np.array([v.quat for v in navs]).reshape(n, 4)
     euler = euler_from_quat(quat).reshape(n, 3)
-    E = euler_rate_matrix(euler).reshape(n, 3, 3)
-    att = 4.0 * np.einsum("nij,njk,nlk->nil", E, blocks[:, 0:3, 0:3], E)
+    att = euler_covariance(quat, blocks, euler).reshape(n, 3, 3)
     d = np.diagonal(blocks, axis1=1, axis2=2)
     return np.column_stack([
         np.asarray(times, dtype=float), np.array([v.llh for v in navs]).reshape(n, 3),

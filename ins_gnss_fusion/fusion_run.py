@@ -115,8 +115,6 @@ def push_imu_run(engine, times, gyros, accels):
     else:
         _in_blocks(engine, times, gyros, accels)
     gauge.timed(blocks, time.perf_counter() - start, n)
-    if engine.filter is not None:           # (a filter restarted in the run: from the next)
-        compile_covariance(engine.filter.estimator)
 
 
 def _in_blocks(engine, times, gyros, accels):

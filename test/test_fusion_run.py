@@ -222,11 +222,11 @@ def test_runs_of_a_sample_or_two_step_the_covariance_compiled(drive, monkeypatch
     dense = [GnssVelocity(float(d.t[k]), d.truth.vel_n[k], np.diag(VEL_STD ** 2), LEVER_ARM)
              for k in range(1, len(d.t), 2) if k not in fixes]
     ms = sorted(_gnss(d) + dense, key=lambda m: (m.t, m.order))
-    propagate, calls = fusion_run.compile_covariance, [0]
+    compile_covariance, calls = fusion_run.compile_covariance, [0]
 
     def counted(filt):
         calls[0] += 1
-        propagate(filt)
+        compile_covariance(filt)
 
     monkeypatch.setattr(fusion_run, "compile_covariance", counted)
     (a, ea) = _run(d, {}, True, ms=ms)

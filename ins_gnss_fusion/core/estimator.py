@@ -168,12 +168,13 @@ def initial_covariance(euler, att_std, pos_std_ned, vel_std_ned, imu: ImuErrorMo
 def euler_covariance(quat, P, euler=None):
     """3 x 3 covariance of roll, pitch, yaw (rad^2) from the ``dq`` block of ``P``.
 
-    ``euler``: the roll, pitch, yaw of ``quat``, when the caller has them already.
+    ``euler``: the roll, pitch, yaw of ``quat``, when the caller has them already. Stacked
+    states alike: ``quat`` (n, 4), ``P`` (n, k, k) give (n, 3, 3).
     """
     if euler is None:
         euler = euler_from_quat(np.asarray(quat, dtype=float))
     e = euler_rate_matrix(euler)
-    return 4.0 * e @ P[ATT, ATT] @ e.T
+    return 4.0 * e @ P[..., ATT, ATT] @ np.swapaxes(e, -1, -2)
 
 
 def sigmas(quat, P) -> Sigmas:
