@@ -12,7 +12,7 @@
 # gnss.time_offset, gnss.pos_std_min, gnss.vel_std_min; queue_time, gnss_vel_type and gnss.use_velocity at the next start of the
 # node; the others at the next (re-)initialization of the filter. A robot with wheel odometry
 # under Nav2 (publish_tf: map_to_odom): config/nav2_style.yaml.
-ins_gnss_fusion:
+/**/ins_gnss_fusion:
   ros__parameters:
     # body axes of imu/data: 'flu' (REP-145) or 'frd'; default flu
     imu_convention: flu

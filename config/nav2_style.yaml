@@ -12,7 +12,7 @@
 # In a launch file: parameters=[".../nav2_style.yaml"], remappings=[("odom", "/odom"), ...].
 # Nav2's own odom_topic (bt_navigator, controller_server, velocity_smoother) stays the
 # wheel / local odometry: odometry/filtered of this node is in map, not in odom.
-ins_gnss_fusion:
+/**/ins_gnss_fusion:
   ros__parameters:
     # Stamps come from the messages; set it true when the graph runs on /clock (Gazebo, a
     # bag). Default false.

@@ -4,7 +4,7 @@
 # do not edit by hand (test/test_outage_injector.py checks it is up to date).
 # Use: ros2 run ins_gnss_fusion outage_injector --ros-args --params-file config/outage_injector.yaml
 # Outages cover [start, start + duration), decided by the message stamps.
-outage_injector:
+/**/outage_injector:
   ros__parameters:
     # outage starts, in the time_reference [s]; default []
     outage_starts: [200.0, 350.0, 500.0, 650.0, 800.0, 950.0, 1100.0]

@@ -6,7 +6,7 @@
 # do not edit by hand. run, replay and demo apply these values for the Turin data themselves;
 # the file is for the node started by hand (ros2 run / ros2 launch) on a Turin bag.
 # For your own IMU start from config/fusion.yaml (generic consumer-MEMS defaults).
-ins_gnss_fusion:
+/**/ins_gnss_fusion:
   ros__parameters:
     # body axes of imu/data: 'flu' (REP-145) or 'frd'; default flu
     imu_convention: flu

@@ -4,7 +4,7 @@
 # turin_aids_parameters by
 #   python -m ins_gnss_fusion.app.param_files --yaml turin_aids > config/turin_aids.yaml
 # do not edit by hand. Give it to replay or demo (--params) or to the node by hand.
-ins_gnss_fusion:
+/**/ins_gnss_fusion:
   ros__parameters:
     # body axes of imu/data: 'flu' (REP-145) or 'frd'; default flu
     imu_convention: flu

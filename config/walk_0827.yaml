@@ -18,7 +18,7 @@
 # note: init.heading_speed 0.8 m/s: the GNSS speed stays below the default 3 m/s (at most 1.8 m/s); 10 times the receiver's velocity sigma (0.071 m/s)
 # note: aids.nhc: fewer than 100 GNSS velocities faster than 2 m/s: not looked for
 # note: gnss.vel_time_offset -0.133 s: the receiver's velocity against its positions' differences, RMS 0.162 m/s at its stamp, 0.093 m/s 0.133 s earlier (406 moving epochs)
-ins_gnss_fusion:
+/**/ins_gnss_fusion:
   ros__parameters:
     imu_convention: flu
     imu:

@@ -5,8 +5,8 @@ meaning; :func:`validate` turns a mapping of values into a checked :class:`Fusio
 refusing bad values with a message that names the parameter, and :class:`FusionParams`
 hands them out as typed sections (``imu``, ``gnss``, ``filter``, ``init``, ``node``).
 ``ins_gnss_fusion.ros.params`` declares exactly these parameters on the node;
-``load_params_file`` reads the same YAML file (the ROS ``ins_gnss_fusion: ros__parameters:``
-layout, or a flat mapping) offline.
+``load_params_file`` reads the same YAML file (the ROS ``/**/ins_gnss_fusion:
+ros__parameters:`` layout, any key rcl would apply to the node, or a flat mapping) offline.
 
 The sensor defaults are a generic consumer-grade MEMS IMU (:data:`GENERIC_MEMS`), chosen
 to be on the pessimistic side for that class so that an unconfigured filter is not
@@ -30,7 +30,8 @@ from .core.initialization import InitConfig
 from .core.odometry import WheelConfig
 from .core.sequencer import OrderingConfig
 from .core.standstill import StandstillConfig
-from .param_yaml import NODE_NAME, params_yaml, yaml_value  # noqa: F401 (the API)
+from .param_yaml import (NODE_NAME, params_yaml, section_applies, section_key,  # noqa: F401
+                         yaml_value)
 
 def _generic3(name):
     return [GENERIC_MEMS[name]] * 3
@@ -620,11 +621,17 @@ def load_params_file(path) -> dict:
         return {}
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: expected a mapping of parameters")
-    for node_key in ("ins_gnss_fusion", "/ins_gnss_fusion", "/**"):
-        if node_key in doc and isinstance(doc[node_key], dict):
-            doc = doc[node_key].get("ros__parameters", doc[node_key])
-            break
-    return _flatten(doc)
+    # the sections for the node, whatever its namespace (a file for the node in /robot is
+    # that node's), in the file's order; a file without any: the flat layout
+    sections = [v.get("ros__parameters", v) for k, v in doc.items() if isinstance(v, dict)
+                and (section_applies(k, "/" + NODE_NAME)
+                     or str(k).rstrip("/").split("/")[-1] == NODE_NAME)]
+    if not sections:
+        return _flatten(doc)
+    flat = {}
+    for section in sections:
+        flat.update(_flatten(section or {}))
+    return flat
 
 
 # ---------------------------------------------------------------------------------- files

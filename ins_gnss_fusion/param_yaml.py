@@ -4,13 +4,18 @@
 the node's key in the ``ros__parameters`` layout; :func:`yaml_value` writes one value so
 that rcl and :func:`ins_gnss_fusion.config.load_params_file` read it back alike. Re-exported
 by :mod:`ins_gnss_fusion.config`, where the parameters are.
+
+The key written is ``/**/<node name>``: rcl applies a section keyed by the bare name
+(``ins_gnss_fusion:``) only to a node of that name in the root namespace, so a file keyed so
+is dropped without a word by a node started in a namespace (``-r __ns:=/robot``, a launch
+file's ``namespace``). :func:`section_applies` is rcl's rule, for the checks.
 """
 import math
 import textwrap
 
 import numpy as np
 
-#: the fusion node's name: the key of its section in a parameters file
+#: the fusion node's name (its section in a parameters file: :func:`section_key`)
 NODE_NAME = "ins_gnss_fusion"
 _YAML_WORDS = {"y", "n", "yes", "no", "on", "off", "true", "false", "null", "nan", "inf"}
 
@@ -51,6 +56,30 @@ def yaml_value(v):
     raise TypeError(f"no YAML form for {v!r}")
 
 
+def section_key(node_name=NODE_NAME):
+    """The key of a parameters file's section for ``node_name`` in any namespace."""
+    return f"/**/{node_name}"
+
+
+def section_applies(key, fqn):
+    """Whether rcl applies a parameters file's section ``key`` to the node ``fqn``.
+
+    ``fqn``: the node's fully qualified name (``/robot/ins_gnss_fusion``). A key without a
+    leading ``/`` is taken from the root; ``*`` stands for one name, ``**`` for any number
+    of them (none included).
+    """
+    want = [t for t in str(key).strip("/").split("/") if t] if str(key).strip("/") else []
+    have = [t for t in fqn.strip("/").split("/") if t]
+
+    def match(i, j):
+        if i == len(want):
+            return j == len(have)
+        if want[i] == "**":
+            return any(match(i + 1, k) for k in range(j, len(have) + 1))
+        return j < len(have) and want[i] in ("*", have[j]) and match(i + 1, j + 1)
+    return bool(want) and match(0, 0)
+
+
 def params_yaml(values, header=(), node_name=NODE_NAME, table=None):
     """The text of a ROS parameters file for ``node_name`` (the one writer).
 
@@ -60,7 +89,7 @@ def params_yaml(values, header=(), node_name=NODE_NAME, table=None):
     a comment, ``values`` overriding the defaults written.
     """
     lines = [f"# {line}".rstrip() if not line.startswith("#") else line for line in header]
-    lines += [f"{node_name}:", "  ros__parameters:"]
+    lines += [f"{section_key(node_name)}:", "  ros__parameters:"]
     if table is None:
         entries = [(name, None, value) for name, value in values.items()]
     else:

@@ -20,6 +20,7 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -732,10 +733,9 @@ def test_a_parameters_file_for_another_node_name_is_refused(tmp_path):
     assert r.returncode == 1, (r.returncode, r.stderr)
     err = [line for line in (r.stderr + r.stdout).splitlines() if "[ins_gnss_fusion]" in line]
     assert len(err) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert "no section for the node 'ins_gnss_fusion'" in err[0] and "fusion_node" in err[0]
-    # keyed by the node's name, a wildcard or with a namespace: taken
+    assert "no section for the node '/ins_gnss_fusion'" in err[0] and "fusion_node" in err[0]
     from ins_gnss_fusion.ros.runner import params_file_problem
-    for key in ("ins_gnss_fusion", "/**", "/robot/ins_gnss_fusion"):
+    for key in ("ins_gnss_fusion", "/**", "/**/ins_gnss_fusion"):
         path.write_text(f"{key}:\n  ros__parameters:\n    output_rate: 20.0\n")
         assert params_file_problem(["x", "--ros-args", "--params-file", str(path)],
                                    "ins_gnss_fusion") == ""
@@ -743,6 +743,55 @@ def test_a_parameters_file_for_another_node_name_is_refused(tmp_path):
     path.write_text("fusion_node:\n  ros__parameters:\n    output_rate: 20.0\n")
     assert params_file_problem(["x", "--ros-args", "-r", "__node:=fusion_node",
                                 "--params-file", str(path)], "ins_gnss_fusion") == ""
+
+
+def test_a_file_keyed_by_the_bare_name_is_refused_in_a_namespace_and_ours_applies(tmp_path):
+    """rcl gives a section keyed ``ins_gnss_fusion:`` only to /ins_gnss_fusion: the node
+    started in a namespace (a launch file's ``namespace``) ran on the defaults without a
+    word. The node refuses to start so, naming the key to use; the files the package writes
+    (``/**/ins_gnss_fusion:``) apply in any namespace, as the node reads them back."""
+    path = tmp_path / "params.yaml"
+    path.write_text("ins_gnss_fusion:\n  ros__parameters:\n    output_rate: 20.0\n")
+    r = _run_node("--params-file", str(path), "-r", "__ns:=/robot")
+    assert r.returncode == 1, (r.returncode, r.stderr)
+    err = [line for line in (r.stderr + r.stdout).splitlines() if "[ins_gnss_fusion]" in line]
+    assert len(err) == 1 and "/robot/ins_gnss_fusion" in err[0], r.stderr
+    assert "'/**/ins_gnss_fusion:'" in err[0]
+    # the package's own files: the node in /robot takes them
+    from ins_gnss_fusion import config
+    from ins_gnss_fusion.ros.runner import params_file_problem
+    config.write_params_file(path, {"output_rate": 20.0})
+    for ns in ([], ["-r", "__ns:=/robot"], ["-r", "ins_gnss_fusion:__ns:=/a/b"]):
+        assert params_file_problem(["x", "--ros-args", "--params-file", str(path), *ns],
+                                   "ins_gnss_fusion") == "", ns
+    assert config.load_params_file(path) == {"output_rate": 20.0}
+
+
+@pytest.mark.parametrize("key", ["ins_gnss_fusion", "/ins_gnss_fusion", "/**",
+                                 "/**/ins_gnss_fusion", "/robot/ins_gnss_fusion",
+                                 "/*/ins_gnss_fusion", "/robot/**", "other"])
+def test_the_section_rule_is_rcls(key):
+    """section_applies against what rcl itself applies, for nodes in three namespaces."""
+    import rclpy
+    from rclpy.node import Node
+
+    from ins_gnss_fusion.param_yaml import section_applies
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "p.yaml")
+        with open(path, "w") as f:
+            f.write(f"{key}:\n  ros__parameters:\n    probe: 7\n")
+        for ns in ("/", "/robot", "/robot/front"):
+            ctx = rclpy.Context()
+            rclpy.init(args=["--ros-args", "--params-file", path], context=ctx)
+            try:
+                node = Node("ins_gnss_fusion", namespace=ns, context=ctx,
+                            automatically_declare_parameters_from_overrides=True)
+                applied = node.has_parameter("probe")
+                fqn = node.get_fully_qualified_name()
+                node.destroy_node()
+            finally:
+                rclpy.try_shutdown(context=ctx)
+            assert section_applies(key, fqn) == applied, (key, fqn, applied)
 
 
 @pytest.mark.parametrize("executor, sig", [("events", "SIGTERM"), ("single", "SIGINT")])

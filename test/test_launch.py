@@ -151,7 +151,7 @@ def test_the_topics_exist_in_the_nodes():
     for name in ("ins_gnss_fusion", "outage_injector"):
         text = (ROOT / "config" / ("fusion.yaml" if name == "ins_gnss_fusion"
                                    else "outage_injector.yaml")).read_text(encoding="utf-8")
-        assert f"\n{name}:\n  ros__parameters:" in text
+        assert f"\n/**/{name}:\n  ros__parameters:" in text
 
 
 def test_the_description_builds_where_launch_ros_is_installed(launch_module):

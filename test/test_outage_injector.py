@@ -307,7 +307,8 @@ def test_injector_yaml_is_the_generated_one():
         "outage_injector > config/outage_injector.yaml")
     from ins_gnss_fusion.data.outages import INJECTOR_PARAMETERS as PARAMETERS
     from ins_gnss_fusion.data.outages import validate_injector as validate
-    doc = yaml.safe_load(path.read_text(encoding="utf-8"))["outage_injector"]["ros__parameters"]
+    doc = yaml.safe_load(path.read_text(encoding="utf-8"))["/**/outage_injector"][
+        "ros__parameters"]
     assert set(doc) == {p.name for p in PARAMETERS}
     sched = validate(doc)["schedule"]
     paper = load_outages(os.path.join(REPO, "config", "outages_paper.yaml"))

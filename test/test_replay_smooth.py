@@ -110,7 +110,7 @@ def test_replay_smooth_writes_the_smoothed_solution_of_the_graphs_rows(replayed,
     assert meta["replay_vs_offline"]["max_position_diff_m"] < 1e-6
     # the node ran the filter of the parameters file, and the metadata says so
     node = yaml.safe_load((out / "fusion_node.params.yaml").read_text())
-    assert node["ins_gnss_fusion"]["ros__parameters"]["filter"]["type"] == "ukf"
+    assert node["/**/ins_gnss_fusion"]["ros__parameters"]["filter"]["type"] == "ukf"
     assert meta["filter"] == "ukf"
 
 

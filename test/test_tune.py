@@ -166,7 +166,7 @@ def test_the_profile_round_trips_through_the_loader(tmp_path):
     text = path.read_text(encoding="utf-8")
     assert text.splitlines()[0].startswith("# ins_gnss_fusion vehicle profile")
     assert "candidates: 2" in text and "held-out windows 0.100 -> -0.100" in text
-    assert "ins_gnss_fusion:\n  ros__parameters:" in text
+    assert "/**/ins_gnss_fusion:\n  ros__parameters:" in text
     loaded = config.load_params_file(path)
     tuned = tuned_values(result)
     assert set(loaded) == set(tuned)             # only the tuned settings

@@ -52,15 +52,29 @@ def _ros_args(argv):
 def params_file_problem(argv, name):
     """Why a ``--params-file`` of ``argv`` applies nothing to the node ``name``, or ''.
 
-    The node's name is ``name`` unless remapped (``-r __node:=N``); a file section applies
-    when keyed by that name (with or without a namespace) or by a wildcard (``/**``).
+    The node's name is ``name`` and its namespace the root unless remapped (``-r
+    __node:=N``, ``-r __ns:=/robot``, either with a ``name:`` prefix); a file section
+    applies by rcl's rule (:func:`ins_gnss_fusion.param_yaml.section_applies`). A file keyed
+    by the bare name gives nothing to the node in a namespace: said, with the key to use.
     """
     import yaml
+
+    from ..config import section_applies, section_key
     _, ros = _ros_args(argv)
     files = [ros[i + 1] for i, a in enumerate(ros[:-1]) if a == "--params-file"]
+    namespace, own = "/", name
     for i, a in enumerate(ros[:-1]):
-        if a in ("-r", "--remap") and ros[i + 1].startswith(("__node:=", "__name:=")):
-            name = ros[i + 1].split(":=", 1)[1]
+        if a not in ("-r", "--remap"):
+            continue
+        lhs, _, rhs = ros[i + 1].partition(":=")
+        target, _, lhs = lhs.rpartition(":")
+        if target and target != own:
+            continue
+        if lhs in ("__node", "__name"):
+            name = rhs
+        elif lhs == "__ns":
+            namespace = "/" + rhs.strip("/")
+    fqn = namespace.rstrip("/") + "/" + name
     for path in files:
         try:
             with open(path, encoding="utf-8") as f:
@@ -70,10 +84,12 @@ def params_file_problem(argv, name):
         if not isinstance(doc, dict):
             continue
         keys = [str(k) for k in doc]
-        if not any(k.strip("/").split("/")[-1] in (name, "*", "**") for k in keys):
-            return (f"params file {path} has no section for the node '{name}' (its "
-                    f"sections: {', '.join(keys)}): none of it would be applied; key it "
-                    f"'{name}:' or '/**:'")
+        if not any(section_applies(k, fqn) for k in keys):
+            near = [k for k in keys if k.rstrip("/").split("/")[-1] == name]
+            why = (f"rcl applies '{near[0]}:' only to /{near[0].strip('/')}, and this node "
+                   f"is {fqn}" if near else f"its sections: {', '.join(keys)}")
+            return (f"params file {path} has no section for the node '{fqn}' ({why}): "
+                    f"none of it would be applied; key it '{section_key(name)}:' or '/**:'")
     return ""
 
 
