@@ -172,3 +172,16 @@ def test_a_consistent_receiver_is_believed_at_once_a_jumping_one_is_not(drive):
         err = np.linalg.norm(earth.llh_delta_to_ned(got, llh)[:, :2], axis=1)
         results[believe] = (sol["t"] - d.t[0])[np.argmax(err < 2.0)]
     assert results[True] < 1.0 and results[False] > 4.0
+
+
+@pytest.mark.parametrize("probability", [0.5, 0.99, 0.999, 0.9999, 0.999999])
+def test_the_gate_threshold_is_the_chi_square_quantile(probability):
+    """scipy.special's inverse survival function gives scipy.stats' quantile: the gate
+    thresholds do not move with the lighter import."""
+    from scipy.stats import chi2
+
+    from ins_gnss_fusion.core.gate import ChiSquareGate
+    gate = ChiSquareGate(probability)
+    for dof in range(1, 7):
+        assert gate.threshold(dof) == pytest.approx(chi2.ppf(probability, dof), rel=1e-12)
+    assert ChiSquareGate(None).threshold(3) == np.inf

@@ -362,7 +362,9 @@ def test_missing_samples_push_steps_is_push_of_each():
 
 
 def test_a_short_record_never_loads_the_compiled_kernels(tmp_path):
-    """Under BLOCKS_AFTER samples the run goes one by one, without numba (0.7 s to load)."""
+    """Under BLOCKS_AFTER samples the run goes one by one, without numba (0.7 s to load);
+    the gate's chi-square thresholds do not load ``scipy.stats`` (0.7 s: a live node took
+    it at its first fix, with the IMU queueing behind it)."""
     script = tmp_path / "short.py"
     script.write_text(
         "import sys\n"
@@ -376,12 +378,17 @@ def test_a_short_record_never_loads_the_compiled_kernels(tmp_path):
         "params = config.validate(BASE)\n"
         "eng = FusionEngine(params, output_rate=10.0)\n"
         "eng.start(float(d.t[0]), *_start(d, params))\n"
-        "res = drive(eng, d.t[1:], d.gyro[1:], d.accel[1:], _gnss(d))\n"
+        "gnss = _gnss(d)\n"
+        "# (the drive's simulation loaded scipy.signal, with scipy.stats: forgotten)\n"
+        "for name in [m for m in sys.modules if m.startswith('scipy.stats')]:\n"
+        "    del sys.modules[name]\n"
+        "res = drive(eng, d.t[1:], d.gyro[1:], d.accel[1:], gnss)\n"
         "assert len(d.t) < fusion_run.BLOCKS_AFTER and len(res.solution['t']) > 100\n"
-        "print('numba' in sys.modules)\n")
+        "assert eng.filter.stats.applied['gnss_pos'] > 10\n"
+        "print('numba' in sys.modules, 'scipy.stats' in sys.modules)\n")
     run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
                          timeout=300, check=True)
-    assert run.stdout.strip().splitlines()[-1] == "False"
+    assert run.stdout.strip().splitlines()[-1] == "False False"
 
 
 def test_the_gauge_takes_the_cheaper_way_and_measures_the_other_again(monkeypatch):

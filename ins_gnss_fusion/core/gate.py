@@ -54,6 +54,17 @@ NIS_CLIP = 100.0
 DOWN_AFTER = 20
 
 
+def chi2_quantile(probability, dof):
+    """The ``probability`` quantile of the chi-square distribution of ``dof`` degrees.
+
+    ``scipy.special.chdtri`` (the inverse of the survival function): the same figure as
+    ``scipy.stats.chi2.ppf`` to the last digits, without importing ``scipy.stats``, which
+    costs a node 0.7 s of CPU at its first GNSS fix, with the IMU queueing behind it.
+    """
+    from scipy.special import chdtri
+    return float(chdtri(dof, 1.0 - probability))
+
+
 class ChiSquareGate:
     """Chi-square thresholds by degrees of freedom, for one probability.
 
@@ -69,8 +80,7 @@ class ChiSquareGate:
         if self.probability is None:
             return math.inf
         if dof not in self._by_dof:
-            from scipy.stats import chi2
-            self._by_dof[dof] = float(chi2.ppf(self.probability, dof))
+            self._by_dof[dof] = chi2_quantile(self.probability, dof)
         return self._by_dof[dof]
 
 
