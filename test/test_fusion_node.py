@@ -794,6 +794,29 @@ def test_the_section_rule_is_rcls(key):
             assert section_applies(key, fqn) == applied, (key, fqn, applied)
 
 
+def test_a_repeated_warning_is_logged_once_a_period_per_key(monkeypatch):
+    """The nodes' own throttle (rclpy's looks its caller up on every call, 1 ms): each key
+    once per period, the keys apart."""
+    from ins_gnss_fusion.ros import runner
+
+    class Logger:
+        def __init__(self):
+            self.lines = []
+
+        def warning(self, text):
+            self.lines.append(text)
+    now = [100.0]
+    monkeypatch.setattr(runner.time, "monotonic", lambda: now[0])
+    log = Logger()
+    throttle = runner.LogThrottle(log, period=10.0)
+    for k in range(300):                 # 37.5 s of an 8 Hz warning, and another key once
+        now[0] = 100.0 + 0.125 * k
+        throttle.warning("frame", f"frame {k}")
+        if k == 5:
+            throttle.warning("odom", "odom refused")
+    assert log.lines == ["frame 0", "odom refused", "frame 80", "frame 160", "frame 240"]
+
+
 @pytest.mark.parametrize("executor, sig", [("events", "SIGTERM"), ("single", "SIGINT")])
 def test_the_node_process_stops_on_a_signal_under_either_executor(executor, sig, tmp_path):
     """The node as its own process (the default EventsExecutor, or the SingleThreadedExecutor

@@ -58,7 +58,7 @@ from . import diagnostics as diag
 from . import params as rosparams
 from .map_odom import MapOdomConfig, MapToOdom
 from .outputs import OUTPUT_QOS, SolutionPublisher
-from .runner import run_node
+from .runner import LogThrottle, run_node
 from .wheel_input import WheelOdometryInput
 
 NODE_NAME = "ins_gnss_fusion"
@@ -119,6 +119,7 @@ class FusionNode(Node):
         self.latency_log = None        # a list to append per-IMU callback times to (bench)
         self._started = time.monotonic()
         self._said_silent = set()
+        self._throttled = LogThrottle(self.get_logger())
         self.engine = FusionEngine(
             self.params, on_output=self._publish, on_restart=self._on_restart,
             on_initialized=lambda t0, status: self.get_logger().info(
@@ -388,9 +389,9 @@ class FusionNode(Node):
             self._mount_from_tf()
         elif frame_id != self._imu_frame_in:
             self._count("imu frame_id changed (first one kept)")
-            self.get_logger().warning(
+            self._throttled.warning("imu frame", (
                 f"imu/data frame_id is '{frame_id}', was '{self._imu_frame_in}': "
-                "the samples are used with the first frame's mount", throttle_duration_sec=10.0)
+                "the samples are used with the first frame's mount"))
         self._mark_rate("imu", t)
         if reason:
             self._count("imu rejected: " + reason)
@@ -428,16 +429,14 @@ class FusionNode(Node):
         if reason:
             self._count("odom refused")
             self._count("odom refused: " + reason)
-            self.get_logger().warning(f"{self._map_odom.odom_topic}: refused: {reason}",
-                                      throttle_duration_sec=10.0)
+            self._throttled.warning("odom", f"{self._map_odom.odom_topic}: refused: {reason}")
 
     def _on_wheel(self, msg):
         self.received["wheel"] += 1
         sample, reason = self._wheel.take(msg, self.params.node.base_frame, self.params.wheel)
         if sample is None:
             self._count("wheel_speed rejected: " + reason)
-            self.get_logger().warning(f"{self._wheel.topic}: refused: {reason}",
-                                      throttle_duration_sec=10.0)
+            self._throttled.warning("wheel", f"{self._wheel.topic}: refused: {reason}")
             return
         if sample.cov_replaced:
             self._count("bad wheel covariance replaced")

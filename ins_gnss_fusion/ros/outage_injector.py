@@ -45,7 +45,7 @@ from ..data.outages import INJECTOR_NODE_NAME
 from ..data.outages import INJECTOR_PARAMETERS as PARAMETERS
 from ..data.outages import validate_injector as validate
 from . import params as rosparams
-from .runner import run_node
+from .runner import LogThrottle, run_node
 
 NODE_NAME = INJECTOR_NODE_NAME
 
@@ -60,6 +60,7 @@ class OutageInjector(Node):
         except rosparams.ParameterError:
             self.destroy_node()
             raise
+        self._throttled = LogThrottle(self.get_logger())
         self._t_ref = None            # reference stamp of first_imu schedules
         self._restarts = RestartDetector()      # the fusion engine's rule and constants
         self._newest = -math.inf      # newest stamp seen on any input
@@ -167,9 +168,8 @@ class OutageInjector(Node):
         restarted, release, strays = self._restarts.push(t, t)
         if strays:
             self.counts["imu stray stamps"] += len(strays)
-            self.get_logger().warning(
-                f"{len(strays)} IMU stamps went back and the old timeline went on: ignored",
-                throttle_duration_sec=10.0)
+            self._throttled.warning("strays", (
+                f"{len(strays)} IMU stamps went back and the old timeline went on: ignored"))
         if restarted:
             self._newest = -math.inf
             if self.schedule.time_reference == "first_imu":

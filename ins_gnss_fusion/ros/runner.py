@@ -4,9 +4,11 @@ Before ROS starts, :func:`run_node` answers ``--help`` (the node's usage, nothin
 and refuses a ``--params-file`` with no section for the node (a file keyed ``fusion_node:``
 for the node ``ins_gnss_fusion`` would otherwise be ignored without a word).
 """
+import math
 import os
 import signal
 import sys
+import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -20,6 +22,27 @@ from . import params as rosparams
 EXECUTOR_VARIABLE = "INS_GNSS_FUSION_EXECUTOR"
 #: s a node's spin waits at most before it looks at its context again (a signal's shutdown)
 SPIN_SLICE = 0.2
+
+
+class LogThrottle:
+    """A node's repeated warnings, at most one per ``period`` s of wall time per key.
+
+    rclpy's own ``throttle_duration_sec`` looks its caller's frame up on every call, also
+    when it then prints nothing: about 1 ms a call on this machine, paid per message by a
+    node whose every input repeats a warning (a changed frame_id, a refused odometry).
+    """
+
+    def __init__(self, logger, period=10.0):
+        self._logger = logger
+        self.period = float(period)
+        self._last = {}
+
+    def warning(self, key, text):
+        """Log ``text`` unless the warning ``key`` was logged less than a period ago."""
+        now = time.monotonic()
+        if now - self._last.get(key, -math.inf) >= self.period:
+            self._last[key] = now
+            self._logger.warning(text)
 
 
 def make_executor(context=None, events=True):
