@@ -72,6 +72,9 @@ RESYNC_SPREAD = 0.3
 RESTART_AT_T0 = 1.0
 #: s of stamps between two re-initializations for an inconsistent solution, at least
 INCONSISTENT_REINIT_EVERY = 60.0
+#: measurements held before the first IMU sample of a filter started from the parameters
+#: (the oldest beyond refused as before the initial state)
+HOLD_BEFORE_IMU = 64
 #: the count of :class:`MissingSamples` in :attr:`FusionEngine.counts`
 MISSING_KEY = "imu missing samples (stamp gaps)"
 
@@ -334,8 +337,8 @@ class FusionEngine:
         """One measurement (a kind of :mod:`ins_gnss_fusion.core.measurements`).
 
         One stamped more than the IMU history ahead of the newest IMU sample (a clock from the
-        future) is refused at once: held, it would take the stamp of the good one that comes
-        then.
+        future) is refused at once. Before the first IMU sample of a filter started from the
+        parameters (a GNSS driver a moment ahead), held until it comes.
         """
         if isinstance(m, (GnssPosition, GnssVelocity)):
             shift = self._gnss.time_offset
@@ -362,6 +365,11 @@ class FusionEngine:
         if newest is not None:
             self._leads.append(m.t - newest)
         self._ahead, self._ahead_run = (0, 0.0), []
+        if newest is None and self.filter is None and not self._auto:
+            (held := self._held_back).append(m)     # (the first IMU sample starts the filter)
+            if len(held) > HOLD_BEFORE_IMU:
+                self._count(f"{held.pop(0).kind} rejected: before the initial state")
+            return
         if restarts.behind(m.t):
             # of a new timeline (the source restarting, its first fix before its IMU), or
             # simply too old: decided with the IMU samples that follow

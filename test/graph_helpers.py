@@ -7,7 +7,12 @@ import time
 class NodeGraph:
     """``node`` (the node under test, made by the caller) and a ``tester`` node (for the
     publishers of its inputs and the recorders of its outputs) in ``node``'s namespace, in
-    one SingleThreadedExecutor ``ex``."""
+    one executor ``ex``: a SingleThreadedExecutor, or with :attr:`EVENTS` the nodes' own
+    default, rclpy's EventsExecutor (messages taken in their order of arrival, the node's
+    drain off as ``run_node`` sets it; about a quarter cheaper a message)."""
+
+    #: the EventsExecutor instead of the SingleThreadedExecutor
+    EVENTS = False
 
     def __init__(self, node):
         import rclpy
@@ -15,7 +20,13 @@ class NodeGraph:
 
         self.node = node
         self.tester = rclpy.create_node("tester", namespace=node.get_namespace())
-        self.ex = SingleThreadedExecutor()
+        if self.EVENTS:
+            from rclpy.experimental import EventsExecutor
+            self.ex = EventsExecutor()
+            if hasattr(node, "drain_batch"):
+                node.drain_batch = 0
+        else:
+            self.ex = SingleThreadedExecutor()
         self.ex.add_node(self.node)
         self.ex.add_node(self.tester)
 

@@ -18,8 +18,8 @@ import pytest
 from ins_gnss_fusion import cli
 from ins_gnss_fusion.core import earth
 from synthetic_drive import LEVER_ARM, at_half_rate, make_drive, messages
-from test_fusion_node import (Harness, _copy, _finite_outputs, _param_init, _stamp,
-                               _with_stamp)
+from test_fusion_node import EventsHarness as Harness
+from test_fusion_node import _copy, _finite_outputs, _param_init, _stamp, _with_stamp
 
 pytestmark = pytest.mark.graph
 

@@ -124,6 +124,15 @@ class Harness(NodeGraph):
         return st, {kv.key: kv.value for kv in st.values}
 
 
+class EventsHarness(Harness):
+    """A :class:`Harness` under the EventsExecutor (:attr:`NodeGraph.EVENTS`), as the node
+    runs live: for the fault matrix and the tests of behaviour. Not for those of equality
+    with the offline run: under it the solution of test_node_solution_equals_the_offline_run
+    differs by 9 mm (not understood yet; a bag replay's processes, under it too, agree)."""
+
+    EVENTS = True
+
+
 def _finite_outputs(h):
     for m in h.out["odom"]:
         p, o = m.pose.pose.position, m.pose.pose.orientation

@@ -20,7 +20,7 @@ from ins_gnss_fusion import config, frames, transforms
 from ins_gnss_fusion.app import param_files
 from ins_gnss_fusion.core import earth
 from synthetic_drive import LLH0, make_drive, messages
-from test_fusion_node import Harness, _param_init
+from test_fusion_node import EventsHarness as Harness, _param_init
 
 NAV2_FILE = param_files.CONFIG_DIR / "nav2_style.yaml"
 #: the odometry's drift from the truth: map -> odom offset (m) and its growth (m/s, rad/s)

@@ -739,3 +739,36 @@ def test_stamps_taken_on_publish_jitter_without_a_sample_counted_missing():
     assert count(keep) == 0
     keep[np.arange(1000, 11000, 1000) + 50] = False
     assert count(keep) == 10
+
+
+def _from_parameters(d):
+    tr = d.truth
+    return {"initial_state.mode": "parameters",
+            "initial_state.lat": math.degrees(tr.llh[0, 0]),
+            "initial_state.lon": math.degrees(tr.llh[0, 1]),
+            "initial_state.h": float(tr.llh[0, 2]),
+            "initial_state.rpy": [float(v) for v in tr.euler[0]],
+            "initial_state.vel_ned": [float(v) for v in tr.vel_n[0]]}
+
+
+@pytest.mark.parametrize("early", [1, 70])
+def test_fixes_that_come_before_the_first_imu_sample_wait_for_it(drive, early):
+    """From the parameters the filter starts at the first IMU sample. A fix that arrives
+    before it (a GNSS driver a moment ahead; the EventsExecutor takes messages in their
+    order of arrival) was refused as before the initial state: it waits for the IMU now,
+    then goes in time order. Of more than HOLD_BEFORE_IMU waiting, the oldest are refused
+    and counted."""
+    from ins_gnss_fusion import fusion
+    d = drive
+    eng = FusionEngine(config.validate({**BASE, **_from_parameters(d)}), output_rate=10.0)
+    ms = _gnss(d, vel=False)
+    for _ in range(early):              # the drive's first fix (0.2 s in), ahead of the IMU
+        eng.push(ms[0])
+    n = d.t.size // 2
+    drive_engine(eng, d.t[:n], d.gyro[:n], d.accel[:n], [m for m in ms if m.t < d.t[n]])
+    held = min(early, fusion.HOLD_BEFORE_IMU)
+    assert eng.counts.get("gnss_pos rejected: before the initial state", 0) == early - held
+    # the first one held applied at its stamp; the others, and the drive's own, duplicates
+    stats = eng.filter.stats
+    assert stats.rejected["gnss_pos"] == {"duplicate stamp": held}
+    assert stats.applied["gnss_pos"] == sum(1 for m in ms if m.t < d.t[n])

@@ -18,7 +18,7 @@ import pytest
 from ins_gnss_fusion.core import earth
 from ins_gnss_fusion.data.wheel_sim import CAR_WHEEL, simulate_wheel
 from synthetic_drive import LLH0, make_drive, messages
-from test_fusion_node import Harness, _param_init
+from test_fusion_node import EventsHarness as Harness, _param_init
 
 #: the GNSS outage: from this many s after the first IMU stamp, for OUTAGE s
 OUTAGE_START, OUTAGE = 40.0, 20.0
