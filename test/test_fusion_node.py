@@ -127,8 +127,9 @@ class Harness(NodeGraph):
 class EventsHarness(Harness):
     """A :class:`Harness` under the EventsExecutor (:attr:`NodeGraph.EVENTS`), as the node
     runs live: for the fault matrix and the tests of behaviour. Not for those of equality
-    with the offline run: under it the solution of test_node_solution_equals_the_offline_run
-    differs by 9 mm (not understood yet; a bag replay's processes, under it too, agree)."""
+    with the offline run: it takes each topic's messages as they come, and the first fix
+    of a burst sometimes comes after 0.3 s of IMU, beyond the sort window. The rows already
+    published then differ (up to 1.6 m at 0.2-0.38 s), the rest equal to 7e-10 m."""
 
     EVENTS = True
 
