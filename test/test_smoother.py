@@ -222,6 +222,52 @@ def test_the_record_is_the_same_when_fixes_come_late_and_rewind_the_filter(ref):
     assert sum(bool(np.any(r.dx)) for r in rb) == len(fixes) + 1
 
 
+def test_a_velocity_after_its_fix_at_the_same_stamp_joins_it_as_if_they_came_together(ref):
+    """A node takes the fix and the velocity of one epoch as two messages, after the IMU
+    sample of their stamp: the second goes back over that sample (a rewind) to join the
+    first's update. The same state, covariance and smoother records as both pushed before
+    the IMU reached them."""
+    params = _params(**{"filter.gate_probability": 0.0})
+    sr = synthesize_imu(ref, seed=6)
+    gnss = simulate_gnss(sr.truth, sr.gyro_true, [1.0, 1.0, 3.0], [0.05] * 3, LEVER, seed=6,
+                         duration=20.0)
+    t, g, a = (x[:20 * 200].tolist() for x in (sr.imu.t, sr.imu.gyro, sr.imu.accel))
+    epochs = []
+    for e in _epochs(gnss_measurements(turin_gnss(gnss), params)):
+        k = int(np.searchsorted(t, e[0].t))
+        if 0 < k < len(t) - 100:            # (onto the nearest IMU stamp after it)
+            epochs.append([dataclasses.replace(m, t=t[k]) for m in e])
+    assert len(epochs) > 90 and all(len(e) == 2 for e in epochs)
+    nav, P0 = _start(params, sr.truth, 6)
+    runs = []
+    for after in (False, True):
+        filt = new_filter(params, t[0], nav, P0, record=True)
+        by_t = {e[0].t: e for e in epochs}
+        for k in range(1, len(t)):
+            epoch = by_t.get(t[k], ())
+            if not after:
+                for m in epoch:
+                    filt.push(m)
+            filt.push_imu(t[k], g[k], a[k])
+            if after:
+                for m in epoch:
+                    assert filt.push(m).status == "applied"
+        runs.append(filt)
+    together, joined = runs
+    assert together.stats.applied == joined.stats.applied == {
+        "gnss_pos": len(epochs), "gnss_vel": len(epochs)}
+    assert joined.stats.rewound == {"gnss_vel": len(epochs)} and not together.stats.rewound
+    np.testing.assert_allclose(joined.P, together.P, rtol=1e-12, atol=1e-20)
+    np.testing.assert_allclose(joined.nav.llh, together.nav.llh, rtol=0, atol=1e-13)
+    ra, rb = together.estimator.record, joined.estimator.record
+    assert len(ra) == len(rb)
+    for x, y in zip(ra, rb):
+        assert x.t == y.t and x.seen == y.seen and len(x.updates) == len(y.updates)
+        for f in ("phi", "qd", "p_prior", "p_post", "dx"):
+            np.testing.assert_allclose(getattr(y, f), getattr(x, f), rtol=1e-12, atol=1e-20)
+    _check_chain(rb)
+
+
 def test_a_gate_recovery_is_recorded_as_process_noise_and_the_smoother_stays_below(ref):
     params = _params(**{"filter.gate_reset_time": 2.0})
     sr = synthesize_imu(ref, seed=9)
