@@ -125,24 +125,33 @@ class Graph:
                 raise ReplayError(f"{name} exited early with status {p.returncode}; "
                                   f"see {self.logs / (name + '.log')}")
 
-    def stop(self, name, timeout=20.0):
-        p, log = self.procs[name]
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
+    def stop(self, *names, timeout=20.0):
+        """SIGINT to each of ``names`` at once, then wait for them all.
+
+        Each killed after ``timeout`` s in all; returns the exit status of the last one.
+        """
+        for name in names:
+            p, _ = self.procs[name]
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        code = None
+        for name in names:
+            p, log = self.procs[name]
             try:
-                p.wait(timeout)
+                p.wait(max(deadline - time.monotonic(), 0.0))
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-        log.close()
-        return p.returncode
+            log.close()
+            code = p.returncode
+        return code
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
-        for name in list(self.procs):
-            self.stop(name, timeout=5.0)
+        self.stop(*self.procs, timeout=5.0)
 
 
 #: subscriptions that must exist before the bag starts: (topic, how many)
@@ -406,7 +415,8 @@ def run_graph(bag, out, values, arrays, schedule_file=None, rate="max", topics=P
             log("replay: the fusion node did not take sort_window:=0; waiting for its "
                 "idle flush")
             time.sleep(max(IDLE_FLUSH, 2 * float(values["sort_window"])) + 1.5)
-        codes = {name: g.stop(name) for name in ("fusion_node", "injector")}
+        g.stop("fusion_node", "injector")
+        codes = {name: g.procs[name][0].returncode for name in ("fusion_node", "injector")}
         time.sleep(0.5)
         codes["recorder"] = g.stop("recorder")
     bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT, 130)}
