@@ -2,8 +2,8 @@
 # localizer of REP-105. The wheel odometry (or a local robot_localization instance fusing it
 # with the IMU, world_frame: odom) keeps odom -> base_link; this node publishes map -> odom,
 # as robot_localization's global instance does (its world_frame: map). Laid out like
-# robot_localization's params/ekf.yaml and Nav2's nav2_params.yaml: one section keyed by the
-# node's name, each key with its meaning, unit and default. Every key is also in
+# robot_localization's params/ekf.yaml and Nav2's nav2_params.yaml: one section for the node
+# in any namespace (/**/ins_gnss_fusion), each key with its meaning, unit and default. Every key is also in
 # config/fusion.yaml (all of them, generated); what is not here keeps its default there.
 #
 # Use (topics relative, so remap them like any node's):

@@ -30,8 +30,8 @@ from .core.initialization import InitConfig
 from .core.odometry import WheelConfig
 from .core.sequencer import OrderingConfig
 from .core.standstill import StandstillConfig
-from .param_yaml import (NODE_NAME, params_yaml, section_applies, section_key,  # noqa: F401
-                         yaml_value)
+from .param_yaml import (NODE_NAME, names_node, param_sections, params_yaml,  # noqa: F401
+                         section_applies, section_key, yaml_value)
 
 def _generic3(name):
     return [GENERIC_MEMS[name]] * 3
@@ -621,16 +621,25 @@ def load_params_file(path) -> dict:
         return {}
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: expected a mapping of parameters")
-    # the sections for the node, whatever its namespace (a file for the node in /robot is
-    # that node's), in the file's order; a file without any: the flat layout
-    sections = [v.get("ros__parameters", v) for k, v in doc.items() if isinstance(v, dict)
-                and (section_applies(k, "/" + NODE_NAME)
-                     or str(k).rstrip("/").split("/")[-1] == NODE_NAME)]
-    if not sections:
+    # the sections rcl gives the node in the root namespace, in the file's order; else
+    # those for it in one other namespace (a file for the node in /robot); a file with
+    # none: the node's bare mapping, or the flat layout
+    sections = param_sections(doc)
+    chosen = [p for k, p in sections if section_applies(k, "/" + NODE_NAME)]
+    if not chosen:
+        named = [(k, p) for k, p in sections if names_node(k, NODE_NAME)]
+        spaces = sorted({k.rsplit("/", 1)[0] or "/" for k, _ in named})
+        if len(spaces) > 1:
+            raise ValueError(f"{path}: sections for the node in {len(spaces)} namespaces "
+                             f"({', '.join(spaces)}): give the one file of the one meant")
+        chosen = [p for _, p in named]
+    if not chosen and isinstance(doc.get(NODE_NAME), dict):
+        chosen = [doc[NODE_NAME]]
+    if not chosen:
         return _flatten(doc)
     flat = {}
-    for section in sections:
-        flat.update(_flatten(section or {}))
+    for section in chosen:
+        flat.update(_flatten(section))
     return flat
 
 

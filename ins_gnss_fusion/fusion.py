@@ -48,15 +48,14 @@ import numpy as np
 from .config import FusionParams
 from .fusion_run import push_imu_run
 from .core.aids import LandVehicleAids
-from .core.attitude import euler_from_quat, mount_matrix
+from .core.attitude import mount_matrix
 from .core.error_state_ekf import ErrorStateEkf
-from .core.estimator import euler_covariance
+from .core.estimator import solution_row, solution_rows  # noqa: F401 (the API)
 from .core.initialization import auto_initializer, from_parameters
 from .core.measurements import GnssPosition, GnssVelocity
 from .core.odometry import WheelSpeed, WheelYawRate, odometry_measurements
 from .core.input_order import IMU, MEASUREMENT, MissingSamples, RestartDetector, SortWindow
 from .core.sequencer import FilterStats, TimeOrderedFilter
-from .core.state import POS, VEL
 from .core.ukf import ErrorStateUkf
 from .health import ERROR, Consistency
 from .solution import GNSS_ON_WINDOW, OutputClock
@@ -245,6 +244,8 @@ class FusionEngine:
             self._missing.push(t - newest)
         for item in release:
             self._accept_imu(*item)
+        if newest is None and release and self._held_back:
+            self._release_held_back()       # (those that waited for this first sample)
 
     def _in_vehicle_axes(self, gyro, accel):
         """``(gyro, accel)`` rotated by the mount, or None when saturated (counted).
@@ -365,7 +366,7 @@ class FusionEngine:
         if newest is not None:
             self._leads.append(m.t - newest)
         self._ahead, self._ahead_run = (0, 0.0), []
-        if newest is None and self.filter is None and not self._auto:
+        if self._before_first_imu():
             (held := self._held_back).append(m)     # (the first IMU sample starts the filter)
             if len(held) > HOLD_BEFORE_IMU:
                 self._count(f"{held.pop(0).kind} rejected: before the initial state")
@@ -402,15 +403,21 @@ class FusionEngine:
         return odometry_measurements(self._wheel, self._wheel_frame, t, speed, yaw_rate,
                                      speed_std, yaw_rate_std)
 
-    def flush(self):
+    def flush(self, final=False):
         """Process everything the sort window holds.
 
-        And count the missing samples of gaps that might yet have been a new rate.
+        And count the missing samples of gaps that might yet have been a new rate. What
+        waits for the first IMU sample (:meth:`push`) waits on, unless ``final`` (the end
+        of the input: then refused and counted).
         """
         self._missing.settle()
-        if self._held_back:
+        if self._held_back and (final or not self._before_first_imu()):
             self._release_held_back()
         self._window.drain(math.inf)
+
+    def _before_first_imu(self):
+        """Whether measurements wait for the first IMU sample to start the filter."""
+        return self._restarts.newest is None and self.filter is None and not self._auto
 
     def restart(self, why="restart", auto=None):
         """The source restarted: finish what is held, reset, initialize again.
@@ -447,7 +454,8 @@ class FusionEngine:
     @property
     def unsettled(self):
         """Sort window, held-back measurements or an uncounted gap: :meth:`flush`'s work."""
-        return bool(len(self._window) or self._held_back or self._missing.pending)
+        return bool(len(self._window) or self._missing.pending
+                    or (self._held_back and not self._before_first_imu()))
 
     # ------------------------------------------------------------------ processing
     def _release(self, prio, item):
@@ -665,35 +673,3 @@ def new_filter(params: FusionParams, t0, nav, P0, record=False, on_step=None, on
     make = estimator or estimator_class(params)
     return TimeOrderedFilter(make(f.estimator, t0, nav, P0, record=record), f.ordering,
                              on_step=on_step, on_update=on_update)
-
-
-def solution_row(filt, gnss_on, t=None):
-    """One solution.csv row of ``filt``'s current state, at time ``t``.
-
-    A tuple of floats in SOLUTION_COLUMNS order; ``t`` defaults to the filter's (the output
-    time when the clock offset is estimated). :func:`solution_rows` of the one state.
-    """
-    rows = solution_rows([filt.t if t is None else t], [filt.nav],
-                         filt.P[None, 0:9, 0:9], [gnss_on])
-    return tuple(rows[0].tolist())
-
-
-def solution_rows(times, navs, blocks, gnss_on):
-    """The solution.csv rows (n, len(SOLUTION_COLUMNS)) of ``n`` states at once.
-
-    ``times`` (n,) s; ``navs`` their NavStates; ``blocks`` (n, 9, 9) the covariance of
-    [dq, dr, dv] of each; ``gnss_on`` (n,) booleans. The Euler angles and their sigmas are
-    computed for all rows together (an offline run's rows are collected first).
-    """
-    n = len(navs)
-    quat = np.array([v.quat for v in navs]).reshape(n, 4)
-    euler = euler_from_quat(quat).reshape(n, 3)
-    att = euler_covariance(quat, blocks, euler).reshape(n, 3, 3)
-    d = np.diagonal(blocks, axis1=1, axis2=2)
-    return np.column_stack([
-        np.asarray(times, dtype=float), np.array([v.llh for v in navs]).reshape(n, 3),
-        np.array([v.vel_n for v in navs]).reshape(n, 3), euler,
-        np.array([v.gyro_bias for v in navs]).reshape(n, 3),
-        np.array([v.accel_bias for v in navs]).reshape(n, 3),
-        np.sqrt(d[:, POS]), np.sqrt(d[:, VEL]), np.sqrt(np.diagonal(att, axis1=1, axis2=2)),
-        np.asarray(gnss_on, dtype=float)])

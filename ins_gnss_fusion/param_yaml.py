@@ -80,6 +80,31 @@ def section_applies(key, fqn):
     return bool(want) and match(0, 0)
 
 
+def param_sections(doc):
+    """``(key, parameters)`` of each section of a parameters file's mapping, in order.
+
+    A section is a mapping that holds ``ros__parameters``; its key joins the keys above
+    it with ``/``, as rcl reads nested namespaces (``robot: {ins_gnss_fusion: ...}`` is
+    ``robot/ins_gnss_fusion``).
+    """
+    def walk(node, path):
+        for key, value in node.items():
+            if not isinstance(value, dict):
+                continue
+            here = path + [str(key).strip("/")]
+            if "ros__parameters" in value:
+                yield "/" + "/".join(p for p in here if p), value["ros__parameters"] or {}
+            else:
+                yield from walk(value, here)
+    return list(walk(doc, [])) if isinstance(doc, dict) else []
+
+
+def names_node(key, node_name):
+    """Whether the section ``key`` is for the node ``node_name`` in some namespace."""
+    tokens = [t for t in str(key).strip("/").split("/") if t]
+    return bool(tokens) and tokens[-1] in (node_name, "*", "**")
+
+
 def params_yaml(values, header=(), node_name=NODE_NAME, table=None):
     """The text of a ROS parameters file for ``node_name`` (the one writer).
 

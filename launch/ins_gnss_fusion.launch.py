@@ -32,7 +32,7 @@ On a ROS 2 install, after ``colcon build`` and ``source install/setup.bash``::
 Arguments
 ---------
 ``params_file``
-    The fusion node's parameters (the ``ins_gnss_fusion: ros__parameters:`` YAML of
+    The fusion node's parameters (the ``/**/ins_gnss_fusion: ros__parameters:`` YAML of
     ``config/fusion.yaml``, every key documented there); default the installed
     ``share/ins_gnss_fusion/config/fusion.yaml``.
 ``use_injector`` (default ``false``)

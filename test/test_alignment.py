@@ -230,7 +230,7 @@ def _walk_through_the_node(bag, fix_shift, **extra):
 
     from ins_gnss_fusion.app.bag_run import replay_values
     from ins_gnss_fusion.data.bag_read import iter_bag, read_bag_arrays
-    from test_fusion_node import EventsHarness as Harness, _stamp
+    from test_fusion_node import Harness, _stamp
 
     types = {"/imu/data": Imu, "/gnss/fix_raw": NavSatFix,
              "/gnss/vel_raw": TwistWithCovarianceStamped}

@@ -804,6 +804,49 @@ def test_the_section_rule_is_rcls(key):
             assert section_applies(key, fqn) == applied, (key, fqn, applied)
 
 
+@pytest.mark.parametrize("remaps, text", [
+    ([], "ins_gnss_fusion:\n  ros__parameters:\n    probe: 1\n"),
+    (["-r", "__ns:=/robot"], "ins_gnss_fusion:\n  ros__parameters:\n    probe: 1\n"),
+    (["-r", "__ns:=/robot"], "robot:\n  ins_gnss_fusion:\n    ros__parameters:\n      probe: 1\n"),
+    (["-r", "__ns:=/a", "-r", "__ns:=/robot"], "/robot/ins_gnss_fusion:\n  ros__parameters:\n"
+     "    probe: 1\n"),
+    (["-r", "ins_gnss_fusion:__ns:=/robot", "-r", "__ns:=/a"],
+     "/robot/ins_gnss_fusion:\n  ros__parameters:\n    probe: 1\n"),
+    (["-r", "__node:=fus", "-r", "fus:__ns:=/robot"], "/robot/fus:\n  ros__parameters:\n"
+     "    probe: 1\n"),
+    (["-r", "__node:=fus", "-r", "fus:__ns:=/robot"], "ins_gnss_fusion:\n  ros__parameters:\n"
+     "    probe: 1\n"),
+    ([], "/**:\n  outage_injector:\n    ros__parameters:\n      probe: 1\n"),
+    (["-r", "__ns:=/robot"], "/robot/*:\n  ros__parameters:\n    probe: 1\n"),
+])
+def test_the_start_up_check_refuses_exactly_the_files_rcl_applies_nothing_of(remaps, text):
+    """params_file_problem against rcl itself: the remaps of the node's name and namespace
+    (the first rule that applies, the name before the namespace), nested namespaces."""
+    import rclpy
+    from rclpy.node import Node
+
+    from ins_gnss_fusion.ros.runner import params_file_problem
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "p.yaml")
+        with open(path, "w") as f:
+            f.write(text)
+        argv = ["x", "--ros-args", *remaps, "--params-file", path]
+        ctx = rclpy.Context()
+        rclpy.init(args=argv, context=ctx)
+        try:
+            node = Node("ins_gnss_fusion", context=ctx,
+                        automatically_declare_parameters_from_overrides=True)
+            applied = node.has_parameter("probe")
+            fqn = node.get_fully_qualified_name()
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
+        problem = params_file_problem(argv, "ins_gnss_fusion")
+        assert (problem == "") == applied, (fqn, applied, problem)
+        if problem:
+            assert f"'{fqn}'" in problem
+
+
 def test_a_repeated_warning_is_logged_once_a_period_per_key(monkeypatch):
     """The nodes' own throttle (rclpy's looks its caller up on every call, 1 ms): each key
     once per period, the keys apart."""

@@ -73,3 +73,25 @@ def test_the_node_layers_repeated_params_files(ros, files):
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.parametrize("text, want", [
+    ("/**/ins_gnss_fusion:\n  ros__parameters:\n    output_rate: 20.0\n", 20.0),
+    ("robot:\n  ins_gnss_fusion:\n    ros__parameters:\n      output_rate: 20.0\n", 20.0),
+    ("/robot/*:\n  ros__parameters:\n    output_rate: 20.0\n", 20.0),
+    ("/**:\n  ros__parameters:\n    output_rate: 5.0\n/robot/ins_gnss_fusion:\n"
+     "  ros__parameters:\n    output_rate: 20.0\n", 5.0),       # the root node's section
+    ("/r1/ins_gnss_fusion:\n  ros__parameters:\n    output_rate: 20.0\n"
+     "/r2/ins_gnss_fusion:\n  ros__parameters:\n    output_rate: 5.0\n", "2 namespaces"),
+])
+def test_offline_a_file_gives_what_rcl_gives_the_node(text, want, tmp_path):
+    """The offline commands read a node's file as rcl does: nested namespaces joined, the
+    root node's sections first, a namespaced node's when there are none; a file for the
+    node in two namespaces is refused (which one was meant?), not merged."""
+    path = tmp_path / "p.yaml"
+    path.write_text(text)
+    if isinstance(want, str):
+        with pytest.raises(ValueError, match=want):
+            config.load_params_file(path)
+    else:
+        assert config.load_params_file(path) == {"output_rate": want}

@@ -764,11 +764,21 @@ def test_fixes_that_come_before_the_first_imu_sample_wait_for_it(drive, early):
     ms = _gnss(d, vel=False)
     for _ in range(early):              # the drive's first fix (0.2 s in), ahead of the IMU
         eng.push(ms[0])
+    # a node's idle flush (its input quiet for 0.5 s: a 1 Hz receiver up before the IMU)
+    # does not release them: they wait on
+    eng.flush()
+    held = min(early, fusion.HOLD_BEFORE_IMU)
+    assert not eng.unsettled
+    assert eng.counts.get("gnss_pos rejected: before the initial state", 0) == early - held
     n = d.t.size // 2
     drive_engine(eng, d.t[:n], d.gyro[:n], d.accel[:n], [m for m in ms if m.t < d.t[n]])
-    held = min(early, fusion.HOLD_BEFORE_IMU)
     assert eng.counts.get("gnss_pos rejected: before the initial state", 0) == early - held
     # the first one held applied at its stamp; the others, and the drive's own, duplicates
     stats = eng.filter.stats
     assert stats.rejected["gnss_pos"] == {"duplicate stamp": held}
     assert stats.applied["gnss_pos"] == sum(1 for m in ms if m.t < d.t[n])
+    # the end of the input with nothing but fixes: refused and counted, not lost unsaid
+    eng = FusionEngine(config.validate({**BASE, **_from_parameters(d)}), output_rate=10.0)
+    eng.push(ms[0])
+    eng.flush(final=True)
+    assert eng.counts == {"gnss_pos rejected: before the initial state": 1}

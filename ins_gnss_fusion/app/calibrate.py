@@ -572,8 +572,9 @@ def _one_line(text: str) -> str:
 def write_params_yaml(calibration: BagCalibration, path) -> Path:
     """Write the calibrated parameters as the node's params file.
 
-    Layout ``ins_gnss_fusion: ros__parameters:`` with nested keys (``imu: gyro_bias: [...]``),
-    preceded by YAML comments listing what was determined and what was not, and why. The
+    Layout ``/**/ins_gnss_fusion: ros__parameters:`` (the node in any namespace) with nested
+    keys (``imu: gyro_bias: [...]``), preceded by YAML comments listing what was determined
+    and what was not, and why. The
     values are checked with ``config.validate`` first (nothing is written when they fail).
     An existing file at ``path`` is replaced.
 

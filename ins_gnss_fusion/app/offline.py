@@ -100,7 +100,7 @@ def drive(engine: FusionEngine, imu_t, imu_gyro, imu_accel, measurements, progre
     gc.disable()
     try:
         _feed(engine, imu_t, imu_gyro, imu_accel, measurements, progress)
-        engine.flush()
+        engine.flush(final=True)
     finally:
         engine.on_output = None
         if gc_was_enabled:

@@ -181,3 +181,35 @@ def sigmas(quat, P) -> Sigmas:
     """The one-sigma figures of a state with attitude ``quat`` and covariance ``P``."""
     d = np.diag(P)
     return Sigmas(np.sqrt(d[POS]), np.sqrt(d[VEL]), np.sqrt(np.diag(euler_covariance(quat, P))))
+
+
+def solution_row(filt, gnss_on, t=None):
+    """One solution.csv row of ``filt``'s current state, at time ``t``.
+
+    A tuple of floats in SOLUTION_COLUMNS order; ``t`` defaults to the filter's (the output
+    time when the clock offset is estimated). :func:`solution_rows` of the one state.
+    """
+    rows = solution_rows([filt.t if t is None else t], [filt.nav],
+                         filt.P[None, 0:9, 0:9], [gnss_on])
+    return tuple(rows[0].tolist())
+
+
+def solution_rows(times, navs, blocks, gnss_on):
+    """The solution.csv rows (n, len(SOLUTION_COLUMNS)) of ``n`` states at once.
+
+    ``times`` (n,) s; ``navs`` their NavStates; ``blocks`` (n, 9, 9) the covariance of
+    [dq, dr, dv] of each; ``gnss_on`` (n,) booleans. The Euler angles and their sigmas are
+    computed for all rows together (an offline run's rows are collected first).
+    """
+    n = len(navs)
+    quat = np.array([v.quat for v in navs]).reshape(n, 4)
+    euler = euler_from_quat(quat).reshape(n, 3)
+    att = euler_covariance(quat, blocks, euler).reshape(n, 3, 3)
+    d = np.diagonal(blocks, axis1=1, axis2=2)
+    return np.column_stack([
+        np.asarray(times, dtype=float), np.array([v.llh for v in navs]).reshape(n, 3),
+        np.array([v.vel_n for v in navs]).reshape(n, 3), euler,
+        np.array([v.gyro_bias for v in navs]).reshape(n, 3),
+        np.array([v.accel_bias for v in navs]).reshape(n, 3),
+        np.sqrt(d[:, POS]), np.sqrt(d[:, VEL]), np.sqrt(np.diagonal(att, axis1=1, axis2=2)),
+        np.asarray(gnss_on, dtype=float)])

@@ -57,8 +57,8 @@ DOWN_AFTER = 20
 def chi2_quantile(probability, dof):
     """The ``probability`` quantile of the chi-square distribution of ``dof`` degrees.
 
-    ``scipy.special.chdtri`` (the inverse of the survival function): the same figure as
-    ``scipy.stats.chi2.ppf`` to the last digits, without importing ``scipy.stats``, which
+    ``scipy.special.chdtri`` (the inverse of the survival function): ``scipy.stats.chi2.ppf``
+    to 1e-10 relative, without importing ``scipy.stats``, which
     costs a node 0.7 s of CPU at its first GNSS fix, with the IMU queueing behind it.
     """
     from scipy.special import chdtri

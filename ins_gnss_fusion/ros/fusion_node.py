@@ -540,9 +540,9 @@ class FusionNode(Node):
         else:
             self._count("non-finite outputs suppressed")
 
-    def flush(self):
-        """Process everything held in the sort window."""
-        self.engine.flush()
+    def flush(self, final=False):
+        """Process everything held in the sort window (``final``: the engine's)."""
+        self.engine.flush(final)
 
     def _count(self, key, n=1):
         self.counts[key] = self.counts.get(key, 0) + n
@@ -613,7 +613,7 @@ class FusionNode(Node):
     def destroy_node(self):
         try:
             if rclpy.ok(context=self.context):
-                self.flush()
+                self.flush(final=True)
         except Exception:   # noqa: BLE001 - shutting down: never mask the original exit
             pass
         return super().destroy_node()

@@ -72,47 +72,58 @@ def _ros_args(argv):
     return argv[:i], argv[i + 1:]
 
 
+def _resolved_name(ros, name):
+    """The node's fully qualified name after the remaps of ``ros`` (rcl's order).
+
+    ``__node`` (or ``__name``) first, then ``__ns``; of each the first rule that applies (no
+    ``node:`` prefix, or the node's name: the original one for ``__node``, the remapped
+    one for ``__ns``).
+    """
+    rules = []
+    for i, a in enumerate(ros[:-1]):
+        if a in ("-r", "--remap"):
+            lhs, _, rhs = ros[i + 1].partition(":=")
+            target, _, lhs = lhs.rpartition(":")
+            rules.append((target, lhs, rhs))
+
+    def first(kinds, own):
+        return next((rhs for target, lhs, rhs in rules
+                     if lhs in kinds and target in ("", own)), None)
+    name = first(("__node", "__name"), name) or name
+    namespace = first(("__ns",), name) or "/"
+    return namespace.rstrip("/") + "/" + name
+
+
 def params_file_problem(argv, name):
     """Why a ``--params-file`` of ``argv`` applies nothing to the node ``name``, or ''.
 
     The node's name is ``name`` and its namespace the root unless remapped (``-r
     __node:=N``, ``-r __ns:=/robot``, either with a ``name:`` prefix); a file section
-    applies by rcl's rule (:func:`ins_gnss_fusion.param_yaml.section_applies`). A file keyed
-    by the bare name gives nothing to the node in a namespace: said, with the key to use.
+    applies by rcl's rule (:func:`ins_gnss_fusion.param_yaml.section_applies`), nested
+    namespaces joined as rcl joins them. A file keyed by the bare name gives nothing to the
+    node in a namespace: said, with the key to use.
     """
     import yaml
 
-    from ..config import section_applies, section_key
+    from ..config import param_sections, section_applies, section_key
     _, ros = _ros_args(argv)
     files = [ros[i + 1] for i, a in enumerate(ros[:-1]) if a == "--params-file"]
-    namespace, own = "/", name
-    for i, a in enumerate(ros[:-1]):
-        if a not in ("-r", "--remap"):
-            continue
-        lhs, _, rhs = ros[i + 1].partition(":=")
-        target, _, lhs = lhs.rpartition(":")
-        if target and target != own:
-            continue
-        if lhs in ("__node", "__name"):
-            name = rhs
-        elif lhs == "__ns":
-            namespace = "/" + rhs.strip("/")
-    fqn = namespace.rstrip("/") + "/" + name
+    fqn = _resolved_name(ros, name)
+    name = fqn.rsplit("/", 1)[1]
     for path in files:
         try:
             with open(path, encoding="utf-8") as f:
                 doc = yaml.safe_load(f)
         except (OSError, yaml.YAMLError):
             continue                    # rcl says what is wrong with it
-        if not isinstance(doc, dict):
-            continue
-        keys = [str(k) for k in doc]
-        if not any(section_applies(k, fqn) for k in keys):
-            near = [k for k in keys if k.rstrip("/").split("/")[-1] == name]
-            why = (f"rcl applies '{near[0]}:' only to /{near[0].strip('/')}, and this node "
-                   f"is {fqn}" if near else f"its sections: {', '.join(keys)}")
-            return (f"params file {path} has no section for the node '{fqn}' ({why}): "
-                    f"none of it would be applied; key it '{section_key(name)}:' or '/**:'")
+        keys = [k for k, _ in param_sections(doc)]
+        if not keys or any(section_applies(k, fqn) for k in keys):
+            continue                    # (no section at all: rcl refuses the file itself)
+        near = [k for k in keys if "*" not in k and k.rsplit("/", 1)[-1] == name]
+        why = (f"its section {near[0]} is only for the node {near[0]}, and this node is "
+               f"{fqn}" if near else f"its sections: {', '.join(keys)}")
+        return (f"params file {path} has no section for the node '{fqn}' ({why}): none of "
+                f"it would be applied; key it '{section_key(name)}:' or '/**:'")
     return ""
 
 
