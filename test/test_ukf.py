@@ -450,3 +450,36 @@ def test_the_jump_test_reads_the_receivers_own_velocity_of_the_same_stamp(cls):
     assert by_kind["gnss_pos"].status == "forced"
     assert by_kind["gnss_pos"].reason != "jump" and "gnss_pos" not in f.gate_memory.jumped
     assert np.linalg.norm(earth.llh_delta_to_ned(f.nav.llh, nav.llh)) > 4.0
+
+
+def test_the_adaptive_noise_scales_the_stated_r_not_the_linearization_error(monkeypatch):
+    """The sigma-point filter's R' is the stated R plus the linearization's error; the
+    adaptive noise (a scale k on a kind's covariance) multiplies the stated part only:
+    S = H P H^T + R' + (k - 1) R. Before, it scaled the whole R'. The model's own split
+    first, then the update's use of it, with an error term made large enough to tell."""
+    from ins_gnss_fusion.core import gate as gate_module
+    from ins_gnss_fusion.core.ukf import CubatureModel
+    cfg, nav, P0 = _start_state(100.0)
+    f = ErrorStateUkf(cfg, 0.0, nav, P0)
+    pos = GnssPosition(0.0, earth.ned_to_llh(np.array([5.0, -3.0, 4.0]), nav.llh),
+                       0.25 * np.eye(3), np.array([0.6, -0.4, -0.7]))
+    model = f.measurement_model
+    model.begin(f)
+    try:
+        z, H, R_eff, R = model.matrices(f, pos, f.linearization())
+    finally:
+        model.end(f)
+    assert np.array_equal(R, pos.cov_ned)                    # the stated one, apart
+    assert np.linalg.eigvalsh(R_eff - R).min() > -1e-12      # the error term: PSD
+    # the update with a large error term L and the scale k
+    L = 50.0 * np.diag(np.diag(H @ P0[:H.shape[1], :H.shape[1]] @ H.T))
+    monkeypatch.setattr(CubatureModel, "matrices",
+                        lambda self, filt, m, lin: (z, H, R + L, R))
+    k = 4.0
+    monkeypatch.setattr(gate_module.InnovationGate, "noise_scale", lambda self, mem, kind: k)
+    outcome = f.update([pos])[0]
+    P = P0[:H.shape[1], :H.shape[1]]
+    S = H @ P @ H.T + L + k * R
+    assert outcome.nis == pytest.approx(float(z @ np.linalg.solve(S, z)), rel=1e-9)
+    S_whole = H @ P @ H.T + k * (R + L)
+    assert outcome.nis > 1.5 * float(z @ np.linalg.solve(S_whole, z))

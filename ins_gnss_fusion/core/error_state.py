@@ -207,12 +207,18 @@ class FilterSnapshot(NamedTuple):
 
 
 class Linearized(NamedTuple):
-    """A measurement with its ``(z, H, R)`` at the filter's state, from its model."""
+    """A measurement with its ``(z, H, R)`` at the filter's state, from its model.
+
+    ``stated``: the part of ``R`` the measurement states (its covariance), which the
+    adaptive noise scales; ``R`` itself unless the model adds to it (the sigma-point
+    filter's linearization error).
+    """
 
     m: object
     z: np.ndarray
     H: np.ndarray
     R: np.ndarray
+    stated: np.ndarray
 
 
 class CovarianceStep(NamedTuple):
@@ -244,7 +250,11 @@ class MeasurementModel(Protocol):
         """An update starts (a linearization may keep what its measurements share)."""
 
     def matrices(self, filt: "ErrorStateFilter", m, lin: Linearization):
-        """``(z, H, R)`` of measurement ``m`` at the nominal state ``lin``."""
+        """``(z, H, R)`` of measurement ``m`` at the nominal state ``lin``.
+
+        Or ``(z, H, R, stated)`` when ``R`` holds more than the measurement's own covariance
+        ``stated`` (:class:`Linearized`).
+        """
 
     def end(self, filt: "ErrorStateFilter") -> None:
         """The update is over."""
@@ -535,14 +545,15 @@ class ErrorStateFilter:
         raw_S = [None] * len(parts)
         if any(k != 1.0 for k in scales):
             raw_S = [p.H @ self._P @ p.H.T + p.R for p in parts]
-            parts = [p._replace(R=p.R * k) for p, k in zip(parts, scales)]
+            parts = [p._replace(R=p.R * k if p.stated is p.R else p.R + (k - 1.0) * p.stated)
+                     for p, k in zip(parts, scales)]
         P = self._P
         H_all = np.concatenate([p.H for p in parts])
         R_all = _block_diag([p.R for p in parts])
         PHt = P @ H_all.T
         S_all = H_all @ PHt + R_all
         nis, blocks, row = [], [], 0
-        for m, z, _, _ in parts:
+        for m, z, *_ in parts:
             blk = slice(row, row + m.dof)
             blocks.append(S_all[blk, blk])
             nis.append(ekf.nis(blocks[-1], z))
@@ -560,7 +571,7 @@ class ErrorStateFilter:
         if any(gated):
             P, gated, grown = gate.recover(memory, self.t, P, parts, gated, outcomes)
             PHt = S_all = None
-        for (m, z, _, R), g in zip(parts, gated):
+        for (m, z, _, R, _), g in zip(parts, gated):
             if not g:
                 memory.last_applied[m.kind] = self.t
                 memory.jumped.pop(m.kind, None)
@@ -582,7 +593,7 @@ class ErrorStateFilter:
         self._P = P_new
         self._inject(dx)
         self._interval_start = self._x      # the next interval starts after the correction
-        for m, z, H, R in kept:
+        for m, z, H, R, _ in kept:
             if m.recover:
                 memory.residual[m.kind] = (z - H @ dx, R, m)
         if self.record is not None:
@@ -594,7 +605,7 @@ class ErrorStateFilter:
 
         The optional states' columns (:meth:`~.measurements.Measurement.extra_columns`) go last.
         """
-        z, H, R = matrices
+        z, H, R, *stated = matrices
         n = self.layout.size
         if H.shape[1] < n:
             full = np.zeros((H.shape[0], n))
@@ -604,7 +615,7 @@ class ErrorStateFilter:
                 if i is not None:
                     full[:, i] = column
             H = full
-        return Linearized(m, z, H, R)
+        return Linearized(m, z, H, R, stated[0] if stated else R)
 
     def _record_update(self, p_used, p_new, dx, H, R, grown):
         """The update at :attr:`t` into the last record, which is at :attr:`t`.

@@ -197,7 +197,7 @@ class InnovationGate:
                     memory.consistent.add(m.kind)
             return
         reset = self.config.gate_reset_time
-        for (m, z, _, R), g, S in zip(parts, gated, blocks):
+        for (m, z, _, R, _), g, S in zip(parts, gated, blocks):
             if not (g and m.can_jump) or m.kind in memory.jumped or \
                     m.kind not in memory.residual:
                 continue
@@ -236,7 +236,7 @@ class InnovationGate:
         grown = []
         n = P.shape[0]
         reset = self.config.gate_reset_time
-        for i, ((m, z, _, _), g, o) in enumerate(zip(parts, gated, outcomes)):
+        for i, ((m, z, *_), g, o) in enumerate(zip(parts, gated, outcomes)):
             if not g or not m.recover:
                 continue
             since = memory.last_applied.setdefault(m.kind, self.t0)

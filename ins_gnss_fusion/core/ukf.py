@@ -224,10 +224,11 @@ class CubatureModel:
         self._points = None
 
     def matrices(self, filt, m, lin):
-        """``(zbar, H, R')`` of measurement ``m`` from its sigma points.
+        """``(zbar, H, R', R)`` of measurement ``m`` from its sigma points.
 
         About the current state (``lin`` its linearization; the points from the current
-        covariance).
+        covariance). ``R'`` adds to the stated ``R`` the linearization's error, which the
+        adaptive noise does not scale.
         """
         z0, H0, R = m.matrices(lin)
         # the coordinates the kind's Jacobian touches (a gyro bias column: the total bias)
@@ -252,7 +253,7 @@ class CubatureModel:
         G = np.linalg.lstsq(P_ss, cov_yz, rcond=None)[0].T     # Cov(z, y_s) P_ss^-1
         # R' = S - G P_ss G^T, S = Cov(z) + R
         R_eff = dZ @ dZ.T / n_pts - G @ P_ss @ G.T + R
-        return zbar, G @ LIN_MAP[support], 0.5 * (R_eff + R_eff.T)
+        return zbar, G @ LIN_MAP[support], 0.5 * (R_eff + R_eff.T), R
 
 
 def linearization_points(filt, Y):
