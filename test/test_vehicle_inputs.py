@@ -782,3 +782,24 @@ def test_fixes_that_come_before_the_first_imu_sample_wait_for_it(drive, early):
     eng.push(ms[0])
     eng.flush(final=True)
     assert eng.counts == {"gnss_pos rejected: before the initial state": 1}
+
+
+def test_a_zupt_that_joined_a_fix_by_a_rewind_and_is_taken_back_takes_its_count(drive):
+    """A ZUPT at the stamp of a fix already applied joins it by a rewind (counted as
+    rewound); taken back as the vehicle moves off, its rewound count goes with it, the
+    fix's stays."""
+    from ins_gnss_fusion.fusion import new_filter
+    d = drive
+    params = config.validate(BASE)
+    nav, P0 = _start(d, params)
+    filt = new_filter(params, float(d.t[0]), nav, P0)
+    for k in range(1, 400):
+        filt.push_imu(float(d.t[k]), d.gyro[k].tolist(), d.accel[k].tolist())
+        if k % 40 == 0:
+            filt.push(GnssPosition(float(d.t[k]), d.truth.llh[k], np.diag(POS_STD ** 2),
+                                   np.zeros(3)))
+            filt.push(ZeroVelocity(float(d.t[k]), 0.02))
+    assert filt.stats.rewound == {"zupt": 9} and not filt.stats.late
+    assert filt.retract(("zupt",), float(d.t[300])) == 2       # the last two (2 s history)
+    assert filt.stats.rewound == {"zupt": 7}
+    assert filt.stats.applied == {"gnss_pos": 9, "zupt": 7}

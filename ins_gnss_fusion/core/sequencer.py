@@ -146,6 +146,7 @@ class TimeOrderedFilter:
         self._hist = deque()       # (snapshot, sample) in time order
         self._pending = []         # measurements ahead of the IMU, by (t, order)
         self._seen = deque()       # (measurements of one stamp, stats effects), in order
+        self._arrivals = {}        # id of a measurement in _seen -> its 'late', 'rewound'
         self._effects = None
         self.stats = FilterStats()
 
@@ -258,7 +259,8 @@ class TimeOrderedFilter:
         oldest = hist[0][0].t if hist else self.estimator.t
         seen = self._seen
         while seen and seen[0][0][0].t <= oldest:
-            seen.popleft()
+            for m in seen.popleft()[0]:
+                self._arrivals.pop(id(m), None)
 
     def _rewind(self, m, late=True):
         """A late measurement: back to the interval (t_prev, t_k] that contains it.
@@ -268,9 +270,10 @@ class TimeOrderedFilter:
         j = self._interval_before(m.t)
         if j is None:
             return self._reject(m, "older than the kept IMU history")
-        if late:                       # (at the current stamp it joins that stamp's update)
-            self.stats.count("late", m.kind)
-        self.stats.count("rewound", m.kind)
+        counters = ("late", "rewound") if late else ("rewound",)
+        for counter in counters:       # (at the current stamp it joins that stamp's update)
+            self.stats.count(counter, m.kind)
+        self._arrivals[id(m)] = counters
         return self._replay(j, [m], watch=m) or UpdateResult("applied")
 
     def retract(self, kinds, since):
@@ -291,6 +294,9 @@ class TimeOrderedFilter:
         if j is None:
             return n
         applied = [p for g, _ in self._seen for p in g if drop(p)]
+        for p in applied:              # (its own arrival's counts go with it)
+            for counter in self._arrivals.pop(id(p), ()):
+                self.stats.count(counter, p.kind, n=-1)
         self._replay(j, [], drop=drop)
         if self.on_update is not None:
             for p in applied:
