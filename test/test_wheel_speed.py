@@ -36,7 +36,7 @@ def _jacobians(m, clock=False):
     """H of ``m`` over the whole layout and its finite differences (z = y - h(x))."""
     ekf, n = _filter(clock=clock)
     lin = ekf.linearization()
-    z0, H, _ = ekf._linearized(m, m.matrices(lin), lin)[1:]
+    z0, H, _ = ekf._linearized(m, m.matrices(lin), lin)[1:4]
     num = np.zeros_like(H)
     step = 1e-6
     for i in range(n):
