@@ -16,7 +16,6 @@ Usage: ``.venv/bin/python bench/node_latency.py [--seconds 30] [--output-rate 50
 Target: p99 of the callback below 1 ms. Not part of the pass/fail test suite.
 """
 import argparse
-import math
 import os
 import sys
 import threading
@@ -30,19 +29,11 @@ import numpy as np  # noqa: E402
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "test"))      # the synthetic drive helper
 
-from synthetic_drive import LEVER_ARM, make_drive, messages  # noqa: E402
+from synthetic_drive import make_drive, messages, truth_parameters  # noqa: E402
 
 
 def _overrides(drive, sort_window, output_rate):
-    tr = drive.truth
-    return {"initial_state.mode": "parameters",
-            "initial_state.lat": math.degrees(tr.llh[0, 0]),
-            "initial_state.lon": math.degrees(tr.llh[0, 1]),
-            "initial_state.h": float(tr.llh[0, 2]),
-            "initial_state.rpy": [float(v) for v in tr.euler[0]],
-            "initial_state.vel_ned": [float(v) for v in tr.vel_n[0]],
-            "gnss.lever_arm": LEVER_ARM.tolist(), "sort_window": sort_window,
-            "output_rate": output_rate}
+    return {**truth_parameters(drive), "sort_window": sort_window, "output_rate": output_rate}
 
 
 def _setup(overrides, ns):

@@ -68,8 +68,7 @@ def section_applies(key, fqn):
     leading ``/`` is taken from the root; ``*`` stands for one name, ``**`` for any number
     of them (none included).
     """
-    want = [t for t in str(key).strip("/").split("/") if t] if str(key).strip("/") else []
-    have = [t for t in fqn.strip("/").split("/") if t]
+    want, have = _names(key), _names(fqn)
 
     def match(i, j):
         if i == len(want):
@@ -101,8 +100,13 @@ def param_sections(doc):
 
 def names_node(key, node_name):
     """Whether the section ``key`` is for the node ``node_name`` in some namespace."""
-    tokens = [t for t in str(key).strip("/").split("/") if t]
-    return bool(tokens) and tokens[-1] in (node_name, "*", "**")
+    names = _names(key)
+    return bool(names) and names[-1] in (node_name, "*", "**")
+
+
+def _names(key):
+    """The names of a section key or node name, between its ``/``."""
+    return [t for t in str(key).split("/") if t]
 
 
 def params_yaml(values, header=(), node_name=NODE_NAME, table=None):

@@ -126,6 +126,19 @@ def at_half_rate(drive):
                                gnss_idx=drive.gnss_idx // 2)
 
 
+def truth_parameters(drive, k=0):
+    """The node parameters that start the filter from the drive's truth at sample ``k``
+    (``initial_state.mode`` parameters) with its antenna's lever arm."""
+    tr = drive.truth
+    return {"initial_state.mode": "parameters",
+            "initial_state.lat": math.degrees(tr.llh[k, 0]),
+            "initial_state.lon": math.degrees(tr.llh[k, 1]),
+            "initial_state.h": float(tr.llh[k, 2]),
+            "initial_state.rpy": [float(v) for v in tr.euler[k]],
+            "initial_state.vel_ned": [float(v) for v in tr.vel_n[k]],
+            "gnss.lever_arm": LEVER_ARM.tolist()}
+
+
 # ---------------------------------------------------------------------------------- messages
 def imu_msg(t, gyro, accel, frame="imu_link"):
     from sensor_msgs.msg import Imu

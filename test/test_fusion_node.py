@@ -33,7 +33,7 @@ from ins_gnss_fusion.core.initialization import from_parameters
 from ins_gnss_fusion.profiles.turin import turin_parameters
 from ins_gnss_fusion.app.offline import OfflineInputs, run_offline
 from graph_helpers import NodeGraph
-from synthetic_drive import LEVER_ARM, make_drive, messages, offline_inputs
+from synthetic_drive import LEVER_ARM, make_drive, messages, offline_inputs, truth_parameters
 
 pytestmark = pytest.mark.graph
 
@@ -157,15 +157,7 @@ def _stamp(m):
     return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
 
 
-def _param_init(drive, k=0):
-    tr = drive.truth
-    return {"initial_state.mode": "parameters",
-            "initial_state.lat": math.degrees(tr.llh[k, 0]),
-            "initial_state.lon": math.degrees(tr.llh[k, 1]),
-            "initial_state.h": float(tr.llh[k, 2]),
-            "initial_state.rpy": [float(v) for v in tr.euler[k]],
-            "initial_state.vel_ned": [float(v) for v in tr.vel_n[k]],
-            "gnss.lever_arm": LEVER_ARM.tolist()}
+_param_init = truth_parameters
 
 
 # ---------------------------------------------------------------------------------- node = core
@@ -782,26 +774,31 @@ def test_a_file_keyed_by_the_bare_name_is_refused_in_a_namespace_and_ours_applie
                                  "/*/ins_gnss_fusion", "/robot/**", "other"])
 def test_the_section_rule_is_rcls(key):
     """section_applies against what rcl itself applies, for nodes in three namespaces."""
-    import rclpy
-    from rclpy.node import Node
-
     from ins_gnss_fusion.param_yaml import section_applies
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "p.yaml")
         with open(path, "w") as f:
             f.write(f"{key}:\n  ros__parameters:\n    probe: 7\n")
         for ns in ("/", "/robot", "/robot/front"):
-            ctx = rclpy.Context()
-            rclpy.init(args=["--ros-args", "--params-file", path], context=ctx)
-            try:
-                node = Node("ins_gnss_fusion", namespace=ns, context=ctx,
-                            automatically_declare_parameters_from_overrides=True)
-                applied = node.has_parameter("probe")
-                fqn = node.get_fully_qualified_name()
-                node.destroy_node()
-            finally:
-                rclpy.try_shutdown(context=ctx)
+            applied, fqn = _rcl_applies(["--ros-args", "--params-file", path], ns)
             assert section_applies(key, fqn) == applied, (key, fqn, applied)
+
+
+def _rcl_applies(argv, namespace=None):
+    """(whether rcl gave the node ``ins_gnss_fusion`` the file's ``probe``, its name) for
+    the process arguments ``argv``, the node made in ``namespace`` (default: the root)."""
+    import rclpy
+    from rclpy.node import Node
+    ctx = rclpy.Context()
+    rclpy.init(args=argv, context=ctx)
+    try:
+        node = Node("ins_gnss_fusion", namespace=namespace, context=ctx,
+                    automatically_declare_parameters_from_overrides=True)
+        applied, fqn = node.has_parameter("probe"), node.get_fully_qualified_name()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    return applied, fqn
 
 
 @pytest.mark.parametrize("remaps, text", [
@@ -822,25 +819,13 @@ def test_the_section_rule_is_rcls(key):
 def test_the_start_up_check_refuses_exactly_the_files_rcl_applies_nothing_of(remaps, text):
     """params_file_problem against rcl itself: the remaps of the node's name and namespace
     (the first rule that applies, the name before the namespace), nested namespaces."""
-    import rclpy
-    from rclpy.node import Node
-
     from ins_gnss_fusion.ros.runner import params_file_problem
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "p.yaml")
         with open(path, "w") as f:
             f.write(text)
         argv = ["x", "--ros-args", *remaps, "--params-file", path]
-        ctx = rclpy.Context()
-        rclpy.init(args=argv, context=ctx)
-        try:
-            node = Node("ins_gnss_fusion", context=ctx,
-                        automatically_declare_parameters_from_overrides=True)
-            applied = node.has_parameter("probe")
-            fqn = node.get_fully_qualified_name()
-            node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=ctx)
+        applied, fqn = _rcl_applies(argv)
         problem = params_file_problem(argv, "ins_gnss_fusion")
         assert (problem == "") == applied, (fqn, applied, problem)
         if problem:

@@ -18,7 +18,7 @@ from ins_gnss_fusion.core.measurements import GnssPosition, GnssVelocity
 from ins_gnss_fusion.fusion import FusionEngine
 from ins_gnss_fusion.app.offline import drive as drive_engine
 
-from synthetic_drive import LEVER_ARM, POS_STD, VEL_STD, make_drive
+from synthetic_drive import LEVER_ARM, POS_STD, VEL_STD, make_drive, truth_parameters
 
 #: an IMU somewhat worse than the drive's (so that the aids have something to do)
 #: the drive's IMU and GNSS share one clock: no clock states here, so that two runs compare row
@@ -741,16 +741,6 @@ def test_stamps_taken_on_publish_jitter_without_a_sample_counted_missing():
     assert count(keep) == 10
 
 
-def _from_parameters(d):
-    tr = d.truth
-    return {"initial_state.mode": "parameters",
-            "initial_state.lat": math.degrees(tr.llh[0, 0]),
-            "initial_state.lon": math.degrees(tr.llh[0, 1]),
-            "initial_state.h": float(tr.llh[0, 2]),
-            "initial_state.rpy": [float(v) for v in tr.euler[0]],
-            "initial_state.vel_ned": [float(v) for v in tr.vel_n[0]]}
-
-
 @pytest.mark.parametrize("early", [1, 70])
 def test_fixes_that_come_before_the_first_imu_sample_wait_for_it(drive, early):
     """From the parameters the filter starts at the first IMU sample. A fix that arrives
@@ -760,7 +750,7 @@ def test_fixes_that_come_before_the_first_imu_sample_wait_for_it(drive, early):
     and counted."""
     from ins_gnss_fusion import fusion
     d = drive
-    eng = FusionEngine(config.validate({**BASE, **_from_parameters(d)}), output_rate=10.0)
+    eng = FusionEngine(config.validate({**BASE, **truth_parameters(d)}), output_rate=10.0)
     ms = _gnss(d, vel=False)
     for _ in range(early):              # the drive's first fix (0.2 s in), ahead of the IMU
         eng.push(ms[0])
@@ -778,7 +768,7 @@ def test_fixes_that_come_before_the_first_imu_sample_wait_for_it(drive, early):
     assert stats.rejected["gnss_pos"] == {"duplicate stamp": held}
     assert stats.applied["gnss_pos"] == sum(1 for m in ms if m.t < d.t[n])
     # the end of the input with nothing but fixes: refused and counted, not lost unsaid
-    eng = FusionEngine(config.validate({**BASE, **_from_parameters(d)}), output_rate=10.0)
+    eng = FusionEngine(config.validate({**BASE, **truth_parameters(d)}), output_rate=10.0)
     eng.push(ms[0])
     eng.flush(final=True)
     assert eng.counts == {"gnss_pos rejected: before the initial state": 1}
